@@ -1,0 +1,1 @@
+"""calibration: see README.md (built by later issues)."""

@@ -1,0 +1,1 @@
+"""features: see README.md (built by later issues)."""

@@ -1,0 +1,40 @@
+"""The NatNet protocol of OptiTrack Motive: messages, codec and client.
+
+Decode what Motive sends, encode what a (simulated) Motive sends, and talk to
+a server over real sockets::
+
+    >>> from rig.natnet import decode, encode, Version
+    >>> info = decode(open("serverinfo.bin", "rb").read())        # doctest: +SKIP
+    >>> frame = decode(datagram, version=info.natnet_version)     # doctest: +SKIP
+
+    >>> from rig.natnet import NatNetClient                       # doctest: +SKIP
+    >>> with NatNetClient("127.0.0.1", multicast=False) as client:
+    ...     for packet in client.datagrams():
+    ...         ...
+
+The layouts of every bitstream version 2.5 … 4.2 (and later, read with the 4.2
+layout) are in :mod:`rig.natnet.layout`; the wire facts and their sources are in
+``../shared/reference/natnet-protocol.md``.
+"""
+
+from .decode import decode, decode_header, frame_number_of, frame_params_of
+from .encode import encode
+from .errors import NatNetDecodeError, NatNetEncodeError, NatNetError, NatNetTimeout
+from .messages import *  # noqa: F401,F403  (the message classes are the package's API)
+from .messages import __dict__ as _messages_namespace
+from .version import LATEST, SUPPORTED, Version
+
+__all__ = [
+    "decode",
+    "decode_header",
+    "encode",
+    "frame_number_of",
+    "frame_params_of",
+    "NatNetDecodeError",
+    "NatNetEncodeError",
+    "NatNetError",
+    "NatNetTimeout",
+    "Version",
+    "LATEST",
+    "SUPPORTED",
+] + [name for name, value in _messages_namespace.items() if isinstance(value, type) and not name.startswith("_") and value.__module__.endswith("messages")]

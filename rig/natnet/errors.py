@@ -1,0 +1,33 @@
+"""Exceptions of the NatNet codec and client."""
+
+from __future__ import annotations
+
+
+class NatNetError(Exception):
+    """Base class of every NatNet error."""
+
+
+class NatNetDecodeError(NatNetError, ValueError):
+    """A datagram could not be decoded.
+
+    ``message`` names the message type (``"frame"``, ``"model_definitions"`` …),
+    ``field`` the field being read and ``offset`` its byte offset in the
+    datagram (header included), so a bad packet can be found with a hex dump::
+
+        NatNetDecodeError: frame: labeled_markers.count at byte 2917: 4000 items of 26 bytes need 104000 bytes, 140 left
+    """
+
+    def __init__(self, message: str, field: str, offset: int, reason: str):
+        self.message = message
+        self.field = field
+        self.offset = offset
+        self.reason = reason
+        super().__init__(f"{message}: {field} at byte {offset}: {reason}")
+
+
+class NatNetEncodeError(NatNetError, ValueError):
+    """A message cannot be written in the requested NatNet version without losing data."""
+
+
+class NatNetTimeout(NatNetError, TimeoutError):
+    """The server did not answer in time."""

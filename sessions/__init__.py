@@ -1,0 +1,1 @@
+"""sessions: see README.md (built by later issues)."""
