@@ -73,14 +73,13 @@ HEADER = struct.Struct("<HH")
 HEADER_SIZE = HEADER.size
 _I32 = struct.Struct("<i")
 _I32x2 = struct.Struct("<ii")
-_F32 = struct.Struct("<f")
 _I16 = struct.Struct("<h")
 _U64 = struct.Struct("<Q")
 _U64x2 = struct.Struct("<QQ")
 _SENDER = struct.Struct("<256s4B4B")
 _SERVER_TAIL = struct.Struct("<QH?4B")
 _CONNECT_OPTIONS = struct.Struct("<?4B")
-_MARKER_DESC_TAIL = struct.Struct("<i3ffh")
+_MARKER_DESC_DTYPE = np.dtype([("id", "<i4"), ("position", "<f4", (3,)), ("size", "<f4"), ("params", "<i2")])
 _F32_DTYPE = np.dtype("<f4")
 _I32_DTYPE = np.dtype("<i4")
 _VEC3_DTYPE = np.dtype(("<f4", (3,)))
@@ -162,32 +161,6 @@ class _Reader:
         self.pos = self.end
         return data
 
-    def section(self, field: str, item_size: int, sizes: bool) -> tuple[int, int]:
-        """Read a frame section head: the count and, from 4.1, the section's byte size.
-
-        Returns ``(count, section_end)``.
-        """
-        count_pos = self.pos
-        n = self.i32(field + ".count")
-        section_end = self.end
-        if sizes:
-            size_pos = self.pos
-            size = self.i32(field + ".size")
-            if size < 0 or size > self.end - self.pos:
-                raise self.fail(field + ".size", f"section size {size} exceeds the {self.end - self.pos} bytes left", size_pos)
-            section_end = self.pos + size
-        left = section_end - self.pos
-        if n < 0 or n * item_size > left:
-            raise self.fail(field + ".count", f"{n} items of at least {item_size} bytes do not fit in the {left} bytes left", count_pos)
-        return n, section_end
-
-    def close(self, field: str, section_end: int, sizes: bool) -> None:
-        """End a 4.1 section: skip what this decoder did not read (newer fields)."""
-        if sizes:
-            if self.pos > section_end:  # pragma: no cover - items are bounded by section_end
-                raise self.fail(field + ".size", f"items end {self.pos - section_end} bytes past the section size")
-            self.pos = section_end
-
 
 # --------------------------------------------------------------------------- header
 
@@ -209,159 +182,214 @@ def decode_header(data: bytes) -> tuple[int, int]:
 
 def frame_number_of(data: bytes) -> int | None:
     """The frame number of a NAT_FRAMEOFDATA datagram without decoding it (else ``None``)."""
-    if len(data) >= 8 and data[0] == MessageId.FRAME_OF_DATA and data[1] == 0:
-        return _I32.unpack_from(data, 4)[0]
-    return None
+    if len(data) < 8 or data[0] != MessageId.FRAME_OF_DATA or data[1] != 0:
+        return None
+    if HEADER.unpack_from(data)[1] < 4:
+        return None
+    return _I32.unpack_from(data, 4)[0]
 
 
 def frame_params_of(data: bytes) -> int | None:
     """The suffix ``params`` of a frame (NatNet >= 2.6) read from the end of the payload.
 
     The SDK's own rule: the params int16 sits 6 bytes before the payload's end,
-    whatever the version's PTP question, so this needs no version.
+    whatever the version's PTP question, so this needs no version. ``None`` when
+    the datagram is not a frame or too short to hold one.
     """
-    if len(data) < 14 or data[0] != MessageId.FRAME_OF_DATA or data[1] != 0:
+    if len(data) < 8 or data[0] != MessageId.FRAME_OF_DATA or data[1] != 0:
         return None
     length = HEADER.unpack_from(data)[1]
-    end = min(len(data), HEADER_SIZE + length)
-    return struct.unpack_from("<h", data, end - 6)[0]
+    if length < 10 or length > len(data) - HEADER_SIZE:
+        return None
+    return _I16.unpack_from(data, HEADER_SIZE + length - 6)[0]
 
 
 # --------------------------------------------------------------------------- frames
 
 
-def _rigid_bodies(r: _Reader, L: Layout, field: str, end: int) -> RigidBodies:
-    n_item = 38 if not L.rigid_body_markers else 36 + (4 if L.rigid_body_marker_details else 0) + (2 if L.rigid_body_params else 0)
-    pos = r.pos
-    n = r.i32(field + ".count")
-    left = end - r.pos
-    if n < 0 or n * n_item > left:
-        raise r.fail(field + ".count", f"{n} items of at least {n_item} bytes do not fit in the {left} bytes left", pos)
-    return _rigid_body_items(r, L, field, n, end)
+def _frame_error(field: str, pos: int, reason: str) -> NatNetDecodeError:
+    return NatNetDecodeError("frame", field, pos + HEADER_SIZE, reason)
 
 
-def _rigid_body_items(r: _Reader, L: Layout, field: str, n: int, end: int) -> RigidBodies:
-    if not L.rigid_body_markers:
-        return RigidBodies(r.array(RIGID_BODY_DTYPE, n, field))
+def _section_head(buf: bytes, pos: int, end: int, sizes: bool, item_size: int, field: str) -> tuple[int, int, int]:
+    """A frame section's count (and 4.1 byte size): ``(count, items_pos, section_end)``.
+
+    The field names are only formatted on failure: this runs eight times a frame.
+    """
+    if end - pos < (8 if sizes else 4):
+        raise _frame_error(field + ".count", pos, f"section head needs {8 if sizes else 4} bytes, {end - pos} left")
+    if sizes:
+        n, size = _I32x2.unpack_from(buf, pos)
+        if size < 0 or size > end - pos - 8:
+            raise _frame_error(field + ".size", pos + 4, f"section size {size} exceeds the {end - pos - 8} bytes left")
+        items, section_end = pos + 8, pos + 8 + size
+    else:
+        n = _I32.unpack_from(buf, pos)[0]
+        items, section_end = pos + 4, end
+    if n < 0 or n * item_size > section_end - items:
+        raise _frame_error(
+            field + ".count", pos, f"{n} items of at least {item_size} bytes do not fit in the {section_end - items} bytes left"
+        )
+    return n, items, section_end
+
+
+def _records_in(buf: bytes, pos: int, end: int, dtype: np.dtype, field: str) -> tuple[np.ndarray, int]:
+    """An int32 count then that many fixed-size records, as a view: ``(records, next_pos)``."""
+    if end - pos < 4:
+        raise _frame_error(field + ".count", pos, f"needs 4 bytes, {end - pos} left")
+    n = _I32.unpack_from(buf, pos)[0]
+    pos += 4
+    if n < 0 or n * dtype.itemsize > end - pos:
+        raise _frame_error(field + ".count", pos - 4, f"{n} items of {dtype.itemsize} bytes do not fit in the {end - pos} bytes left")
+    return np.frombuffer(buf, dtype, n, pos), pos + n * dtype.itemsize
+
+
+def _legacy_rigid_bodies(buf: bytes, pos: int, end: int, L: Layout, field: str) -> tuple[RigidBodies, int]:
+    """Rigid bodies before NatNet 3.0: each with its own variable-length marker arrays."""
+    r = _Reader(buf, "frame", pos, end)
+    details = L.rigid_body_marker_details
+    n = r.count(field + ".count", 36 + (4 if details else 0) + (2 if L.rigid_body_params else 0))
     records = np.zeros(n, RIGID_BODY_DTYPE)
     markers = []
     for i in range(n):
         head = r.array(_RB_HEAD, 1, f"{field}[{i}]")
         for column in ("id", "position", "orientation"):
             records[column][i] = head[column][0]
-        m = r.count(f"{field}[{i}].marker_count", 12 + (8 if L.rigid_body_marker_details else 0), end)
+        m = r.count(f"{field}[{i}].marker_count", 12 + (8 if details else 0))
         positions = r.array(_VEC3_DTYPE, m, f"{field}[{i}].marker_positions")
         ids = sizes = None
-        if L.rigid_body_marker_details:
+        if details:
             ids = r.array(_I32_DTYPE, m, f"{field}[{i}].marker_ids")
             sizes = r.array(_F32_DTYPE, m, f"{field}[{i}].marker_sizes")
-            records["mean_error"][i] = r.unpack(_F32, f"{field}[{i}].mean_error")[0]
+            records["mean_error"][i] = r.array(_F32_DTYPE, 1, f"{field}[{i}].mean_error")[0]  # keeps NaN bits
         if L.rigid_body_params:
             records["params"][i] = r.unpack(_I16, f"{field}[{i}].params")[0]
         markers.append(RigidBodyMarkers(positions, ids, sizes))
-    return RigidBodies(records, tuple(markers))
+    return RigidBodies(records, tuple(markers)), r.pos
 
 
-def _labeled_markers(r: _Reader, L: Layout, n: int, field: str) -> LabeledMarkers:
-    dtype = L.labeled_marker_dtype
-    raw = r.array(dtype, n, field)
-    if dtype is LABELED_MARKER_DTYPE:
-        return LabeledMarkers(raw)
-    records = np.zeros(n, LABELED_MARKER_DTYPE)
-    for name in dtype.names:
-        records[name] = raw[name]
-    return LabeledMarkers(records)
+def _bodies(buf: bytes, pos: int, end: int, L: Layout, field: str) -> tuple[RigidBodies, int]:
+    if L.rigid_body_markers:
+        return _legacy_rigid_bodies(buf, pos, end, L, field)
+    records, pos = _records_in(buf, pos, end, RIGID_BODY_DTYPE, field)
+    return RigidBodies(records), pos
 
 
-def _analog(r: _Reader, n: int, field: str, end: int) -> list[AnalogData]:
+def _analog(buf: bytes, pos: int, n: int, end: int, field: str) -> tuple[list[AnalogData], int]:
+    r = _Reader(buf, "frame", pos, end)
     items = []
     for i in range(n):
         item_id = r.i32(f"{field}[{i}].id")
-        n_channels = r.count(f"{field}[{i}].channel_count", 4, end)
+        n_channels = r.count(f"{field}[{i}].channel_count", 4)
         channels = []
         for c in range(n_channels):
-            n_frames = r.count(f"{field}[{i}].channels[{c}].frame_count", 4, end)
+            n_frames = r.count(f"{field}[{i}].channels[{c}].frame_count", 4)
             channels.append(r.array(_F32_DTYPE, n_frames, f"{field}[{i}].channels[{c}]"))
         items.append(AnalogData(item_id, tuple(channels)))
-    return items
+    return items, r.pos
 
 
-def decode_frame(payload: bytes, version: Version) -> FrameOfData:
-    """Decode a NAT_FRAMEOFDATA payload (without the 4-byte header)."""
+def decode_frame(buf: bytes, version: Version) -> FrameOfData:
+    """Decode a NAT_FRAMEOFDATA payload (without the 4-byte header).
+
+    Written for speed (a two-performer 4.1 frame at 360 fps is the load): the
+    fixed-size records become numpy views, counts are checked inline, and
+    error texts are only formatted when something is wrong.
+    """
     L = layout_for(version)
     sizes = L.section_sizes
-    r = _Reader(payload, "frame")
-    frame = FrameOfData(r.i32("frame_number"))
+    end = len(buf)
+    if end < 4:
+        raise _frame_error("frame_number", 0, f"needs 4 bytes, {end} left")
+    frame_number = _I32.unpack_from(buf, 0)[0]
 
-    n, end = r.section("marker_sets", 5, sizes)
-    marker_sets = frame.marker_sets
+    n, pos, section_end = _section_head(buf, 4, end, sizes, 5, "marker_sets")
+    marker_sets = []
     for i in range(n):
-        name = r.cstr(f"marker_sets[{i}].name")
-        m = r.count(f"marker_sets[{i}].marker_count", 12, end)
-        marker_sets.append(MarkerSetData(name, r.array(_VEC3_DTYPE, m, f"marker_sets[{i}].positions")))
-    r.close("marker_sets", end, sizes)
+        nul = buf.find(b"\0", pos, section_end)
+        if nul < 0:
+            raise _frame_error(f"marker_sets[{i}].name", pos, "string has no terminating NUL before the end of its section")
+        name = buf[pos:nul].decode("utf-8", "surrogateescape")
+        positions, pos = _records_in(buf, nul + 1, section_end, _VEC3_DTYPE, f"marker_sets[{i}].markers")
+        marker_sets.append(MarkerSetData(name, positions))
+    if sizes:
+        pos = section_end
 
-    n, end = r.section("legacy_markers", 12, sizes)
-    frame.legacy_markers = r.array(_VEC3_DTYPE, n, "legacy_markers")
-    r.close("legacy_markers", end, sizes)
+    n, pos, section_end = _section_head(buf, pos, end, sizes, 12, "legacy_markers")
+    legacy_markers = np.frombuffer(buf, _VEC3_DTYPE, n, pos)
+    pos = section_end if sizes else pos + 12 * n
 
-    if not L.rigid_body_markers:
-        n, end = r.section("rigid_bodies", 38, sizes)
-        frame.rigid_bodies = RigidBodies(r.array(RIGID_BODY_DTYPE, n, "rigid_bodies"))
-        r.close("rigid_bodies", end, sizes)
+    if L.rigid_body_markers:
+        rigid_bodies, pos = _legacy_rigid_bodies(buf, pos, end, L, "rigid_bodies")
     else:
-        frame.rigid_bodies = _rigid_bodies(r, L, "rigid_bodies", r.end)
+        n, pos, section_end = _section_head(buf, pos, end, sizes, 38, "rigid_bodies")
+        rigid_bodies = RigidBodies(np.frombuffer(buf, RIGID_BODY_DTYPE, n, pos))
+        pos = section_end if sizes else pos + 38 * n
 
+    skeletons = []
     if L.skeletons:
-        n, end = r.section("skeletons", 8, sizes)
-        skeletons = frame.skeletons
+        n, pos, section_end = _section_head(buf, pos, end, sizes, 8, "skeletons")
         for i in range(n):
-            skeleton_id = r.i32(f"skeletons[{i}].id")
-            bones = _rigid_bodies(r, L, f"skeletons[{i}].bones", end)
+            if section_end - pos < 4:
+                raise _frame_error(f"skeletons[{i}].id", pos, f"needs 4 bytes, {section_end - pos} left")
+            skeleton_id = _I32.unpack_from(buf, pos)[0]
+            bones, pos = _bodies(buf, pos + 4, section_end, L, f"skeletons[{i}].bones")
             skeletons.append(SkeletonData(skeleton_id, bones))
-        r.close("skeletons", end, sizes)
+        if sizes:
+            pos = section_end
 
+    assets = []
     if L.assets:
-        n, end = r.section("assets", 12, sizes)
+        n, pos, section_end = _section_head(buf, pos, end, sizes, 12, "assets")
         for i in range(n):
-            asset_id = r.i32(f"assets[{i}].id")
-            bodies = RigidBodies(r.array(RIGID_BODY_DTYPE, r.count(f"assets[{i}].rigid_body_count", 38, end), f"assets[{i}].rigid_bodies"))
-            markers = LabeledMarkers(r.array(LABELED_MARKER_DTYPE, r.count(f"assets[{i}].marker_count", 26, end), f"assets[{i}].markers"))
-            frame.assets.append(AssetData(asset_id, bodies, markers))
-        r.close("assets", end, sizes)
+            if section_end - pos < 4:
+                raise _frame_error(f"assets[{i}].id", pos, f"needs 4 bytes, {section_end - pos} left")
+            asset_id = _I32.unpack_from(buf, pos)[0]
+            bodies, pos = _records_in(buf, pos + 4, section_end, RIGID_BODY_DTYPE, f"assets[{i}].rigid_bodies")
+            markers, pos = _records_in(buf, pos, section_end, LABELED_MARKER_DTYPE, f"assets[{i}].markers")
+            assets.append(AssetData(asset_id, RigidBodies(bodies), LabeledMarkers(markers)))
+        pos = section_end
 
+    labeled_markers = LabeledMarkers()
     if L.labeled_markers:
-        n, end = r.section("labeled_markers", L.labeled_marker_dtype.itemsize, sizes)
-        frame.labeled_markers = _labeled_markers(r, L, n, "labeled_markers")
-        r.close("labeled_markers", end, sizes)
+        dtype = L.labeled_marker_dtype
+        n, pos, section_end = _section_head(buf, pos, end, sizes, dtype.itemsize, "labeled_markers")
+        raw = np.frombuffer(buf, dtype, n, pos)
+        if dtype is not LABELED_MARKER_DTYPE:
+            raw = _widen_markers(raw)
+        labeled_markers = LabeledMarkers(raw)
+        pos = section_end if sizes else pos + dtype.itemsize * n
 
-    if L.force_plates:
-        n, end = r.section("force_plates", 8, sizes)
-        frame.force_plates = _analog(r, n, "force_plates", end)
-        r.close("force_plates", end, sizes)
+    analog = [[], []]
+    for k, (present, field) in enumerate(((L.force_plates, "force_plates"), (L.devices, "devices"))):
+        if present:
+            n, pos, section_end = _section_head(buf, pos, end, sizes, 8, field)
+            if n:
+                analog[k], pos = _analog(buf, pos, n, section_end, field)
+            if sizes:
+                pos = section_end
 
-    if L.devices:
-        n, end = r.section("devices", 8, sizes)
-        frame.devices = _analog(r, n, "devices", end)
-        r.close("devices", end, sizes)
-
-    _suffix(r, L, frame)
+    suffix = L.suffix
+    tail = suffix.size + 4  # + EndOfData
+    left = end - pos
+    if left != tail:
+        if left < tail:
+            raise _frame_error("suffix", pos, f"the frame suffix of NatNet {L.version} needs {tail} bytes, {left} left")
+        if not sizes:
+            raise _frame_error("suffix", pos, f"{left - tail} bytes more than the NatNet {L.version} suffix; wrong version?")
+        pos = end - tail  # a newer server's sections that this version does not know: the suffix is at the end
+    frame = FrameOfData(frame_number, marker_sets, legacy_markers, rigid_bodies, skeletons, assets, labeled_markers, *analog)
+    for name, value in zip(L.suffix_fields, suffix.unpack_from(buf, pos)):
+        setattr(frame, name, value)
     return frame
 
 
-def _suffix(r: _Reader, L: Layout, frame: FrameOfData) -> None:
-    tail = L.suffix.size + 4  # + EndOfData
-    left = r.end - r.pos
-    if left < tail:
-        raise r.fail("suffix", f"the frame suffix of NatNet {L.version} needs {tail} bytes, {left} left")
-    if left > tail:
-        if not L.section_sizes:
-            raise r.fail("suffix", f"{left - tail} bytes more than the NatNet {L.version} suffix; wrong version?")
-        # A newer server's sections that 4.1 does not know: the suffix is at the end.
-        r.pos = r.end - tail
-    for name, value in zip(L.suffix_fields, L.suffix.unpack_from(r.buf, r.pos)):
-        setattr(frame, name, value)
-    r.pos = r.end
+def _widen_markers(raw: np.ndarray) -> np.ndarray:
+    """Labeled markers of NatNet < 3.0 in the 3.0 record layout (missing fields 0)."""
+    records = np.zeros(len(raw), LABELED_MARKER_DTYPE)
+    for name in raw.dtype.names:
+        records[name] = raw[name]
+    return records
 
 
 # --------------------------------------------------------------------------- model definitions
@@ -404,7 +432,7 @@ def _description(r: _Reader, L: Layout, kind: int, field: str):
         plate_type, data_type = r.unpack(_I32x2, field + ".plate_type")
         names = _names(r, r.count(field + ".channel_count", 1), field + ".channel_names")
         return ForcePlateDescription(
-            plate_id, serial, float(fixed[0]), float(fixed[1]), fixed[2:5].copy(),
+            plate_id, serial, fixed[0], fixed[1], fixed[2:5].copy(),
             fixed[5:149].copy(), fixed[149:161].copy(), plate_type, data_type, names,
         )  # fmt: skip
     if kind == DescriptionType.DEVICE:
@@ -426,8 +454,8 @@ def _description(r: _Reader, L: Layout, kind: int, field: str):
         markers = []
         for k in range(r.count(field + ".marker_count", 23)):
             marker_name = r.cstr(f"{field}.markers[{k}].name")
-            marker_id, x, y, z, size, params = r.unpack(_MARKER_DESC_TAIL, f"{field}.markers[{k}]")
-            markers.append(MarkerDescription(marker_name, marker_id, np.array([x, y, z], "<f4"), size, params))
+            tail = r.array(_MARKER_DESC_DTYPE, 1, f"{field}.markers[{k}]")[0]  # numpy keeps float32 bits
+            markers.append(MarkerDescription(marker_name, int(tail["id"]), tail["position"].copy(), tail["size"], int(tail["params"])))
         return AssetDescription(name, asset_type, asset_id, bodies, markers)
     raise r.fail(field + ".type", f"unknown description type {kind}; NatNet {L.version} gives no size to skip it")
 
@@ -479,7 +507,9 @@ def _connect(payload: bytes, cls: type) -> Connect:
     if size == 0:
         return cls(name="", form=ConnectForm.EMPTY)
     if size < _SENDER.size:
-        return cls(name=r.cstr("name") if b"\0" in payload else payload.decode("utf-8", "surrogateescape"), form=ConnectForm.PING, trailer=r.rest())
+        if b"\0" not in payload:
+            return cls(name=payload.decode("utf-8", "surrogateescape"), form=ConnectForm.PING)
+        return cls(name=r.cstr("name"), form=ConnectForm.PING, trailer=r.rest())
     name, padding, app, natnet = _sender(r, "sender")
     if size < _SENDER.size + _CONNECT_OPTIONS.size:
         return cls(name, app, natnet, ConnectForm.SENDER, name_padding=padding, trailer=r.rest())

@@ -61,11 +61,11 @@ _I32 = struct.Struct("<i")
 _I32x2 = struct.Struct("<ii")
 _F32 = struct.Struct("<f")
 _I16 = struct.Struct("<h")
-_RB_HEAD = struct.Struct("<i3f4f")
+_RB_HEAD_DTYPE = np.dtype([("id", "<i4"), ("position", "<f4", (3,)), ("orientation", "<f4", (4,))])
 _SENDER_VERSIONS = struct.Struct("<4B4B")
 _SERVER_TAIL = struct.Struct("<QH?4B")
 _CONNECT_OPTIONS = struct.Struct("<?4B")
-_MARKER_DESC_TAIL = struct.Struct("<i3ffh")
+_MARKER_DESC_DTYPE = np.dtype([("id", "<i4"), ("position", "<f4", (3,)), ("size", "<f4"), ("params", "<i2")])
 _IDENTITY = np.array([0, 0, 0, 1], dtype="<f4")
 
 
@@ -78,6 +78,20 @@ def _cstr(text: str, what: str) -> bytes:
 
 def _f32(values) -> bytes:
     return np.ascontiguousarray(values, dtype="<f4").tobytes()
+
+
+def _pack_fields(fmt: struct.Struct, names: tuple[str, ...], values: list, what: str) -> bytes:
+    """``fmt.pack(*values)``, naming the field whose value does not fit."""
+    try:
+        return fmt.pack(*values)
+    except struct.error:
+        codes = fmt.format.lstrip("<")
+        for name, code, value in zip(names, codes, values):
+            try:
+                struct.pack("<" + code, value)
+            except struct.error as exc:
+                raise NatNetEncodeError(f"{what}: {name}={value!r} does not fit its wire type {code!r}: {exc}") from None
+        raise
 
 
 def _section(count: int, body: bytes, L: Layout) -> bytes:
@@ -103,11 +117,15 @@ def _rigid_bodies(bodies: RigidBodies, L: Layout, what: str) -> bytes:
             raise NatNetEncodeError(f"{what}: NatNet {L.version} frames carry no rigid-body markers (they are in the model definitions)")
         return records.tobytes()
     parts = []
-    for i, rec in enumerate(records):
+    # Through numpy, not Python floats, so that every float32 keeps its bits (NaN payloads included).
+    heads = np.zeros(len(records), _RB_HEAD_DTYPE)
+    for column in ("id", "position", "orientation"):
+        heads[column] = records[column]
+    for i in range(len(records)):
         markers = bodies.markers[i] if bodies.markers is not None else None
         positions = np.zeros((0, 3), "<f4") if markers is None else np.asarray(markers.positions, "<f4").reshape(-1, 3)
         m = len(positions)
-        parts.append(_RB_HEAD.pack(int(rec["id"]), *rec["position"].tolist(), *rec["orientation"].tolist()))
+        parts.append(heads[i : i + 1].tobytes())
         parts.append(_I32.pack(m))
         parts.append(positions.tobytes())
         if L.rigid_body_marker_details:
@@ -115,9 +133,9 @@ def _rigid_bodies(bodies: RigidBodies, L: Layout, what: str) -> bytes:
             sizes = np.zeros(m, "<f4") if markers is None or markers.sizes is None else markers.sizes
             parts.append(np.asarray(ids, "<i4").reshape(m).tobytes())
             parts.append(np.asarray(sizes, "<f4").reshape(m).tobytes())
-            parts.append(_F32.pack(float(rec["mean_error"])))
+            parts.append(records["mean_error"][i : i + 1].tobytes())
         if L.rigid_body_params:
-            parts.append(_I16.pack(int(rec["params"])))
+            parts.append(records["params"][i : i + 1].tobytes())
     return b"".join(parts)
 
 
@@ -180,11 +198,8 @@ def encode_frame(frame: FrameOfData, version: Version) -> bytes:
             parts.append(_section(len(items), _analog(items), L))
         else:
             _require_empty(items, what, L)
-    values = []
-    for name in L.suffix_fields:
-        value = getattr(frame, name)
-        values.append(0 if value is None else value)
-    parts.append(L.suffix.pack(*values))
+    values = [0 if (value := getattr(frame, name)) is None else value for name in L.suffix_fields]
+    parts.append(_pack_fields(L.suffix, L.suffix_fields, values, "frame suffix"))
     parts.append(b"\0\0\0\0")  # EndOfData
     return b"".join(parts)
 
@@ -211,6 +226,14 @@ def _rigid_body_description(d: RigidBodyDescription, L: Layout) -> bytes:
     return b"".join(parts)
 
 
+def _marker_description_tail(m) -> bytes:
+    tail = np.zeros(1, _MARKER_DESC_DTYPE)
+    tail["id"], tail["position"], tail["params"] = m.id, m.position, m.params
+    with np.errstate(invalid="ignore", over="ignore"):
+        tail["size"] = np.asarray(m.size, "<f4")  # a float32 stays bit-exact
+    return tail.tobytes()
+
+
 def _names(names) -> bytes:
     return _I32.pack(len(names)) + b"".join(_cstr(n, "name") for n in names)
 
@@ -224,9 +247,10 @@ def _description_body(d, L: Layout) -> bytes:
         bones = b"".join(_rigid_body_description(b, L) for b in d.bones)
         return _cstr(d.name, "skeleton name") + _I32x2.pack(d.id, len(d.bones)) + bones
     if isinstance(d, ForcePlateDescription):
-        fixed = np.concatenate(
-            [[d.width, d.length], d.origin, np.ravel(d.calibration_matrix), np.ravel(d.corners)]
-        ).astype("<f4")
+        with np.errstate(invalid="ignore", over="ignore"):
+            fixed = np.concatenate(
+                [np.array([d.width, d.length], "<f4"), d.origin, np.ravel(d.calibration_matrix), np.ravel(d.corners)]
+            ).astype("<f4")
         return (
             _I32.pack(d.id) + _cstr(d.serial, "force plate serial") + fixed.tobytes()
             + _I32x2.pack(d.plate_type, d.channel_data_type) + _names(d.channel_names)
@@ -242,10 +266,7 @@ def _description_body(d, L: Layout) -> bytes:
         if not L.description_sizes:
             raise NatNetEncodeError(f"NatNet {L.version} has no asset descriptions (from 4.1)")
         bodies = b"".join(_rigid_body_description(b, L) for b in d.rigid_bodies)
-        markers = b"".join(
-            _cstr(m.name, "marker name") + _MARKER_DESC_TAIL.pack(m.id, *np.asarray(m.position, "<f4").tolist(), m.size, m.params)
-            for m in d.markers
-        )
+        markers = b"".join(_cstr(m.name, "marker name") + _marker_description_tail(m) for m in d.markers)
         return (
             _cstr(d.name, "asset name") + _I32x2.pack(d.asset_type, d.id) + _I32.pack(len(d.rigid_bodies)) + bodies
             + _I32.pack(len(d.markers)) + markers
@@ -273,6 +294,8 @@ def encode_model_definitions(defs: ModelDefinitions, version: Version) -> bytes:
 
 def _name_field(name: str, padding: bytes) -> bytes:
     raw = _cstr(name, "name")
+    if len(raw) == 257 and not padding:
+        return raw[:256]  # a name filling the whole field, without NUL, as it was received
     if len(raw) > 256:
         raise NatNetEncodeError(f"name {name!r} is longer than the 255 bytes of the name field")
     return (raw + padding)[:256].ljust(256, b"\0")

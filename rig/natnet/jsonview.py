@@ -14,6 +14,7 @@ documents the keys.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -136,7 +137,7 @@ def description(d) -> dict[str, Any]:
         return {"type": "skeleton", "name": d.name, "id": d.id, "bones": [_rigid_body_description(b) for b in d.bones]}
     if isinstance(d, ForcePlateDescription):
         return {
-            "type": "force_plate", "name": d.serial, "id": d.id, "serial": d.serial, "width": d.width, "length": d.length,
+            "type": "force_plate", "name": d.serial, "id": d.id, "serial": d.serial, "width": float(d.width), "length": float(d.length),
             "origin": d.origin.tolist(), "calibration_matrix": d.calibration_matrix.tolist(), "corners": d.corners.tolist(),
             "plate_type": d.plate_type, "channel_data_type": d.channel_data_type, "channel_names": list(d.channel_names),
         }  # fmt: skip
@@ -152,7 +153,7 @@ def description(d) -> dict[str, Any]:
             "type": "asset", "name": d.name, "id": d.id, "asset_type": d.asset_type,
             "rigid_bodies": [_rigid_body_description(b) for b in d.rigid_bodies],
             "markers": [
-                {"name": m.name, "id": m.id, "position": m.position.tolist(), "size": m.size, "params": m.params} for m in d.markers
+                {"name": m.name, "id": m.id, "position": m.position.tolist(), "size": float(m.size), "params": m.params} for m in d.markers
             ],
         }  # fmt: skip
     if isinstance(d, UnknownDescription):
@@ -160,8 +161,26 @@ def description(d) -> dict[str, Any]:
     raise TypeError(f"not a data description: {type(d).__name__}")
 
 
+def _finite(value):
+    """Strict JSON has no NaN: Motive leaves NaN in unused float fields; write them as null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    return value
+
+
 def to_jsonable(message) -> dict[str, Any]:
-    """A JSON-ready dictionary of ``message`` with its ``message`` name first."""
+    """A strict-JSON-ready dictionary of ``message`` with its ``message`` name first.
+
+    Non-finite floats become ``None``.
+    """
+    return _finite(_jsonable(message))
+
+
+def _jsonable(message) -> dict[str, Any]:
     out: dict[str, Any] = {"message": MESSAGE_NAMES[message.message_id]}
     if isinstance(message, FrameOfData):
         out.update(frame(message))

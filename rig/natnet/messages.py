@@ -112,7 +112,7 @@ LABELED_MARKER_DTYPE = np.dtype(
 LABELED_MARKER_DTYPE_26 = np.dtype([("id", "<i4"), ("position", "<f4", (3,)), ("size", "<f4"), ("params", "<i2")])
 LABELED_MARKER_DTYPE_23 = np.dtype([("id", "<i4"), ("position", "<f4", (3,)), ("size", "<f4")])
 
-_VEC3 = np.dtype(("<f4", (3,)))
+_VEC3_ITEM = np.dtype("<f4")
 
 
 def _empty_vec3() -> np.ndarray:
@@ -140,7 +140,7 @@ class _Records:
     def __init__(self, records: np.ndarray | None = None):
         if records is None:
             records = np.zeros(0, dtype=self.dtype)
-        elif records.dtype != self.dtype:
+        elif records.dtype is not self.dtype and records.dtype != self.dtype:
             raise TypeError(f"{type(self).__name__} needs records of dtype {self.dtype}, got {records.dtype}")
         self.records = records
 
@@ -286,7 +286,9 @@ class MarkerSetData:
     positions: np.ndarray = field(default_factory=_empty_vec3)
 
     def __post_init__(self):
-        self.positions = _as_vec3(self.positions)
+        p = self.positions
+        if not (type(p) is np.ndarray and p.dtype is _VEC3_ITEM and p.ndim == 2):  # the decoder's views pass as they are
+            self.positions = _as_vec3(p)
 
 
 @dataclass(eq=False, slots=True)
@@ -433,6 +435,8 @@ class SkeletonDescription:
 
 @dataclass(eq=False, slots=True)
 class ForcePlateDescription:
+    """A force plate; ``width`` and ``length`` keep the float32 they had on the wire."""
+
     id: int
     serial: str
     width: float = 0.0
