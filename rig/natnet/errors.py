@@ -14,7 +14,7 @@ class NatNetDecodeError(NatNetError, ValueError):
     ``field`` the field being read and ``offset`` its byte offset in the
     datagram (header included), so a bad packet can be found with a hex dump::
 
-        NatNetDecodeError: frame: labeled_markers.count at byte 2917: 4000 items of 26 bytes need 104000 bytes, 140 left
+        NatNetDecodeError: frame: labeled_markers.count at byte 2917: 4000 items of at least 26 bytes do not fit in the 140 bytes left
     """
 
     def __init__(self, message: str, field: str, offset: int, reason: str):
