@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 from typing import Iterator
 
 from .clock import ServerClock
-from .decode import HEADER, decode, frame_number_of, frame_params_of
+from .decode import HEADER, decode, decode_header, frame_number_of, frame_params_of
 from .encode import encode
 from .errors import NatNetDecodeError, NatNetError, NatNetTimeout
 from .layout import as_version
@@ -249,6 +249,8 @@ class NatNetClient:
         self._thread: threading.Thread | None = None
         self._model_requested_at = 0.0
         self._model_answered = True
+        self._model_answered_at = 0.0
+        self._last_models_flag_at = 0.0
         self._last_frame_at = 0.0
         self._last_connect_at = 0.0
         self._last_keepalive_at = 0.0
@@ -567,6 +569,7 @@ class NatNetClient:
             log.warning("malformed datagram #%d: %s", self.stats.malformed, message)
 
     def _on_frame(self, packet: Datagram) -> None:
+        decode_header(packet.data)  # a truncated datagram is malformed: its header announces more
         number = packet.frame_number
         if number is None or len(packet.data) < 8 + 4:
             raise NatNetDecodeError("frame", "frame_number", 4, "frame datagram too short")
@@ -586,9 +589,20 @@ class NatNetClient:
             window.popleft()
         self._latest = packet
         params = frame_params_of(packet.data) if self.version >= (2, 6) else None
-        if params and params & FrameParams.MODELS_CHANGED and not self._model_request_pending(now):
+        if params and params & FrameParams.MODELS_CHANGED:
+            self._on_models_changed_flag(number, now)
+
+    def _on_models_changed_flag(self, number: int, now: float) -> None:
+        # Motive flags a run of frames after a change. The first flagged frame of
+        # a run always asks (even right after connect); while the run lasts, ask
+        # again only once the last answer is older than the flag's persistence.
+        new_run = now - self._last_models_flag_at > 0.5
+        self._last_models_flag_at = now
+        if new_run:
             self.stats.model_changes += 1
             log.info("frame %d: models changed; requesting model definitions", number)
+            self.request_model_definitions()
+        elif not self._model_request_pending(now) and now - self._model_answered_at > 0.25:
             self.request_model_definitions()
 
     def _on_echo(self, reply: EchoResponse, recv_ns: int) -> None:
@@ -614,6 +628,7 @@ class NatNetClient:
     def _on_model_definitions(self, packet: Datagram) -> None:
         self.model_definitions = decode(packet.data, self.version)
         self._model_answered = True
+        self._model_answered_at = time.monotonic()
         self._model_event.set()
 
     def _on_restart(self, ask_server_info: bool = True) -> None:

@@ -1,0 +1,98 @@
+"""Ground truth of a simulation run, written so that alignment errors can be measured.
+
+``rig sim --truth DIR`` writes (all times float64, all counters int64 in text):
+
+``meta.json``
+    ``fps``, ``sample_rate``, ``natnet_version``, ``seed``, ``faults`` (the spec),
+    ``clock_frequency`` (server ticks per second), ``drift_ppm``, ``drift_onset``,
+    ``pulse_divider``, ``started_utc``.
+``frames.csv``
+    one row per mocap frame the simulated Motive produced, whether or not it
+    reached a client: ``frame_number`` (as on the wire), ``genlock_index`` (k, counts
+    frames of the genlock timeline, unaffected by restarts), ``genlock_time_s`` (T_k,
+    mid-exposure), ``audio_sample`` (the true, fractional audio sample index taken
+    at T_k), ``mid_exposure_ticks``, ``sent_host_ns`` (``time.perf_counter_ns`` when
+    sent) and ``outcome`` (``sent``, ``lost``, ``burst``, ``truncated``,
+    ``duplicated``, ``delayed``, ``no_client``).
+``pulses.csv``
+    one row per genlock reference pulse on the audio sync channel: ``pulse_index``,
+    ``genlock_time_s``, ``audio_sample`` (fractional position of the rising edge).
+``audio_blocks.csv``
+    one row per audio block the headsets produced: ``block``, ``first_sample`` (true
+    sample index of its first sample), ``frames``, ``genlock_time_s`` (of its first
+    sample), ``dropped`` (1 = never reached the recorder: an overflow).
+``pulsebox.csv``
+    the pulse box's own record (see :mod:`rig.sim.pulsebox`).
+``events.jsonl``
+    one JSON object per event: ``{"event": "restart"|"model_change"|"recording"|
+    "frame_rate"|"drift_onset"|..., "genlock_time": T, ...}``.
+
+Rows are appended as they happen and flushed at least once a second, so a
+simulation that is killed leaves a readable truth up to that point.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import threading
+import time
+from pathlib import Path
+
+FRAME_COLUMNS = ("frame_number", "genlock_index", "genlock_time_s", "audio_sample", "mid_exposure_ticks", "sent_host_ns", "outcome")
+PULSE_COLUMNS = ("pulse_index", "genlock_time_s", "audio_sample")
+BLOCK_COLUMNS = ("block", "first_sample", "frames", "genlock_time_s", "dropped")
+
+
+class TruthWriter:
+    """Appends ground-truth rows to ``directory`` (created; existing files are not overwritten)."""
+
+    def __init__(self, directory: str | Path, meta: dict):
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        for name in ("meta.json", "frames.csv", "pulses.csv", "audio_blocks.csv", "events.jsonl"):
+            if (self.directory / name).exists():
+                raise FileExistsError(f"{self.directory / name} exists: ground truth is never overwritten; choose an empty directory")
+        (self.directory / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+        self._lock = threading.Lock()
+        self._files = {}
+        self._writers = {}
+        for name, columns in (("frames", FRAME_COLUMNS), ("pulses", PULSE_COLUMNS), ("audio_blocks", BLOCK_COLUMNS)):
+            f = open(self.directory / f"{name}.csv", "w", newline="")
+            writer = csv.writer(f)
+            writer.writerow(columns)
+            self._files[name], self._writers[name] = f, writer
+        self._events = open(self.directory / "events.jsonl", "w")
+        self._last_flush = time.monotonic()
+
+    def _row(self, name: str, row) -> None:
+        with self._lock:
+            self._writers[name].writerow(row)
+            self._maybe_flush()
+
+    def _maybe_flush(self) -> None:
+        now = time.monotonic()
+        if now - self._last_flush >= 0.5:
+            for f in (*self._files.values(), self._events):
+                f.flush()
+            self._last_flush = now
+
+    def frame(self, frame_number, genlock_index, genlock_time_s, audio_sample, mid_exposure_ticks, sent_host_ns, outcome) -> None:
+        self._row("frames", (frame_number, genlock_index, repr(float(genlock_time_s)), repr(float(audio_sample)),
+                             mid_exposure_ticks, sent_host_ns, outcome))
+
+    def pulse(self, pulse_index: int, genlock_time_s: float, audio_sample: float) -> None:
+        self._row("pulses", (pulse_index, repr(float(genlock_time_s)), repr(float(audio_sample))))
+
+    def audio_block(self, block: int, first_sample: int, frames: int, genlock_time_s: float, dropped: bool) -> None:
+        self._row("audio_blocks", (block, first_sample, frames, repr(float(genlock_time_s)), int(bool(dropped))))
+
+    def event(self, event: str, **fields) -> None:
+        with self._lock:
+            self._events.write(json.dumps({"event": event, **fields}) + "\n")
+            self._maybe_flush()
+
+    def close(self) -> None:
+        with self._lock:
+            for f in (*self._files.values(), self._events):
+                f.close()
