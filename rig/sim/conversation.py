@@ -21,6 +21,7 @@ before. Times are genlock seconds from the start of the simulation.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,6 +93,9 @@ class Conversation:
         self._until = 0.0
         self._next_speaker = int(self._rng.integers(2))
         self._index: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        # The motion (Motive's thread) and the audio (JACK's thread) extend the one
+        # script: the draws must happen in one order for the run to be reproducible.
+        self._lock = threading.RLock()
 
     # ------------------------------------------------------------------ generation
 
@@ -99,9 +103,10 @@ class Conversation:
         """Generate the script at least up to ``until`` seconds."""
         if until <= self._until:
             return
-        while self._until < until + 10.0:  # a margin so that edge queries see whole segments
-            self._add_turn()
-        self._index.clear()
+        with self._lock:
+            while self._until < until + 10.0:  # a margin so that edge queries see whole segments
+                self._add_turn()
+            self._index.clear()
 
     def _add_turn(self) -> None:
         rng = self._rng
@@ -168,14 +173,16 @@ class Conversation:
 
     def _arrays(self, speaker: int):
         cached = self._index.get(speaker)
-        if cached is None:
+        if cached is not None:
+            return cached
+        with self._lock:
             segments = [v for v in self.voiced if v.speaker == speaker]
             segments.sort(key=lambda v: v.start)
             cached = tuple(
                 np.array([getattr(v, name) for v in segments], dtype=float) for name in ("start", "end", "level", "f0_start", "f0_end")
             )
             self._index[speaker] = cached
-        return cached
+            return cached
 
     def _segment_of(self, speaker: int, t: np.ndarray):
         t = np.asarray(t, dtype=float)
