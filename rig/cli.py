@@ -5,6 +5,8 @@ it does can be done from Python with the modules it calls.
 
     rig natnet decode [--version X.Y] FILE...
     rig natnet listen [--server HOST] [--multicast|--unicast] [--local IP] [--duration S]
+    rig sim [--natnet-version 4.1] [--fps 90] [--unicast|--multicast] [--audio jack|inproc|none]
+            [--seed N] [--faults SPEC] [--truth DIR] [--duration S] [--json]
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -105,6 +108,62 @@ def natnet_listen(args: argparse.Namespace) -> int:
     return 0
 
 
+def _describe(endpoints: dict) -> str:
+    natnet = endpoints["natnet"]
+    parts = [f"natnet {natnet['address']}:{natnet['command_port']} (data {natnet['data_port']}"
+             + (f", multicast {natnet['multicast_group']})" if natnet["multicast"] else ", unicast)")
+             + f" NatNet {natnet['natnet_version']} {natnet['fps']:g} fps"]
+    if "jack" in endpoints:
+        jack = endpoints["jack"]
+        parts.append(f"jack server {jack['server']} ports {','.join(jack['ports'])}")
+    else:
+        parts.append(f"audio {endpoints['audio']}")
+    if "pulse_box" in endpoints:
+        parts.append(f"pulse box {endpoints['pulse_box']['path']}")
+    if "truth" in endpoints:
+        parts.append(f"truth {endpoints['truth']}")
+    return "ready " + "; ".join(parts)
+
+
+def _stop_on_sigterm(_signum, _frame):
+    raise KeyboardInterrupt
+
+
+def sim_run(args: argparse.Namespace) -> int:
+    """Run the simulated rig in the foreground until Ctrl-C or --duration."""
+    from .sim.faults import FaultSpecError
+    from .sim.rig import SimConfig, SimRig
+
+    try:
+        config = SimConfig(
+            natnet_version=args.natnet_version, fps=args.fps, multicast=args.mode != "unicast", audio=args.audio,
+            sample_rate=args.sample_rate, seed=args.seed, faults=args.faults or "", truth=args.truth,
+            command_port=args.command_port, data_port=args.data_port, jack_server=args.jack_server,
+            pulse_box=not args.no_pulse_box, pulse_link=args.pulse_link,
+        )  # fmt: skip
+        rig = SimRig(config)
+    except (ValueError, FaultSpecError) as exc:
+        print(f"rig sim: {exc}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    try:
+        rig.start()
+    except (OSError, RuntimeError, FileExistsError) as exc:
+        print(f"rig sim: cannot start: {exc}", file=sys.stderr)
+        return 1
+    try:
+        endpoints = rig.endpoints()
+        print("ready " + json.dumps(endpoints) if args.json else _describe(endpoints), flush=True)
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while deadline is None or time.monotonic() < deadline:
+            time.sleep(0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rig.stop()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rig", description="Acquisition and sync of a two-person conversational mocap rig.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="log more (-vv for debug)")
@@ -128,6 +187,29 @@ def build_parser() -> argparse.ArgumentParser:
     listen.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the server")
     listen.add_argument("--duration", type=float, help="stop after this many seconds")
     listen.set_defaults(run=natnet_listen, mode=None)
+
+    from .sim.motive import STREAMABLE
+
+    sim = rooms.add_parser("sim", help="run the simulated rig (Motive, performers, headsets, pulse box)")
+    sim.add_argument("--natnet-version", default="4.1", choices=[str(v) for v in STREAMABLE])
+    sim.add_argument("--fps", type=float, default=90.0, help="mocap frame rate, 30..360 (default 90)")
+    sim_mode = sim.add_mutually_exclusive_group()
+    sim_mode.add_argument("--unicast", dest="mode", action="store_const", const="unicast")
+    sim_mode.add_argument("--multicast", dest="mode", action="store_const", const="multicast")
+    sim.add_argument("--audio", choices=("jack", "inproc", "none"), default="jack",
+                     help="jack: a JACK server (dummy driver) that PortAudio records from; inproc/none: no real audio")
+    sim.add_argument("--sample-rate", type=int, choices=(48_000, 44_100), default=48_000)
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--faults", metavar="SPEC", help="e.g. loss=0.05,burst=0.01:20,jitter=2ms,restart@600 (see rig.sim.faults)")
+    sim.add_argument("--truth", metavar="DIR", help="write the ground truth here (a new or empty directory)")
+    sim.add_argument("--duration", type=float, help="stop after this many seconds")
+    sim.add_argument("--json", action="store_true", help="print the ready line's endpoints as JSON")
+    sim.add_argument("--command-port", type=int, default=1510)
+    sim.add_argument("--data-port", type=int, default=1511)
+    sim.add_argument("--jack-server", default="rig-sim", help="name of the JACK server to start or join")
+    sim.add_argument("--pulse-link", metavar="PATH", help="a stable symlink to the pulse box's pseudo-terminal")
+    sim.add_argument("--no-pulse-box", action="store_true")
+    sim.set_defaults(run=sim_run, mode="multicast")
     return parser
 
 

@@ -470,10 +470,20 @@ class SimMotive:
     def _stream(self) -> None:
         c = self.config
         latency_s = c.exposure_to_receive_s + c.receive_to_transmit_s
+        frame = None
         while not self._stop.is_set():
             T = self._T_next
             k = self._k
             self._run_scheduled(T)
+            if frame is None:
+                # Built before its due time, so that building the performers' poses
+                # (a few hundred µs) does not show as jitter in when frames leave.
+                changed = 0
+                with self._lock:
+                    if self._models_changed_frames:
+                        self._models_changed_frames -= 1
+                        changed = FrameParams.MODELS_CHANGED
+                frame = self._make_frame(k, T, changed)
             due_ns = self.clock.host_ns_at(self.timeline.sample_at(T + latency_s))
             wait = (due_ns - time.perf_counter_ns()) / 1e9
             if wait > 0:
@@ -481,12 +491,7 @@ class SimMotive:
                     return
                 if wait > 0.1:
                     continue
-            changed = 0
-            with self._lock:
-                if self._models_changed_frames:
-                    self._models_changed_frames -= 1
-                    changed = FrameParams.MODELS_CHANGED
-            frame = self._make_frame(k, T, changed)
+            frame.transmit_ticks = max(self.ticks_now(), frame.data_received_ticks + 1)
             outcome = self._send(frame)
             self.stats.frames += 1
             if self.truth is not None:
@@ -494,6 +499,7 @@ class SimMotive:
                                  time.perf_counter_ns(), outcome)
             self._k = k + 1
             self._T_next = T + 1.0 / self.fps
+            frame = None
 
     def _run_scheduled(self, T: float) -> None:
         for pending, action in ((self._pending_restarts, self.restart), (self._pending_model_changes, self.change_models)):

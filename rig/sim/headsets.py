@@ -1,0 +1,522 @@
+"""The simulated headsets: two speech-like voices and the genlock pulse train, as audio samples.
+
+:class:`HeadsetSignal` is a pure function of the sample index: ``render(n0, frames)``
+gives the same samples whatever block size, order or thread asks for them, so
+every backend (and every test) sees one signal::
+
+    >>> from rig.sim.conversation import Conversation
+    >>> from rig.sim.timeline import Timeline
+    >>> sig = HeadsetSignal(Conversation(seed=1), Timeline(fps=90, sample_rate=48_000))
+    >>> block = sig.render(48_000, 1024)                 # 1 s into the simulation
+    >>> block.shape, block.dtype.name, sig.channels
+    ((1024, 3), 'float32', ('headset1', 'headset2', 'sync'))
+    >>> float(sig.pulse_sample_positions(3))             # exactly 3 × 1600/3
+    1600.0
+    >>> import numpy as np
+    >>> bool(np.array_equal(sig.render(0, 4000), np.concatenate([sig.render(0, 1234), sig.render(1234, 2766)])))
+    True
+
+Channels (any order, any subset, by name):
+
+``headset1`` / ``headset2``
+    Speaker 0's / 1's voice at their own headset: a glottal-like harmonic source
+    at :meth:`Conversation.f0 <rig.sim.conversation.Conversation.f0>` (spectral
+    tilt ≈ −6.6 dB/oct, band-limited to 5 kHz; a fixed number of harmonics per voice
+    reaches 5 kHz down to 3/4 of the speaker's mean pitch), shaped by four formant
+    resonances (one vowel per voiced segment), plus pitch-synchronous breath
+    noise, with loudness :meth:`Conversation.energy
+    <rig.sim.conversation.Conversation.energy>` (energy 1 peaks near
+    ``speech_peak_dbfs``, −12 dBFS); plus ``bleed`` × the other speaker's voice
+    delayed by the 1.5 m between them (at 343 m/s, rounded to whole samples);
+    plus an independent white noise floor.
+``sync``
+    The genlock reference pulse train: a rectangular pulse (``pulse_width_s``,
+    ``pulse_amplitude``) beginning at every :meth:`Timeline.pulse_time
+    <rig.sim.timeline.Timeline.pulse_time>` ``j`` (also for ``j < 0``: the
+    reference ran before the simulation started). Each pulse sits at its
+    *fractional* sample position :meth:`Timeline.sample_at
+    <rig.sim.timeline.Timeline.sample_at>` ``(pulse_time(j))``, so word-clock
+    drift shows in the pulse train. Its edges are raised-cosine steps
+    ``edge_samples`` wide, centred on the true edge: a linearly interpolated
+    crossing of half the amplitude recovers the edge to ~0.01 sample (0.2 µs at
+    48 kHz). With ``ac_coupling_hz`` the pulse train passes a first-order
+    high-pass (as an AC-coupled line input would), evaluated analytically.
+``silence``
+    An unused input: the noise floor only.
+
+Levels: a peak level in dBFS is ``20·log10(|x|)``; an rms level follows AES17
+(a full-scale sine is 0 dBFS), so ``noise_dbfs=-70`` is an rms of 2.2e-4.
+
+Audio sample ``n`` is taken at genlock time :meth:`Timeline.time_at_sample
+<rig.sim.timeline.Timeline.time_at_sample>` ``(n)``; the sample rate is the
+timeline's (48 kHz by default, 44.1 kHz selectable). Everything is computed in
+float64 on a grid of 64-sample tiles aligned to the absolute sample index and
+rounded to float32 at the end, which is what makes chunked renders bit-identical
+to one-shot renders (numpy's SIMD kernels then see every sample in the same
+position whatever the request).
+
+The backends that play this signal live next door:
+:class:`rig.sim.inproc_audio.InProcessInputStream` (sounddevice's callback
+contract, in-process) and :class:`rig.sim.jack_backend.JackHeadsets` (a real
+JACK client). Both record a :class:`BlockTruth` per block and share the
+dropped-block fault of :class:`DropPolicy`.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import zlib
+from collections.abc import Collection, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from rig.sim.conversation import Conversation
+from rig.sim.timeline import Timeline
+
+__all__ = ["HeadsetSignal", "BlockTruth", "DropPolicy", "CHANNEL_KINDS", "SPEED_OF_SOUND"]
+
+CHANNEL_KINDS = ("headset1", "headset2", "sync", "silence")
+SPEED_OF_SOUND = 343.0  # m/s
+
+_GRID = 64  # tile size of the absolute sample grid (see the module docstring)
+_CHUNK = 4096  # samples per vectorised voice computation (bounds memory: 4096 × harmonics)
+_F_MAX = 5000.0  # Hz; harmonics fade out above 0.8·_F_MAX and are exactly zero above it
+_TILT = 1.1  # source spectrum ∝ k^-_TILT
+# Peak-to-rms ratio assumed for the normalised voice. Measured over 60 s (seed 1): the 99.9th
+# percentile of |x|/rms is 2.6-3.2 and the largest peak 3.4-4.5 × rms, so with 3.4 the loudest
+# syllables (energy 1) peak within ~1 dB of speech_peak_dbfs.
+_CREST = 3.4
+# Vowel formants (F1..F4, Hz) and bandwidths of an adult male voice; the higher voice
+# scales them by 1.17 (a typical female/male ratio).
+_VOWELS = np.array(
+    [
+        [730.0, 1090.0, 2440.0, 3400.0],  # a
+        [530.0, 1840.0, 2480.0, 3500.0],  # e
+        [270.0, 2290.0, 3010.0, 3600.0],  # i
+        [570.0, 840.0, 2410.0, 3300.0],  # o
+        [300.0, 870.0, 2240.0, 3300.0],  # u
+    ]
+)
+_BANDWIDTHS = np.array([80.0, 100.0, 150.0, 250.0])
+
+
+# ---------------------------------------------------------------------- counter-based randomness
+
+
+def _mix64(x: np.ndarray) -> np.ndarray:
+    """splitmix64's finaliser: a bijective avalanche of uint64 values (wraps mod 2**64)."""
+    x = x + np.uint64(0x9E3779B97F4A7C15)
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+def _key(*parts: int) -> np.uint64:
+    k = np.zeros(1, np.uint64)
+    for p in parts:
+        k = _mix64(k ^ np.array([p & 0xFFFFFFFFFFFFFFFF], np.uint64))
+    return k[0]
+
+
+def _uniform(key: np.uint64, counter: np.ndarray) -> np.ndarray:
+    """Uniform (0, 1) values, a pure function of (key, counter)."""
+    x = _mix64(counter.astype(np.int64).view(np.uint64) ^ key)
+    return ((x >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / 9007199254740992.0)
+
+
+def _gaussian(key: np.uint64, counter: np.ndarray) -> np.ndarray:
+    """Standard normal values, a pure function of (key, counter) (Box–Muller)."""
+    u1 = _uniform(key, counter)
+    u2 = _uniform(key ^ np.uint64(0x5851F42D4C957F2D), counter)
+    return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+
+
+# ---------------------------------------------------------------------- faults and ground truth
+
+
+@dataclass(frozen=True, slots=True)
+class BlockTruth:
+    """What really happened to one block of the audio timeline (ground truth).
+
+    ``block`` counts blocks of the timeline from the stream's start; ``first_sample``
+    is the signal's (ADC's) sample index of the block's first sample and
+    ``genlock_time`` its genlock time; ``dropped`` blocks never reached the
+    recorder. ``device_frame`` is the device's own frame counter where the block
+    was (or would have been) delivered (JACK's frame time; ``None`` in-process) and
+    ``host_ns`` the master clock's host time (``time.perf_counter_ns`` domain) of
+    the first sample.
+    """
+
+    block: int
+    first_sample: int
+    frames: int
+    genlock_time: float
+    dropped: bool
+    host_ns: int | None = None
+    device_frame: int | None = None
+
+
+class DropPolicy:
+    """Which blocks an emulated overflow loses: block indices, a probability, or the blocks holding given samples.
+
+    ``DropPolicy({3, 10})`` drops blocks 3 and 10; ``DropPolicy(0.01, seed=5)`` drops each
+    block with probability 1 %, decided by a hash of (seed, block) so the choice does not
+    depend on timing or on the order of questions; ``at_samples`` drops the block that
+    holds each of those (signal) sample indices — what ``drop_at`` (genlock seconds)
+    of the backends becomes. ``add(b)`` schedules one more block.
+    """
+
+    def __init__(self, drop_blocks: Collection[int] | float | None = None, seed: int = 0, at_samples: Iterable[float] = ()):
+        self._blocks: set[int] = set()
+        self._p = 0.0
+        if drop_blocks is None:
+            pass
+        elif isinstance(drop_blocks, float | int) and not isinstance(drop_blocks, bool):
+            if not 0.0 <= float(drop_blocks) <= 1.0:
+                raise ValueError(f"a drop probability must be in [0, 1], got {drop_blocks!r}")
+            self._p = float(drop_blocks)
+        else:
+            self._blocks = {int(b) for b in drop_blocks}
+        self._at = collections.deque(sorted(int(math.floor(s)) for s in at_samples))
+        self._key = _key(0xD40B, seed)
+
+    def add(self, block: int) -> None:
+        self._blocks.add(int(block))
+
+    def __call__(self, block: int, first_sample: int | None = None, frames: int = 0) -> bool:
+        """Whether ``block`` (holding samples ``first_sample …`` + ``frames``) is lost. Call once per block, in order."""
+        hit = block in self._blocks
+        if self._at and first_sample is not None:
+            end = first_sample + frames
+            while self._at and self._at[0] < end:  # times already past when the stream started are skipped
+                hit |= self._at.popleft() >= first_sample
+        if hit or self._p <= 0.0:
+            return hit
+        return bool(_uniform(self._key, np.array([block]))[0] < self._p)
+
+    def __repr__(self) -> str:
+        return f"DropPolicy(blocks={sorted(self._blocks)}, p={self._p}, at_samples={list(self._at)})"
+
+
+# ---------------------------------------------------------------------- the signal
+
+
+class HeadsetSignal:
+    """Both headsets and the sync channel as a stateless, deterministic function of sample index.
+
+    ``conversation`` says who speaks when (loudness and pitch), ``timeline`` maps sample
+    indices to genlock time and carries the pulse schedule and any word-clock drift.
+    ``seed`` draws the noise, vowel colours and phases (the script's own seed is the
+    conversation's). See the module docstring for what each channel carries.
+
+    Threads: renders may come from any thread; the signal serialises its own use of
+    the conversation with a lock (held for well under a millisecond per block). A
+    real-time player should not share the signal with a thread that renders long
+    stretches — render those from a twin built from the same seeds instead (it gives
+    identical samples). The lock does not cover other users of the same
+    :class:`Conversation` object (it is not thread-safe while it generates); generate
+    the script ahead (:meth:`prepare`) before several threads read it.
+    """
+
+    def __init__(
+        self,
+        conversation: Conversation,
+        timeline: Timeline,
+        channels: tuple[str, ...] = ("headset1", "headset2", "sync"),
+        bleed: float = 0.05,
+        noise_dbfs: float | None = -70.0,
+        seed: int = 0,
+        *,
+        bleed_distance_m: float = 1.5,
+        speech_peak_dbfs: float = -12.0,
+        breath: float = 0.04,
+        pulse_width_s: float = 1e-3,
+        pulse_amplitude: float = 0.5,
+        edge_samples: float = 4.0,
+        ac_coupling_hz: float | None = None,
+        sync_noise: bool = True,
+    ):
+        channels = tuple(channels)
+        unknown = [c for c in channels if c not in CHANNEL_KINDS]
+        if unknown or not channels:
+            raise ValueError(f"unknown headset channel(s) {unknown!r}; accepted: {', '.join(CHANNEL_KINDS)}")
+        period_s = timeline.pulse_divider / timeline.fps
+        edge_s = edge_samples / timeline.sample_rate
+        if not 0.0 < pulse_width_s < period_s - 2 * edge_s:
+            raise ValueError(f"pulse_width_s must be in (0, {period_s - 2 * edge_s:.6f}) s for {timeline.fps} fps")
+        if not 1.0 <= edge_samples <= 64.0:
+            raise ValueError("edge_samples must be in [1, 64]")
+        if ac_coupling_hz is not None and not 0.0 < ac_coupling_hz < timeline.sample_rate / 4:
+            raise ValueError("ac_coupling_hz must be positive and well below the sample rate")
+        self.conversation = conversation
+        self.timeline = timeline
+        self.channels = channels
+        self.bleed = float(bleed)
+        self.noise_dbfs = noise_dbfs
+        self.seed = int(seed)
+        self.bleed_distance_m = float(bleed_distance_m)
+        self.bleed_delay_samples = int(round(bleed_distance_m / SPEED_OF_SOUND * timeline.sample_rate))
+        self.speech_peak_dbfs = float(speech_peak_dbfs)
+        self.breath = float(breath)
+        self.pulse_width_s = float(pulse_width_s)
+        self.pulse_amplitude = float(pulse_amplitude)
+        self.edge_samples = float(edge_samples)
+        self.ac_coupling_hz = ac_coupling_hz
+        self.sync_noise = bool(sync_noise)
+        self._noise_rms = 0.0 if noise_dbfs is None else 10.0 ** (noise_dbfs / 20.0) / math.sqrt(2.0)
+        self._gain = 10.0 ** (speech_peak_dbfs / 20.0) / _CREST
+        # Enough harmonics to reach _F_MAX down to 3/4 of the speaker's mean pitch (lower pitches are
+        # band-limited a little lower); a fixed count keeps every sample's arithmetic the same.
+        self._harmonics = tuple(int(math.ceil(_F_MAX / (0.75 * f))) for f in conversation.mean_f0)
+        self._formant_scale = tuple(1.17 if f > 160.0 else 1.0 for f in conversation.mean_f0)
+        # Conversation is generated lazily and is not thread-safe; a backend thread and
+        # the caller may render at once.
+        self._lock = threading.Lock()
+        self._segments: dict[int, tuple[int, tuple[np.ndarray, ...]]] = {}
+        self._breath_keys = (_key(self.seed, 0xB4, 0), _key(self.seed, 0xB4, 1))
+        self._noise_keys: dict[str, np.uint64] = {}
+
+    # ------------------------------------------------------------------ public API
+
+    @property
+    def sample_rate(self) -> int:
+        return self.timeline.sample_rate
+
+    @property
+    def n_channels(self) -> int:
+        return len(self.channels)
+
+    def render(self, first_sample: int, frames: int) -> np.ndarray:
+        """Samples ``first_sample … first_sample + frames − 1`` as a ``(frames, n_channels)`` float32 array."""
+        first_sample, frames = int(first_sample), int(frames)
+        if frames < 0:
+            raise ValueError("frames must be >= 0")
+        out = np.zeros((frames, self.n_channels), np.float32)
+        if frames == 0:
+            return out
+        end = first_sample + frames
+        a, b = _floor_grid(first_sample), _ceil_grid(end)
+        lo, hi = first_sample - a, end - a
+        need = {("headset1", "headset2").index(c) for c in self.channels if c.startswith("headset")}
+        voices: dict[int, tuple[int, np.ndarray]] = {}
+        for speaker in need | ({1 - s for s in need} if self.bleed else set()):
+            va = _floor_grid(first_sample - self.bleed_delay_samples)
+            voices[speaker] = (va, self._voice_grid(speaker, va, b))
+        sync = self._sync_grid(a, b) if "sync" in self.channels else None
+        for col, name in enumerate(self.channels):
+            x = self._noise_grid(name, a, b)[lo:hi] if self._noise_rms and (name != "sync" or self.sync_noise) else 0.0
+            if name == "sync":
+                x = sync[lo:hi] + x
+            elif name.startswith("headset"):
+                own = 0 if name == "headset1" else 1
+                va, v = voices[own]
+                x = v[first_sample - va : end - va] + x
+                if self.bleed:
+                    va, v = voices[1 - own]
+                    d = self.bleed_delay_samples
+                    x = x + self.bleed * v[first_sample - d - va : end - d - va]
+            out[:, col] = x
+        return out
+
+    def prepare(self, until_sample: int) -> None:
+        """Generate the conversation script up to sample ``until_sample`` now, and warm the caches.
+
+        Rendering does this lazily; a real-time caller (the JACK process callback) has a helper
+        thread call it ahead of time, so that no script is generated inside the audio cycle.
+        """
+        t = float(self.timeline.time_at_sample(float(until_sample)))
+        with self._lock:
+            self.conversation.extend(t)
+            for speaker in (0, 1):
+                self.conversation.energy(speaker, np.array([t]))
+                self._segment_arrays(speaker)
+
+    def voice(self, speaker: int, first_sample: int, frames: int) -> np.ndarray:
+        """Speaker ``speaker``'s clean voice at their own headset (float64, no bleed, no noise)."""
+        if speaker not in (0, 1):
+            raise ValueError("speaker must be 0 or 1")
+        end = int(first_sample) + int(frames)
+        a = _floor_grid(int(first_sample))
+        return self._voice_grid(speaker, a, _ceil_grid(end))[int(first_sample) - a : end - a]
+
+    def pulse_sample_positions(self, j):
+        """Exact fractional sample positions of the rising edges (half-amplitude points) of pulses ``j``.
+
+        These are ground truth: ``Timeline.sample_at(Timeline.pulse_time(j))``, drift included.
+        With ``ac_coupling_hz`` a fixed-threshold crossing sits a little off them (the baseline
+        moves), by a nearly constant amount.
+        """
+        tl = self.timeline
+        return tl.sample_at(tl.pulse_time(np.asarray(j, dtype=np.float64) if np.ndim(j) else float(j)))
+
+    def pulse_indices(self, first_sample: int, frames: int) -> np.ndarray:
+        """Indices ``j`` of the pulses whose rising edge lies in ``[first_sample, first_sample + frames)``."""
+        tl = self.timeline
+        per = tl.pulse_divider / tl.fps
+        t0 = tl.time_at_sample(float(first_sample))
+        t1 = tl.time_at_sample(float(first_sample + frames))
+        j = np.arange(math.floor(t0 / per) - 1, math.ceil(t1 / per) + 2, dtype=np.int64)
+        pos = self.pulse_sample_positions(j)
+        return j[(pos >= first_sample) & (pos < first_sample + frames)]
+
+    # ------------------------------------------------------------------ the voice
+
+    def _segment_arrays(self, speaker: int):
+        """Start, end, f0 at start and end, phase offset and formants per voiced segment (cached)."""
+        conv = self.conversation
+        cached = self._segments.get(speaker)
+        if cached is not None and cached[0] == len(conv.voiced):
+            return cached[1]
+        segs = sorted((v for v in conv.voiced if v.speaker == speaker), key=lambda v: v.start)
+        start = np.array([v.start for v in segs], float)
+        end = np.array([v.end for v in segs], float)
+        f0a = np.array([v.f0_start for v in segs], float)
+        f0b = np.array([v.f0_end for v in segs], float)
+        # Per-segment colour keyed by the segment's start time, so it never depends on indexing.
+        tag = np.round(start * 1e6).astype(np.int64)
+        phase0 = 2.0 * np.pi * _uniform(_key(self.seed, 0xF0, speaker), tag)
+        vowel = np.minimum((_uniform(_key(self.seed, 0xA0, speaker), tag) * len(_VOWELS)).astype(np.int64), len(_VOWELS) - 1)
+        jitter = 1.0 + 0.08 * (_uniform(_key(self.seed, 0xB0, speaker), tag) - 0.5)
+        formants = _VOWELS[vowel] * (self._formant_scale[speaker] * jitter)[:, None]
+        arrays = (start, end, f0a, f0b, phase0, formants)
+        self._segments[speaker] = (len(conv.voiced), arrays)
+        return arrays
+
+    def _voice_grid(self, speaker: int, a: int, b: int) -> np.ndarray:
+        """The voice on the grid-aligned range [a, b) (float64)."""
+        out = np.zeros(b - a)
+        n = np.arange(a, b, dtype=np.int64)
+        t = np.asarray(self.timeline.time_at_sample(n.astype(np.float64)), dtype=np.float64)
+        with self._lock:
+            energy = self.conversation.energy(speaker, t)
+            segments = self._segment_arrays(speaker)
+        if not len(segments[0]):
+            return out
+        tiles = np.flatnonzero((energy.reshape(-1, _GRID) > 0.0).any(axis=1))
+        if not len(tiles):
+            return out
+        # Breath noise: a first-difference (tilted) Gaussian noise; the filter needs one sample before.
+        noise = _gaussian(self._breath_keys[speaker], np.arange(a - 1, b, dtype=np.int64))
+        breath = noise[1:] - 0.9 * noise[:-1]
+        per_chunk = _CHUNK // _GRID
+        out2 = out.reshape(-1, _GRID)
+        for c0 in range(0, len(tiles), per_chunk):
+            sel = tiles[c0 : c0 + per_chunk]
+            rows = lambda x: x.reshape(-1, _GRID)[sel]  # noqa: E731
+            out2[sel] = self._synthesise(speaker, a + sel * _GRID, rows(t), rows(energy), rows(breath), segments)
+        return out
+
+    def _synthesise(self, speaker, tile_start, t, energy, breath, segments) -> np.ndarray:
+        """Voice samples for whole tiles: ``t``, ``energy``, ``breath`` are (tiles, 64) arrays."""
+        start, end, f0a, f0b, phase0, formants = segments
+        last = len(start) - 1
+        i = np.clip(np.searchsorted(start, t, side="right") - 1, 0, last)
+        dur = np.maximum(end[i] - start[i], 1e-9)
+        u = np.clip(t - start[i], 0.0, dur)
+        slope = (f0b[i] - f0a[i]) / dur
+        # f0 is linear in time within a segment, so the phase is its exact integral.
+        phase = 2.0 * np.pi * (f0a[i] * u + 0.5 * slope * u * u) + phase0[i]
+        # The source spectrum through the formants, evaluated at both ends of each tile (with the
+        # segment of the tile's loudest sample) and interpolated linearly in between: the pitch moves
+        # < 0.1 % in a tile, and where a tile holds two segments the loudness is nearly zero.
+        seg = i[np.arange(len(i)), np.argmax(energy, axis=1)]
+        tl = self.timeline
+        t_ends = np.asarray(tl.time_at_sample(np.concatenate([tile_start, tile_start + _GRID]).astype(np.float64)), dtype=np.float64)
+        seg2 = np.concatenate([seg, seg])
+        d2 = np.maximum(end[seg2] - start[seg2], 1e-9)
+        f0_ends = f0a[seg2] + (f0b[seg2] - f0a[seg2]) / d2 * np.clip(t_ends - start[seg2], 0.0, d2)
+        coef = self._coefficients(speaker, f0_ends, formants[seg2])
+        c0, c1 = coef[: len(seg)], coef[len(seg) :]
+        frac = (np.arange(_GRID, dtype=np.float64) / _GRID)[None, :, None]
+        c = c0[:, None, :] + (c1 - c0)[:, None, :] * frac  # (tiles, 64, K)
+        # Harmonic k's phasor e^{ikφ} as successive powers of e^{iφ} (one multiply per harmonic).
+        z = np.exp(1j * phase)
+        powers = np.cumprod(np.broadcast_to(z[..., None], c.shape), axis=-1)
+        harmonic = np.sum((c * powers).real, axis=-1)
+        # Breath noise, strongest while the glottis is open (pitch-synchronous).
+        aspiration = self.breath * breath * (0.5 + 0.5 * np.cos(phase))
+        return self._gain * energy * (harmonic + aspiration)
+
+    def _coefficients(self, speaker: int, f0: np.ndarray, formants: np.ndarray) -> np.ndarray:
+        """Complex harmonic amplitudes (rows × K) for pitches ``f0``, normalised to unit rms."""
+        k = np.arange(1, self._harmonics[speaker] + 1, dtype=np.float64)
+        f = f0[:, None] * k
+        taper = np.where(f < 0.8 * _F_MAX, 1.0, np.where(f < _F_MAX, 0.5 + 0.5 * np.cos(np.pi * (f - 0.8 * _F_MAX) / (0.2 * _F_MAX)), 0.0))
+        # The formant cascade 1/D(f), D = Π (1 − (f/Fm)² + i·f·Bm/Fm²), at every harmonic.
+        d = np.ones(f.shape, np.complex128)
+        for m in range(formants.shape[1]):
+            F = formants[:, m : m + 1]
+            d = d * ((1.0 - (f / F) ** 2) + 1j * (f * (_BANDWIDTHS[m] / (F * F))))
+        c = taper * k**-_TILT / d
+        rms = np.sqrt(0.5 * np.sum(c.real**2 + c.imag**2, axis=-1))
+        return c / np.maximum(rms, 1e-300)[:, None]
+
+    # ------------------------------------------------------------------ noise and the pulse train
+
+    def _noise_grid(self, name: str, a: int, b: int) -> np.ndarray:
+        key = self._noise_keys.get(name)
+        if key is None:
+            key = self._noise_keys[name] = _key(self.seed, 0x4E, zlib.crc32(name.encode()))
+        return self._noise_rms * _gaussian(key, np.arange(a, b, dtype=np.int64))
+
+    def _sync_grid(self, a: int, b: int) -> np.ndarray:
+        tl = self.timeline
+        W = self.edge_samples
+        per_s = tl.pulse_divider / tl.fps
+        per = per_s * tl.sample_rate  # nominal pulse period in samples
+        if self.ac_coupling_hz is None:
+            tau = None
+            back = 1  # with width < period only the latest pulse can be non-zero
+        else:
+            tau = tl.sample_rate / (2.0 * np.pi * self.ac_coupling_hz)  # in samples
+            back = int(math.ceil(30.0 * tau / per)) + 1  # e^-30: the rest is below float64 noise
+        n = np.arange(a, b, dtype=np.float64)
+        t_lo = tl.time_at_sample(float(a) - W)
+        t_hi = tl.time_at_sample(float(b) + W)
+        j = np.arange(math.floor(t_lo / per_s) - back - 2, math.ceil(t_hi / per_s) + 2, dtype=np.int64)
+        rise = np.asarray(tl.sample_at(tl.pulse_time(j.astype(np.float64))), dtype=np.float64)
+        fall = np.asarray(tl.sample_at(tl.pulse_time(j.astype(np.float64)) + self.pulse_width_s), dtype=np.float64)
+        latest = np.searchsorted(rise, n + 0.5 * W, side="right") - 1
+        value = np.zeros_like(n)
+        for m in range(back - 1, -1, -1):  # a fixed order per sample keeps renders bit-identical
+            jj = latest - m
+            value += self._edge(n - rise[jj], tau) - self._edge(n - fall[jj], tau)
+        return self.pulse_amplitude * value
+
+    def _edge(self, u: np.ndarray, tau: float | None) -> np.ndarray:
+        """A unit step centred at u = 0 with a raised-cosine rise ``edge_samples`` wide (high-passed if ``tau``)."""
+        W = self.edge_samples
+        h = 0.5 * W
+        uc = np.clip(u, -h, h)
+        rising = 0.5 + 0.5 * np.sin(np.pi * uc / W)
+        if tau is None:
+            return np.where(u <= -h, 0.0, np.where(u >= h, 1.0, rising))
+        # First-order high-pass y = x − (1/τ)∫x·e^{−(t−s)/τ}: inside the edge to first order in W/τ
+        # (error ~(W/τ)², < 1e-5 of the amplitude), then an exact exponential decay from the edge's end.
+        inside = rising - (0.5 * (uc + h) - (W / (2.0 * np.pi)) * np.cos(np.pi * uc / W)) / tau
+        after = (1.0 - h / tau) * np.exp(-np.maximum(u - h, 0.0) / tau)
+        return np.where(u <= -h, 0.0, np.where(u >= h, after, inside))
+
+
+def _floor_grid(n: int) -> int:
+    return (n // _GRID) * _GRID
+
+
+def _ceil_grid(n: int) -> int:
+    return -((-n) // _GRID) * _GRID
+
+
+def __getattr__(name: str):
+    # The backends import this module; re-export them lazily for `from rig.sim.headsets import ...`.
+    if name == "InProcessInputStream":
+        from rig.sim.inproc_audio import InProcessInputStream
+
+        return InProcessInputStream
+    if name in ("JackServer", "JackHeadsets", "JackClock"):
+        from rig.sim import jack_backend
+
+        return getattr(jack_backend, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

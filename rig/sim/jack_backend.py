@@ -1,0 +1,656 @@
+"""Real audio for the simulated headsets: a JACK server (dummy driver) and a JACK client that plays them.
+
+The recorder captures through PortAudio exactly as it would from the OctaMic;
+only the device is different::
+
+    >>> with JackServer(sample_rate=48_000, period=256) as server:          # doctest: +SKIP
+    ...     with JackHeadsets(signal, server.name) as headsets:
+    ...         os.environ["JACK_DEFAULT_SERVER"] = server.name              # before PortAudio scans
+    ...         # sounddevice.InputStream(device=<'system' on the JACK host API>, channels=3, ...)
+    ...         headsets.wait_connected(timeout=5)
+
+:class:`JackServer` runs ``jackd -n NAME -d dummy -r RATE -p PERIOD -C 8 -P 2``:
+no audio hardware, the period paced by the host's clock. The dummy driver's
+capture ports ``system:capture_1..C`` carry silence; PortAudio's JACK host API
+shows them as one device ``system`` with ``C`` input channels.
+
+:class:`JackHeadsets` is a JACK client ``rig-sim-headsets`` with one output
+port per signal channel (``rig-sim-headsets:headset1``, ``:headset2``,
+``:sync``). Its process callback plays ``signal.render(position, frames)``,
+``position`` being JACK's own frame counter (``last_frame_time``, unwrapped to
+64 bits) counted from the first cycle, so **JACK's sample clock is the sim's
+master**: :attr:`JackHeadsets.clock` (a :class:`~rig.sim.timeline.MasterClock`)
+reads it, and the simulated Motive paced by that clock is genlocked to the audio
+for real. Whenever a client whose name matches ``connect_to`` (default
+``"PortAudio*|rig*"``, ``|``-separated globs) registers input ports, output ``k``
+is connected to its ``k``-th input (natural order: PortAudio names them
+``PortAudio:in_0``, ``in_1``, …) and the physical capture ports
+(``system:capture_*``, which PortAudio connects when its stream starts) are
+disconnected from those inputs, so they carry only the sim.
+
+Clocks. JACK times (``jack_get_time``, ``jack_frames_to_time``) are µs of
+CLOCK_MONOTONIC_RAW on Linux (jack2 1.9.21, checked), while ``time.perf_counter_ns``
+is CLOCK_MONOTONIC: the two differ by an offset that moves with NTP's slewing
+(0.25 s, and ~1 ppm, on the machine this was written on). The dummy driver
+sleeps by that clock, and against ``perf_counter`` its "48 kHz" measured 14 ppm
+slow there — like a free-running audio interface, not like a genlocked one.
+:meth:`JackClock.host_ns_at` converts to the ``perf_counter_ns`` domain by
+reading both clocks at every call (measured: ``host_ns_at(now_samples())`` is
+within ~30 µs of ``perf_counter_ns()``); :attr:`JackClock.jack_clock` says which
+clock libjack was found to read.
+
+PortAudio's view (pa_jack, PortAudio V19.6.0 as Debian's libportaudio2 ships it): its client is ``PortAudio``
+(made unique by JACK if taken), opened when PortAudio initialises — so
+``JACK_DEFAULT_SERVER`` must name the server before ``sounddevice`` is imported
+or re-initialised (``sd._terminate(); sd._initialize()``). Its input ports are
+registered when a stream opens, ``in_0``, ``in_1``, … numbered on across the
+streams of one process (the second three-channel stream gets ``in_3..in_5``),
+and connected to ``system:capture_*`` when it starts. The callback's times are
+JACK frame counts, not host time: ``currentTime`` is ``jack_frame_time`` (the
+DLL's estimate of "now", in frames) in seconds since the stream's first cycle, and
+``inputBufferAdcTime`` one period before it; ``Stream.latency`` is 0. A JACK xrun
+reaches the callback as ``input_overflow | output_underflow``.
+
+Faults. ``drop_blocks`` (indices of period-sized blocks of the timeline from the
+first cycle, or a probability) and ``drop_at`` (genlock seconds; see
+:class:`~rig.sim.headsets.DropPolicy`)
+emulates an input overflow by skipping a block of the timeline: the ports carry
+block ``b + 1`` where block ``b`` should be, so the recorder loses ``period``
+samples. PortAudio cannot know this and reports **no** ``input_overflow`` flag:
+only the pulse train shows the gap (the edges jump early by the lost samples).
+Every block played or skipped is recorded in :attr:`JackHeadsets.truth`.
+"""
+
+from __future__ import annotations
+
+import bisect
+import ctypes
+import ctypes.util
+import fnmatch
+import itertools
+import logging
+import os
+import queue
+import re
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+from collections.abc import Collection, Sequence
+
+import jack
+
+from rig.sim.headsets import BlockTruth, DropPolicy, HeadsetSignal
+
+__all__ = ["JackServer", "JackHeadsets", "JackClock", "JackServerError"]
+
+log = logging.getLogger(__name__)
+
+_names = itertools.count()
+PREFETCH_INTERVAL_S = 0.5  # how often the helper thread generates the script ahead
+PREFETCH_AHEAD_S = 30.0  # and how far
+
+
+class JackServerError(RuntimeError):
+    """jackd could not be started (the message carries its output) or the server is not there."""
+
+
+def _quiet_jack_errors():
+    """Route libjack's stderr chatter (e.g. "Cannot connect to server socket" while polling) to the log."""
+    jack.set_error_function(lambda msg: log.debug("libjack: %s", msg))
+    jack.set_info_function(lambda msg: log.debug("libjack: %s", msg))
+
+
+def _client_or_none(server: str, name: str = "rig-probe") -> jack.Client | None:
+    try:
+        return jack.Client(name, servername=server, no_start_server=True)
+    except jack.JackOpenError:
+        return None
+
+
+class JackServer:
+    """A JACK server with the dummy driver, started (and stopped) by the sim; a context manager.
+
+    ``name`` defaults to a fresh ``rig-sim-<pid>-<n>``. ``realtime=None`` tries
+    ``jackd -R`` first and falls back to ``--no-realtime`` if that server does not
+    come up; ``True``/``False`` forces one. ``capture_channels`` is how many inputs
+    the PortAudio device ``system`` will offer. :meth:`attach` uses a server that is
+    already running (and never stops it).
+    """
+
+    def __init__(
+        self,
+        name: str | None = None,
+        sample_rate: int = 48_000,
+        period: int = 256,
+        *,
+        capture_channels: int = 8,
+        playback_channels: int = 2,
+        realtime: bool | None = None,
+        jackd: str = "jackd",
+        start_timeout: float = 10.0,
+    ):
+        self.name = name or f"rig-sim-{os.getpid()}-{next(_names)}"
+        self.sample_rate = int(sample_rate)
+        self.period = int(period)
+        self.capture_channels = int(capture_channels)
+        self.playback_channels = int(playback_channels)
+        self.realtime = realtime
+        self.jackd = jackd
+        self.start_timeout = float(start_timeout)
+        self.owned = True
+        self.command: list[str] | None = None
+        self.output = ""  # what jackd printed (after stop, or after a failed start)
+        self._proc: subprocess.Popen | None = None
+        self._log = None
+
+    @classmethod
+    def attach(cls, name: str, timeout: float = 5.0) -> JackServer:
+        """A handle on the running server ``name``; :meth:`stop` leaves it running."""
+        server = cls(name)
+        server.owned = False
+        _quiet_jack_errors()
+        deadline = time.monotonic() + timeout
+        while (client := _client_or_none(name)) is None:
+            if time.monotonic() > deadline:
+                raise JackServerError(f"no JACK server named {name!r} is running")
+            time.sleep(0.05)
+        server.sample_rate, server.period = client.samplerate, client.blocksize
+        server.capture_channels = len(client.get_ports(is_physical=True, is_output=True, is_audio=True))
+        server.playback_channels = len(client.get_ports(is_physical=True, is_input=True, is_audio=True))
+        client.close()
+        return server
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None
+
+    @property
+    def running(self) -> bool:
+        if not self.owned:
+            return True
+        return self._proc is not None and self._proc.poll() is None
+
+    def start(self) -> JackServer:
+        if not self.owned or self.running:
+            return self
+        if shutil.which(self.jackd) is None:
+            raise JackServerError(f"{self.jackd!r} is not installed (apt-get install jackd2)")
+        attempts = [True, False] if self.realtime is None else [bool(self.realtime)]
+        outputs = []
+        for rt in attempts:
+            if self._launch(rt):
+                return self
+            outputs.append(self.output)
+        raise JackServerError(f"jackd -n {self.name} did not start:\n" + "\n---\n".join(outputs))
+
+    def _launch(self, realtime: bool) -> bool:
+        self.command = [self.jackd, "-n", self.name, "-R" if realtime else "-r", "-d", "dummy",
+                        "-r", str(self.sample_rate), "-p", str(self.period),
+                        "-C", str(self.capture_channels), "-P", str(self.playback_channels)]  # fmt: skip
+        self._log = tempfile.TemporaryFile("w+")
+        env = dict(os.environ, JACK_NO_AUDIO_RESERVATION="1")
+        self._proc = subprocess.Popen(self.command, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        _quiet_jack_errors()
+        deadline = time.monotonic() + self.start_timeout
+        while time.monotonic() < deadline:
+            if self._proc.poll() is not None:
+                break
+            client = _client_or_none(self.name)
+            if client is not None:
+                client.close()
+                log.info("JACK server %r up (pid %d): %s", self.name, self._proc.pid, " ".join(self.command))
+                return True
+            time.sleep(0.02)
+        self._terminate()
+        return False
+
+    def stop(self, timeout: float = 5.0) -> None:
+        if self.owned:
+            self._terminate(timeout)
+
+    def _terminate(self, timeout: float = 5.0) -> None:
+        proc, self._proc = self._proc, None
+        if proc is not None and proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                log.warning("jackd %r ignored SIGTERM; killing it", self.name)
+                proc.kill()
+                proc.wait()
+        if self._log is not None:
+            self._log.seek(0)
+            self.output = self._log.read()
+            self._log.close()
+            self._log = None
+
+    def __enter__(self) -> JackServer:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def __repr__(self) -> str:
+        return f"JackServer(name={self.name!r}, sample_rate={self.sample_rate}, period={self.period}, running={self.running})"
+
+
+# ---------------------------------------------------------------------- libjack calls JACK-Client lacks
+
+
+class _LibJack:
+    """``jack_get_time``, ``jack_frames_to_time`` and ``jack_get_cycle_times`` through ctypes.
+
+    JACK-Client's cffi bindings do not declare them; dlopen returns the same libjack the
+    bindings use, so the client pointer is valid here.
+    """
+
+    def __init__(self):
+        lib = ctypes.CDLL(ctypes.util.find_library("jack") or "libjack.so.0")
+        lib.jack_get_time.restype = ctypes.c_uint64
+        lib.jack_get_time.argtypes = []
+        lib.jack_frames_to_time.restype = ctypes.c_uint64
+        lib.jack_frames_to_time.argtypes = [ctypes.c_void_p, ctypes.c_uint32]
+        lib.jack_get_cycle_times.restype = ctypes.c_int
+        lib.jack_get_cycle_times.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint32), ctypes.POINTER(ctypes.c_uint64),
+                                             ctypes.POINTER(ctypes.c_uint64), ctypes.POINTER(ctypes.c_float)]  # fmt: skip
+        self.lib = lib
+
+    @staticmethod
+    def pointer(client: jack.Client) -> int:
+        return int(jack._ffi.cast("uintptr_t", client._ptr))
+
+
+def _raw_to_perf_offset_ns() -> int:
+    """CLOCK_MONOTONIC − CLOCK_MONOTONIC_RAW now (ns): maps JACK's clock to ``perf_counter_ns``."""
+    a = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+    r = time.clock_gettime_ns(time.CLOCK_MONOTONIC_RAW)
+    b = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+    return (a + b) // 2 - r
+
+
+class JackClock:
+    """JACK's sample clock as the sim's :class:`~rig.sim.timeline.MasterClock`.
+
+    ``now_samples()`` is the signal sample index being played now (fractional, from
+    JACK's cycle times); ``host_ns_at(n)`` is the ``time.perf_counter_ns`` time of
+    signal sample ``n`` (µs resolution from JACK, interpolated). Both account for
+    the samples skipped by the overflow fault. Valid from the first process cycle on.
+    """
+
+    def __init__(self, headsets: JackHeadsets):
+        self._h = headsets
+        self.sample_rate = headsets.signal.sample_rate
+        self._libjack = headsets._libjack
+        self._ptr = _LibJack.pointer(headsets.client)
+        self.jack_clock = self._which_clock()
+
+    def _which_clock(self) -> str:
+        """Which host clock libjack reads: "raw" (jack2 on Linux), "monotonic", or "other" (measured per call)."""
+        lib = self._libjack.lib
+        raw = time.clock_gettime_ns(time.CLOCK_MONOTONIC_RAW)
+        mono = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+        jack_ns = lib.jack_get_time() * 1000
+        if abs(jack_ns - raw) < 1_000_000:
+            return "raw"
+        if abs(jack_ns - mono) < 1_000_000:
+            return "monotonic"
+        log.warning("libjack's clock is neither CLOCK_MONOTONIC_RAW nor CLOCK_MONOTONIC; host times are measured per call (±1 µs)")
+        return "other"
+
+    def _jack_to_perf_offset_ns(self) -> int:
+        if self.jack_clock == "raw":
+            return _raw_to_perf_offset_ns()
+        if self.jack_clock == "monotonic":
+            return 0  # time.perf_counter_ns is CLOCK_MONOTONIC on Linux
+        a = time.perf_counter_ns()
+        j = self._libjack.lib.jack_get_time() * 1000
+        b = time.perf_counter_ns()
+        return (a + b) // 2 - j
+
+    def _jack_now_frames(self) -> float:
+        """JACK's frame counter now (unwrapped, fractional)."""
+        lib = self._libjack.lib
+        cf, cu, nu, pu = ctypes.c_uint32(), ctypes.c_uint64(), ctypes.c_uint64(), ctypes.c_float()
+        if lib.jack_get_cycle_times(self._ptr, ctypes.byref(cf), ctypes.byref(cu), ctypes.byref(nu), ctypes.byref(pu)) != 0:
+            raise RuntimeError("JACK cycle times are not available (is the client active?)")
+        now = lib.jack_get_time()
+        span = max(nu.value - cu.value, 1)
+        frames = self._h._unwrap(cf.value)
+        return frames + (int(now) - int(cu.value)) * self._h.client.blocksize / span
+
+    def now_samples(self) -> float:
+        h = self._h
+        if h._origin is None:
+            raise RuntimeError("the JACK clock starts with the first process cycle (call JackHeadsets.start())")
+        return h._jack_to_signal(self._jack_now_frames())
+
+    def host_ns_at(self, samples: float) -> int:
+        h = self._h
+        if h._origin is None:
+            raise RuntimeError("the JACK clock starts with the first process cycle (call JackHeadsets.start())")
+        frame = h._signal_to_jack(samples)
+        whole = int(frame // 1)
+        us = self._libjack.lib.jack_frames_to_time(self._ptr, whole & 0xFFFFFFFF)
+        ns = int(us) * 1000 + int(round((frame - whole) * 1e9 / self.sample_rate))
+        return ns + self._jack_to_perf_offset_ns()
+
+
+# ---------------------------------------------------------------------- the client
+
+
+def _natural_key(port_name: str):
+    return [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", port_name)]
+
+
+class JackHeadsets:
+    """A JACK client that plays a :class:`HeadsetSignal` at JACK's own sample position.
+
+    ``server_name`` is the JACK server (``None``: ``$JACK_DEFAULT_SERVER`` or
+    ``default``); the server's sample rate must be the signal's. ``connect_to`` are
+    the clients to feed automatically (``None``: none); ``input_ports`` optionally
+    says which input (0-based, in natural order) each signal channel goes to.
+    ``drop_blocks``/``drop_at`` (genlock seconds)/``seed``: the overflow fault. ``origin`` is the JACK frame that
+    is signal sample 0 (default: the first cycle's first frame).
+
+    A context manager: ``start()`` on entry (activates, connects, waits for the
+    first cycle), ``close()`` on exit.
+    """
+
+    def __init__(
+        self,
+        signal: HeadsetSignal,
+        server_name: str | None = None,
+        client_name: str = "rig-sim-headsets",
+        connect_to: str | None = "PortAudio*|rig*",
+        *,
+        drop_blocks: Collection[int] | float | None = None,
+        drop_at: Sequence[float] = (),
+        seed: int = 0,
+        input_ports: Sequence[int] | None = None,
+        origin: int | None = None,
+    ):
+        self.signal = signal
+        self.server_name = server_name
+        self._patterns = [p.strip() for p in connect_to.split("|") if p.strip()] if connect_to else []
+        if input_ports is not None and len(input_ports) != signal.n_channels:
+            raise ValueError(f"input_ports needs one entry per channel ({signal.n_channels})")
+        self._input_ports = list(input_ports) if input_ports is not None else list(range(signal.n_channels))
+        self._drop = DropPolicy(drop_blocks, seed, [signal.timeline.sample_at(float(t)) for t in drop_at])
+        self._libjack = _LibJack()
+        self._ptr = 0
+        _quiet_jack_errors()
+        try:
+            self.client = jack.Client(client_name, servername=server_name, no_start_server=True)
+        except jack.JackOpenError as exc:
+            raise JackServerError(f"cannot connect to JACK server {server_name or os.environ.get('JACK_DEFAULT_SERVER', 'default')!r}") from exc
+        if self.client.samplerate != signal.sample_rate:
+            rate = self.client.samplerate
+            self.client.close()
+            raise ValueError(f"the JACK server runs at {rate} Hz but the signal at {signal.sample_rate} Hz")
+        self.name = self.client.name
+        self._ptr = _LibJack.pointer(self.client)
+        self.ports = [self.client.outports.register(ch) for ch in signal.channels]
+        self.port_names = [p.name for p in self.ports]
+        self.truth: list[BlockTruth] = []
+        self.xruns = 0
+        self.error: BaseException | None = None
+        self._origin = None if origin is None else int(origin)
+        self._fixed_origin = origin is not None
+        self._last = (0, 0)  # (unwrapped frame, raw uint32 frame) of the latest cycle
+        self._block = 0  # next timeline block
+        # Where each stretch between skipped blocks begins: signal sample ↔ JACK frame.
+        self._seg_signal: list[int] = []
+        self._seg_jack: list[int] = []
+        self._first_cycle = threading.Event()
+        self._events: queue.Queue = queue.Queue()
+        self._worker: threading.Thread | None = None
+        self._active = False
+        self._closed = False
+        self.client.set_process_callback(self._process)
+        self.client.set_xrun_callback(self._on_xrun)
+        self.client.set_shutdown_callback(self._on_shutdown)
+        self.client.set_port_registration_callback(self._on_port_registration)
+        self.client.set_port_connect_callback(self._on_port_connect)
+        self.clock = JackClock(self)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self, timeout: float = 2.0) -> JackHeadsets:
+        if self._closed:
+            raise RuntimeError("JackHeadsets is closed")
+        if self._active:
+            return self
+        self.client.activate()
+        self._active = True
+        self.client.get_ports()  # so that unregistration callbacks get Port objects (see JACK-Client)
+        self._worker = threading.Thread(target=self._work, name=f"{self.name}-connect", daemon=True)
+        self._worker.start()
+        self._events.put("scan")
+        if not self._first_cycle.wait(timeout):
+            raise JackServerError(f"no JACK process cycle within {timeout} s")
+        return self
+
+    def stop(self) -> None:
+        if self._active:
+            self._active = False
+            self._events.put(None)
+            if self._worker is not None:
+                self._worker.join(2.0)
+            try:
+                self.client.deactivate()
+            except jack.JackError:
+                pass
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self.stop()
+        self._closed = True
+        try:
+            self.client.close()
+        except jack.JackError:
+            pass
+
+    def __enter__(self) -> JackHeadsets:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def active(self) -> bool:
+        return self._active
+
+    @property
+    def client_name(self) -> str:
+        """The JACK client's actual name (JACK may have made it unique)."""
+        return self.name
+
+    @property
+    def next_block(self) -> int:
+        """The index of the next timeline block to be played (for scheduling a drop)."""
+        return self._block
+
+    def drop(self, block: int) -> None:
+        """Schedule the loss of timeline block ``block`` (see the module docstring)."""
+        self._drop.add(block)
+
+    # ------------------------------------------------------------------ the process callback
+
+    def _unwrap(self, raw: int) -> int:
+        last, last_raw = self._last
+        diff = (raw - last_raw) & 0xFFFFFFFF
+        if diff >= 0x80000000:
+            diff -= 0x100000000
+        return last + diff
+
+    def _process(self, frames: int) -> None:
+        try:
+            raw = self.client.last_frame_time
+            if not self._first_cycle.is_set():
+                self._last = (raw, raw)
+                if self._origin is None:
+                    self._origin = raw
+            jf = self._unwrap(raw)
+            self._last = (jf, raw)
+            if not self._seg_signal:
+                self._add_segment(jf - self._origin, jf)
+            position = self._jack_to_signal(jf)
+            host_ns = self._libjack.lib.jack_frames_to_time(self._ptr, raw) * 1000 + self.clock._jack_to_perf_offset_ns()
+            while self._drop(self._block, position, frames):
+                self.truth.append(BlockTruth(self._block, position, frames, self._genlock(position), True, host_ns, jf))
+                position += frames
+                self._block += 1
+                self._add_segment(position, jf)
+            data = self.signal.render(position, frames)
+            for k, port in enumerate(self.ports):
+                port.get_array()[:] = data[:, k]
+            self.truth.append(BlockTruth(self._block, position, frames, self._genlock(position), False, host_ns, jf))
+            self._block += 1
+        except Exception as exc:  # never let an exception kill JACK's thread: play silence, keep the error
+            if self.error is None:
+                log.exception("JackHeadsets process callback failed; playing silence")
+            self.error = exc
+            for port in self.ports:
+                port.get_array().fill(0.0)
+        finally:
+            self._first_cycle.set()
+
+    def _genlock(self, sample: int) -> float:
+        return float(self.signal.timeline.time_at_sample(float(sample)))
+
+    def _add_segment(self, signal_sample: int, jack_frame: int) -> None:
+        # Appends are atomic under the GIL; readers take the shorter length of the two lists.
+        self._seg_jack.append(jack_frame)
+        self._seg_signal.append(signal_sample)
+
+    def _jack_to_signal(self, frame: float) -> float:
+        n = min(len(self._seg_signal), len(self._seg_jack))
+        i = max(bisect.bisect_right(self._seg_jack, frame, 0, n) - 1, 0)
+        return self._seg_signal[i] + (frame - self._seg_jack[i])
+
+    def _signal_to_jack(self, sample: float) -> float:
+        n = min(len(self._seg_signal), len(self._seg_jack))
+        if n == 0:
+            return self._origin + sample
+        i = max(bisect.bisect_right(self._seg_signal, sample, 0, n) - 1, 0)
+        return self._seg_jack[i] + (sample - self._seg_signal[i])
+
+    def _on_xrun(self, delay_usecs: float) -> None:
+        self.xruns += 1
+
+    def _on_shutdown(self, status, reason) -> None:
+        log.warning("JACK server shut %s down: %s", self.name, reason)
+        self._active = False
+
+    # ------------------------------------------------------------------ auto-connection
+
+    def _matches(self, client_name: str) -> bool:
+        return client_name != self.name and any(fnmatch.fnmatchcase(client_name, p) for p in self._patterns)
+
+    def _on_port_registration(self, port, register: bool) -> None:
+        # A notification thread: JACK must not be called from here, so hand over to the worker.
+        if register and port is not None and port.is_input:
+            self._events.put("scan")
+
+    def _on_port_connect(self, a, b, connect: bool) -> None:
+        if connect:
+            self._events.put("scan")
+
+    def _work(self) -> None:
+        """The helper thread: connects ports on JACK's notifications, and generates the script ahead."""
+        while True:
+            try:
+                event = self._events.get(timeout=PREFETCH_INTERVAL_S)
+            except queue.Empty:
+                event = "tick"
+            if event is None:
+                return
+            scan = event == "scan"
+            while True:  # coalesce a burst of notifications into one pass
+                try:
+                    more = self._events.get_nowait()
+                except queue.Empty:
+                    break
+                if more is None:
+                    return
+                scan = scan or more == "scan"
+            self._prefetch()
+            if scan:
+                try:
+                    self._connect_pass()
+                except jack.JackError as exc:  # ports come and go while we look; the next event retries
+                    log.debug("connect pass: %s", exc)
+
+    def _prefetch(self) -> None:
+        if self._origin is None or not self._seg_jack:
+            return
+        ahead = self._jack_to_signal(self._last[0]) + PREFETCH_AHEAD_S * self.signal.sample_rate
+        try:
+            self.signal.prepare(int(ahead))
+        except Exception:  # the process callback would meet the same error and report it
+            log.exception("preparing the signal ahead failed")
+
+    def _targets(self) -> dict[str, list[str]]:
+        """Matching clients → their audio input ports in natural order."""
+        out: dict[str, list[str]] = {}
+        for port in self.client.get_ports(is_input=True, is_audio=True):
+            client_name = port.name.split(":", 1)[0]
+            if self._matches(client_name):
+                out.setdefault(client_name, []).append(port.name)
+        return {c: sorted(p, key=_natural_key) for c, p in out.items()}
+
+    def _connect_pass(self) -> None:
+        if not self._patterns or not self._active:
+            return
+        for inputs in self._targets().values():
+            for out_name, index in zip(self.port_names, self._input_ports, strict=True):
+                if index >= len(inputs):
+                    continue
+                dest = inputs[index]
+                sources = [p.name for p in self.client.get_all_connections(dest)]
+                if out_name not in sources:
+                    try:
+                        self.client.connect(out_name, dest)
+                        log.info("connected %s -> %s", out_name, dest)
+                    except jack.JackErrorCode as exc:
+                        log.debug("connect %s -> %s: %s", out_name, dest, exc)
+                for src in sources:
+                    port = self.client.get_port_by_name(src)
+                    if port.is_physical and port.is_output:
+                        self.client.disconnect(src, dest)
+                        log.info("disconnected %s -> %s (the input carries only the sim)", src, dest)
+
+    def connections(self) -> dict[str, list[str]]:
+        """Our output ports → the input ports each feeds."""
+        return {name: [p.name for p in self.client.get_all_connections(name)] for name in self.port_names}
+
+    def wait_connected(self, timeout: float = 5.0, client: str | None = None) -> list[str]:
+        """Wait until a matching client's inputs are fed by all our outputs and by no physical port.
+
+        ``client`` narrows to one client-name glob. Returns the fed input port names (in
+        channel order); raises :class:`TimeoutError` when that does not happen in time.
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            for client_name, inputs in self._targets().items():
+                if client is not None and not fnmatch.fnmatchcase(client_name, client):
+                    continue
+                fed = []
+                for out_name, index in zip(self.port_names, self._input_ports, strict=True):
+                    if index >= len(inputs):
+                        break
+                    sources = {p.name for p in self.client.get_all_connections(inputs[index])}
+                    physical = [s for s in sources if self.client.get_port_by_name(s).is_physical]
+                    if out_name not in sources or physical:
+                        break
+                    fed.append(inputs[index])
+                else:
+                    if fed:
+                        return fed
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no client matching {client or '|'.join(self._patterns)!r} got connected within {timeout} s")
+            self._events.put("scan")
+            time.sleep(0.02)

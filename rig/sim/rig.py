@@ -1,0 +1,221 @@
+"""The whole simulated rig: Motive, two performers, headsets, the pulse box, on one timeline.
+
+::
+
+    >>> from rig.sim.rig import SimConfig, SimRig
+    >>> with SimRig(SimConfig(audio="none", pulse_box=False, command_port=0)) as rig:   # doctest: +SKIP
+    ...     print(rig.endpoints()["natnet"]["command_port"])
+
+With ``audio="jack"`` the rig starts (or joins) a JACK server with the dummy
+driver, plays the headsets and the sync channel into the input ports of any
+recorder that connects through PortAudio, and takes JACK's sample clock as the
+master of everything: mocap frames and audio are then genlocked for real.
+With ``audio="inproc"`` or ``"none"`` the host's monotonic clock is the master;
+``inproc`` keeps an in-process input stream (:attr:`SimRig.audio_stream`) for
+tests in the same process.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from rig.natnet import Version
+
+from .conversation import Conversation
+from .faults import FaultPlan
+from .motive import MotiveConfig, SimMotive
+from .timeline import HostClock, Timeline
+from .truth import TruthWriter
+
+log = logging.getLogger(__name__)
+
+AUDIO_BACKENDS = ("jack", "inproc", "none")
+
+
+@dataclass
+class SimConfig:
+    natnet_version: str = "4.1"
+    fps: float = 90.0
+    multicast: bool = True
+    audio: str = "jack"
+    sample_rate: int = 48_000
+    seed: int = 0
+    faults: str = ""
+    truth: str | None = None
+    address: str = "127.0.0.1"
+    command_port: int = 1510
+    data_port: int = 1511
+    multicast_group: str = "239.255.42.99"
+    jack_server: str = "rig-sim"
+    jack_period: int = 1024  # Python callbacks on both ends of JACK: a long period keeps xruns away
+    pulse_box: bool = True
+    pulse_link: str | None = None  # a stable path (symlink) for the pulse box's pty
+    pulse_divider: int = 1
+    sync_channel: bool = True
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.audio not in AUDIO_BACKENDS:
+            raise ValueError(f"audio backend {self.audio!r} is not one of {', '.join(AUDIO_BACKENDS)}")
+        if self.sample_rate not in (44_100, 48_000):
+            raise ValueError(f"sample rate {self.sample_rate} is not 44100 or 48000")
+
+
+class SimRig:
+    """Start everything with :meth:`start` (or ``with``); :meth:`endpoints` says where it is."""
+
+    def __init__(self, config: SimConfig):
+        self.config = config
+        self.plan = FaultPlan.parse(config.faults)
+        self.timeline = Timeline(
+            fps=config.fps, sample_rate=config.sample_rate, drift_ppm=self.plan.drift_ppm,
+            drift_onset=self.plan.drift_onset, pulse_divider=config.pulse_divider,
+        )  # fmt: skip
+        self.conversation = Conversation(seed=config.seed)
+        from .performers import Performers
+
+        self.performers = Performers(self.conversation, seed=config.seed)
+        self.truth: TruthWriter | None = None
+        self.jack_server = None
+        self.headsets = None
+        self.audio_stream = None
+        self.pulse_box = None
+        self.motive: SimMotive | None = None
+        self.clock = None
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> "SimRig":
+        c = self.config
+        try:
+            if c.truth:
+                self.truth = TruthWriter(c.truth, self._meta())
+            self.clock = self._start_audio()
+            self.motive = SimMotive(
+                MotiveConfig(natnet_version=c.natnet_version, fps=c.fps, multicast=c.multicast, address=c.address,
+                             command_port=c.command_port, data_port=c.data_port, multicast_group=c.multicast_group, seed=c.seed),
+                self.performers, self.clock, self.timeline, self.plan.network, self.truth,
+            )  # fmt: skip
+            for t in self.plan.restart_at:
+                self.motive.schedule_restart(t)
+            for t in self.plan.models_at:
+                self.motive.schedule_model_change(t)
+            self.motive.start()
+            if c.pulse_box:
+                self._start_pulse_box()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        """Stop every part that started, in reverse order; safe to call twice."""
+        end_T = None
+        if self.truth is not None and self.clock is not None:
+            try:  # where the timeline got to, read while the master clock still runs
+                end_T = self.timeline.time_at_sample(self.clock.now_samples())
+            except RuntimeError:
+                log.warning("the master clock stopped before the simulation did: pulse truth left out")
+        for part in (self.pulse_box, self.motive, self.audio_stream, self.headsets, self.jack_server):
+            if part is None:
+                continue
+            for name in ("stop", "close"):  # a JACK client must be closed before its server stops
+                method = getattr(part, name, None)
+                if method is None:
+                    continue
+                try:
+                    method()
+                except Exception:  # one part failing to stop must not keep the others running
+                    log.exception("while stopping %s", type(part).__name__)
+        if self.audio_stream is not None:
+            self._write_audio_truth(self.audio_stream)
+        elif self.headsets is not None:
+            self._write_audio_truth(self.headsets)
+        if self.pulse_box is not None and self.truth is not None:
+            self.pulse_box.write_truth(Path(self.config.truth) / "pulsebox.csv")
+        if self.truth is not None:
+            if end_T is not None:
+                self._write_pulse_truth(end_T)
+            self.truth.close()
+            self.truth = None
+        self.pulse_box = self.motive = self.audio_stream = self.headsets = self.jack_server = None
+
+    def __enter__(self) -> "SimRig":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ parts
+
+    def _start_audio(self):
+        c = self.config
+        if c.audio == "none":
+            return HostClock(c.sample_rate)
+        from .headsets import HeadsetSignal
+
+        signal = HeadsetSignal(self.conversation, self.timeline, seed=c.seed)
+        self.signal = signal
+        if c.audio == "inproc":
+            from .headsets import InProcessInputStream
+
+            clock = HostClock(c.sample_rate)
+            self.audio_stream_factory = lambda **kw: InProcessInputStream(
+                signal=signal, clock=clock, drop_at=self.plan.overflow_at, seed=c.seed, **kw
+            )
+            return clock
+        from .headsets import JackHeadsets, JackServer
+
+        self.jack_server = JackServer(name=c.jack_server, sample_rate=c.sample_rate, period=c.jack_period).start()
+        self.headsets = JackHeadsets(signal, server_name=self.jack_server.name, drop_at=self.plan.overflow_at, seed=c.seed).start()
+        return self.headsets.clock
+
+    def _start_pulse_box(self) -> None:
+        from .pulsebox import PulseBox, PulseBoxFaults
+
+        c = self.config
+        faults = PulseBoxFaults(
+            miss_probability=self.plan.pulse_miss, extra_probability=self.plan.pulse_extra,
+            noise_probability=self.plan.serial_noise, stuck=list(self.plan.stuck), disconnect=list(self.plan.disconnect),
+        )  # fmt: skip
+        self.pulse_box = PulseBox(self.timeline, self.clock, faults=faults, seed=c.seed, link=c.pulse_link).start()
+
+    def _meta(self) -> dict:
+        c = self.config
+        return {
+            "fps": c.fps, "sample_rate": c.sample_rate, "natnet_version": str(Version.parse(c.natnet_version)),
+            "seed": c.seed, "faults": c.faults, "clock_frequency": 10_000_000, "drift_ppm": self.plan.drift_ppm,
+            "drift_onset": self.plan.drift_onset, "pulse_divider": c.pulse_divider, "audio": c.audio,
+            "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(), "pid": os.getpid(),
+        }  # fmt: skip
+
+    def _write_audio_truth(self, source) -> None:
+        if self.truth is None:
+            return
+        for record in getattr(source, "truth", []):
+            self.truth.audio_block(record.block, record.first_sample, record.frames, record.genlock_time, record.dropped)
+
+    def _write_pulse_truth(self, last_T: float) -> None:
+        """The sync channel's pulses up to ``last_T``: they follow from the timeline exactly."""
+        j = 0
+        while (T := self.timeline.pulse_time(j)) <= last_T:
+            self.truth.pulse(j, T, self.timeline.sample_at(T))
+            j += 1
+
+    def endpoints(self) -> dict:
+        """Every endpoint, for the ``ready`` line."""
+        out = {"natnet": self.motive.endpoints() if self.motive else None}
+        if self.config.audio == "jack" and self.headsets is not None:
+            out["jack"] = {"server": self.jack_server.name, "client": self.headsets.client_name,
+                           "ports": list(self.headsets.port_names), "sample_rate": self.config.sample_rate}
+        else:
+            out["audio"] = self.config.audio
+        if self.pulse_box is not None:
+            out["pulse_box"] = {"path": self.pulse_box.path, "link": self.config.pulse_link}
+        if self.config.truth:
+            out["truth"] = str(self.config.truth)
+        return out
