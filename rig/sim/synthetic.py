@@ -1,0 +1,183 @@
+"""Recorder logs of a whole take, made offline from the simulation's models, with their truth.
+
+Running the simulated rig in real time for a 20-minute take is slow; the sync
+map does not need the sockets, only what the recorders would have written. This
+module produces exactly that, from the same :class:`~rig.sim.timeline.Timeline`,
+the same sync-channel renderer (:class:`~rig.sim.headsets.HeadsetSignal`) and the
+same kinds of faults, together with the truth to measure alignment against::
+
+    >>> take = synthesize(SyntheticSpec(duration_s=30, loss=0.05, seed=1))
+    >>> len(take.frame_number) < 30 * 90                   # frames were lost
+    True
+    >>> take.true_audio_sample_rec[:2] / take.spec.sample_rate   # frame 0 at genlock 0
+    array([0.        , 0.01111111])
+
+Clocks of the synthetic rig:
+
+* genlock ``T`` (truth); mocap frame ``k`` exposed at ``T = k / fps``; pulse ``j``
+  at ``j · divider / fps``;
+* the audio interface's sample ``n`` at ``T(n)`` (word clock, optionally drifting
+  from ``drift_onset``); the recorder's own count skips the samples of a dropped
+  block (an overflow);
+* the host clock (``perf_counter_ns``) runs ``host_ppm`` off the genlock, from an
+  arbitrary origin; every host stamp is the true host time of its event plus a
+  positive latency (network, scheduler, serial line), never minus;
+* the pulse box's microsecond clock runs ``box_ppm`` off the genlock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .conversation import Conversation
+from .headsets import HeadsetSignal
+from .timeline import Timeline
+
+
+@dataclass
+class SyntheticSpec:
+    duration_s: float = 1200.0
+    fps: float = 90.0
+    sample_rate: int = 48_000
+    block_frames: int = 1024
+    seed: int = 0
+    # mocap path
+    loss: float = 0.0  # fraction of frames lost, in bursts
+    mean_burst: float = 4.0  # frames per loss burst
+    jitter_s: float = 0.002  # network delay 0..jitter on top of Motive's pipeline
+    system_latency_s: float = 0.0055  # mid-exposure → transmit (the frames say it)
+    restart_at_s: float | None = None  # NatNet server restart: frame numbers start again
+    restart_outage_s: float = 2.0
+    first_frame_number: int = 120_000
+    # audio path
+    overflow_at_s: list[float] = field(default_factory=list)  # a block dropped there
+    drift_ppm: float = 0.0
+    drift_onset_s: float | None = None
+    callback_delay_s: float = 0.0004  # mean extra delay of the audio callback after its block
+    # host and box clocks
+    host_ppm: float = 30.0
+    box_ppm: float = -15.0
+    serial_delay_s: float = 0.0003  # mean delay of a pulse line after its edge
+    pulse_divider: int = 1
+
+
+@dataclass
+class SyntheticTake:
+    spec: SyntheticSpec
+    timeline: Timeline
+    # what the mocap recorder logged, one row per datagram in arrival order
+    frame_number: np.ndarray
+    recv_ns: np.ndarray
+    mid_exposure_ticks: np.ndarray
+    transmit_ticks: np.ndarray
+    clock_frequency: int
+    # what the audio recorder logged, one row per delivered block
+    block_first_sample: np.ndarray  # in the recorder's own count
+    block_frames: np.ndarray
+    block_host_ns: np.ndarray
+    block_overflow: np.ndarray  # the flag PortAudio sets on the block after a loss
+    # the pulse box log
+    pulse_index: np.ndarray
+    pulse_box_us: np.ndarray
+    pulse_host_ns: np.ndarray
+    # truth
+    genlock_index: np.ndarray  # k of each mocap datagram
+    true_audio_sample_rec: np.ndarray  # per genlock frame k: its audio sample position in the recorder's count
+    dropped_true_samples: list[tuple[int, int]]  # (first true sample, count) of each dropped block
+    signal: HeadsetSignal
+
+    def recorded_to_true(self, n_rec: np.ndarray) -> np.ndarray:
+        """True sample index of recorder sample ``n_rec`` (undoing the dropped blocks)."""
+        n = np.asarray(n_rec, dtype=np.float64).copy()
+        for first, count in self.dropped_true_samples:
+            n = np.where(n >= first, n + count, n)  # drops are listed in true order, each shifting what follows
+        return n
+
+    def render_sync(self, first_rec: int, frames: int) -> np.ndarray:
+        """The sync channel as the recorder stored it, samples ``first_rec .. first_rec+frames``."""
+        true = self.recorded_to_true(np.arange(first_rec, first_rec + frames)).astype(np.int64)
+        out = np.empty(frames, dtype=np.float32)
+        # contiguous runs of true indices render in one call each
+        breaks = np.flatnonzero(np.diff(true) != 1) + 1
+        for run in np.split(np.arange(frames), breaks):
+            if len(run):
+                out[run] = self.signal.render(int(true[run[0]]), len(run))[:, 0]
+        return out
+
+
+def synthesize(spec: SyntheticSpec) -> SyntheticTake:
+    rng = np.random.default_rng(spec.seed)
+    timeline = Timeline(fps=spec.fps, sample_rate=spec.sample_rate, drift_ppm=spec.drift_ppm,
+                        drift_onset=spec.drift_onset_s, pulse_divider=spec.pulse_divider)  # fmt: skip
+    signal = HeadsetSignal(Conversation(seed=spec.seed), timeline, channels=("sync",), seed=spec.seed)
+    host_origin_ns = 7_000_000_000_000 + int(rng.integers(0, 10**9))
+
+    def host_ns(T):
+        return host_origin_ns + np.asarray(T, dtype=np.float64) * (1 + spec.host_ppm * 1e-6) * 1e9
+
+    # ---------------------------------------------------------------- mocap
+    n_frames = int(spec.duration_s * spec.fps)
+    k = np.arange(n_frames, dtype=np.int64)
+    T = k / spec.fps
+    frame_number = spec.first_frame_number + k
+    keep = np.ones(n_frames, bool)
+    if spec.loss > 0:
+        starts = rng.random(n_frames) < spec.loss / spec.mean_burst
+        for s in np.flatnonzero(starts):
+            keep[s : s + max(1, int(rng.geometric(1 / spec.mean_burst)))] = False
+    if spec.restart_at_s is not None:
+        r0 = int(spec.restart_at_s * spec.fps)
+        r1 = int((spec.restart_at_s + spec.restart_outage_s) * spec.fps)
+        keep[r0:r1] = False
+        frame_number[r1:] = 1 + (k[r1:] - r1)
+    freq = 10_000_000
+    exposure_host = host_ns(T)
+    mid_ticks = (exposure_host * freq / 1e9).astype(np.int64)
+    transmit_host = exposure_host + spec.system_latency_s * 1e9 + rng.uniform(0, 0.0003, n_frames) * 1e9
+    recv = transmit_host + 50_000 + rng.uniform(0, spec.jitter_s, n_frames) * 1e9
+    order = np.argsort(recv[keep], kind="stable")  # jitter may reorder arrivals
+    idx = np.flatnonzero(keep)[order]
+
+    # ---------------------------------------------------------------- audio
+    total_true = int(timeline.sample_at(spec.duration_s))
+    drops = []
+    for t_drop in sorted(spec.overflow_at_s):
+        first = int(timeline.sample_at(t_drop)) // spec.block_frames * spec.block_frames
+        drops.append((first, spec.block_frames))
+    block_true_first = np.arange(0, total_true - spec.block_frames, spec.block_frames, dtype=np.int64)
+    dropped = np.isin(block_true_first, [d[0] for d in drops])
+    delivered_true = block_true_first[~dropped]
+    block_first_rec = np.arange(len(delivered_true), dtype=np.int64) * spec.block_frames
+    end_T = timeline.time_at_sample(delivered_true + spec.block_frames)
+    block_host = host_ns(end_T) + (0.0001 + rng.exponential(spec.callback_delay_s, len(delivered_true))) * 1e9
+    overflow_flag = np.zeros(len(delivered_true), bool)
+    for first, _ in drops:
+        after = np.searchsorted(delivered_true, first)
+        if after < len(overflow_flag):
+            overflow_flag[after] = True
+
+    # true audio position of every genlock frame, in the recorder's count
+    s_true = np.asarray(timeline.sample_at(T), dtype=np.float64)
+    s_rec = s_true.copy()
+    for first, count in drops:
+        s_rec = np.where(s_true >= first + count, s_rec - count, s_rec)
+
+    # ---------------------------------------------------------------- pulse box
+    n_pulses = int(spec.duration_s * spec.fps / spec.pulse_divider)
+    j = np.arange(n_pulses, dtype=np.int64)
+    Tj = timeline.pulse_time(j)
+    box_us = (5_000_000 + Tj * (1 + spec.box_ppm * 1e-6) * 1e6).astype(np.int64)
+    line_host = host_ns(Tj) + (0.00008 + rng.exponential(spec.serial_delay_s, n_pulses)) * 1e9
+
+    return SyntheticTake(
+        spec=spec, timeline=timeline,
+        frame_number=frame_number[idx], recv_ns=recv[idx].astype(np.int64),
+        mid_exposure_ticks=mid_ticks[idx], transmit_ticks=(transmit_host[idx] * freq / 1e9).astype(np.int64),
+        clock_frequency=freq,
+        block_first_sample=block_first_rec, block_frames=np.full(len(block_first_rec), spec.block_frames, np.int64),
+        block_host_ns=block_host.astype(np.int64), block_overflow=overflow_flag,
+        pulse_index=j, pulse_box_us=box_us, pulse_host_ns=line_host.astype(np.int64),
+        genlock_index=k[idx], true_audio_sample_rec=s_rec, dropped_true_samples=drops, signal=signal,
+    )  # fmt: skip
