@@ -43,10 +43,16 @@ class Timeline:
     drift_onset: float | None = None  # genlock seconds; None = locked throughout
     pulse_divider: int = 1  # one reference pulse every this many frames
 
+    def __post_init__(self):
+        # NTSC rates: "89.91" means 90000/1001 exactly (8008/15 samples per frame at 48 kHz)
+        scaled = self.fps * 1.001
+        if abs(self.fps - round(self.fps)) > 1e-6 and abs(scaled - round(scaled)) < 1e-3:
+            object.__setattr__(self, "fps", round(scaled) / 1.001)
+
     @property
     def samples_per_frame(self) -> Fraction:
         """The exact nominal ratio, e.g. 1600/3 at 48 kHz and 90 fps."""
-        return Fraction(self.sample_rate) / Fraction(self.fps).limit_denominator(1001)
+        return Fraction(self.sample_rate) / Fraction(self.fps).limit_denominator(1001)  # 90000/1001 → 8008/15
 
     def frame_time(self, k) -> float:
         return k / self.fps

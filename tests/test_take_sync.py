@@ -1,0 +1,122 @@
+"""The sync map from recorder logs, against the truth of synthetic takes (rig.sim.synthetic)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rig.pulse import EdgeDetector
+from rig.sim.synthetic import SyntheticSpec, synthesize
+from rig.take.sync import AudioLog, MocapLog, PulseLog, SyncInputs, compute_sync_map
+from rig.take.syncmap import SyncMap
+
+
+def edges_of(take) -> np.ndarray:
+    detector = EdgeDetector(take.spec.sample_rate)
+    total = int(take.block_first_sample[-1] + take.block_frames[-1])
+    step = 48_000 * 5
+    found = [detector.feed(take.render_sync(first, min(step, total - first)), first) for first in range(0, total, step)]
+    return np.concatenate(found + [detector.flush()])
+
+
+def inputs(take, edges=None, pulses=None):
+    mocap = MocapLog(take.frame_number, take.recv_ns, take.spec.fps, take.mid_exposure_ticks, take.transmit_ticks, take.clock_frequency)
+    audio = AudioLog(take.spec.sample_rate, take.block_first_sample, take.block_frames, take.block_host_ns, take.block_overflow, edges)
+    return SyncInputs(mocap, audio, pulses)
+
+
+def box(take, keep=None):
+    keep = slice(None) if keep is None else keep
+    return PulseLog(take.pulse_index[keep], take.pulse_box_us[keep], take.pulse_host_ns[keep])
+
+
+def errors_us(take, sm: SyncMap) -> np.ndarray:
+    run = np.cumsum(np.r_[0, np.diff(take.frame_number) < -16])
+    k_of = {}
+    for fn, r, k in zip(take.frame_number.tolist(), run.tolist(), take.genlock_index.tolist()):
+        k_of.setdefault((r, fn), k)
+    rows = np.flatnonzero(np.isfinite(sm.audio_sample))
+    k = np.array([k_of[(int(sm.mocap_segment[i]), int(sm.frame_number[i]))] for i in rows])
+    return (sm.audio_sample[rows] - take.true_audio_sample_rec[k]) / take.spec.sample_rate * 1e6
+
+
+@pytest.fixture(scope="module")
+def faulty():
+    take = synthesize(SyntheticSpec(duration_s=90, seed=4, loss=0.05, restart_at_s=30, overflow_at_s=[55.0]))
+    return take, edges_of(take)
+
+
+def test_sync_channel_aligns_to_the_microsecond_through_loss_restart_and_overflow(faulty, tmp_path):
+    take, edges = faulty
+    sm = compute_sync_map(inputs(take, edges))
+    assert sm.method == "sync_channel" and sm.verdict == "locked"
+    err = errors_us(take, sm)
+    received = len(np.unique(np.c_[np.cumsum(np.r_[0, np.diff(take.frame_number) < -16]), take.frame_number], axis=0))
+    assert len(sm.frame_number) == received
+    # only the frames exposed while the dropped block played (or outside the recording) have no audio
+    assert received - 5 <= len(err) < received
+    assert np.sqrt(np.mean(err**2)) < 2.0 and np.max(np.abs(err)) < 10.0
+    assert sum(1 for s in sm.segments if s.kind == "mocap") == 2  # the restart: two runs, paired separately
+    assert any(g["stream"] == "mocap" for g in sm.gaps)
+    assert np.all(np.diff(sm.genlock_time[sm.mocap_segment == 0]) > 0)
+    assert sm.genlock_time.min() >= 0  # origin at the first pulse
+    sm.save(tmp_path)
+    assert np.array_equal(SyncMap.load(tmp_path).audio_sample, sm.audio_sample, equal_nan=True)
+
+
+def test_missing_and_extra_edges_are_survived_and_reported(faulty):
+    take, edges = faulty
+    rng = np.random.default_rng(0)
+    kept = edges[rng.random(len(edges)) > 0.05]
+    extra = rng.uniform(edges[0], edges[-1], 40)
+    sm = compute_sync_map(inputs(take, np.sort(np.r_[kept, extra])))
+    err = errors_us(take, sm)
+    assert np.sqrt(np.mean(err**2)) < 2.0
+    assert any("off the pulse grid" in w for w in sm.warnings) and any("missing" in w for w in sm.warnings)
+    assert sm.verdict == "degraded"
+
+
+def test_unplugged_sync_channel_falls_back_to_the_pulse_box(faulty):
+    take, _ = faulty
+    sm = compute_sync_map(inputs(take, np.zeros(0), box(take)))
+    assert sm.method == "pulse_box" and sm.verdict == "degraded"
+    assert any("unplugged" in w for w in sm.warnings)
+    assert np.sqrt(np.mean(errors_us(take, sm) ** 2)) < 100.0
+
+
+def test_a_stuck_pulse_box_is_reported_and_the_lock_carries_the_phase(faulty):
+    take, _ = faulty
+    keep = take.pulse_index < 90 * 20  # the box stops after 20 s
+    sm = compute_sync_map(inputs(take, None, box(take, keep)))
+    assert sm.method == "pulse_box"
+    assert any("reported nothing" in w for w in sm.warnings)
+    assert np.sqrt(np.mean(errors_us(take, sm) ** 2)) < 100.0
+
+
+def test_host_clocks_only_says_what_it_cannot_observe(faulty):
+    take, _ = faulty
+    sm = compute_sync_map(inputs(take))
+    assert sm.method == "host_clock" and sm.verdict == "unlocked"
+    assert sm.unobservable_bias_s is not None and sm.unobservable_bias_s > 0
+    assert any("not observable" in w for w in sm.warnings)
+    assert np.sqrt(np.mean(errors_us(take, sm) ** 2)) < 1000.0
+
+
+def test_lost_word_clock_lock_is_flagged_not_misaligned():
+    take = synthesize(SyntheticSpec(duration_s=60, seed=2, drift_ppm=20.0, drift_onset_s=30.0))
+    sm = compute_sync_map(inputs(take, edges_of(take)))
+    assert sm.verdict == "degraded"
+    assert [s.mode for s in sm.segments if s.kind == "audio"] == ["locked", "unlocked"]
+    assert 30.0 - 0.5 < sm.stats["lock_lost_at_s"] < 30.5 and sm.stats["lock_lost_detected_at_s"] < 32.0
+    err = errors_us(take, sm)
+    assert np.max(np.abs(err)) < 10.0  # mapped by the measured edges, never silently off
+
+
+def test_consumer_api_on_a_computed_map(faulty):
+    take, edges = faulty
+    sm = compute_sync_map(inputs(take, edges))
+    row = len(sm.frame_number) // 3
+    start, stop = sm.audio_range(row, row + 89)
+    span = sm.audio_sample[row + 89] - sm.audio_sample[row]  # rows are received frames: lost ones are not rows
+    assert abs((stop - start) - (span + 1600 / 3)) <= 1
+    assert sm.frame_at_sample(sm.audio_sample[row] + 100) == row
