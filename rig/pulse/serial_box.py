@@ -1,0 +1,704 @@
+"""The serial pulse box: its line protocol, and a reader that survives everything the box does.
+
+The box counts the genlock reference pulses and, for each, sends its pulse counter and
+its own microsecond clock latched at the edge, one NMEA-style text line per message
+(protocol version 1)::
+
+    line      = "$" body "*" checksum CR LF
+    body      = type *( "," field )         ; printable ASCII, no "$" "*"
+    checksum  = 2HEXDIG                      ; XOR of the body's bytes
+    PLS line  = "$PLS," index "," box_us "*" checksum      ; one per counted edge
+    HBT line  = "$HBT," box_us "," count "," status "*" checksum   ; heartbeat, 1 s
+    VER line  = "$VER," device "," firmware "," protocol "*" checksum  ; at power-up
+    uint      = "0" / ( %x31-39 *DIGIT )     ; < 2**63
+
+Parsing one line::
+
+    >>> parse_line(b"$PLS,0,5011111*4B\\r\\n")
+    Pulse(index=0, box_us=5011111)
+    >>> parse_line(b"\\x8f\\x02$HBT,6000000,90,OK*49\\r\\n")     # noise before the last '$' is skipped
+    Heartbeat(box_us=6000000, count=90, status='OK')
+    >>> parse_line(b"$PLS,0,5011112*4B\\r\\n")
+    Traceback (most recent call last):
+    ...
+    rig.pulse.serial_box.PulseLineError: checksum: 48 computed, 4B sent: b'$PLS,0,5011112*4B\\r\\n'
+
+Reading a box (a device path, or a URL: ``serial:///dev/ttyACM0``, or any of pyserial's
+own, ``loop://``, ``socket://host:port``, ``rfc2217://…``)::
+
+    with PulseBoxReader("serial:///dev/ttyACM0") as reader:       # doctest: +SKIP
+        for ev in reader:                                          # PulseEvent
+            store(ev.index, ev.box_us, ev.host_ns, ev.wall_ns)
+        ...
+        reader.box_events       # [BoxEvent(kind='gap', host_ns=..., detail='...'), ...]
+        reader.stats            # ReaderStats(lines=..., bad_lines=..., ...)
+
+The reader runs a thread that reads the port, splits lines, stamps each with
+``time.perf_counter_ns()`` and ``time.time_ns()`` as it arrives (all the lines of one
+read get the stamps of that read), parses it and queues a :class:`PulseEvent` per pulse.
+Nothing the box sends is fatal. What goes wrong is appended to :attr:`PulseBoxReader.box_events`
+as a :class:`BoxEvent` (and logged), so that the take can record it:
+
+====================  =====================================================================
+``connected``         the port was opened (first time)
+``version``           a ``$VER`` line: device, firmware, protocol (a protocol ≠ 1 is said so)
+``restart``           the box restarted: ``$VER`` after other traffic, or its pulse index,
+                      pulse count or clock went back; :attr:`PulseEvent.boot` counts restarts
+``gap``               pulse lines missing: the index jumped (lines lost, or the box counted
+                      while the link was down)
+``stuck``             heartbeats say ``STUCK``, or heartbeats with an ``OK`` status come while
+                      the pulse count stays frozen although pulses were flowing
+``unstuck``           pulses again after ``stuck``
+``status``            a heartbeat status this reader does not know (reported once per change)
+``silent``            nothing at all arrived for ``silence_timeout`` seconds (firmware hung?)
+``resumed``           data again after ``silent``
+``bad_line``          a line that does not parse (checksum, shape, field, framing…), with the
+                      reason; counted always, recorded as an event up to ``max_bad_line_events``
+``disconnect``        the device went away (``SerialException``/``OSError``/EOF)
+``reconnect``         the same path opened again (``reconnect=True``, with backoff)
+``open_failed``       the first open failed (and ``reconnect`` is off: the reader stops)
+====================  =====================================================================
+
+Whether an extra (spurious) edge or a missed edge happened cannot be told from the
+index: only the box clock, off the pulse grid or a period too far, shows it; run
+:func:`rig.pulse.edges.check_pulse_train` on the ``box_us`` values for that.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import re
+import threading
+import time
+import urllib.parse
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import serial  # pyserial
+
+__all__ = [
+    "Pulse",
+    "Heartbeat",
+    "VersionInfo",
+    "Unknown",
+    "Message",
+    "PulseLineError",
+    "parse_line",
+    "PulseEvent",
+    "BoxEvent",
+    "ReaderStats",
+    "PulseBoxReader",
+    "device_path",
+    "PROTOCOL_VERSION",
+]
+
+log = logging.getLogger(__name__)
+
+PROTOCOL_VERSION = 1
+_MAX_LINE = 1024  # bytes without a LF before the buffer is dropped as one bad line
+_U63 = 1 << 63
+_UINT = re.compile(rb"(?:0|[1-9][0-9]*)\Z")
+_HEX2 = re.compile(rb"[0-9A-Fa-f]{2}\Z")
+_TYPE = re.compile(rb"[A-Za-z]{3}\Z")
+_STATUS = re.compile(rb"[A-Za-z0-9_]+\Z")
+_DEVICE = re.compile(rb"[A-Za-z0-9_-]+\Z")
+_FIRMWARE = re.compile(rb"[0-9.]+\Z")
+
+
+# --------------------------------------------------------------------------- messages
+
+
+@dataclass(frozen=True, slots=True)
+class Pulse:
+    """``$PLS``: the box counted edge number ``index`` (0 after power-up) at its clock ``box_us``."""
+
+    index: int
+    box_us: int
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    """``$HBT``: the box clock now, the edges counted since power-up (the next pulse's index), a status."""
+
+    box_us: int
+    count: int
+    status: str
+
+    @property
+    def stuck(self) -> bool:
+        return self.status == "STUCK"
+
+
+@dataclass(frozen=True, slots=True)
+class VersionInfo:
+    """``$VER``: sent once at every power-up."""
+
+    device: str
+    firmware: str
+    protocol: int
+
+
+@dataclass(frozen=True, slots=True)
+class Unknown:
+    """A well-formed line of a type this protocol version does not define (reserved for later versions)."""
+
+    type: str
+    fields: tuple[str, ...]
+
+
+Message = Pulse | Heartbeat | VersionInfo | Unknown
+
+
+class PulseLineError(ValueError):
+    """A line that is not a valid pulse-box message.
+
+    ``reason`` says what was wrong: ``"framing"`` (no ``$``, no ``*HH`` at the end),
+    ``"checksum"``, ``"encoding"`` (a byte that is not printable ASCII in the body),
+    ``"shape"`` (bad type, wrong number of fields) or ``"field"`` (a field that does not
+    match its grammar); ``field`` names the field for ``"field"``; ``detail`` says more;
+    ``line`` is the line.
+    """
+
+    def __init__(self, reason: str, message: str, line: bytes, field: str | None = None):
+        self.reason = reason
+        self.detail = message
+        self.field = field
+        self.line = bytes(line)
+        shown = self.line if len(self.line) <= 80 else self.line[:77] + b"..."
+        super().__init__(f"{reason}: {message}: {shown!r}")
+
+
+def _checksum(body: bytes) -> int:
+    c = 0
+    for b in body:
+        c ^= b
+    return c
+
+
+def _uint(raw: bytes, name: str, line: bytes) -> int:
+    if not _UINT.match(raw):
+        raise PulseLineError("field", f"{name} is not an unsigned decimal ({raw!r})", line, name)
+    v = int(raw)
+    if v >= _U63:
+        raise PulseLineError("field", f"{name} is out of range (>= 2**63)", line, name)
+    return v
+
+
+def _token(raw: bytes, pattern: re.Pattern, name: str, line: bytes) -> str:
+    if not pattern.match(raw):
+        raise PulseLineError("field", f"{name} {raw!r} does not match its grammar", line, name)
+    return raw.decode("ascii")
+
+
+def parse_line(line: bytes) -> Message:
+    """Parse one line as read (with or without its CR LF) into a message; :class:`PulseLineError` if invalid.
+
+    Bytes before the last ``$`` are serial noise and are skipped (the protocol resynchronises
+    on ``$``). The checksum is the XOR of the bytes between ``$`` and ``*``, two hex digits
+    (either case accepted). A well-formed line of an unknown type gives :class:`Unknown`.
+    """
+    if not isinstance(line, bytes | bytearray | memoryview):
+        raise TypeError(f"parse_line takes bytes, got {type(line).__name__}")
+    line = bytes(line)
+    return _parse(line)[0]
+
+
+def _parse(line: bytes) -> tuple[Message, int]:
+    """(message, number of noise bytes skipped before the ``$``)."""
+    raw = line
+    if raw.endswith(b"\n"):
+        raw = raw[:-1]
+    if raw.endswith(b"\r"):
+        raw = raw[:-1]
+    start = raw.rfind(b"$")
+    if start < 0:
+        raise PulseLineError("framing", "no '$' in the line", line)
+    msg = raw[start + 1 :]
+    star = msg.find(b"*")
+    if star < 0:
+        raise PulseLineError("framing", "no '*' before the checksum", line)
+    if not _HEX2.match(msg[star + 1 :]):
+        if b"*" in msg[star + 1 :]:
+            raise PulseLineError("framing", "more than one '*'", line)
+        raise PulseLineError("framing", "the line does not end in '*' and two hex digits", line)
+    body = msg[:star]
+    if any(b < 0x20 or b > 0x7E for b in body):
+        raise PulseLineError("encoding", "a byte in the body is not printable ASCII", line)
+    sent = int(msg[star + 1 :], 16)
+    got = _checksum(body)
+    if got != sent:
+        raise PulseLineError("checksum", f"{got:02X} computed, {msg[star + 1 :].decode('ascii')} sent", line)
+    fields = body.split(b",")
+    kind, args = fields[0], fields[1:]
+    if not _TYPE.match(kind):
+        raise PulseLineError("shape", f"message type {kind!r} is not three letters", line)
+    if kind == b"PLS":
+        if len(args) != 2:
+            raise PulseLineError("shape", f"PLS takes 2 fields (index, box_us), got {len(args)}", line)
+        return Pulse(_uint(args[0], "index", line), _uint(args[1], "box_us", line)), start
+    if kind == b"HBT":
+        if len(args) != 3:
+            raise PulseLineError("shape", f"HBT takes 3 fields (box_us, count, status), got {len(args)}", line)
+        return (
+            Heartbeat(_uint(args[0], "box_us", line), _uint(args[1], "count", line), _token(args[2], _STATUS, "status", line)),
+            start,
+        )
+    if kind == b"VER":
+        if len(args) != 3:
+            raise PulseLineError("shape", f"VER takes 3 fields (device, firmware, protocol), got {len(args)}", line)
+        return (
+            VersionInfo(
+                _token(args[0], _DEVICE, "device", line),
+                _token(args[1], _FIRMWARE, "firmware", line),
+                _uint(args[2], "protocol", line),
+            ),
+            start,
+        )
+    return Unknown(kind.decode("ascii"), tuple(a.decode("ascii") for a in args)), start
+
+
+# --------------------------------------------------------------------------- the reader
+
+
+@dataclass(frozen=True, slots=True)
+class PulseEvent:
+    """One pulse as received: the box's ``index`` and ``box_us``, and the host's arrival stamps.
+
+    ``host_ns`` is ``time.perf_counter_ns()`` when the line arrived (the read that completed
+    it returned), ``wall_ns`` ``time.time_ns()`` then; ``boot`` counts the box restarts the
+    reader has seen (0 until the first), so (boot, index) is unique.
+    """
+
+    index: int
+    box_us: int
+    host_ns: int
+    wall_ns: int
+    boot: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class BoxEvent:
+    """Something that happened to the box or the link (module docstring: the kinds)."""
+
+    kind: str
+    host_ns: int
+    detail: str
+    wall_ns: int = 0
+
+
+@dataclass
+class ReaderStats:
+    """Counters of a :class:`PulseBoxReader` (a snapshot; see :attr:`PulseBoxReader.stats`)."""
+
+    lines: int = 0
+    pulses: int = 0
+    heartbeats: int = 0
+    versions: int = 0
+    unknown: int = 0
+    bad_lines: int = 0
+    bad_by_reason: dict[str, int] = field(default_factory=dict)
+    resynced: int = 0  # good lines that came after noise bytes
+    missing: int = 0  # pulse lines missing (index gaps)
+    restarts: int = 0
+    stuck: int = 0
+    disconnects: int = 0
+    reconnects: int = 0
+    bytes: int = 0
+
+
+def device_path(url: str) -> str:
+    """What to hand to ``serial.serial_for_url``: a ``serial://`` URL loses its scheme (and query).
+
+    >>> device_path("serial:///dev/pts/5"), device_path("/dev/ttyACM0"), device_path("loop://")
+    ('/dev/pts/5', '/dev/ttyACM0', 'loop://')
+    """
+    if not isinstance(url, str) or not url:
+        raise ValueError(f"a pulse box is named by a device path or URL, got {url!r}")
+    if url.lower().startswith("serial://"):
+        path = urllib.parse.urlsplit(url).path
+        if not path:
+            raise ValueError(f"no device path in {url!r} (expected serial:///dev/ttyACM0)")
+        return urllib.parse.unquote(path)
+    return url
+
+
+def _url_options(url: str) -> dict[str, str]:
+    if url.lower().startswith("serial://"):
+        return dict(urllib.parse.parse_qsl(urllib.parse.urlsplit(url).query))
+    return {}
+
+
+class PulseBoxReader:
+    """Read a pulse box on a serial device in a thread; queue its pulses, record what went wrong.
+
+    ``url_or_port``: a device path or URL (:func:`device_path`; ``serial:///dev/x?baudrate=9600``
+    sets the baud rate too). ``reconnect``: reopen the same path after a disconnect, waiting
+    ``backoff[0]`` s and doubling up to ``backoff[1]`` s between attempts (with it off, a
+    disconnect ends the reader); a failed open of a missing device costs microseconds, and
+    every pulse line written before the port is open again is lost, so the cap is short. ``silence_timeout``: seconds without a byte that make a
+    ``silent`` event (default: 2.5 heartbeat periods of 1 s). ``read_timeout``: how long one
+    read waits (bounds the latency of :meth:`close`). ``max_bad_line_events``: bad lines recorded
+    as events (all are counted).
+
+    :meth:`start` opens the port and starts the thread (done by ``with``); :meth:`get`,
+    iteration and :meth:`drain` take the :class:`PulseEvent` s; :attr:`box_events` lists the
+    :class:`BoxEvent` s; :meth:`close` stops.
+    """
+
+    def __init__(
+        self,
+        url_or_port: str,
+        *,
+        baudrate: int = 115200,
+        reconnect: bool = True,
+        silence_timeout: float = 2.5,
+        read_timeout: float = 0.05,
+        backoff: tuple[float, float] = (0.05, 0.25),
+        max_bad_line_events: int = 200,
+    ):
+        self.url = url_or_port
+        self.path = device_path(url_or_port)
+        opts = _url_options(url_or_port)
+        if "baudrate" in opts:
+            try:
+                baudrate = int(opts.pop("baudrate"))
+            except ValueError:
+                raise ValueError(f"baudrate in {url_or_port!r} is not an integer") from None
+        if opts:
+            raise ValueError(f"unknown option(s) {', '.join(sorted(opts))} in {url_or_port!r}; accepted: baudrate")
+        if baudrate <= 0:
+            raise ValueError(f"baudrate must be positive, got {baudrate!r}")
+        if not (silence_timeout > 0 and read_timeout > 0):
+            raise ValueError("silence_timeout and read_timeout must be positive")
+        if not (0 < backoff[0] <= backoff[1]):
+            raise ValueError(f"backoff must be (first, max) with 0 < first <= max, got {backoff!r}")
+        self.baudrate = int(baudrate)
+        self.reconnect = bool(reconnect)
+        self.silence_timeout = float(silence_timeout)
+        self.read_timeout = float(read_timeout)
+        self.backoff = (float(backoff[0]), float(backoff[1]))
+        self.max_bad_line_events = int(max_bad_line_events)
+        self.version: VersionInfo | None = None
+        self.last_heartbeat: Heartbeat | None = None
+        self.error: BaseException | None = None  # an unexpected failure of the thread (logged)
+        self._queue: queue.SimpleQueue[PulseEvent] = queue.SimpleQueue()
+        self._events: list[BoxEvent] = []
+        self._lock = threading.Lock()
+        self._stats = ReaderStats()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._port: serial.SerialBase | None = None
+        self._connected = threading.Event()
+        # Box state, touched by the thread only.
+        self._boot = 0
+        self._seen_traffic = False
+        self._last_index: int | None = None
+        self._last_box_us: int | None = None
+        self._prev_hbt: Heartbeat | None = None
+        self._pulses_since_hbt = 0
+        self._pulses_this_boot = 0
+        self._stuck = False
+        self._status = "OK"
+        self._silent = False
+
+    # ------------------------------------------------------------------ public
+
+    def start(self) -> PulseBoxReader:
+        """Start the reader thread (it opens the port; see :meth:`wait_connected`)."""
+        if self._thread is not None:
+            raise RuntimeError("PulseBoxReader already started")
+        self._thread = threading.Thread(target=self._run, name=f"pulsebox-reader {self.path}", daemon=True)
+        self._thread.start()
+        return self
+
+    def wait_connected(self, timeout: float | None = None) -> bool:
+        """Block until the port is open (True) or ``timeout`` passes (False)."""
+        return self._connected.wait(timeout)
+
+    def close(self) -> None:
+        """Stop the thread and close the port. Idempotent; the queued events stay readable."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join()
+        self._close_port()
+
+    def __enter__(self) -> PulseBoxReader:
+        if self._thread is None:
+            self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def connected(self) -> bool:
+        return self._connected.is_set()
+
+    def get(self, timeout: float | None = None) -> PulseEvent | None:
+        """The next pulse, waiting up to ``timeout`` seconds (``None``: until one comes or the reader stops)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            wait = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
+            try:
+                return self._queue.get(timeout=max(0.0, wait))
+            except queue.Empty:
+                if (deadline is not None and time.monotonic() >= deadline) or not self.running:
+                    try:
+                        return self._queue.get_nowait()
+                    except queue.Empty:
+                        return None
+
+    def drain(self) -> list[PulseEvent]:
+        """Every pulse queued so far, without waiting."""
+        out = []
+        while True:
+            try:
+                out.append(self._queue.get_nowait())
+            except queue.Empty:
+                return out
+
+    def __iter__(self) -> Iterator[PulseEvent]:
+        """Pulses as they come, until the reader is closed (or stops) and the queue is empty."""
+        while True:
+            ev = self.get(timeout=0.1)
+            if ev is not None:
+                yield ev
+            elif not self.running:
+                rest = self.drain()
+                yield from rest
+                if not rest:
+                    return
+
+    @property
+    def box_events(self) -> list[BoxEvent]:
+        """A copy of the box events so far, in order."""
+        with self._lock:
+            return list(self._events)
+
+    @property
+    def stats(self) -> ReaderStats:
+        """A snapshot of the counters."""
+        with self._lock:
+            s = self._stats
+            return ReaderStats(**{**s.__dict__, "bad_by_reason": dict(s.bad_by_reason)})
+
+    # ------------------------------------------------------------------ events
+
+    def _event(self, kind: str, detail: str, host_ns: int | None = None, level: int = logging.WARNING) -> None:
+        ev = BoxEvent(kind, time.perf_counter_ns() if host_ns is None else host_ns, detail, time.time_ns())
+        with self._lock:
+            self._events.append(ev)
+        log.log(level, "pulse box %s: %s: %s", self.path, kind, detail)
+
+    def _count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            setattr(self._stats, name, getattr(self._stats, name) + n)
+
+    # ------------------------------------------------------------------ the thread
+
+    def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as e:  # never silent: kept and logged
+            self.error = e
+            log.exception("pulse box reader %s failed", self.path)
+            self._event("disconnect", f"reader failed: {e!r}")
+        finally:
+            self._close_port()
+
+    def _open(self) -> serial.SerialBase:
+        return serial.serial_for_url(self.path, baudrate=self.baudrate, timeout=self.read_timeout)
+
+    def _close_port(self) -> None:
+        port, self._port = self._port, None
+        self._connected.clear()
+        if port is not None:
+            try:
+                port.close()
+            except (serial.SerialException, OSError):
+                pass
+
+    def _loop(self) -> None:
+        delay = self.backoff[0]
+        ever_open = False
+        down_since: int | None = None
+        buf = bytearray()
+        last_data = time.perf_counter_ns()
+        while not self._stop.is_set():
+            if self._port is None:
+                try:
+                    self._port = self._open()
+                except (serial.SerialException, OSError, ValueError) as e:
+                    if not ever_open and not self.reconnect:
+                        self._event("open_failed", f"cannot open {self.path}: {e}", level=logging.ERROR)
+                        return
+                    if not ever_open and delay == self.backoff[0]:
+                        self._event("open_failed", f"cannot open {self.path} (retrying): {e}")
+                    self._stop.wait(delay)
+                    delay = min(2 * delay, self.backoff[1])
+                    continue
+                now = time.perf_counter_ns()
+                if ever_open:
+                    self._count("reconnects")
+                    down = (now - down_since) / 1e9 if down_since is not None else math.nan
+                    self._event("reconnect", f"{self.path} open again after {down:.2f} s", now, logging.INFO)
+                else:
+                    self._event("connected", f"{self.path} open at {self.baudrate} Bd", now, logging.INFO)
+                ever_open, delay, last_data = True, self.backoff[0], now
+                self._connected.set()
+                buf.clear()
+            try:
+                data = self._port.read(1)
+                if data:
+                    waiting = self._port.in_waiting
+                    if waiting:
+                        data += self._port.read(waiting)
+            except (serial.SerialException, OSError) as e:
+                now = time.perf_counter_ns()
+                self._count("disconnects")
+                if buf:
+                    self._bad(bytes(buf), "framing", "line cut by the disconnect", now)
+                    buf.clear()
+                self._event("disconnect", f"{self.path}: {e}", now)
+                self._close_port()
+                down_since = now
+                if not self.reconnect:
+                    return
+                continue
+            host_ns, wall_ns = time.perf_counter_ns(), time.time_ns()
+            if not data:
+                if not self._silent and host_ns - last_data > self.silence_timeout * 1e9:
+                    self._silent = True
+                    self._event("silent", f"nothing received for {(host_ns - last_data) / 1e9:.1f} s (box hung?)", host_ns)
+                continue
+            if self._silent:
+                self._silent = False
+                self._event("resumed", f"data again after {(host_ns - last_data) / 1e9:.1f} s of silence", host_ns, logging.INFO)
+            last_data = host_ns
+            self._count("bytes", len(data))
+            buf += data
+            while True:
+                nl = buf.find(b"\n")
+                if nl < 0:
+                    break
+                line = bytes(buf[: nl + 1])
+                del buf[: nl + 1]
+                self._line(line, host_ns, wall_ns)
+            if len(buf) > _MAX_LINE:
+                self._bad(bytes(buf), "framing", f"more than {_MAX_LINE} bytes without a line end", host_ns)
+                buf.clear()
+
+    def _bad(self, line: bytes, reason: str, message: str, host_ns: int) -> None:
+        with self._lock:
+            self._stats.bad_lines += 1
+            self._stats.bad_by_reason[reason] = self._stats.bad_by_reason.get(reason, 0) + 1
+            n = self._stats.bad_lines
+        if n <= self.max_bad_line_events:
+            shown = line if len(line) <= 80 else line[:77] + b"..."
+            self._event("bad_line", f"{reason}: {message}: {shown!r}", host_ns, logging.DEBUG)
+        elif n == self.max_bad_line_events + 1:
+            self._event("bad_line", f"more than {self.max_bad_line_events} bad lines; counting them only from now on", host_ns)
+
+    def _line(self, line: bytes, host_ns: int, wall_ns: int) -> None:
+        self._count("lines")
+        try:
+            msg, skipped = _parse(line)
+        except PulseLineError as e:
+            self._bad(line, e.reason, e.detail, host_ns)
+            return
+        if skipped:
+            self._count("resynced")
+        if isinstance(msg, Pulse):
+            self._pulse(msg, host_ns, wall_ns)
+        elif isinstance(msg, Heartbeat):
+            self._heartbeat(msg, host_ns)
+        elif isinstance(msg, VersionInfo):
+            self._version(msg, host_ns)
+        else:
+            self._count("unknown")
+            log.debug("pulse box %s: message of unknown type %s ignored", self.path, msg.type)
+
+    def _restart(self, why: str, host_ns: int) -> None:
+        self._boot += 1
+        self._count("restarts")
+        self._last_index = self._last_box_us = None
+        self._prev_hbt = None
+        self._pulses_since_hbt = self._pulses_this_boot = 0
+        self._event("restart", f"{why} (boot {self._boot})", host_ns)
+
+    def _pulse(self, msg: Pulse, host_ns: int, wall_ns: int) -> None:
+        self._count("pulses")
+        if self._last_index is not None:
+            if msg.index <= self._last_index:
+                self._restart(f"the pulse index went back from {self._last_index} to {msg.index}", host_ns)
+            elif self._last_box_us is not None and msg.box_us <= self._last_box_us:
+                self._restart(f"the box clock went back from {self._last_box_us} to {msg.box_us} µs", host_ns)
+            elif msg.index > self._last_index + 1:
+                n = msg.index - self._last_index - 1
+                self._count("missing", n)
+                span = f"{self._last_index + 1}" if n == 1 else f"{self._last_index + 1}..{msg.index - 1}"
+                self._event("gap", f"{n} pulse line{'s' if n > 1 else ''} missing (index {span})", host_ns)
+        self._seen_traffic = True
+        self._last_index, self._last_box_us = msg.index, msg.box_us
+        self._pulses_since_hbt += 1
+        self._pulses_this_boot += 1
+        if self._stuck:
+            self._stuck = False
+            self._event("unstuck", f"pulses again (index {msg.index})", host_ns, logging.INFO)
+        self._queue.put(PulseEvent(msg.index, msg.box_us, host_ns, wall_ns, self._boot))
+
+    def _heartbeat(self, msg: Heartbeat, host_ns: int) -> None:
+        self._count("heartbeats")
+        prev = self._prev_hbt
+        if prev is not None and (msg.count < prev.count or msg.box_us <= prev.box_us):
+            what = "pulse count" if msg.count < prev.count else "clock"
+            self._restart(f"the heartbeat's {what} went back", host_ns)
+            prev = None
+        elif self._last_index is not None and msg.count <= self._last_index:
+            self._restart(f"the heartbeat's count {msg.count} is below the last pulse index {self._last_index}", host_ns)
+            prev = None
+        self._seen_traffic = True
+        if msg.status != self._status and msg.status not in ("OK", "STUCK"):
+            self._event("status", f"unknown heartbeat status {msg.status!r}", host_ns)
+        self._status = msg.status
+        if msg.status == "STUCK":
+            if not self._stuck:
+                self._stuck = True
+                self._count("stuck")
+                self._event("stuck", f"the box reports its edge input stuck (count frozen at {msg.count})", host_ns)
+        elif msg.status == "OK" and prev is not None and msg.count == prev.count and self._pulses_this_boot:
+            if not self._stuck:
+                self._stuck = True
+                self._count("stuck")
+                dt = (msg.box_us - prev.box_us) / 1e6
+                self._event(
+                    "stuck",
+                    f"no pulses counted for {dt:.1f} s although the box reports OK (count frozen at {msg.count})",
+                    host_ns,
+                )
+        elif self._stuck and prev is not None and msg.count > prev.count:
+            self._stuck = False
+            self._event("unstuck", f"the box counts again (count {msg.count})", host_ns, logging.INFO)
+        self._prev_hbt = msg
+        self.last_heartbeat = msg
+        self._pulses_since_hbt = 0
+
+    def _version(self, msg: VersionInfo, host_ns: int) -> None:
+        self._count("versions")
+        self.version = msg
+        note = "" if msg.protocol == PROTOCOL_VERSION else f"; this reader speaks protocol {PROTOCOL_VERSION}"
+        self._event(
+            "version",
+            f"{msg.device} firmware {msg.firmware}, protocol {msg.protocol}{note}",
+            host_ns,
+            logging.INFO if not note else logging.WARNING,
+        )
+        if self._seen_traffic:
+            self._restart("the box announced itself again ($VER): it powered up anew", host_ns)
+        self._seen_traffic = True

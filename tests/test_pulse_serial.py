@@ -1,0 +1,412 @@
+"""The pulse box's line protocol and the reader (rig.pulse.serial_box).
+
+The parser is checked line by line (every kind of error names its reason) and against the
+simulated box's encoder. The reader is checked on real pseudo-terminals: first one this
+test writes to (exact content, exact expectations), then the simulated pulse box
+(:class:`rig.sim.pulsebox.PulseBox`) with its faults, against the box's ground truth.
+"""
+
+from __future__ import annotations
+
+import doctest
+import functools
+import operator
+import os
+import random
+import time
+import tty
+
+import numpy as np
+import pytest
+
+import rig.pulse.serial_box as serial_box_module
+from rig.pulse import (
+    BoxEvent,
+    Heartbeat,
+    Pulse,
+    PulseBoxReader,
+    PulseEvent,
+    PulseLineError,
+    Unknown,
+    VersionInfo,
+    check_pulse_train,
+    device_path,
+    parse_line,
+)
+from rig.sim.pulsebox import PulseBox, PulseBoxFaults, build_line
+from rig.sim.pulsebox import parse_line as sim_parse_line
+from rig.sim.timeline import HostClock, Timeline
+
+FPS = 90
+PERIOD_US = 1e6 / FPS
+
+
+def _cs(body: bytes) -> int:
+    return functools.reduce(operator.xor, body, 0)
+
+
+def _line(body: bytes, checksum: int | None = None, end: bytes = b"\r\n") -> bytes:
+    return b"$%s*%02X%s" % (body, _cs(body) if checksum is None else checksum, end)
+
+
+def _wait(cond, timeout: float = 5.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return cond()
+
+
+def _kinds(events: list[BoxEvent], skip=("bad_line",)) -> list[str]:
+    return [e.kind for e in events if e.kind not in skip]
+
+
+# --------------------------------------------------------------------------- parser
+
+
+def test_docstrings_run():
+    assert doctest.testmod(serial_box_module, raise_on_error=False).failed == 0
+
+
+def test_valid_lines():
+    assert parse_line(b"$PLS,0,5011111*4B\r\n") == Pulse(0, 5011111)
+    assert parse_line(b"$PLS,0,5011111*4B") == Pulse(0, 5011111)  # the terminator is optional
+    assert parse_line(b"$PLS,0,5011111*4b\n") == Pulse(0, 5011111)  # either case of hex, LF alone
+    assert parse_line(_line(b"HBT,6000000,90,OK")) == Heartbeat(6000000, 90, "OK")
+    hb = parse_line(_line(b"HBT,1,2,STUCK"))
+    assert hb == Heartbeat(1, 2, "STUCK") and hb.stuck
+    assert parse_line(_line(b"HBT,1,2,LOW_BATT_3")).status == "LOW_BATT_3"  # unknown tokens accepted
+    assert parse_line(_line(b"VER,SIMPULSE,1.0.0,1")) == VersionInfo("SIMPULSE", "1.0.0", 1)
+    assert parse_line(_line(b"VER,my-box_2,10.2,7")) == VersionInfo("my-box_2", "10.2", 7)
+    assert parse_line(_line(b"XYZ,1,a b,,")) == Unknown("XYZ", ("1", "a b", "", ""))  # reserved for later versions
+    assert parse_line(_line(b"Abc")) == Unknown("Abc", ())
+    assert parse_line(_line(b"PLS,%d,0" % (2**63 - 1))) == Pulse(2**63 - 1, 0)
+    assert parse_line(bytearray(b"$PLS,0,5011111*4B\r\n")) == Pulse(0, 5011111)
+
+
+def test_resync_on_the_last_dollar():
+    good = _line(b"PLS,7,123")
+    for noise in (b"\x00\xff", b"$PL", b"*3$", b"garbage$$", b"\r"):
+        assert parse_line(noise + good) == Pulse(7, 123)
+
+
+@pytest.mark.parametrize(
+    "line, reason, field",
+    [
+        (b"", "framing", None),
+        (b"\r\n", "framing", None),
+        (b"PLS,1,2*00\r\n", "framing", None),  # no '$'
+        (b"$PLS,1,2\r\n", "framing", None),  # no checksum
+        (b"$PLS,1,2*0\r\n", "framing", None),  # one hex digit
+        (b"$PLS,1,2*0G\r\n", "framing", None),
+        (b"$PLS,1,2*00 \r\n", "framing", None),  # trailing junk
+        (b"$PLS,1*2*00\r\n", "framing", None),  # two '*'
+        (_line(b"PLS,1,2", 0x00), "checksum", None),
+        (_line(b"PLS,1,\x012"), "encoding", None),
+        (_line(b"PLS,1,\xe92"), "encoding", None),
+        (_line(b"PLS,1"), "shape", None),
+        (_line(b"PLS,1,2,3"), "shape", None),
+        (_line(b"HBT,1,2"), "shape", None),
+        (_line(b"VER,A,1"), "shape", None),
+        (_line(b"PL"), "shape", None),
+        (_line(b"P1S,1,2"), "shape", None),
+        (_line(b"PLSX,1,2"), "shape", None),
+        (_line(b",1,2"), "shape", None),
+        (_line(b"PLS,-1,2"), "field", "index"),
+        (_line(b"PLS,01,2"), "field", "index"),  # no leading zeros
+        (_line(b"PLS,,2"), "field", "index"),
+        (_line(b"PLS,1, 2"), "field", "box_us"),
+        (_line(b"PLS,1,%d" % 2**63), "field", "box_us"),
+        (_line(b"PLS,1,2.0"), "field", "box_us"),
+        (_line(b"HBT,1,x,OK"), "field", "count"),
+        (_line(b"HBT,1,2,"), "field", "status"),
+        (_line(b"HBT,1,2,O K"), "field", "status"),
+        (_line(b"VER,SIM PULSE,1.0,1"), "field", "device"),
+        (_line(b"VER,SIM,1.0a,1"), "field", "firmware"),
+        (_line(b"VER,SIM,1.0,v1"), "field", "protocol"),
+    ],
+)
+def test_invalid_lines_name_what_is_wrong(line, reason, field):
+    with pytest.raises(PulseLineError) as info:
+        parse_line(line)
+    e = info.value
+    assert e.reason == reason and e.field == field and e.line == line
+    assert str(e).startswith(reason + ":")
+    if field:
+        assert field in str(e)
+    assert isinstance(e, ValueError)
+
+
+def test_checksum_error_message_gives_both_values():
+    with pytest.raises(PulseLineError, match=r"checksum: 48 computed, 4B sent"):
+        parse_line(b"$PLS,0,5011112*4B\r\n")
+    with pytest.raises(TypeError):
+        parse_line("$PLS,0,5011111*4B")  # text, not bytes
+
+
+def test_agrees_with_the_sims_encoder_and_reference_parser():
+    rng = random.Random(5)
+    for _ in range(2000):
+        kind = rng.choice(["PLS", "HBT", "VER", "QRS"])
+        if kind == "PLS":
+            fields = (rng.randrange(2**63), rng.randrange(2**40))
+        elif kind == "HBT":
+            fields = (rng.randrange(2**40), rng.randrange(10**6), rng.choice(["OK", "STUCK", "X_1"]))
+        elif kind == "VER":
+            fields = ("SIMPULSE", rng.choice(["1.0.0", "2", "0.9.13"]), rng.randrange(5))
+        else:
+            fields = (rng.randrange(100), "a-b")
+        line = build_line(kind, *fields)
+        ours, ref = parse_line(line), sim_parse_line(line)
+        if kind == "PLS":
+            assert (ours.index, ours.box_us) == (ref["index"], ref["box_us"])
+        elif kind == "HBT":
+            assert (ours.box_us, ours.count, ours.status) == (ref["box_us"], ref["count"], ref["status"])
+        elif kind == "VER":
+            assert (ours.device, ours.firmware, ours.protocol) == (ref["device"], ref["firmware"], ref["protocol"])
+        else:
+            assert ours == Unknown(ref["type"], tuple(ref["fields"]))
+        # One flipped byte of the body (never a delimiter) always fails, as a checksum error.
+        pos = rng.randrange(1, line.index(b"*"))
+        if line[pos : pos + 1] in b",":
+            continue
+        flipped = (
+            line[:pos]
+            + bytes([rng.choice([c for c in range(0x21, 0x7F) if c not in b"$*," and c != line[pos]])])
+            + line[pos + 1 :]
+        )
+        with pytest.raises(PulseLineError) as info:
+            parse_line(flipped)
+        assert info.value.reason == "checksum"
+
+
+def test_device_urls():
+    assert device_path("serial:///dev/ttyACM0") == "/dev/ttyACM0"
+    assert device_path("serial:///tmp/x%20y/ttyPULSE?baudrate=9600") == "/tmp/x y/ttyPULSE"
+    assert device_path("/dev/pts/5") == "/dev/pts/5"
+    assert device_path("socket://localhost:7000") == "socket://localhost:7000"
+    with pytest.raises(ValueError, match="no device path"):
+        device_path("serial://")
+    assert PulseBoxReader("serial:///dev/null?baudrate=9600").baudrate == 9600
+    with pytest.raises(ValueError, match="unknown option"):
+        PulseBoxReader("serial:///dev/null?parity=E")
+    with pytest.raises(ValueError, match="baudrate"):
+        PulseBoxReader("/dev/null", baudrate=0)
+
+
+# --------------------------------------------------------------------------- the reader on a plain pty
+
+
+class _Pty:
+    """A pseudo-terminal this test writes to (the reader opens its slave by path)."""
+
+    def __init__(self):
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.master)
+        tty.setraw(self.slave)
+        self.path = os.ttyname(self.slave)
+
+    def write(self, *lines: bytes) -> None:
+        os.write(self.master, b"".join(lines))
+
+    def close_master(self) -> None:
+        if self.master is not None:
+            os.close(self.master)
+            self.master = None
+
+    def close(self) -> None:
+        self.close_master()
+        os.close(self.slave)
+
+
+@pytest.fixture
+def pty_():
+    p = _Pty()
+    yield p
+    p.close()
+
+
+def _pls(i: int, us: int) -> bytes:
+    return _line(b"PLS,%d,%d" % (i, us))
+
+
+def _hbt(us: int, count: int, status: bytes = b"OK") -> bytes:
+    return _line(b"HBT,%d,%d,%s" % (us, count, status))
+
+
+def test_reader_sequence_of_faults(pty_):
+    with PulseBoxReader(pty_.path, silence_timeout=5.0) as reader:
+        assert reader.wait_connected(2.0)
+        t_before = time.perf_counter_ns()
+        pty_.write(_line(b"VER,SIMPULSE,1.0.0,1"), _hbt(0, 0))
+        pty_.write(*(_pls(i, 1000 + 11111 * i) for i in range(5)))
+        pty_.write(_pls(7, 1000 + 11111 * 7))  # 5 and 6 lost
+        pty_.write(b"\x8f\x00$PLS,8,9*00\r\n")  # noise, and a bad checksum
+        pty_.write(b"\x03\x7f" + _pls(9, 1000 + 11111 * 9))  # noise before a good line: resynchronised
+        pty_.write(_line(b"ZZZ,1"))  # unknown type: ignored, not bad
+        pty_.write(_pls(0, 50), _pls(1, 11161))  # the index went back: a restart without $VER
+        pty_.write(_hbt(1_000_050, 2), _hbt(2_000_050, 2))  # count frozen while the box says OK
+        pty_.write(_pls(2, 2_011_161))  # and counting again
+        pty_.write(_line(b"VER,SIMPULSE,1.0.1,2"), _pls(0, 7))  # a power-up, announced; protocol 2
+        assert _wait(lambda: reader.stats.lines >= 18)
+        t_after = time.perf_counter_ns()
+    assert not reader.running
+    pulses = reader.drain()
+    assert [(p.index, p.boot) for p in pulses] == [(0, 0), (1, 0), (2, 0), (3, 0), (4, 0), (7, 0), (9, 0),
+                                                    (0, 1), (1, 1), (2, 1), (0, 2)]  # fmt: skip
+    assert all(isinstance(p, PulseEvent) and t_before <= p.host_ns <= t_after for p in pulses)
+    assert all(abs(p.wall_ns - time.time_ns()) < 60e9 for p in pulses)
+    assert [p.host_ns for p in pulses] == sorted(p.host_ns for p in pulses)
+    ev = reader.box_events
+    assert _kinds(ev) == ["connected", "version", "gap", "gap", "restart", "stuck", "unstuck", "version", "restart"]
+    details = {e.kind: e.detail for e in ev}
+    gaps = [e.detail for e in ev if e.kind == "gap"]
+    assert gaps == ["2 pulse lines missing (index 5..6)", "1 pulse line missing (index 8)"]
+    assert "went back from 9 to 0" in next(e.detail for e in ev if e.kind == "restart")
+    assert "count frozen at 2" in details["stuck"] and "reports OK" in details["stuck"]
+    assert "protocol 2" in [e.detail for e in ev if e.kind == "version"][1]
+    assert "$VER" in [e.detail for e in ev if e.kind == "restart"][1]
+    bad = [e for e in ev if e.kind == "bad_line"]
+    assert len(bad) == 1 and bad[0].detail.startswith("checksum:")
+    st = reader.stats
+    assert st.bad_lines == 1 and st.bad_by_reason == {"checksum": 1} and st.resynced == 1
+    assert st.unknown == 1 and st.missing == 3 and st.restarts == 2 and st.stuck == 1 and st.pulses == 11
+    assert reader.version == VersionInfo("SIMPULSE", "1.0.1", 2)
+
+
+def test_reader_stuck_flag_box_clock_back_and_silence(pty_):
+    with PulseBoxReader(pty_.path, silence_timeout=0.3) as reader:
+        assert reader.wait_connected(2.0)
+        pty_.write(_pls(10, 5_000_000), _pls(11, 5_011_111))
+        pty_.write(_hbt(5_020_000, 12, b"STUCK"), _hbt(6_020_000, 12, b"STUCK"))  # one stuck event, not two
+        pty_.write(_pls(12, 6_500_000))
+        pty_.write(_pls(13, 400))  # index on, clock back: the box restarted (and counted on?) -> restart
+        pty_.write(_hbt(1_000_000, 14, b"WARM"))  # an unknown status is reported
+        assert _wait(lambda: reader.stats.lines >= 7)
+        assert _wait(lambda: "silent" in _kinds(reader.box_events), 2.0)
+        pty_.write(_pls(14, 11_511))
+        assert _wait(lambda: "resumed" in _kinds(reader.box_events))
+    kinds = _kinds(reader.box_events)
+    assert kinds == ["connected", "stuck", "unstuck", "restart", "status", "silent", "resumed"]
+    assert "the box reports its edge input stuck" in reader.box_events[1].detail
+    assert "clock went back" in reader.box_events[3].detail
+    assert [p.boot for p in reader.drain()] == [0, 0, 0, 1, 1]
+
+
+def test_reader_disconnect_without_reconnect_stops(pty_):
+    reader = PulseBoxReader(pty_.path, reconnect=False).start()
+    try:
+        assert reader.wait_connected(2.0)
+        pty_.write(_pls(0, 1), b"$PLS,1,")  # a line cut by the disconnect
+        assert _wait(lambda: reader.stats.pulses == 1)
+        pty_.close_master()
+        assert _wait(lambda: not reader.running)
+    finally:
+        reader.close()
+    kinds = _kinds(reader.box_events, skip=())
+    assert kinds == ["connected", "bad_line", "disconnect"]
+    assert "cut by the disconnect" in reader.box_events[1].detail
+    assert reader.stats.disconnects == 1 and reader.error is None
+    assert [p.index for p in reader] == [0]  # iteration ends: closed, queue empty
+
+
+def test_reader_open_failure():
+    reader = PulseBoxReader("/nonexistent/ttyPULSE", reconnect=False).start()
+    assert _wait(lambda: not reader.running)
+    reader.close()
+    assert _kinds(reader.box_events) == ["open_failed"] and not reader.connected
+    assert reader.get(timeout=0.01) is None and list(reader) == []
+
+
+# --------------------------------------------------------------------------- the reader on the simulated box
+
+
+def _box(faults: PulseBoxFaults | None = None, **kw) -> PulseBox:
+    kw.setdefault("power_up_delay", 0.15)
+    return PulseBox(Timeline(fps=FPS), HostClock(), faults=faults, **kw).start()
+
+
+def _read_box(box: PulseBox, seconds: float, **kw) -> tuple[PulseBoxReader, list[PulseEvent], int]:
+    with PulseBoxReader(box.url or box.path, **kw) as reader:
+        assert reader.wait_connected(2.0)
+        time.sleep(seconds)
+        stop_ns = time.perf_counter_ns()
+        time.sleep(0.05)
+    box.stop()
+    return reader, reader.drain(), stop_ns
+
+
+def test_sim_box_missing_noise_and_extra_pulses(tmp_path):
+    faults = PulseBoxFaults(miss_probability=0.05, extra_probability=0.04, noise_probability=0.1, noise_kind="mixed")
+    box = _box(faults, seed=11, link=tmp_path / "ttyPULSE", clock_offset_us=3_000_000)
+    reader, pulses, stop_ns = _read_box(box, 1.6)
+    truth = [r for r in box.truth if r.host_ns > 0 and r.host_ns < stop_ns - 50_000_000]
+    assert {"", "missing", "corrupt", "garbage"} <= {r.fault for r in box.truth}
+    got = {(p.index, p.box_us) for p in pulses}
+    intact = {(r.box_index, r.box_us) for r in truth if r.fault in ("", "garbage")}
+    assert intact <= got, "every intact line, garbage before it or not, becomes a pulse"
+    assert not {(r.box_index, r.box_us) for r in box.truth if r.fault == "corrupt"} & got
+    # Every pulse arrived after its edge and soon after the box wrote it (the box stamps just after
+    # its write returns, so the reader's thread may get there first when the box thread is preempted).
+    rec = {(r.box_index, r.box_us): r for r in box.truth if r.host_ns > 0}
+    since_edge = np.array([p.host_ns - rec[(p.index, p.box_us)].due_ns for p in pulses])
+    since_write = np.array([p.host_ns - rec[(p.index, p.box_us)].host_ns for p in pulses])
+    assert since_edge.min() > 0 and since_write.min() > -20e6 and np.median(since_write) < 20e6
+    # Gaps: exactly the indices whose lines were lost or corrupted (inside the read).
+    missing_idx = sorted({r.box_index for r in box.truth if r.fault in ("missing", "corrupt")}
+                         & set(range(min(p.index for p in pulses), max(p.index for p in pulses))))  # fmt: skip
+    assert reader.stats.missing == len(missing_idx) > 0
+    assert sum(1 for e in reader.box_events if e.kind == "gap") >= 1
+    st = reader.stats
+    assert st.bad_lines >= sum(1 for r in truth if r.fault == "corrupt") and st.resynced >= 1
+    assert st.bad_by_reason.get("checksum", 0) >= sum(1 for r in truth if r.fault == "corrupt")
+    assert st.restarts == 0 and st.disconnects == 0 and st.pulses == len(pulses)
+    # Extra edges: well-formed lines, found only by their clock being off the pulse grid.
+    us = np.array([p.box_us for p in pulses], dtype=np.float64)
+    rep = check_pulse_train(us, PERIOD_US)
+    true_extra = {r.box_us for r in box.truth if r.kind == "extra" and (r.box_index, r.box_us) in got}
+    found = set(rep.extra.astype(np.int64).tolist())
+    far = {u for u in true_extra if abs(((u - us[0]) / PERIOD_US) % 1 - 0.5) < 0.45}  # > 2 % off the grid
+    assert true_extra and far <= found <= true_extra
+
+
+def test_sim_box_stuck_flagged_then_link_drop(tmp_path):
+    faults = PulseBoxFaults(stuck=[(0.5, 0.5)], disconnect=[(1.4, 0.4)], reconnect_resets=False)
+    box = _box(faults, link=tmp_path / "ttyPULSE", heartbeat_s=0.2)
+    reader, pulses, _ = _read_box(box, 2.4)
+    kinds = _kinds(reader.box_events)
+    assert kinds[0] == "connected" and kinds.count("stuck") == 1 and kinds.count("unstuck") == 1
+    i = kinds.index
+    assert i("stuck") < i("unstuck") < i("disconnect") < i("reconnect") < i("gap")
+    assert "restart" not in kinds, "the self-powered box kept counting"
+    # The gap holds the pulses counted while the link was down (and those written before the reader
+    # had the new port open: opening a port discards what is pending).
+    gap = next(e for e in reader.box_events if e.kind == "gap")
+    down = sorted(r.box_index for r in box.truth if r.fault == "down")
+    lo, hi = (int(x) for x in gap.detail.split("index ")[1].rstrip(")").split(".."))
+    assert down and lo <= down[0] and down[-1] <= hi and hi - lo + 1 < len(down) + 0.35 * FPS
+    assert [p.index for p in pulses] == sorted(p.index for p in pulses) and {p.boot for p in pulses} == {0}
+    stuck = [r for r in box.truth if r.fault == "stuck"]
+    assert stuck and not {r.genlock_index for r in stuck} & {r.genlock_index for r in box.truth if r.box_index in
+                                                               {p.index for p in pulses}}  # fmt: skip
+    st = reader.stats
+    assert st.disconnects == 1 and st.reconnects == 1 and st.stuck == 1
+
+
+def test_sim_box_hung_and_rebooted_then_powered_off_link(tmp_path):
+    faults = PulseBoxFaults(stuck=[(0.5, 0.7)], stuck_mode="silent", disconnect=[(1.8, 0.3)], reconnect_resets=True)
+    box = _box(faults, link=tmp_path / "ttyPULSE")
+    reader, pulses, _ = _read_box(box, 2.7, silence_timeout=0.4)
+    kinds = _kinds(reader.box_events)
+    i = kinds.index
+    assert i("silent") < i("resumed") < i("restart") < i("disconnect") < i("reconnect")
+    assert kinds.count("restart") == 2, "the watchdog reboot, and the power-up after the link came back"
+    boots = [p.boot for p in pulses]
+    assert boots == sorted(boots) and set(boots) == {0, 1, 2}
+    for b in (0, 1, 2):
+        idx = [p.index for p in pulses if p.boot == b]
+        assert idx == sorted(idx) and len(idx) > 10
+    first_after_reboot = next(p for p in pulses if p.boot == 1)
+    assert first_after_reboot.index == 0 and first_after_reboot.box_us < 1.01 * PERIOD_US
+    assert reader.stats.restarts == 2 and reader.stats.reconnects == 1
