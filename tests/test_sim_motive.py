@@ -227,3 +227,21 @@ def test_faults_are_observable_by_the_client():
             assert [d.name for d in client.model_definitions.rigid_bodies] == ["Prop1"]
     finally:
         motive.stop()
+
+
+@pytest.mark.parametrize("fps, drop", [(89.91, True), (120.0, False), (100.0, False)])
+def test_sim_timecode_decodes_to_consecutive_mocap_frames(fps, drop):
+    """The sim's SMPTE labels, read back with rig.pulse.timecode, count every mocap frame once."""
+    import numpy as np
+
+    from rig.pulse.timecode import mocap_frame_index
+
+    timeline = Timeline(fps=fps)
+    motive = SimMotive(MotiveConfig(fps=fps, command_port=0), TinyScene(), HostClock(), timeline)
+    assert motive._tc_drop is drop
+    k = np.r_[np.arange(0, 500), np.arange(int(fps * 59.5), int(fps * 61)), np.arange(int(fps * 599), int(fps * 601))]
+    labels = [motive._timecode(int(i)) for i in k]
+    index = mocap_frame_index(np.array([t for t, _ in labels], np.uint32), np.array([s for _, s in labels]),
+                              fps=fps, tc_rate=motive._tc_rate, drop_frame=drop)
+    assert np.array_equal(index - index[0], k - k[0])
+    assert labels[0][0] >> 24 == 10  # the configured start, 10:00:00:00

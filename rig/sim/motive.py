@@ -175,11 +175,16 @@ class SimMotive:
         self._pending_restarts: list[float] = []
         self._pending_model_changes: list[float] = []
         self._tick_origin_ns = time.perf_counter_ns() - 3_600 * 1_000_000_000  # "the PC booted an hour ago"
-        tc_rate = 30 if round(self.fps) % 30 == 0 or abs(self.fps / 29.97 - round(self.fps / 29.97)) < 1e-6 else 25
+        ntsc = abs(self.fps - round(self.fps)) > 1e-6 and abs(self.fps * 1.001 - round(self.fps * 1.001)) < 1e-3
+        tc_rate = 30 if ntsc or round(self.fps) % 30 == 0 else 25
         self._tc_rate = tc_rate
-        self._tc_drop = abs(self.fps / 29.97 - round(self.fps / 29.97)) < 1e-6 and round(self.fps) % 30 != 0
+        self._tc_drop = ntsc and tc_rate == 30  # 29.97 drop-frame timecode for the NTSC mocap rates
         hh, mm, ss, ff = (int(x) for x in config.timecode_start.replace(";", ":").split(":"))
-        self._tc_origin = ((hh * 60 + mm) * 60 + ss) * tc_rate + ff
+        origin = ((hh * 60 + mm) * 60 + ss) * tc_rate + ff
+        if self._tc_drop:  # the start is a drop-frame label: two labels fewer per minute but every tenth
+            minutes = hh * 60 + mm
+            origin -= 2 * (minutes - minutes // 10)
+        self._tc_origin = origin
 
     # ------------------------------------------------------------------ lifecycle
 
