@@ -63,15 +63,7 @@ def inputs_for(take, *, edges=None, pulses=False) -> SyncInputs:
 
 def errors_us(take, sync_map) -> np.ndarray:
     """Per frame with an audio position: computed − true audio position, in µs."""
-    truth = take.true_audio_sample_rec
-    # rows of the map ↔ genlock frames: through the datagrams (frame number and run ↔ genlock index)
-    k_by_key = {}
-    segment = np.cumsum(np.r_[0, np.diff(take.frame_number) < -16])  # the runs between restarts, in arrival order
-    for fn, seg, k in zip(take.frame_number.tolist(), segment.tolist(), take.genlock_index.tolist()):
-        k_by_key.setdefault((seg, fn), k)
-    rows = np.flatnonzero(np.isfinite(sync_map.audio_sample))
-    k = np.array([k_by_key[(int(sync_map.mocap_segment[r]), int(sync_map.frame_number[r]))] for r in rows])
-    return (sync_map.audio_sample[rows] - truth[k]) / take.spec.sample_rate * 1e6
+    return take.alignment_error_us(sync_map.frame_number, sync_map.mocap_segment, sync_map.audio_sample)
 
 
 def pyxdf_style_errors_us(take) -> np.ndarray:
@@ -99,7 +91,7 @@ def pyxdf_style_errors_us(take) -> np.ndarray:
 
 
 def summary(name: str, err: np.ndarray) -> str:
-    return f"{name:34}{np.sqrt(np.mean(err ** 2)):12.2f}{np.max(np.abs(err)):12.2f}{np.median(err):12.2f}{len(err):9d}"
+    return f"{name:34}{np.sqrt(np.mean(err ** 2)):12.3f}{np.max(np.abs(err)):12.3f}{np.median(err):12.3f}{len(err):9d}"
 
 
 def main() -> int:
@@ -141,7 +133,7 @@ def main() -> int:
     clean = synthesize(SyntheticSpec(duration_s=min(duration, 600.0), seed=args.seed, jitter_s=0.002))
     cut = int(300 * 90)
     keep = (clean.genlock_index < cut) | (clean.genlock_index >= cut + 10)
-    for name in ("frame_number", "recv_ns", "mid_exposure_ticks", "transmit_ticks", "genlock_index"):
+    for name in ("frame_number", "recv_ns", "mid_exposure_ticks", "transmit_ticks", "genlock_index", "run"):
         setattr(clean, name, getattr(clean, name)[keep])
     xdf10 = pyxdf_style_errors_us(clean)
     print(summary("pyxdf-style, 10 frames dropped", xdf10))

@@ -30,14 +30,9 @@ def box(take, keep=None):
     return PulseLog(take.pulse_index[keep], take.pulse_box_us[keep], take.pulse_host_ns[keep])
 
 
-def errors_us(take, sm: SyncMap) -> np.ndarray:
-    run = np.cumsum(np.r_[0, np.diff(take.frame_number) < -16])
-    k_of = {}
-    for fn, r, k in zip(take.frame_number.tolist(), run.tolist(), take.genlock_index.tolist()):
-        k_of.setdefault((r, fn), k)
-    rows = np.flatnonzero(np.isfinite(sm.audio_sample))
-    k = np.array([k_of[(int(sm.mocap_segment[i]), int(sm.frame_number[i]))] for i in rows])
-    return (sm.audio_sample[rows] - take.true_audio_sample_rec[k]) / take.spec.sample_rate * 1e6
+def errors_us(take, sync_map) -> np.ndarray:
+    """Per frame with an audio position: computed − true audio position, in µs."""
+    return take.alignment_error_us(sync_map.frame_number, sync_map.mocap_segment, sync_map.audio_sample)
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +46,7 @@ def test_sync_channel_aligns_to_the_microsecond_through_loss_restart_and_overflo
     sm = compute_sync_map(inputs(take, edges))
     assert sm.method == "sync_channel" and sm.verdict == "locked"
     err = errors_us(take, sm)
-    received = len(np.unique(np.c_[np.cumsum(np.r_[0, np.diff(take.frame_number) < -16]), take.frame_number], axis=0))
+    received = len(np.unique(np.c_[take.run, take.frame_number], axis=0))
     assert len(sm.frame_number) == received
     # only the frames exposed while the dropped block played (or outside the recording) have no audio
     assert received - 5 <= len(err) < received

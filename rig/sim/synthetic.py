@@ -84,9 +84,25 @@ class SyntheticTake:
     pulse_host_ns: np.ndarray
     # truth
     genlock_index: np.ndarray  # k of each mocap datagram
+    run: np.ndarray  # which run of frame numbers (0, then 1 after a server restart) each datagram belongs to
     true_audio_sample_rec: np.ndarray  # per genlock frame k: its audio sample position in the recorder's count
     dropped_true_samples: list[tuple[int, int]]  # (first true sample, count) of each dropped block
     signal: HeadsetSignal
+
+    def alignment_error_us(self, frame_number, mocap_segment, audio_sample) -> np.ndarray:
+        """Computed − true audio position (µs) of every row of a sync map that has one.
+
+        Rows are (run, frame number) pairs; runs are numbered in take order, as a
+        sync map numbers its mocap segments.
+        """
+        if not len(self.run) == len(self.frame_number) == len(self.genlock_index):
+            raise ValueError("the take's datagram columns differ in length (filtered some but not all?)")
+        k_of = {}
+        for run, number, k in zip(self.run.tolist(), self.frame_number.tolist(), self.genlock_index.tolist()):
+            k_of.setdefault((run, number), k)
+        rows = np.flatnonzero(np.isfinite(audio_sample))
+        k = np.array([k_of[(int(mocap_segment[r]), int(frame_number[r]))] for r in rows], dtype=np.int64)
+        return (np.asarray(audio_sample)[rows] - self.true_audio_sample_rec[k]) / self.spec.sample_rate * 1e6
 
     def recorded_to_true(self, n_rec: np.ndarray) -> np.ndarray:
         """True sample index of recorder sample ``n_rec`` (undoing the dropped blocks)."""
@@ -123,6 +139,7 @@ def synthesize(spec: SyntheticSpec) -> SyntheticTake:
     T = k / spec.fps
     frame_number = spec.first_frame_number + k
     keep = np.ones(n_frames, bool)
+    run = np.zeros(n_frames, np.int64)
     if spec.loss > 0:
         starts = rng.random(n_frames) < spec.loss / spec.mean_burst
         for s in np.flatnonzero(starts):
@@ -132,6 +149,7 @@ def synthesize(spec: SyntheticSpec) -> SyntheticTake:
         r1 = int((spec.restart_at_s + spec.restart_outage_s) * spec.fps)
         keep[r0:r1] = False
         frame_number[r1:] = 1 + (k[r1:] - r1)
+        run[r1:] = 1
     freq = 10_000_000
     exposure_host = host_ns(T)
     mid_ticks = (exposure_host * freq / 1e9).astype(np.int64)
@@ -179,5 +197,5 @@ def synthesize(spec: SyntheticSpec) -> SyntheticTake:
         block_first_sample=block_first_rec, block_frames=np.full(len(block_first_rec), spec.block_frames, np.int64),
         block_host_ns=block_host.astype(np.int64), block_overflow=overflow_flag,
         pulse_index=j, pulse_box_us=box_us, pulse_host_ns=line_host.astype(np.int64),
-        genlock_index=k[idx], true_audio_sample_rec=s_rec, dropped_true_samples=drops, signal=signal,
+        genlock_index=k[idx], run=run[idx], true_audio_sample_rec=s_rec, dropped_true_samples=drops, signal=signal,
     )  # fmt: skip
