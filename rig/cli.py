@@ -188,10 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
     listen.add_argument("--duration", type=float, help="stop after this many seconds")
     listen.set_defaults(run=natnet_listen, mode=None)
 
-    from .sim.motive import STREAMABLE
-
     sim = rooms.add_parser("sim", help="run the simulated rig (Motive, performers, headsets, pulse box)")
-    sim.add_argument("--natnet-version", default="4.1", choices=[str(v) for v in STREAMABLE])
+    sim.add_argument("--natnet-version", default="4.1", help="3.0, 3.1, 4.0, 4.1 or 4.2 (default 4.1)")
     sim.add_argument("--fps", type=float, default=90.0, help="mocap frame rate, 30..360 (default 90)")
     sim_mode = sim.add_mutually_exclusive_group()
     sim_mode.add_argument("--unicast", dest="mode", action="store_const", const="unicast")

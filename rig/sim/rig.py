@@ -61,6 +61,14 @@ class SimConfig:
     def __post_init__(self):
         if self.audio not in AUDIO_BACKENDS:
             raise ValueError(f"audio backend {self.audio!r} is not one of {', '.join(AUDIO_BACKENDS)}")
+        from .motive import STREAMABLE
+
+        try:
+            version = Version.parse(self.natnet_version)
+        except ValueError as exc:
+            raise ValueError(f"{exc}; the simulated Motive streams {', '.join(map(str, STREAMABLE))}") from None
+        if version[:2] not in [v[:2] for v in STREAMABLE]:
+            raise ValueError(f"NatNet {version} is not streamed by the simulated Motive; choose {', '.join(map(str, STREAMABLE))}")
         if self.sample_rate not in (44_100, 48_000):
             raise ValueError(f"sample rate {self.sample_rate} is not 44100 or 48000")
 
