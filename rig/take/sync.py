@@ -154,14 +154,6 @@ def _audio_parts(a: AudioLog, warnings: list[str]) -> list[_AudioPart]:
     return parts
 
 
-def _host_of_sample(parts: list[_AudioPart], n: np.ndarray) -> np.ndarray:
-    out = np.full(len(n), np.nan)
-    for p in parts:
-        inside = (n >= p.first_sample) & (n < p.stop_sample)
-        out[inside] = p.host_fit(n[inside])
-    return out
-
-
 def _sample_of_host(part: _AudioPart, host_ns: np.ndarray) -> np.ndarray:
     return np.asarray(part.host_fit.inverse(host_ns), dtype=np.float64)
 
