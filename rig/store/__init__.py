@@ -1,0 +1,39 @@
+"""Floor-1 storage building blocks: append-only record files, crash-safe audio files, take names.
+
+Use::
+
+    from rig.store import RecordWriter, RecordReader, recover, read_index
+    from rig.store import AudioFileWriter, create_take_dir, validate_name
+
+Imports only numpy, soundfile and the standard library (ARCHITECTURE floors).
+"""
+
+from rig.store.audio_file import AudioFileError, AudioFileWriter
+from rig.store.names import InvalidNameError, TakeExistsError, create_take_dir, validate_name
+from rig.store.records import (
+    Record,
+    RecordFileError,
+    RecordIndex,
+    RecordReader,
+    RecordWriter,
+    RecoveryReport,
+    read_index,
+    recover,
+)
+
+__all__ = [
+    "AudioFileError",
+    "AudioFileWriter",
+    "InvalidNameError",
+    "Record",
+    "RecordFileError",
+    "RecordIndex",
+    "RecordReader",
+    "RecordWriter",
+    "RecoveryReport",
+    "TakeExistsError",
+    "create_take_dir",
+    "read_index",
+    "recover",
+    "validate_name",
+]
