@@ -1,0 +1,562 @@
+"""Capture from a sounddevice input stream: monitor while idle, write RF64 + a block log while recording.
+
+The pattern of python-sounddevice's ``rec_unlimited.py`` (reference ``sync-and-recording.md``
+§3.1): the PortAudio callback only copies the block and its timing into a
+:class:`queue.SimpleQueue`; one consumer thread drains the queue, computes the monitoring
+levels and, while recording, writes the blocks to ``input.rf64`` and one record per block
+to ``blocks.rec``. The stream runs from :meth:`AudioCapture.open` to :meth:`AudioCapture.close`
+(so levels are live between takes); files exist only between :meth:`start_recording` and
+:meth:`stop_recording`::
+
+    from rig.audio import AudioCapture, parse_audio_url, read_block_log
+
+    spec = parse_audio_url("sounddevice://OctaMic?channels=1,2,3&sync=3&hostapi=ASIO")
+    with AudioCapture(spec) as cap:                 # opens and starts the stream
+        cap.status().peak                           # per channel, last ~0.25 s
+        cap.start_recording(take / "audio")         # creates input.rf64 + blocks.rec exclusively
+        ...
+        summary = cap.stop_recording()              # RecordingSummary(frames, blocks, first_sample, ...)
+    log = read_block_log(take / "audio" / "blocks.rec")   # numpy structured array, one row per block
+
+Which blocks a recording holds: exactly those whose callback ran after
+``start_recording()`` was called and before ``stop_recording()`` was called (judged by the
+callback's ``perf_counter_ns``), so the cut does not depend on how far the consumer lags.
+
+Sample indices: ``first_sample`` counts the frames the stream delivered since it opened
+(int64). A lost block (overflow) is not counted, since PortAudio cannot say how much was lost;
+it shows as the ``input_overflow`` bit (0x2) in the next block's ``status``, and the
+pulse train on the sync channel measures the gap. The file's frame ``i`` is stream sample
+``first_recorded_sample + i``.
+
+Block log (:data:`BLOCK_STRUCT`, kind ``"audio-blocks"``), one record per callback, payload
+little-endian, 32 bytes::
+
+    0  int64    first_sample   stream sample index of the block's first frame
+    8  int32    frames         frames in the block
+   12  float64  adc_time       time.inputBufferAdcTime (s, PortAudio stream clock)
+   20  float64  current_time   time.currentTime (s, same clock)
+   28  uint32   status         PaStreamCallbackFlags (0x1 input underflow, 0x2 input overflow, ...)
+
+The record's ``recv_ns`` is ``time.perf_counter_ns()`` taken first thing in the callback, and
+its ``wall_ns`` is that instant on ``time.time_ns()`` (one offset measured when the stream
+opened). PortAudio's times are on an unspecified, host-API-dependent clock (under JACK:
+frames since the stream started); use sample counting for time, these only as checks.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import sounddevice as sd
+
+from rig.audio.url import AudioDeviceSpec
+from rig.store import AudioFileWriter, RecordReader, RecordWriter, read_index
+from rig.store.records import RECORD_HEADER_SIZE
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "AUDIO_FILE_NAME",
+    "BLOCK_DTYPE",
+    "BLOCK_LOG_KIND",
+    "BLOCK_LOG_NAME",
+    "BLOCK_STRUCT",
+    "INPUT_OVERFLOW",
+    "INPUT_UNDERFLOW",
+    "AudioCapture",
+    "AudioCaptureError",
+    "AudioDeviceNotFoundError",
+    "AudioStatus",
+    "BlockLogError",
+    "RecordingSummary",
+    "read_block_log",
+    "resolve_device",
+]
+
+AUDIO_FILE_NAME = "input.rf64"
+BLOCK_LOG_NAME = "blocks.rec"
+BLOCK_LOG_KIND = "audio-blocks"
+INPUT_UNDERFLOW = 0x1
+INPUT_OVERFLOW = 0x2
+MONITOR_WINDOW_S = 0.25
+
+#: The block log payload (see the module docstring); packed, little-endian.
+BLOCK_STRUCT = np.dtype(
+    [("first_sample", "<i8"), ("frames", "<i4"), ("adc_time", "<f8"), ("current_time", "<f8"), ("status", "<u4")]
+)
+assert BLOCK_STRUCT.itemsize == 32
+#: What :func:`read_block_log` returns: the payload fields plus the record's host times.
+BLOCK_DTYPE = np.dtype(BLOCK_STRUCT.descr + [("recv_ns", "<i8"), ("wall_ns", "<i8")])
+
+
+class AudioCaptureError(RuntimeError):
+    """The stream could not be opened or run, or a recording could not be written."""
+
+
+class AudioDeviceNotFoundError(AudioCaptureError, LookupError):
+    """No (or more than one) input device matches the spec's device name and host API."""
+
+
+class BlockLogError(ValueError):
+    """A file is not a readable audio block log."""
+
+
+@dataclass(frozen=True)
+class AudioStatus:
+    """A snapshot for monitoring (ZMQ status at 2–5 Hz); levels are linear full-scale units."""
+
+    running: bool
+    recording: bool
+    blocks: int  # callbacks seen since open
+    frames: int  # frames delivered since open
+    overflows: int  # callbacks with the input-overflow flag since open
+    peak: tuple[float, ...]  # per recorded channel, over the last ~MONITOR_WINDOW_S
+    rms: tuple[float, ...]
+    recorded_frames: int
+    first_recorded_sample: int | None
+    queue_depth: int
+    error: str | None
+
+    @property
+    def peak_dbfs(self) -> tuple[float, ...]:
+        return tuple(20 * np.log10(p) if p > 0 else -np.inf for p in self.peak)
+
+
+@dataclass(frozen=True)
+class RecordingSummary:
+    """What one recording wrote."""
+
+    directory: Path
+    frames: int
+    blocks: int
+    first_sample: int | None
+    overflows: int
+
+
+def _flags_of(status: Any) -> int:
+    flags = getattr(status, "_flags", None)  # sounddevice.CallbackFlags keeps the raw int here
+    if flags is not None:
+        return int(flags)
+    return sum(bit for bit, name in ((1, "input_underflow"), (2, "input_overflow"), (4, "output_underflow"),
+                                     (8, "output_overflow"), (16, "priming_output")) if getattr(status, name, False))
+
+
+def resolve_device(
+    spec: AudioDeviceSpec,
+    devices: Sequence[Mapping[str, Any]] | None = None,
+    hostapis: Sequence[Mapping[str, Any]] | None = None,
+) -> int | None:
+    """The PortAudio device index for ``spec`` (``None``: the default input device).
+
+    A name matches exactly first, then as a case-insensitive substring; ``hostapi`` matches a
+    host API name the same way. Only devices with at least ``spec.stream_channels`` inputs
+    count. ``devices``/``hostapis`` default to ``sounddevice.query_devices()/query_hostapis()``.
+    Raises :class:`AudioDeviceNotFoundError` listing the input devices when nothing (or more
+    than one device) matches.
+    """
+    if spec.device is None and spec.hostapi is None:
+        return None
+    devices = list(sd.query_devices()) if devices is None else list(devices)
+    hostapis = list(sd.query_hostapis()) if hostapis is None else list(hostapis)
+
+    def listing() -> str:
+        rows = [f"  [{d.get('index', i)}] {d['name']!r} ({hostapis[d['hostapi']]['name']}, {d['max_input_channels']} in)"
+                for i, d in enumerate(devices) if d["max_input_channels"] > 0]
+        return "\n".join(rows) or "  (no input devices)"
+
+    api_ids: set[int] | None = None
+    if spec.hostapi is not None:
+        want = spec.hostapi.lower()
+        exact = {i for i, a in enumerate(hostapis) if a["name"].lower() == want}
+        api_ids = exact or {i for i, a in enumerate(hostapis) if want in a["name"].lower()}
+        if not api_ids:
+            names = ", ".join(repr(a["name"]) for a in hostapis)
+            raise AudioDeviceNotFoundError(f"{spec.url or spec}: no host API matches {spec.hostapi!r}; available: {names}")
+    candidates = [
+        (i, d) for i, d in enumerate(devices)
+        if (api_ids is None or d["hostapi"] in api_ids) and d["max_input_channels"] >= spec.stream_channels
+    ]
+    if isinstance(spec.device, int):
+        found = [(i, d) for i, d in candidates if d.get("index", i) == spec.device]
+    elif spec.device is None:  # only a host API: its default input device
+        found = []
+        for a in sorted(api_ids or ()):
+            idx = hostapis[a].get("default_input_device", -1)
+            found += [(i, d) for i, d in candidates if d.get("index", i) == idx]
+    else:
+        found = [(i, d) for i, d in candidates if d["name"] == spec.device]
+        if not found:
+            found = [(i, d) for i, d in candidates if spec.device.lower() in d["name"].lower()]
+    if len(found) != 1:
+        what = "no input device" if not found else f"{len(found)} input devices"
+        need = f" with >= {spec.stream_channels} inputs" + (f" on host API {spec.hostapi!r}" if spec.hostapi else "")
+        raise AudioDeviceNotFoundError(f"{spec.url or spec}: {what} match {spec.device!r}{need}; input devices:\n{listing()}")
+    i, d = found[0]
+    index = int(d.get("index", i))
+    log.debug("device %r resolved to [%d] %r", spec.device, index, d["name"])
+    return index
+
+
+class _Recording:
+    """The writers of one recording (owned by the consumer thread once started)."""
+
+    def __init__(self, directory: Path, sample_rate: int, channels: int, start_ns: int) -> None:
+        self.directory = directory
+        self.start_ns = start_ns
+        self.stop_ns: int | None = None
+        self.done = threading.Event()
+        self.error: BaseException | None = None
+        self.blocks = 0
+        self.overflows = 0
+        self.first_sample: int | None = None
+        audio_path, log_path = directory / AUDIO_FILE_NAME, directory / BLOCK_LOG_NAME
+        for p in (audio_path, log_path):  # refuse before creating either, so nothing is left half-made
+            if p.exists():
+                raise FileExistsError(f"{p} exists; a recording never overwrites")
+        self.audio = AudioFileWriter(audio_path, sample_rate, channels, "PCM_24", "RF64")
+        try:
+            self.log = RecordWriter(log_path, BLOCK_LOG_KIND)
+        except BaseException:
+            self.audio.close()
+            audio_path.unlink(missing_ok=True)
+            raise
+
+    def close(self) -> None:
+        try:
+            self.audio.close()
+        finally:
+            self.log.close()
+
+
+class AudioCapture:
+    """One input stream named by an :class:`AudioDeviceSpec`; see the module docstring.
+
+    ``stream_factory`` is called like :class:`sounddevice.InputStream` (``device``,
+    ``channels``, ``samplerate``, ``blocksize``, ``dtype``, ``latency``, ``callback``);
+    tests pass :class:`rig.sim.inproc_audio.InProcessInputStream`. ``resolve`` turns the
+    spec's device name into a PortAudio index with :func:`resolve_device` (default: only for
+    the real ``sounddevice.InputStream``; other factories get the name as it is).
+    """
+
+    def __init__(
+        self,
+        spec: AudioDeviceSpec,
+        *,
+        stream_factory: Callable[..., Any] = sd.InputStream,
+        dtype: str = "float32",
+        resolve: bool | None = None,
+        monitor_window_s: float = MONITOR_WINDOW_S,
+    ) -> None:
+        self.spec = spec
+        self.dtype = dtype
+        self._factory = stream_factory
+        self._resolve = (stream_factory is sd.InputStream) if resolve is None else resolve
+        self._columns = np.asarray([c - 1 for c in spec.channels], dtype=np.intp)
+        self._all_columns = list(self._columns) == list(range(spec.stream_channels))
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self._stream: Any = None
+        self._consumer: threading.Thread | None = None
+        self._closing = threading.Event()
+        self._next_sample = 0  # touched only by the callback
+        # monitoring state, touched by the consumer (and read under the lock)
+        n = len(spec.channels)
+        self._window = max(1, int(round(monitor_window_s * spec.sample_rate)))
+        self._ring = np.zeros((self._window, n), np.float64)
+        self._ring_pos = 0
+        self._ring_fill = 0
+        self._peak = (0.0,) * n
+        self._rms = (0.0,) * n
+        self._blocks = 0
+        self._frames = 0
+        self._overflows = 0
+        self._rec: _Recording | None = None
+        self._pending: list[_Recording] = []  # started, not yet picked up by the consumer
+        self._error: BaseException | None = None
+        self._wall_offset_ns = 0
+        self.device_index: int | str | None = None
+
+    # ------------------------------------------------------------------ the audio thread
+
+    def _callback(self, indata: np.ndarray, frames: int, time_info: Any, status: Any) -> None:
+        # Real-time thread: copy and enqueue, nothing else (no allocation beyond the copy, no I/O).
+        host_ns = time.perf_counter_ns()
+        block = indata.copy() if self._all_columns else indata[:, self._columns]  # fancy indexing copies
+        first = self._next_sample
+        self._next_sample = first + frames
+        self._queue.put((block, first, frames, time_info.inputBufferAdcTime, time_info.currentTime, host_ns, _flags_of(status)))
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def open(self) -> AudioCapture:
+        """Open and start the stream and the consumer thread (monitoring starts; nothing is written)."""
+        if self._stream is not None:
+            return self
+        spec = self.spec
+        device = resolve_device(spec) if self._resolve else spec.device
+        self.device_index = device
+        try:
+            stream = self._factory(
+                device=device, channels=spec.stream_channels, samplerate=spec.sample_rate, blocksize=spec.blocksize,
+                dtype=self.dtype, latency=spec.latency, callback=self._callback,
+            )
+        except sd.PortAudioError as exc:
+            raise AudioCaptureError(f"{spec.url or spec}: cannot open the input stream on device {device!r}: {exc}") from exc
+        self._wall_offset_ns = time.time_ns() - time.perf_counter_ns()
+        self._closing.clear()
+        self._consumer = threading.Thread(target=self._consume, name="audio-consumer", daemon=True)
+        self._consumer.start()
+        try:
+            stream.start()
+        except sd.PortAudioError as exc:
+            stream.close()
+            self._closing.set()
+            raise AudioCaptureError(f"{spec.url or spec}: cannot start the input stream: {exc}") from exc
+        self._stream = stream
+        log.info("audio stream open: %s (device %r, %d Hz, channels %s, blocksize %d)",
+                 spec.url or spec, device, spec.sample_rate, list(spec.channels), spec.blocksize)
+        return self
+
+    def close(self) -> None:
+        """Stop any recording, then the stream and the consumer; idempotent."""
+        if self._stream is None:
+            return
+        try:
+            if self.recording:
+                self.stop_recording()
+        finally:
+            stream, self._stream = self._stream, None
+            stream.stop()
+            stream.close()
+            self._closing.set()
+            if self._consumer is not None:
+                self._consumer.join(timeout=5.0)
+            log.info("audio stream closed after %d blocks, %d overflows", self._blocks, self._overflows)
+
+    def __enter__(self) -> AudioCapture:
+        return self.open()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()
+
+    @property
+    def running(self) -> bool:
+        """The stream is open and active (blocks are arriving)."""
+        return self._running()
+
+    @property
+    def recording(self) -> bool:
+        with self._lock:
+            return bool(self._pending) or self._rec is not None
+
+    @property
+    def stream(self) -> Any:
+        """The underlying stream object (``None`` when closed)."""
+        return self._stream
+
+    # ------------------------------------------------------------------ recording
+
+    def start_recording(self, directory: str | os.PathLike[str]) -> Path:
+        """Create ``directory/input.rf64`` and ``directory/blocks.rec`` and record into them.
+
+        ``directory`` must exist. Raises :class:`FileExistsError` (touching nothing) if either
+        file exists, :class:`AudioCaptureError` if the stream is not open or already recording.
+        """
+        if self._stream is None:
+            raise AudioCaptureError("start_recording(): the stream is not open")
+        if self.recording:
+            raise AudioCaptureError("start_recording(): already recording")
+        directory = Path(directory)
+        if not directory.is_dir():
+            raise FileNotFoundError(f"recording directory {directory} does not exist")
+        rec = _Recording(directory, self.spec.sample_rate, len(self.spec.channels), time.perf_counter_ns())
+        with self._lock:
+            self._pending.append(rec)
+        log.info("recording to %s", directory)
+        return directory
+
+    def stop_recording(self, timeout: float = 5.0) -> RecordingSummary:
+        """Write every block captured before this call, close both files and summarise.
+
+        Raises :class:`AudioCaptureError` if not recording, or if writing failed (the files
+        then hold everything up to the failure).
+        """
+        with self._lock:
+            rec = self._pending[-1] if self._pending else self._rec
+            if rec is None:
+                raise AudioCaptureError("stop_recording(): not recording")
+            rec.stop_ns = time.perf_counter_ns()
+        if not rec.done.wait(timeout):
+            raise AudioCaptureError(f"stop_recording(): the writer did not finish within {timeout} s")
+        summary = RecordingSummary(rec.directory, rec.audio.frames_written, rec.blocks, rec.first_sample, rec.overflows)
+        if rec.error is not None:
+            raise AudioCaptureError(f"recording to {rec.directory} failed: {rec.error}") from rec.error
+        log.info("recording stopped: %s: %d frames in %d blocks from sample %s, %d overflows",
+                 rec.directory, summary.frames, summary.blocks, summary.first_sample, summary.overflows)
+        return summary
+
+    # ------------------------------------------------------------------ the consumer thread
+
+    def _consume(self) -> None:
+        get = self._queue.get
+        while True:
+            try:
+                item = get(timeout=0.05)
+            except queue.Empty:
+                item = None
+                if self._closing.is_set():
+                    self._finish_recordings()
+                    return
+            try:
+                if item is not None:
+                    self._monitor(item)
+                self._route(item)
+            except BaseException as exc:  # keep monitoring alive; the recording reports the error
+                log.exception("audio consumer failed")
+                self._error = exc
+
+    def _monitor(self, item: tuple) -> None:
+        block, _first, frames, _adc, _cur, _ns, flags = item
+        x = np.asarray(block, dtype=np.float64)
+        if self.dtype in ("int16", "int32"):
+            x = x / (32768.0 if self.dtype == "int16" else 2147483648.0)
+        w = self._window
+        if len(x) >= w:
+            self._ring[:] = x[-w:]
+            self._ring_pos, self._ring_fill = 0, w
+        else:
+            end = self._ring_pos + len(x)
+            if end <= w:
+                self._ring[self._ring_pos:end] = x
+            else:
+                k = w - self._ring_pos
+                self._ring[self._ring_pos:] = x[:k]
+                self._ring[: end - w] = x[k:]
+            self._ring_pos = end % w
+            self._ring_fill = min(w, self._ring_fill + len(x))
+        r = self._ring[: self._ring_fill] if self._ring_fill < w else self._ring
+        peak = tuple(float(v) for v in np.abs(r).max(axis=0))
+        rms = tuple(float(v) for v in np.sqrt(np.mean(r * r, axis=0)))
+        with self._lock:
+            self._peak, self._rms = peak, rms
+            self._blocks += 1
+            self._frames += frames
+            if flags & INPUT_OVERFLOW:
+                self._overflows += 1
+        if flags & INPUT_OVERFLOW:
+            log.warning("audio input overflow before stream sample %d", _first)
+
+    def _route(self, item: tuple | None) -> None:
+        host_ns = None if item is None else item[5]
+        while True:
+            with self._lock:
+                rec = self._rec
+                if rec is None and self._pending:
+                    rec = self._rec = self._pending.pop(0)
+            if rec is None:
+                return
+            stopping = rec.stop_ns is not None and (host_ns is None or host_ns > rec.stop_ns)
+            if stopping:
+                self._close_recording(rec)
+                continue  # a next recording may already wait for this block
+            if item is not None and host_ns >= rec.start_ns and rec.error is None:
+                self._write(rec, item)
+            return
+
+    def _write(self, rec: _Recording, item: tuple) -> None:
+        block, first, frames, adc, cur, host_ns, flags = item
+        try:
+            if rec.first_sample is None:
+                rec.first_sample = first
+                log.info("recording %s: first sample is stream sample %d", rec.directory, first)
+            rec.audio.write(block)
+            payload = np.array([(first, frames, adc, cur, flags)], BLOCK_STRUCT).tobytes()
+            rec.log.append(payload, recv_ns=host_ns, wall_ns=host_ns + self._wall_offset_ns)
+            rec.blocks += 1
+            if flags & INPUT_OVERFLOW:
+                rec.overflows += 1
+        except BaseException as exc:  # e.g. a full disk: stop writing, keep the stream and monitoring
+            log.error("recording to %s failed at stream sample %d: %s", rec.directory, first, exc)
+            rec.error = exc
+
+    def _close_recording(self, rec: _Recording) -> None:
+        try:
+            rec.close()
+        except BaseException as exc:
+            rec.error = rec.error or exc
+        with self._lock:
+            if self._rec is rec:
+                self._rec = None
+        rec.done.set()
+
+    def _finish_recordings(self) -> None:
+        with self._lock:
+            recs = ([self._rec] if self._rec else []) + self._pending
+            self._pending = []
+        for rec in recs:
+            self._close_recording(rec)
+
+    # ------------------------------------------------------------------ monitoring
+
+    def status(self) -> AudioStatus:
+        """Levels and counters as of the last block the consumer handled."""
+        with self._lock:
+            rec = self._rec
+            return AudioStatus(
+                running=self._running(),
+                recording=rec is not None or bool(self._pending),
+                blocks=self._blocks,
+                frames=self._frames,
+                overflows=self._overflows,
+                peak=self._peak,
+                rms=self._rms,
+                recorded_frames=rec.audio.frames_written if rec is not None else 0,
+                first_recorded_sample=rec.first_sample if rec is not None else None,
+                queue_depth=self._queue.qsize(),
+                error=None if self._error is None else repr(self._error),
+            )
+
+    def _running(self) -> bool:
+        return self._stream is not None and bool(getattr(self._stream, "active", True))
+
+
+def read_block_log(path: str | os.PathLike[str]) -> np.ndarray:
+    """All complete records of a block log as a :data:`BLOCK_DTYPE` structured array.
+
+    Works on a log still being written or left by ``kill -9`` (a torn tail is ignored, as
+    :func:`rig.store.read_index` does). Raises :class:`BlockLogError` if the file is not an
+    ``audio-blocks`` record file or a payload is not :data:`BLOCK_STRUCT`-sized.
+    """
+    path = Path(path)
+    with RecordReader(path) as reader:
+        kind = reader.kind
+    if kind != BLOCK_LOG_KIND:
+        raise BlockLogError(f"{path}: record kind is {kind!r}, not {BLOCK_LOG_KIND!r}")
+    idx = read_index(path)
+    n = len(idx.offset)
+    out = np.zeros(n, BLOCK_DTYPE)
+    if n == 0:
+        return out
+    bad = np.flatnonzero(idx.length != BLOCK_STRUCT.itemsize)
+    if len(bad):
+        raise BlockLogError(f"{path}: record at byte {int(idx.offset[bad[0]])} has a {int(idx.length[bad[0]])}-byte payload, "
+                            f"expected {BLOCK_STRUCT.itemsize}")
+    raw = np.fromfile(path, dtype=np.uint8)
+    starts = idx.offset + RECORD_HEADER_SIZE
+    gathered = raw[starts[:, None] + np.arange(BLOCK_STRUCT.itemsize)]
+    payload = np.ascontiguousarray(gathered).view(BLOCK_STRUCT).reshape(n)
+    for name in BLOCK_STRUCT.names:
+        out[name] = payload[name]
+    out["recv_ns"] = idx.recv_ns
+    out["wall_ns"] = idx.wall_ns
+    return out

@@ -1,0 +1,185 @@
+"""Audio device URLs, pyserial style: ``sounddevice://DEVICE?key=value&...``.
+
+One string names the input device and how to open it, so a recorder's configuration is a
+URL (ARCHITECTURE principle 5)::
+
+    >>> spec = parse_audio_url("sounddevice://OctaMic?channels=1,2,3&sync=3&rate=48000&hostapi=JACK")
+    >>> spec.device, spec.channels, spec.sync_channel, spec.sample_rate, spec.hostapi
+    ('OctaMic', (1, 2, 3), 3, 48000, 'JACK')
+    >>> spec.sync_column                     # 0-based column of the sync channel in the recording
+    2
+    >>> parse_audio_url("sounddevice://Fireface%20UFX?channels=3-4").channels
+    (3, 4)
+    >>> parse_audio_url("sounddevice://?channels=1,2").device is None    # the default input device
+    True
+
+Keys (all optional):
+
+``channels``
+    1-based device input channels to record, in file order: ``1,2,4`` or ranges ``1-3``.
+    Default ``1``. The stream opens ``max(channels)`` inputs and keeps the listed ones.
+``sync``
+    1-based device channel carrying the genlock reference pulse; must be one of ``channels``.
+``rate``
+    Sample rate in Hz (integer), default 48000.
+``blocksize``
+    Frames per callback; ``0`` (default) lets PortAudio choose ("most robust").
+``hostapi``
+    Host API name or a case-insensitive part of it (``JACK``, ``ALSA``, ``ASIO``, ``WASAPI``).
+``latency``
+    ``high`` (default), ``low`` or seconds (``0.1``).
+
+The device is the URL's host and path, percent-decoded (``%20`` for spaces); all-digit
+device names are PortAudio device indices. Errors raise :class:`AudioURLError`, which names
+the URL, the offending field and the accepted keys.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from urllib.parse import parse_qsl, unquote, urlsplit
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ACCEPTED_KEYS", "SCHEME", "AudioDeviceSpec", "AudioURLError", "parse_audio_url"]
+
+SCHEME = "sounddevice"
+ACCEPTED_KEYS = ("channels", "sync", "rate", "blocksize", "hostapi", "latency")
+DEFAULT_SAMPLE_RATE = 48_000
+
+
+class AudioURLError(ValueError):
+    """An audio device URL that cannot be used; ``url`` and ``field`` say what and where."""
+
+    def __init__(self, url: str, field: str, problem: str) -> None:
+        self.url = url
+        self.field = field
+        self.problem = problem
+        super().__init__(f"bad audio device URL {url!r}: {field}: {problem} (accepted keys: {', '.join(ACCEPTED_KEYS)})")
+
+
+@dataclass(frozen=True)
+class AudioDeviceSpec:
+    """What to open: device (name, index or ``None`` for the default), 1-based channels, and stream settings."""
+
+    device: str | int | None
+    channels: tuple[int, ...] = (1,)
+    sync_channel: int | None = None
+    sample_rate: int = DEFAULT_SAMPLE_RATE
+    blocksize: int = 0
+    hostapi: str | None = None
+    latency: str | float = "high"
+    url: str = ""
+
+    def __post_init__(self) -> None:
+        url = self.url or repr(self)
+        if not self.channels:
+            raise AudioURLError(url, "channels", "at least one channel is needed")
+        if any(c < 1 for c in self.channels):
+            raise AudioURLError(url, "channels", f"channels are 1-based, got {list(self.channels)}")
+        if len(set(self.channels)) != len(self.channels):
+            raise AudioURLError(url, "channels", f"a channel is listed twice: {list(self.channels)}")
+        if self.sync_channel is not None and self.sync_channel not in self.channels:
+            raise AudioURLError(url, "sync", f"sync channel {self.sync_channel} is not among channels {list(self.channels)}")
+        if self.sample_rate <= 0:
+            raise AudioURLError(url, "rate", f"must be a positive integer, got {self.sample_rate}")
+        if self.blocksize < 0:
+            raise AudioURLError(url, "blocksize", f"must be >= 0, got {self.blocksize}")
+        if isinstance(self.latency, str) and self.latency not in ("high", "low"):
+            raise AudioURLError(url, "latency", f"must be 'high', 'low' or seconds, got {self.latency!r}")
+        if not isinstance(self.latency, str) and not self.latency > 0:
+            raise AudioURLError(url, "latency", f"seconds must be > 0, got {self.latency!r}")
+
+    @property
+    def stream_channels(self) -> int:
+        """How many inputs the stream opens: up to the highest requested channel."""
+        return max(self.channels)
+
+    @property
+    def sync_column(self) -> int | None:
+        """0-based column of the sync channel in the captured blocks and the file (or ``None``)."""
+        return None if self.sync_channel is None else self.channels.index(self.sync_channel)
+
+
+def _parse_int(url: str, key: str, value: str) -> int:
+    try:
+        return int(value)
+    except ValueError:
+        raise AudioURLError(url, key, f"expected an integer, got {value!r}") from None
+
+
+def _parse_channels(url: str, value: str) -> tuple[int, ...]:
+    out: list[int] = []
+    for part in value.split(","):
+        part = part.strip()
+        if not part:
+            raise AudioURLError(url, "channels", f"empty entry in {value!r}")
+        lo, sep, hi = part.partition("-")
+        if sep:
+            a, b = _parse_int(url, "channels", lo), _parse_int(url, "channels", hi)
+            if b < a:
+                raise AudioURLError(url, "channels", f"range {part!r} runs backwards")
+            out.extend(range(a, b + 1))
+        else:
+            out.append(_parse_int(url, "channels", part))
+    return tuple(out)
+
+
+def parse_audio_url(url: str) -> AudioDeviceSpec:
+    """Parse ``sounddevice://DEVICE?channels=...&sync=...&rate=...&blocksize=...&hostapi=...&latency=...``.
+
+    Raises :class:`AudioURLError` (a :class:`ValueError`) for another scheme, an unknown or
+    repeated key, or a value that does not parse or fit (see the module docstring).
+    """
+    if not isinstance(url, str):
+        raise TypeError(f"an audio device URL is a str, got {type(url).__name__}")
+    parts = urlsplit(url)
+    if parts.scheme != SCHEME:
+        raise AudioURLError(url, "scheme", f"expected '{SCHEME}://', got {parts.scheme + '://' if parts.scheme else 'none'}")
+    if parts.fragment:
+        raise AudioURLError(url, "fragment", f"'#{parts.fragment}' is not allowed")
+    # netloc + path: device names may hold '/' or ':' (e.g. 'hw:1,0'), so keep both verbatim
+    raw = unquote(parts.netloc + parts.path).strip()
+    device: str | int | None = None if raw == "" else (int(raw) if raw.isdigit() else raw)
+    try:
+        items = parse_qsl(parts.query, keep_blank_values=True, strict_parsing=bool(parts.query))
+    except ValueError:
+        raise AudioURLError(url, "query", f"cannot parse {parts.query!r} as key=value pairs") from None
+    fields: dict[str, object] = {}
+    seen: set[str] = set()
+    for key, value in items:
+        if key not in ACCEPTED_KEYS:
+            raise AudioURLError(url, key, "unknown key")
+        if key in seen:
+            raise AudioURLError(url, key, "given more than once")
+        seen.add(key)
+        if value == "":
+            raise AudioURLError(url, key, "empty value")
+        if key == "channels":
+            fields["channels"] = _parse_channels(url, value)
+        elif key == "sync":
+            fields["sync_channel"] = _parse_int(url, key, value)
+        elif key == "rate":
+            try:
+                rate = float(value)
+            except ValueError:
+                raise AudioURLError(url, key, f"expected an integer number of Hz, got {value!r}") from None
+            if rate != int(rate):
+                raise AudioURLError(url, key, f"expected an integer number of Hz, got {value!r}")
+            fields["sample_rate"] = int(rate)
+        elif key == "blocksize":
+            fields["blocksize"] = _parse_int(url, key, value)
+        elif key == "hostapi":
+            fields["hostapi"] = value
+        elif key == "latency":
+            if value in ("high", "low"):
+                fields["latency"] = value
+            else:
+                try:
+                    fields["latency"] = float(value)
+                except ValueError:
+                    raise AudioURLError(url, key, f"must be 'high', 'low' or seconds, got {value!r}") from None
+    spec = AudioDeviceSpec(device=device, url=url, **fields)  # type: ignore[arg-type]
+    log.debug("parsed %s -> %s", url, spec)
+    return spec
