@@ -22,7 +22,7 @@ import numpy as np
 
 from rig.natnet.decode import HEADER, decode
 from rig.natnet.errors import NatNetDecodeError
-from rig.natnet.messages import FrameOfData, MessageId, ModelDefinitions
+from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, FrameOfData, MessageId, ModelDefinitions, RigidBodyParams
 from rig.natnet.version import Version
 from rig.store.records import RecordFileError, RecordReader
 
@@ -66,9 +66,8 @@ class _Performer:
         self.frame_number: list[int] = []
         self.recv_ns: list[int] = []
         self.run: list[int] = []
-        self.positions: list[np.ndarray] = []
-        self.orientations: list[np.ndarray] = []
-        self.valid: list[np.ndarray] = []
+        self.records: list[np.ndarray] = []  # per frame, the bones' wire records
+        self.wire_ids: np.ndarray | None = None
         self.mismatched = 0
         self.description = None  # the SkeletonDescription in force at the first frame
 
@@ -175,21 +174,20 @@ def finalize_motion(directory: str | os.PathLike[str]) -> Path:
             p = performers.get(sk.id)
             if p is None:
                 p = performers[sk.id] = _Performer(sk.id, bones.bone_id.astype(np.int32))
+                p.wire_ids = bones.id.copy()
             if p.description is None and current is not None:
                 p.description = next((d for d in current.skeletons if d.id == sk.id), None)
-            if len(bones) != len(p.bone_ids) or not np.array_equal(bones.bone_id, p.bone_ids):
+            if len(bones) != len(p.wire_ids) or not np.array_equal(bones.id, p.wire_ids):
                 p.mismatched += 1
                 continue
             p.frame_number.append(number)
             p.recv_ns.append(rec.recv_ns)
             p.run.append(run)
-            p.positions.append(bones.position.copy())
-            p.orientations.append(bones.orientation.copy())
-            p.valid.append(bones.tracking_valid)
+            p.records.append(bones.records)  # a view: the columns are taken once, at the end
         m_fn.append(number)
         m_recv.append(rec.recv_ns)
         m_run.append(run)
-        m_records.append(frame.labeled_markers.records.copy())
+        m_records.append(frame.labeled_markers.records)
 
     out: dict[str, np.ndarray] = {}
     names: list[str] = []
@@ -205,9 +203,10 @@ def finalize_motion(directory: str | os.PathLike[str]) -> Path:
         out[f"{name}/frame_number"] = np.asarray(p.frame_number, np.int64)[order]
         out[f"{name}/recv_ns"] = np.asarray(p.recv_ns, np.int64)[order]
         out[f"{name}/run"] = np.asarray(p.run, np.int64)[order]
-        out[f"{name}/positions"] = (np.stack(p.positions) if p.positions else np.zeros((0, B, 3))).astype(np.float32)[order]
-        out[f"{name}/orientations"] = (np.stack(p.orientations) if p.orientations else np.zeros((0, B, 4))).astype(np.float32)[order]
-        out[f"{name}/valid"] = (np.stack(p.valid) if p.valid else np.zeros((0, B), bool)).astype(bool)[order]
+        bones = _join_records(p.records, RIGID_BODY_DTYPE).reshape(-1, B)[order]
+        out[f"{name}/positions"] = np.ascontiguousarray(bones["position"], np.float32)
+        out[f"{name}/orientations"] = np.ascontiguousarray(bones["orientation"], np.float32)
+        out[f"{name}/valid"] = (bones["params"] & RigidBodyParams.TRACKING_VALID) != 0
         out[f"{name}/skeleton_id"] = np.asarray(sid, np.int32)
         out[f"{name}/bone_ids"] = p.bone_ids.astype(np.int32)
         out[f"{name}/parent_ids"] = np.array([by_id[b].parent_id if b in by_id else -1 for b in p.bone_ids.tolist()], np.int32)
@@ -218,7 +217,7 @@ def finalize_motion(directory: str | os.PathLike[str]) -> Path:
     order = _unique_order(np.asarray(m_run, np.int64), np.asarray(m_fn, np.int64))
     kept = [m_records[i] for i in order.tolist()]
     counts = np.array([len(r) for r in kept], np.int64)
-    markers = np.concatenate(kept) if kept else np.zeros(0, dtype=FrameOfData().labeled_markers.records.dtype)
+    markers = _join_records(kept, LABELED_MARKER_DTYPE)
     out["markers/frame_number"] = np.asarray(m_fn, np.int64)[order]
     out["markers/recv_ns"] = np.asarray(m_recv, np.int64)[order]
     out["markers/run"] = np.asarray(m_run, np.int64)[order]
@@ -245,6 +244,11 @@ def finalize_motion(directory: str | os.PathLike[str]) -> Path:
     log.info("%s: %d datagrams, %d frames, %d performers, %d malformed, %d runs in %.2f s",
              path, len(packets), len(m_fn), len(names), len(malformed_offsets), run + 1, time.perf_counter() - t0)  # fmt: skip
     return path
+
+
+def _join_records(parts: list[np.ndarray], dtype: np.dtype) -> np.ndarray:
+    """One array of many record views: joined as bytes (np.stack promotes structured fields, slowly)."""
+    return np.frombuffer(b"".join(r.tobytes() for r in parts), dtype=dtype) if parts else np.zeros(0, dtype)
 
 
 def _unique_order(run: np.ndarray, frame_number: np.ndarray) -> np.ndarray:
