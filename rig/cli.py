@@ -7,6 +7,7 @@ it does can be done from Python with the modules it calls.
     rig natnet listen [--server HOST] [--multicast|--unicast] [--local IP] [--duration S]
     rig sim [--natnet-version 4.1] [--fps 90] [--unicast|--multicast] [--audio jack|inproc|none]
             [--seed N] [--faults SPEC] [--truth DIR] [--duration S] [--json]
+    rig take info|verify|recover PATH [--json]
 """
 
 from __future__ import annotations
@@ -164,6 +165,40 @@ def sim_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def take_command(args: argparse.Namespace) -> int:
+    """``rig take info|verify|recover PATH [--json]``: a readable summary, or JSON; exit 1 on problems."""
+    from .take import lifecycle
+
+    try:
+        if args.command == "info":
+            out = lifecycle.info(args.path)
+            problems = []
+        elif args.command == "verify":
+            report = lifecycle.verify(args.path)
+            if not report.ok and report.problems and "is not a take" in report.problems[0]:
+                raise lifecycle.TakeError(report.problems[0])
+            out = {"path": args.path, "ok": report.ok, "checked": report.checked, "problems": report.problems}
+            problems = report.problems
+        else:
+            lifecycle.recover(args.path)
+            out = lifecycle.info(args.path)
+            problems = []
+    except lifecycle.TakeError as exc:
+        print(f"rig take {args.command}: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(out, indent=2, default=str))
+    else:
+        for key, value in out.items():
+            if isinstance(value, list):
+                print(f"{key}:" + ("" if value else " none"))
+                for item in value:
+                    print(f"  - {item}")
+            else:
+                print(f"{key}: {value}")
+    return 1 if problems else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rig", description="Acquisition and sync of a two-person conversational mocap rig.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="log more (-vv for debug)")
@@ -208,6 +243,15 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--pulse-link", metavar="PATH", help="a stable symlink to the pulse box's pseudo-terminal")
     sim.add_argument("--no-pulse-box", action="store_true")
     sim.set_defaults(run=sim_run, mode="multicast")
+
+    take = rooms.add_parser("take", help="a take on disk: info, verify, recover")
+    take_commands = take.add_subparsers(dest="command", required=True)
+    for name, text in (("info", "print a summary of a take"), ("verify", "check every file against the manifest"),
+                       ("recover", "after a crash: keep every complete record, mark recovered, finalize")):
+        cmd = take_commands.add_parser(name, help=text)
+        cmd.add_argument("path", metavar="PATH", help="the take directory")
+        cmd.add_argument("--json", action="store_true", help="print JSON")
+        cmd.set_defaults(run=take_command)
     return parser
 
 

@@ -1,0 +1,578 @@
+"""The take lifecycle: create → recording → stop → finalize → ready; verify; recover; info.
+
+::
+
+    from rig.take.lifecycle import create_take, finalize, verify, recover, info
+
+    take = create_take("/data/rig", "S01", "T003", participants=("P01", "P02"),
+                       devices={"mocap": "natnet://10.0.0.5", "audio": "sounddevice://OctaMic?channels=1,2,3&sync=3"},
+                       rates={"fps": 90, "sample_rate": 48_000})
+    take.event("mark", label="topic 2")          # one JSON line in events.jsonl, flushed
+    ...                                          # the recorders write take.path/mocap, audio, pulse
+    take.stop()                                  # state "stopped", stop times
+    manifest = finalize(take.path)               # motion.npz, sync.npz/json, checksums → "ready"
+    verify(take.path).ok                         # every listed file as finalize saw it
+    recover(path)                                # after kill -9 / power loss → "recovered", finalized
+
+``take.json`` (the manifest; written atomically: tmp + fsync + ``os.replace``)::
+
+    format              1
+    session, take       the validated names
+    participants        list of validated names
+    protocol_step       free text or null
+    devices             {role: URL}, e.g. {"mocap": "natnet://…", "audio": "sounddevice://…"}
+    rates               {"fps": …, "sample_rate": …, "pulse_divider": …} as configured
+    audio               {"sync_column": int | null}: 0-based column of input.rf64 holding the
+                        genlock pulse; from the ``audio`` argument, else the audio URL's ``sync=``
+    state               recording | stopped | ready | recovered | failed
+    started_utc, started_utc_ns, started_host_ns        (host_ns: time.perf_counter_ns)
+    stopped_utc, stopped_utc_ns, stopped_host_ns        (set by stop, null before)
+    software            {"name": "talking-hands-rig", "version": rig.__version__}
+    --- written by finalize:
+    finalized_utc
+    files               {relative path: {"size": bytes, "sha256": hex}} of every file but take.json
+    motion              {"frames": {performer: n}, "performers": [...], "malformed": n} or null
+    mocap               {"datagrams": n, "frames": n, "fps": f, "fps_source": ...} or null
+    audio_summary       {"sample_rate", "channels", "frames", "seconds", "blocks", "overflows", "sync_edges"} or null
+    sync                {"method", "verdict", "frames", "mapped_frames", "warnings"} or null
+    warnings            what went wrong in a part (no audio, no mocap, ...): finalize never
+                        raises for those, never deletes data
+    recovery            (recover only) {"at_utc", "previous_state", "records": {file: {...}}, "audio": {...}}
+
+``events.jsonl`` is an append-only journal: one JSON object a line, ``{"utc", "host_ns",
+"kind", ...}``, flushed per line. It is checksummed as of finalize; :func:`verify` accepts
+later appended lines (the listed prefix must still match), any other file must match exactly.
+
+Sample positions in the sync map are positions in ``input.rf64`` as recorded (the block log's
+``first_sample`` minus that of the first recorded block; overflowed blocks are not counted by
+the capture, so the two agree).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import rig
+from rig.natnet.decode import decode, frame_number_of
+from rig.natnet.version import Version
+from rig.store import RecordFileError, RecordReader, create_take_dir, validate_name
+from rig.store import recover as recover_records
+
+from .motion import PACKETS, STREAM, finalize_motion
+from .sync import AudioLog, MocapLog, PulseLog, SyncInputs, compute_sync_map
+
+log = logging.getLogger(__name__)
+
+__all__ = ["MANIFEST", "EVENTS", "STATES", "Take", "TakeError", "VerifyReport", "create_take", "finalize", "info",
+           "open_take", "read_manifest", "recover", "verify"]  # fmt: skip
+
+MANIFEST = "take.json"
+EVENTS = "events.jsonl"
+FORMAT = 1
+STATES = ("recording", "stopped", "ready", "recovered", "failed")
+AUDIO_FILE = "input.rf64"
+BLOCK_LOG = "blocks.rec"
+PULSE_EVENTS = "events.rec"
+CHUNK_S = 10.0  # the sync channel is read in chunks of this many seconds
+# Motive's frame rates, and their NTSC (×1000/1001) variants: a measured rate snaps to one of these.
+_NOMINAL_FPS = [30, 50, 60, 90, 100, 120, 180, 240, 250, 360]
+_NOMINAL_FPS = sorted({float(f) for f in _NOMINAL_FPS} | {round(f * 1000 / 1001, 2) for f in _NOMINAL_FPS})
+
+
+class TakeError(Exception):
+    """The path is not a take (no readable take.json), or the manifest is not valid."""
+
+
+# ---------------------------------------------------------------------------- small helpers
+
+
+def _utc(ns: int) -> str:
+    return _dt.datetime.fromtimestamp(ns / 1e9, _dt.timezone.utc).isoformat()
+
+
+def _write_json_atomic(path: Path, obj: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(obj, f, indent=2, allow_nan=False)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    if os.name == "posix":
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def read_manifest(take_dir: str | os.PathLike[str]) -> dict:
+    """The manifest of a take, or :class:`TakeError` saying why the path is not a take."""
+    take_dir = Path(take_dir)
+    path = take_dir / MANIFEST
+    if not take_dir.is_dir():
+        raise TakeError(f"{str(take_dir)!r} is not a take: not a directory")
+    if not path.is_file():
+        raise TakeError(f"{str(take_dir)!r} is not a take: it has no {MANIFEST}")
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise TakeError(f"{path}: unreadable manifest: {exc}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT or manifest.get("state") not in STATES:
+        raise TakeError(f"{path}: not a take manifest (format {FORMAT}, state one of {', '.join(STATES)})")
+    return manifest
+
+
+def _append_event(take_dir: Path, kind: str, **fields: Any) -> None:
+    now = time.time_ns()
+    line = json.dumps({"utc": _utc(now), "host_ns": time.perf_counter_ns(), "kind": kind, **fields}, default=str)
+    with open(take_dir / EVENTS, "a", encoding="utf-8") as f:
+        f.write(line + "\n")
+        f.flush()
+
+
+def _sha256(path: Path, limit: int | None = None) -> str:
+    h = hashlib.sha256()
+    left = limit
+    with open(path, "rb") as f:
+        while True:
+            n = 1 << 20 if left is None else min(1 << 20, left)
+            if n == 0:
+                break
+            chunk = f.read(n)
+            if not chunk:
+                break
+            h.update(chunk)
+            if left is not None:
+                left -= len(chunk)
+    return h.hexdigest()
+
+
+def _data_files(take_dir: Path) -> list[str]:
+    """Every file of the take but the manifest (and leftover temporaries), as sorted relative paths."""
+    out = []
+    for path in take_dir.rglob("*"):
+        if path.is_file() and path.name not in (MANIFEST, MANIFEST + ".tmp") and not path.name.endswith(".tmp"):
+            out.append(path.relative_to(take_dir).as_posix())
+    return sorted(out)
+
+
+def _sync_column(manifest: dict) -> int | None:
+    audio = manifest.get("audio") or {}
+    if audio.get("sync_column") is not None:
+        return int(audio["sync_column"])
+    url = (manifest.get("devices") or {}).get("audio")
+    if url:
+        try:
+            from rig.audio.url import parse_audio_url
+
+            spec = parse_audio_url(url)
+        except Exception:  # a sim:// or unknown URL says nothing about columns
+            return None
+        if spec.sync_channel is not None:
+            return list(spec.channels).index(spec.sync_channel)
+    return None
+
+
+# ---------------------------------------------------------------------------- create / stop
+
+
+class Take:
+    """A take being recorded: its directory, its manifest, its event journal."""
+
+    def __init__(self, path: Path, manifest: dict):
+        self.path = Path(path)
+        self.manifest = manifest
+        self._events = open(self.path / EVENTS, "a", encoding="utf-8")
+
+    def event(self, kind: str, **fields: Any) -> dict:
+        """Append one event (``{"utc", "host_ns", "kind", **fields}``) to events.jsonl, flushed."""
+        now = time.time_ns()
+        entry = {"utc": _utc(now), "host_ns": time.perf_counter_ns(), "kind": str(kind), **fields}
+        self._events.write(json.dumps(entry, default=str) + "\n")
+        self._events.flush()
+        return entry
+
+    def stop(self) -> dict:
+        """Mark the take stopped (stop times in UTC and host monotonic); returns the manifest."""
+        utc_ns, host_ns = time.time_ns(), time.perf_counter_ns()
+        self.manifest.update(state="stopped", stopped_utc=_utc(utc_ns), stopped_utc_ns=utc_ns, stopped_host_ns=host_ns)
+        _write_json_atomic(self.path / MANIFEST, self.manifest)
+        self.event("stop")
+        return self.manifest
+
+    def close(self) -> None:
+        if not self._events.closed:
+            self._events.close()
+
+    def __enter__(self) -> "Take":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Take({str(self.path)!r}, state={self.manifest.get('state')!r})"
+
+
+def create_take(root: str | os.PathLike[str], session: str, take: str, *, participants=(), protocol_step: str | None = None,
+                devices: dict[str, str] | None = None, rates: dict | None = None, audio: dict | None = None) -> Take:
+    """Create ``<root>/<session>/<take>/`` exclusively, write its manifest (state "recording"), open its journal.
+
+    Names (session, take, every participant) must match ``[A-Za-z0-9_-]{1,64}``
+    (:class:`rig.store.InvalidNameError`); an existing take raises :class:`rig.store.TakeExistsError`.
+    ``audio`` may give ``{"sync_column": k}`` (0-based column of input.rf64); otherwise the
+    audio URL's ``sync=`` says which column it is.
+    """
+    participants = [validate_name("participant", p) for p in participants]
+    path = create_take_dir(root, session, take)  # validates session and take first
+    utc_ns, host_ns = time.time_ns(), time.perf_counter_ns()
+    manifest = {
+        "format": FORMAT, "session": session, "take": take, "participants": participants,
+        "protocol_step": protocol_step, "devices": dict(devices or {}), "rates": dict(rates or {}),
+        "audio": dict(audio or {}), "state": "recording",
+        "started_utc": _utc(utc_ns), "started_utc_ns": utc_ns, "started_host_ns": host_ns,
+        "stopped_utc": None, "stopped_utc_ns": None, "stopped_host_ns": None,
+        "software": {"name": "talking-hands-rig", "version": rig.__version__},
+    }  # fmt: skip
+    manifest["audio"].setdefault("sync_column", _sync_column(manifest))
+    _write_json_atomic(path / MANIFEST, manifest)
+    t = Take(path, manifest)
+    t.event("create", session=session, take=take)
+    return t
+
+
+def open_take(take_dir: str | os.PathLike[str]) -> Take:
+    """An existing take (to add events or stop it)."""
+    return Take(Path(take_dir), read_manifest(take_dir))
+
+
+# ---------------------------------------------------------------------------- finalize
+
+
+def _snap_fps(fps: float) -> float:
+    best = min(_NOMINAL_FPS, key=lambda f: abs(f - fps))
+    return best if abs(best - fps) <= 5e-4 * best else round(fps, 3)
+
+
+def _mocap_log(mocap: Path, manifest: dict) -> tuple[MocapLog, dict]:
+    stream = json.loads((mocap / STREAM).read_text(encoding="utf-8")) if (mocap / STREAM).exists() else {}
+    base = Version.parse(stream["natnet_version"]) if stream.get("natnet_version") else None
+    changes = sorted((int(i), Version.parse(v)) for i, v in stream.get("version_changes", []))
+    numbers, recv, mid, transmit, stamps = [], [], [], [], []
+    datagrams = undecodable = 0
+    with RecordReader(mocap / PACKETS, resync=True) as reader:
+        for index, record in enumerate(reader):
+            datagrams += 1
+            number = frame_number_of(record.payload)
+            if number is None:
+                continue
+            version = base
+            for first, changed in changes:
+                if first <= index:
+                    version = changed
+            try:
+                frame = decode(record.payload, version)
+            except Exception:  # malformed: counted, skipped (finalize_motion logs where)
+                undecodable += 1
+                continue
+            numbers.append(number)
+            recv.append(record.recv_ns)
+            mid.append(frame.mid_exposure_ticks if frame.mid_exposure_ticks is not None else 0)
+            transmit.append(frame.transmit_ticks if frame.transmit_ticks is not None else 0)
+            stamps.append(frame.timestamp if frame.timestamp is not None else np.nan)
+    fn = np.asarray(numbers, np.int64)
+    fps, source = (manifest.get("rates") or {}).get("fps"), "manifest"
+    if not fps:
+        ts = np.asarray(stamps, np.float64)
+        dn, dt = np.diff(fn), np.diff(ts)
+        ok = (dn > 0) & (dn <= 16) & np.isfinite(dt) & (dt > 0)
+        if ok.sum() >= 3:
+            fps, source = _snap_fps(float(1.0 / np.median(dt[ok] / dn[ok]))), "frame timestamps"
+        else:
+            dr = np.diff(np.asarray(recv, np.float64))
+            ok = (dn > 0) & (dn <= 16)
+            if ok.sum() < 3:
+                raise ValueError("too few frames to measure the frame rate")
+            fps, source = _snap_fps(float(1e9 / np.median(dr[ok] / dn[ok]))), "receive times"
+    clock = stream.get("clock_frequency")
+    has_ticks = clock and any(mid)
+    m = MocapLog(fn, np.asarray(recv, np.int64), float(fps),
+                 np.asarray(mid, np.int64) if has_ticks else None, np.asarray(transmit, np.int64) if has_ticks else None,
+                 int(clock) if has_ticks else None)  # fmt: skip
+    return m, {"datagrams": datagrams, "frames": len(fn), "undecodable_frames": undecodable, "fps": float(fps), "fps_source": source}
+
+
+def _audio_log(audio: Path, manifest: dict, warnings: list[str]) -> tuple[AudioLog, dict]:
+    import soundfile as sf
+
+    from rig.audio.capture import INPUT_OVERFLOW, read_block_log
+    from rig.pulse.edges import EdgeDetector
+
+    blocks = read_block_log(audio / BLOCK_LOG)
+    if len(blocks) == 0:
+        raise ValueError("the audio block log is empty")
+    first0 = int(blocks["first_sample"][0])
+    summary: dict = {"blocks": int(len(blocks)), "overflows": int(np.count_nonzero(blocks["status"] & INPUT_OVERFLOW)),
+                     "block_frames": int(blocks["frames"].sum())}  # fmt: skip
+    sample_rate = (manifest.get("rates") or {}).get("sample_rate")
+    edges = None
+    column = _sync_column(manifest)
+    rf64 = audio / AUDIO_FILE
+    if rf64.exists():
+        with sf.SoundFile(rf64) as f:
+            sample_rate = f.samplerate
+            summary.update(sample_rate=f.samplerate, channels=f.channels, frames=f.frames, seconds=f.frames / f.samplerate)
+            if column is not None and not 0 <= column < f.channels:
+                warnings.append(f"sync column {column} is not among the {f.channels} channels of {AUDIO_FILE}")
+                column = None
+            if column is not None:
+                detector = EdgeDetector(f.samplerate)
+                found, pos, step = [], 0, int(CHUNK_S * f.samplerate)
+                while True:
+                    chunk = f.read(step, dtype="float32", always_2d=True)
+                    if not len(chunk):
+                        break
+                    found.append(detector.feed(chunk[:, column], pos))
+                    pos += len(chunk)
+                found.append(detector.flush())
+                edges = np.concatenate(found)
+                summary["sync_edges"] = int(len(edges))
+        if summary["frames"] != summary["block_frames"]:
+            warnings.append(f"{AUDIO_FILE} holds {summary['frames']} frames, the block log {summary['block_frames']}")
+    else:
+        warnings.append(f"audio/{AUDIO_FILE} is missing: sync edges unavailable")
+    if column is None:
+        summary["sync_edges"] = None
+    if not sample_rate:
+        raise ValueError("the audio sample rate is unknown (no input.rf64, no rates.sample_rate)")
+    a = AudioLog(int(sample_rate), blocks["first_sample"].astype(np.int64) - first0, blocks["frames"].astype(np.int64),
+                 blocks["recv_ns"].astype(np.int64), (blocks["status"] & INPUT_OVERFLOW) != 0, edges)  # fmt: skip
+    return a, summary
+
+
+def _pulse_log(pulse: Path) -> PulseLog | None:
+    from rig.pulse.log import read_pulse_log
+
+    events = read_pulse_log(pulse / PULSE_EVENTS)
+    if len(events) == 0:
+        return None
+    return PulseLog(events["index"].astype(np.int64), events["box_us"].astype(np.int64), events["host_ns"].astype(np.int64))
+
+
+def finalize(take_dir: str | os.PathLike[str]) -> dict:
+    """Decode the motion, compute the sync map, checksum every file; state "ready" (or stays "recovered").
+
+    A pure, re-runnable function of what is on disk. A part that fails (no audio, no mocap, a
+    corrupt file) becomes a warning in the manifest and the journal; nothing is deleted.
+    Returns the manifest as written.
+    """
+    take_dir = Path(take_dir)
+    manifest = read_manifest(take_dir)
+    warnings: list[str] = []
+    if manifest["state"] == "recording":
+        warnings.append("finalized without a stop (state was 'recording')")
+    mocap_dir, audio_dir, pulse_dir = take_dir / "mocap", take_dir / "audio", take_dir / "pulse"
+
+    motion = None
+    if (mocap_dir / PACKETS).exists():
+        try:
+            with np.load(finalize_motion(mocap_dir)) as mz:
+                names = [str(n) for n in mz["performers"]]
+                motion = {"performers": names, "frames": {n: int(len(mz[f"{n}/frame_number"])) for n in names},
+                          "malformed": int(mz["malformed"])}  # fmt: skip
+        except Exception as exc:
+            warnings.append(f"motion: {type(exc).__name__}: {exc}")
+    else:
+        warnings.append("mocap: no mocap/packets.rec")
+
+    mocap_log = mocap_summary = None
+    if (mocap_dir / PACKETS).exists():
+        try:
+            mocap_log, mocap_summary = _mocap_log(mocap_dir, manifest)
+        except Exception as exc:
+            warnings.append(f"mocap log: {type(exc).__name__}: {exc}")
+
+    audio_log = audio_summary = None
+    if (audio_dir / BLOCK_LOG).exists():
+        try:
+            audio_log, audio_summary = _audio_log(audio_dir, manifest, warnings)
+        except Exception as exc:
+            warnings.append(f"audio: {type(exc).__name__}: {exc}")
+    else:
+        warnings.append("audio: no audio/blocks.rec")
+
+    pulses = None
+    if (pulse_dir / PULSE_EVENTS).exists():
+        try:
+            pulses = _pulse_log(pulse_dir)
+        except Exception as exc:
+            warnings.append(f"pulse: {type(exc).__name__}: {exc}")
+
+    sync = None
+    if mocap_log is not None and audio_log is not None:
+        try:
+            divider = int((manifest.get("rates") or {}).get("pulse_divider", 1))
+            sm = compute_sync_map(SyncInputs(mocap_log, audio_log, pulses, pulse_divider=divider))
+            sm.save(take_dir)
+            sync = {"method": sm.method, "verdict": sm.verdict, "frames": int(len(sm.frame_number)),
+                    "mapped_frames": int(np.count_nonzero(np.isfinite(sm.audio_sample))), "warnings": list(sm.warnings)}  # fmt: skip
+        except Exception as exc:
+            warnings.append(f"sync map: {type(exc).__name__}: {exc}")
+    else:
+        warnings.append("sync map: not computed (needs both mocap and audio)")
+
+    for w in warnings:
+        log.warning("%s: %s", take_dir, w)
+    _append_event(take_dir, "finalize", warnings=warnings, verdict=sync["verdict"] if sync else None)
+    files = {}
+    for rel in _data_files(take_dir):
+        path = take_dir / rel
+        files[rel] = {"size": path.stat().st_size, "sha256": _sha256(path)}
+    manifest.update(
+        state="recovered" if manifest["state"] == "recovered" else "ready", finalized_utc=_utc(time.time_ns()),
+        files=files, motion=motion, mocap=mocap_summary, audio_summary=audio_summary, sync=sync, warnings=warnings,
+    )  # fmt: skip
+    _write_json_atomic(take_dir / MANIFEST, manifest)
+    return manifest
+
+
+# ---------------------------------------------------------------------------- verify
+
+
+@dataclass
+class VerifyReport:
+    ok: bool
+    problems: list[str] = field(default_factory=list)
+    checked: int = 0  # files checked against the manifest
+
+    def __bool__(self) -> bool:
+        return self.ok
+
+
+def verify(take_dir: str | os.PathLike[str]) -> VerifyReport:
+    """Check a finalized take: every listed file with its size and sha256, record files readable to the end."""
+    take_dir = Path(take_dir)
+    problems: list[str] = []
+    try:
+        manifest = read_manifest(take_dir)
+    except TakeError as exc:
+        return VerifyReport(False, [str(exc)])
+    files = manifest.get("files")
+    if not isinstance(files, dict):
+        return VerifyReport(False, [f"{MANIFEST}: no file list (state {manifest['state']!r}: not finalized)"])
+    for rel, entry in files.items():
+        path = take_dir / rel
+        if not path.is_file():
+            problems.append(f"{rel}: missing")
+            continue
+        size = path.stat().st_size
+        if rel == EVENTS:  # an append-only journal: the listed prefix must be unchanged
+            if size < entry["size"] or _sha256(path, entry["size"]) != entry["sha256"]:
+                problems.append(f"{rel}: changed (its first {entry['size']} bytes differ from the manifest)")
+            continue
+        if size != entry["size"]:
+            problems.append(f"{rel}: size {size}, manifest says {entry['size']}")
+        elif _sha256(path) != entry["sha256"]:
+            problems.append(f"{rel}: sha256 mismatch")
+    for rel in _data_files(take_dir):
+        if rel not in files:
+            problems.append(f"{rel}: not in the manifest")
+    for path in sorted(take_dir.rglob("*.rec")):
+        rel = path.relative_to(take_dir).as_posix()
+        try:
+            with RecordReader(path) as reader:
+                for _ in reader:
+                    pass
+                if reader.truncated_at is not None:
+                    problems.append(f"{rel}: torn tail at byte {reader.truncated_at} (run recover)")
+        except (RecordFileError, OSError) as exc:
+            problems.append(f"{rel}: unreadable: {exc}")
+    rf64 = take_dir / "audio" / AUDIO_FILE
+    if rf64.exists():
+        import soundfile as sf
+
+        try:
+            sf.info(rf64)
+        except Exception as exc:
+            problems.append(f"audio/{AUDIO_FILE}: unreadable: {exc}")
+    return VerifyReport(not problems, problems, len(files))
+
+
+# ---------------------------------------------------------------------------- recover
+
+
+def recover(take_dir: str | os.PathLike[str]) -> dict:
+    """After ``kill -9`` or power loss: cut torn tails (keeping every complete record), check the audio, finalize.
+
+    The take is marked "recovered" with what was dropped (manifest ``recovery`` and the journal).
+    A record file corrupt in the middle is left as it is (finalize reads around the damage).
+    """
+    take_dir = Path(take_dir)
+    manifest = read_manifest(take_dir)
+    records: dict[str, dict] = {}
+    problems: list[str] = []
+    for path in sorted(take_dir.rglob("*.rec")):
+        rel = path.relative_to(take_dir).as_posix()
+        try:
+            report = recover_records(path)
+            records[rel] = {"records_kept": report.complete_records, "bytes_dropped": report.bytes_dropped,
+                            "original_size": report.original_size}  # fmt: skip
+        except (RecordFileError, OSError) as exc:
+            records[rel] = {"error": str(exc)}
+            problems.append(f"{rel}: {exc}")
+    audio: dict | None = None
+    rf64 = take_dir / "audio" / AUDIO_FILE
+    if rf64.exists():
+        import soundfile as sf
+
+        try:
+            with sf.SoundFile(rf64) as f:
+                f.seek(max(0, f.frames - 1))
+                f.read(1)
+                audio = {"frames": f.frames, "samplerate": f.samplerate, "channels": f.channels, "readable": True}
+        except Exception as exc:
+            audio = {"readable": False, "error": str(exc)}
+            problems.append(f"audio/{AUDIO_FILE}: {exc}")
+    manifest["recovery"] = {"at_utc": _utc(time.time_ns()), "previous_state": manifest["state"], "records": records,
+                            "audio": audio, "problems": problems}  # fmt: skip
+    manifest["state"] = "recovered"
+    _write_json_atomic(take_dir / MANIFEST, manifest)
+    dropped = {rel: r["bytes_dropped"] for rel, r in records.items() if r.get("bytes_dropped")}
+    _append_event(take_dir, "recovered", bytes_dropped=dropped, problems=problems)
+    return finalize(take_dir)
+
+
+# ---------------------------------------------------------------------------- info
+
+
+def info(take_dir: str | os.PathLike[str]) -> dict:
+    """A summary: ids, state, duration, frames, audio seconds, sync verdict, warnings."""
+    take_dir = Path(take_dir)
+    m = read_manifest(take_dir)
+    duration = None
+    if m.get("stopped_host_ns") and m.get("started_host_ns"):
+        duration = (m["stopped_host_ns"] - m["started_host_ns"]) / 1e9
+    audio = m.get("audio_summary") or {}
+    mocap = m.get("mocap") or {}
+    sync = m.get("sync") or {}
+    files = m.get("files") or {}
+    return {
+        "path": str(take_dir), "session": m.get("session"), "take": m.get("take"), "state": m["state"],
+        "participants": m.get("participants", []), "protocol_step": m.get("protocol_step"),
+        "started_utc": m.get("started_utc"), "stopped_utc": m.get("stopped_utc"), "duration_s": duration,
+        "frames": mocap.get("frames"), "fps": mocap.get("fps"), "audio_seconds": audio.get("seconds"),
+        "sync_method": sync.get("method"), "verdict": sync.get("verdict"), "mapped_frames": sync.get("mapped_frames"),
+        "files": len(files), "bytes": sum(f["size"] for f in files.values()), "warnings": m.get("warnings", []),
+        "recovered": m.get("recovery") is not None,
+    }  # fmt: skip
