@@ -723,3 +723,19 @@ def test_datagram_shorter_than_the_header_raises(data):
         decode(data, Version(3, 0))
     assert info.value.message == "header"
     assert info.value.offset == 0
+
+
+
+@pytest.mark.parametrize("name", ["frame-motive-1.5.0-001.bin", "frame-motive-1.7.2-001.bin", "frame-motive-1.9.0-002.bin",
+                                  "mocapframe_packet_v2.bin"])
+def test_frame_suffix_read_from_the_end_matches_the_full_decode(name):
+    from rig.natnet import frame_suffix_of
+
+    data = (NATNET_FIXTURES / name).read_bytes()
+    version = version_of(name)
+    frame = decode(data, version)
+    suffix = frame_suffix_of(data, version)
+    assert suffix and all(getattr(frame, key) == value for key, value in suffix.items())
+    assert frame_suffix_of((NATNET_FIXTURES / "serverinfo_packet_v2.bin").read_bytes(), version) is None
+    with pytest.raises(NatNetDecodeError):
+        frame_suffix_of(data[:4] + data[4:12], version)  # the header announces more than is there

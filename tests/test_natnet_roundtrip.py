@@ -281,3 +281,15 @@ def test_ping_without_nul_has_no_trailer():
 def test_server_info_with_unterminated_name_reencodes():
     d = struct.pack("<HH", 1, 264) + b"M" * 256 + bytes([3, 1, 0, 0, 2, 10, 0, 0])
     assert encode(decode(d)) == d
+
+
+@pytest.mark.parametrize("version", [Version(3, 0), Version(4, 0), Version(4, 1), Version(4, 2)])
+@settings(max_examples=50, deadline=None)
+@given(data=st.data())
+def test_frame_suffix_of_agrees_with_decode(version, data):
+    from rig.natnet import frame_suffix_of
+
+    frame = data.draw(frames(version))
+    packet = encode(frame, version)
+    decoded = decode(packet, version)
+    assert all(getattr(decoded, key) == value for key, value in frame_suffix_of(packet, version).items())

@@ -17,7 +17,7 @@ layout) are in :mod:`rig.natnet.layout`; the wire facts and their sources are in
 ``../shared/reference/natnet-protocol.md``.
 """
 
-from .decode import decode, decode_header, frame_number_of, frame_params_of
+from .decode import decode, decode_header, frame_number_of, frame_params_of, frame_suffix_of
 from .encode import encode
 from .errors import NatNetDecodeError, NatNetEncodeError, NatNetError, NatNetTimeout
 from .messages import *  # noqa: F401,F403  (the message classes are the package's API)
@@ -30,6 +30,7 @@ __all__ = [
     "encode",
     "frame_number_of",
     "frame_params_of",
+    "frame_suffix_of",
     "NatNetDecodeError",
     "NatNetEncodeError",
     "NatNetError",

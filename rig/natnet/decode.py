@@ -204,6 +204,24 @@ def frame_params_of(data: bytes) -> int | None:
     return _I16.unpack_from(data, HEADER_SIZE + length - 6)[0]
 
 
+def frame_suffix_of(data: bytes, version: "Version | str") -> dict | None:
+    """A frame's suffix fields (timecode, timestamp, camera ticks, params …) read from its end.
+
+    The suffix has a fixed size per version and ends 4 bytes (EndOfData) before
+    the payload does, so timing can be read from every frame of a long take
+    without decoding the bodies. ``None`` for a datagram that is not a frame;
+    :class:`NatNetDecodeError` when the header or the length cannot hold one.
+    """
+    if len(data) < HEADER_SIZE or data[0] != MessageId.FRAME_OF_DATA or data[1] != 0:
+        return None
+    _, length = decode_header(data)
+    L = layout_for(as_version(version))
+    tail = L.suffix.size + 4
+    if length < 4 + tail:
+        raise NatNetDecodeError("frame", "suffix", HEADER_SIZE, f"{length} payload bytes cannot hold the {tail}-byte NatNet {L.version} suffix")
+    return dict(zip(L.suffix_fields, L.suffix.unpack_from(data, HEADER_SIZE + length - tail)))
+
+
 # --------------------------------------------------------------------------- frames
 
 

@@ -63,7 +63,8 @@ from typing import Any
 import numpy as np
 
 import rig
-from rig.natnet.decode import decode, frame_number_of
+from rig.natnet.decode import frame_number_of, frame_suffix_of
+from rig.natnet.errors import NatNetDecodeError
 from rig.natnet.version import Version
 from rig.store import RecordFileError, RecordReader, create_take_dir, validate_name
 from rig.store import recover as recover_records
@@ -281,16 +282,17 @@ def _mocap_log(mocap: Path, manifest: dict) -> tuple[MocapLog, dict]:
             for first, changed in changes:
                 if first <= index:
                     version = changed
-            try:
-                frame = decode(record.payload, version)
-            except Exception:  # malformed: counted, skipped (finalize_motion logs where)
+            try:  # timing only: the suffix, read from the end (finalize_motion decodes the bodies)
+                suffix = frame_suffix_of(record.payload, version)
+            except NatNetDecodeError:  # malformed: counted, skipped (finalize_motion logs where)
                 undecodable += 1
                 continue
             numbers.append(number)
             recv.append(record.recv_ns)
-            mid.append(frame.mid_exposure_ticks if frame.mid_exposure_ticks is not None else 0)
-            transmit.append(frame.transmit_ticks if frame.transmit_ticks is not None else 0)
-            stamps.append(frame.timestamp if frame.timestamp is not None else np.nan)
+            mid.append(suffix.get("mid_exposure_ticks") or 0)
+            transmit.append(suffix.get("transmit_ticks") or 0)
+            stamp = suffix.get("timestamp")
+            stamps.append(np.nan if stamp is None else stamp)
     fn = np.asarray(numbers, np.int64)
     fps, source = (manifest.get("rates") or {}).get("fps"), "manifest"
     if not fps:
