@@ -115,3 +115,18 @@ def test_consumer_api_on_a_computed_map(faulty):
     span = sm.audio_sample[row + 89] - sm.audio_sample[row]  # rows are received frames: lost ones are not rows
     assert abs((stop - start) - (span + 1600 / 3)) <= 1
     assert sm.frame_at_sample(sm.audio_sample[row] + 100) == row
+
+
+@pytest.mark.parametrize("unexplained_latency, paired", [(0.5, True), (0.85, False)])
+def test_pairing_follows_latency_up_to_its_limit_then_refuses(faulty, unexplained_latency, paired):
+    """Latency Motive does not report (NatNet 2.x frames carry no ticks: ~half a frame) still pairs;
+    near a whole frame the pairing is ambiguous and refused, never guessed."""
+    take, edges = faulty
+    skewed = inputs(take, edges)
+    skewed.mocap.recv_ns = skewed.mocap.recv_ns + int(unexplained_latency / 90 * 1e9)
+    sm = compute_sync_map(skewed)
+    refused = [w for w in sm.warnings if "not paired" in w]
+    if paired:
+        assert not refused and np.max(np.abs(errors_us(take, sm))) < 10.0
+    else:
+        assert refused and sm.verdict == "degraded" and np.isnan(sm.audio_sample).all()

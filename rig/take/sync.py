@@ -29,8 +29,12 @@ time (say after a decoder fix). Which evidence it uses, best first:
     be observed this way; the map says so (``unobservable_bias_s``).
 
 The integer that pairs NatNet frame numbers with pulse indices is resolved from
-host times (a pulse every 11 ms; host times agree to far better than half of
-that), separately for each run of frame numbers between server restarts.
+host times, separately for each run of frame numbers between server restarts:
+the frames' stamps minus Motive's own reported latency should trail the pulses
+by a little (the network). An unexplained latency of up to 0.7 frame periods
+pairs; up to 0.9 the run is refused (no positions, a warning); a latency of more
+than a whole frame that nothing reports cannot be seen from host times at all
+(only timecode or LTC on the audio would tell).
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ log = logging.getLogger(__name__)
 
 REORDER_WINDOW = 16
 MIN_EDGES = 10  # fewer edges than this on a sync channel means it is not connected
+LATENCY_CENTRE = 0.3  # periods: unexplained mocap latency in [-0.1, 0.7] of a frame pairs; beyond, refused
 
 
 @dataclass
@@ -312,8 +317,18 @@ def compute_sync_map(inputs: SyncInputs) -> SyncMap:
             hosts = run.host_fit(run.frames.astype(np.float64))
             lo, hi = np.floor(pulse_line(np.min(hosts))) - 2, np.ceil(pulse_line(np.max(hosts))) + 2
             grid = np.arange(lo, hi + 1)
-            resolution = counting.resolve_offset(hosts, pulse_line.inverse(grid), pulse_period_ns / frames_per_pulse,
-                                                 a_counter=run.frames, b_counter=(grid * frames_per_pulse).astype(np.int64))
+            try:
+                # Host stamps are late, never early (latency ≥ 0): the frame's pulse is at or before the
+                # stamp. Centring the rounding on 0.3 period pairs an unexplained latency of -0.1..0.7
+                # period (Motive's own latency is already taken out when the frames carry their ticks;
+                # NatNet 2.x frames do not, and ~0.5 period is typical there) and refuses the rest.
+                period = pulse_period_ns / frames_per_pulse
+                resolution = counting.resolve_offset(hosts - LATENCY_CENTRE * period, pulse_line.inverse(grid), period,
+                                                     a_counter=run.frames, b_counter=(grid * frames_per_pulse).astype(np.int64))
+            except counting.AmbiguityError as exc:
+                # Never a guess: these frames keep no genlock time and no audio position.
+                warnings.append(f"mocap run {number} (frames {int(run.frames[0])}..{int(run.frames[-1])}) not paired with pulses: {exc}")
+                continue
             paired.append((rows, run, resolution, (run.frames + resolution.offset) / frames_per_pulse))
         j_origin = min([float(np.min(pulse_j))] + [float(j[0]) for *_, j in paired])  # the take's first pulse
         for key in ("lock_lost", "lock_lost_detected"):
@@ -352,7 +367,7 @@ def compute_sync_map(inputs: SyncInputs) -> SyncMap:
     modes = {s.mode for s in segs if s.kind == "audio"}
     if method == "host_clock":
         verdict = "unlocked"
-    elif modes == {"locked"} and method == "sync_channel" and not any("edge" in w for w in warnings):
+    elif modes == {"locked"} and method == "sync_channel" and not any("edge" in w or "not paired" in w for w in warnings):
         verdict = "locked"
     else:
         verdict = "degraded"
