@@ -1,0 +1,323 @@
+"""The supervisor: one recorder process per device, watched, restarted, and the take told.
+
+::
+
+    from rig.coordinator import Supervisor
+
+    sup = Supervisor({"mocap": ("mocap", "natnet://127.0.0.1?command_port=1510&multicast=1"),
+                      "pulse": ("pulse", "serial:///dev/ttyACM0")}).start()
+    sup.wait_ready(5.0)                      # every recorder has published status
+    take = sup.start_take("/data/rig", "S01", "T003")
+    ...
+    manifest = sup.stop_take()               # stop on all, Take.stop, finalize -> "ready"
+    sup.shutdown()
+
+Each recorder runs ``python -m rig.recorders.process`` on its own loopback TCP control and
+status ports (chosen free at construction, or ``base_port + 2*i`` / ``+1``), kept across
+restarts so subscribers and clients reconnect by themselves. A watch thread polls every
+:data:`POLL_INTERVAL` s: a process that exited, or that has published no status for
+:data:`SILENCE_TIMEOUT` s (after it first did, or after :data:`STARTUP_GRACE` s), is
+*crashed*: it is reported (:attr:`Supervisor.events` and the log), killed if still there,
+and restarted. If a take is open, the take's ``events.jsonl`` gets ``recorder_crashed``
+and ``recorder_restarted`` (``name``, ``at_ns`` = ``time.perf_counter_ns()``), and once the new
+process publishes status it is sent ``start_take`` again, into a fresh segment
+subdirectory ``<role dir>/segment-N/`` (the writers create their files exclusively, so
+the restarted recorder cannot reuse ``packets.rec``), recorded as ``recorder_resumed``.
+Finalize today reads only the first segment (``mocap/packets.rec``); later segments are
+checksummed in the manifest but not yet decoded.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from rig.bus import BusError, ControlClient, StatusSubscriber
+from rig.take.lifecycle import Take, create_take, finalize
+
+__all__ = ["Supervisor", "RecorderProcess", "POLL_INTERVAL", "SILENCE_TIMEOUT", "STARTUP_GRACE"]
+
+log = logging.getLogger(__name__)
+
+POLL_INTERVAL = 0.2  # s
+SILENCE_TIMEOUT = 1.0  # s without status after the first one = crashed
+STARTUP_GRACE = 10.0  # s a fresh process may take before its first status
+CONTROL_TIMEOUT = 3.0  # s
+
+
+def _free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class RecorderProcess:
+    """One supervised recorder: its role name, kind, device URL, endpoints and current process."""
+
+    name: str
+    kind: str
+    url: str
+    control: str
+    status: str
+    proc: subprocess.Popen | None = None
+    started_at: float = 0.0
+    last_status_at: float | None = None
+    last_seq: int | None = None
+    latest: dict | None = None
+    restarts: int = 0
+    segment: int = 0  # which take segment the current process writes (0: <role>/, N: <role>/segment-N/)
+    resume_pending: bool = False
+    subscriber: StatusSubscriber | None = field(default=None, repr=False)
+    client: ControlClient | None = field(default=None, repr=False)
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.proc is None else self.proc.pid
+
+
+class Supervisor:
+    """Starts, watches and restarts one recorder process per entry of ``recorders``.
+
+    ``recorders`` maps a role name (also the take subdirectory: ``mocap``, ``pulse``) to
+    ``(kind, device_url)``. ``base_port`` fixes the endpoints (control ``base_port+2i``,
+    status ``base_port+2i+1``); without it free loopback ports are chosen.
+    """
+
+    def __init__(self, recorders: dict[str, tuple[str, str]], *, base_port: int | None = None,
+                 python: str = sys.executable, log_level: str = "INFO", restart: bool = True) -> None:  # fmt: skip
+        if not recorders:
+            raise ValueError("no recorders to supervise")
+        self.python = python
+        self.log_level = log_level
+        self.restart = restart
+        self.recorders: dict[str, RecorderProcess] = {}
+        for i, (name, (kind, url)) in enumerate(recorders.items()):
+            if base_port is None:
+                cport, sport = _free_tcp_port(), _free_tcp_port()
+            else:
+                cport, sport = base_port + 2 * i, base_port + 2 * i + 1
+            self.recorders[name] = RecorderProcess(name, kind, url, f"tcp://127.0.0.1:{cport}", f"tcp://127.0.0.1:{sport}")
+        self.events: list[dict] = []  # crashed / restarted / resumed, for reporting
+        self.take: Take | None = None
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # ------------------------------------------------------------------ processes
+
+    def start(self) -> "Supervisor":
+        for rec in self.recorders.values():
+            rec.subscriber = StatusSubscriber(rec.status, topics=(f"status.{rec.kind}",))
+            rec.client = ControlClient(rec.control, timeout=CONTROL_TIMEOUT)
+            self._spawn(rec)
+        self._thread = threading.Thread(target=self._watch, name="rig.coordinator.supervisor", daemon=True)
+        self._thread.start()
+        return self
+
+    def _spawn(self, rec: RecorderProcess) -> None:
+        cmd = [self.python, "-m", "rig.recorders.process", "--kind", rec.kind, "--device", rec.url,
+               "--control", rec.control, "--status", rec.status, "--log-level", self.log_level]  # fmt: skip
+        rec.proc = subprocess.Popen(cmd)
+        rec.started_at = time.monotonic()
+        rec.last_status_at = None
+        rec.last_seq = None
+        log.info("started %s recorder %r (pid %d) on %s", rec.kind, rec.name, rec.proc.pid, rec.url)
+
+    def wait_ready(self, timeout: float = 10.0) -> bool:
+        """Wait until every recorder has published status (True) or ``timeout`` passes."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                if all(r.last_status_at is not None for r in self.recorders.values()):
+                    return True
+            time.sleep(0.05)
+        return False
+
+    def status(self) -> dict[str, dict | None]:
+        """The latest status of each recorder (``None`` until its first), with ``alive``, ``pid``, ``restarts``."""
+        with self._lock:
+            out = {}
+            for name, r in self.recorders.items():
+                s = dict(r.latest) if r.latest is not None else None
+                if s is not None:
+                    s["supervisor"] = {"alive": r.proc is not None and r.proc.poll() is None, "pid": r.pid,
+                                       "restarts": r.restarts, "segment": r.segment}  # fmt: skip
+                out[name] = s
+            return out
+
+    def request(self, name: str, cmd: str, **args: Any) -> dict:
+        rec = self.recorders[name]
+        assert rec.client is not None, "start() the supervisor first"
+        return rec.client.request(cmd, **args)
+
+    # ------------------------------------------------------------------ watching
+
+    def _watch(self) -> None:
+        while not self._stop.wait(POLL_INTERVAL):
+            for rec in self.recorders.values():
+                try:
+                    self._check(rec)
+                except Exception:
+                    log.exception("supervising %r failed", rec.name)
+
+    def _check(self, rec: RecorderProcess) -> None:
+        now = time.monotonic()
+        assert rec.subscriber is not None
+        while (msg := rec.subscriber.receive(timeout=0)) is not None:
+            _, payload = msg
+            if rec.proc is not None and payload.get("pid") != rec.proc.pid:
+                continue  # a stale message from the process before a restart
+            with self._lock:
+                rec.latest, rec.last_status_at, rec.last_seq = payload, now, payload.get("seq")
+        if self._stop.is_set():
+            return
+        proc = rec.proc
+        reason = None
+        if proc is not None and proc.poll() is not None:
+            reason = f"exited with {proc.returncode}"
+        elif rec.last_status_at is not None and now - rec.last_status_at > SILENCE_TIMEOUT:
+            reason = f"no status for {now - rec.last_status_at:.1f} s"
+        elif rec.last_status_at is None and now - rec.started_at > STARTUP_GRACE:
+            reason = f"no status within {STARTUP_GRACE:g} s of start"
+        if reason is not None:
+            self._crashed(rec, reason)
+        elif rec.resume_pending and rec.last_status_at is not None:
+            self._resume(rec)
+
+    def _event(self, kind: str, **fields: Any) -> dict:
+        entry = {"kind": kind, **fields}
+        with self._lock:
+            self.events.append(entry)
+            if self.take is not None:
+                self.take.event(kind, **fields)
+        return entry
+
+    def _crashed(self, rec: RecorderProcess, reason: str) -> None:
+        at_ns = time.perf_counter_ns()
+        pid = rec.pid
+        log.error("recorder %r (pid %s) crashed: %s", rec.name, pid, reason)
+        self._event("recorder_crashed", name=rec.name, at_ns=at_ns, pid=pid, reason=reason)
+        if rec.proc is not None and rec.proc.poll() is None:  # silent but alive: it is stuck; end it
+            rec.proc.kill()
+            rec.proc.wait(2.0)
+        if not self.restart:
+            rec.proc = None
+            return
+        with self._lock:
+            rec.restarts += 1
+            rec.latest = None
+            rec.resume_pending = self.take is not None
+        self._spawn(rec)
+        self._event("recorder_restarted", name=rec.name, at_ns=time.perf_counter_ns(), pid=rec.pid)
+
+    def _resume(self, rec: RecorderProcess) -> None:
+        with self._lock:
+            take = self.take
+            rec.resume_pending = False
+            if take is None:
+                return
+            rec.segment += 1
+            directory = take.path / rec.name / f"segment-{rec.segment}"
+        try:
+            reply = self.request(rec.name, "start_take", directory=str(directory))
+        except BusError as exc:
+            reply = {"ok": False, "error": str(exc)}
+        if reply.get("ok"):
+            self._event("recorder_resumed", name=rec.name, at_ns=time.perf_counter_ns(), directory=str(directory.relative_to(take.path)))
+        else:
+            log.error("recorder %r did not resume the take: %s", rec.name, reply.get("error"))
+            self._event("recorder_resume_failed", name=rec.name, at_ns=time.perf_counter_ns(), error=reply.get("error"))
+
+    # ------------------------------------------------------------------ takes
+
+    def start_take(self, root: str | os.PathLike[str], session: str, take: str, **take_args: Any) -> Take:
+        """Create the take and start every recorder in its subdirectory (``<take>/<name>/``)."""
+        with self._lock:
+            if self.take is not None:
+                raise RuntimeError(f"a take is already open: {self.take.path}")
+            devices = take_args.pop("devices", None) or {n: r.url for n, r in self.recorders.items()}
+            t = create_take(root, session, take, devices=devices, **take_args)
+            self.take = t
+            for rec in self.recorders.values():
+                rec.segment = 0
+                rec.resume_pending = False
+        failed = []
+        for name in self.recorders:
+            try:
+                reply = self.request(name, "start_take", directory=str(t.path / name))
+            except BusError as exc:
+                reply = {"ok": False, "error": str(exc)}
+            if not reply.get("ok"):
+                failed.append(name)
+                log.error("recorder %r did not start the take: %s", name, reply.get("error"))
+                self._event("recorder_start_failed", name=name, at_ns=time.perf_counter_ns(), error=reply.get("error"))
+        return t
+
+    def stop_take(self) -> dict:
+        """Stop every recorder, mark the take stopped, finalize it; returns the manifest."""
+        with self._lock:
+            t = self.take
+            if t is None:
+                raise RuntimeError("no take is open")
+        for name in self.recorders:
+            try:
+                reply = self.request(name, "stop_take")
+            except BusError as exc:
+                reply = {"ok": False, "error": str(exc)}
+            if not reply.get("ok"):
+                log.error("recorder %r did not stop the take cleanly: %s", name, reply.get("error"))
+                self._event("recorder_stop_failed", name=name, at_ns=time.perf_counter_ns(), error=reply.get("error"))
+        with self._lock:
+            t.stop()
+            self.take = None
+            for rec in self.recorders.values():
+                rec.resume_pending = False
+        t.close()
+        return finalize(t.path)
+
+    def shutdown(self, timeout: float = 5.0) -> None:
+        """Stop an open take (finalized), then every process (``shutdown``, SIGTERM, SIGKILL)."""
+        if self.take is not None:
+            try:
+                self.stop_take()
+            except Exception:
+                log.exception("could not stop the open take on shutdown")
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+        for rec in self.recorders.values():
+            if rec.proc is not None and rec.proc.poll() is None:
+                try:
+                    self.request(rec.name, "shutdown")
+                except BusError:
+                    rec.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        for rec in self.recorders.values():
+            if rec.proc is None:
+                continue
+            try:
+                rec.proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("recorder %r (pid %d) did not exit; killing it", rec.name, rec.proc.pid)
+                rec.proc.kill()
+                rec.proc.wait(2.0)
+        for rec in self.recorders.values():
+            if rec.client is not None:
+                rec.client.close()
+            if rec.subscriber is not None:
+                rec.subscriber.close()
+
+    def __enter__(self) -> "Supervisor":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()

@@ -1,0 +1,114 @@
+"""The supervisor over real recorder processes: kill -9 the mocap recorder mid-take, it comes back.
+
+Real transports throughout: the simulated Motive over UDP multicast, the simulated pulse
+box on a pty, ZMQ control and status between the supervisor and its recorder processes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from rig.coordinator import Supervisor
+from rig.coordinator import supervisor as supervisor_module
+from rig.pulse.log import read_pulse_log
+from rig.recorders.process import parse_natnet_url
+from rig.sim.rig import SimConfig, SimRig
+from rig.store.records import RecordReader
+
+from natnet_server import free_udp_port
+
+pytestmark = pytest.mark.network
+
+
+def test_parse_natnet_url():
+    assert parse_natnet_url("natnet://10.0.0.5?command_port=1510&multicast=0&local=10.0.0.9") == {
+        "server": "10.0.0.5", "command_port": 1510, "multicast": False, "local": "10.0.0.9"}  # fmt: skip
+    with pytest.raises(ValueError, match="unknown option"):
+        parse_natnet_url("natnet://10.0.0.5?bogus=1")
+
+
+def _wait(predicate, timeout: float, step: float = 0.05):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(step)
+    return predicate()
+
+
+def _records(path) -> int:
+    with RecordReader(path, resync=True) as reader:
+        return sum(1 for _ in reader)
+
+
+def test_kill_9_mocap_recorder_mid_take(tmp_path):
+    group = f"239.255.{52 + os.getpid() % 8}.{10 + os.getpid() % 240}"
+    link = tmp_path / "pulsebox"
+    sim = SimRig(SimConfig(audio="none", pulse_box=True, command_port=0, data_port=free_udp_port(),
+                           multicast_group=group, fps=120, pulse_link=str(link))).start()  # fmt: skip
+    sup = None
+    procs = []
+    try:
+        sup = Supervisor({
+            "mocap": ("mocap", f"natnet://127.0.0.1?command_port={sim.motive.command_port}&multicast=1"),
+            "pulse": ("pulse", f"serial://{link}"),
+        }).start()  # fmt: skip
+        assert sup.wait_ready(8.0), sup.status()
+        status = sup.status()
+        assert status["mocap"]["kind"] == "mocap" and status["pulse"]["kind"] == "pulse"
+        assert _wait(lambda: (sup.status()["mocap"] or {}).get("frames", 0) > 10, 3.0)  # streaming while idle
+
+        (tmp_path / "data").mkdir()
+        take = sup.start_take(tmp_path / "data", "S01", "T001")
+        time.sleep(1.0)
+        first = sup.recorders["mocap"].proc
+        procs.append(first)
+        killed_at = time.monotonic()
+        os.kill(first.pid, signal.SIGKILL)
+        crashed = _wait(lambda: [e for e in sup.events if e["kind"] == "recorder_crashed"], 1.0 + supervisor_module.POLL_INTERVAL)
+        assert crashed and time.monotonic() - killed_at <= 1.0 + 2 * supervisor_module.POLL_INTERVAL
+        assert crashed[0]["name"] == "mocap" and crashed[0]["pid"] == first.pid
+        assert first.poll() is not None
+        assert _wait(lambda: any(e["kind"] == "recorder_resumed" for e in sup.events), 8.0), sup.events
+        second = sup.recorders["mocap"].proc
+        procs.append(second)
+        assert second.pid != first.pid
+        assert _wait(lambda: (sup.status()["mocap"] or {}).get("written", 0) > 30, 3.0), sup.status()
+        time.sleep(0.5)
+        procs.append(sup.recorders["pulse"].proc)
+        manifest = sup.stop_take()
+    finally:
+        if sup is not None:
+            sup.shutdown()
+        sim.stop()
+
+    assert all(p.poll() is not None for p in procs)
+    assert all(r.proc.poll() is not None for r in sup.recorders.values())
+    assert manifest["state"] == "ready", manifest.get("warnings")
+
+    events = [json.loads(line) for line in (take.path / "events.jsonl").read_text().splitlines()]
+    kinds = [e["kind"] for e in events]
+    assert kinds.index("recorder_crashed") < kinds.index("recorder_restarted") < kinds.index("recorder_resumed") < kinds.index("stop")
+    crash = events[kinds.index("recorder_crashed")]
+    restart = events[kinds.index("recorder_restarted")]
+    assert crash["name"] == restart["name"] == "mocap" and crash["at_ns"] <= restart["at_ns"]
+
+    # Both mocap segments are on disk: before the crash and after the restart.
+    mocap = take.path / "mocap"
+    assert _records(mocap / "packets.rec") > 30
+    assert _records(mocap / "segment-1" / "packets.rec") > 30
+    assert "mocap/segment-1/packets.rec" in manifest["files"]
+
+    # The pulse recorder kept recording across the crash: no gap in the pulse indices.
+    pulses = read_pulse_log(take.path / "pulse" / "events.rec")
+    assert len(pulses) > 120 * 2
+    assert np.all(np.diff(pulses["index"]) == 1)
+    crash_ns = crash["at_ns"]
+    assert pulses["host_ns"][0] < crash_ns < pulses["host_ns"][-1]
