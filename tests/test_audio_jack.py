@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import time
 
 import numpy as np
 import pytest
+from jack_helpers import portaudio_on
 import soundfile as sf
 
 from rig.audio import INPUT_OVERFLOW, AudioCapture, parse_audio_url, read_block_log
@@ -32,21 +32,8 @@ def jack_server():
 @pytest.fixture
 def portaudio(jack_server):
     """sounddevice re-initialised so that PortAudio's JACK host API sees the test's server."""
-    import sounddevice as sd
-
-    old = os.environ.get("JACK_DEFAULT_SERVER")
-    os.environ["JACK_DEFAULT_SERVER"] = jack_server.name
-    sd._terminate()
-    sd._initialize()
-    try:
+    with portaudio_on(jack_server.name) as sd:
         yield sd
-    finally:
-        sd._terminate()  # PortAudio's JACK client goes before the server does
-        if old is None:
-            os.environ.pop("JACK_DEFAULT_SERVER", None)
-        else:
-            os.environ["JACK_DEFAULT_SERVER"] = old
-        sd._initialize()
 
 
 def rising_edges(x: np.ndarray, threshold: float) -> np.ndarray:

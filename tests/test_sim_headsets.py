@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import queue
 import shutil
 import time
@@ -10,6 +9,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+from jack_helpers import jack_system_device, portaudio_on
 
 from rig.sim.conversation import Conversation
 from rig.sim.headsets import BlockTruth, DropPolicy, HeadsetSignal
@@ -290,24 +290,8 @@ def jack_server():
 @pytest.fixture
 def portaudio(jack_server):
     """sounddevice, re-initialised to see the test's JACK server, and the index of its 'system' device."""
-    import sounddevice as sd
-
-    old = os.environ.get("JACK_DEFAULT_SERVER")
-    os.environ["JACK_DEFAULT_SERVER"] = jack_server.name
-    sd._terminate()
-    sd._initialize()
-    try:
-        apis = [i for i, api in enumerate(sd.query_hostapis()) if api["name"] == "JACK Audio Connection Kit"]
-        assert apis, f"PortAudio shows no JACK host API: {sd.query_hostapis()}"
-        device = next(d["index"] for d in sd.query_devices() if d["hostapi"] == apis[0] and d["name"] == "system")
-        yield sd, device
-    finally:
-        sd._terminate()  # PortAudio's JACK client goes before the server does
-        if old is None:
-            os.environ.pop("JACK_DEFAULT_SERVER", None)
-        else:
-            os.environ["JACK_DEFAULT_SERVER"] = old
-        sd._initialize()
+    with portaudio_on(jack_server.name) as sd:
+        yield sd, jack_system_device(sd)
 
 
 class Recording:

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+from jack_helpers import jack_system_device, portaudio_on
 
 from rig.natnet.client import NatNetClient
 
@@ -51,7 +52,6 @@ def rising_edges(x: np.ndarray, threshold: float) -> np.ndarray:
 @jack_needed
 def test_rig_sim_with_jack_audio_natnet_and_the_pulse_box(tmp_path):
     import serial
-    import sounddevice as sd
 
     truth = tmp_path / "truth"
     server = f"rig-test-{os.getpid()}"
@@ -72,17 +72,9 @@ def test_rig_sim_with_jack_audio_natnet_and_the_pulse_box(tmp_path):
         assert np.allclose(np.diff(mids) / 1e7, 1 / 90, atol=2e-4)  # JACK's clock, mapped to host ticks
 
         # Audio: through PortAudio's JACK host API, as the recorder will.
-        os.environ["JACK_DEFAULT_SERVER"] = server
-        sd._terminate()
-        sd._initialize()
-        try:
-            api = next(i for i, a in enumerate(sd.query_hostapis()) if a["name"] == "JACK Audio Connection Kit")
-            device = next(d["index"] for d in sd.query_devices() if d["hostapi"] == api and d["name"] == "system")
+        with portaudio_on(server) as sd:
+            device = jack_system_device(sd)
             audio = sd.rec(int(2.5 * 48_000), samplerate=48_000, channels=3, device=device, dtype="float32", blocking=True)
-        finally:
-            sd._terminate()
-            os.environ.pop("JACK_DEFAULT_SERVER")
-            sd._initialize()
         sync = audio[24_000:, 2]  # the first half second: before the sim's client was connected to ours
         edges = rising_edges(sync, 0.25)
         assert len(edges) > 100
