@@ -105,7 +105,6 @@ class _Run:
     """One run of frame numbers between server restarts: distinct frames and their host model."""
 
     frames: np.ndarray  # distinct frame numbers, sorted
-    exposure_host_ns: np.ndarray  # estimated host time of each frame's mid-exposure (latency-biased)
     host_fit: robust.LineFit | None  # frame number → exposure host ns, under the arrivals
 
 
@@ -127,7 +126,7 @@ def _mocap_runs(m: MocapLog, warnings: list[str], gaps: list[dict]) -> list[_Run
         for gap in segments.find_gaps(frames):
             gaps.append({"stream": "mocap", "run": number, "after_frame": int(gap.after), "missing_frames": int(gap.missing)})
         fit = robust.lower_envelope_fit(frames.astype(np.float64), exposure.astype(np.float64)) if len(frames) >= 3 else None
-        runs.append(_Run(frames, exposure, fit))
+        runs.append(_Run(frames, fit))
     return runs
 
 
