@@ -23,8 +23,11 @@ and ``recorder_restarted`` (``name``, ``at_ns`` = ``time.perf_counter_ns()``), a
 process publishes status it is sent ``start_take`` again, into a fresh segment
 subdirectory ``<role dir>/segment-N/`` (the writers create their files exclusively, so
 the restarted recorder cannot reuse ``packets.rec``), recorded as ``recorder_resumed``.
-Finalize today reads only the first segment (``mocap/packets.rec``); later segments are
-checksummed in the manifest but not yet decoded.
+Finalize reads the segments in order as one stream per role.
+
+A recorder that crashes again and again (a device that is gone) is restarted after a
+delay that doubles per crash in a row (:func:`restart_delay`: 0, 0.5, 1, 2 … 10 s), so the
+first restart loses as little as possible and a dead device does not spin.
 """
 
 from __future__ import annotations
@@ -51,6 +54,20 @@ POLL_INTERVAL = 0.2  # s
 SILENCE_TIMEOUT = 1.0  # s without status after the first one = crashed
 STARTUP_GRACE = 10.0  # s a fresh process may take before its first status
 CONTROL_TIMEOUT = 3.0  # s
+# A recorder that keeps dying (device unplugged, port taken) is restarted after a delay that
+# doubles per consecutive crash, so it neither spins the CPU nor floods the journal; a process
+# that stayed up for STABLE_AFTER seconds counts as healthy again.
+BACKOFF_FIRST = 0.0  # s: the first restart is immediate (the take is losing data)
+BACKOFF_BASE = 0.5  # s
+BACKOFF_MAX = 10.0  # s
+STABLE_AFTER = 10.0  # s
+
+
+def restart_delay(consecutive: int) -> float:
+    """Seconds to wait before restart number ``consecutive`` (1 = the first crash in a row)."""
+    if consecutive <= 1:
+        return BACKOFF_FIRST
+    return min(BACKOFF_MAX, BACKOFF_BASE * 2 ** (consecutive - 2))
 
 
 def _free_tcp_port() -> int:
@@ -74,6 +91,8 @@ class RecorderProcess:
     last_seq: int | None = None
     latest: dict | None = None
     restarts: int = 0
+    consecutive_crashes: int = 0
+    restart_at: float | None = None  # monotonic time of a restart waiting out its backoff
     segment: int = 0  # which take segment the current process writes (0: <role>/, N: <role>/segment-N/)
     resume_pending: bool = False
     subscriber: StatusSubscriber | None = field(default=None, repr=False)
@@ -107,6 +126,7 @@ class Supervisor:
                 cport, sport = base_port + 2 * i, base_port + 2 * i + 1
             self.recorders[name] = RecorderProcess(name, kind, url, f"tcp://127.0.0.1:{cport}", f"tcp://127.0.0.1:{sport}")
         self.events: list[dict] = []  # crashed / restarted / resumed, for reporting
+        self.start_failures: list[str] = []  # recorders that refused the last start_take
         self.take: Take | None = None
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -172,6 +192,10 @@ class Supervisor:
     def _check(self, rec: RecorderProcess) -> None:
         now = time.monotonic()
         assert rec.subscriber is not None
+        if rec.restart_at is not None:
+            if now >= rec.restart_at and not self._stop.is_set():
+                self._restart(rec)
+            return
         while (msg := rec.subscriber.receive(timeout=0)) is not None:
             _, payload = msg
             if rec.proc is not None and payload.get("pid") != rec.proc.pid:
@@ -212,12 +236,26 @@ class Supervisor:
         if not self.restart:
             rec.proc = None
             return
+        now = time.monotonic()
+        rec.consecutive_crashes = 1 if now - rec.started_at >= STABLE_AFTER else rec.consecutive_crashes + 1
+        delay = restart_delay(rec.consecutive_crashes)
         with self._lock:
-            rec.restarts += 1
             rec.latest = None
             rec.resume_pending = self.take is not None
+        if delay > 0:
+            log.warning("recorder %r crashed %d times in a row; restarting it in %.1f s", rec.name, rec.consecutive_crashes, delay)
+        rec.restart_at = now + delay
+        if delay == 0:
+            self._restart(rec)
+
+    def _restart(self, rec: RecorderProcess) -> None:
+        rec.restart_at = None
+        with self._lock:
+            rec.restarts += 1
+            rec.resume_pending = self.take is not None
         self._spawn(rec)
-        self._event("recorder_restarted", name=rec.name, at_ns=time.perf_counter_ns(), pid=rec.pid)
+        self._event("recorder_restarted", name=rec.name, at_ns=time.perf_counter_ns(), pid=rec.pid,
+                    consecutive=rec.consecutive_crashes)  # fmt: skip
 
     def _resume(self, rec: RecorderProcess) -> None:
         with self._lock:
@@ -250,7 +288,7 @@ class Supervisor:
             for rec in self.recorders.values():
                 rec.segment = 0
                 rec.resume_pending = False
-        failed = []
+        failed = self.start_failures = []
         for name in self.recorders:
             try:
                 reply = self.request(name, "start_take", directory=str(t.path / name))
@@ -262,8 +300,12 @@ class Supervisor:
                 self._event("recorder_start_failed", name=name, at_ns=time.perf_counter_ns(), error=reply.get("error"))
         return t
 
-    def stop_take(self) -> dict:
-        """Stop every recorder, mark the take stopped, finalize it; returns the manifest."""
+    def stop_take(self, *, finalize_take: bool = True) -> dict:
+        """Stop every recorder, mark the take stopped, finalize it; returns the manifest.
+
+        With ``finalize_take=False`` the take is left ``stopped`` (the caller finalizes it)
+        and the manifest as stopped is returned.
+        """
         with self._lock:
             t = self.take
             if t is None:
@@ -277,12 +319,14 @@ class Supervisor:
                 log.error("recorder %r did not stop the take cleanly: %s", name, reply.get("error"))
                 self._event("recorder_stop_failed", name=name, at_ns=time.perf_counter_ns(), error=reply.get("error"))
         with self._lock:
-            t.stop()
             self.take = None
             for rec in self.recorders.values():
                 rec.resume_pending = False
-        t.close()
-        return finalize(t.path)
+            try:
+                manifest = t.stop()
+            finally:
+                t.close()
+        return finalize(t.path) if finalize_take else manifest
 
     def shutdown(self, timeout: float = 5.0) -> None:
         """Stop an open take (finalized), then every process (``shutdown``, SIGTERM, SIGKILL)."""

@@ -1,0 +1,128 @@
+"""The ``rig`` operator command.
+
+Thin by design: it parses arguments, calls the library and prints. Everything
+it does can be done from Python with the modules it calls.
+
+    rig natnet decode [--version X.Y] FILE...
+    rig natnet listen [--server HOST] [--multicast|--unicast] [--local IP] [--duration S]
+    rig sim [--natnet-version 4.1] [--fps 90] [--unicast|--multicast] [--audio jack|inproc|none]
+            [--seed N] [--faults SPEC] [--truth DIR] [--duration S] [--json]
+    rig take info|verify|recover PATH [--json]
+    rig record --take NAME [--session S] [--duration S] [--config rig.toml] [--participants P01,P02]
+    rig demo [--root DIR] [--seconds S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from rig.natnet.client import COMMAND_PORT
+
+from .natnet import _version, natnet_decode, natnet_listen
+from .sim import sim_run
+from .take import take_command
+
+__all__ = ["build_parser", "main"]
+
+
+def _record(args: argparse.Namespace) -> int:
+    from .record import record_command  # the coordinator and the bus load only when used
+
+    return record_command(args)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from .record import demo_command
+
+    return demo_command(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rig", description="Acquisition and sync of a two-person conversational mocap rig.")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="log more (-vv for debug)")
+    rooms = parser.add_subparsers(dest="room", required=True)
+
+    natnet = rooms.add_parser("natnet", help="the NatNet protocol: decode packets, listen to a server")
+    natnet_commands = natnet.add_subparsers(dest="command", required=True)
+
+    dec = natnet_commands.add_parser("decode", help="print packet files as JSON lines")
+    dec.add_argument("--version", type=_version, help="NatNet version of frames and model definitions (else from a server-info file before them)")
+    dec.add_argument("files", nargs="+", metavar="FILE")
+    dec.set_defaults(run=natnet_decode)
+
+    listen = natnet_commands.add_parser("listen", help="connect and print a live summary each second")
+    listen.add_argument("--server", default="127.0.0.1", help="the server's address (default: loopback)")
+    mode = listen.add_mutually_exclusive_group()
+    mode.add_argument("--multicast", dest="mode", action="store_const", const="multicast")
+    mode.add_argument("--unicast", dest="mode", action="store_const", const="unicast")
+    listen.add_argument("--local", default="127.0.0.1", help="local interface address (binds the socket, joins multicast)")
+    listen.add_argument("--command-port", type=int, default=COMMAND_PORT)
+    listen.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the server")
+    listen.add_argument("--duration", type=float, help="stop after this many seconds")
+    listen.set_defaults(run=natnet_listen, mode=None)
+
+    sim = rooms.add_parser("sim", help="run the simulated rig (Motive, performers, headsets, pulse box)")
+    sim.add_argument("--natnet-version", default="4.1", help="3.0, 3.1, 4.0, 4.1 or 4.2 (default 4.1)")
+    sim.add_argument("--fps", type=float, default=90.0, help="mocap frame rate, 30..360 (default 90)")
+    sim_mode = sim.add_mutually_exclusive_group()
+    sim_mode.add_argument("--unicast", dest="mode", action="store_const", const="unicast")
+    sim_mode.add_argument("--multicast", dest="mode", action="store_const", const="multicast")
+    sim.add_argument("--audio", choices=("jack", "inproc", "none"), default="jack",
+                     help="jack: a JACK server (dummy driver) that PortAudio records from; inproc/none: no real audio")
+    sim.add_argument("--sample-rate", type=int, choices=(48_000, 44_100), default=48_000)
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--faults", metavar="SPEC", help="e.g. loss=0.05,burst=0.01:20,jitter=2ms,restart@600 (see rig.sim.faults)")
+    sim.add_argument("--truth", metavar="DIR", help="write the ground truth here (a new or empty directory)")
+    sim.add_argument("--duration", type=float, help="stop after this many seconds")
+    sim.add_argument("--json", action="store_true", help="print the ready line's endpoints as JSON")
+    sim.add_argument("--command-port", type=int, default=1510)
+    sim.add_argument("--data-port", type=int, default=1511)
+    sim.add_argument("--jack-server", default="rig-sim", help="name of the JACK server to start or join")
+    sim.add_argument("--pulse-link", metavar="PATH", help="a stable symlink to the pulse box's pseudo-terminal")
+    sim.add_argument("--no-pulse-box", action="store_true")
+    sim.set_defaults(run=sim_run, mode="multicast")
+
+    record = rooms.add_parser("record", help="record one take (from the simulated rig without --config)")
+    record.add_argument("--take", required=True, help="take name ([A-Za-z0-9_-], 1-64 characters)")
+    record.add_argument("--session", help="session name (default: [storage] session of the config)")
+    record.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    record.add_argument("--config", metavar="rig.toml", help="the rig configuration (default: the embedded simulated rig)")
+    record.add_argument("--root", metavar="DIR", help="storage root (overrides the config's)")
+    record.add_argument("--participants", metavar="P01,P02", help="participant names")
+    record.add_argument("--step", help="protocol step, free text for the manifest")
+    record.add_argument("--json", action="store_true", help="print the manifest as JSON instead of the status line and summary")
+    record.add_argument("--recorder-log-level", default="WARNING", help="log level of the recorder processes")
+    record.set_defaults(run=_record)
+
+    demo = rooms.add_parser("demo", help="a complete short capture session on the simulated rig")
+    demo.add_argument("--root", metavar="DIR", help="storage root (default: the config's, ./takes)")
+    demo.add_argument("--session", help="session name (default: demo-<date>-<time>)")
+    demo.add_argument("--seconds", type=float, default=6.0, help="length of each take (default 6)")
+    demo.add_argument("--config", metavar="rig.toml", help="a configuration with sim:// devices")
+    demo.add_argument("--recorder-log-level", default="WARNING")
+    demo.set_defaults(run=_demo)
+
+    take = rooms.add_parser("take", help="a take on disk: info, verify, recover")
+    take_commands = take.add_subparsers(dest="command", required=True)
+    for name, text in (("info", "print a summary of a take"), ("verify", "check every file against the manifest"),
+                       ("recover", "after a crash: keep every complete record, mark recovered, finalize")):
+        cmd = take_commands.add_parser(name, help=text)
+        cmd.add_argument("path", metavar="PATH", help="the take directory")
+        cmd.add_argument("--json", action="store_true", help="print JSON")
+        cmd.set_defaults(run=take_command)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=(logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)],
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    return args.run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,7 @@
+"""``python -m rig.cli`` = ``rig``."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

@@ -1,0 +1,97 @@
+"""``rig natnet decode|listen``: the NatNet protocol from the command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from rig.natnet import NatNetDecodeError, NatNetError, ServerInfo, Version, decode
+from rig.natnet.client import NatNetClient
+from rig.natnet.jsonview import to_jsonable
+
+
+def _version(text: str) -> Version:
+    try:
+        return Version.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def natnet_decode(args: argparse.Namespace) -> int:
+    """Print each packet file as one JSON object per line; errors go to stderr."""
+    version = args.version
+    failures = 0
+    for name in args.files:
+        path = Path(name)
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            print(f"rig natnet decode: {path}: cannot read: {exc.strerror}", file=sys.stderr)
+            failures += 1
+            continue
+        try:
+            message = decode(data, version)
+        except NatNetDecodeError as exc:
+            print(f"rig natnet decode: {path}: {exc}", file=sys.stderr)
+            failures += 1
+            continue
+        if isinstance(message, ServerInfo) and args.version is None:
+            version = message.natnet_version  # frames after it on the command line use its version
+        print(json.dumps({"file": str(path), **to_jsonable(message)}, allow_nan=False))
+    return 1 if failures else 0
+
+
+def _latency_ms(client: NatNetClient) -> tuple[float | None, float | None]:
+    """(system latency: exposure to transmit; total: exposure to arrival here), in ms."""
+    latest = client.latest()
+    info = client.server_info
+    if latest is None or info is None or not info.clock_frequency:
+        return None, None
+    packet, frame = latest
+    if not frame.mid_exposure_ticks or not frame.transmit_ticks:
+        return None, None
+    system = (frame.transmit_ticks - frame.mid_exposure_ticks) / info.clock_frequency * 1e3
+    clock = client.clock
+    if clock is None or clock.estimate() is None:
+        return system, None
+    return system, (packet.recv_ns - clock.to_local_ns(frame.mid_exposure_ticks)) / 1e6
+
+
+def natnet_listen(args: argparse.Namespace) -> int:
+    """Connect and print a one-line summary every second until Ctrl-C (or --duration)."""
+    multicast = {"multicast": True, "unicast": False}.get(args.mode)
+    client = NatNetClient(args.server, local=args.local, multicast=multicast, command_port=args.command_port, queue_datagrams=False)
+    try:
+        info = client.connect(timeout=args.timeout)
+    except NatNetError as exc:
+        print(f"rig natnet listen: {exc}", file=sys.stderr)
+        client.close()
+        return 1
+    mode = "multicast" if client.multicast else "unicast"
+    print(f"connected to {info.app_name} {info.app_version} at {args.server}, NatNet {client.version}, {mode}", flush=True)
+    started = time.monotonic()
+    try:
+        while args.duration is None or time.monotonic() - started < args.duration:
+            time.sleep(1.0)
+            s = client.stats
+            system, total = _latency_ms(client)
+            estimate = client.clock.estimate() if client.clock else None
+            parts = [
+                f"frame {s.last_frame_number}",
+                f"{s.fps:6.1f} fps",
+                f"dropped {s.dropped_frames}",
+                f"malformed {s.malformed}",
+                f"restarts {s.restarts}",
+                f"latency {system:.2f} ms" if system is not None else "latency -",
+                f"to here {total:.2f} ms" if total is not None else "to here -",
+                f"clock ±{estimate.uncertainty_ns / 1e3:.0f} µs" if estimate else "clock -",
+            ]
+            print("  ".join(parts), flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        client.close()
+    return 0

@@ -1,0 +1,246 @@
+"""``rig record`` (one take) and ``rig demo`` (a short session), with a live status line.
+
+::
+
+    rig record --take T003 [--session S01] [--duration 60] [--config rig.toml] [--participants P01,P02]
+    rig demo [--root DIR] [--seconds 6]
+
+With no ``--config`` the embedded default records from the simulated rig. Ctrl-C (or
+SIGTERM) stops the take cleanly: the recorders stop, the take is finalized, the summary
+printed. Exit codes: 0 the take is ready, 1 it ended with an error (disk full, a recorder
+that would not start; the take is kept), 2 bad arguments or configuration, 3 the storage
+root is held by another coordinator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as _dt
+import json
+import signal
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+from rig.coordinator import Coordinator, CoordinatorError, RootLockedError
+from rig.coordinator.config import ConfigError, load_config
+from rig.store import InvalidNameError, TakeExistsError
+
+__all__ = ["record_command", "demo_command", "status_line"]
+
+READY_TIMEOUT = 30.0  # s for every recorder to publish status (JACK and NatNet connect take a few)
+
+
+def _stop_on_sigterm(_signum, _frame):
+    raise KeyboardInterrupt
+
+
+def _db(values) -> str:
+    if not values:
+        return "-"
+    return "/".join("-inf" if v is None or v == float("-inf") else f"{v:.0f}" for v in values)
+
+
+def status_line(status: dict) -> str:
+    """One line for the operator: take, time, and the health of every recorder."""
+    parts = []
+    if status.get("take"):
+        elapsed = status.get("elapsed_s") or 0.0
+        parts.append(f"{Path(status['take']).name} {int(elapsed // 60):02d}:{elapsed % 60:04.1f}")
+    else:
+        parts.append(status.get("state", "?"))
+    for name, s in (status.get("recorders") or {}).items():
+        if s is None:
+            parts.append(f"{name} (starting)")
+            continue
+        alive = (s.get("supervisor") or {}).get("alive", True)
+        flag = "" if alive else " DOWN"
+        if s.get("state") == "failed":
+            flag += " FAILED"
+        kind = s.get("kind")
+        if kind == "mocap":
+            parts.append(f"{name} {s.get('fps') or 0:.1f} fps drop {s.get('dropped', 0)}{flag}")
+        elif kind == "audio":
+            parts.append(f"{name} peak {_db(s.get('peak_dbfs'))} dBFS xrun {s.get('overflows', 0)}{flag}")
+        elif kind == "pulse":
+            rate = s.get("rate_hz")
+            parts.append(f"{name} {rate:.2f} Hz" if rate else f"{name} {s.get('pulses', 0)} pulses")
+            parts[-1] += flag
+        else:
+            parts.append(f"{name}{flag}")
+    restarts = sum((status.get("restarts") or {}).values())
+    if restarts:
+        parts.append(f"restarts {restarts}")
+    free = status.get("disk_free_bytes")
+    if free is not None:
+        parts.append(f"disk {free / 1e9:.1f} GB")
+    return "  ".join(parts)
+
+
+@contextmanager
+def running_rig(config: Any, *, sim_overrides: dict | None = None, log_level: str = "WARNING") -> Iterator[Coordinator]:
+    """The coordinator of ``config`` (and the simulator, when a device is ``sim://``), stopped on exit."""
+    from .simdevices import start_simulated_devices
+
+    sim = None
+    devices = None
+    if config.uses_sim:
+        sim, devices = start_simulated_devices(config, **(sim_overrides or {}))
+    try:
+        coordinator = Coordinator(config, devices=devices, recorder_log_level=log_level).start()
+        try:
+            yield coordinator
+        finally:
+            coordinator.shutdown()
+    finally:
+        if sim is not None:
+            sim.stop()
+
+
+def _wait_ready(coordinator: Coordinator) -> None:
+    if not coordinator.wait_ready(READY_TIMEOUT):
+        missing = [name for name, s in coordinator.supervisor.status().items() if s is None]
+        raise CoordinatorError(f"recorder(s) {', '.join(missing)} did not come up within {READY_TIMEOUT:g} s (see the log above)")
+
+
+def _record_one(coordinator: Coordinator, take: str, *, session: str | None, participants: tuple[str, ...],
+                protocol_step: str | None, duration: float | None, live: bool, marks: dict[float, str] | None = None) -> dict:  # fmt: skip
+    """Record one take until ``duration`` or Ctrl-C; returns the finalized manifest (or the error)."""
+    coordinator.start_take(take, session=session, participants=participants, protocol_step=protocol_step)
+    started = time.monotonic()
+    tty = live and sys.stdout.isatty()
+    last_print = 0.0
+    pending = sorted((marks or {}).items())
+    try:
+        while duration is None or time.monotonic() - started < duration:
+            time.sleep(0.1)
+            status = coordinator.status()
+            if coordinator.take is None:  # the coordinator stopped it: a write error, a full disk
+                break
+            while pending and time.monotonic() - started >= pending[0][0]:
+                coordinator.mark(pending.pop(0)[1])
+            now = time.monotonic()
+            if live and (tty and now - last_print >= 0.25 or now - last_print >= 1.0):
+                line = status_line(status)
+                print(f"\r{line[:200]:<200}" if tty else line, end="" if tty else "\n", flush=True)
+                last_print = now
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if tty:
+            print(flush=True)
+    if coordinator.take is not None:
+        return coordinator.stop_take(wait=True)
+    last = coordinator.wait_finalized(120.0) or {}  # the coordinator stopped it and is finalizing
+    return {"path": last.get("path"), "state": last.get("state"), "error": coordinator.last_error, "warnings": last.get("warnings", [])}
+
+
+def _summary(manifest: dict) -> list[str]:
+    mocap = manifest.get("mocap") or {}
+    audio = manifest.get("audio_summary") or {}
+    sync = manifest.get("sync") or {}
+    motion = manifest.get("motion") or {}
+    path = manifest.get("path") or (Path(manifest["session"]) / manifest["take"] if manifest.get("session") else "?")
+    lines = [f"take {path}: {manifest.get('state')}"]
+    if mocap:
+        lines.append(f"  mocap   {mocap.get('frames')} frames at {mocap.get('fps')} fps, performers {', '.join(motion.get('performers', [])) or '-'}")
+    if audio:
+        lines.append(f"  audio   {audio.get('seconds', 0):.2f} s, {audio.get('channels')} channels at {audio.get('sample_rate')} Hz, "
+                     f"overflows {audio.get('overflows')}, sync edges {audio.get('sync_edges')}")  # fmt: skip
+    if sync:
+        lines.append(f"  sync    {sync.get('verdict')} by {sync.get('method')}: {sync.get('mapped_frames')} of {sync.get('frames')} frames mapped")
+    for w in manifest.get("warnings") or []:
+        lines.append(f"  warning {w}")
+    if manifest.get("error"):
+        lines.append(f"  error   {manifest['error']}")
+    return lines
+
+
+def _load(args: argparse.Namespace, prog: str):
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return None
+    if getattr(args, "root", None):
+        config = dataclasses.replace(config, storage=dataclasses.replace(config.storage, root=Path(args.root).resolve()))
+    return config
+
+
+def record_command(args: argparse.Namespace) -> int:
+    """``rig record``: one take, a live status line, Ctrl-C stops cleanly."""
+    config = _load(args, "rig record")
+    if config is None:
+        return 2
+    participants = tuple(p for p in (args.participants or "").split(",") if p)
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    try:
+        with running_rig(config, log_level=args.recorder_log_level) as coordinator:
+            _wait_ready(coordinator)
+            manifest = _record_one(coordinator, args.take, session=args.session, participants=participants,
+                                   protocol_step=args.step, duration=args.duration, live=not args.json)  # fmt: skip
+    except RootLockedError as exc:
+        print(f"rig record: {exc}", file=sys.stderr)
+        return 3
+    except (InvalidNameError, TakeExistsError) as exc:
+        print(f"rig record: {exc}", file=sys.stderr)
+        return 2
+    except (CoordinatorError, OSError, ValueError) as exc:
+        print(f"rig record: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(manifest, indent=2, default=str))
+    else:
+        print("\n".join(_summary(manifest)))
+    return 0 if manifest.get("state") in ("ready", "recovered") and not manifest.get("error") else 1
+
+
+#: The demo: the paper's two kinds of subsession, shortened (issue 7 runs the full protocol).
+DEMO_TAKES = (
+    ("free-conversation", "free conversation: topic 'a trip you enjoyed'", {0.3: "topic shown"}),
+    ("retell", "video retelling: retell", {0.3: "retelling starts"}),
+)
+
+
+def demo_command(args: argparse.Namespace) -> int:
+    """``rig demo``: a short capture session on the simulated rig, every take finalized and verified."""
+    from rig.take.lifecycle import verify
+
+    config = _load(args, "rig demo")
+    if config is None:
+        return 2
+    if not config.uses_sim:
+        print("rig demo: the demo records from the simulated rig; this config names real devices (use rig record)", file=sys.stderr)
+        return 2
+    session = args.session or "demo-" + _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    failures = 0
+    print(f"rig demo: simulated rig, session {session} under {config.storage.root}", flush=True)
+    try:
+        with running_rig(config, log_level=args.recorder_log_level) as coordinator:
+            _wait_ready(coordinator)
+            print("rig demo: recorders up: " + status_line(coordinator.status()), flush=True)
+            for take, step, marks in DEMO_TAKES:
+                print(f"rig demo: recording {take} ({args.seconds:g} s): {step}", flush=True)
+                manifest = _record_one(coordinator, take, session=session, participants=("P01", "P02"), protocol_step=step,
+                                       duration=args.seconds, live=True, marks=marks)  # fmt: skip
+                path = Path(config.storage.root) / session / take
+                report = verify(path)
+                print("\n".join(_summary({**manifest, "path": path})), flush=True)
+                print(f"  verify  {'ok' if report.ok else 'FAILED'}: {report.checked} files" + "".join(f"\n  problem {p}" for p in report.problems))
+                if manifest.get("state") != "ready" or not report.ok:
+                    failures += 1
+    except KeyboardInterrupt:
+        print("rig demo: interrupted", file=sys.stderr)
+        return 1
+    except RootLockedError as exc:
+        print(f"rig demo: {exc}", file=sys.stderr)
+        return 3
+    except (CoordinatorError, OSError, ValueError) as exc:
+        print(f"rig demo: {exc}", file=sys.stderr)
+        return 1
+    print(f"rig demo: {'done' if not failures else f'{failures} take(s) not ready'}; takes in {Path(config.storage.root) / session}")
+    return 1 if failures else 0

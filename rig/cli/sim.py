@@ -1,0 +1,65 @@
+"""``rig sim``: the simulated rig in the foreground."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+
+
+def _describe(endpoints: dict) -> str:
+    natnet = endpoints["natnet"]
+    parts = [f"natnet {natnet['address']}:{natnet['command_port']} (data {natnet['data_port']}"
+             + (f", multicast {natnet['multicast_group']})" if natnet["multicast"] else ", unicast)")
+             + f" NatNet {natnet['natnet_version']} {natnet['fps']:g} fps"]
+    if "jack" in endpoints:
+        jack = endpoints["jack"]
+        parts.append(f"jack server {jack['server']} ports {','.join(jack['ports'])}")
+    else:
+        parts.append(f"audio {endpoints['audio']}")
+    if "pulse_box" in endpoints:
+        parts.append(f"pulse box {endpoints['pulse_box']['path']}")
+    if "truth" in endpoints:
+        parts.append(f"truth {endpoints['truth']}")
+    return "ready " + "; ".join(parts)
+
+
+def _stop_on_sigterm(_signum, _frame):
+    raise KeyboardInterrupt
+
+
+def sim_run(args: argparse.Namespace) -> int:
+    """Run the simulated rig in the foreground until Ctrl-C or --duration."""
+    from rig.sim.faults import FaultSpecError
+    from rig.sim.rig import SimConfig, SimRig
+
+    try:
+        config = SimConfig(
+            natnet_version=args.natnet_version, fps=args.fps, multicast=args.mode != "unicast", audio=args.audio,
+            sample_rate=args.sample_rate, seed=args.seed, faults=args.faults or "", truth=args.truth,
+            command_port=args.command_port, data_port=args.data_port, jack_server=args.jack_server,
+            pulse_box=not args.no_pulse_box, pulse_link=args.pulse_link,
+        )  # fmt: skip
+        rig = SimRig(config)
+    except (ValueError, FaultSpecError) as exc:
+        print(f"rig sim: {exc}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    try:
+        rig.start()
+    except (OSError, RuntimeError, FileExistsError) as exc:
+        print(f"rig sim: cannot start: {exc}", file=sys.stderr)
+        return 1
+    try:
+        endpoints = rig.endpoints()
+        print("ready " + json.dumps(endpoints) if args.json else _describe(endpoints), flush=True)
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while deadline is None or time.monotonic() < deadline:
+            time.sleep(0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rig.stop()
+    return 0

@@ -1,0 +1,808 @@
+"""The rig configuration: one TOML file (``rig.toml``) names the devices, rates, storage and bus.
+
+::
+
+    >>> from rig.coordinator.config import load_config, default_config, ConfigError
+    >>> cfg = default_config()                 # no file: the embedded default, the simulated rig
+    >>> cfg.uses_sim, sorted(cfg.devices)
+    (True, ['audio', 'mocap', 'pulse'])
+    >>> cfg.devices["mocap"]
+    DeviceConfig(kind='mocap', url='sim://')
+    >>> cfg.rates
+    Rates(fps=90.0, sample_rate=48000, pulse_divider=1)
+    >>> cfg = load_config("rig.toml")          # doctest: +SKIP
+    >>> text = cfg.to_toml()                   # reads back (parse_config) to an equal config
+
+The file (and :data:`DEFAULT_TOML`, the embedded default)::
+
+    [storage]
+    root = "takes"        # relative to the file's directory; ~ is expanded
+    session = "S01"       # default session name, [A-Za-z0-9_-]{1,64}
+
+    [devices]             # role = URL; the URL's scheme gives the device kind
+    mocap = "natnet://10.0.0.5?command_port=1510&multicast=1&local=10.0.0.9"
+    audio = "sounddevice://OctaMic?hostapi=JACK&channels=1,2,3&sync=3"
+    pulse = "serial:///dev/ttyACM0"
+
+    [devices.left_mic]    # or the table form, for a kind the role name does not tell
+    url = "sim://"
+    kind = "audio"
+
+    [rates]
+    fps = 90              # Motive's frame rate
+    sample_rate = 48000
+    pulse_divider = 1
+
+    [motive]
+    record = false                 # also drive Motive's own recording
+    check_recording_flag = true
+    take_name_prefix = ""
+
+    [bus]
+    control = "tcp://127.0.0.1:5700"
+    status = "tcp://127.0.0.1:5701"
+    handoff = "tcp://127.0.0.1:5702"
+    recorder_base_port = 5710      # optional: fixed recorder ports instead of free ones
+
+    [bus.curve]                    # required as soon as one endpoint is not loopback
+    secret_key_file = "keys/coordinator.key_secret"
+    authorized_keys_dir = "keys/clients"          # the *.key files of allowed clients
+    server_public_key_file = "keys/motive-pc.key" # optional: for connecting to a remote server
+
+    [sim]                          # options of rig.sim.rig.SimConfig, used when a URL is sim://
+    natnet_version = "4.1"
+    audio = "jack"
+    faults = ""
+    seed = 0
+
+Device kinds by scheme: ``natnet://`` → mocap (checked with
+:func:`rig.recorders.process.parse_natnet_url`), ``sounddevice://`` → audio (checked with
+:func:`rig.audio.url.parse_audio_url`), ``serial://`` → pulse (must name a device path;
+``?baudrate=N`` is the one option). ``sim://`` takes its kind from the role name
+(``mocap``, ``audio``, ``pulse``) or from an explicit ``kind``; the CLI starts
+``rig.sim.rig.SimRig(SimConfig(**cfg.sim_options()))`` and substitutes the simulated devices'
+real URLs. This module never imports :mod:`rig.sim` (floor rule), so the ``[sim]`` keys and
+their types are listed here in :data:`SIM_KEYS`; a test keeps them equal to SimConfig's fields.
+
+Every mistake raises :class:`ConfigError`, which names the file, the line (best effort) and the
+key: ``rig.toml:12: devices.audio: bad audio device URL ... (accepted keys: ...)``. Unknown
+sections and keys are errors listing the accepted ones, so a typo in a lab's file is never
+silently ignored.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+from urllib.parse import parse_qsl, urlsplit
+
+from rig.audio.url import AudioURLError, parse_audio_url
+from rig.bus.endpoints import DEFAULT_CONTROL, DEFAULT_HANDOFF, DEFAULT_STATUS, is_loopback
+from rig.pulse.serial_box import device_path
+from rig.recorders.process import parse_natnet_url
+from rig.store.names import InvalidNameError, validate_name
+
+if TYPE_CHECKING:
+    from rig.bus.curve import ClientCurve, ServerCurve
+
+__all__ = [
+    "ConfigError",
+    "RigConfig",
+    "DeviceConfig",
+    "StorageConfig",
+    "Rates",
+    "MotiveConfig",
+    "BusConfig",
+    "CurveConfig",
+    "DEFAULT_TOML",
+    "DEFAULT_SOURCE",
+    "KINDS",
+    "SCHEME_KINDS",
+    "SIM_KEYS",
+    "load_config",
+    "parse_config",
+    "default_config",
+]
+
+log = logging.getLogger(__name__)
+
+#: ``source`` of the embedded default.
+DEFAULT_SOURCE = "<embedded default>"
+DEFAULT_SESSION = "S01"
+DEFAULT_ROOT = "takes"
+
+KINDS = ("mocap", "audio", "pulse")
+#: Device URL scheme -> device kind (``sim`` takes the kind from the role or ``kind``).
+SCHEME_KINDS = {"natnet": "mocap", "sounddevice": "audio", "serial": "pulse"}
+_SCHEMES = (*SCHEME_KINDS, "sim")
+_NATNET_KEYS = ("command_port", "data_port", "multicast", "local")
+_SERIAL_KEYS = ("baudrate",)
+
+#: The ``[sim]`` keys: exactly the fields of ``rig.sim.rig.SimConfig``, with their TOML types.
+#: (Listed here, not introspected: rig.coordinator must not import rig.sim.)
+SIM_KEYS: dict[str, type] = {
+    "natnet_version": str,
+    "fps": float,
+    "multicast": bool,
+    "audio": str,
+    "sample_rate": int,
+    "seed": int,
+    "faults": str,
+    "truth": str,
+    "address": str,
+    "command_port": int,
+    "data_port": int,
+    "multicast_group": str,
+    "jack_server": str,
+    "jack_period": int,
+    "pulse_box": bool,
+    "pulse_link": str,
+    "pulse_divider": int,
+    "sync_channel": bool,
+    "extra": dict,
+}
+_SIM_AUDIO = ("jack", "inproc", "none")  # rig.sim.rig.AUDIO_BACKENDS
+_SIM_PATHS = ("truth", "pulse_link")  # resolved against the file's directory, like storage.root
+
+DEFAULT_TOML = """\
+# talking-hands-rig configuration
+[storage]
+root = "takes"
+session = "S01"
+
+[devices]
+mocap = "sim://"         # natnet://HOST?command_port=1510&multicast=1&local=IP
+audio = "sim://"         # sounddevice://DEVICE?hostapi=JACK&channels=1,2,3&sync=3
+pulse = "sim://"         # serial:///dev/ttyACM0
+
+[rates]
+fps = 90
+sample_rate = 48000
+pulse_divider = 1
+
+[motive]
+record = false
+check_recording_flag = true
+
+[bus]
+control = "tcp://127.0.0.1:5700"
+status = "tcp://127.0.0.1:5701"
+handoff = "tcp://127.0.0.1:5702"
+
+[sim]
+natnet_version = "4.1"
+audio = "jack"
+faults = ""
+seed = 0
+"""
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; ``path``, ``line`` (1-based or ``None``) and ``key`` say where.
+
+    ``str()`` reads ``rig.toml:12: devices.audio: <message>``; parts that are unknown are left out.
+    """
+
+    def __init__(self, message: str, path: str | None = None, line: int | None = None, key: str | None = None) -> None:
+        self.message = message
+        self.path = path
+        self.line = line
+        self.key = key
+        where = "" if path is None else (f"{path}:{line}: " if line is not None else f"{path}: ")
+        super().__init__(f"{where}{key + ': ' if key else ''}{message}")
+
+
+# ---------------------------------------------------------------------------- the schema
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    """One device: its kind (``mocap``, ``audio``, ``pulse``) and its URL."""
+
+    kind: str
+    url: str
+
+    @property
+    def is_sim(self) -> bool:
+        """Whether the device is simulated (``sim://``)."""
+        return urlsplit(self.url).scheme == "sim"
+
+
+@dataclass(frozen=True)
+class StorageConfig:
+    """Where takes go: ``root/<session>/<take>/``. ``root`` is absolute once loaded."""
+
+    root: Path
+    session: str = DEFAULT_SESSION
+
+
+@dataclass(frozen=True)
+class Rates:
+    """Nominal rates of the genlocked rig; ``None`` when the file leaves them to the devices."""
+
+    fps: float | None = None
+    sample_rate: int | None = None
+    pulse_divider: int = 1
+
+
+@dataclass(frozen=True)
+class MotiveConfig:
+    """Whether the coordinator also drives Motive's own recording (and how it names those takes)."""
+
+    record: bool = False
+    check_recording_flag: bool = True
+    take_name_prefix: str = ""
+
+
+@dataclass(frozen=True)
+class CurveConfig:
+    """CURVE key files for a bus that is reachable from other hosts (see :mod:`rig.bus.curve`).
+
+    ``secret_key_file``: this host's ``.key_secret`` (written by
+    :func:`rig.bus.curve.save_keypair`); ``authorized_keys_dir``: a directory of the
+    ``*.key`` public keys of the clients a server here accepts; ``server_public_key_file``:
+    the public key of a remote server this host connects to. Files are read when used.
+    """
+
+    secret_key_file: Path
+    authorized_keys_dir: Path | None = None
+    server_public_key_file: Path | None = None
+
+    def server_curve(self) -> ServerCurve:
+        """A :class:`rig.bus.curve.ServerCurve` from the key files (raises ``CurveKeyError``)."""
+        from rig.bus.curve import ServerCurve, load_keypair, load_public_key
+
+        clients = sorted(self.authorized_keys_dir.glob("*.key")) if self.authorized_keys_dir else []
+        return ServerCurve(load_keypair(self.secret_key_file), [load_public_key(p) for p in clients])
+
+    def client_curve(self) -> ClientCurve:
+        """A :class:`rig.bus.curve.ClientCurve` for the server of ``server_public_key_file``."""
+        from rig.bus.curve import ClientCurve, load_keypair, load_public_key
+
+        if self.server_public_key_file is None:
+            raise ValueError("bus.curve.server_public_key_file is not set: no server key to connect with")
+        return ClientCurve(load_keypair(self.secret_key_file), load_public_key(self.server_public_key_file))
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """The coordinator's bus endpoints (loopback by default) and recorder port plan.
+
+    ``recorder_base_port``: recorders get control ``base+2i`` and status ``base+2i+1``
+    (:class:`~rig.coordinator.supervisor.Supervisor`); ``None`` picks free ports.
+    """
+
+    control: str = DEFAULT_CONTROL
+    status: str = DEFAULT_STATUS
+    handoff: str = DEFAULT_HANDOFF
+    recorder_base_port: int | None = None
+    curve: CurveConfig | None = None
+
+    @property
+    def is_loopback(self) -> bool:
+        """Whether every endpoint is local to this host."""
+        return all(is_loopback(url) for url in (self.control, self.status, self.handoff))
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """A whole validated configuration. Build one with :func:`load_config` / :func:`parse_config`
+    (constructing it directly skips validation); ``source`` is left out of ``==``.
+
+    ``sim`` holds only the ``[sim]`` keys the file gives (SimConfig supplies the rest);
+    :meth:`sim_options` adds the rates.
+    """
+
+    devices: dict[str, DeviceConfig]
+    storage: StorageConfig
+    rates: Rates = Rates()
+    motive: MotiveConfig = MotiveConfig()
+    bus: BusConfig = BusConfig()
+    sim: dict[str, Any] = field(default_factory=dict)
+    source: str = field(default=DEFAULT_SOURCE, compare=False)
+
+    @property
+    def uses_sim(self) -> bool:
+        """Whether any device is ``sim://`` (then the CLI starts the simulated rig)."""
+        return any(d.is_sim for d in self.devices.values())
+
+    def devices_of(self, kind: str) -> dict[str, DeviceConfig]:
+        """The devices of one kind, by role."""
+        return {role: d for role, d in self.devices.items() if d.kind == kind}
+
+    def sim_options(self) -> dict[str, Any]:
+        """Keywords for ``rig.sim.rig.SimConfig``: ``[sim]`` plus ``[rates]`` where ``[sim]`` is silent.
+
+        The simulated Motive must stream at the rig's rates, so fps, sample_rate and
+        pulse_divider come from ``[rates]`` (the loader refuses a ``[sim]`` that contradicts them).
+        """
+        out = dict(self.sim)
+        if self.rates.fps is not None:
+            out.setdefault("fps", self.rates.fps)
+        if self.rates.sample_rate is not None:
+            out.setdefault("sample_rate", self.rates.sample_rate)
+        out.setdefault("pulse_divider", self.rates.pulse_divider)
+        return out
+
+    def to_toml(self) -> str:
+        """This configuration as TOML text that :func:`parse_config` reads back to an equal config.
+
+        Paths are written absolute, so the text means the same wherever it is saved.
+        """
+        out = ["# talking-hands-rig configuration", "[storage]"]
+        out.append(f"root = {_toml_value(str(self.storage.root))}")
+        out.append(f"session = {_toml_value(self.storage.session)}")
+        out += ["", "[devices]"]
+        for role, dev in self.devices.items():
+            if _implied_kind(role, dev.url) == dev.kind:
+                out.append(f"{_toml_key(role)} = {_toml_value(dev.url)}")
+            else:
+                out.append(f"{_toml_key(role)} = {_toml_value({'url': dev.url, 'kind': dev.kind})}")
+        out += ["", "[rates]"]
+        if self.rates.fps is not None:
+            out.append(f"fps = {_toml_value(float(self.rates.fps))}")
+        if self.rates.sample_rate is not None:
+            out.append(f"sample_rate = {_toml_value(self.rates.sample_rate)}")
+        out.append(f"pulse_divider = {_toml_value(self.rates.pulse_divider)}")
+        out += ["", "[motive]"]
+        out.append(f"record = {_toml_value(self.motive.record)}")
+        out.append(f"check_recording_flag = {_toml_value(self.motive.check_recording_flag)}")
+        out.append(f"take_name_prefix = {_toml_value(self.motive.take_name_prefix)}")
+        out += ["", "[bus]"]
+        for name in ("control", "status", "handoff"):
+            out.append(f"{name} = {_toml_value(getattr(self.bus, name))}")
+        if self.bus.recorder_base_port is not None:
+            out.append(f"recorder_base_port = {_toml_value(self.bus.recorder_base_port)}")
+        if self.bus.curve is not None:
+            out += ["", "[bus.curve]"]
+            for name in ("secret_key_file", "authorized_keys_dir", "server_public_key_file"):
+                value = getattr(self.bus.curve, name)
+                if value is not None:
+                    out.append(f"{name} = {_toml_value(str(value))}")
+        if self.sim:
+            out += ["", "[sim]"]
+            for key, value in self.sim.items():
+                out.append(f"{_toml_key(key)} = {_toml_value(value)}")
+        return "\n".join(out) + "\n"
+
+
+# ---------------------------------------------------------------------------- TOML emitter
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+_ESCAPES = {"\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r", '"': '\\"', "\\": "\\\\"}
+
+
+def _toml_key(key: str) -> str:
+    return key if _BARE_KEY.fullmatch(key) else _toml_string(key)
+
+
+def _toml_string(s: str) -> str:
+    # TOML basic strings forbid raw control characters (U+0000-001F, U+007F).
+    chars = []
+    for c in s:
+        if c in _ESCAPES:
+            chars.append(_ESCAPES[c])
+        elif ord(c) < 0x20 or ord(c) == 0x7F:
+            chars.append(f"\\u{ord(c):04X}")
+        else:
+            chars.append(c)
+    return '"' + "".join(chars) + '"'
+
+
+def _toml_value(value: Any) -> str:
+    import datetime as _dt
+
+    if isinstance(value, bool):  # before int: bool is an int
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)  # shortest text that reads back to the same float
+    if isinstance(value, str):
+        return _toml_string(value)
+    if isinstance(value, (_dt.datetime, _dt.date, _dt.time)):
+        return value.isoformat()
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        if not value:
+            return "{}"
+        return "{ " + ", ".join(f"{_toml_key(str(k))} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    raise TypeError(f"cannot write {type(value).__name__} as TOML")
+
+
+# ---------------------------------------------------------------------------- line finder
+
+_HEADER = re.compile(r"^\s*\[\[?\s*([^\[\]#]+?)\s*\]\]?\s*(?:#.*)?$")
+_KEY_PART = r'(?:[A-Za-z0-9_-]+|"(?:[^"\\]|\\.)*"|\'[^\']*\')'
+_KEY_LINE = re.compile(rf"^\s*({_KEY_PART}(?:\s*\.\s*{_KEY_PART})*)\s*=")
+_KEY_SPLIT = re.compile(_KEY_PART)
+
+
+def _dotted(text: str) -> tuple[str, ...]:
+    return tuple(p[1:-1] if p[:1] in "\"'" else p for p in _KEY_SPLIT.findall(text))
+
+
+def _index_lines(text: str) -> dict[tuple[str, ...], int]:
+    """First line of every table header and key (as full dotted paths). Best effort: enough for messages."""
+    found: dict[tuple[str, ...], int] = {}
+    table: tuple[str, ...] = ()
+    in_multiline: str | None = None
+    for n, line in enumerate(text.splitlines(), start=1):
+        if in_multiline is not None:
+            if line.count(in_multiline) % 2 == 1:
+                in_multiline = None
+            continue
+        header = _HEADER.match(line)
+        if header:
+            table = _dotted(header.group(1))
+            found.setdefault(table, n)
+            continue
+        key = _KEY_LINE.match(line)
+        if key:
+            found.setdefault(table + _dotted(key.group(1)), n)
+        for quote in ('"""', "'''"):
+            if line.count(quote) % 2 == 1:  # a multi-line string opens here: skip its body
+                in_multiline = quote
+                break
+    return found
+
+
+# ---------------------------------------------------------------------------- the loader
+
+_TOML_TYPES = {str: "a string", int: "an integer", float: "a number", bool: "a boolean (true or false)",
+               dict: "a table", list: "an array"}  # fmt: skip
+
+
+def _toml_type(value: Any) -> str:
+    if isinstance(value, bool):
+        return "boolean"
+    for t, name in ((str, "string"), (int, "integer"), (float, "float"), (dict, "table"), (list, "array")):
+        if isinstance(value, t):
+            return name
+    return type(value).__name__  # datetime, date, time
+
+
+_SECTIONS = ("storage", "devices", "rates", "motive", "bus", "sim")
+
+
+class _Loader:
+    def __init__(self, text: str, source: str, base_dir: Path) -> None:
+        self.text = text
+        self.source = source
+        self.base_dir = base_dir
+        self._lines: dict[tuple[str, ...], int] | None = None
+
+    def error(self, key: str | None, message: str) -> ConfigError:
+        return ConfigError(message, self.source, self.line_of(key), key)
+
+    def line_of(self, key: str | None) -> int | None:
+        if not key:
+            return None
+        if self._lines is None:
+            self._lines = _index_lines(self.text)
+        parts = tuple(key.split("."))
+        while parts:  # the key itself, else the nearest enclosing table or inline table
+            if parts in self._lines:
+                return self._lines[parts]
+            parts = parts[:-1]
+        return None
+
+    # -- typed getters
+
+    def typed(self, key: str, value: Any, want: type) -> Any:
+        ok = isinstance(value, want) and not (want is not bool and isinstance(value, bool))
+        if want is float:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if ok and not math.isfinite(value):
+                raise self.error(key, f"expected a finite number, got {value!r}")
+            value = float(value) if ok else value
+        if not ok:
+            raise self.error(key, f"expected {_TOML_TYPES[want]}, got {_toml_type(value)} {value!r}")
+        return value
+
+    def table(self, key: str, value: Any, accepted: tuple[str, ...], what: str = "key") -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise self.error(key, f"expected a table ([{key}]), got {_toml_type(value)} {value!r}")
+        for name in value:
+            if name not in accepted:
+                raise self.error(f"{key}.{name}" if key else name, f"unknown {what} (accepted: {', '.join(accepted)})")
+        return value
+
+    def path(self, key: str, value: Any) -> Path:
+        text = self.typed(key, value, str)
+        if not text:
+            raise self.error(key, "expected a path, got an empty string")
+        p = Path(text).expanduser()
+        return (p if p.is_absolute() else self.base_dir / p).resolve()
+
+    def port(self, key: str, value: Any, low: int = 1) -> int:
+        port = self.typed(key, value, int)
+        if not low <= port <= 65535:
+            raise self.error(key, f"expected a port number {low}-65535, got {port}")
+        return port
+
+    # -- sections
+
+    def load(self, data: dict[str, Any]) -> RigConfig:
+        self.table("", data, _SECTIONS, "section")
+        rates = self.rates(data.get("rates", {}))
+        return RigConfig(
+            devices=self.devices(data.get("devices"), rates),
+            storage=self.storage(data.get("storage", {})),
+            rates=rates,
+            motive=self.motive(data.get("motive", {})),
+            bus=self.bus(data.get("bus", {})),
+            sim=self.sim(data.get("sim", {}), rates),
+            source=self.source,
+        )
+
+    def storage(self, value: Any) -> StorageConfig:
+        t = self.table("storage", value, ("root", "session"))
+        root = self.path("storage.root", t.get("root", DEFAULT_ROOT))
+        session = self.typed("storage.session", t.get("session", DEFAULT_SESSION), str)
+        try:
+            validate_name("session", session)
+        except InvalidNameError as exc:
+            raise self.error("storage.session", str(exc)) from None
+        return StorageConfig(root=root, session=session)
+
+    def devices(self, value: Any, rates: Rates) -> dict[str, DeviceConfig]:
+        if value is None:
+            raise self.error("devices", "missing: name at least one device, e.g. [devices] mocap = \"natnet://HOST\"")
+        if not isinstance(value, dict):
+            raise self.error("devices", f"expected a table ([devices]), got {_toml_type(value)} {value!r}")
+        if not value:
+            raise self.error("devices", "no devices: name at least one (role = URL)")
+        out = {}
+        for role, entry in value.items():
+            key = f"devices.{role}"
+            try:
+                validate_name("device role", role)
+            except InvalidNameError as exc:
+                raise self.error(key, str(exc)) from None
+            kind = None
+            if isinstance(entry, dict):
+                t = self.table(key, entry, ("url", "kind"))
+                if "url" not in t:
+                    raise self.error(key, "the table form needs url = \"...\" (and optionally kind)")
+                url = self.typed(f"{key}.url", t["url"], str)
+                if "kind" in t:
+                    kind = self.typed(f"{key}.kind", t["kind"], str)
+                    if kind not in KINDS:
+                        raise self.error(f"{key}.kind", f"unknown device kind {kind!r} (accepted: {', '.join(KINDS)})")
+            elif isinstance(entry, str):
+                url = entry
+            else:
+                raise self.error(key, f"expected a device URL string or a table {{url, kind}}, got {_toml_type(entry)} {entry!r}")
+            out[role] = DeviceConfig(kind=self.device_kind(key, role, url, kind, rates), url=url)
+        return out
+
+    def device_kind(self, key: str, role: str, url: str, kind: str | None, rates: Rates) -> str:
+        scheme = urlsplit(url).scheme if "://" in url else ""
+        if scheme not in _SCHEMES:
+            raise self.error(key, f"device URL {url!r}: scheme {scheme + '://' if scheme else 'missing'} is not one of "
+                                  f"{', '.join(s + '://' for s in _SCHEMES)}")  # fmt: skip
+        if scheme == "sim":
+            parts = urlsplit(url)
+            if parts.netloc or parts.path or parts.query or parts.fragment:
+                raise self.error(key, f"{url!r}: sim:// takes no host or options; set them in [sim]")
+            implied = kind or (role if role in KINDS else None)
+            if implied is None:
+                raise self.error(key, f"a sim:// device takes its kind from its role ({', '.join(KINDS)}) or from the "
+                                      f'table form {{ url = "sim://", kind = "..." }}')  # fmt: skip
+            return implied
+        if scheme == "natnet":
+            self.check_natnet(key, url)
+        elif scheme == "sounddevice":
+            self.check_audio(key, url, rates)
+        else:
+            self.check_serial(key, url)
+        implied = SCHEME_KINDS[scheme]
+        if kind is not None and kind != implied:
+            raise self.error(f"{key}.kind", f"kind {kind!r} contradicts the URL: {scheme}:// is a {implied} device")
+        return implied
+
+    def check_natnet(self, key: str, url: str) -> None:
+        try:
+            opts = parse_natnet_url(url)
+        except ValueError as exc:
+            message = str(exc)
+            if "accepted" not in message:
+                message += f" (accepted keys: {', '.join(_NATNET_KEYS)})"
+            raise self.error(key, f"bad NatNet URL: {message}") from None
+        for port in ("command_port", "data_port"):
+            if port in opts and not 1 <= opts[port] <= 65535:
+                raise self.error(key, f"bad NatNet URL {url!r}: {port}={opts[port]} is not a port number 1-65535")
+
+    def check_audio(self, key: str, url: str, rates: Rates) -> None:
+        try:
+            spec = parse_audio_url(url)
+        except AudioURLError as exc:
+            raise self.error(key, str(exc)) from None
+        given_rate = any(k == "rate" for k, _ in parse_qsl(urlsplit(url).query))
+        # The genlock ratio is built from rates.sample_rate: a device opened at another rate breaks it.
+        if given_rate and rates.sample_rate is not None and spec.sample_rate != rates.sample_rate:
+            raise self.error(key, f"{url!r} opens the device at {spec.sample_rate} Hz but rates.sample_rate is "
+                                  f"{rates.sample_rate}")  # fmt: skip
+
+    def check_serial(self, key: str, url: str) -> None:
+        try:
+            device_path(url)
+        except ValueError as exc:
+            raise self.error(key, f"bad serial URL: {exc}") from None
+        try:
+            opts = parse_qsl(urlsplit(url).query, keep_blank_values=True, strict_parsing=bool(urlsplit(url).query))
+        except ValueError:
+            raise self.error(key, f"bad serial URL {url!r}: cannot parse its query (accepted keys: baudrate)") from None
+        for name, value in opts:
+            if name not in _SERIAL_KEYS:
+                accepted = ", ".join(_SERIAL_KEYS)
+                raise self.error(key, f"bad serial URL {url!r}: unknown option {name!r} (accepted keys: {accepted})")
+            if not value.isdigit() or int(value) <= 0:
+                raise self.error(key, f"bad serial URL {url!r}: baudrate={value!r} is not a positive integer")
+
+    def rates(self, value: Any) -> Rates:
+        t = self.table("rates", value, ("fps", "sample_rate", "pulse_divider"))
+        fps = None
+        if "fps" in t:
+            fps = self.typed("rates.fps", t["fps"], float)
+            if fps <= 0:
+                raise self.error("rates.fps", f"expected frames per second > 0, got {fps!r}")
+        sample_rate = None
+        if "sample_rate" in t:
+            sample_rate = self.typed("rates.sample_rate", t["sample_rate"], int)
+            if sample_rate <= 0:
+                raise self.error("rates.sample_rate", f"expected a positive number of Hz, got {sample_rate}")
+        divider = self.typed("rates.pulse_divider", t.get("pulse_divider", 1), int)
+        if divider < 1:
+            raise self.error("rates.pulse_divider", f"expected an integer >= 1, got {divider}")
+        return Rates(fps=fps, sample_rate=sample_rate, pulse_divider=divider)
+
+    def motive(self, value: Any) -> MotiveConfig:
+        t = self.table("motive", value, ("record", "check_recording_flag", "take_name_prefix"))
+        prefix = self.typed("motive.take_name_prefix", t.get("take_name_prefix", ""), str)
+        if prefix:
+            try:  # the prefix ends up in a take name, so it must be a name itself (and leave room)
+                validate_name("take name prefix", prefix)
+            except InvalidNameError as exc:
+                raise self.error("motive.take_name_prefix", str(exc)) from None
+            if len(prefix) > 63:
+                raise self.error("motive.take_name_prefix", "is 64 characters long: no room left for the take name")
+        return MotiveConfig(
+            record=self.typed("motive.record", t.get("record", False), bool),
+            check_recording_flag=self.typed("motive.check_recording_flag", t.get("check_recording_flag", True), bool),
+            take_name_prefix=prefix,
+        )
+
+    def bus(self, value: Any) -> BusConfig:
+        t = self.table("bus", value, ("control", "status", "handoff", "recorder_base_port", "curve"))
+        endpoints = {}
+        for name, default in (("control", DEFAULT_CONTROL), ("status", DEFAULT_STATUS), ("handoff", DEFAULT_HANDOFF)):
+            url = self.typed(f"bus.{name}", t.get(name, default), str)
+            try:
+                is_loopback(url)
+            except ValueError as exc:
+                raise self.error(f"bus.{name}", str(exc)) from None
+            endpoints[name] = url
+        seen: dict[str, str] = {}
+        for name, url in endpoints.items():
+            if url in seen:
+                raise self.error(f"bus.{name}", f"{url} is also bus.{seen[url]}: each endpoint needs its own address")
+            seen[url] = name
+        base = None
+        if "recorder_base_port" in t:
+            base = self.port("bus.recorder_base_port", t["recorder_base_port"])
+        curve = self.curve(t["curve"]) if "curve" in t else None
+        for name, url in endpoints.items():
+            if is_loopback(url):
+                continue
+            if curve is None:
+                raise self.error(f"bus.{name}", f"{url} is reachable from other hosts: add a [bus.curve] section "
+                                                "(secret_key_file, authorized_keys_dir) to bind it with CURVE keys")  # fmt: skip
+            if curve.authorized_keys_dir is None:
+                raise self.error("bus.curve", f"bus.{name} = {url} binds beyond loopback: authorized_keys_dir must list "
+                                              "the clients it accepts")  # fmt: skip
+        return BusConfig(curve=curve, recorder_base_port=base, **endpoints)
+
+    def curve(self, value: Any) -> CurveConfig:
+        t = self.table("bus.curve", value, ("secret_key_file", "authorized_keys_dir", "server_public_key_file"))
+        if "secret_key_file" not in t:
+            raise self.error("bus.curve", "missing secret_key_file (this host's .key_secret, from rig.bus.curve.save_keypair)")
+        optional = {k: self.path(f"bus.curve.{k}", t[k]) for k in ("authorized_keys_dir", "server_public_key_file") if k in t}
+        if not optional:
+            raise self.error("bus.curve", "set authorized_keys_dir (to serve) and/or server_public_key_file (to connect)")
+        return CurveConfig(secret_key_file=self.path("bus.curve.secret_key_file", t["secret_key_file"]), **optional)
+
+    def sim(self, value: Any, rates: Rates) -> dict[str, Any]:
+        t = self.table("sim", value, tuple(SIM_KEYS))
+        out: dict[str, Any] = {}
+        for name, raw in t.items():
+            key = f"sim.{name}"
+            v = self.typed(key, raw, SIM_KEYS[name])
+            if name in _SIM_PATHS:
+                v = str(self.path(key, v))
+            elif name == "audio" and v not in _SIM_AUDIO:
+                raise self.error(key, f"{v!r} is not one of {', '.join(_SIM_AUDIO)}")
+            elif name == "natnet_version" and not re.fullmatch(r"\d+(\.\d+){1,3}", v):
+                raise self.error(key, f"{v!r} is not a NatNet version like \"4.1\"")
+            elif name in ("command_port", "data_port"):
+                self.port(key, v, low=0)  # 0: any free port (tests)
+            elif name in ("fps", "jack_period", "pulse_divider", "sample_rate") and v <= 0:
+                raise self.error(key, f"expected a value > 0, got {v!r}")
+            out[name] = v
+        # One rig, one set of rates: the simulated Motive must not stream at another rate than [rates] says.
+        for name in ("fps", "sample_rate", "pulse_divider"):
+            rig_value = getattr(rates, name)
+            if name in out and rig_value is not None and out[name] != rig_value:
+                raise self.error(f"sim.{name}", f"{out[name]!r} contradicts rates.{name} = {rig_value!r}; "
+                                                f"leave it out (the simulator follows [rates])")  # fmt: skip
+        return out
+
+
+_TOML_POSITION = re.compile(r"\(at line (\d+), column (\d+)\)")
+
+
+def parse_config(text: str, *, source: str = "<string>", base_dir: str | os.PathLike[str] | None = None) -> RigConfig:
+    """Validate TOML ``text`` as a rig configuration; relative paths resolve against ``base_dir`` (default: cwd).
+
+    ``source`` names the text in error messages. Raises :class:`ConfigError`.
+    """
+    base = Path(base_dir).expanduser().resolve() if base_dir is not None else Path.cwd()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        message = str(exc)
+        m = _TOML_POSITION.search(message)
+        if m:
+            line: int | None = int(m.group(1))
+            message = message[: m.start()].rstrip()
+        elif "end of document" in message:
+            line = max(1, len(text.splitlines()))
+        else:
+            line = None
+        raise ConfigError(f"TOML syntax: {message}", source, line) from None
+    cfg = _Loader(text, source, base).load(data)
+    log.debug("configuration from %s: %d devices, sim=%s", source, len(cfg.devices), cfg.uses_sim)
+    return cfg
+
+
+def load_config(path: str | os.PathLike[str] | None) -> RigConfig:
+    """Read and validate ``path`` (``rig.toml``); ``None`` gives :func:`default_config`.
+
+    Relative paths in the file resolve against the file's directory. An unreadable file
+    is a :class:`ConfigError` too, so the CLI has one exception to report.
+    """
+    if path is None:
+        return default_config()
+    source = os.fspath(path)
+    file = Path(source).expanduser()
+    try:
+        text = file.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read: {exc.strerror or exc}", source) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"not UTF-8 text (byte {exc.start})", source) from None
+    return parse_config(text, source=source, base_dir=file.resolve().parent)
+
+
+def default_config() -> RigConfig:
+    """The embedded default (:data:`DEFAULT_TOML`): the simulated rig, takes under ``./takes``."""
+    return parse_config(DEFAULT_TOML, source=DEFAULT_SOURCE)
+
+
+def _implied_kind(role: str, url: str) -> str | None:
+    scheme = urlsplit(url).scheme
+    if scheme == "sim":
+        return role if role in KINDS else None
+    return SCHEME_KINDS.get(scheme)
