@@ -273,10 +273,18 @@ def _raw_to_perf_offset_ns() -> int:
 class JackClock:
     """JACK's sample clock as the sim's :class:`~rig.sim.timeline.MasterClock`.
 
-    ``now_samples()`` is the signal sample index being played now (fractional, from
+    ``now_samples()`` is the signal sample being captured now (fractional, from
     JACK's cycle times); ``host_ns_at(n)`` is the ``time.perf_counter_ns`` time of
     signal sample ``n`` (µs resolution from JACK, interpolated). Both account for
     the samples skipped by the overflow fault. Valid from the first process cycle on.
+
+    The block a JACK cycle delivers to the recorder's capture ports is the one the
+    headsets render in that same cycle; for it to behave like an interface's ADC (a
+    block arrives only after its last sample was sampled) the signal runs one period
+    ahead of the cycle's frame time: at the start of the cycle with frame time ``F``
+    the sample being captured is the one after the block, ``signal(F) + period``. The
+    mocap frames and the pulse box, timed by this clock, then meet the audio at the
+    host times a real genlocked rig would show.
     """
 
     def __init__(self, headsets: JackHeadsets):
@@ -324,13 +332,13 @@ class JackClock:
         h = self._h
         if h._origin is None:
             raise RuntimeError("the JACK clock starts with the first process cycle (call JackHeadsets.start())")
-        return h._jack_to_signal(self._jack_now_frames())
+        return h._jack_to_signal(self._jack_now_frames()) + self._h.client.blocksize
 
     def host_ns_at(self, samples: float) -> int:
         h = self._h
         if h._origin is None:
             raise RuntimeError("the JACK clock starts with the first process cycle (call JackHeadsets.start())")
-        frame = h._signal_to_jack(samples)
+        frame = h._signal_to_jack(samples - self._h.client.blocksize)
         whole = int(frame // 1)
         us = self._libjack.lib.jack_frames_to_time(self._ptr, whole & 0xFFFFFFFF)
         ns = int(us) * 1000 + int(round((frame - whole) * 1e9 / self.sample_rate))
