@@ -23,6 +23,19 @@ Clocks of the synthetic rig:
   arbitrary origin; every host stamp is the true host time of its event plus a
   positive latency (network, scheduler, serial line), never minus;
 * the pulse box's microsecond clock runs ``box_ppm`` off the genlock.
+
+Recorder restarts (:class:`RecorderRestart`, ``SyntheticSpec(recorder_restarts=[...])``):
+a recorder process dies at genlock ``at_s`` and its successor records again from
+``at_s + gap_s``, into the next segment (``<role>/segment-N/`` on disk). Nothing is logged
+in between; what the restarted recorder logs goes to segment N (``*_segment`` columns). A
+restarted audio recorder opens a new stream (``open_s`` before it records, at an arbitrary
+sample, so its blocks lie on a new grid) whose sample counter starts again at 0
+(``block_stream_first_sample``); ``block_first_sample`` is then the position in the
+concatenation of the segments' files, and so is the truth::
+
+    >>> take = synthesize(SyntheticSpec(duration_s=20, recorder_restarts=[RecorderRestart("audio", 8.0)]))
+    >>> take.block_segment.max(), int(take.block_stream_first_sample[take.block_segment == 1][0]) < 48_000
+    (1, True)
 """
 
 from __future__ import annotations
@@ -34,6 +47,25 @@ import numpy as np
 from .conversation import Conversation
 from .headsets import HeadsetSignal
 from .timeline import Timeline
+
+
+ROLES = ("mocap", "audio", "pulse")
+
+
+@dataclass(frozen=True)
+class RecorderRestart:
+    """A recorder process that crashed at genlock ``at_s`` and logged again from ``at_s + gap_s``."""
+
+    role: str  # "mocap", "audio" or "pulse"
+    at_s: float
+    gap_s: float = 1.5
+    open_s: float = 0.3  # audio: the new stream ran this long before the take was resumed on it
+
+    def __post_init__(self):
+        if self.role not in ROLES:
+            raise ValueError(f"recorder role {self.role!r} is not one of {ROLES}")
+        if not self.gap_s > 0 or self.open_s < 0:
+            raise ValueError(f"a restart needs gap_s > 0 and open_s >= 0, got {self.gap_s}, {self.open_s}")
 
 
 @dataclass
@@ -61,6 +93,8 @@ class SyntheticSpec:
     box_ppm: float = -15.0
     serial_delay_s: float = 0.0003  # mean delay of a pulse line after its edge
     pulse_divider: int = 1
+    # recorder processes that crashed and were restarted into a new segment
+    recorder_restarts: list[RecorderRestart] = field(default_factory=list)
 
 
 @dataclass
@@ -86,8 +120,14 @@ class SyntheticTake:
     genlock_index: np.ndarray  # k of each mocap datagram
     run: np.ndarray  # which run of frame numbers (0, then 1 after a server restart) each datagram belongs to
     true_audio_sample_rec: np.ndarray  # per genlock frame k: its audio sample position in the recorder's count
-    dropped_true_samples: list[tuple[int, int]]  # (first true sample, count) of each dropped block
+    dropped_true_samples: list[tuple[int, int]]  # (first true sample, count) of each dropped block (or restart gap)
     signal: HeadsetSignal
+    # recorder segments (all 0 without restarts) and what each audio block was on its stream
+    mocap_segment: np.ndarray | None = None  # per datagram
+    block_segment: np.ndarray | None = None  # per block
+    block_stream_first_sample: np.ndarray | None = None  # per block, in its own stream's count (what blocks.rec says)
+    block_true_first: np.ndarray | None = None  # per block, true sample of its first frame
+    pulse_segment: np.ndarray | None = None  # per pulse
 
     def alignment_error_us(self, frame_number, mocap_segment, audio_sample) -> np.ndarray:
         """Computed − true audio position (µs) of every row of a sync map that has one.
@@ -105,11 +145,18 @@ class SyntheticTake:
         return (np.asarray(audio_sample)[rows] - self.true_audio_sample_rec[k]) / self.spec.sample_rate * 1e6
 
     def recorded_to_true(self, n_rec: np.ndarray) -> np.ndarray:
-        """True sample index of recorder sample ``n_rec`` (undoing the dropped blocks)."""
-        n = np.asarray(n_rec, dtype=np.float64).copy()
-        for first, count in self.dropped_true_samples:
-            n = np.where(n >= first, n + count, n)  # drops are listed in true order, each shifting what follows
-        return n
+        """True sample index of recorder sample ``n_rec`` (undoing the dropped blocks and restart gaps)."""
+        n = np.asarray(n_rec, dtype=np.float64)
+        # the delivered block that holds it (before the first: the first; past the last: the last, extended)
+        b = np.clip(np.searchsorted(self.block_first_sample, n, side="right") - 1, 0, len(self.block_first_sample) - 1)
+        return self.block_true_first[b] + (n - self.block_first_sample[b])
+
+    def segment_range(self, segment: int) -> tuple[int, int]:
+        """``(first, stop)`` positions of audio segment ``segment``'s file in the concatenation."""
+        rows = np.flatnonzero(self.block_segment == segment)
+        if not len(rows):
+            raise ValueError(f"the take has no audio segment {segment}")
+        return int(self.block_first_sample[rows[0]]), int(self.block_first_sample[rows[-1]] + self.block_frames[rows[-1]])
 
     def render_sync(self, first_rec: int, frames: int) -> np.ndarray:
         """The sync channel as the recorder stored it, samples ``first_rec .. first_rec+frames``."""
@@ -125,6 +172,7 @@ class SyntheticTake:
 
 def synthesize(spec: SyntheticSpec) -> SyntheticTake:
     rng = np.random.default_rng(spec.seed)
+    restart_rng = np.random.default_rng([spec.seed, 1])  # its own stream: restarts leave the other draws as they were
     timeline = Timeline(fps=spec.fps, sample_rate=spec.sample_rate, drift_ppm=spec.drift_ppm,
                         drift_onset=spec.drift_onset_s, pulse_divider=spec.pulse_divider)  # fmt: skip
     signal = HeadsetSignal(Conversation(seed=spec.seed), timeline, channels=("sync",), seed=spec.seed)
@@ -155,32 +203,74 @@ def synthesize(spec: SyntheticSpec) -> SyntheticTake:
     mid_ticks = (exposure_host * freq / 1e9).astype(np.int64)
     transmit_host = exposure_host + spec.system_latency_s * 1e9 + rng.uniform(0, 0.0003, n_frames) * 1e9
     recv = transmit_host + 50_000 + rng.uniform(0, spec.jitter_s, n_frames) * 1e9
+    mocap_segment = np.zeros(n_frames, np.int64)
+    for r in spec.recorder_restarts:
+        if r.role == "mocap":  # the recorder was down: nothing received is logged
+            keep &= ~((recv >= host_ns(r.at_s)) & (recv < host_ns(r.at_s + r.gap_s)))
+            mocap_segment += recv >= host_ns(r.at_s + r.gap_s)
     order = np.argsort(recv[keep], kind="stable")  # jitter may reorder arrivals
     idx = np.flatnonzero(keep)[order]
 
     # ---------------------------------------------------------------- audio
     total_true = int(timeline.sample_at(spec.duration_s))
+    bf = spec.block_frames
+    # One PortAudio stream per audio recorder process: (true sample of its count's 0, first and stop genlock time recorded).
+    audio_restarts = sorted((r for r in spec.recorder_restarts if r.role == "audio"), key=lambda r: r.at_s)
+    streams = [(0, None, audio_restarts[0].at_s if audio_restarts else None)]
+    for i, r in enumerate(audio_restarts):
+        origin = int(timeline.sample_at(r.at_s + r.gap_s - r.open_s)) + int(restart_rng.integers(0, bf))
+        streams.append((origin, r.at_s + r.gap_s, audio_restarts[i + 1].at_s if i + 1 < len(audio_restarts) else None))
+    true_first, stream_first, segment_of_block = [], [], []
+    for number, (origin, t_start, t_stop) in enumerate(streams):
+        grid = np.arange(origin, total_true - bf, bf, dtype=np.int64)
+        ends = timeline.time_at_sample(grid + bf)  # a block is delivered (its callback runs) when its last frame is in
+        inside = np.ones(len(grid), bool)
+        if t_start is not None:
+            inside &= ends >= t_start
+        if t_stop is not None:
+            inside &= ends < t_stop
+        true_first.append(grid[inside])
+        stream_first.append(grid[inside] - origin)
+        segment_of_block.append(np.full(int(inside.sum()), number, np.int64))
+    block_true_first = np.concatenate(true_first)
+    block_stream_first = np.concatenate(stream_first)
+    block_segment = np.concatenate(segment_of_block)
     drops = []
     for t_drop in sorted(spec.overflow_at_s):
-        first = int(timeline.sample_at(t_drop)) // spec.block_frames * spec.block_frames
-        drops.append((first, spec.block_frames))
-    block_true_first = np.arange(0, total_true - spec.block_frames, spec.block_frames, dtype=np.int64)
+        s_drop = int(timeline.sample_at(t_drop))
+        hit = np.flatnonzero((block_true_first <= s_drop) & (s_drop < block_true_first + bf))
+        if len(hit):
+            drops.append((int(block_true_first[hit[0]]), bf))
     dropped = np.isin(block_true_first, [d[0] for d in drops])
     delivered_true = block_true_first[~dropped]
-    block_first_rec = np.arange(len(delivered_true), dtype=np.int64) * spec.block_frames
-    end_T = timeline.time_at_sample(delivered_true + spec.block_frames)
+    block_segment = block_segment[~dropped]
+    # A stream counts the frames it delivered (a dropped block is not counted): from the first recorded block on, contiguous.
+    block_stream_first = block_stream_first[~dropped]
+    for number in range(len(streams)):
+        rows = np.flatnonzero(block_segment == number)
+        if len(rows):
+            block_stream_first[rows] = block_stream_first[rows[0]] + np.arange(len(rows), dtype=np.int64) * bf
+    block_first_rec = np.arange(len(delivered_true), dtype=np.int64) * bf  # the concatenation of the recorded files
+    end_T = timeline.time_at_sample(delivered_true + bf)
     block_host = host_ns(end_T) + (0.0001 + rng.exponential(spec.callback_delay_s, len(delivered_true))) * 1e9
     overflow_flag = np.zeros(len(delivered_true), bool)
     for first, _ in drops:
         after = np.searchsorted(delivered_true, first)
         if after < len(overflow_flag):
             overflow_flag[after] = True
+    for number in range(1, len(streams)):  # a restart gap: from the end of one segment's blocks to the next's first
+        rows = np.flatnonzero(block_segment == number)
+        if len(rows) and rows[0] > 0:
+            end_before = int(delivered_true[rows[0] - 1]) + bf
+            drops.append((end_before, int(delivered_true[rows[0]]) - end_before))
+    drops.sort()
 
-    # true audio position of every genlock frame, in the recorder's count
+    # true audio position of every genlock frame, in the recorder's count: from the block (delivered or
+    # dropped, which sits where the next delivered one starts) at or before it
     s_true = np.asarray(timeline.sample_at(T), dtype=np.float64)
-    s_rec = s_true.copy()
-    for first, count in drops:
-        s_rec = np.where(s_true >= first + count, s_rec - count, s_rec)
+    position_of_block = np.r_[0, np.cumsum(np.where(dropped, 0, bf))[:-1]]
+    b = np.clip(np.searchsorted(block_true_first, s_true, side="right") - 1, 0, len(block_true_first) - 1)
+    s_rec = position_of_block[b] + (s_true - block_true_first[b])
 
     # ---------------------------------------------------------------- pulse box
     n_pulses = int(spec.duration_s * spec.fps / spec.pulse_divider)
@@ -188,6 +278,12 @@ def synthesize(spec: SyntheticSpec) -> SyntheticTake:
     Tj = timeline.pulse_time(j)
     box_us = (5_000_000 + Tj * (1 + spec.box_ppm * 1e-6) * 1e6).astype(np.int64)
     line_host = host_ns(Tj) + (0.00008 + rng.exponential(spec.serial_delay_s, n_pulses)) * 1e9
+    pulse_keep = np.ones(n_pulses, bool)
+    pulse_segment = np.zeros(n_pulses, np.int64)
+    for r in spec.recorder_restarts:
+        if r.role == "pulse":
+            pulse_keep &= ~((line_host >= host_ns(r.at_s)) & (line_host < host_ns(r.at_s + r.gap_s)))
+            pulse_segment += line_host >= host_ns(r.at_s + r.gap_s)
 
     return SyntheticTake(
         spec=spec, timeline=timeline,
@@ -196,6 +292,8 @@ def synthesize(spec: SyntheticSpec) -> SyntheticTake:
         clock_frequency=freq,
         block_first_sample=block_first_rec, block_frames=np.full(len(block_first_rec), spec.block_frames, np.int64),
         block_host_ns=block_host.astype(np.int64), block_overflow=overflow_flag,
-        pulse_index=j, pulse_box_us=box_us, pulse_host_ns=line_host.astype(np.int64),
+        pulse_index=j[pulse_keep], pulse_box_us=box_us[pulse_keep], pulse_host_ns=line_host[pulse_keep].astype(np.int64),
         genlock_index=k[idx], run=run[idx], true_audio_sample_rec=s_rec, dropped_true_samples=drops, signal=signal,
+        mocap_segment=mocap_segment[idx], block_segment=block_segment, block_stream_first_sample=block_stream_first,
+        block_true_first=delivered_true, pulse_segment=pulse_segment[pulse_keep],
     )  # fmt: skip

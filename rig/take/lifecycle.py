@@ -13,6 +13,7 @@
     manifest = finalize(take.path)               # motion.npz, sync.npz/json, checksums → "ready"
     verify(take.path).ok                         # every listed file as finalize saw it
     recover(path)                                # after kill -9 / power loss → "recovered", finalized
+    read_audio(take.path, a, b)                  # audio positions a..b (sync map's audio_sample), any segment
 
 ``take.json`` (the manifest; written atomically: tmp + fsync + ``os.replace``)::
 
@@ -33,19 +34,36 @@
     files               {relative path: {"size": bytes, "sha256": hex}} of every file but take.json
     motion              {"frames": {performer: n}, "performers": [...], "malformed": n} or null
     mocap               {"datagrams": n, "frames": n, "fps": f, "fps_source": ...} or null
-    audio_summary       {"sample_rate", "channels", "frames", "seconds", "blocks", "overflows", "sync_edges"} or null
+    audio_summary       {"sample_rate", "channels", "frames", "seconds", "blocks", "overflows", "sync_edges",
+                        "files": [{"path": "audio/input.rf64", "first_position": 0, "frames": n}, ...]} or null
+                        (``frames`` is the total over ``files``; ``overflows`` counts the interface's flags)
     sync                {"method", "verdict", "frames", "mapped_frames", "warnings"} or null
-    warnings            what went wrong in a part (no audio, no mocap, ...): finalize never
-                        raises for those, never deletes data
+    segments            {role: [segment dirs]}, e.g. {"mocap": ["mocap", "mocap/segment-1"], "audio": ["audio"],
+                        "pulse": []}: every recorder segment found (see below)
+    warnings            what went wrong in a part (no audio, no mocap, a recorder restart, ...): finalize
+                        never raises for those, never deletes data
     recovery            (recover only) {"at_utc", "previous_state", "records": {file: {...}}, "audio": {...}}
 
 ``events.jsonl`` is an append-only journal: one JSON object a line, ``{"utc", "host_ns",
 "kind", ...}``, flushed per line. It is checksummed as of finalize; :func:`verify` accepts
 later appended lines (the listed prefix must still match), any other file must match exactly.
 
-Sample positions in the sync map are positions in ``input.rf64`` as recorded (the block log's
-``first_sample`` minus that of the first recorded block; overflowed blocks are not counted by
-the capture, so the two agree).
+Recorder segments: a recorder that crashes during a take is restarted by the supervisor
+into ``<role>/segment-1/``, ``segment-2/`` ... (segment 0 is ``<role>/`` itself; order by the
+numeric N: :func:`rig.take.motion.segment_dirs`). Finalize reads every segment of every role
+in order: the mocap segments into one ``motion.npz`` and one frame log (Motive's frame
+numbers run on across a recorder restart: the restart is a gap of missing frames), the pulse
+segments concatenated (the box's index runs on), the audio segments as below. Each restart
+is a warning (``"mocap: recorder restarted 1 time(s): 2 segments"``).
+
+Audio positions (the sync map's ``audio_sample``, ``audio_summary.files``, :func:`read_audio`)
+index the **concatenation** of the segments' ``input.rf64`` files in order, segment 0 first
+(:func:`rig.take.audio_files.audio_segments`). Within one file a position is the block log's
+``first_sample`` minus that of the file's first block (overflowed blocks are not counted by
+the capture, so the two agree) plus the frames of the earlier files: each restarted
+recorder's PortAudio stream counts from its own origin. The first block of every later
+segment is marked like an overflow (``AudioLog.block_overflow``): samples were lost there,
+and the sync map measures how many from the pulse train (``sync.json`` ``gaps``).
 """
 
 from __future__ import annotations
@@ -69,19 +87,21 @@ from rig.natnet.version import Version
 from rig.store import RecordFileError, RecordReader, create_take_dir, validate_name
 from rig.store import recover as recover_records
 
-from .motion import PACKETS, STREAM, finalize_motion
+from .audio_files import AUDIO_DIR, AUDIO_FILE, AudioSegment, audio_segments, read_audio
+from .audio_files import _scan as _scan_audio
+from .motion import PACKETS, SEGMENT_PREFIX, STREAM, finalize_motion, segment_dirs
 from .sync import AudioLog, MocapLog, PulseLog, SyncInputs, compute_sync_map
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MANIFEST", "EVENTS", "STATES", "Take", "TakeError", "VerifyReport", "create_take", "finalize", "info",
-           "open_take", "read_manifest", "recover", "verify"]  # fmt: skip
+__all__ = ["MANIFEST", "EVENTS", "STATES", "AudioSegment", "Take", "TakeError", "VerifyReport", "audio_segments",
+           "create_take", "finalize", "info", "open_take", "read_audio", "read_manifest", "recover", "segment_dirs",
+           "verify"]  # fmt: skip
 
 MANIFEST = "take.json"
 EVENTS = "events.jsonl"
 FORMAT = 1
 STATES = ("recording", "stopped", "ready", "recovered", "failed")
-AUDIO_FILE = "input.rf64"
 BLOCK_LOG = "blocks.rec"
 PULSE_EVENTS = "events.rec"
 CHUNK_S = 10.0  # the sync channel is read in chunks of this many seconds
@@ -266,33 +286,44 @@ def _snap_fps(fps: float) -> float:
     return best if abs(best - fps) <= 5e-4 * best else round(fps, 3)
 
 
-def _mocap_log(mocap: Path, manifest: dict) -> tuple[MocapLog, dict]:
-    stream = json.loads((mocap / STREAM).read_text(encoding="utf-8")) if (mocap / STREAM).exists() else {}
-    base = Version.parse(stream["natnet_version"]) if stream.get("natnet_version") else None
-    changes = sorted((int(i), Version.parse(v)) for i, v in stream.get("version_changes", []))
+def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str]) -> tuple[MocapLog, dict]:
+    """One MocapLog over the mocap segments in order (recv_ns is host monotonic: one clock for all processes)."""
     numbers, recv, mid, transmit, stamps = [], [], [], [], []
     datagrams = undecodable = 0
-    with RecordReader(mocap / PACKETS, resync=True) as reader:
-        for index, record in enumerate(reader):
-            datagrams += 1
-            number = frame_number_of(record.payload)
-            if number is None:
-                continue
-            version = base
-            for first, changed in changes:
-                if first <= index:
-                    version = changed
-            try:  # timing only: the suffix, read from the end (finalize_motion decodes the bodies)
-                suffix = frame_suffix_of(record.payload, version)
-            except NatNetDecodeError:  # malformed: counted, skipped (finalize_motion logs where)
-                undecodable += 1
-                continue
-            numbers.append(number)
-            recv.append(record.recv_ns)
-            mid.append(suffix.get("mid_exposure_ticks") or 0)
-            transmit.append(suffix.get("transmit_ticks") or 0)
-            stamp = suffix.get("timestamp")
-            stamps.append(np.nan if stamp is None else stamp)
+    clock = None
+    for segment in segment_paths:
+        stream = json.loads((segment / STREAM).read_text(encoding="utf-8")) if (segment / STREAM).exists() else {}
+        base = Version.parse(stream["natnet_version"]) if stream.get("natnet_version") else None
+        changes = sorted((int(i), Version.parse(v)) for i, v in stream.get("version_changes", []))  # this segment's indices
+        clock = clock or stream.get("clock_frequency")
+        try:
+            reader = RecordReader(segment / PACKETS, resync=True)
+        except RecordFileError as exc:
+            if len(segment_paths) == 1:
+                raise
+            warnings.append(f"mocap log: {_rel(segment)}/{PACKETS} is unreadable, its frames are left out: {exc}")
+            continue
+        with reader:
+            for index, record in enumerate(reader):
+                datagrams += 1
+                number = frame_number_of(record.payload)
+                if number is None:
+                    continue
+                version = base
+                for first, changed in changes:
+                    if first <= index:
+                        version = changed
+                try:  # timing only: the suffix, read from the end (finalize_motion decodes the bodies)
+                    suffix = frame_suffix_of(record.payload, version)
+                except NatNetDecodeError:  # malformed: counted, skipped (finalize_motion logs where)
+                    undecodable += 1
+                    continue
+                numbers.append(number)
+                recv.append(record.recv_ns)
+                mid.append(suffix.get("mid_exposure_ticks") or 0)
+                transmit.append(suffix.get("transmit_ticks") or 0)
+                stamp = suffix.get("timestamp")
+                stamps.append(np.nan if stamp is None else stamp)
     fn = np.asarray(numbers, np.int64)
     fps, source = (manifest.get("rates") or {}).get("fps"), "manifest"
     if not fps:
@@ -307,7 +338,6 @@ def _mocap_log(mocap: Path, manifest: dict) -> tuple[MocapLog, dict]:
             if ok.sum() < 3:
                 raise ValueError("too few frames to measure the frame rate")
             fps, source = _snap_fps(float(1e9 / np.median(dr[ok] / dn[ok]))), "receive times"
-    clock = stream.get("clock_frequency")
     has_ticks = clock and any(mid)
     m = MocapLog(fn, np.asarray(recv, np.int64), float(fps),
                  np.asarray(mid, np.int64) if has_ticks else None, np.asarray(transmit, np.int64) if has_ticks else None,
@@ -315,81 +345,157 @@ def _mocap_log(mocap: Path, manifest: dict) -> tuple[MocapLog, dict]:
     return m, {"datagrams": datagrams, "frames": len(fn), "undecodable_frames": undecodable, "fps": float(fps), "fps_source": source}
 
 
-def _audio_log(audio: Path, manifest: dict, warnings: list[str]) -> tuple[AudioLog, dict]:
+def _sync_edges(path: Path, column: int, sample_rate: int, offset: int) -> np.ndarray:
+    """Rising edges of the sync column of one audio file, as positions ``offset + frame``."""
     import soundfile as sf
 
-    from rig.audio.capture import INPUT_OVERFLOW, read_block_log
     from rig.pulse.edges import EdgeDetector
 
-    blocks = read_block_log(audio / BLOCK_LOG)
-    if len(blocks) == 0:
+    detector = EdgeDetector(sample_rate)  # a fresh detector per file: the signal is not continuous across a seam
+    found, pos, step = [], offset, int(CHUNK_S * sample_rate)
+    with sf.SoundFile(path) as f:
+        while True:
+            chunk = f.read(step, dtype="float32", always_2d=True)
+            if not len(chunk):
+                break
+            found.append(detector.feed(chunk[:, column], pos))
+            pos += len(chunk)
+    found.append(detector.flush())
+    return np.concatenate(found)
+
+
+def _audio_log(take_dir: Path, manifest: dict, warnings: list[str]) -> tuple[AudioLog, dict]:
+    """One AudioLog over the audio segments: positions in the concatenation of their files (module docstring)."""
+    from rig.audio.capture import INPUT_OVERFLOW, read_block_log
+
+    audio = take_dir / AUDIO_DIR
+    files, problems = _scan_audio(take_dir)
+    by_dir = {f.path.parent: f for f in files}
+    with_blocks = [d for d in segment_dirs(audio) if (d / BLOCK_LOG).exists()]
+    only = len(with_blocks) == 1 and len(segment_dirs(audio)) == 1  # one recorder process: the single-file rules of old
+    if only and problems:
+        raise ValueError(problems[0])
+    warnings.extend(f"audio: {p}" for p in problems)
+    column = _sync_column(manifest)
+    if files and column is not None and not 0 <= column < files[0].channels:
+        warnings.append(f"sync column {column} is not among the {files[0].channels} channels of {AUDIO_FILE}")
+        column = None
+    parts_first, parts_frames, parts_host, parts_overflow, parts_edges = [], [], [], [], []
+    n_blocks = n_overflows = block_frames = 0
+    for k, directory in enumerate(with_blocks):
+        rel = directory.relative_to(take_dir).as_posix()
+        blocks = read_block_log(directory / BLOCK_LOG)
+        if len(blocks) == 0:
+            if only:
+                raise ValueError("the audio block log is empty")
+            warnings.append(f"{rel}/{BLOCK_LOG} is empty")
+            continue
+        file = by_dir.get(directory)
+        if file is None and not only:
+            # Positions index the files: blocks whose samples are in no file have none.
+            warnings.append(f"{rel}/{AUDIO_FILE} is missing or left out: its {len(blocks)} blocks are not mapped")
+            continue
+        overflow = (blocks["status"] & INPUT_OVERFLOW) != 0
+        n_blocks += len(blocks)
+        n_overflows += int(np.count_nonzero(overflow))
+        block_frames += int(blocks["frames"].sum())
+        if file is not None and file.frames != int(blocks["frames"].sum()):
+            name = AUDIO_FILE if directory == audio else f"{rel}/{AUDIO_FILE}"
+            warnings.append(f"{name} holds {file.frames} frames, the block log {int(blocks['frames'].sum())}")
+        # The file's frame i is stream sample first_recorded_sample + i; each process's stream counts from its own origin.
+        first = blocks["first_sample"].astype(np.int64) - int(blocks["first_sample"][0])
+        if file is not None:
+            first += file.first_position
+        if parts_first:
+            # A new recorder process: samples were lost here, how many the pulse train says (like an overflow).
+            overflow = overflow.copy()
+            overflow[0] = True
+        parts_first.append(first)
+        parts_frames.append(blocks["frames"].astype(np.int64))
+        parts_host.append(blocks["recv_ns"].astype(np.int64))
+        parts_overflow.append(overflow)
+    if not parts_first:
         raise ValueError("the audio block log is empty")
-    first0 = int(blocks["first_sample"][0])
-    summary: dict = {"blocks": int(len(blocks)), "overflows": int(np.count_nonzero(blocks["status"] & INPUT_OVERFLOW)),
-                     "block_frames": int(blocks["frames"].sum())}  # fmt: skip
+    summary: dict = {"blocks": n_blocks, "overflows": n_overflows, "block_frames": block_frames}
     sample_rate = (manifest.get("rates") or {}).get("sample_rate")
     edges = None
-    column = _sync_column(manifest)
-    rf64 = audio / AUDIO_FILE
-    if rf64.exists():
-        with sf.SoundFile(rf64) as f:
-            sample_rate = f.samplerate
-            summary.update(sample_rate=f.samplerate, channels=f.channels, frames=f.frames, seconds=f.frames / f.samplerate)
-            if column is not None and not 0 <= column < f.channels:
-                warnings.append(f"sync column {column} is not among the {f.channels} channels of {AUDIO_FILE}")
-                column = None
-            if column is not None:
-                detector = EdgeDetector(f.samplerate)
-                found, pos, step = [], 0, int(CHUNK_S * f.samplerate)
-                while True:
-                    chunk = f.read(step, dtype="float32", always_2d=True)
-                    if not len(chunk):
-                        break
-                    found.append(detector.feed(chunk[:, column], pos))
-                    pos += len(chunk)
-                found.append(detector.flush())
-                edges = np.concatenate(found)
-                summary["sync_edges"] = int(len(edges))
-        if summary["frames"] != summary["block_frames"]:
-            warnings.append(f"{AUDIO_FILE} holds {summary['frames']} frames, the block log {summary['block_frames']}")
+    if files:
+        sample_rate = files[0].sample_rate
+        total = files[-1].stop_position
+        summary.update(sample_rate=sample_rate, channels=files[0].channels, frames=total, seconds=total / sample_rate)
+        if column is not None:
+            edges = np.concatenate([_sync_edges(f.path, column, f.sample_rate, f.first_position) for f in files])
+            summary["sync_edges"] = int(len(edges))
     else:
         warnings.append(f"audio/{AUDIO_FILE} is missing: sync edges unavailable")
     if column is None:
         summary["sync_edges"] = None
+    summary["files"] = [{"path": f.relative_path, "first_position": f.first_position, "frames": f.frames} for f in files]
     if not sample_rate:
         raise ValueError("the audio sample rate is unknown (no input.rf64, no rates.sample_rate)")
-    a = AudioLog(int(sample_rate), blocks["first_sample"].astype(np.int64) - first0, blocks["frames"].astype(np.int64),
-                 blocks["recv_ns"].astype(np.int64), (blocks["status"] & INPUT_OVERFLOW) != 0, edges)  # fmt: skip
+    a = AudioLog(int(sample_rate), np.concatenate(parts_first), np.concatenate(parts_frames), np.concatenate(parts_host),
+                 np.concatenate(parts_overflow), edges)  # fmt: skip
     return a, summary
 
 
-def _pulse_log(pulse: Path) -> PulseLog | None:
-    from rig.pulse.log import read_pulse_log
+def _rel(segment: Path) -> str:
+    """``mocap`` or ``mocap/segment-1``: a segment directory as the manifest names it."""
+    return f"{segment.parent.name}/{segment.name}" if segment.name.startswith(SEGMENT_PREFIX) else segment.name
 
-    events = read_pulse_log(pulse / PULSE_EVENTS)
+
+def _pulse_log(segment_paths: list[Path], warnings: list[str]) -> PulseLog | None:
+    """The pulse events of every pulse segment, concatenated (the box's index runs on across our reader's restarts)."""
+    from rig.pulse.log import PulseLogError, read_pulse_log
+
+    events = []
+    for d in segment_paths:
+        try:
+            events.append(read_pulse_log(d / PULSE_EVENTS))
+        except (RecordFileError, PulseLogError) as exc:
+            if len(segment_paths) == 1:
+                raise
+            warnings.append(f"pulse: {_rel(d)}/{PULSE_EVENTS} is unreadable, its pulses are left out: {exc}")
+    events = np.concatenate(events) if events else np.zeros(0)
     if len(events) == 0:
         return None
     return PulseLog(events["index"].astype(np.int64), events["box_us"].astype(np.int64), events["host_ns"].astype(np.int64))
 
 
+def _segments_of(take_dir: Path, role: str, filename: str) -> list[Path]:
+    """A role's segment directories that hold ``filename``, in take order."""
+    return [d for d in segment_dirs(take_dir / role) if (d / filename).exists()]
+
+
 def finalize(take_dir: str | os.PathLike[str]) -> dict:
     """Decode the motion, compute the sync map, checksum every file; state "ready" (or stays "recovered").
 
-    A pure, re-runnable function of what is on disk. A part that fails (no audio, no mocap, a
-    corrupt file) becomes a warning in the manifest and the journal; nothing is deleted.
-    Returns the manifest as written.
+    A pure, re-runnable function of what is on disk. Every recorder segment of every role is
+    read, in order (module docstring, "Recorder segments"). A part that fails (no audio, no
+    mocap, a corrupt file, a restarted recorder) becomes a warning in the manifest and the
+    journal; nothing is deleted. Returns the manifest as written.
     """
     take_dir = Path(take_dir)
     manifest = read_manifest(take_dir)
     warnings: list[str] = []
     if manifest["state"] == "recording":
         warnings.append("finalized without a stop (state was 'recording')")
-    mocap_dir, audio_dir, pulse_dir = take_dir / "mocap", take_dir / "audio", take_dir / "pulse"
+    mocap_dir = take_dir / "mocap"
+    # Every recorder segment of every role (a crashed recorder continues in <role>/segment-N/).
+    segments: dict[str, list[str]] = {}
+    for role, main in (("mocap", PACKETS), (AUDIO_DIR, BLOCK_LOG), ("pulse", PULSE_EVENTS)):
+        dirs = segment_dirs(take_dir / role)
+        segments[role] = [d.relative_to(take_dir).as_posix() for d in dirs]
+        if len(dirs) > 1:
+            warnings.append(f"{role}: recorder restarted {len(dirs) - 1} time(s): {len(dirs)} segments")
+            for d in dirs[1:]:
+                if not (d / main).exists():
+                    warnings.append(f"{role}: {d.relative_to(take_dir).as_posix()} has no {main}")
+    found = {"mocap": _segments_of(take_dir, "mocap", PACKETS), "pulse": _segments_of(take_dir, "pulse", PULSE_EVENTS)}
 
     motion = None
-    if (mocap_dir / PACKETS).exists():
+    if found["mocap"]:
         try:
-            with np.load(finalize_motion(mocap_dir)) as mz:
+            with np.load(finalize_motion(mocap_dir, segments=found["mocap"])) as mz:
                 names = [str(n) for n in mz["performers"]]
                 motion = {"performers": names, "frames": {n: int(len(mz[f"{n}/frame_number"])) for n in names},
                           "malformed": int(mz["malformed"])}  # fmt: skip
@@ -399,25 +505,25 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
         warnings.append("mocap: no mocap/packets.rec")
 
     mocap_log = mocap_summary = None
-    if (mocap_dir / PACKETS).exists():
+    if found["mocap"]:
         try:
-            mocap_log, mocap_summary = _mocap_log(mocap_dir, manifest)
+            mocap_log, mocap_summary = _mocap_log(found["mocap"], manifest, warnings)
         except Exception as exc:
             warnings.append(f"mocap log: {type(exc).__name__}: {exc}")
 
     audio_log = audio_summary = None
-    if (audio_dir / BLOCK_LOG).exists():
+    if _segments_of(take_dir, AUDIO_DIR, BLOCK_LOG):
         try:
-            audio_log, audio_summary = _audio_log(audio_dir, manifest, warnings)
+            audio_log, audio_summary = _audio_log(take_dir, manifest, warnings)
         except Exception as exc:
             warnings.append(f"audio: {type(exc).__name__}: {exc}")
     else:
         warnings.append("audio: no audio/blocks.rec")
 
     pulses = None
-    if (pulse_dir / PULSE_EVENTS).exists():
+    if found["pulse"]:
         try:
-            pulses = _pulse_log(pulse_dir)
+            pulses = _pulse_log(found["pulse"], warnings)
         except Exception as exc:
             warnings.append(f"pulse: {type(exc).__name__}: {exc}")
 
@@ -444,6 +550,7 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
     manifest.update(
         state="recovered" if manifest["state"] == "recovered" else "ready", finalized_utc=_utc(time.time_ns()),
         files=files, motion=motion, mocap=mocap_summary, audio_summary=audio_summary, sync=sync, warnings=warnings,
+        segments=segments,
     )  # fmt: skip
     _write_json_atomic(take_dir / MANIFEST, manifest)
     return manifest
@@ -500,14 +607,15 @@ def verify(take_dir: str | os.PathLike[str]) -> VerifyReport:
                     problems.append(f"{rel}: torn tail at byte {reader.truncated_at} (run recover)")
         except (RecordFileError, OSError) as exc:
             problems.append(f"{rel}: unreadable: {exc}")
-    rf64 = take_dir / "audio" / AUDIO_FILE
-    if rf64.exists():
-        import soundfile as sf
+    for directory in segment_dirs(take_dir / AUDIO_DIR):
+        rf64 = directory / AUDIO_FILE
+        if rf64.exists():
+            import soundfile as sf
 
-        try:
-            sf.info(rf64)
-        except Exception as exc:
-            problems.append(f"audio/{AUDIO_FILE}: unreadable: {exc}")
+            try:
+                sf.info(rf64)
+            except Exception as exc:
+                problems.append(f"{rf64.relative_to(take_dir).as_posix()}: unreadable: {exc}")
     return VerifyReport(not problems, problems, len(files))
 
 
@@ -533,21 +641,25 @@ def recover(take_dir: str | os.PathLike[str]) -> dict:
         except (RecordFileError, OSError) as exc:
             records[rel] = {"error": str(exc)}
             problems.append(f"{rel}: {exc}")
-    audio: dict | None = None
-    rf64 = take_dir / "audio" / AUDIO_FILE
-    if rf64.exists():
+    audio_files: dict[str, dict] = {}
+    for directory in segment_dirs(take_dir / AUDIO_DIR):
+        rf64 = directory / AUDIO_FILE
+        if not rf64.exists():
+            continue
         import soundfile as sf
 
+        rel = rf64.relative_to(take_dir).as_posix()
         try:
             with sf.SoundFile(rf64) as f:
                 f.seek(max(0, f.frames - 1))
                 f.read(1)
-                audio = {"frames": f.frames, "samplerate": f.samplerate, "channels": f.channels, "readable": True}
+                audio_files[rel] = {"frames": f.frames, "samplerate": f.samplerate, "channels": f.channels, "readable": True}
         except Exception as exc:
-            audio = {"readable": False, "error": str(exc)}
-            problems.append(f"audio/{AUDIO_FILE}: {exc}")
+            audio_files[rel] = {"readable": False, "error": str(exc)}
+            problems.append(f"{rel}: {exc}")
+    audio = audio_files.get(f"{AUDIO_DIR}/{AUDIO_FILE}")  # segment 0, as before segments existed
     manifest["recovery"] = {"at_utc": _utc(time.time_ns()), "previous_state": manifest["state"], "records": records,
-                            "audio": audio, "problems": problems}  # fmt: skip
+                            "audio": audio, "audio_files": audio_files, "problems": problems}  # fmt: skip
     manifest["state"] = "recovered"
     _write_json_atomic(take_dir / MANIFEST, manifest)
     dropped = {rel: r["bytes_dropped"] for rel, r in records.items() if r.get("bytes_dropped")}
@@ -577,4 +689,5 @@ def info(take_dir: str | os.PathLike[str]) -> dict:
         "sync_method": sync.get("method"), "verdict": sync.get("verdict"), "mapped_frames": sync.get("mapped_frames"),
         "files": len(files), "bytes": sum(f["size"] for f in files.values()), "warnings": m.get("warnings", []),
         "recovered": m.get("recovery") is not None,
+        "recorder_restarts": {role: len(dirs) - 1 for role, dirs in (m.get("segments") or {}).items() if dirs},
     }  # fmt: skip

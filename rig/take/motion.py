@@ -2,12 +2,20 @@
 
 ::
 
-    from rig.take.motion import finalize_motion
+    from rig.take.motion import finalize_motion, segment_dirs
     finalize_motion(take / "mocap")         # -> take/mocap/motion.npz (re-runnable)
+    segment_dirs(take / "mocap")            # [take/mocap, take/mocap/segment-1, ...]
 
 A pure function of ``packets.rec``, ``modeldef.rec`` and ``stream.json`` (written by
 :mod:`rig.recorders.mocap`; their layout is described there and in ARCHITECTURE "The take
 on disk"), so a decoder fix can re-decode any old take.
+
+Recorder segments: when a recorder process crashes during a take, the supervisor
+(:mod:`rig.coordinator.supervisor`) restarts it into ``<role>/segment-1/``, then
+``segment-2/`` ...; the first process wrote into ``<role>/`` itself (segment 0). Each
+segment is a complete set of the recorder's files. :func:`segment_dirs` lists them in
+take order (by the numeric N, so ``segment-10`` follows ``segment-9``), and
+:func:`finalize_motion` decodes all of a mocap directory's segments into one ``motion.npz``.
 """
 
 from __future__ import annotations
@@ -15,7 +23,9 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -33,30 +43,88 @@ MODELDEF = "modeldef.rec"
 STREAM = "stream.json"
 MOTION = "motion.npz"
 REORDER_WINDOW = 16  # frame numbers falling by more than this start a new run (a server restart)
+SEGMENT_PREFIX = "segment-"
+_SEGMENT_RE = re.compile(r"segment-([1-9][0-9]*)")  # segment 0 is the role directory itself, never named
 _FRAME = MessageId.FRAME_OF_DATA
 _MODEL_DEF = MessageId.MODEL_DEF
 
-__all__ = ["finalize_motion", "PACKETS", "MODELDEF", "STREAM", "MOTION"]
+__all__ = ["finalize_motion", "segment_dirs", "PACKETS", "MODELDEF", "STREAM", "MOTION", "SEGMENT_PREFIX"]
+
+
+def segment_dirs(role_dir: str | os.PathLike[str]) -> list[Path]:
+    """A recorder's segment directories in take order: ``role_dir`` itself, then ``segment-N`` by N.
+
+    ::
+
+        >>> segment_dirs(take / "audio")                       # doctest: +SKIP
+        [PosixPath('.../audio'), PosixPath('.../audio/segment-1'), PosixPath('.../audio/segment-2')]
+
+    Only directories named ``segment-<N>`` with N a positive integer without leading zeros
+    count; anything else in ``role_dir`` is not a segment. The role directory is listed even
+    if it holds no files (the caller checks for the file it needs); a missing ``role_dir``
+    gives ``[]``.
+    """
+    role_dir = Path(role_dir)
+    if not role_dir.is_dir():
+        return []
+    numbered = []
+    for child in role_dir.iterdir():
+        match = _SEGMENT_RE.fullmatch(child.name)
+        if match and child.is_dir():
+            numbered.append((int(match.group(1)), child))
+    return [role_dir] + [path for _, path in sorted(numbered)]
+
+
+def _segment_name(directory: Path, segment: Path) -> str:
+    """A segment's file prefix relative to ``directory``: ``""`` for itself, ``"segment-1/"``..."""
+    try:
+        rel = segment.relative_to(directory).as_posix()
+    except ValueError:
+        return segment.as_posix() + "/"
+    return "" if rel == "." else rel + "/"
 
 
 def _message_id(data: bytes) -> int:
     return HEADER.unpack_from(data)[0] if len(data) >= 4 else -1
 
 
-def _read_records(path: Path, stats: dict) -> list:
-    """All complete records of a record file (torn tail and corruption skipped, logged)."""
+def _read_records(path: Path) -> tuple[list, int | None]:
+    """All complete records of a record file (torn tail and corruption skipped, logged), and where its tail tore."""
     if not path.exists():
         log.warning("%s is missing", path)
-        return []
+        return [], None
     try:
         with RecordReader(path, resync=True) as reader:
             records = list(reader)
-            stats.setdefault("truncated_at", {})[path.name] = reader.truncated_at
-            stats.setdefault("skipped_bytes", {})[path.name] = reader.skipped_bytes
+            return records, reader.truncated_at
     except RecordFileError as exc:  # an unreadable header: nothing in the file can be trusted
         log.error("%s", exc)
-        return []
-    return records
+        return [], None
+
+
+def _version_at(base: Version | None, changes: list[tuple[int, Version]], index: int) -> Version | None:
+    v = base
+    for first, changed in changes:
+        if first <= index:
+            v = changed
+    return v
+
+
+class _Segment:
+    """One recorder segment's files, read."""
+
+    def __init__(self, directory: Path, segment: Path):
+        self.path = segment
+        self.name = _segment_name(directory, segment)  # prefix of its files in log lines and malformed_files
+        stream = json.loads((segment / STREAM).read_text(encoding="utf-8")) if (segment / STREAM).exists() else {}
+        self.base_version = Version.parse(stream["natnet_version"]) if stream.get("natnet_version") else None
+        # version_changes index this segment's own packets.rec
+        self.changes = sorted((int(i), Version.parse(v)) for i, v in stream.get("version_changes", []))
+        self.packets, self.truncated_at = _read_records(segment / PACKETS)
+        self.defs_raw, _ = _read_records(segment / MODELDEF)
+
+    def version_at(self, index: int) -> Version | None:
+        return _version_at(self.base_version, self.changes, index) if self.changes else self.base_version
 
 
 class _Performer:
@@ -72,14 +140,27 @@ class _Performer:
         self.description = None  # the SkeletonDescription in force at the first frame
 
 
-def finalize_motion(directory: str | os.PathLike[str]) -> Path:
-    """Decode ``packets.rec`` into ``motion.npz`` (atomically) and return its path.
+def finalize_motion(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None) -> Path:
+    """Decode ``packets.rec`` (of every recorder segment) into ``motion.npz`` (atomically) and return its path.
+
+    ::
+
+        finalize_motion(take / "mocap")                                   # finds segment-N itself
+        finalize_motion(take / "mocap", segments=[take / "mocap"])        # segment 0 only
+
+    ``segments``: the segment directories to decode, in take order; by default
+    :func:`segment_dirs` of ``directory`` (``directory`` itself, then ``segment-N`` by N).
+    ``motion.npz`` is written into ``directory``. Frames of all segments are merged into one
+    set of arrays: Motive's frame numbers continue across a recorder restart (the server did
+    not restart), so a restart shows as missing frame numbers, like any loss.
 
     A pure function of what is on disk, safe to run again (after a decoder fix, after a
-    crash). Frames decode with the version of ``stream.json`` (and its ``version_changes``)
-    and the newest model definitions received before each frame (``modeldef.rec``, and any
-    MODEL_DEF in ``packets.rec``). Malformed datagrams are counted, logged with their byte
-    offset, and skipped. A torn tail or a corrupt region ends or skips only itself.
+    crash). Frames decode with their own segment's version (its ``stream.json`` and its
+    ``version_changes``, which index that segment's ``packets.rec``) and the newest model
+    definitions received before each frame in any segment (``modeldef.rec``, and any
+    MODEL_DEF in ``packets.rec``; by receive time, which is host monotonic and so comparable
+    across the recorder processes). Malformed datagrams are counted, logged with their file and
+    byte offset, and skipped. A torn tail or a corrupt region ends or skips only itself.
 
     ``motion.npz`` keys (per performer ``P``, named by its skeleton; ``performers`` lists them):
 
@@ -94,33 +175,30 @@ def finalize_motion(directory: str | os.PathLike[str]) -> Path:
       ``markers/run`` (m,), ``markers/offsets`` int64 (m+1,) into the concatenated
       ``markers/id`` int32 (model << 16 | marker), ``markers/position`` float32 (k,3),
       ``markers/size`` float32, ``markers/params`` int16, ``markers/residual`` float32;
-    * ``natnet_version``, ``malformed`` (count), ``malformed_offsets`` int64 (byte offsets in
-      packets.rec), ``truncated_at`` (-1 if the file ended cleanly), ``runs``.
+    * ``natnet_version`` (of the first segment), ``malformed`` (count), ``malformed_offsets``
+      int64 (byte offsets) with ``malformed_files`` str (the file each offset is in, relative
+      to ``directory``: ``packets.rec``, ``segment-1/packets.rec``), ``truncated_at`` (of the
+      first segment's packets.rec, -1 if it ended cleanly), ``runs``;
+    * per segment (S,): ``segments`` str (relative to ``directory``, ``"."`` for itself),
+      ``segment_natnet_version`` str, ``segment_truncated_at`` int64 (-1: ended cleanly),
+      ``segment_frames`` int64 (frame datagrams decoded).
     """
     directory = Path(directory)
     t0 = time.perf_counter()
-    stream = json.loads((directory / STREAM).read_text(encoding="utf-8")) if (directory / STREAM).exists() else {}
-    base_version = Version.parse(stream["natnet_version"]) if stream.get("natnet_version") else None
-    changes = sorted((int(i), Version.parse(v)) for i, v in stream.get("version_changes", []))
-    info: dict = {}
-    packets = _read_records(directory / PACKETS, info)
-    defs_raw = _read_records(directory / MODELDEF, info)
+    dirs = segment_dirs(directory) if segments is None else [Path(d) for d in segments]
+    if not dirs:
+        dirs = [directory]  # a missing directory reads as empty (logged), as it always did
+    segs = [_Segment(directory, d) for d in dirs]
 
-    def version_at(index: int) -> Version | None:
-        v = base_version
-        for first, changed in changes:
-            if first <= index:
-                v = changed
-        return v
-
-    # Model definitions in order of arrival, from both files (the same datagram may be in both).
+    # Model definitions in order of arrival, from every file (the same datagram may be in both of a segment's).
     seen: set[tuple[int, bytes]] = set()
     model_events: list[tuple[int, bytes, Version | None]] = []
-    for rec in defs_raw:
-        model_events.append((rec.recv_ns, rec.payload, base_version))
-    for index, rec in enumerate(packets):
-        if _message_id(rec.payload) == _MODEL_DEF:
-            model_events.append((rec.recv_ns, rec.payload, version_at(index)))
+    for seg in segs:
+        for rec in seg.defs_raw:
+            model_events.append((rec.recv_ns, rec.payload, seg.base_version))
+        for index, rec in enumerate(seg.packets):
+            if _message_id(rec.payload) == _MODEL_DEF:
+                model_events.append((rec.recv_ns, rec.payload, seg.version_at(index)))
     models: list[tuple[int, ModelDefinitions]] = []
     for recv_ns, payload, version in sorted(model_events, key=lambda e: e[0]):
         if (recv_ns, payload) in seen:
@@ -132,62 +210,75 @@ def finalize_motion(directory: str | os.PathLike[str]) -> Path:
             log.warning("%s: model definitions received at %d do not decode: %s", directory, recv_ns, exc)
 
     malformed_offsets: list[int] = []
+    malformed_files: list[str] = []
     performers: dict[int, _Performer] = {}
     m_fn: list[int] = []
     m_recv: list[int] = []
     m_run: list[int] = []
     m_records: list[np.ndarray] = []
+    segment_frames: list[int] = []
     run = 0
     run_max: int | None = None
     model_i = -1
     current: ModelDefinitions | None = None
-    for index, rec in enumerate(packets):
-        data = rec.payload
-        message_id = _message_id(data)
-        version = version_at(index)
-        if message_id != _FRAME:
-            if message_id == _MODEL_DEF:
-                continue  # handled above
+    # One pass over the segments in order: the run state carries over a recorder restart (the
+    # server kept numbering), so only a real server restart starts a new run.
+    for seg in segs:
+        where = seg.name + PACKETS
+        frames_before = len(m_fn)
+        version = seg.base_version
+        version_at = seg.version_at if seg.changes else None
+        for index, rec in enumerate(seg.packets):
+            data = rec.payload
+            message_id = _message_id(data)
+            if version_at is not None:
+                version = version_at(index)
+            if message_id != _FRAME:
+                if message_id == _MODEL_DEF:
+                    continue  # handled above
+                try:
+                    decode(data, version)
+                except NatNetDecodeError as exc:
+                    malformed_offsets.append(rec.offset)
+                    malformed_files.append(where)
+                    log.warning("%s: malformed datagram at byte %d of %s: %s", directory, rec.offset, where, exc)
+                continue
             try:
-                decode(data, version)
+                frame: FrameOfData = decode(data, version)
             except NatNetDecodeError as exc:
                 malformed_offsets.append(rec.offset)
-                log.warning("%s: malformed datagram at byte %d of %s: %s", directory, rec.offset, PACKETS, exc)
-            continue
-        try:
-            frame: FrameOfData = decode(data, version)
-        except NatNetDecodeError as exc:
-            malformed_offsets.append(rec.offset)
-            log.warning("%s: malformed frame at byte %d of %s: %s", directory, rec.offset, PACKETS, exc)
-            continue
-        while model_i + 1 < len(models) and models[model_i + 1][0] <= rec.recv_ns:
-            model_i += 1
-            current = models[model_i][1]
-        number = frame.frame_number
-        if run_max is not None and number < run_max - REORDER_WINDOW:
-            run += 1
-            run_max = None
-            log.info("%s: frame number fell to %d at byte %d: run %d (server restart)", directory, number, rec.offset, run)
-        run_max = number if run_max is None else max(run_max, number)
-        for sk in frame.skeletons:
-            bones = sk.bones
-            p = performers.get(sk.id)
-            if p is None:
-                p = performers[sk.id] = _Performer(sk.id, bones.bone_id.astype(np.int32))
-                p.wire_ids = bones.id.copy()
-            if p.description is None and current is not None:
-                p.description = next((d for d in current.skeletons if d.id == sk.id), None)
-            if len(bones) != len(p.wire_ids) or not np.array_equal(bones.id, p.wire_ids):
-                p.mismatched += 1
+                malformed_files.append(where)
+                log.warning("%s: malformed frame at byte %d of %s: %s", directory, rec.offset, where, exc)
                 continue
-            p.frame_number.append(number)
-            p.recv_ns.append(rec.recv_ns)
-            p.run.append(run)
-            p.records.append(bones.records)  # a view: the columns are taken once, at the end
-        m_fn.append(number)
-        m_recv.append(rec.recv_ns)
-        m_run.append(run)
-        m_records.append(frame.labeled_markers.records)
+            while model_i + 1 < len(models) and models[model_i + 1][0] <= rec.recv_ns:
+                model_i += 1
+                current = models[model_i][1]
+            number = frame.frame_number
+            if run_max is not None and number < run_max - REORDER_WINDOW:
+                run += 1
+                run_max = None
+                log.info("%s: frame number fell to %d at byte %d of %s: run %d (server restart)", directory, number, rec.offset, where, run)
+            run_max = number if run_max is None else max(run_max, number)
+            for sk in frame.skeletons:
+                bones = sk.bones
+                p = performers.get(sk.id)
+                if p is None:
+                    p = performers[sk.id] = _Performer(sk.id, bones.bone_id.astype(np.int32))
+                    p.wire_ids = bones.id.copy()
+                if p.description is None and current is not None:
+                    p.description = next((d for d in current.skeletons if d.id == sk.id), None)
+                if len(bones) != len(p.wire_ids) or not np.array_equal(bones.id, p.wire_ids):
+                    p.mismatched += 1
+                    continue
+                p.frame_number.append(number)
+                p.recv_ns.append(rec.recv_ns)
+                p.run.append(run)
+                p.records.append(bones.records)  # a view: the columns are taken once, at the end
+            m_fn.append(number)
+            m_recv.append(rec.recv_ns)
+            m_run.append(run)
+            m_records.append(frame.labeled_markers.records)
+        segment_frames.append(len(m_fn) - frames_before)
 
     out: dict[str, np.ndarray] = {}
     names: list[str] = []
@@ -226,13 +317,18 @@ def finalize_motion(directory: str | os.PathLike[str]) -> Path:
         values = markers[column] if column in (markers.dtype.names or ()) else np.zeros(len(markers), dtype)
         out[f"markers/{column}"] = np.ascontiguousarray(values, dtype=dtype)
 
-    truncated = (info.get("truncated_at") or {}).get(PACKETS)
+    truncated = [-1 if seg.truncated_at is None else seg.truncated_at for seg in segs]
     out["performers"] = np.array(names, dtype=str)
-    out["natnet_version"] = np.array(str(base_version) if base_version else "")
+    out["natnet_version"] = np.array(str(segs[0].base_version) if segs[0].base_version else "")
     out["malformed"] = np.asarray(len(malformed_offsets), np.int64)
     out["malformed_offsets"] = np.asarray(malformed_offsets, np.int64)
-    out["truncated_at"] = np.asarray(-1 if truncated is None else truncated, np.int64)
+    out["malformed_files"] = np.array(malformed_files, dtype=str)
+    out["truncated_at"] = np.asarray(truncated[0], np.int64)
     out["runs"] = np.asarray(run + 1 if m_fn else 0, np.int64)
+    out["segments"] = np.array([seg.name.rstrip("/") or "." for seg in segs], dtype=str)
+    out["segment_natnet_version"] = np.array([str(seg.base_version) if seg.base_version else "" for seg in segs], dtype=str)
+    out["segment_truncated_at"] = np.asarray(truncated, np.int64)
+    out["segment_frames"] = np.asarray(segment_frames, np.int64)
 
     path = directory / MOTION
     tmp = directory / (MOTION + ".tmp")
@@ -241,8 +337,9 @@ def finalize_motion(directory: str | os.PathLike[str]) -> Path:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
-    log.info("%s: %d datagrams, %d frames, %d performers, %d malformed, %d runs in %.2f s",
-             path, len(packets), len(m_fn), len(names), len(malformed_offsets), run + 1, time.perf_counter() - t0)  # fmt: skip
+    log.info("%s: %d datagrams in %d segment(s), %d frames, %d performers, %d malformed, %d runs in %.2f s",
+             path, sum(len(seg.packets) for seg in segs), len(segs), len(m_fn), len(names), len(malformed_offsets), run + 1,
+             time.perf_counter() - t0)  # fmt: skip
     return path
 
 

@@ -17,7 +17,12 @@ time (say after a decoder fix). Which evidence it uses, best first:
     nominal one and, when the word clock let go, that part of the segment is
     flagged ``unlocked`` and mapped by the measured edges themselves. Overflows
     (samples the recorder never got) split the audio into segments; their size
-    is measured by the pulse train.
+    is measured by the pulse train: the pulses elapsed between the last edge
+    before and the first edge after (counted on host time, far finer than a
+    period) less the samples recorded in between; each is a ``gaps`` entry
+    ``{"stream": "audio", "at_sample", "missing_samples", "cause": "discontinuity"}``.
+    A recorder restart (a new audio segment, :mod:`rig.take.lifecycle`) is flagged
+    like an overflow and measured the same way.
 ``pulse_box``
     The serial pulse box: its microsecond clock latched at every edge, mapped to
     host time by a fit under the line arrival times (serial latency is always
@@ -70,7 +75,12 @@ class MocapLog:
 
 @dataclass
 class AudioLog:
-    """The audio recorder's block log, and the sync channel's edges (recorded sample positions)."""
+    """The audio recorder's block log, and the sync channel's edges (recorded sample positions).
+
+    ``block_overflow`` marks a discontinuity before a block: samples lost there (an input
+    overflow, or a recorder restart between segment files), their number unknown to the
+    recorder and measured from the pulses.
+    """
 
     sample_rate: int
     block_first_sample: np.ndarray
@@ -148,7 +158,8 @@ def _audio_parts(a: AudioLog, warnings: list[str]) -> list[_AudioPart]:
     starts = np.flatnonzero(np.asarray(a.block_overflow, bool))
     bounds = np.unique(np.r_[0, starts, len(ends)])
     if len(starts):
-        warnings.append(f"the audio recorder reported {len(starts)} input overflow(s): samples were lost there")
+        warnings.append(f"the audio has {len(starts)} discontinuit{'y' if len(starts) == 1 else 'ies'} (input overflow "
+                        "or recorder restart): samples were lost there")  # fmt: skip
     parts = []
     for b0, b1 in zip(bounds[:-1], bounds[1:]):
         if b1 - b0 < 3:
@@ -203,6 +214,7 @@ def _sync_channel_model(a: AudioLog, parts: list[_AudioPart], ratio: Fraction, p
     fs = a.sample_rate
     pieces, all_j, all_host = [], [], []
     reference = None  # (host ns, global j) of the first indexed edge
+    previous = None  # (global j, edge position) of the last edge of the previous stretch used
     for part in parts:
         e = edges[(edges >= part.first_sample) & (edges < part.stop_sample)]
         if len(e) < MIN_EDGES:
@@ -228,6 +240,12 @@ def _sync_channel_model(a: AudioLog, parts: list[_AudioPart], ratio: Fraction, p
         # Across an overflow the number of pulses in between comes from host time: far finer than a period.
         offset = int(np.round(np.median(reference(host[:64]) - j_local[:64])))
         j = j_local + offset
+        if previous is not None:
+            # The gap, measured: pulses elapsed × samples per pulse, less the samples recorded in between.
+            lost = float(ratio) * (j[0] - previous[0]) - (e[0] - previous[1])
+            gaps.append({"stream": "audio", "at_sample": float(part.first_sample), "missing_samples": lost,
+                         "cause": "discontinuity", "measured_by": "sync_channel"})  # fmt: skip
+        previous = (int(j[-1]), float(e[-1]))
         report = lock.detect_lock_loss(j_local, e, ratio, sample_gaps=sample_gaps, pulse_rate=1e9 / pulse_period_ns)
         if not report.locked and "lock_lost_j" not in stats:
             stats["lock_lost_j"] = int(report.onset_index + offset)
@@ -290,7 +308,7 @@ def compute_sync_map(inputs: SyncInputs) -> SyncMap:
     elif a.sync_edges is not None:
         warnings.append(f"the sync channel has {len(a.sync_edges)} edges: unplugged? falling back")
     if model is None and inputs.pulses is not None and len(inputs.pulses.index) >= MIN_EDGES:
-        model, pulse_j, pulse_host = _pulse_box_model(inputs.pulses, parts, ratio, fs, segs, warnings, stats)
+        model, pulse_j, pulse_host = _pulse_box_model(inputs.pulses, parts, ratio, fs, segs, warnings, stats, gaps)
         method = "pulse_box"
 
     n_rows = sum(len(r.frames) for r in runs)
@@ -359,6 +377,10 @@ def compute_sync_map(inputs: SyncInputs) -> SyncMap:
             segs.append(Segment("mocap", rows.start, rows.stop - 1, "host", slope=float(run.host_fit.slope), points=len(run.frames)))
         for k, part in enumerate(parts):
             segs.append(Segment("audio", part.first_sample, part.stop_sample - 1, "host", slope=float(part.host_fit.slope)))
+            if k:  # host time from the end of the previous stretch to the start of this one, in samples
+                elapsed = (part.host_fit(part.first_sample) - parts[k - 1].host_fit(parts[k - 1].stop_sample)) / 1e9 * fs
+                gaps.append({"stream": "audio", "at_sample": float(part.first_sample), "missing_samples": float(elapsed),
+                             "cause": "discontinuity", "measured_by": "host_clock"})  # fmt: skip
         floors = [r.host_fit.bias for r in runs if r.host_fit is not None] + [p.host_fit.bias for p in parts]
         bias = float(np.sum(floors)) / 1e9 if floors else None
         warnings.append("no genlock evidence (no sync channel, no pulse box): aligned by host clocks; "
@@ -375,7 +397,7 @@ def compute_sync_map(inputs: SyncInputs) -> SyncMap:
 
 
 def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, sample_rate: int, segs: list[Segment],
-                     warnings: list[str], stats: dict) -> tuple[_PulseModel, np.ndarray, np.ndarray]:
+                     warnings: list[str], stats: dict, gaps: list[dict]) -> tuple[_PulseModel, np.ndarray, np.ndarray]:
     """Box pulses → host time (under the serial arrivals) → audio samples (through the block log)."""
     index = np.asarray(p.index, np.int64)
     box_us = np.asarray(p.box_us, np.int64).astype(np.float64)
@@ -389,6 +411,7 @@ def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, samp
     edge_host = fit(box_us[part_of_run])
     r = float(ratio)
     pieces = []
+    previous_phase = None
     for k, part in enumerate(parts):
         n = _sample_of_host(part, edge_host)
         inside = (n >= part.first_sample) & (n < part.stop_sample)
@@ -397,6 +420,10 @@ def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, samp
         phase = counting.fit_phase(j[inside], n[inside], ratio)
         residual = n[inside] - (phase.phase + r * j[inside])
         pieces.append((int(j[inside][0]), int(j[inside][-1]), "locked", (phase.phase, r)))
+        if previous_phase is not None:  # both stretches on the nominal ratio: the lost samples are the phase step
+            gaps.append({"stream": "audio", "at_sample": float(part.first_sample), "missing_samples": float(previous_phase - phase.phase),
+                         "cause": "discontinuity", "measured_by": "pulse_box"})  # fmt: skip
+        previous_phase = phase.phase
         segs.append(Segment("audio", part.first_sample, part.stop_sample - 1, "locked", phase=float(phase.phase), slope=r,
                             slope_ppm=float(phase.slope_ppm), residual_rms_s=float(np.sqrt(np.mean(residual**2)) / sample_rate),
                             points=int(inside.sum()), note="phase from the pulse box through host time"))  # fmt: skip

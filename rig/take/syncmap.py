@@ -22,8 +22,13 @@ Per mocap frame (one row per distinct frame received, in take order):
     seconds on the reference, origin at the take's first pulse (NaN if unknown);
 ``audio_sample``
     the fractional sample position of the frame's mid-exposure in the audio
-    file as recorded (samples lost to an overflow are not in the file, so
-    positions after one are shifted accordingly);
+    as recorded: in the **concatenation** of the take's audio files in order,
+    ``audio/input.rf64`` then ``audio/segment-1/input.rf64`` ... when the audio
+    recorder was restarted (the manifest's ``audio_summary.files`` gives each
+    file's ``first_position``; :func:`rig.take.audio_files.read_audio` reads a
+    range across them). Samples lost to an overflow or a restart are in no
+    file, so positions after one are shifted accordingly (``gaps`` says by how
+    many, as measured);
 ``audio_segment``
     which audio segment the position comes from (-1 when outside the audio).
 
