@@ -82,6 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--jack-server", default="rig-sim", help="name of the JACK server to start or join")
     sim.add_argument("--pulse-link", metavar="PATH", help="a stable symlink to the pulse box's pseudo-terminal")
     sim.add_argument("--no-pulse-box", action="store_true")
+    sim.add_argument("--options", metavar="JSON", help="simulator settings as a JSON object (override the flags)")
+    sim.add_argument("--exit-with-parent", action="store_true", help="stop when the process that started this one is gone")
     sim.set_defaults(run=sim_run, mode="multicast")
 
     record = rooms.add_parser("record", help="record one take (from the simulated rig without --config)")

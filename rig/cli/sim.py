@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
@@ -30,20 +31,33 @@ def _stop_on_sigterm(_signum, _frame):
     raise KeyboardInterrupt
 
 
+def _options(text: str) -> dict:
+    """``--options '{"fps": 120, ...}'``: SimConfig fields as a JSON object (how ``rig record`` passes ``[sim]``)."""
+    try:
+        options = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--options is not JSON: {exc}") from None
+    if not isinstance(options, dict):
+        raise ValueError("--options must be a JSON object of simulator settings")
+    return options
+
+
 def sim_run(args: argparse.Namespace) -> int:
     """Run the simulated rig in the foreground until Ctrl-C or --duration."""
     from rig.sim.faults import FaultSpecError
     from rig.sim.rig import SimConfig, SimRig
 
     try:
-        config = SimConfig(
+        options = dict(
             natnet_version=args.natnet_version, fps=args.fps, multicast=args.mode != "unicast", audio=args.audio,
             sample_rate=args.sample_rate, seed=args.seed, faults=args.faults or "", truth=args.truth,
             command_port=args.command_port, data_port=args.data_port, jack_server=args.jack_server,
             pulse_box=not args.no_pulse_box, pulse_link=args.pulse_link,
         )  # fmt: skip
-        rig = SimRig(config)
-    except (ValueError, FaultSpecError) as exc:
+        if args.options:
+            options.update(_options(args.options))
+        rig = SimRig(SimConfig(**options))
+    except (ValueError, TypeError, FaultSpecError) as exc:
         print(f"rig sim: {exc}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGTERM, _stop_on_sigterm)
@@ -56,7 +70,10 @@ def sim_run(args: argparse.Namespace) -> int:
         endpoints = rig.endpoints()
         print("ready " + json.dumps(endpoints) if args.json else _describe(endpoints), flush=True)
         deadline = None if args.duration is None else time.monotonic() + args.duration
+        parent = os.getppid()
         while deadline is None or time.monotonic() < deadline:
+            if args.exit_with_parent and os.getppid() != parent:
+                break  # whoever started us is gone (even by kill -9): no orphaned devices
             time.sleep(0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic())))
     except KeyboardInterrupt:
         pass

@@ -7,6 +7,12 @@ imports it except the CLI when a URL says sim://")::
     ...                                              # the coordinator records from them
     sim.stop()
 
+By default the simulator runs as its own process (``rig sim --json --exit-with-parent``),
+like the devices it stands for: its real-time threads (the NatNet sender, the JACK
+callback that plays the headsets) then never wait for the coordinator's Python threads,
+and a crash on either side stays on its side. ``in_process=True`` gives the
+:class:`rig.sim.rig.SimRig` itself, for tests that look inside it.
+
 The simulated devices speak the real protocols over real transports, so the recorders get
 ordinary URLs: ``natnet://127.0.0.1?...`` for Motive, ``sounddevice://system?hostapi=JACK``
 for the headsets (PortAudio's JACK host API on the simulator's JACK server, which the
@@ -16,28 +22,65 @@ pulse box.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
+import signal
+import subprocess
+import sys
+import threading
 from typing import Any
 
 log = logging.getLogger(__name__)
 
-__all__ = ["start_simulated_devices", "SIM_AUDIO_URL"]
+__all__ = ["start_simulated_devices", "SimProcess", "SIM_AUDIO_URL"]
 
 #: The simulated headsets: left, right, genlock pulse, on JACK capture ports 1-3.
 SIM_AUDIO_URL = "sounddevice://system?hostapi=JACK&channels=1,2,3&sync=3&rate={rate}"
 
 
-def start_simulated_devices(config: Any, **overrides: Any) -> tuple[Any, dict[str, tuple[str, str]]]:
-    """Start a :class:`rig.sim.rig.SimRig` for the ``sim://`` devices of ``config``.
+class SimProcess:
+    """``rig sim`` in a child process; :meth:`stop` ends it (SIGTERM, then SIGKILL)."""
 
-    Returns the running rig and every device as ``(kind, url)`` with ``sim://`` replaced by
-    the simulator's endpoint. ``config.sim`` (plain options of ``SimConfig``) and
-    ``overrides`` configure the simulator; the frame and sample rates come from
-    ``config.rates`` unless the sim section sets them.
+    def __init__(self, options: dict, ready_timeout: float = 30.0) -> None:
+        cmd = [sys.executable, "-m", "rig.cli", "sim", "--json", "--exit-with-parent", "--options", json.dumps(options)]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+        self.endpoints = self._ready(ready_timeout)
+
+    def _ready(self, timeout: float) -> dict:
+        assert self.proc.stdout is not None
+        ready: list[str] = []
+        reader = threading.Thread(target=lambda: ready.append(self.proc.stdout.readline()), daemon=True)
+        reader.start()
+        reader.join(timeout)
+        line = ready[0] if ready else ""
+        if not line.startswith("ready "):
+            self.stop()
+            raise RuntimeError(f"the simulated rig did not start (exit code {self.proc.returncode}; its error is above)"
+                               if line == "" else f"the simulated rig said {line.strip()!r} instead of its ready line")  # fmt: skip
+        return json.loads(line[len("ready "):])
+
+    def stop(self, timeout: float = 10.0) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                log.warning("the simulated rig (pid %d) did not stop; killing it", self.proc.pid)
+                self.proc.kill()
+                self.proc.wait(5.0)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+
+
+def start_simulated_devices(config: Any, *, in_process: bool = False, **overrides: Any) -> tuple[Any, dict[str, tuple[str, str]]]:
+    """Start the simulated rig for the ``sim://`` devices of ``config``.
+
+    Returns the running rig (a :class:`SimProcess`, or with ``in_process`` a
+    :class:`rig.sim.rig.SimRig`; both have ``stop()``) and every device as ``(kind, url)``
+    with ``sim://`` replaced by the simulator's endpoint. ``config.sim_options()`` (the
+    ``[sim]`` section with the ``[rates]``) and ``overrides`` configure the simulator.
     """
-    from rig.sim.rig import SimConfig, SimRig
-
     options = config.sim_options()
     kinds = {d.kind for d in config.devices.values() if d.url.startswith("sim:")}
     if "audio" not in kinds:
@@ -45,14 +88,20 @@ def start_simulated_devices(config: Any, **overrides: Any) -> tuple[Any, dict[st
     if "pulse" not in kinds:
         options["pulse_box"] = False
     options.update(overrides)
-    rig = SimRig(SimConfig(**options)).start()
-    try:
+    if in_process:
+        from rig.sim.rig import SimConfig, SimRig
+
+        rig = SimRig(SimConfig(**options)).start()
         endpoints = rig.endpoints()
+    else:
+        rig = SimProcess(options)
+        endpoints = rig.endpoints
+    try:
         devices: dict[str, tuple[str, str]] = {}
         for role, device in config.devices.items():
             url = device.url
             if url.startswith("sim:"):
-                url = _resolve(device.kind, rig, endpoints)
+                url = _resolve(device.kind, endpoints)
             devices[role] = (device.kind, url)
         if "jack" in endpoints:  # the recorder processes inherit this: PortAudio joins the sim's server
             os.environ["JACK_DEFAULT_SERVER"] = endpoints["jack"]["server"]
@@ -63,7 +112,7 @@ def start_simulated_devices(config: Any, **overrides: Any) -> tuple[Any, dict[st
     return rig, devices
 
 
-def _resolve(kind: str, rig: Any, endpoints: dict) -> str:
+def _resolve(kind: str, endpoints: dict) -> str:
     if kind == "mocap":
         n = endpoints["natnet"]
         multicast = 1 if n["multicast"] else 0

@@ -44,6 +44,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rig.bus import BusError, ControlClient, StatusSubscriber
+from rig.store import RecordFileError
+from rig.store import recover as recover_records
 from rig.take.lifecycle import Take, create_take, finalize
 
 __all__ = ["Supervisor", "RecorderProcess", "POLL_INTERVAL", "SILENCE_TIMEOUT", "STARTUP_GRACE"]
@@ -233,6 +235,7 @@ class Supervisor:
         if rec.proc is not None and rec.proc.poll() is None:  # silent but alive: it is stuck; end it
             rec.proc.kill()
             rec.proc.wait(2.0)
+        self._close_segment(rec)
         if not self.restart:
             rec.proc = None
             return
@@ -247,6 +250,27 @@ class Supervisor:
         rec.restart_at = now + delay
         if delay == 0:
             self._restart(rec)
+
+    def _close_segment(self, rec: RecorderProcess) -> None:
+        """Cut the torn tails the dead process left in its segment, so the take stays verifiable.
+
+        Only complete records are kept (what ``rig take recover`` would keep); nothing
+        writes there any more, the next process writes into a new segment.
+        """
+        with self._lock:
+            take = self.take
+        if take is None:
+            return
+        directory = take.path / rec.name if rec.segment == 0 else take.path / rec.name / f"segment-{rec.segment}"
+        for path in sorted(directory.glob("*.rec")):
+            try:
+                report = recover_records(path)
+            except (RecordFileError, OSError) as exc:
+                log.error("could not check %s after the crash: %s", path, exc)
+                continue
+            if report.bytes_dropped:
+                self._event("segment_closed", name=rec.name, file=str(path.relative_to(take.path)),
+                            records_kept=report.complete_records, bytes_dropped=report.bytes_dropped)  # fmt: skip
 
     def _restart(self, rec: RecorderProcess) -> None:
         rec.restart_at = None
