@@ -68,7 +68,7 @@ def _sim_overrides() -> dict:
 
 @contextlib.contextmanager
 def running(config, **coordinator_args):
-    sim, devices = start_simulated_devices(config, **_sim_overrides())
+    sim, devices = start_simulated_devices(config, in_process=True, **_sim_overrides())
     coordinator = None
     try:
         coordinator = Coordinator(config, devices=devices, **coordinator_args).start()

@@ -22,6 +22,12 @@ Which blocks a recording holds: exactly those whose callback ran after
 ``start_recording()`` was called and before ``stop_recording()`` was called (judged by the
 callback's ``perf_counter_ns``), so the cut does not depend on how far the consumer lags.
 
+Write errors (a full disk, an I/O error) never stop the stream: the recording stops writing at
+the failed block, both files are closed at once (so everything written reads back, the RF64
+header included), monitoring goes on, :attr:`AudioStatus.recording_error` says
+``"<file>: [Errno 28] No space left on device"``, and :meth:`AudioCapture.stop_recording`
+raises :class:`AudioCaptureError` whose ``summary`` holds what was written and the ``error``.
+
 Sample indices: ``first_sample`` counts the frames the stream delivered since it opened
 (int64). A lost block (overflow) is not counted, since PortAudio cannot say how much was lost;
 it shows as the ``input_overflow`` bit (0x2) in the next block's ``status``, and the
@@ -45,9 +51,11 @@ frames since the stream started); use sample counting for time, these only as ch
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import queue
+import re
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -58,6 +66,7 @@ from typing import Any
 
 import numpy as np
 import sounddevice as sd
+import soundfile as sf
 
 from rig.audio.url import AudioDeviceSpec
 from rig.store import AudioFileWriter, RecordReader, RecordWriter, read_index
@@ -89,6 +98,9 @@ BLOCK_LOG_KIND = "audio-blocks"
 INPUT_UNDERFLOW = 0x1
 INPUT_OVERFLOW = 0x2
 MONITOR_WINDOW_S = 0.25
+#: While recording, the block log is flushed (and a failing disk noticed) at least this often;
+#: the audio file itself has no user-space buffer, so its errors show at the write.
+LOG_FLUSH_INTERVAL_S = 0.5
 
 #: The block log payload (see the module docstring); packed, little-endian.
 BLOCK_STRUCT = np.dtype(
@@ -100,7 +112,13 @@ BLOCK_DTYPE = np.dtype(BLOCK_STRUCT.descr + [("recv_ns", "<i8"), ("wall_ns", "<i
 
 
 class AudioCaptureError(RuntimeError):
-    """The stream could not be opened or run, or a recording could not be written."""
+    """The stream could not be opened or run, or a recording could not be written.
+
+    Raised by :meth:`AudioCapture.stop_recording` for a failed recording, ``summary`` is the
+    :class:`RecordingSummary` of what did get written (its ``error`` says why it stopped).
+    """
+
+    summary: RecordingSummary | None = None
 
 
 class AudioDeviceNotFoundError(AudioCaptureError, LookupError):
@@ -125,7 +143,9 @@ class AudioStatus:
     recorded_frames: int
     first_recorded_sample: int | None
     queue_depth: int
-    error: str | None
+    error: str | None  # the consumer thread's last unexpected exception (repr), if any
+    #: Why the open recording stopped writing (``"<file>: [Errno 28] No space left on device"``), else None.
+    recording_error: str | None = None
 
     @property
     def peak_dbfs(self) -> tuple[float, ...]:
@@ -141,6 +161,45 @@ class RecordingSummary:
     blocks: int
     first_sample: int | None
     overflows: int
+    error: str | None = None  # why writing stopped early (the files hold everything before it)
+
+
+_ERRNO_BY_TEXT = {os.strerror(code): code for code in errno.errorcode}
+
+
+def _named(exc: OSError, path: Path) -> OSError:
+    if exc.filename is not None:
+        return exc
+    if exc.errno is None:
+        return OSError(f"{path}: {exc}")
+    return OSError(exc.errno, exc.strerror, str(path))
+
+
+def _audio_write_error(exc: BaseException, writer: AudioFileWriter) -> BaseException:
+    """The OSError behind a failed ``AudioFileWriter.write`` (naming the file), if it can be had.
+
+    libsndfile reports a failed ``write(2)`` only as ``SFE_SYSTEM`` ("System error."); the errno
+    text is in ``sf_strerror`` of the handle ("System error : No space left on device."), which
+    python-soundfile keeps in private attributes. Without them the libsndfile error stays.
+    """
+    if isinstance(exc, OSError):
+        return _named(exc, writer.path)
+    text = None
+    try:
+        handle = writer._f._file  # noqa: SLF001 -- see above; guarded
+        text = sf._ffi.string(sf._snd.sf_strerror(handle)).decode("utf-8", "replace")
+    except Exception:
+        pass
+    m = re.fullmatch(r"System error : (.*?)\.?", text or "")
+    if m and m.group(1) in _ERRNO_BY_TEXT:
+        return OSError(_ERRNO_BY_TEXT[m.group(1)], m.group(1), str(writer.path))
+    return AudioCaptureError(f"{writer.path}: {text or exc}")
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.errno is not None and exc.filename is not None:
+        return f"{exc.filename}: [Errno {exc.errno}] {exc.strerror}"
+    return str(exc) if isinstance(exc, (OSError, AudioCaptureError)) else f"{type(exc).__name__}: {exc}"
 
 
 def _flags_of(status: Any) -> int:
@@ -219,6 +278,7 @@ class _Recording:
         self.blocks = 0
         self.overflows = 0
         self.first_sample: int | None = None
+        self.last_log_flush = time.monotonic()
         audio_path, log_path = directory / AUDIO_FILE_NAME, directory / BLOCK_LOG_NAME
         for p in (audio_path, log_path):  # refuse before creating either, so nothing is left half-made
             if p.exists():
@@ -232,10 +292,26 @@ class _Recording:
             raise
 
     def close(self) -> None:
+        """Close both files (both, even when one fails); the first OSError, naming its file, is raised."""
+        first: BaseException | None = None
         try:
             self.audio.close()
-        finally:
+        except BaseException as exc:
+            first = _audio_write_error(exc, self.audio)
+        try:
             self.log.close()
+        except OSError as exc:
+            first = first or _named(exc, self.log.path)
+        if first is not None:
+            raise first
+
+    def fail(self, exc: BaseException) -> None:
+        """Stop writing after ``exc``: close both files now, so what is written stays readable."""
+        self.error = exc
+        try:
+            self.close()
+        except BaseException as close_exc:
+            log.debug("closing the failed recording in %s: %s", self.directory, close_exc)
 
 
 class AudioCapture:
@@ -398,9 +474,12 @@ class AudioCapture:
             rec.stop_ns = time.perf_counter_ns()
         if not rec.done.wait(timeout):
             raise AudioCaptureError(f"stop_recording(): the writer did not finish within {timeout} s")
-        summary = RecordingSummary(rec.directory, rec.audio.frames_written, rec.blocks, rec.first_sample, rec.overflows)
+        error = None if rec.error is None else _describe(rec.error)
+        summary = RecordingSummary(rec.directory, rec.audio.frames_written, rec.blocks, rec.first_sample, rec.overflows, error)
         if rec.error is not None:
-            raise AudioCaptureError(f"recording to {rec.directory} failed: {rec.error}") from rec.error
+            exc = AudioCaptureError(f"recording to {rec.directory} failed: {error}")
+            exc.summary = summary
+            raise exc from rec.error
         log.info("recording stopped: %s: %d frames in %d blocks from sample %s, %d overflows",
                  rec.directory, summary.frames, summary.blocks, summary.first_sample, summary.overflows)
         return summary
@@ -479,21 +558,35 @@ class AudioCapture:
             if rec.first_sample is None:
                 rec.first_sample = first
                 log.info("recording %s: first sample is stream sample %d", rec.directory, first)
-            rec.audio.write(block)
+            try:
+                rec.audio.write(block)
+            except BaseException as exc:
+                raise _audio_write_error(exc, rec.audio) from exc
             payload = np.array([(first, frames, adc, cur, flags)], BLOCK_STRUCT).tobytes()
-            rec.log.append(payload, recv_ns=host_ns, wall_ns=host_ns + self._wall_offset_ns)
+            try:
+                rec.log.append(payload, recv_ns=host_ns, wall_ns=host_ns + self._wall_offset_ns)
+                now = time.monotonic()
+                if now - rec.last_log_flush >= LOG_FLUSH_INTERVAL_S:
+                    # The record writer's own flusher can only log a failure; this one stops the take.
+                    rec.last_log_flush = now
+                    rec.log.flush()
+            except OSError as exc:
+                raise _named(exc, rec.log.path) from exc
             rec.blocks += 1
             if flags & INPUT_OVERFLOW:
                 rec.overflows += 1
         except BaseException as exc:  # e.g. a full disk: stop writing, keep the stream and monitoring
-            log.error("recording to %s failed at stream sample %d: %s", rec.directory, first, exc)
-            rec.error = exc
+            log.error("recording to %s failed at stream sample %d: %s; it stops writing here (%d frames on disk), "
+                      "the stream goes on", rec.directory, first, _describe(exc), rec.audio.frames_written)  # fmt: skip
+            rec.fail(exc)
 
     def _close_recording(self, rec: _Recording) -> None:
         try:
-            rec.close()
+            rec.close()  # a no-op after a failure (closed then)
         except BaseException as exc:
-            rec.error = rec.error or exc
+            if rec.error is None:
+                log.error("recording to %s: closing failed: %s", rec.directory, _describe(exc))
+                rec.error = exc
         with self._lock:
             if self._rec is rec:
                 self._rec = None
@@ -524,6 +617,7 @@ class AudioCapture:
                 first_recorded_sample=rec.first_sample if rec is not None else None,
                 queue_depth=self._queue.qsize(),
                 error=None if self._error is None else repr(self._error),
+                recording_error=None if rec is None or rec.error is None else _describe(rec.error),
             )
 
     def _running(self) -> bool:

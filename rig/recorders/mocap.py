@@ -38,6 +38,17 @@ thread got to them: those received at or after :meth:`MocapRecorder.start_take` 
 :meth:`MocapRecorder.stop_take` are written, so a backlog in the client's lossless queue never
 loses or adds a datagram. The recorder never decodes frames on the hot path (only the newest
 one, on demand, for status), so its cost per frame is an append into a buffered file.
+
+A write error (a full disk, an I/O error) never stops the recorder and never costs what is
+already on disk: the take stops writing there, both record files are closed (they read back up
+to their last complete record; a torn tail is what :func:`rig.store.records.recover` trims),
+streaming and status go on, :meth:`MocapRecorder.status` says ``state: "failed"`` with
+``error: "<file>: [Errno 28] No space left on device"``, and :meth:`MocapRecorder.stop_take`
+returns the summary with that ``error``::
+
+    recorder.status()["state"], recorder.status()["error"]
+    # ('failed', '/data/S01/T001/mocap/packets.rec: [Errno 28] No space left on device')
+    recorder.stop_take()["error"]      # the same text; the recorder is idle again
 """
 
 from __future__ import annotations
@@ -61,7 +72,8 @@ from rig.take.motion import MODELDEF, MOTION, PACKETS, STREAM, finalize_motion
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MocapWriter", "MocapRecorder", "RecorderStats", "finalize_motion", "PACKETS", "MODELDEF", "STREAM", "MOTION"]
+__all__ = ["MocapWriter", "MocapRecorder", "RecorderStats", "describe_write_error", "finalize_motion",
+           "PACKETS", "MODELDEF", "STREAM", "MOTION"]
 
 RECORD_KIND = "natnet"
 FLUSH_INTERVAL = 0.5  # s: principle 4 allows at most 1 s of loss
@@ -92,6 +104,22 @@ def _server_info_dict(info: ServerInfo | None) -> dict[str, Any] | None:
     }
 
 
+def _named(exc: OSError, path: str | os.PathLike[str]) -> OSError:
+    """``exc`` naming ``path`` (a buffered write's OSError carries no file name)."""
+    if exc.filename is not None:
+        return exc
+    if exc.errno is None:
+        return OSError(f"{path}: {exc}")
+    return OSError(exc.errno, exc.strerror, str(path))
+
+
+def describe_write_error(exc: BaseException) -> str:
+    """``"<file>: [Errno 28] No space left on device"`` for an OSError that names its file."""
+    if isinstance(exc, OSError) and exc.errno is not None and exc.filename is not None:
+        return f"{exc.filename}: [Errno {exc.errno}] {exc.strerror}"
+    return str(exc) if isinstance(exc, OSError) else f"{type(exc).__name__}: {exc}"
+
+
 def _write_json_atomic(path: Path, obj: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", encoding="utf-8") as f:
@@ -107,7 +135,8 @@ class MocapWriter:
 
     ``directory`` is created if needed; the record files are created exclusively (an existing
     take is never overwritten: :class:`FileExistsError`). Flushed and fsync'ed every
-    ``flush_interval`` s by the record writers' own threads.
+    ``flush_interval`` s by the record writers' own threads. Every :class:`OSError` raised by
+    ``append``/``flush`` names the file it happened in (``exc.filename``).
     """
 
     def __init__(
@@ -138,7 +167,13 @@ class MocapWriter:
         except BaseException:
             self.packets.close()
             raise
-        _write_json_atomic(self.directory / STREAM, self._stream)
+        try:
+            _write_json_atomic(self.directory / STREAM, self._stream)
+        except BaseException as exc:
+            self._close_quietly()  # no flusher threads left behind by a take that never started
+            if isinstance(exc, OSError):
+                raise _named(exc, self.directory / STREAM) from exc
+            raise
         self.written = 0
         self.frames = 0
         self.model_defs = 0
@@ -151,8 +186,14 @@ class MocapWriter:
             self._stream["version_changes"].append([self.written, str(version)])
             if self._stream["natnet_version"] is None:
                 self._stream["natnet_version"] = str(version)
-            _write_json_atomic(self.directory / STREAM, self._stream)
-        offset = self.packets.append(data, recv_ns, wall_ns)
+            try:
+                _write_json_atomic(self.directory / STREAM, self._stream)
+            except OSError as exc:
+                raise _named(exc, self.directory / STREAM) from exc
+        try:
+            offset = self.packets.append(data, recv_ns, wall_ns)
+        except OSError as exc:
+            raise _named(exc, self.packets.path) from exc
         self.written += 1
         message_id = _message_id(data)
         if message_id == _FRAME:
@@ -162,20 +203,46 @@ class MocapWriter:
         return offset
 
     def append_model_definitions(self, data: bytes, recv_ns: int, wall_ns: int) -> None:
-        """Write a MODEL_DEF datagram to ``modeldef.rec`` only (e.g. the ones current at start)."""
-        self.modeldef.append(data, recv_ns, wall_ns)
+        """Write a MODEL_DEF datagram to ``modeldef.rec`` only (e.g. the ones current at start).
+
+        Flushed (fsync'ed) at once: they are rare, and without them the take's skeletons have
+        no names or bones, so they must not sit in a buffer while the packets fill the disk.
+        """
+        try:
+            self.modeldef.append(data, recv_ns, wall_ns)
+            self.modeldef.flush()
+        except OSError as exc:
+            raise _named(exc, self.modeldef.path) from exc
         self.model_defs += 1
 
     def flush(self) -> None:
-        self.packets.flush()
-        self.modeldef.flush()
+        """Push both files to disk (fsync); an OSError names the file that failed."""
+        for writer in (self.packets, self.modeldef):
+            try:
+                writer.flush()
+            except OSError as exc:
+                raise _named(exc, writer.path) from exc
 
     def close(self) -> None:
-        """Flush, fsync and close both record files; idempotent."""
-        try:
-            self.packets.close()
-        finally:
-            self.modeldef.close()
+        """Flush, fsync and close both record files; idempotent. An OSError names its file.
+
+        Both files are closed even when the first one fails.
+        """
+        first: OSError | None = None
+        for writer in (self.packets, self.modeldef):
+            try:
+                writer.close()
+            except OSError as exc:
+                first = first or _named(exc, writer.path)
+        if first is not None:
+            raise first
+
+    def _close_quietly(self) -> None:
+        for writer in (self.packets, self.modeldef):
+            try:
+                writer.close()
+            except OSError as exc:
+                log.debug("closing %s: %s", writer.path, exc)
 
     def __enter__(self) -> "MocapWriter":
         return self
@@ -203,6 +270,11 @@ class MocapRecorder:
 
     ``on_status(dict)`` is called from the recorder thread every :data:`STATUS_INTERVAL` s
     with :meth:`status`; it must return quickly (publish on the bus, nothing more).
+
+    While recording, the thread also flushes the writer every ``flush_interval`` s itself: the
+    record writers' own flusher threads can only log a failed flush, so without this a full
+    disk would show only once a 1 MiB write buffer had filled (seconds of mocap, minutes of
+    anything slower). A failure is handled as the module docstring says.
     """
 
     def __init__(self, client, *, on_status: Callable[[dict], None] | None = None, flush_interval: float = FLUSH_INTERVAL):
@@ -221,7 +293,9 @@ class MocapRecorder:
         self._latest_frame = None  # the newest frame Datagram
         self._client_at_start: dict[str, int] = {}
         self._last_status_at = 0.0
+        self._last_flush_at = 0.0
         self._summary: dict | None = None
+        self._failure: str | None = None  # why the open take stopped writing ("<file>: [Errno ..] ...")
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -267,10 +341,14 @@ class MocapRecorder:
                 now = time.perf_counter_ns()
                 current = (encode(client.model_definitions, client.version), now, time.time_ns())
                 log.info("no raw model definitions seen yet; writing the client's, re-encoded")
-            if current is not None:
-                writer.append_model_definitions(*current)
-            else:
-                log.warning("%s: no model definitions known at take start", writer.directory)
+            try:
+                if current is not None:
+                    writer.append_model_definitions(*current)
+                else:
+                    log.warning("%s: no model definitions known at take start", writer.directory)
+            except BaseException:
+                writer._close_quietly()  # the take never started: stay idle and healthy
+                raise
             s = client.stats
             self._client_at_start = {"datagrams": s.datagrams, "frames": s.frames, "dropped_frames": s.dropped_frames,
                                      "malformed": s.malformed, "queue_overflows": s.queue_overflows}  # fmt: skip
@@ -278,8 +356,10 @@ class MocapRecorder:
             self.stats.takes += 1
             self._take_stop_ns = None
             self._summary = None
+            self._failure = None
             self._stopped.clear()
             self._take_start_ns = time.perf_counter_ns()
+            self._last_flush_at = time.monotonic()
             self._writer = writer
         try:  # Motive answers with the current definitions: they land in the take as received
             client.request_model_definitions()
@@ -293,7 +373,9 @@ class MocapRecorder:
 
         Returns a summary: ``written`` (datagrams), ``frames``, ``model_defs`` and the
         client's counter deltas over the take (``client_frames``, ``client_dropped_frames``,
-        ``client_malformed``, ``client_queue_overflows``: non-zero means the recorder lost data).
+        ``client_malformed``, ``client_queue_overflows``: non-zero means the recorder lost data),
+        and ``error``: ``None``, or why writing stopped early (``"<file>: [Errno 28] ..."``;
+        the files hold everything up to there). A write error is reported, never raised.
         """
         with self._lock:
             if self._writer is None:
@@ -313,7 +395,12 @@ class MocapRecorder:
         if writer is None:
             return
         self._writer = None
-        writer.close()
+        try:
+            writer.close()  # a no-op after a write failure (closed then)
+        except OSError as exc:
+            if self._failure is None:
+                self._failure = describe_write_error(exc)
+                log.error("mocap take in %s: closing failed: %s", writer.directory, self._failure)
         s, a = self.client.stats, self._client_at_start
         self._summary = {
             "directory": str(writer.directory),
@@ -326,9 +413,33 @@ class MocapRecorder:
             "client_queue_overflows": s.queue_overflows - a["queue_overflows"],
             "start_recv_ns": self._take_start_ns,
             "stop_recv_ns": self._take_stop_ns,
+            "error": self._failure,
         }
+        self._failure = None
         log.info("mocap take stopped: %s", self._summary)
         self._stopped.set()
+
+    def _fail(self, writer: MocapWriter, exc: BaseException) -> None:
+        """Stop writing the open take after ``exc`` (under the lock); streaming goes on."""
+        if self._failure is not None:
+            return
+        self._failure = describe_write_error(exc)
+        log.error("mocap take in %s: writing failed: %s; the take stops writing here (after %d datagrams), "
+                  "streaming goes on", writer.directory, self._failure, writer.written)  # fmt: skip
+        writer._close_quietly()  # closed now, so everything written reads back whatever happens next
+
+    def _flush_check(self, now: float) -> None:
+        if self._writer is None or self._failure is not None or now - self._last_flush_at < self.flush_interval:
+            return
+        self._last_flush_at = now
+        with self._lock:
+            writer = self._writer
+            if writer is None or self._failure is not None:
+                return
+            try:
+                writer.flush()
+            except OSError as exc:
+                self._fail(writer, exc)
 
     # ------------------------------------------------------------------ the thread
 
@@ -336,17 +447,26 @@ class MocapRecorder:
         client = self.client
         while not self._closing.is_set():
             for packet in client.datagrams(timeout=0.1):
-                self._on_datagram(packet)
+                try:
+                    self._on_datagram(packet)
+                except Exception as exc:  # a bug here must not end streaming: fail the take, go on
+                    log.exception("mocap recorder: datagram handling failed")
+                    with self._lock:
+                        if self._writer is not None:
+                            self._fail(self._writer, exc)
                 if self._closing.is_set():
                     break
                 now = time.monotonic()
+                self._flush_check(now)
                 if now - self._last_status_at >= STATUS_INTERVAL:
                     self._publish(now)
             # The queue ran dry: everything received before a pending stop is written.
             if self._take_stop_ns is not None and self._writer is not None:
                 with self._lock:
                     self._finish_take()
-            self._publish(time.monotonic())
+            now = time.monotonic()
+            self._flush_check(now)
+            self._publish(now)
 
     def _on_datagram(self, packet) -> None:
         data = packet.data
@@ -370,7 +490,13 @@ class MocapRecorder:
             if stop is not None and packet.recv_ns >= stop:
                 self._finish_take()
                 return
-            writer.append(data, packet.recv_ns, packet.wall_ns, packet.version)
+            if self._failure is not None:
+                return
+            try:
+                writer.append(data, packet.recv_ns, packet.wall_ns, packet.version)
+            except OSError as exc:
+                self._fail(writer, exc)
+                return
             st.written = writer.written
             st.written_frames = writer.frames
 
@@ -386,10 +512,18 @@ class MocapRecorder:
     # ------------------------------------------------------------------ status
 
     def status(self) -> dict:
-        """A snapshot for monitoring: fps, dropped, malformed, latency, newest frame, counters."""
+        """A snapshot for monitoring: fps, dropped, malformed, latency, newest frame, counters.
+
+        ``state`` is ``idle``, ``recording`` or ``failed`` (a take is open but writing stopped
+        on ``error``); ``motive_recording`` is the newest frame's "Motive is recording" flag
+        (:attr:`rig.natnet.messages.FrameOfData.recording`), ``None`` before the first frame and
+        for streams without the suffix ``params`` field (NatNet < 2.6).
+        """
         c = self.client.stats
+        failure = self._failure
         out: dict[str, Any] = {
-            "state": "recording" if self._writer is not None else "idle",
+            "state": "failed" if failure is not None else ("recording" if self._writer is not None else "idle"),
+            "error": failure,
             "fps": round(c.fps, 3),
             "dropped": c.dropped_frames,
             "malformed": c.malformed,
@@ -402,6 +536,7 @@ class MocapRecorder:
             "server_latency_ms": None,
             "latency_ms": None,
             "performers": None,
+            "motive_recording": None,
         }
         packet = self._latest_frame
         if packet is None:
@@ -412,6 +547,8 @@ class MocapRecorder:
             return out
         out["frame_number"] = frame.frame_number
         out["performers"] = len(frame.skeletons)
+        # No suffix params (NatNet < 2.6): the stream does not say, so neither do we.
+        out["motive_recording"] = None if frame.params is None else frame.recording
         info = self.client.server_info
         freq = info.clock_frequency if info else None
         if freq and frame.transmit_ticks and frame.mid_exposure_ticks:

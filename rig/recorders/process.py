@@ -8,14 +8,38 @@
 
 builds the recorder for ``kind`` from the device URL, serves control commands on a
 :class:`rig.bus.ControlServer` (``status``, ``start_take`` {directory}, ``stop_take``,
-``shutdown``) and publishes its status at 4 Hz on ``status.<kind>`` with a
-:class:`rig.bus.StatusPublisher`. It exits cleanly (an open take is stopped, files closed)
-on ``shutdown`` or SIGTERM. It streams while idle and writes only inside a take.
+``shutdown``; the mocap kind also ``natnet_command`` {command}, a NatNet string command
+such as ``StartRecording`` passed on to Motive, replying its ``result`` code) and publishes
+its status at 4 Hz on ``status.<kind>`` with a :class:`rig.bus.StatusPublisher`. It exits
+cleanly (an open take is stopped, files closed) on ``shutdown`` or SIGTERM, and when its parent
+(the coordinator) dies, unless started with ``--keep-running-orphaned``. It streams while idle
+and writes only inside a take.
 
-Kinds: ``mocap`` (``natnet://HOST?command_port=N&multicast=0|1&local=IP&data_port=N``) and
-``pulse`` (``serial:///dev/...``). ``audio`` is not wired yet.
+Kinds:
 
-Exit codes: 0 clean, 2 the device could not be opened.
+``mocap``
+    ``natnet://HOST?command_port=N&multicast=0|1&local=IP&data_port=N``
+``pulse``
+    ``serial:///dev/...``
+``audio``
+    ``sounddevice://DEVICE?channels=...&sync=...&hostapi=...`` (:func:`rig.audio.parse_audio_url`).
+    Under JACK the server is the one ``JACK_DEFAULT_SERVER`` names (PortAudio's JACK host API
+    reads it when it initialises); the process inherits it from its parent's environment::
+
+        JACK_DEFAULT_SERVER=rig python -m rig.recorders.process --kind audio \\
+            --device 'sounddevice://system?hostapi=JACK&channels=1,2,3&sync=3' \\
+            --control tcp://127.0.0.1:5720 --status tcp://127.0.0.1:5721
+
+Every kind's status has ``state`` (``idle``/``recording``/``failed``) and ``error``, plus
+``directory`` (the take's, or ``None``) and ``disk_free_bytes`` (free space of the file system
+holding it while a take is open, else ``None``). A write error (a full disk) never ends the
+process: the take stops writing, ``state`` turns ``failed`` and ``stop_take`` replies with the
+summary holding the ``error``. ``start_take`` into a directory that cannot be made or written
+replies ``{"ok": false, "error": "...", "directory": ..., "errno": ...}`` and the recorder
+stays idle.
+
+Exit codes: 0 clean, 2 the device could not be opened (logged with the URL and, for audio,
+the PortAudio input devices there are).
 """
 
 from __future__ import annotations
@@ -23,6 +47,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -35,7 +60,7 @@ __all__ = ["run_recorder", "parse_natnet_url", "KINDS", "main"]
 
 log = logging.getLogger(__name__)
 
-KINDS = ("mocap", "pulse")
+KINDS = ("mocap", "pulse", "audio")
 STATUS_HZ = 4.0
 
 _TRUE = {"1", "true", "yes", "on"}
@@ -78,6 +103,32 @@ class _Mocap:
         self.client.connect()
         self.recorder = MocapRecorder(self.client).start()
 
+    def handlers(self) -> dict:
+        return {"natnet_command": self.natnet_command}
+
+    def natnet_command(self, command: str) -> dict:
+        """Send a NatNet string command to Motive (``StartRecording``, ``SetRecordTakeName,NAME`` ...).
+
+        Replies ``result`` (the int32 result code, 0 = success, or ``None`` for a non-int
+        reply), ``text`` (the reply read as a string) and ``value`` (read as a float32, for
+        ``FrameRate`` and the like, ``None`` when not finite); ``ok: false`` if Motive does
+        not know the command. A timeout raises (the control server replies ``ok: false``).
+        """
+        import math
+
+        from rig.natnet.messages import UnrecognizedRequest
+
+        if not isinstance(command, str) or not command:
+            raise ValueError(f"natnet_command: command must be a non-empty string, got {command!r}")
+        reply = self.client.command(command)
+        if isinstance(reply, UnrecognizedRequest):
+            return {"ok": False, "error": f"Motive at {self.client.server} does not know the command {command!r}"}
+        value = reply.float_value
+        # Not reply.text: its surrogate escapes (a result code of -1 is b"\xff\xff\xff\xff") are not JSON.
+        text = reply.data.split(b"\0", 1)[0].decode("utf-8", "replace")
+        return {"command": command, "result": reply.int_value, "text": text,
+                "value": value if value is not None and math.isfinite(value) else None}  # fmt: skip
+
     def close(self) -> None:
         try:
             self.recorder.close()
@@ -103,12 +154,67 @@ class _Pulse:
             self.reader.close()
 
 
-_DEVICES = {"mocap": _Mocap, "pulse": _Pulse}
+class _Audio:
+    def __init__(self, url: str):
+        from rig.audio import AudioCapture, AudioCaptureError, parse_audio_url
+        from rig.recorders.audio import AudioRecorder, input_devices_listing
+
+        spec = parse_audio_url(url)
+        capture = AudioCapture(spec)
+        try:
+            capture.open()
+        except AudioCaptureError as exc:
+            if "input devices:" in str(exc):  # AudioDeviceNotFoundError lists them already
+                raise
+            raise type(exc)(f"{exc}; PortAudio input devices:\n{input_devices_listing()}") from exc
+        self.recorder = AudioRecorder(capture)
+
+    def close(self) -> None:
+        # The take is stopped (its files closed) first, without PortAudio. Stopping the stream
+        # may then never return: pa_jack's stop waits for a process cycle that a dead JACK
+        # server never runs. Give it CLOSE_TIMEOUT_S, then leave it (main() exits hard).
+        if self.recorder.recording:
+            try:
+                self.recorder.stop_take()
+            except Exception:
+                log.exception("audio recorder: could not stop the take on close")
+        closer = threading.Thread(target=self.recorder.close, name="audio-close", daemon=True)
+        closer.start()
+        closer.join(CLOSE_TIMEOUT_S)
+        if closer.is_alive():
+            log.error("audio recorder: the input stream %s did not stop within %.0f s (JACK server or device gone?); "
+                      "its files are closed, exiting without it", self.recorder.capture.spec.url, CLOSE_TIMEOUT_S)  # fmt: skip
+            _ABANDONED.append(self)
+
+
+_DEVICES = {"mocap": _Mocap, "pulse": _Pulse, "audio": _Audio}
+CLOSE_TIMEOUT_S = 5.0
+# Devices whose close hung; main() then skips the interpreter's exit handlers (sounddevice's
+# Pa_Terminate would wait on the same stuck stream) with os._exit.
+_ABANDONED: list[Any] = []
+
+
+def _disk_free(directory: str | None) -> int | None:
+    """Free bytes where the take is written (the nearest existing ancestor), ``None`` when idle."""
+    if directory is None:
+        return None
+    path = os.path.abspath(directory)
+    while not os.path.exists(path) and os.path.dirname(path) != path:
+        path = os.path.dirname(path)
+    try:
+        return shutil.disk_usage(path).free
+    except OSError:
+        return None
 
 
 def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpoint: str,
-                 *, stop: threading.Event | None = None) -> int:  # fmt: skip
-    """The main of one recorder process; returns the exit code (0: clean shutdown)."""
+                 *, stop: threading.Event | None = None, parent_pid: int | None = None) -> int:  # fmt: skip
+    """The main of one recorder process; returns the exit code (0: clean shutdown).
+
+    With ``parent_pid`` it also stops (cleanly, as on SIGTERM) once that process is gone,
+    i.e. once this one has been re-parented: a coordinator killed with ``kill -9`` leaves no
+    recorder writing into a take nobody will stop.
+    """
     if kind not in _DEVICES:
         raise ValueError(f"recorder kind {kind!r} is not one of {', '.join(KINDS)}")
     stop = stop if stop is not None else threading.Event()
@@ -123,14 +229,21 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
     state: dict[str, Any] = {"directory": None}
 
     def status() -> dict:
-        out = {"kind": kind, "pid": os.getpid(), "device": device_url, "directory": state["directory"]}
+        directory = state["directory"]
+        out = {"kind": kind, "pid": os.getpid(), "device": device_url, "directory": directory}
         out.update(recorder.status())
-        out["recording"] = state["directory"] is not None
+        out["recording"] = directory is not None
+        out["disk_free_bytes"] = _disk_free(directory)
         return out
 
     def start_take(directory: str) -> dict:
         with lock:
-            recorder.start_take(directory)
+            try:
+                recorder.start_take(directory)
+            except OSError as exc:  # unwritable, read-only, a file in the path, full: say so, stay idle
+                log.error("%s recorder: cannot start a take in %s: %s", kind, directory, exc)
+                return {"ok": False, "error": f"{kind} recorder cannot record into {directory}: {exc}",
+                        "directory": str(directory), "errno": exc.errno}  # fmt: skip
             state["directory"] = str(directory)
         log.info("%s recorder: take started in %s", kind, directory)
         return {"directory": str(directory)}
@@ -139,17 +252,20 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
         with lock:
             summary = recorder.stop_take()
             state["directory"] = None
+        if summary.get("error"):
+            log.error("%s recorder: take stopped after a write error: %s", kind, summary["error"])
         return {"summary": summary}
 
     def shutdown() -> dict:
         stop.set()
         return {}
 
+    handlers = {"status": status, "start_take": start_take, "stop_take": stop_take, "shutdown": shutdown}
+    handlers.update(getattr(device, "handlers", dict)())  # the kind's own commands (mocap: natnet_command)
     publisher = server = None
     try:
         publisher = StatusPublisher(status_endpoint)
-        server = ControlServer(control_endpoint, {"status": status, "start_take": start_take,
-                                                  "stop_take": stop_take, "shutdown": shutdown}).start()  # fmt: skip
+        server = ControlServer(control_endpoint, handlers).start()
         limiter = RateLimiter(STATUS_HZ)
         log.info("%s recorder (pid %d) on %s: control %s, status %s", kind, os.getpid(), device_url, server.endpoint, publisher.endpoint)
         while not stop.is_set():
@@ -158,6 +274,9 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
                     publisher.publish(topic, status())
                 except Exception:
                     log.exception("%s recorder: could not publish status", kind)
+                if parent_pid is not None and os.getppid() != parent_pid:
+                    log.warning("%s recorder: parent process %d is gone; stopping (an open take is closed)", kind, parent_pid)
+                    break
             stop.wait(0.02)
     finally:
         if server is not None:
@@ -179,16 +298,23 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m rig.recorders.process", description="Run one recorder process.")
     p.add_argument("--kind", required=True, choices=KINDS)
-    p.add_argument("--device", required=True, help="device URL (natnet://…, serial://…)")
+    p.add_argument("--device", required=True, help="device URL (natnet://…, serial://…, sounddevice://…)")
     p.add_argument("--control", required=True, help="control endpoint to bind (tcp://127.0.0.1:P)")
     p.add_argument("--status", required=True, help="status endpoint to bind (tcp://127.0.0.1:Q)")
     p.add_argument("--log-level", default="INFO")
+    p.add_argument("--keep-running-orphaned", action="store_true",
+                   help="keep recording when the parent process (the coordinator) dies; by default stop cleanly")
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s {args.kind}[%(process)d] %(levelname)s %(name)s: %(message)s")
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    return run_recorder(args.kind, args.device, args.control, args.status, stop=stop)
+    parent = None if args.keep_running_orphaned else os.getppid()
+    code = run_recorder(args.kind, args.device, args.control, args.status, stop=stop, parent_pid=parent)
+    if _ABANDONED:
+        logging.shutdown()
+        os._exit(code)
+    return code
 
 
 if __name__ == "__main__":
