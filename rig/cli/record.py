@@ -67,8 +67,8 @@ def status_line(status: dict) -> str:
             parts.append(f"{name} peak {_db(s.get('peak_dbfs'))} dBFS xrun {s.get('overflows', 0)}{flag}")
         elif kind == "pulse":
             rate = s.get("rate_hz")
-            parts.append(f"{name} {rate:.2f} Hz" if rate else f"{name} {s.get('pulses', 0)} pulses")
-            parts[-1] += flag
+            lock = (status.get("pulse_lock") or {}).get(name, "")
+            parts.append((f"{name} {rate:.2f} Hz" if rate else f"{name} {s.get('pulses', 0)} pulses") + (f" {lock}" if lock else "") + flag)
         else:
             parts.append(f"{name}{flag}")
     restarts = sum((status.get("restarts") or {}).values())
@@ -109,7 +109,7 @@ def _wait_ready(coordinator: Coordinator) -> None:
 def _record_one(coordinator: Coordinator, take: str, *, session: str | None, participants: tuple[str, ...],
                 protocol_step: str | None, duration: float | None, live: bool, marks: dict[float, str] | None = None) -> dict:  # fmt: skip
     """Record one take until ``duration`` or Ctrl-C; returns the finalized manifest (or the error)."""
-    coordinator.start_take(take, session=session, participants=participants, protocol_step=protocol_step)
+    path = coordinator.start_take(take, session=session, participants=participants, protocol_step=protocol_step).path
     started = time.monotonic()
     tty = live and sys.stdout.isatty()
     last_print = 0.0
@@ -133,7 +133,7 @@ def _record_one(coordinator: Coordinator, take: str, *, session: str | None, par
         if tty:
             print(flush=True)
     if coordinator.take is not None:
-        return coordinator.stop_take(wait=True)
+        return {**coordinator.stop_take(wait=True), "path": str(path)}
     last = coordinator.wait_finalized(120.0) or {}  # the coordinator stopped it and is finalizing
     return {"path": last.get("path"), "state": last.get("state"), "error": coordinator.last_error, "warnings": last.get("warnings", [])}
 

@@ -129,6 +129,7 @@ class Supervisor:
             self.recorders[name] = RecorderProcess(name, kind, url, f"tcp://127.0.0.1:{cport}", f"tcp://127.0.0.1:{sport}")
         self.events: list[dict] = []  # crashed / restarted / resumed, for reporting
         self.start_failures: list[str] = []  # recorders that refused the last start_take
+        self.stop_summaries: dict[str, dict | None] = {}  # each recorder's stop_take summary of the last take
         self.take: Take | None = None
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -334,6 +335,7 @@ class Supervisor:
             t = self.take
             if t is None:
                 raise RuntimeError("no take is open")
+        self.stop_summaries = {}
         for name in self.recorders:
             try:
                 reply = self.request(name, "stop_take")
@@ -342,6 +344,9 @@ class Supervisor:
             if not reply.get("ok"):
                 log.error("recorder %r did not stop the take cleanly: %s", name, reply.get("error"))
                 self._event("recorder_stop_failed", name=name, at_ns=time.perf_counter_ns(), error=reply.get("error"))
+            else:  # its own account of the take (written, lost, errors) goes into the journal
+                self.stop_summaries[name] = reply.get("summary")
+                self._event("recorder_stopped", name=name, at_ns=time.perf_counter_ns(), summary=reply.get("summary"))
         with self._lock:
             self.take = None
             for rec in self.recorders.values():

@@ -26,6 +26,7 @@ says ``state: "failed"`` and ``error: "<file>: [Errno 28] No space left on devic
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import os
@@ -39,6 +40,8 @@ from rig.pulse.serial_box import PulseBoxReader
 from rig.store.records import RecordWriter
 
 log = logging.getLogger(__name__)
+
+RATE_WINDOW = 256  # pulses: ~3 s at 90 Hz; the rate is measured on the box's µs clock
 
 __all__ = ["PulseRecorder"]
 
@@ -73,6 +76,7 @@ class PulseRecorder:
         self.pulses_seen = 0
         self.written = 0
         self.last_pulse = None
+        self._recent: collections.deque = collections.deque(maxlen=RATE_WINDOW)  # (index, box_us)
         self._lock = threading.Lock()
         self._writer: RecordWriter | None = None
         self._events_file: TextIO | None = None
@@ -166,7 +170,18 @@ class PulseRecorder:
         state = "failed" if failure is not None else ("recording" if self._writer is not None else "idle")
         return {"state": state, "error": failure, "pulses": self.pulses_seen, "written": self.written,
                 "recording": self._writer is not None, "last_index": None if last is None else last.index,
-                "bad_lines": stats.bad_lines, "connected": self.reader.connected}  # fmt: skip
+                "bad_lines": stats.bad_lines, "connected": self.reader.connected, "rate_hz": self.rate_hz(),
+                "last_pulse_age_s": None if last is None else (time.perf_counter_ns() - last.host_ns) / 1e9}  # fmt: skip
+
+    def rate_hz(self) -> float | None:
+        """The pulse rate over the last :data:`RATE_WINDOW` pulses, by the box's own clock (None: too few)."""
+        recent = list(self._recent)
+        if len(recent) < 2:
+            return None
+        (i0, us0), (i1, us1) = recent[0], recent[-1]
+        if us1 <= us0 or i1 <= i0:
+            return None  # the box restarted inside the window
+        return (i1 - i0) * 1e6 / (us1 - us0)
 
     # ------------------------------------------------------------------ the thread
 
@@ -181,6 +196,7 @@ class PulseRecorder:
                 else:
                     self.pulses_seen += 1
                     self.last_pulse = event
+                    self._recent.append((event.index, event.box_us))
                     with self._lock:
                         if self._writer is not None and self._failure is None and self._take_start_ns <= event.host_ns:
                             payload = encode_pulse(event.index, event.box_us, event.boot)
