@@ -51,7 +51,9 @@ class SimConfig:
     data_port: int = 1511
     multicast_group: str = "239.255.42.99"
     jack_server: str = "rig-sim"
-    jack_period: int = 1024  # Python callbacks on both ends of JACK: a long period keeps xruns away
+    # Python callbacks on both ends of JACK (the headsets here, sounddevice in the recorder):
+    # 2048 frames (42.7 ms) keep xruns away on two busy cores, where 1024 had a few a minute at 360 fps.
+    jack_period: int = 2048
     pulse_box: bool = True
     pulse_link: str | None = None  # a stable path (symlink) for the pulse box's pty
     pulse_divider: int = 1
