@@ -10,6 +10,7 @@ it does can be done from Python with the modules it calls.
     rig take info|verify|recover PATH [--json]
     rig record --take NAME [--session S] [--duration S] [--config rig.toml] [--participants P01,P02]
     rig demo [--root DIR] [--seconds S]
+    rig calibrate --participant ID [--asset Performer1] [--channel 1] | rig calibrate report ID
 """
 
 from __future__ import annotations
@@ -37,6 +38,27 @@ def _demo(args: argparse.Namespace) -> int:
     from .record import demo_command
 
     return demo_command(args)
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from .calibrate import calibrate_command, report_command
+
+    if args.participant == "report":  # rig calibrate report ID
+        if not args.report_id:
+            print("rig calibrate report: give the participant: rig calibrate report P01", file=sys.stderr)
+            return 2
+        args.participant = args.report_id
+        return report_command(args)
+    return calibrate_command(args)
+
+
+def _calibrate_entry(args: argparse.Namespace) -> int:
+    if args.participant != "report":
+        if args.participant_opt is None:
+            print("rig calibrate: give --participant ID (or: rig calibrate report ID)", file=sys.stderr)
+            return 2
+        args.participant = args.participant_opt
+    return _calibrate(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -105,6 +127,21 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--config", metavar="rig.toml", help="a configuration with sim:// devices")
     demo.add_argument("--recorder-log-level", default="WARNING")
     demo.set_defaults(run=_demo)
+
+    cal = rooms.add_parser("calibrate", help="calibrate a participant (skeleton, audio levels, clap latency), or show a report",
+                           description="rig calibrate --participant P01 | rig calibrate report P01")
+    cal.add_argument("participant", nargs="?", help=argparse.SUPPRESS)
+    cal.add_argument("report_id", nargs="?", help=argparse.SUPPRESS)
+    cal.add_argument("--participant", dest="participant_opt", metavar="ID", help="the participant to calibrate")
+    cal.add_argument("--asset", default="Performer1", help="the participant's skeleton asset in Motive (default Performer1)")
+    cal.add_argument("--channel", type=int, default=1, help="the participant's headset input, 1-based column of the recording (default 1)")
+    cal.add_argument("--version", type=int, help="report: a profile version (default: the newest)")
+    cal.add_argument("--json", action="store_true", help="report: print the profile as JSON")
+    cal.add_argument("--yes", action="store_true", help="do not wait for Enter before each step")
+    cal.add_argument("--config", metavar="rig.toml")
+    cal.add_argument("--root", metavar="DIR")
+    cal.add_argument("--recorder-log-level", default="WARNING")
+    cal.set_defaults(run=_calibrate_entry)
 
     take = rooms.add_parser("take", help="a take on disk: info, verify, recover")
     take_commands = take.add_subparsers(dest="command", required=True)

@@ -1,0 +1,271 @@
+"""The calibration routine of one participant: three short takes, three analyses, one profile.
+
+::
+
+    from calibration.routine import CalibrationRoutine
+
+    routine = CalibrationRoutine(coordinator, "P01", asset="Performer1", channel=0, store=ProfileStore(root),
+                                 prompt=print, simulated=True)
+    result = routine.run()             # records, analyses, saves the profile (or raises with what to redo)
+    result.profile.version, result.report_lines()
+
+Steps (each one take in session ``calibration``, named ``<participant>-<step>`` and
+``-2``, ``-3`` … when redone, never overwritten):
+
+``rom``     T-pose, then the range-of-motion video (gestures and large movements):
+            :func:`calibration.skeleton.estimate_skeleton` → bone lengths and offsets.
+``audio``   silence, then reading aloud: :func:`calibration.audio.audio_levels` (noise
+            floor, speech level, peak, clipping, gain), the bleed into the other headset,
+            and the channel check (the channel that follows this participant's speech).
+``claps``   five claps: :func:`calibration.latency.clap_check`, the audio↔mocap offset of
+            each clap against the take's sync map.
+
+``prompt`` receives what the operator should say or do; ``confirm`` (optional) is called
+before each step and may block until the operator is ready. On the simulated rig
+(``simulated=True``) each step also cues the simulated participant through Motive's command
+channel (``SimActivity,<asset>,<activity>``), which real Motive ignores.
+
+A step whose analysis fails raises :class:`CalibrationFailed` naming the step and what to
+redo; no profile is written from a failed routine, and earlier profiles stay as they are.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from rig.coordinator import Coordinator
+
+from .profile import ParticipantProfile, ProfileStore
+
+__all__ = ["CalibrationRoutine", "CalibrationFailed", "CalibrationResult", "STEPS", "Step"]
+
+log = logging.getLogger(__name__)
+
+SESSION = "calibration"
+
+
+@dataclass(frozen=True)
+class Step:
+    name: str
+    prompt: str
+    cues: tuple[tuple[float, str], ...]  # (seconds into the take, simulated activity)
+    seconds: float
+
+
+STEPS = (
+    Step("rom", "{p}: stand in the T-pose (arms out, palms down) until told, then follow the video: "
+                "gestures and large movements of the whole body and every finger",
+         ((0.0, "tpose"), (3.0, "rom")), 3.0 + 50.0),  # fmt: skip
+    Step("audio", "{p}: stay silent for four seconds, then read the passage aloud until told to stop",
+         ((0.0, "silent"), (4.0, "speak")), 12.0),
+    Step("claps", "{p}: clap five times in front of your chest, about once a second, hands in view",
+         ((0.5, "claps"),), 8.0),
+)
+
+
+class CalibrationFailed(RuntimeError):
+    """A step gave no usable result; ``step`` and ``what_to_redo`` say what the operator should do."""
+
+    def __init__(self, step: str, message: str, what_to_redo: str | None = None) -> None:
+        self.step = step
+        self.what_to_redo = what_to_redo or f"redo the {step} step"
+        super().__init__(f"calibration step {step!r}: {message} — {self.what_to_redo}")
+
+
+@dataclass
+class CalibrationResult:
+    profile: ParticipantProfile
+    path: Path
+    takes: dict[str, str]
+    warnings: list[str] = field(default_factory=list)
+
+    def report_lines(self) -> list[str]:
+        return report_lines(self.profile) + [f"warning: {w}" for w in self.warnings]
+
+
+class CalibrationRoutine:
+    def __init__(self, coordinator: Coordinator, participant: str, *, asset: str, channel: int, store: ProfileStore,
+                 other_channel: int | None = None, other_asset: str | None = None, prompt: Callable[[str], None] = log.info,
+                 confirm: Callable[[str], None] | None = None, simulated: bool = False, steps=STEPS) -> None:  # fmt: skip
+        self.coordinator = coordinator
+        self.participant = participant
+        self.asset = asset
+        self.channel = int(channel)
+        self.other_channel = other_channel
+        self.other_asset = other_asset
+        self.store = store
+        self.prompt = prompt
+        self.confirm = confirm
+        self.simulated = simulated
+        self.steps = tuple(steps)
+        self.takes: dict[str, Path] = {}
+
+    # ------------------------------------------------------------------ recording
+
+    def _cue(self, asset: str, activity: str) -> None:
+        if not self.simulated:
+            return
+        role = next((r for r, (kind, _) in self.coordinator.devices.items() if kind == "mocap"), None)
+        if role is None:
+            return
+        reply = self.coordinator.supervisor.request(role, "natnet_command", command=f"SimActivity,{asset},{activity}")
+        if not reply.get("ok"):
+            log.warning("the simulated participant did not take the cue %r: %s", activity, reply.get("error"))
+
+    def _take_name(self, step: str) -> str:
+        base = f"{self.participant}-{step}"
+        session_dir = Path(self.coordinator.root) / SESSION
+        n, name = 1, base
+        while (session_dir / name).exists():
+            n += 1
+            name = f"{base}-{n}"
+        return name
+
+    def record(self, step: Step) -> Path:
+        """Record one step's take (prompting and cueing on its schedule); returns the finalized take."""
+        text = step.prompt.format(p=self.participant)
+        if self.confirm is not None:
+            self.confirm(text)
+        self.prompt(text)
+        take = self.coordinator.start_take(self._take_name(step.name), session=SESSION, participants=(self.participant,),
+                                           protocol_step=f"calibration: {step.name}")  # fmt: skip
+        started = time.monotonic()
+        for at, activity in step.cues:
+            time.sleep(max(0.0, at - (time.monotonic() - started)))
+            self._cue(self.asset, activity)
+            self.coordinator.mark(f"cue {activity}", activity=activity, at_s=round(time.monotonic() - started, 3))
+        time.sleep(max(0.0, step.seconds - (time.monotonic() - started)))
+        manifest = self.coordinator.stop_take(wait=True)
+        if manifest.get("state") not in ("ready", "recovered"):
+            raise CalibrationFailed(step.name, f"the take {take.path} did not finalize: {manifest.get('error')}")
+        self.takes[step.name] = take.path
+        return take.path
+
+    # ------------------------------------------------------------------ the routine
+
+    def run(self) -> CalibrationResult:
+        """Record and analyse every step; save and return the profile."""
+        if self.other_asset:
+            self._cue(self.other_asset, "absent")  # alone in the volume while calibrating
+        parts: dict[str, Any] = {}
+        warnings: list[str] = []
+        try:
+            for step in self.steps:
+                path = self.record(step)
+                analysis = getattr(self, f"_analyse_{step.name}")
+                part, step_warnings = analysis(path, step)
+                parts[step.name] = part
+                warnings += step_warnings
+        finally:
+            self._cue(self.asset, "conversation")
+            if self.other_asset:
+                self._cue(self.other_asset, "conversation")
+        root = Path(self.coordinator.root)
+        profile = ParticipantProfile.new(
+            self.participant, skeleton=parts.get("rom"), audio=parts.get("audio"), latency=parts.get("claps"),
+            takes=[str(p.relative_to(root)) for p in self.takes.values()],
+        )  # fmt: skip
+        path = self.store.save(profile)
+        return CalibrationResult(profile, path, {k: str(v) for k, v in self.takes.items()}, warnings)
+
+    # ------------------------------------------------------------------ analyses
+
+    def _analyse_rom(self, take: Path, step: Step) -> tuple[dict, list[str]]:
+        from .markers import dense_markers
+        from .skeleton import CalibrationError, estimate_skeleton
+
+        try:
+            trajectories = dense_markers(take, self.asset)
+            result = estimate_skeleton(trajectories)
+        except CalibrationError as exc:
+            raise CalibrationFailed(step.name, str(exc), getattr(exc, "what_to_redo", None)) from exc
+        part = result.to_json() if hasattr(result, "to_json") else dict(result)
+        part.update(take=str(take.relative_to(self.coordinator.root)), asset=self.asset)
+        return part, list(getattr(result, "problems", []) or [])
+
+    def _analyse_audio(self, take: Path, step: Step) -> tuple[dict, list[str]]:
+        from rig.take.audio_files import audio_segments, read_audio
+
+        from .audio import AudioCalibrationError, audio_levels, bleed, check_channels
+
+        segments = audio_segments(take)
+        if not segments:
+            raise CalibrationFailed(step.name, f"the take {take} has no audio", "check the audio interface, then redo the audio step")
+        total = segments[-1].stop_position
+        rate = segments[0].sample_rate
+        signal = read_audio(take, 0, total)
+        speech_from = step.cues[-1][0] + 0.5
+        silence = [(0.3, step.cues[-1][0] - 0.3)]
+        speech = [(speech_from, total / rate - 0.2)]
+        try:
+            levels = audio_levels(signal, rate, speaker_segments={self.channel: speech}, silence_segments={self.channel: silence})
+            channel_check = check_channels(signal, rate, expected={self.participant: self.channel}, speaking=self.participant,
+                                           segments=speech)  # fmt: skip
+            leak = bleed(signal, rate, {self.channel: speech}) if self.other_channel is not None else None
+        except AudioCalibrationError as exc:
+            raise CalibrationFailed(step.name, str(exc), getattr(exc, "what_to_redo", None)) from exc
+        mine = levels[self.channel]
+        part = {"take": str(take.relative_to(self.coordinator.root)), "channel": self.channel, **_as_dict(mine),
+                "channel_check": _as_dict(channel_check)}  # fmt: skip
+        if leak is not None:
+            part["bleed_db"] = _as_dict(leak)
+        warnings = []
+        if getattr(channel_check, "swapped", False):
+            warnings.append(f"{self.participant}'s speech is loudest on input {getattr(channel_check, 'found', '?')}, "
+                            f"not {self.channel}: the headsets are swapped (fix the cabling or the configuration)")  # fmt: skip
+        return part, warnings
+
+    def _analyse_claps(self, take: Path, step: Step) -> tuple[dict, list[str]]:
+        from .latency import ClapCheckError, clap_check
+
+        try:
+            report = clap_check(take, asset=self.asset, channel=self.channel)
+        except ClapCheckError as exc:
+            raise CalibrationFailed(step.name, str(exc), getattr(exc, "what_to_redo", None)) from exc
+        part = {"take": str(take.relative_to(self.coordinator.root)), **_as_dict(report)}
+        return part, list(getattr(report, "flags", []) or [])
+
+
+def _as_dict(obj: Any) -> Any:
+    if obj is None or isinstance(obj, (dict, list, str, int, float, bool)):
+        return obj
+    if hasattr(obj, "to_json"):
+        return obj.to_json()
+    from dataclasses import asdict, is_dataclass
+
+    if is_dataclass(obj):
+        return asdict(obj)
+    return dict(obj)
+
+
+def report_lines(profile: ParticipantProfile) -> list[str]:
+    """A readable report of a profile, for ``rig calibrate`` and ``rig calibrate report``."""
+    lines = [f"participant {profile.participant}: profile v{profile.version} ({profile.created_utc})"]
+    sk = profile.skeleton or {}
+    bones = sk.get("bones") or {}
+    if bones:
+        low = [b for b, e in bones.items() if e.get("confidence", 1.0) < 0.5]
+        lines.append(f"  skeleton  {len(bones)} bones by {sk.get('method', '?')}" + (f"; low confidence: {', '.join(low)}" if low else ""))
+        for name in ("LUArm", "LFArm", "LHand", "RUArm", "RFArm", "RHand", "LShin", "LFoot", "LIndex2", "RIndex2"):
+            if name in bones:
+                e = bones[name]
+                lines.append(f"            {name:<8} {e['length_m'] * 1000:7.1f} mm  (confidence {e.get('confidence', 0):.2f})")
+        for bone, reason in (sk.get("missing") or {}).items():
+            lines.append(f"            {bone}: not estimated ({reason})")
+    audio = profile.audio or {}
+    if audio:
+        def db(key):
+            v = audio.get(key)
+            return "-" if v is None else f"{v:.1f}"
+        lines.append(f"  audio     input {audio.get('channel')}: floor {db('noise_floor_dbfs')} dBFS, speech {db('speech_dbfs')} dBFS, "
+                     f"peak {db('peak_dbfs')} dBFS, clipped {audio.get('clipped_samples', 0)}, gain {db('gain_db')} dB")  # fmt: skip
+    lat = profile.latency or {}
+    if lat:
+        mean, spread = lat.get("mean_offset_ms"), lat.get("spread_ms")
+        lines.append(f"  latency   {lat.get('claps', '?')} claps: audio - mocap {mean if mean is None else f'{mean:+.2f}'} ms, "
+                     f"spread {spread if spread is None else f'{spread:.2f}'} ms" + (f"; flags: {', '.join(lat.get('flags') or [])}" if lat.get("flags") else ""))  # fmt: skip
+    return lines
