@@ -1,0 +1,97 @@
+"""``rig record`` and ``rig demo`` as an operator runs them: real processes, Ctrl-C, exit codes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from rig.take.lifecycle import read_manifest, verify
+
+from natnet_server import free_udp_port
+
+pytestmark = pytest.mark.network
+
+
+def _config(tmp_path: Path, root: Path) -> Path:
+    group = f"239.255.{90 + os.getpid() % 8}.{10 + os.getpid() % 240}"
+    path = tmp_path / "rig.toml"
+    path.write_text(f"""
+[storage]
+root = "{root}"
+session = "S07"
+[devices]
+mocap = "sim://"
+audio = "sim://"
+pulse = "sim://"
+[bus]
+control = "tcp://127.0.0.1:{free_udp_port()}"
+status = "tcp://127.0.0.1:{free_udp_port()}"
+[sim]
+command_port = {free_udp_port()}
+data_port = {free_udp_port()}
+multicast_group = "{group}"
+jack_server = "rig-cli-{os.getpid()}"
+""")
+    return path
+
+
+def test_ctrl_c_stops_rig_record_cleanly(tmp_path):
+    root = tmp_path / "takes"
+    proc = subprocess.Popen([sys.executable, "-m", "rig", "record", "--take", "T001", "--config", str(_config(tmp_path, root)),
+                             "--participants", "P01,P02"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    take = root / "S07" / "T001"
+    deadline = time.monotonic() + 40
+    while not (take / "mocap" / "packets.rec").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    lines = out.splitlines()
+    assert any("mocap" in line and "fps" in line and "pulse" in line for line in lines), out  # the status lines
+    assert f"take {take}: ready" in out, out
+    manifest = read_manifest(take)
+    assert manifest["state"] == "ready" and manifest["participants"] == ["P01", "P02"]
+    assert manifest["mocap"]["frames"] > 150 and manifest["audio_summary"]["seconds"] > 2
+    assert manifest["sync"]["method"] == "sync_channel"
+    assert verify(take).ok
+    # the same take again: refused, nothing overwritten
+    again = subprocess.run([sys.executable, "-m", "rig", "record", "--take", "T001", "--config", str(tmp_path / "rig.toml"),
+                            "--duration", "1"], capture_output=True, text=True, timeout=90)  # fmt: skip
+    assert again.returncode == 2 and "exists" in again.stderr, again.stderr
+    assert verify(take).ok
+
+
+def test_rig_record_duration_json(tmp_path):
+    root = tmp_path / "takes"
+    done = subprocess.run([sys.executable, "-m", "rig", "record", "--take", "T002", "--config", str(_config(tmp_path, root)),
+                           "--duration", "2", "--json"], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    manifest = json.loads(done.stdout)
+    assert manifest["state"] == "ready" and manifest["sync"]["verdict"] in ("locked", "degraded")
+
+
+def test_bad_config_and_names_are_clear_errors(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[devices]\nmocap = \"natnet://10.0.0.5?bogus=1\"\n")
+    r = subprocess.run([sys.executable, "-m", "rig", "record", "--take", "T1", "--config", str(bad)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "bad.toml:2: devices.mocap" in r.stderr, r.stderr
+    r = subprocess.run([sys.executable, "-m", "rig", "record", "--take", "../T1", "--config", str(_config(tmp_path, tmp_path / "t")),
+                        "--duration", "1"], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 2 and "take" in r.stderr and "../T1" in r.stderr, r.stderr
+
+
+def test_rig_demo(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "rig", "demo", "--config", str(_config(tmp_path, tmp_path / "takes")), "--seconds", "3"],
+                          capture_output=True, text=True, timeout=180)  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout.count(": ready") == 2 and "verify  ok" in done.stdout, done.stdout
+    sessions = list((tmp_path / "takes").glob("demo-*"))
+    assert len(sessions) == 1 and sorted(p.name for p in sessions[0].iterdir()) == ["free-conversation", "retell"]
