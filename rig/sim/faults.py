@@ -26,9 +26,21 @@ Keys (times are genlock seconds from the start of the simulation):
 ``serial-noise=P``     a pulse-box line is corrupted with probability P
 ``stuck@T:D``          the pulse box stops reporting pulses at T for D seconds
 ``disconnect@T:D``     the pulse box's serial device vanishes at T for D seconds
+``mic-dead=P``         performer P's headset carries only a −90 dBFS noise floor
+                       (an unplugged mic: no voice, no bleed, no claps)
+``hand-missing=P:H``   the glove markers of performer P's hand H (``L`` or ``R``)
+                       are never seen (the suit's wrist and hand markers still are)
+``swap-mics``          the two headset channels are swapped at the interface
+                       (``headset1`` carries performer 2's mic and vice versa)
 =====================  ==========================================================
 
-Keys with ``@`` may be given several times (``restart@60,restart@120``).
+Keys with ``@`` may be given several times (``restart@60,restart@120``), and so may
+``mic-dead`` and ``hand-missing``. A performer ``P`` is its 1-based index (``1``, ``2``)
+or its asset name (``Performer1``); names are checked when the rig starts::
+
+    >>> plan = FaultPlan.parse("mic-dead=2,hand-missing=1:L,swap-mics")
+    >>> plan.mic_dead, plan.hand_missing, plan.swap_mics
+    ([2], [(1, 'L')], True)
 """
 
 from __future__ import annotations
@@ -43,6 +55,7 @@ import numpy as np
 ACCEPTED = (
     "loss=P", "burst=P:N", "reorder=P", "dup=P", "jitter=Xms", "truncate=P", "restart@T", "models@T",
     "overflow@T", "drift=Xppm@T", "pulse-miss=P", "pulse-extra=P", "serial-noise=P", "stuck@T:D", "disconnect@T:D",
+    "mic-dead=P", "hand-missing=P:L|R", "swap-mics",
 )  # fmt: skip
 
 
@@ -89,6 +102,9 @@ class FaultPlan:
     serial_noise: float = 0.0
     stuck: list[tuple[float, float]] = field(default_factory=list)
     disconnect: list[tuple[float, float]] = field(default_factory=list)
+    mic_dead: list[int | str] = field(default_factory=list)  # performers: 1-based index or name
+    hand_missing: list[tuple[int | str, str]] = field(default_factory=list)
+    swap_mics: bool = False
     spec: str = ""
 
     @classmethod
@@ -116,6 +132,19 @@ class FaultPlan:
                 raise FaultSpecError(spec, item, f"probability {p} is not within 0..1")
             return p
 
+        def performer(text: str) -> int | str:
+            text = text.strip()
+            if text.isdigit():
+                if int(text) not in (1, 2):
+                    raise FaultSpecError(spec, item, f"performer {text} is not 1 or 2")
+                return int(text)
+            if not text:
+                raise FaultSpecError(spec, item, "needs a performer (1, 2 or a name)")
+            return text
+
+        if item == "swap-mics":
+            self.swap_mics = True
+            return
         if "@" in item and "=" not in item.split("@")[0]:
             key, _, when = item.partition("@")
             if key in ("restart", "models", "overflow"):
@@ -157,6 +186,13 @@ class FaultPlan:
             self.pulse_extra = probability(value)
         elif key == "serial-noise":
             self.serial_noise = probability(value)
+        elif key == "mic-dead":
+            self.mic_dead.append(performer(value))
+        elif key == "hand-missing":
+            who, sep, hand = value.partition(":")
+            if not sep or hand.strip().upper() not in ("L", "R"):
+                raise FaultSpecError(spec, item, "needs a hand: hand-missing=P:L or hand-missing=P:R")
+            self.hand_missing.append((performer(who), hand.strip().upper()))
         else:
             raise FaultSpecError(spec, item, f"unknown fault {key!r}")
 

@@ -44,6 +44,23 @@ Channels (any order, any subset, by name):
 ``silence``
     An unused input: the noise floor only.
 
+The calibration routine's activities (:mod:`rig.sim.activities`, given as
+``activities``, the performers' schedule) change what the headsets carry: a
+performer's own voice follows the script only in ``conversation``; in
+``speak`` it reads aloud (a continuous :class:`~rig.sim.activities.Monologue`
+in the same voice), in every other activity the mouth is closed (the headset
+still carries the noise floor and the other's bleed). The voice fades over the
+activities' 0.3 s blend. Every clap contact (:class:`~rig.sim.activities.ClapEvent`)
+is an impulsive broadband sound in both headsets: a noise burst (random signs,
+magnitudes 0.5..1) decaying as ``exp(−t/0.7 ms)`` for 5 ms, starting exactly at
+the contact time plus the travel time from the contact point to that mic
+(343 m/s; the mic sits at :data:`rig.sim.skeleton.MIC_OFFSET` on the head), at
+a peak of ``clap_dbfs_at_1m`` (−13 dBFS) at 1 m, falling as 1/distance (about
+−5 dBFS at the clapper's own mic, −13 dBFS at the other's). Faults at the
+interface: ``dead_mics`` (0-based performers) carry only a −90 dBFS noise floor
+(an unplugged mic: no voice, no bleed, no claps); ``swap_mics`` swaps what
+``headset1`` and ``headset2`` carry (the cables swapped at the interface).
+
 Levels: a peak level in dBFS is ``20·log10(|x|)``; an rms level follows AES17
 (a full-scale sine is 0 dBFS), so ``noise_dbfs=-70`` is an rms of 2.2e-4.
 
@@ -73,6 +90,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rig.sim.activities import Activities, ClapEvent, Monologue
 from rig.sim.conversation import Conversation
 from rig.sim.timeline import Timeline
 
@@ -101,6 +119,8 @@ _VOWELS = np.array(
     ]
 )
 _BANDWIDTHS = np.array([80.0, 100.0, 150.0, 250.0])
+CLAP_DECAY_S = 0.0007  # a clap's noise burst decays with this time constant
+CLAP_LENGTH_S = 0.005  # and is cut after this long (e^-7)
 
 
 # ---------------------------------------------------------------------- counter-based randomness
@@ -238,6 +258,11 @@ class HeadsetSignal:
         edge_samples: float = 4.0,
         ac_coupling_hz: float | None = None,
         sync_noise: bool = True,
+        activities: Activities | None = None,
+        dead_mics: Collection[int] = (),
+        swap_mics: bool = False,
+        dead_mic_dbfs: float = -90.0,
+        clap_dbfs_at_1m: float = -13.0,
     ):
         channels = tuple(channels)
         unknown = [c for c in channels if c not in CHANNEL_KINDS]
@@ -278,6 +303,15 @@ class HeadsetSignal:
         self._segments: dict[int, tuple[int, tuple[np.ndarray, ...]]] = {}
         self._breath_keys = (_key(self.seed, 0xB4, 0), _key(self.seed, 0xB4, 1))
         self._noise_keys: dict[str, np.uint64] = {}
+        self.activities = activities
+        self.dead_mics = frozenset(int(m) for m in dead_mics)
+        if not self.dead_mics <= {0, 1}:
+            raise ValueError(f"dead_mics are performers 0 and/or 1 (0-based), not {sorted(self.dead_mics)}")
+        self.swap_mics = bool(swap_mics)
+        self._dead_rms = 10.0 ** (dead_mic_dbfs / 20.0) / math.sqrt(2.0)
+        self.clap_dbfs_at_1m = float(clap_dbfs_at_1m)
+        self._readers: dict[int, Monologue] = {}
+        self._bursts: dict[tuple, tuple[int, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ public API
 
@@ -300,7 +334,7 @@ class HeadsetSignal:
         end = first_sample + frames
         a, b = _floor_grid(first_sample), _ceil_grid(end)
         lo, hi = first_sample - a, end - a
-        need = {("headset1", "headset2").index(c) for c in self.channels if c.startswith("headset")}
+        need = {self._mic_of(c) for c in self.channels if c.startswith("headset")} - self.dead_mics
         voices: dict[int, tuple[int, np.ndarray]] = {}
         for speaker in need | ({1 - s for s in need} if self.bleed else set()):
             va = _floor_grid(first_sample - self.bleed_delay_samples)
@@ -311,15 +345,29 @@ class HeadsetSignal:
             if name == "sync":
                 x = sync[lo:hi] + x
             elif name.startswith("headset"):
-                own = 0 if name == "headset1" else 1
+                own = self._mic_of(name)  # the mic this channel carries (swap-mics)
+                if own in self.dead_mics:
+                    out[:, col] = self._noise_grid(f"headset{own + 1}", a, b, self._dead_rms)[lo:hi]
+                    continue
+                if own != ("headset1", "headset2").index(name):
+                    x = self._noise_grid(f"headset{own + 1}", a, b)[lo:hi] if self._noise_rms else 0.0
                 va, v = voices[own]
                 x = v[first_sample - va : end - va] + x
                 if self.bleed:
                     va, v = voices[1 - own]
                     d = self.bleed_delay_samples
                     x = x + self.bleed * v[first_sample - d - va : end - d - va]
+                if self.activities is not None and self.activities.any:
+                    claps = self._clap_grid(own, a, b)
+                    if claps is not None:
+                        x = x + claps[lo:hi]
             out[:, col] = x
         return out
+
+    def _mic_of(self, channel: str) -> int:
+        """The performer (0-based) whose mic a headset channel carries."""
+        mic = ("headset1", "headset2").index(channel)
+        return 1 - mic if self.swap_mics else mic
 
     def prepare(self, until_sample: int) -> None:
         """Generate the conversation script up to sample ``until_sample`` now, and warm the caches.
@@ -333,6 +381,9 @@ class HeadsetSignal:
             for speaker in (0, 1):
                 self.conversation.energy(speaker, np.array([t]))
                 self._segment_arrays(speaker)
+            for speaker, reader in list(self._readers.items()):
+                reader.energy(0, np.array([t]))
+                self._segment_arrays(speaker, reader)
 
     def voice(self, speaker: int, first_sample: int, frames: int) -> np.ndarray:
         """Speaker ``speaker``'s clean voice at their own headset (float64, no bleed, no noise)."""
@@ -364,26 +415,36 @@ class HeadsetSignal:
 
     # ------------------------------------------------------------------ the voice
 
-    def _segment_arrays(self, speaker: int):
-        """Start, end, f0 at start and end, phase offset and formants per voiced segment (cached)."""
-        conv = self.conversation
-        cached = self._segments.get(speaker)
+    def _segment_arrays(self, speaker: int, reader: Monologue | None = None):
+        """Start, end, f0 at start and end, phase offset and formants per voiced segment (cached).
+
+        With ``reader``, the segments of ``speaker`` reading aloud (the monologue's speaker 0).
+        """
+        conv = self.conversation if reader is None else reader
+        slot = speaker if reader is None else speaker + 2
+        cached = self._segments.get(slot)
         if cached is not None and cached[0] == len(conv.voiced):
             return cached[1]
-        segs = sorted((v for v in conv.voiced if v.speaker == speaker), key=lambda v: v.start)
+        segs = sorted((v for v in conv.voiced if v.speaker == (speaker if reader is None else 0)), key=lambda v: v.start)
         start = np.array([v.start for v in segs], float)
         end = np.array([v.end for v in segs], float)
         f0a = np.array([v.f0_start for v in segs], float)
         f0b = np.array([v.f0_end for v in segs], float)
         # Per-segment colour keyed by the segment's start time, so it never depends on indexing.
         tag = np.round(start * 1e6).astype(np.int64)
-        phase0 = 2.0 * np.pi * _uniform(_key(self.seed, 0xF0, speaker), tag)
-        vowel = np.minimum((_uniform(_key(self.seed, 0xA0, speaker), tag) * len(_VOWELS)).astype(np.int64), len(_VOWELS) - 1)
-        jitter = 1.0 + 0.08 * (_uniform(_key(self.seed, 0xB0, speaker), tag) - 0.5)
+        phase0 = 2.0 * np.pi * _uniform(_key(self.seed, 0xF0, slot), tag)
+        vowel = np.minimum((_uniform(_key(self.seed, 0xA0, slot), tag) * len(_VOWELS)).astype(np.int64), len(_VOWELS) - 1)
+        jitter = 1.0 + 0.08 * (_uniform(_key(self.seed, 0xB0, slot), tag) - 0.5)
         formants = _VOWELS[vowel] * (self._formant_scale[speaker] * jitter)[:, None]
         arrays = (start, end, f0a, f0b, phase0, formants)
-        self._segments[speaker] = (len(conv.voiced), arrays)
+        self._segments[slot] = (len(conv.voiced), arrays)
         return arrays
+
+    def _reader(self, speaker: int) -> Monologue:
+        reader = self._readers.get(speaker)
+        if reader is None:
+            reader = self._readers[speaker] = Monologue(seed=self.seed * 2 + speaker + 0x5EAD, f0=self.conversation.mean_f0[speaker])
+        return reader
 
     def _voice_grid(self, speaker: int, a: int, b: int) -> np.ndarray:
         """The voice on the grid-aligned range [a, b) (float64)."""
@@ -393,13 +454,27 @@ class HeadsetSignal:
         with self._lock:
             energy = self.conversation.energy(speaker, t)
             segments = self._segment_arrays(speaker)
+        gates = None if self.activities is None else self.activities.voice_gates(speaker, t)
+        if gates is None:
+            return self._voice_tiles(out, speaker, a, b, t, energy, segments, self._breath_keys[speaker])
+        out = self._voice_tiles(out, speaker, a, b, t, energy * gates[0], segments, self._breath_keys[speaker])
+        if gates[1].any():  # reading aloud (the speak activity)
+            with self._lock:
+                reader = self._reader(speaker)
+                energy = reader.energy(0, t) * gates[1]
+                segments = self._segment_arrays(speaker, reader)
+            out = out + self._voice_tiles(np.zeros(b - a), speaker, a, b, t, energy, segments, self._breath_keys[speaker] ^ np.uint64(0x5EAD))
+        return out
+
+    def _voice_tiles(self, out, speaker, a, b, t, energy, segments, breath_key) -> np.ndarray:
+        """Synthesise the voice into ``out`` (the grid [a, b)) wherever ``energy`` is non-zero."""
         if not len(segments[0]):
             return out
         tiles = np.flatnonzero((energy.reshape(-1, _GRID) > 0.0).any(axis=1))
         if not len(tiles):
             return out
         # Breath noise: a first-difference (tilted) Gaussian noise; the filter needs one sample before.
-        noise = _gaussian(self._breath_keys[speaker], np.arange(a - 1, b, dtype=np.int64))
+        noise = _gaussian(breath_key, np.arange(a - 1, b, dtype=np.int64))
         breath = noise[1:] - 0.9 * noise[:-1]
         per_chunk = _CHUNK // _GRID
         out2 = out.reshape(-1, _GRID)
@@ -456,11 +531,51 @@ class HeadsetSignal:
 
     # ------------------------------------------------------------------ noise and the pulse train
 
-    def _noise_grid(self, name: str, a: int, b: int) -> np.ndarray:
+    def _noise_grid(self, name: str, a: int, b: int, rms: float | None = None) -> np.ndarray:
         key = self._noise_keys.get(name)
         if key is None:
             key = self._noise_keys[name] = _key(self.seed, 0x4E, zlib.crc32(name.encode()))
-        return self._noise_rms * _gaussian(key, np.arange(a, b, dtype=np.int64))
+        return (self._noise_rms if rms is None else rms) * _gaussian(key, np.arange(a, b, dtype=np.int64))
+
+    # ------------------------------------------------------------------ claps
+
+    def clap_arrival_sample(self, clap: ClapEvent, mic: int) -> float:
+        """Fractional sample index at which ``clap``'s sound reaches performer ``mic``'s microphone (ground truth)."""
+        return float(self.timeline.sample_at(clap.T + clap.travel_s[mic]))
+
+    def _clap_grid(self, mic: int, a: int, b: int) -> np.ndarray | None:
+        """The claps' sound at performer ``mic``'s microphone on the grid [a, b), or ``None`` if there is none."""
+        tl = self.timeline
+        t_a, t_b = float(tl.time_at_sample(float(a))), float(tl.time_at_sample(float(b)))
+        out = None
+        for clap in self.activities.claps_between(t_a - 0.1, t_b):  # sound travels < 0.1 s in any room
+            n0, burst = self._burst(clap, mic)
+            lo, hi = max(a, n0), min(b, n0 + len(burst))
+            if lo < hi:
+                if out is None:
+                    out = np.zeros(b - a)
+                out[lo - a : hi - a] += burst[lo - n0 : hi - n0]
+        return out
+
+    def _burst(self, clap: ClapEvent, mic: int) -> tuple[int, np.ndarray]:
+        """(first sample, samples) of one clap at one mic, computed whole (so every render agrees)."""
+        cache_key = (clap.performer, clap.index, clap.T, mic)
+        cached = self._bursts.get(cache_key)
+        if cached is not None:
+            return cached
+        rate = self.sample_rate
+        arrival = self.clap_arrival_sample(clap, mic)
+        n0 = math.ceil(arrival)
+        n = np.arange(n0, n0 + int(math.ceil(CLAP_LENGTH_S * rate)), dtype=np.int64)
+        key = _key(self.seed, 0xC1A9, clap.performer, int(round(clap.T * 1e6)), mic)
+        sign = np.where(_uniform(key, n) < 0.5, -1.0, 1.0)
+        magnitude = 0.5 + 0.5 * _uniform(key ^ np.uint64(0x3C6EF372FE94F82B), n)
+        peak = 10.0 ** (self.clap_dbfs_at_1m / 20.0) / max(clap.mic_distance[mic], 0.05)
+        burst = peak * np.exp(-(n - arrival) / (CLAP_DECAY_S * rate)) * sign * magnitude
+        if len(self._bursts) > 256:
+            self._bursts.clear()
+        self._bursts[cache_key] = (n0, burst)
+        return n0, burst
 
     def _sync_grid(self, a: int, b: int) -> np.ndarray:
         tl = self.timeline

@@ -23,6 +23,18 @@ capture, and the SMPTE timecode (30 or 25 fps timecode, 29.97 drop-frame for
 NTSC rates) counts genlock time from ``timecode_start`` with the subframe
 index of the mocap frame within the timecode frame.
 
+Simulation commands. Besides Motive's own string commands the sim answers
+``SimActivity,<performer>,<activity>`` (performer: asset name or 1-based index;
+activity: one of :data:`rig.sim.activities.ACTIVITIES`): the performer switches
+:data:`~rig.sim.activities.COMMAND_LEAD_S` (0.1 s) after the command arrives, so no
+frame or audio block already made is contradicted; the reply is int 0, or int 1
+with the reason logged (unknown performer or activity, a scene that has no
+activities). ``SimActivity,<performer>`` replies, as text, the activity last
+scheduled for the performer (the one it is in or switching to). This is how
+``rig calibrate`` cues a simulated participant; real Motive answers
+"unrecognized", which the routine tolerates. The clap contacts of the ``claps``
+activity go to the ground truth (``claps.csv``) as the stream passes them.
+
 Motive quirks reproduced: stale bytes after the NUL of the server name (when
 ``quirks`` is set), a 264-byte junk payload on unrecognized requests, frames
 numbered from a large value (Motive counts from its own start). A client that
@@ -66,6 +78,7 @@ from rig.natnet import (
 )
 from rig.natnet.layout import as_version
 
+from .activities import COMMAND_LEAD_S
 from .faults import FaultyLink, NetworkFaults
 from .timeline import MasterClock, Timeline
 
@@ -417,7 +430,46 @@ class SimMotive:
             with self._lock:
                 self.clients.pop(source, None)
             return ok
+        if name == "SimActivity":
+            return self._sim_activity(args)
         return UnrecognizedRequest(bytes(264) if self.config.quirks else b"")
+
+    def _sim_activity(self, args: str):
+        """``SimActivity,<performer>[,<activity>]``: cue a simulated performer, or ask what it does."""
+        who, _, activity = (x.strip() for x in args.partition(","))
+        scene = self.scene
+        if not hasattr(scene, "set_activity"):
+            log.warning("SimActivity,%s: the scene has no performers to cue", args)
+            return Response.of_int(1)
+        try:
+            performer = scene.performer_index(int(who) - 1 if who.isdigit() else who)
+        except ValueError as exc:
+            log.warning("SimActivity,%s: %s (performers are 1-based indices or names)", args, exc)
+            return Response.of_int(1)
+        if not activity:
+            return Response.of_text(scene.activity(performer))
+        try:
+            now = float(self.timeline.time_at_sample(self.clock.now_samples()))
+        except RuntimeError:  # a master clock that has not started: the next frame is now
+            now = self._T_next
+        try:
+            change = scene.set_activity(performer, activity, at=max(now, self._T_next) + COMMAND_LEAD_S)
+        except ValueError as exc:
+            log.warning("SimActivity,%s: %s", args, exc)
+            return Response.of_int(1)
+        log.info("performer %d switches to %s at genlock %.3f s", performer + 1, activity, change.T)
+        return Response.of_int(0)
+
+    def _truth_claps(self, t0: float, t1: float) -> None:
+        """Write the claps whose contact the stream passed in ``[t0, t1)`` to the ground truth."""
+        claps = getattr(self.scene, "claps_between", None)
+        if claps is None:
+            return
+        names = getattr(self.scene, "names", ("Performer1", "Performer2"))
+        for clap in claps(t0, t1):
+            tl = self.timeline
+            self.truth.clap(names[clap.performer], clap.performer + 1, clap.index, clap.T, tl.sample_at(clap.T), clap.point,
+                            clap.mic_distance, clap.travel_s, [tl.sample_at(clap.T + d) for d in clap.travel_s])  # fmt: skip
 
     def _set_bitstream(self, args: str, source):
         try:
@@ -476,6 +528,7 @@ class SimMotive:
         c = self.config
         latency_s = c.exposure_to_receive_s + c.receive_to_transmit_s
         frame = None
+        clap_cursor = None  # claps before this genlock time are in the truth already
         while not self._stop.is_set():
             T = self._T_next
             k = self._k
@@ -502,6 +555,8 @@ class SimMotive:
             if self.truth is not None:
                 self.truth.frame(frame.frame_number, k, T, self.timeline.sample_at(T), frame.mid_exposure_ticks,
                                  time.perf_counter_ns(), outcome)
+                self._truth_claps(T - 1.0 / self.fps if clap_cursor is None else clap_cursor, T)
+                clap_cursor = T
             self._k = k + 1
             self._T_next = T + 1.0 / self.fps
             frame = None

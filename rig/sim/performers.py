@@ -59,7 +59,15 @@ Both breathe and sway (sums of slow sinusoids drawn from the seed). Joint
 angles are soft-limited to human ranges and every term is a C¹-smooth
 function of time, so nothing jumps between frames.
 
-Determinism: ``frame(k, T)`` depends only on ``(seed, k, T)`` and the script;
+Calibration activities (:mod:`rig.sim.activities`): :meth:`Performers.set_activity`
+switches a performer at a genlock time to a T-pose, a range-of-motion routine,
+claps, standing silent or reading aloud, or out of view, with a 0.3 s blend;
+the schedule (:attr:`Performers.activities`) is shared with the headsets, which
+follow it. ``hand_missing=[(performer, "L"|"R"), …]`` hides that glove's markers
+for good (a fault). With no activity scheduled every frame is bit-identical to
+the plain conversation.
+
+Determinism: ``frame(k, T)`` depends only on ``(seed, k, T)``, the script and the activity schedule;
 per-frame noise is a counter-based hash of ``(seed, k)`` and occlusion bursts
 a hash of ``(seed, performer, marker, time slot)``, so frames can be asked for
 in any order. The only state is caches of pure functions (the script as
@@ -92,6 +100,7 @@ from rig.natnet import (
     SkeletonData,
 )
 
+from .activities import ACTIVITIES, Activities, ActivityChange, ClapEvent, RomTimeline, clap_profile, rom_terms
 from .conversation import Conversation
 from .skeleton import (
     BONE_IDS,
@@ -245,6 +254,13 @@ _LO, _HI = _limit_arrays()
 _LIMITED = np.flatnonzero((_LO > -10) | (_HI < 10))
 _LIMIT_LO, _LIMIT_HI = _LO.flat[_LIMITED], _HI.flat[_LIMITED]
 _SOFT = 30.0  # sharpness of the soft limits (1/rad)
+
+
+def _soft_limit(flat: np.ndarray) -> None:
+    """Softly limit the slot angles ``flat`` (…, 51·4) to human ranges, in place."""
+    x = flat[..., _LIMITED]
+    below, above = np.logaddexp(0.0, _SOFT * (_LIMIT_LO - x)), np.logaddexp(0.0, _SOFT * (x - _LIMIT_HI))
+    flat[..., _LIMITED] = x + (below - above) / _SOFT
 
 # --------------------------------------------------------------------------- quaternions
 
@@ -561,7 +577,7 @@ def _occlusion_weights() -> np.ndarray:
 
 _OCC_WEIGHTS = _occlusion_weights()
 _NOISE_COUNTER = np.arange(2 * N_MARKERS * 5, dtype=np.uint64)  # 3 normals + 2 uniforms per marker
-_HIP, _NECK = bone_index("Hip"), bone_index("Neck")
+_HIP, _NECK, _HEAD = bone_index("Hip"), bone_index("Neck"), bone_index("Head")
 _WRISTS = [bone_index("LHand"), bone_index("RHand")]
 
 
@@ -580,6 +596,9 @@ class Performers:
     ``solver_replaces_occlusion`` whether the marker sets carry the solved
     position of an occluded marker (else zeros). ``marker_noise`` is the
     per-axis standard deviation (m) of the measured marker positions.
+    ``activities`` is the schedule to follow (a new one by default; see
+    :mod:`rig.sim.activities`), ``hand_missing`` the gloves never seen, as
+    ``(performer (0-based or name), "L" | "R")`` pairs.
     """
 
     def __init__(
@@ -594,6 +613,8 @@ class Performers:
         occluded: str = "omit",
         solver_replaces_occlusion: bool = True,
         marker_noise: float = 0.00015,
+        activities: Activities | None = None,
+        hand_missing: tuple = (),
     ):
         if len(bodies) != 2 or len(names) != 2 or len(ids) != 2:
             raise ValueError("two performers: give two bodies, two names and two ids")
@@ -644,6 +665,22 @@ class Performers:
         self._noise_key = np.uint64(_key(self.seed, 0x401CE))
         self._gate_mean: np.ndarray | None = None
         self._occ_p: np.ndarray | None = None
+
+        self.activities = activities if activities is not None else Activities(self.names, self.seed)
+        self.activities.geometry = self._clap_geometry
+        self._activity_model_cache = None
+        self._activity_lock = threading.Lock()
+        self._last_T = 0.0
+        self.hand_missing = tuple((self.activities.index(who), side) for who, side in hand_missing)
+        self._hand_hidden: np.ndarray | None = None
+        for who, side in self.hand_missing:
+            if side not in ("L", "R"):
+                raise ValueError(f"hand_missing: the hand is 'L' or 'R', not {side!r}")
+            if self._hand_hidden is None:
+                self._hand_hidden = np.zeros((2, N_MARKERS), dtype=bool)
+            self._hand_hidden[who] |= np.array([n in GLOVE_MARKERS and n.startswith(side) for n in MARKER_NAMES])
+        self._palm_local = np.array([[b.palm_point(side) for side in "LR"] for b in self.bodies])  # (2, 2, 3)
+        self._mic_local = np.array([b.mic_offset() for b in self.bodies])  # (2, 3)
 
     # ------------------------------------------------------------------ model definitions
 
@@ -799,15 +836,19 @@ class Performers:
         names = ("joints", "world_rotations", "local_quaternions", "markers")
         return Motion(t, *(np.concatenate([getattr(p, name) for p in parts]) for name in names))
 
-    def _motion(self, t: np.ndarray) -> Motion:
+    def _motion(self, t: np.ndarray, activities: bool = True) -> Motion:
         S = self._activations(t)
-        n = len(t)
         pose = (S[:, :, None, :] @ self._patterns)[:, :, 0, :]  # (n, 2, D): rest pose + Σ activation × pattern
         pose += self._base
+        _soft_limit(pose[..., :_ROOT_T])  # soft joint limits
+        if activities and self.activities.any:
+            self._apply_activities(t, S, pose)
+        return self._kinematics(t, pose)
+
+    def _kinematics(self, t: np.ndarray, pose: np.ndarray) -> Motion:
+        """The motion of pose vectors ``pose`` (n, 2, D) (slot angles after the limits, root offset)."""
+        n = len(pose)
         flat = pose[..., :_ROOT_T]
-        x = flat[..., _LIMITED]  # soft joint limits
-        below, above = np.logaddexp(0.0, _SOFT * (_LIMIT_LO - x)), np.logaddexp(0.0, _SOFT * (x - _LIMIT_HI))
-        flat[..., _LIMITED] = x + (below - above) / _SOFT
         half = flat.reshape(n, 2, N_BONES, N_SLOTS) * _HALF_SIGN
         half[..., 0, 0] += self._half_facing  # the root faces the other performer
         sc = np.empty(half.shape + (2,))  # (n, 2, 51, 4 slots, sin|cos)
@@ -823,6 +864,160 @@ class Performers:
         world = _fk(local)
         markers = (world[..., self.marker_bones, :3, :] @ self._marker_h[..., None])[..., 0]
         return Motion(t, world[..., :3, 3], world[..., :3, :3], q, markers)
+
+    # ------------------------------------------------------------------ activities (the calibration routine)
+
+    def set_activity(self, performer: int | str, activity: str, at: float | None = None) -> ActivityChange:
+        """Switch ``performer`` (0, 1 or its asset name) to ``activity`` at genlock time ``at`` (s).
+
+        ``at=None`` is now: the time of the latest frame made. The pose blends over
+        :data:`rig.sim.activities.BLEND_S`; see :mod:`rig.sim.activities` for the activities.
+        """
+        return self.activities.set(performer, activity, self._last_T if at is None else at)
+
+    def activity(self, performer: int | str, T: float | None = None) -> str:
+        """The activity of ``performer`` at ``T`` (``None``: the last one scheduled, in effect or coming)."""
+        p = self.activities.index(performer)
+        return self.activities.latest(p) if T is None else self.activities.activity_at(p, float(T))
+
+    def performer_index(self, performer: int | str) -> int:
+        """0-based row of ``performer`` (0, 1 or an asset name)."""
+        return self.activities.index(performer)
+
+    def claps_between(self, t0: float, t1: float) -> list[ClapEvent]:
+        """The claps whose contact time is in ``[t0, t1)`` (genlock s), by time."""
+        return self.activities.claps_between(t0, t1)
+
+    def mic_positions(self, T: float) -> np.ndarray:
+        """(2, 3): each performer's headset microphone in the world at ``T`` (m)."""
+        m = self._motion(np.array([float(T)]))
+        return self._mics(m.joints[0], m.world_rotations[0])
+
+    def _mics(self, joints: np.ndarray, world_r: np.ndarray) -> np.ndarray:
+        return joints[:, _HEAD] + (world_r[:, _HEAD] @ self._mic_local[..., None])[..., 0]
+
+    def _palms(self, joints: np.ndarray, world_r: np.ndarray, p: int) -> np.ndarray:
+        """(…, 2, 3): performer ``p``'s palm surface centres (left, right) from joints (…, 2, 51, 3)."""
+        hands = joints[..., p, _WRISTS, :]
+        return hands + (world_r[..., p, _WRISTS, :, :] @ self._palm_local[p][..., None])[..., 0]
+
+    def _clap_geometry(self, p: int, T: float) -> tuple[np.ndarray, np.ndarray]:
+        m = self._motion(np.array([float(T)]))
+        palms = self._palms(m.joints[0], m.world_rotations[0], p)
+        return palms.mean(axis=0), self._mics(m.joints[0], m.world_rotations[0])
+
+    def _apply_activities(self, t: np.ndarray, S: np.ndarray, pose: np.ndarray) -> None:
+        """Blend every performer's pose (n, 2, D), in place, from its scheduled activities."""
+        for p in (0, 1):
+            parts = self.activities.weights(p, t)
+            if not parts or (len(parts) == 1 and parts[0][0] == "conversation"):
+                continue
+            conversation = pose[:, p].copy()
+            total = np.zeros_like(conversation)
+            for activity, start, w in parts:
+                value = conversation if activity == "conversation" else self._activity_pose(p, activity, start, t, S)
+                total += w[:, None] * value
+            pose[:, p] = total
+
+    def _activity_pose(self, p: int, activity: str, start: float, t: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """(n, D): performer ``p``'s pose in ``activity`` (begun at ``start``) at times ``t``.
+
+        T-pose and range of motion are exact rest-pose angles plus a quarter of the idle
+        sway (the fingers a twelfth), not soft-limited (the routine goes to the edges of the ranges on purpose);
+        standing (silent, speak, absent) is the conversation's idle pose without the
+        script; the claps lift the arms of that idle pose into the solved clapping pose.
+        """
+        model = self._activity_model()
+        ns = self._n_sin
+        sway = S[:, p, :ns] @ self._patterns[p, :ns]  # breathing, idle sway, finger drift: (n, D)
+        if activity == "tpose":
+            return model["still"] * sway
+        if activity == "rom":
+            return model["still"] * sway + model["rom"].activations(t - start) @ model["rom_patterns"]
+        idle = self._base[p] + sway
+        _soft_limit(idle[:, :_ROOT_T])
+        if activity in ("silent", "speak", "absent"):
+            return idle
+        if activity != "claps":
+            raise ValueError(f"unknown activity {activity!r}; the activities are {', '.join(ACTIVITIES)}")
+        e, c = clap_profile(t - start, self.activities.clap_offsets(p))
+        mask = model["arm_mask"]
+        arms = model["clap_arms"][p][mask] + c[:, None] * model["clap_open"][mask]
+        out = idle.copy()
+        out[:, mask] = (1.0 - e)[:, None] * idle[:, mask] + e[:, None] * arms
+        return out
+
+    def _activity_model(self) -> dict:
+        """The routine's patterns and the clapping pose (solved once per set of bodies), built on first use."""
+        if self._activity_model_cache is not None:
+            return self._activity_model_cache
+        with self._activity_lock:
+            if self._activity_model_cache is None:
+                rom = RomTimeline(rom_terms())
+                arm_bones = [i for i, b in enumerate(SKELETON) if b.side and not any(k in b.name for k in ("Thigh", "Shin", "Foot", "Toe"))]
+                mask = np.zeros(D, dtype=bool)
+                for i in arm_bones:
+                    mask[i * N_SLOTS : (i + 1) * N_SLOTS] = True
+                still = np.full(D, 0.25)  # a quarter of the idle sway; the fingers held straighter still
+                for i, b in enumerate(SKELETON):
+                    if any(f in b.name for f in FINGERS):
+                        still[i * N_SLOTS : (i + 1) * N_SLOTS] = 0.08
+                self._activity_model_cache = {
+                    "still": still,
+                    "rom": rom,
+                    "rom_patterns": np.array([_pose_vector({dof: 1.0}) for dof in rom.dofs]),
+                    "arm_mask": mask,
+                    "clap_arms": np.stack([self._solve_clap_arms(p) for p in (0, 1)]),
+                    "clap_open": _pose_vector({"uarm.lat": 0.45}),  # how far the hands open between claps
+                }
+        return self._activity_model_cache
+
+    def _solve_clap_arms(self, p: int) -> np.ndarray:
+        """(D,): performer ``p``'s arm angles at a clap's contact.
+
+        Upper arms forward (30°), elbows bent 92°, palms facing, fingers
+        straight. Per side, Newton (least squares, finite differences) on the upper
+        arm's horizontal adduction and twist and the wrist's flexion puts the palm's
+        surface centre in the chest's mid-plane with the fingers parallel to it and
+        the palm facing straight across: so the two palms meet flat there.
+        """
+        base = _pose_vector({
+            "uarm.down": math.pi / 2, "uarm.flex": 0.55, "uarm.lat": -0.35, "elbow.flex": 1.6, "elbow.pron": 0.0,
+            **{f"{f}{j}.flex": 0.05 for f in FINGERS[1:] for j in (1, 2, 3)}, "Thumb1.flex": -0.15, "Thumb2.flex": -0.1,
+        })  # fmt: skip
+        x = base.copy()
+        chest = bone_index("Chest")
+        for h, side in enumerate("LR"):
+            unknowns = [_dof_index(d, side) for d in ("uarm.lat", "uarm.twist", "wrist.flex")]
+            finger_dir = np.array([1.0 if side == "L" else -1.0, 0.0, 0.0])
+            palm_normal = np.array([0.0, -1.0, 0.0])
+
+            def residuals(vectors: np.ndarray) -> np.ndarray:
+                pose = np.repeat(vectors[:, None, :], 2, axis=1)
+                m = self._kinematics(np.zeros(len(vectors)), pose)
+                rc, pc = m.world_rotations[:, p, chest], m.joints[:, p, chest]
+                rh = m.world_rotations[:, p, _WRISTS[h]]
+                palm = self._palms(m.joints, m.world_rotations, p)[:, h]
+                rct = np.swapaxes(rc, -1, -2)
+                palm_c = (rct @ (palm - pc)[..., None])[..., 0]
+                f = (rct @ rh @ finger_dir)
+                n = (rct @ rh @ palm_normal)
+                return np.stack([palm_c[:, 0], f[:, 0], n[:, 1]], axis=1)
+
+            eps = 1e-6
+            for _ in range(30):
+                trial = np.repeat(x[None, :], len(unknowns) + 1, axis=0)
+                for k, i in enumerate(unknowns):
+                    trial[k + 1, i] += eps
+                r = residuals(trial)
+                if np.abs(r[0]).max() < 1e-9:
+                    break
+                jac = (r[1:] - r[0]).T / eps
+                step = np.linalg.lstsq(jac, -r[0], rcond=None)[0]
+                x[unknowns] += np.clip(step, -0.3, 0.3)
+            else:
+                raise RuntimeError(f"the clapping pose of performer {p + 1} ({side}) did not converge: residuals {r[0]}")
+        return x
 
     # ------------------------------------------------------------------ occlusion
 
@@ -855,7 +1050,7 @@ class Performers:
         the motion (0-120 s at 4 Hz), so the calibration is deterministic.
         """
         if self._occ_p is None:
-            sample = self.motion(np.arange(0.0, 120.0, 0.25))
+            sample = self._motion(np.arange(0.0, 120.0, 0.25), activities=False)  # the plain conversation: fixed
             gates = self._gates(sample.joints)  # (n, 2, M)
             target = np.minimum(self.occlusion_rate * _OCC_WEIGHTS * N_MARKERS / _OCC_WEIGHTS.sum(), 0.9 * gates.mean(axis=0))
             # events covering a moment are Poisson with mean x = rate · mean duration, and each is in effect
@@ -908,9 +1103,17 @@ class Performers:
 
     def frame(self, k: int, T: float) -> PerformerFrame:
         """Everything Motive streams for frame ``k`` exposed at genlock time ``T`` (s), plus the truth."""
+        self._last_T = float(T)
         m = self._motion(np.array([float(T)]))
         joints, world_r, q, markers = m.joints[0], m.world_rotations[0], m.local_quaternions[0], m.markers[0]
         occluded = self._occluded(float(T), joints)
+        if self._hand_hidden is not None:  # a glove's markers never seen (the hand-missing fault)
+            occluded = occluded | self._hand_hidden
+        absent = self.activities.absent(float(T))
+        gone = absent[0] or absent[1]
+        if gone:  # out of the volume: nothing seen, nothing solved
+            occluded = occluded.copy()
+            occluded[[p for p in (0, 1) if absent[p]]] = True
 
         # per-frame noise: a hash of (seed, k), so that frames are independent of the order they are made in
         h = _mix64(self._noise_key ^ ((_NOISE_COUNTER + np.uint64((int(k) & 0xFFFFFFFFFFFF) << 16)) * _GOLDEN))
@@ -922,7 +1125,8 @@ class Performers:
         for p in (0, 1):
             positions = self._stream_positions[p].copy()
             positions[0] = joints[p, 0]
-            skeletons.append(SkeletonData(self.ids[p], RigidBodies.from_columns(self._bone_ids[p], positions, q[p], 0.0, 1)))
+            tracked = 0 if gone and absent[p] else 1
+            skeletons.append(SkeletonData(self.ids[p], RigidBodies.from_columns(self._bone_ids[p], positions, q[p], 0.0, tracked)))
 
         visible = ~occluded
         size = self._marker_size * (1.0 + 0.03 * (2.0 * u[0] - 1.0))
@@ -931,13 +1135,23 @@ class Performers:
             keep = visible.ravel()
             labeled = LabeledMarkers.from_columns(self._all_marker_ids[keep], measured.reshape(-1, 3)[keep],
                                                   size.ravel()[keep], _VISIBLE, residual.ravel()[keep])  # fmt: skip
-        else:
+        elif not gone:
             labeled = LabeledMarkers.from_columns(
                 self._all_marker_ids, np.where(visible[..., None], measured, markers), np.where(visible, size, 0.0).ravel(),
                 np.where(visible, _VISIBLE, _FILLED).ravel(), np.where(visible, residual, 0.0).ravel(),
             )  # fmt: skip
+        else:  # an absent performer's markers are not listed at all, not even as occluded
+            listed = np.repeat(~np.array(absent), N_MARKERS)
+            labeled = LabeledMarkers.from_columns(
+                self._all_marker_ids[listed], np.where(visible[..., None], measured, markers).reshape(-1, 3)[listed],
+                np.where(visible, size, 0.0).ravel()[listed], np.where(visible, _VISIBLE, _FILLED).ravel()[listed],
+                np.where(visible, residual, 0.0).ravel()[listed],
+            )  # fmt: skip
 
         filled = markers if self.solver_replaces_occlusion else np.zeros_like(markers)
+        if gone:
+            filled = filled.copy()
+            filled[[p for p in (0, 1) if absent[p]]] = 0.0
         set_positions = np.where(visible[..., None], measured, filled).astype("<f4")
         marker_sets = [MarkerSetData(self.names[p], set_positions[p]) for p in (0, 1)]
         marker_sets.append(MarkerSetData("all", set_positions.reshape(-1, 3)))

@@ -13,6 +13,13 @@ master of everything: mocap frames and audio are then genlocked for real.
 With ``audio="inproc"`` or ``"none"`` the host's monotonic clock is the master;
 ``inproc`` keeps an in-process input stream (:attr:`SimRig.audio_stream`) for
 tests in the same process.
+
+The performers and the headsets share one activity schedule
+(:attr:`SimRig.performers` ``.activities``), which the simulated Motive's
+``SimActivity`` command drives (:mod:`rig.sim.activities`); the fault spec's
+``mic-dead``, ``hand-missing`` and ``swap-mics`` go to the headsets and the
+performers. With ``truth`` the rig also writes ``bodies.json`` (the true bone
+lengths), ``claps.csv`` and the activity changes (:mod:`rig.sim.truth`).
 """
 
 from __future__ import annotations
@@ -88,7 +95,11 @@ class SimRig:
         self.conversation = Conversation(seed=config.seed)
         from .performers import Performers
 
-        self.performers = Performers(self.conversation, seed=config.seed)
+        plan = self.plan
+        names = ("Performer1", "Performer2")
+        self.performers = Performers(self.conversation, seed=config.seed, names=names,
+                                     hand_missing=[(self._performer(who, names), hand) for who, hand in plan.hand_missing])
+        self.dead_mics = sorted({self._performer(who, names) for who in plan.mic_dead})
         self.truth: TruthWriter | None = None
         self.jack_server = None
         self.headsets = None
@@ -97,6 +108,36 @@ class SimRig:
         self.motive: SimMotive | None = None
         self.clock = None
 
+    @staticmethod
+    def _performer(who: int | str, names: tuple[str, str]) -> int:
+        """0-based performer of a fault spec's ``P`` (1-based index or asset name)."""
+        if isinstance(who, int):
+            return who - 1
+        if who not in names:
+            raise ValueError(f"fault spec: no performer {who!r}; the performers are 1, 2, {', '.join(names)}")
+        return names.index(who)
+
+    def bodies(self) -> dict:
+        """The performers' true bodies, as ``bodies.json`` of the ground truth has them."""
+        perf = self.performers
+        from .skeleton import BONE_NAMES
+
+        out = {}
+        for p, (name, body) in enumerate(zip(perf.names, perf.bodies)):
+            offsets = body.offsets()
+            out[name] = {
+                "index": p + 1, "skeleton_id": perf.ids[p], "height": body.height, "hand_scale": body.hand_scale,
+                "bone_lengths": body.bone_lengths(), "offsets": {b: offsets[i].tolist() for i, b in enumerate(BONE_NAMES)},
+                "tip_lengths": body.tip_lengths(), "mic_offset": body.mic_offset().tolist(),
+            }  # fmt: skip
+        return out
+
+    def _truth_activity(self, change) -> None:
+        truth = self.truth
+        if truth is not None:
+            truth.event("activity", genlock_time=change.T, performer=self.performers.names[change.performer],
+                        performer_index=change.performer + 1, activity=change.activity)
+
     # ------------------------------------------------------------------ lifecycle
 
     def start(self) -> "SimRig":
@@ -104,6 +145,8 @@ class SimRig:
         try:
             if c.truth:
                 self.truth = TruthWriter(c.truth, self._meta())
+                self.truth.bodies(self.bodies())
+                self.performers.activities.listeners.append(self._truth_activity)
             self.clock = self._start_audio()
             self.motive = SimMotive(
                 MotiveConfig(natnet_version=c.natnet_version, fps=c.fps, multicast=c.multicast, address=c.address,
@@ -150,6 +193,10 @@ class SimRig:
         if self.truth is not None:
             if end_T is not None:
                 self._write_pulse_truth(end_T)
+            try:
+                self.performers.activities.listeners.remove(self._truth_activity)
+            except ValueError:
+                pass
             self.truth.close()
             self.truth = None
         self.pulse_box = self.motive = self.audio_stream = self.headsets = self.jack_server = None
@@ -168,7 +215,8 @@ class SimRig:
             return HostClock(c.sample_rate)
         from .headsets import HeadsetSignal
 
-        signal = HeadsetSignal(self.conversation, self.timeline, seed=c.seed)
+        signal = HeadsetSignal(self.conversation, self.timeline, seed=c.seed, activities=self.performers.activities,
+                               dead_mics=self.dead_mics, swap_mics=self.plan.swap_mics)
         self.signal = signal
         if c.audio == "inproc":
             from .headsets import InProcessInputStream

@@ -221,6 +221,18 @@ def _template() -> dict[str, np.ndarray]:
 _TEMPLATE = _template()
 _HAND_BONES = frozenset(b.name for b in SKELETON if any(f in b.name for f in FINGERS))
 
+#: Where the headset microphone sits, in the ``Head`` bone's frame (metres, for a 1.75 m
+#: participant; :meth:`Body.mic_offset` scales it with height). The head joint (the top
+#: of the neck) is at about mouth height, the lips ~9.5 cm in front of it; a headset's
+#: boom puts the capsule ~3 cm in front of the mouth and 1.5 cm to the side (the
+#: performer's left, +X). The audio simulation (clap travel times) and the ground
+#: truth use this point; the latency calibration needs it to subtract the acoustic
+#: travel from the clap's contact point to the mic.
+MIC_OFFSET = np.array([0.015, 0.0, 0.125])
+#: Half the thickness of the hand (metres, for a 1.75 m participant with ``hand_scale`` 1):
+#: the palm's surface lies this far below the hand bone's axis (towards -Y, the palm side).
+PALM_HALF_THICKNESS = 0.012
+
 
 @dataclass(frozen=True)
 class Body:
@@ -292,6 +304,22 @@ class Body:
     def bone_lengths(self) -> dict[str, float]:
         """The true length of every bone: ``|offset|`` (for ``Hip``, the hip height)."""
         return dict(zip(BONE_NAMES, np.linalg.norm(self.offsets(), axis=1).tolist()))
+
+    def mic_offset(self) -> np.ndarray:
+        """The headset microphone's position in the ``Head`` bone's frame (m): :data:`MIC_OFFSET` × height/1.75."""
+        return MIC_OFFSET * (self.height / 1.75)
+
+    def palm_point(self, side: str) -> np.ndarray:
+        """The centre of the palm's surface of hand ``side`` (``"L"``/``"R"``) in that hand bone's frame (m).
+
+        Midway between the wrist and the middle finger's knuckle (a little past it:
+        0.55 of the way), :data:`PALM_HALF_THICKNESS` (scaled) towards the palm side.
+        Two clapping hands touch here.
+        """
+        if side not in ("L", "R"):
+            raise ValueError("side is 'L' or 'R'")
+        knuckle = self.offsets()[_INDEX[f"{side}Middle1"]]
+        return 0.55 * knuckle + np.array([0.0, -PALM_HALF_THICKNESS * self.height / 1.75 * self.hand_scale, 0.0])
 
     def tip_lengths(self) -> dict[str, float]:
         """Lengths of the segments that end in no joint: the head top, the toes, the distal phalanges."""

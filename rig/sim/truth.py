@@ -23,9 +23,33 @@
     sample), ``dropped`` (1 = never reached the recorder: an overflow).
 ``pulsebox.csv``
     the pulse box's own record (see :mod:`rig.sim.pulsebox`).
+``claps.csv``
+    one row per clap contact of a ``claps`` activity (:mod:`rig.sim.activities`),
+    written as the mocap stream passes it: ``performer`` (asset name),
+    ``performer_index`` (1-based), ``clap`` (1.. within the activity),
+    ``genlock_time_s`` (T of the contact: the palms touch), ``audio_sample`` (the
+    true, fractional audio sample index at T), ``contact_x``/``_y``/``_z`` (world, m:
+    the midpoint of the two palms' surface centres), then per microphone ``mic1``
+    (performer 1's headset mic) and ``mic2``: ``mic<i>_distance_m`` (contact point to
+    mic at T), ``mic<i>_travel_s`` (that distance at 343 m/s) and
+    ``mic<i>_arrival_sample`` (fractional sample index where the clap's sound begins
+    in that mic's signal: the sample at T + travel). Which interface channel carries
+    which mic is the headsets' business (``swap-mics`` swaps them; ``meta.json``
+    has the faults).
+``bodies.json``
+    per performer (keyed by asset name) the true body the calibration should
+    measure back: ``index`` (1-based), ``skeleton_id``, ``height``, ``hand_scale``,
+    ``bone_lengths`` (bone name → metres: :meth:`rig.sim.skeleton.Body.bone_lengths`,
+    the distance from the parent's joint; for ``Hip`` the hip height),
+    ``offsets`` (bone name → [x, y, z], the T-pose offset from the parent joint in
+    the skeleton frame), ``tip_lengths`` (head top, toes, distal phalanges) and
+    ``mic_offset`` ([x, y, z] in the Head bone's frame).
 ``events.jsonl``
     one JSON object per event: ``{"event": "restart"|"model_change"|"recording"|
-    "frame_rate"|"drift_onset"|..., "genlock_time": T, ...}``.
+    "frame_rate"|"drift_onset"|"activity"|..., "genlock_time": T, ...}``. An
+    ``activity`` event (written when the change is scheduled) has ``performer``
+    (name), ``performer_index`` (1-based), ``activity`` and ``genlock_time`` (when
+    the change takes effect; the pose blends over the next 0.3 s).
 
 Rows are appended as they happen and flushed at least once a second, so a
 simulation that is killed leaves a readable truth up to that point.
@@ -42,6 +66,10 @@ from pathlib import Path
 FRAME_COLUMNS = ("frame_number", "genlock_index", "genlock_time_s", "audio_sample", "mid_exposure_ticks", "sent_host_ns", "outcome")
 PULSE_COLUMNS = ("pulse_index", "genlock_time_s", "audio_sample")
 BLOCK_COLUMNS = ("block", "first_sample", "frames", "genlock_time_s", "dropped")
+CLAP_COLUMNS = (
+    "performer", "performer_index", "clap", "genlock_time_s", "audio_sample", "contact_x", "contact_y", "contact_z",
+    "mic1_distance_m", "mic1_travel_s", "mic1_arrival_sample", "mic2_distance_m", "mic2_travel_s", "mic2_arrival_sample",
+)  # fmt: skip
 
 
 class TruthWriter:
@@ -50,14 +78,14 @@ class TruthWriter:
     def __init__(self, directory: str | Path, meta: dict):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
-        for name in ("meta.json", "frames.csv", "pulses.csv", "audio_blocks.csv", "events.jsonl"):
+        for name in ("meta.json", "frames.csv", "pulses.csv", "audio_blocks.csv", "claps.csv", "bodies.json", "events.jsonl"):
             if (self.directory / name).exists():
                 raise FileExistsError(f"{self.directory / name} exists: ground truth is never overwritten; choose an empty directory")
         (self.directory / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
         self._lock = threading.Lock()
         self._files = {}
         self._writers = {}
-        for name, columns in (("frames", FRAME_COLUMNS), ("pulses", PULSE_COLUMNS), ("audio_blocks", BLOCK_COLUMNS)):
+        for name, columns in (("frames", FRAME_COLUMNS), ("pulses", PULSE_COLUMNS), ("audio_blocks", BLOCK_COLUMNS), ("claps", CLAP_COLUMNS)):
             f = open(self.directory / f"{name}.csv", "w", newline="")
             writer = csv.writer(f)
             writer.writerow(columns)
@@ -86,6 +114,21 @@ class TruthWriter:
 
     def audio_block(self, block: int, first_sample: int, frames: int, genlock_time_s: float, dropped: bool) -> None:
         self._row("audio_blocks", (block, first_sample, frames, repr(float(genlock_time_s)), int(bool(dropped))))
+
+    def clap(self, performer: str, performer_index: int, clap: int, genlock_time_s: float, audio_sample: float,
+             contact, distance_m, travel_s, arrival_sample) -> None:
+        """One clap contact; ``distance_m``, ``travel_s``, ``arrival_sample`` are per mic (performer 1's first)."""
+        per_mic = [repr(float(v)) for m in (0, 1) for v in (distance_m[m], travel_s[m], arrival_sample[m])]
+        self._row("claps", (performer, int(performer_index), int(clap), repr(float(genlock_time_s)), repr(float(audio_sample)),
+                            *(repr(float(c)) for c in contact), *per_mic))  # fmt: skip
+
+    def bodies(self, bodies: dict) -> None:
+        """Write ``bodies.json`` (once): the performers' true bodies, see the module docstring."""
+        path = self.directory / "bodies.json"
+        with self._lock:
+            if path.exists():
+                raise FileExistsError(f"{path} exists: ground truth is never overwritten")
+            path.write_text(json.dumps(bodies, indent=2) + "\n")
 
     def event(self, event: str, **fields) -> None:
         with self._lock:
