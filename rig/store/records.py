@@ -17,6 +17,8 @@ Use::
             ...
         r.truncated_at, r.complete_records
     idx = read_index(path)              # numpy arrays: idx.offset, idx.length, idx.recv_ns, idx.wall_ns
+    with scan_records(path) as scan:    # every record located, CRCs checked, the file kept mapped
+        scan.offset, scan.length, scan.recv_ns, scan.buffer
 
 On-disk format (all integers little-endian)::
 
@@ -77,8 +79,10 @@ __all__ = [
     "RecordReader",
     "RecordWriter",
     "RecoveryReport",
+    "RecordScan",
     "read_index",
     "recover",
+    "scan_records",
 ]
 
 FILE_MAGIC = b"THRREC\r\n"
@@ -532,3 +536,109 @@ def read_index(path: str | os.PathLike[str], *, verify_crc: bool = False) -> Rec
         recv = np.concatenate((recv, t[:, 2]))
         wall = np.concatenate((wall, t[:, 3]))
     return RecordIndex(offsets, lengths, recv, wall, truncated_at)
+
+
+class RecordScan:
+    """Every record of a file located at once, the file kept mapped: :func:`scan_records`.
+
+    ``offset``, ``length``, ``recv_ns``, ``wall_ns`` are int64 arrays (one entry a record, in
+    file order, exactly the records :class:`RecordReader` yields); ``buffer`` is the whole file
+    as a read-only uint8 array, so record ``i``'s payload is
+    ``buffer[offset[i] + RECORD_HEADER_SIZE : offset[i] + RECORD_HEADER_SIZE + length[i]]``.
+    ``truncated_at``, ``skipped_bytes``, ``skipped_regions``, ``complete_records``, ``kind``
+    and ``created_utc_ns`` are as the reader reports them after a full iteration.
+    """
+
+    def __init__(self, reader: RecordReader, offset: np.ndarray, length: np.ndarray, recv_ns: np.ndarray,
+                 wall_ns: np.ndarray) -> None:  # fmt: skip
+        self.path = reader.path
+        self.kind = reader.kind
+        self.created_utc_ns = reader.created_utc_ns
+        self.size = reader.size
+        self.truncated_at = reader.truncated_at
+        self.skipped_bytes = reader.skipped_bytes
+        self.skipped_regions = list(reader.skipped_regions)
+        self.complete_records = reader.complete_records
+        self.offset, self.length, self.recv_ns, self.wall_ns = offset, length, recv_ns, wall_ns
+        self._reader = reader
+        self.buffer = np.frombuffer(reader._mm, np.uint8)
+
+    def __len__(self) -> int:
+        return len(self.offset)
+
+    def payload(self, i: int) -> bytes:
+        """Record ``i``'s payload (a copy)."""
+        start = int(self.offset[i]) + RECORD_HEADER_SIZE
+        return self._reader._mm[start : start + int(self.length[i])]
+
+    def close(self) -> None:
+        """Unmap the file; arrays still viewing ``buffer`` keep the mapping alive until they go."""
+        self.buffer = None  # type: ignore[assignment]
+        reader = self._reader
+        try:
+            for it in list(reader._active):
+                it.close()
+            reader._mm.close()
+        except BufferError:  # a caller still holds a view: the mapping goes with it
+            log.debug("%s: still viewed at close; left to the garbage collector", self.path)
+        finally:
+            reader._fh.close()
+
+    def __enter__(self) -> RecordScan:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def scan_records(path: str | os.PathLike[str], *, resync: bool = False) -> RecordScan:
+    """All records of a file, as :class:`RecordReader` reads them, in one pass without payload copies.
+
+    ::
+
+        with scan_records(take / "mocap" / "packets.rec", resync=True) as scan:
+            payload_at = scan.offset + RECORD_HEADER_SIZE      # into scan.buffer
+
+    The same rules and the same results as iterating a :class:`RecordReader` (every CRC
+    checked; torn tail, resync and corruption handled and logged by the reader's own loop from
+    the first defect on), for a fraction of the cost: no Record tuples, no payload copies.
+    Raises :class:`RecordFileError` like the reader (an unreadable header; corruption without
+    ``resync``).
+    """
+    reader = RecordReader(path, resync=resync)
+    try:
+        mm, size = reader._mm, reader.size
+        unpack = _RECORD_HEADER.unpack_from
+        crc32 = zlib.crc32
+        offsets: list[int] = []
+        append = offsets.append
+        off = reader._start
+        with memoryview(mm) as view:
+            # The reader's fast path, without the generator: stops at the first defect.
+            while off + RECORD_HEADER_SIZE <= size:
+                sync, n, _recv, _wall, crc = unpack(mm, off)
+                end = off + RECORD_HEADER_SIZE + n
+                if sync != SYNC or n > MAX_PAYLOAD or end > size:
+                    break
+                if crc32(view[off + RECORD_HEADER_SIZE : end], crc32(view[off : off + _CRC_SPAN])) != crc:
+                    break
+                append(off)
+                off = end
+        reader.complete_records = len(offsets)
+        tail: list[tuple] = []
+        if off < size:  # a defect (or a torn header): the reader's loop takes over from here
+            tail = [r[:1] for r in reader._iter_from(off, with_payload=False)]
+            offsets.extend(t[0] for t in tail)
+        off_a = np.asarray(offsets, np.int64)
+        if off_a.size:
+            buf = np.frombuffer(mm, np.uint8)
+            heads = buf[off_a[:, None] + np.arange(RECORD_HEADER_SIZE)].view(_RECORD_DTYPE).ravel()
+            del buf
+            length = heads["length"].astype(np.int64)
+            recv, wall = heads["recv_ns"].astype(np.int64), heads["wall_ns"].astype(np.int64)
+        else:
+            length = recv = wall = np.zeros(0, np.int64)
+        return RecordScan(reader, off_a, length, recv, wall)
+    except BaseException:
+        reader.close()
+        raise

@@ -126,3 +126,60 @@ def read_audio(take_dir: str | os.PathLike[str], start: int, stop: int, *,
             raise OSError(f"{seg.path}: read {len(block)} frames at {lo - seg.first_position}, expected {hi - lo}")
         out[lo - start : hi - start] = block
     return out
+
+
+def _data_offset(path: Path) -> int | None:
+    """Byte offset of the sample data of a RIFF/RF64 WAVE file (its ``data`` chunk), or None."""
+    import struct
+
+    with open(path, "rb") as f:
+        head = f.read(12)
+        if len(head) < 12 or head[:4] not in (b"RIFF", b"RF64") or head[8:12] != b"WAVE":
+            return None
+        pos = 12
+        for _ in range(64):  # a few chunks precede the data: ds64, fmt, maybe JUNK/fact/bext
+            f.seek(pos)
+            chunk = f.read(8)
+            if len(chunk) < 8:
+                return None
+            cid, size = struct.unpack("<4sI", chunk)
+            if cid == b"data":
+                return pos + 8
+            pos += 8 + size + (size & 1)
+    return None
+
+
+def read_column(path: str | os.PathLike[str], column: int, chunk_frames: int):
+    """Yield one channel of an audio file as float32 chunks of ``chunk_frames`` (the last shorter).
+
+    The very values ``soundfile`` gives (``read(dtype="float32")[:, column]``). A PCM_24
+    little-endian WAVE/RF64 file is read straight from its data chunk, only the bytes of that
+    column converted (libsndfile's own rule: the 24-bit value in the top of an int32, times
+    2**-31, exact in float32); any other file through soundfile.
+    """
+    import soundfile as sf
+
+    path = Path(path)
+    info = sf.info(str(path))
+    offset = _data_offset(path) if info.subtype == "PCM_24" and info.endian in ("FILE", "LITTLE") and info.format in ("WAV", "RF64", "WAVEX") else None
+    frame_bytes = 3 * info.channels
+    if offset is not None and offset + info.frames * frame_bytes <= path.stat().st_size:
+        import mmap
+
+        with open(path, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            # int32 words ending with the sample's 3 bytes (the byte before it is the previous
+            # channel's, or the data chunk's size for column 0): masked, the value << 8 that libsndfile makes
+            words = np.ndarray((info.frames,), "<i4", buffer=mm, offset=offset + 3 * column - 1, strides=(frame_bytes,))
+            scale = np.float32(1.0 / 2147483648.0)
+            try:
+                for a in range(0, info.frames, chunk_frames):
+                    yield (words[a : a + chunk_frames] & np.int32(-256)).astype(np.float32) * scale
+            finally:
+                del words
+        return
+    with sf.SoundFile(str(path)) as f:
+        while True:
+            chunk = f.read(chunk_frames, dtype="float32", always_2d=True)
+            if not len(chunk):
+                return
+            yield chunk[:, column]

@@ -56,6 +56,12 @@ numbers run on across a recorder restart: the restart is a gap of missing frames
 segments concatenated (the box's index runs on), the audio segments as below. Each restart
 is a warning (``"mocap: recorder restarted 1 time(s): 2 segments"``).
 
+Finalize's work is spread over the machine's two cores (it runs after the take, when the
+recorders are idle): the recorders' files are hashed and the sync channel's edges found on
+worker threads while the motion decodes, and motion.npz is written (and hashed) by a thread
+while the sync map is computed. Each result is used only if it still describes the file on
+disk (inode, size, mtime), so the manifest is the one a serial run would write.
+
 Audio positions (the sync map's ``audio_sample``, ``audio_summary.files``, :func:`read_audio`)
 index the **concatenation** of the segments' ``input.rf64`` files in order, segment 0 first
 (:func:`rig.take.audio_files.audio_segments`). Within one file a position is the block log's
@@ -74,6 +80,7 @@ import json
 import logging
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -87,9 +94,9 @@ from rig.natnet.version import Version
 from rig.store import RecordFileError, RecordReader, create_take_dir, validate_name
 from rig.store import recover as recover_records
 
-from .audio_files import AUDIO_DIR, AUDIO_FILE, AudioSegment, audio_segments, read_audio
+from .audio_files import AUDIO_DIR, AUDIO_FILE, AudioSegment, audio_segments, read_audio, read_column
 from .audio_files import _scan as _scan_audio
-from .motion import PACKETS, SEGMENT_PREFIX, STREAM, finalize_motion, segment_dirs
+from .motion import MOTION, PACKETS, SEGMENT_PREFIX, STREAM, MocapScan, finalize_motion, scan_mocap, segment_dirs, start_finalize_motion
 from .sync import AudioLog, MocapLog, PulseLog, SyncInputs, compute_sync_map
 
 log = logging.getLogger(__name__)
@@ -286,16 +293,38 @@ def _snap_fps(fps: float) -> float:
     return best if abs(best - fps) <= 5e-4 * best else round(fps, 3)
 
 
-def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str]) -> tuple[MocapLog, dict]:
-    """One MocapLog over the mocap segments in order (recv_ns is host monotonic: one clock for all processes)."""
+def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str], scan: MocapScan | None = None) -> tuple[MocapLog, dict]:
+    """One MocapLog over the mocap segments in order (recv_ns is host monotonic: one clock for all processes).
+
+    ``scan`` (:func:`rig.take.motion.scan_mocap` of the same segments) saves reading the
+    packets again: its frame log gives what the datagram-by-datagram loop below would.
+    """
     numbers, recv, mid, transmit, stamps = [], [], [], [], []
     datagrams = undecodable = 0
     clock = None
-    for segment in segment_paths:
+    frame_log = None
+    if scan is not None and [Path(s.path) for s in scan.segments] == [Path(p) for p in segment_paths]:
+        frame_log = scan.frame_log()
+    for s_i, segment in enumerate(segment_paths):
         stream = json.loads((segment / STREAM).read_text(encoding="utf-8")) if (segment / STREAM).exists() else {}
         base = Version.parse(stream["natnet_version"]) if stream.get("natnet_version") else None
         changes = sorted((int(i), Version.parse(v)) for i, v in stream.get("version_changes", []))  # this segment's indices
         clock = clock or stream.get("clock_frequency")
+        if frame_log is not None:
+            entry = frame_log[s_i]
+            if entry["open_error"] is not None:
+                if len(segment_paths) == 1:
+                    raise entry["open_error"]
+                warnings.append(f"mocap log: {_rel(segment)}/{PACKETS} is unreadable, its frames are left out: {entry['open_error']}")
+                continue
+            datagrams += entry["datagrams"]
+            undecodable += entry["undecodable"]
+            numbers.append(entry["frame_number"])
+            recv.append(entry["recv_ns"])
+            mid.append(entry["mid_exposure_ticks"])
+            transmit.append(entry["transmit_ticks"])
+            stamps.append(entry["timestamp"])
+            continue
         try:
             reader = RecordReader(segment / PACKETS, resync=True)
         except RecordFileError as exc:
@@ -303,6 +332,7 @@ def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str]) -
                 raise
             warnings.append(f"mocap log: {_rel(segment)}/{PACKETS} is unreadable, its frames are left out: {exc}")
             continue
+        s_numbers, s_recv, s_mid, s_transmit, s_stamps = [], [], [], [], []
         with reader:
             for index, record in enumerate(reader):
                 datagrams += 1
@@ -318,12 +348,20 @@ def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str]) -
                 except NatNetDecodeError:  # malformed: counted, skipped (finalize_motion logs where)
                     undecodable += 1
                     continue
-                numbers.append(number)
-                recv.append(record.recv_ns)
-                mid.append(suffix.get("mid_exposure_ticks") or 0)
-                transmit.append(suffix.get("transmit_ticks") or 0)
+                s_numbers.append(number)
+                s_recv.append(record.recv_ns)
+                s_mid.append(suffix.get("mid_exposure_ticks") or 0)
+                s_transmit.append(suffix.get("transmit_ticks") or 0)
                 stamp = suffix.get("timestamp")
-                stamps.append(np.nan if stamp is None else stamp)
+                s_stamps.append(np.nan if stamp is None else stamp)
+        numbers.append(np.asarray(s_numbers, np.int64))
+        recv.append(np.asarray(s_recv, np.int64))
+        mid.append(np.asarray(s_mid, np.int64))
+        transmit.append(np.asarray(s_transmit, np.int64))
+        stamps.append(np.asarray(s_stamps, np.float64))
+    join = (lambda parts, dtype: np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype))
+    numbers, recv, mid, transmit, stamps = (join(numbers, np.int64), join(recv, np.int64), join(mid, np.int64),
+                                            join(transmit, np.int64), join(stamps, np.float64))  # fmt: skip
     fn = np.asarray(numbers, np.int64)
     fps, source = (manifest.get("rates") or {}).get("fps"), "manifest"
     if not fps:
@@ -338,7 +376,7 @@ def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str]) -
             if ok.sum() < 3:
                 raise ValueError("too few frames to measure the frame rate")
             fps, source = _snap_fps(float(1e9 / np.median(dr[ok] / dn[ok]))), "receive times"
-    has_ticks = clock and any(mid)
+    has_ticks = clock and bool(np.any(mid))
     m = MocapLog(fn, np.asarray(recv, np.int64), float(fps),
                  np.asarray(mid, np.int64) if has_ticks else None, np.asarray(transmit, np.int64) if has_ticks else None,
                  int(clock) if has_ticks else None)  # fmt: skip
@@ -346,26 +384,80 @@ def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str]) -
 
 
 def _sync_edges(path: Path, column: int, sample_rate: int, offset: int) -> np.ndarray:
-    """Rising edges of the sync column of one audio file, as positions ``offset + frame``."""
-    import soundfile as sf
+    """Rising edges of the sync column of one audio file, as positions ``offset + frame``.
 
+    Only that column is read (:func:`rig.take.audio_files.read_column`: the values soundfile
+    gives), in chunks of ``CHUNK_S`` seconds.
+    """
     from rig.pulse.edges import EdgeDetector
 
     detector = EdgeDetector(sample_rate)  # a fresh detector per file: the signal is not continuous across a seam
-    found, pos, step = [], offset, int(CHUNK_S * sample_rate)
-    with sf.SoundFile(path) as f:
-        while True:
-            chunk = f.read(step, dtype="float32", always_2d=True)
-            if not len(chunk):
-                break
-            found.append(detector.feed(chunk[:, column], pos))
-            pos += len(chunk)
+    found, pos = [], offset
+    for chunk in read_column(path, column, int(CHUNK_S * sample_rate)):
+        found.append(detector.feed(chunk, pos))
+        pos += len(chunk)
     found.append(detector.flush())
     return np.concatenate(found)
 
 
-def _audio_log(take_dir: Path, manifest: dict, warnings: list[str]) -> tuple[AudioLog, dict]:
-    """One AudioLog over the audio segments: positions in the concatenation of their files (module docstring)."""
+def _all_sync_edges(files: list[AudioSegment], column: int) -> np.ndarray:
+    return np.concatenate([_sync_edges(f.path, column, f.sample_rate, f.first_position) for f in files])
+
+
+def _edges_key(files: list[AudioSegment], column: int) -> tuple:
+    return tuple((str(f.path), f.first_position, f.frames, f.sample_rate, f.channels, _stat_key(f.path)) for f in files), column
+
+
+def _prefetch_sync_edges(pool: ThreadPoolExecutor, take_dir: Path, manifest: dict):
+    """Start the sync edges of the take's audio files on ``pool``: ``(key, future)``, or None if there are none to find."""
+    try:
+        files, _ = _scan_audio(take_dir)
+        column = _sync_column(manifest)
+    except Exception:  # _audio_log meets the same problem and reports it
+        return None
+    if not files or column is None or not 0 <= column < files[0].channels:
+        return None
+    return _edges_key(files, column), pool.submit(_all_sync_edges, files, column)
+
+
+def _stat_key(path: Path) -> tuple | None:
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def _hash_if_unchanged(path: Path) -> tuple[tuple | None, str]:
+    before = _stat_key(path)
+    digest = _sha256(path)
+    return (before if _stat_key(path) == before else None), digest
+
+
+def _prefetch_checksums(pool: ThreadPoolExecutor, take_dir: Path, rels: list[str]) -> dict:
+    """sha256 of files on ``pool``, biggest first: {rel: future of (stat key or None, hex)}."""
+    rels = sorted(rels, key=lambda r: -((_stat_key(take_dir / r) or (0, 0))[1]))
+    return {rel: pool.submit(_hash_if_unchanged, take_dir / rel) for rel in rels if rel != EVENTS}
+
+
+def _checksum(path: Path, job) -> str:
+    """sha256 of ``path``: from ``job`` if it hashed the file as it is now, else computed here."""
+    if job is not None:
+        try:
+            key, digest = job if isinstance(job, tuple) else job.result()
+        except Exception:
+            key = None
+        if key is not None and key == _stat_key(path):
+            return digest
+    return _sha256(path)
+
+
+def _audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_job=None) -> tuple[AudioLog, dict]:
+    """One AudioLog over the audio segments: positions in the concatenation of their files (module docstring).
+
+    ``edges_job`` (:func:`_prefetch_sync_edges`) has the sync edges computed already, if it
+    was started on these very files and column.
+    """
     from rig.audio.capture import INPUT_OVERFLOW, read_block_log
 
     audio = take_dir / AUDIO_DIR
@@ -424,7 +516,10 @@ def _audio_log(take_dir: Path, manifest: dict, warnings: list[str]) -> tuple[Aud
         total = files[-1].stop_position
         summary.update(sample_rate=sample_rate, channels=files[0].channels, frames=total, seconds=total / sample_rate)
         if column is not None:
-            edges = np.concatenate([_sync_edges(f.path, column, f.sample_rate, f.first_position) for f in files])
+            if edges_job is not None and edges_job[0] == _edges_key(files, column):
+                edges = edges_job[1].result()
+            else:
+                edges = _all_sync_edges(files, column)
             summary["sync_edges"] = int(len(edges))
     else:
         warnings.append(f"audio/{AUDIO_FILE} is missing: sync edges unavailable")
@@ -492,13 +587,44 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
                     warnings.append(f"{role}: {d.relative_to(take_dir).as_posix()} has no {main}")
     found = {"mocap": _segments_of(take_dir, "mocap", PACKETS), "pulse": _segments_of(take_dir, "pulse", PULSE_EVENTS)}
 
+    # The other core: checksums of the recorders' files and the sync channel's edges, while the
+    # motion decodes here (hashlib and numpy release the GIL). Each result is used only if it
+    # still describes the file on disk when it is needed, so the outcome is the serial one.
+    pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="finalize")
+    writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="finalize-motion")
+    scan = None
+    try:
+        edges_job = _prefetch_sync_edges(pool, take_dir, manifest)
+        written = {f"mocap/{MOTION}", "sync.npz", "sync.json", EVENTS}  # finalize rewrites these: hashed once written
+        hashes = _prefetch_checksums(pool, take_dir, [r for r in _data_files(take_dir) if r not in written])
+        if found["mocap"]:
+            try:
+                scan = scan_mocap(mocap_dir, found["mocap"])
+            except Exception as exc:  # the per-part paths below report it as before
+                log.debug("%s: one-pass mocap read failed (%s); reading part by part", take_dir, exc)
+        return _finalize(take_dir, manifest, warnings, segments, found, scan, edges_job, hashes, pool, writer)
+    finally:
+        writer.shutdown(wait=True)
+        if scan is not None:
+            scan.close()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _finalize(take_dir: Path, manifest: dict, warnings: list[str], segments: dict, found: dict, scan: MocapScan | None,
+              edges_job, hashes: dict, pool: ThreadPoolExecutor, writer: ThreadPoolExecutor) -> dict:  # fmt: skip
+    mocap_dir = take_dir / "mocap"
     motion = None
+    motion_written = None  # (future path, index in warnings, summary) while motion.npz is being written
     if found["mocap"]:
         try:
-            with np.load(finalize_motion(mocap_dir, segments=found["mocap"])) as mz:
-                names = [str(n) for n in mz["performers"]]
-                motion = {"performers": names, "frames": {n: int(len(mz[f"{n}/frame_number"])) for n in names},
-                          "malformed": int(mz["malformed"])}  # fmt: skip
+            if scan is not None:  # the arrays here; the file written by another thread while the sync map is made
+                future, summary = start_finalize_motion(mocap_dir, scan, writer)
+                motion_written = future, len(warnings), summary
+            else:
+                with np.load(finalize_motion(mocap_dir, segments=found["mocap"])) as mz:
+                    names = [str(n) for n in mz["performers"]]
+                    motion = {"performers": names, "frames": {n: int(len(mz[f"{n}/frame_number"])) for n in names},
+                              "malformed": int(mz["malformed"])}  # fmt: skip
         except Exception as exc:
             warnings.append(f"motion: {type(exc).__name__}: {exc}")
     else:
@@ -507,14 +633,14 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
     mocap_log = mocap_summary = None
     if found["mocap"]:
         try:
-            mocap_log, mocap_summary = _mocap_log(found["mocap"], manifest, warnings)
+            mocap_log, mocap_summary = _mocap_log(found["mocap"], manifest, warnings, scan=scan)
         except Exception as exc:
             warnings.append(f"mocap log: {type(exc).__name__}: {exc}")
 
     audio_log = audio_summary = None
     if _segments_of(take_dir, AUDIO_DIR, BLOCK_LOG):
         try:
-            audio_log, audio_summary = _audio_log(take_dir, manifest, warnings)
+            audio_log, audio_summary = _audio_log(take_dir, manifest, warnings, edges_job=edges_job)
         except Exception as exc:
             warnings.append(f"audio: {type(exc).__name__}: {exc}")
     else:
@@ -540,13 +666,24 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
     else:
         warnings.append("sync map: not computed (needs both mocap and audio)")
 
+    if motion_written is not None:
+        future, at, summary = motion_written
+        try:
+            _, key, digest = future.result()
+            hashes[f"mocap/{MOTION}"] = (key, digest)  # hashed as it was written
+            motion = summary
+        except Exception as exc:  # in the place the warning had when finalize_motion ran first
+            warnings.insert(at, f"motion: {type(exc).__name__}: {exc}")
+
     for w in warnings:
         log.warning("%s: %s", take_dir, w)
     _append_event(take_dir, "finalize", warnings=warnings, verdict=sync["verdict"] if sync else None)
+    rels = _data_files(take_dir)
+    hashes.update(_prefetch_checksums(pool, take_dir, [r for r in rels if r not in hashes]))
     files = {}
-    for rel in _data_files(take_dir):
+    for rel in rels:
         path = take_dir / rel
-        files[rel] = {"size": path.stat().st_size, "sha256": _sha256(path)}
+        files[rel] = {"size": path.stat().st_size, "sha256": _checksum(path, hashes.get(rel))}
     manifest.update(
         state="recovered" if manifest["state"] == "recovered" else "ready", finalized_utc=_utc(time.time_ns()),
         files=files, motion=motion, mocap=mocap_summary, audio_summary=audio_summary, sync=sync, warnings=warnings,

@@ -10,6 +10,17 @@ A pure function of ``packets.rec``, ``modeldef.rec`` and ``stream.json`` (writte
 :mod:`rig.recorders.mocap`; their layout is described there and in ARCHITECTURE "The take
 on disk"), so a decoder fix can re-decode any old take.
 
+Speed (a 20-minute two-performer take is 108,000 datagrams, 1.2 GB): ``packets.rec`` is read
+once (:func:`scan_mocap` → :func:`rig.store.records.scan_records`: records located and
+CRC-checked in one loop, the file kept mapped, no payload copies); the frames are walked in
+bulk (:func:`rig.natnet.decode.index_frames`) and the bone and marker records copied straight
+from the mapping into the arrays, a few thousand frames at a time; any datagram the bulk walk
+does not vouch for goes through :func:`rig.natnet.decode.decode` as before, which alone says
+what is malformed and why. ``motion.npz`` has np.savez's very bytes; finalize streams it
+(:func:`start_finalize_motion`: written, and hashed, by another thread while the rest is made).
+The same scan gives the mocap timing log (:meth:`MocapScan.frame_log`). The datagram-by-
+datagram path is kept as ``_finalize_motion_per_record``: the tests hold the two equal.
+
 Recorder segments: when a recorder process crashes during a take, the supervisor
 (:mod:`rig.coordinator.supervisor`) restarts it into ``<role>/segment-1/``, then
 ``segment-2/`` ...; the first process wrote into ``<role>/`` itself (segment 0). Each
@@ -32,7 +43,7 @@ import numpy as np
 
 from rig.natnet.decode import HEADER, decode
 from rig.natnet.errors import NatNetDecodeError
-from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, FrameOfData, MessageId, ModelDefinitions, RigidBodyParams
+from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, FrameOfData, _split_id, MessageId, ModelDefinitions, RigidBodyParams
 from rig.natnet.version import Version
 from rig.store.records import RecordFileError, RecordReader
 
@@ -48,7 +59,7 @@ _SEGMENT_RE = re.compile(r"segment-([1-9][0-9]*)")  # segment 0 is the role dire
 _FRAME = MessageId.FRAME_OF_DATA
 _MODEL_DEF = MessageId.MODEL_DEF
 
-__all__ = ["finalize_motion", "segment_dirs", "PACKETS", "MODELDEF", "STREAM", "MOTION", "SEGMENT_PREFIX"]
+__all__ = ["finalize_motion", "start_finalize_motion", "scan_mocap", "MocapScan", "segment_dirs", "PACKETS", "MODELDEF", "STREAM", "MOTION", "SEGMENT_PREFIX"]
 
 
 def segment_dirs(role_dir: str | os.PathLike[str]) -> list[Path]:
@@ -140,7 +151,8 @@ class _Performer:
         self.description = None  # the SkeletonDescription in force at the first frame
 
 
-def finalize_motion(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None) -> Path:
+def finalize_motion(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None, *,
+                    scan: "MocapScan | None" = None) -> Path:
     """Decode ``packets.rec`` (of every recorder segment) into ``motion.npz`` (atomically) and return its path.
 
     ::
@@ -183,6 +195,16 @@ def finalize_motion(directory: str | os.PathLike[str], segments: Sequence[str | 
       ``segment_natnet_version`` str, ``segment_truncated_at`` int64 (-1: ended cleanly),
       ``segment_frames`` int64 (frame datagrams decoded).
     """
+    directory = Path(directory)
+    if scan is not None:
+        return _finalize_scanned(directory, scan)
+    dirs = segment_dirs(directory) if segments is None else [Path(d) for d in segments]
+    with scan_mocap(directory, dirs or [directory]) as own:  # a missing directory reads as empty (logged)
+        return _finalize_scanned(directory, own)
+
+
+def _finalize_motion_per_record(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None) -> Path:
+    """:func:`finalize_motion` as it was: every datagram through :func:`decode` (the reference of the fast path)."""
     directory = Path(directory)
     t0 = time.perf_counter()
     dirs = segment_dirs(directory) if segments is None else [Path(d) for d in segments]
@@ -330,13 +352,7 @@ def finalize_motion(directory: str | os.PathLike[str], segments: Sequence[str | 
     out["segment_truncated_at"] = np.asarray(truncated, np.int64)
     out["segment_frames"] = np.asarray(segment_frames, np.int64)
 
-    path = directory / MOTION
-    tmp = directory / (MOTION + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **out)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    path = _write_motion(directory, out)
     log.info("%s: %d datagrams in %d segment(s), %d frames, %d performers, %d malformed, %d runs in %.2f s",
              path, sum(len(seg.packets) for seg in segs), len(segs), len(m_fn), len(names), len(malformed_offsets), run + 1,
              time.perf_counter() - t0)  # fmt: skip
@@ -357,3 +373,645 @@ def _unique_order(run: np.ndarray, frame_number: np.ndarray) -> np.ndarray:
     keep = np.ones(order.size, bool)
     keep[1:] = (r[1:] != r[:-1]) | (f[1:] != f[:-1])
     return order[keep]
+
+
+def _write_motion(directory: Path, out: dict[str, np.ndarray]) -> Path:
+    with _NpzWriter(directory / MOTION) as w:
+        for key, value in out.items():
+            w.add(key, value)
+    return w.path
+
+
+class _NpzWriter:
+    """``np.savez(path, **arrays)`` one array at a time, atomically, with the file's sha256 on the way.
+
+    The very bytes of ``np.savez`` (its loop: one stored zip64 member per array, written by
+    ``numpy.lib.format.write_array``), so that arrays can be written while the next are still
+    being made. Written to ``<path>.tmp``, fsync'ed, renamed into place at :meth:`close`. The
+    sha256 is of the bytes as they end up on disk: a member's bytes are final once it is closed
+    (zipfile patches its local header then), so they are hashed from the file behind the writing.
+    """
+
+    def __init__(self, path: Path):
+        import zipfile
+
+        self.path = Path(path)
+        self.tmp = self.path.with_name(self.path.name + ".tmp")
+        self.sha256: str | None = None
+        self.stat_key: tuple | None = None
+        self._f = open(self.tmp, "wb")
+        self._zip = zipfile.ZipFile(self._f, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True)
+        self._rf = open(self.tmp, "rb", buffering=0)
+        self._hash = __import__("hashlib").sha256()
+        self._hashed = 0
+        # The hashing follows the writing in its own thread (hashlib releases the GIL): the bytes
+        # up to the end of the last closed member are final, read back from the page cache.
+        import queue
+        import threading
+
+        self._ends: queue.SimpleQueue = queue.SimpleQueue()
+        self._hash_error: BaseException | None = None
+        self._hasher = threading.Thread(target=self._hash_loop, name="npz-sha256", daemon=True)
+        self._hasher.start()
+
+    def add(self, key: str, value) -> None:
+        with self._zip.open(key + ".npy", "w", force_zip64=True) as fid:
+            np.lib.format.write_array(fid, np.asanyarray(value), allow_pickle=True, pickle_kwargs=None)
+        self._f.flush()
+        self._ends.put(self._f.tell())
+
+    def _hash_loop(self) -> None:
+        while (end := self._ends.get()) is not None:
+            if self._hash_error is not None:
+                continue
+            try:
+                while self._hashed < end:  # pread: exactly these bytes, nothing read ahead and kept (it may change)
+                    chunk = os.pread(self._rf.fileno(), min(8 << 20, end - self._hashed), self._hashed)
+                    if not chunk:
+                        raise OSError(f"{self.tmp}: shorter than written ({self._hashed} of {end} bytes)")
+                    self._hash.update(chunk)
+                    self._hashed += len(chunk)
+            except BaseException as exc:
+                self._hash_error = exc
+
+    def _stop_hashing(self) -> None:
+        if self._hasher.is_alive():
+            self._ends.put(None)
+            self._hasher.join()
+
+    def close(self) -> Path:
+        try:
+            self._zip.close()
+            self._f.flush()
+            os.fsync(self._f.fileno())
+            self._ends.put(os.fstat(self._f.fileno()).st_size)
+            self._stop_hashing()
+            if self._hash_error is not None:
+                raise self._hash_error
+        finally:
+            self._stop_hashing()
+            self._f.close()
+            self._rf.close()
+        os.replace(self.tmp, self.path)
+        st = self.path.stat()
+        self.stat_key = (st.st_ino, st.st_size, st.st_mtime_ns)
+        self.sha256 = self._hash.hexdigest()
+        return self.path
+
+    def abort(self) -> None:
+        """Stop and remove the partial ``.tmp`` (the previous motion.npz, if any, stays)."""
+        self._stop_hashing()
+        try:
+            self._zip.close()  # else its __del__ would, on a closed file
+        except Exception:
+            self._zip.fp = None
+        for f in (self._f, self._rf):
+            try:
+                f.close()
+            except Exception:
+                pass
+        try:
+            self.tmp.unlink()
+        except OSError:
+            pass
+
+    def __enter__(self) -> "_NpzWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+# ---------------------------------------------------------------------------- the one-pass path
+#
+# finalize reads packets.rec once (rig.store.records.scan_records: every record located and
+# CRC-checked without copying payloads), walks the frames in bulk (rig.natnet.decode.index_frames)
+# and copies the bone and marker records straight from the mapped file into the arrays. A datagram
+# the bulk walk does not vouch for goes through decode() one by one, as before, so what is
+# malformed, and why, is decided by the decoder alone. The same scan gives the mocap timing log.
+
+_HEAD = 4  # NatNet datagram header
+_CHUNK = 4096  # frames copied from the file at a time (a few MB of scratch, reused)
+_REC = 28  # rig.store.records.RECORD_HEADER_SIZE
+_SUFFIX_CODES = {"I": "<u4", "d": "<f8", "Q": "<u8", "f": "<f4", "h": "<i2"}
+
+
+def _rows(buf: np.ndarray, at: np.ndarray, nbytes: int) -> np.ndarray:
+    """``buf[at[i] : at[i] + nbytes]`` for every i, as an (n, nbytes) uint8 array (one memcpy a row)."""
+    if nbytes == 0 or not at.size:
+        return np.zeros((at.size, nbytes), np.uint8)
+    view = np.ndarray((buf.size - nbytes + 1,), np.dtype((np.void, nbytes)), buffer=buf, offset=0, strides=(1,))
+    return view[at].view(np.uint8).reshape(at.size, nbytes)
+
+
+class _ScannedSegment:
+    """One recorder segment's files, its packets.rec scanned once (located, CRC-checked, mapped)."""
+
+    def __init__(self, directory: Path, segment: Path):
+        from rig.store.records import scan_records
+
+        self.path = segment
+        self.name = _segment_name(directory, segment)
+        stream = json.loads((segment / STREAM).read_text(encoding="utf-8")) if (segment / STREAM).exists() else {}
+        self.stream = stream
+        self.base_version = Version.parse(stream["natnet_version"]) if stream.get("natnet_version") else None
+        self.changes = sorted((int(i), Version.parse(v)) for i, v in stream.get("version_changes", []))
+        self.scan = None
+        self.open_error: RecordFileError | None = None
+        self.missing = not (segment / PACKETS).exists()
+        if self.missing:
+            log.warning("%s is missing", segment / PACKETS)
+        else:
+            try:
+                self.scan = scan_records(segment / PACKETS, resync=True)
+            except RecordFileError as exc:  # an unreadable header: nothing in the file can be trusted
+                log.error("%s", exc)
+                self.open_error = exc
+        self.truncated_at = self.scan.truncated_at if self.scan is not None else None
+        self.defs_raw, _ = _read_records(segment / MODELDEF)
+        n = len(self.scan) if self.scan is not None else 0
+        empty = np.zeros(0, np.int64)
+        self.offset = self.scan.offset if n else empty
+        self.recv_ns = self.scan.recv_ns if n else empty
+        self.start = self.offset + _REC  # datagram start in the buffer
+        self.size = self.scan.length if n else empty  # datagram bytes
+        buf = self.scan.buffer if n else None
+        self.buffer = buf
+        # versions: 0 the base version, k >= 1 changes[k - 1] (the last change at or before the record)
+        self.versions = [self.base_version] + [v for _, v in self.changes]
+        firsts = np.array([i for i, _ in self.changes], np.int64)
+        self.version_index = np.searchsorted(firsts, np.arange(n), side="right") if self.changes else np.zeros(n, np.int64)
+        if n:
+            s = np.where(self.size >= 4, self.start, 0)
+            mid = buf[s].astype(np.int64) | (buf[s + 1].astype(np.int64) << 8)
+            self.message_id = np.where(self.size >= 4, mid, -1)
+        else:
+            self.message_id = empty
+
+    def __len__(self) -> int:
+        return len(self.offset)
+
+    def datagram(self, i: int) -> bytes:
+        return self.scan.payload(i)
+
+    def close(self) -> None:
+        self.buffer = None
+        if self.scan is not None:
+            self.scan.close()
+
+
+class MocapScan:
+    """The mocap segments of a take read once: for :func:`finalize_motion` and the timing log."""
+
+    def __init__(self, directory: Path, dirs: Sequence[Path]):
+        self.directory = Path(directory)
+        self.segments: list[_ScannedSegment] = []
+        try:
+            for d in dirs:
+                self.segments.append(_ScannedSegment(self.directory, Path(d)))
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        for seg in self.segments:
+            seg.close()
+
+    def __enter__(self) -> "MocapScan":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def frame_log(self) -> list[dict] | None:
+        """Per segment, the timing of every frame datagram as the mocap log reads it; ``None``: read it the slow way.
+
+        Each entry: ``{"open_error", "datagrams", "undecodable", "frame_number", "recv_ns",
+        "mid_exposure_ticks", "transmit_ticks", "timestamp"}``: exactly what
+        ``frame_number_of`` and ``frame_suffix_of`` give datagram by datagram. ``None`` when that
+        is not reproducible here (a frame without a version; tick counts past int64).
+        """
+        from rig.natnet.layout import layout_for
+
+        out = []
+        for seg in self.segments:
+            if seg.missing:
+                return None
+            entry = {"open_error": seg.open_error, "datagrams": len(seg), "undecodable": 0}
+            n = len(seg)
+            buf = seg.buffer
+            numbered = np.zeros(n, bool)
+            length = np.zeros(n, np.int64)
+            if n:
+                s = np.where(seg.size >= 8, seg.start, 0)
+                numbered = (seg.size >= 8) & (buf[s] == _FRAME) & (buf[s + 1] == 0)
+                length = buf[s + 2].astype(np.int64) | (buf[s + 3].astype(np.int64) << 8)
+                numbered &= length >= 4
+            rows = np.flatnonzero(numbered)
+            fn = _i32_at(buf, seg.start[rows] + _HEAD) if rows.size else np.zeros(0, np.int64)
+            good = np.zeros(rows.size, bool)
+            mid = np.zeros(rows.size, np.int64)
+            transmit = np.zeros(rows.size, np.int64)
+            stamp = np.full(rows.size, np.nan)
+            vidx = seg.version_index[rows]
+            for k in np.unique(vidx).tolist():
+                version = seg.versions[k]
+                if version is None:
+                    return None
+                L = layout_for(version)
+                sel = np.flatnonzero(vidx == k)
+                r = rows[sel]
+                tail = L.suffix.size + 4
+                fits = (length[r] <= seg.size[r] - _HEAD) & (length[r] >= 4 + tail)
+                sel, r = sel[fits], r[fits]
+                good[sel] = True
+                names = L.suffix_fields
+                dtype = np.dtype([(nm, _SUFFIX_CODES[c]) for nm, c in zip(names, L.suffix.format.lstrip("<"))])
+                suf = _rows(buf, seg.start[r] + _HEAD + length[r] - tail, L.suffix.size).view(dtype).ravel()
+                for name, column in (("mid_exposure_ticks", mid), ("transmit_ticks", transmit)):
+                    if name in names:
+                        v = suf[name]
+                        if (v >= np.uint64(1 << 63)).any():
+                            return None
+                        column[sel] = v.astype(np.int64)
+                if "timestamp" in names:
+                    stamp[sel] = suf["timestamp"].astype(np.float64)
+            entry["undecodable"] = int(rows.size - np.count_nonzero(good))
+            keep = rows[good]
+            entry.update(frame_number=fn[good], recv_ns=seg.recv_ns[keep], mid_exposure_ticks=mid[good],
+                         transmit_ticks=transmit[good], timestamp=stamp[good])  # fmt: skip
+            out.append(entry)
+        return out
+
+
+def scan_mocap(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None) -> MocapScan:
+    """Read the mocap segments' packets once (close it, or use it as a context manager)."""
+    directory = Path(directory)
+    dirs = segment_dirs(directory) if segments is None else [Path(d) for d in segments]
+    return MocapScan(directory, dirs or [directory])
+
+
+def _i32_at(buf: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    return _rows(buf, pos, 4).view("<i4").ravel().astype(np.int64)
+
+
+class _Decoded:
+    """The frames of one segment that decode, in record order, and where their records are."""
+
+    def __init__(self) -> None:
+        self.rec: list[np.ndarray] = []  # record index
+        self.fn: list[np.ndarray] = []
+        self.fast: list[np.ndarray] = []  # bool
+        self.row: list[np.ndarray] = []  # fast: index into self.index[...]; else into self.frames
+
+
+def _decode_segment(directory: Path, seg: _ScannedSegment, malformed: list) -> dict:
+    """Decode one segment's frame datagrams: fast (bulk walk) where it vouches, decode() for the rest."""
+    from rig.natnet.decode import index_frames
+
+    n = len(seg)
+    where = seg.name + PACKETS
+    mid = seg.message_id
+    # not frames, not model definitions: decoded only to count the malformed ones
+    for i in np.flatnonzero((mid != _FRAME) & (mid != _MODEL_DEF)).tolist():
+        try:
+            decode(seg.datagram(i), seg.versions[seg.version_index[i]])
+        except NatNetDecodeError as exc:
+            malformed.append((i, int(seg.offset[i]), where, "datagram", exc))
+    frames = np.flatnonzero(mid == _FRAME)
+    fast_rec = []
+    fast_parts = []  # (records, FrameIndex rows)
+    slow = []
+    vidx = seg.version_index[frames]
+    for k in np.unique(vidx).tolist():
+        rec = frames[vidx == k]
+        version = seg.versions[k]
+        if version is None:
+            slow.append(rec)
+            continue
+        idx = index_frames(seg.buffer, seg.start[rec], seg.start[rec] + seg.size[rec], version)
+        fast_parts.append((rec[idx.ok], idx, np.flatnonzero(idx.ok)))
+        slow.append(rec[~idx.ok])
+    slow_rec = np.sort(np.concatenate(slow)) if slow else np.zeros(0, np.int64)
+    decoded_slow: list[tuple[int, FrameOfData]] = []
+    for i in slow_rec.tolist():
+        try:
+            decoded_slow.append((i, decode(seg.datagram(i), seg.versions[seg.version_index[i]])))
+        except NatNetDecodeError as exc:
+            malformed.append((i, int(seg.offset[i]), where, "frame", exc))
+    # One table of the decoded frames in record order: fast ones by (part, row), slow ones by list index.
+    K = max([p[1].skeleton_id.shape[1] for p in fast_parts] + [0])
+    recs, fns, counts, sk_ids, sk_at, sk_n, m_at, m_n, slow_i = [], [], [], [], [], [], [], [], []
+    for rec, idx, rows in fast_parts:
+        recs.append(rec)
+        fns.append(idx.frame_number[rows])
+        counts.append(idx.skeleton_count[rows])
+        pad = ((0, 0), (0, K - idx.skeleton_id.shape[1]))
+        sk_ids.append(np.pad(idx.skeleton_id[rows], pad))
+        sk_at.append(np.pad(idx.bones_at[rows], pad))
+        sk_n.append(np.pad(idx.bone_count[rows], pad))
+        m_at.append(idx.markers_at[rows])
+        m_n.append(idx.marker_count[rows])
+        slow_i.append(np.full(rows.size, -1, np.int64))
+    if decoded_slow:
+        recs.append(np.array([i for i, _ in decoded_slow], np.int64))
+        fns.append(np.array([f.frame_number for _, f in decoded_slow], np.int64))
+        counts.append(np.array([len(f.skeletons) for _, f in decoded_slow], np.int64))
+        z = np.zeros((len(decoded_slow), K), np.int64)
+        sk_ids.append(z), sk_at.append(z), sk_n.append(z)
+        m_at.append(np.full(len(decoded_slow), -1, np.int64))
+        m_n.append(np.array([len(f.labeled_markers.records) for _, f in decoded_slow], np.int64))
+        slow_i.append(np.arange(len(decoded_slow), dtype=np.int64))
+    cat = (lambda parts, shape: np.concatenate(parts) if parts else np.zeros(shape, np.int64))
+    rec = cat(recs, (0,))
+    order = np.argsort(rec, kind="stable")
+    return {
+        "rec": rec[order], "frame_number": cat(fns, (0,))[order], "skeleton_count": cat(counts, (0,))[order],
+        "skeleton_id": cat(sk_ids, (0, K))[order], "bones_at": cat(sk_at, (0, K))[order],
+        "bone_count": cat(sk_n, (0, K))[order], "markers_at": cat(m_at, (0,))[order],
+        "marker_count": cat(m_n, (0,))[order], "slow": cat(slow_i, (0,))[order],
+        "slow_frames": [f for _, f in decoded_slow],
+    }  # fmt: skip
+
+
+def _finalize_scanned(directory: Path, scan: MocapScan) -> Path:
+    """finalize_motion over a :class:`MocapScan`: the same motion.npz as the per-record path, in one pass."""
+    t0 = time.perf_counter()
+    out, note = _motion_arrays(directory, scan)
+    path = _write_motion(directory, out)
+    log.info("%s: %s in %.2f s", path, note, time.perf_counter() - t0)
+    return path
+
+
+def start_finalize_motion(directory: str | os.PathLike[str], scan: MocapScan, executor) -> tuple:
+    """:func:`finalize_motion` with motion.npz written by ``executor`` (one worker) as its arrays are made.
+
+    Returns ``(future, summary)``: the future gives ``(path, stat key, sha256)`` once the file
+    is written, fsync'ed and renamed into place (or raises what writing raised); ``summary``
+    is the manifest's ``motion`` entry, ``{"performers", "frames", "malformed"}``.
+    """
+    directory = Path(directory)
+    t0 = time.perf_counter()
+    state: dict = {}
+
+    def open_writer() -> None:
+        state["w"] = _NpzWriter(directory / MOTION)
+
+    def add(key: str, value) -> None:
+        if "error" not in state:
+            try:
+                state["w"].add(key, value)
+            except BaseException as exc:
+                state["error"] = exc
+                state["w"].abort()
+
+    def finish(note: str) -> tuple:
+        if "error" in state:
+            raise state["error"]
+        w = state["w"]
+        try:
+            w.close()
+        except BaseException:
+            w.abort()
+            raise
+        log.info("%s: %s in %.2f s", w.path, note, time.perf_counter() - t0)
+        return w.path, w.stat_key, w.sha256
+
+    opened = executor.submit(open_writer)
+    sent: set[str] = set()
+
+    def emit(out: dict) -> None:  # every array made so far, in the order np.savez would write them
+        for key, value in out.items():
+            if key not in sent:
+                sent.add(key)
+                executor.submit(add, key, value)
+
+    try:
+        out, note = _motion_arrays(directory, scan, emit)
+    except BaseException as exc:
+        log.debug("%s: motion arrays failed (%s): writing aborted", directory, exc)
+        executor.submit(lambda: state.get("w") and state["w"].abort())
+        raise
+    emit(out)
+    opened.result()  # opening failed: raise it now, as writing at once would have
+    names = [str(n) for n in out["performers"]]
+    summary = {"performers": names, "frames": {n: int(len(out[f"{n}/frame_number"])) for n in names},
+               "malformed": int(out["malformed"])}  # fmt: skip
+    return executor.submit(finish, note), summary
+
+
+def _motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[str, np.ndarray], str]:
+    """The arrays of motion.npz from a scan, and a line for the log; ``emit(out)`` is called when more are complete."""
+    emit = emit or (lambda out: None)
+    segs = scan.segments
+
+    # Model definitions in order of arrival, from every file (the same datagram may be in both of a segment's).
+    seen: set[tuple[int, bytes]] = set()
+    model_events: list[tuple[int, bytes, Version | None]] = []
+    for seg in segs:
+        for rec in seg.defs_raw:
+            model_events.append((rec.recv_ns, rec.payload, seg.base_version))
+        for i in np.flatnonzero(seg.message_id == _MODEL_DEF).tolist():
+            model_events.append((int(seg.recv_ns[i]), seg.datagram(i), seg.versions[seg.version_index[i]]))
+    models: list[tuple[int, ModelDefinitions]] = []
+    for recv_ns, payload, version in sorted(model_events, key=lambda e: e[0]):
+        if (recv_ns, payload) in seen:
+            continue
+        seen.add((recv_ns, payload))
+        try:
+            models.append((recv_ns, decode(payload, version)))
+        except NatNetDecodeError as exc:
+            log.warning("%s: model definitions received at %d do not decode: %s", directory, recv_ns, exc)
+
+    malformed_offsets: list[int] = []
+    malformed_files: list[str] = []
+    parts = []
+    for s_i, seg in enumerate(segs):
+        bad: list = []
+        part = _decode_segment(directory, seg, bad)
+        for _i, offset, where, what, exc in sorted(bad, key=lambda b: b[0]):
+            malformed_offsets.append(offset)
+            malformed_files.append(where)
+            log.warning("%s: malformed %s at byte %d of %s: %s", directory, what, offset, where, exc)
+        part["seg"] = np.full(part["rec"].size, s_i, np.int64)
+        parts.append(part)
+    segment_frames = [int(p["rec"].size) for p in parts]
+    K = max(p["skeleton_id"].shape[1] for p in parts) if parts else 0
+
+    def col(name: str) -> np.ndarray:
+        arrays = [p[name] for p in parts]
+        if arrays and arrays[0].ndim == 2:
+            arrays = [np.pad(a, ((0, 0), (0, K - a.shape[1]))) for a in arrays]
+        return np.concatenate(arrays) if arrays else np.zeros((0, K) if name in ("skeleton_id", "bones_at", "bone_count") else 0, np.int64)
+
+    seg_of, rec_of, fn = col("seg"), col("rec"), col("frame_number")
+    slow_of = col("slow")
+    recv = np.concatenate([segs[p["seg"][0]].recv_ns[p["rec"]] for p in parts if p["rec"].size] or [np.zeros(0, np.int64)])
+    offset_of = np.concatenate([segs[p["seg"][0]].offset[p["rec"]] for p in parts if p["rec"].size] or [np.zeros(0, np.int64)])
+    nf = fn.size
+
+    # Runs: a frame number falling by more than the reorder window starts a new one (a server restart).
+    runs = np.zeros(nf, np.int64)
+    run, run_max = 0, None
+    fn_list = fn.tolist()
+    drops = np.flatnonzero(fn[1:] < np.maximum.accumulate(fn)[:-1] - REORDER_WINDOW) + 1 if nf > 1 else np.zeros(0, np.int64)
+    if drops.size:  # rare: walk the frames one by one
+        for i, number in enumerate(fn_list):
+            if run_max is not None and number < run_max - REORDER_WINDOW:
+                run += 1
+                run_max = None
+                log.info("%s: frame number fell to %d at byte %d of %s: run %d (server restart)", directory, number,
+                         int(offset_of[i]), segs[seg_of[i]].name + PACKETS, run)  # fmt: skip
+            run_max = number if run_max is None else max(run_max, number)
+            runs[i] = run
+    # Model definitions in force at each frame (the newest received at or before it; never going back).
+    model_recv = np.array([r for r, _ in models], np.int64)
+    model_at = np.maximum.accumulate(np.searchsorted(model_recv, recv, side="right") - 1) if nf else np.zeros(0, np.int64)
+
+    # Skeleton entries (frame, slot) in frame order, then slot order.
+    slow_frames = [f for p in parts for f in p["slow_frames"]]
+    slow_base = np.cumsum([0] + [len(p["slow_frames"]) for p in parts])
+    slow_global = np.where(slow_of >= 0, slow_of + slow_base[seg_of] if nf else slow_of, -1)
+    sk_count = col("skeleton_count")
+    sk_id, sk_at, sk_n = col("skeleton_id"), col("bones_at"), col("bone_count")
+    e_frame, e_slot = [], []
+    for k in range(K):
+        f = np.flatnonzero((sk_count > k) & (slow_global < 0))
+        e_frame.append(f)
+        e_slot.append(np.full(f.size, k, np.int64))
+    e_sid = [sk_id[e_frame[k], k] for k in range(K)]
+    e_at = [sk_at[e_frame[k], k] for k in range(K)]
+    e_n = [sk_n[e_frame[k], k] for k in range(K)]
+    slow_records: list[np.ndarray] = []
+    for f in np.flatnonzero(slow_global >= 0).tolist():
+        frame = slow_frames[slow_global[f]]
+        for k, sk in enumerate(frame.skeletons):
+            e_frame.append(np.array([f])), e_slot.append(np.array([k])), e_sid.append(np.array([sk.id]))
+            e_at.append(np.array([-1 - len(slow_records)])), e_n.append(np.array([len(sk.bones)]))
+            slow_records.append(sk.bones.records)
+    cat = (lambda a: np.concatenate(a).astype(np.int64) if a else np.zeros(0, np.int64))
+    e_frame, e_slot, e_sid, e_at, e_n = cat(e_frame), cat(e_slot), cat(e_sid), cat(e_at), cat(e_n)
+    eo = np.lexsort((e_slot, e_frame))
+    e_frame, e_sid, e_at, e_n = e_frame[eo], e_sid[eo], e_at[eo], e_n[eo]
+
+    def bone_rows(entries: np.ndarray, B: int) -> np.ndarray:
+        """The B bone records of each entry, as one flat RIGID_BODY_DTYPE array (entry by entry)."""
+        if B == 0:
+            return np.zeros(0, RIGID_BODY_DTYPE)
+        out = np.empty((entries.size, B * RIGID_BODY_DTYPE.itemsize), np.uint8)
+        at = e_at[entries]
+        fast = at >= 0
+        segs_of = seg_of[e_frame[entries]]
+        for s_i in np.unique(segs_of[fast]).tolist():
+            sel = np.flatnonzero(fast & (segs_of == s_i))
+            out[sel] = _rows(segs[s_i].buffer, at[sel], B * RIGID_BODY_DTYPE.itemsize)
+        for j in np.flatnonzero(~fast).tolist():
+            out[j] = np.frombuffer(slow_records[-1 - int(at[j])].tobytes(), np.uint8)
+        return out.view(RIGID_BODY_DTYPE).reshape(-1)
+
+    out: dict[str, np.ndarray] = {}
+    names: list[str] = []
+    first_entry = {}
+    for j, sid in enumerate(e_sid.tolist()):
+        first_entry.setdefault(sid, j)
+    for sid, j0 in first_entry.items():
+        entries = np.flatnonzero(e_sid == sid)
+        first = bone_rows(np.array([j0]), int(e_n[j0]))
+        wire_ids = first["id"].copy()
+        bone_ids = _split_id(first["id"])[1].astype(np.int32)
+        B = len(wire_ids)
+        d = None
+        for m in np.unique(model_at[e_frame[entries]]).tolist():
+            if m >= 0:
+                d = next((x for x in models[m][1].skeletons if x.id == sid), None)
+                if d is not None:
+                    break
+        same = entries[e_n[entries] == B]
+        if B == 0:
+            np.zeros(0, RIGID_BODY_DTYPE).reshape(-1, B)  # raises, as the per-record path does
+        match = np.ones(same.size, bool)
+        for a in range(0, same.size, _CHUNK):  # the ids only, a chunk at a time
+            ids = bone_rows(same[a : a + _CHUNK], B)["id"].reshape(-1, B)
+            match[a : a + _CHUNK] = (ids == wire_ids).all(axis=1)
+        mismatched = entries.size - int(np.count_nonzero(match))
+        kept = e_frame[same[match]]
+        name = d.name if d is not None else f"skeleton{sid}"
+        if name in names:
+            name = f"{name}#{sid}"
+        names.append(name)
+        order = _unique_order(runs[kept], fn[kept])
+        by_id = {b.id: b for b in d.bones} if d is not None else {}
+        out[f"{name}/frame_number"] = fn[kept][order]
+        out[f"{name}/recv_ns"] = recv[kept][order]
+        out[f"{name}/run"] = runs[kept][order]
+        pick = same[match][order]
+        positions = out[f"{name}/positions"] = np.empty((pick.size, B, 3), np.float32)
+        orientations = out[f"{name}/orientations"] = np.empty((pick.size, B, 4), np.float32)
+        valid = out[f"{name}/valid"] = np.empty((pick.size, B), bool)
+        for a in range(0, pick.size, _CHUNK):  # straight from the file into the arrays, through a small buffer
+            bones = bone_rows(pick[a : a + _CHUNK], B).reshape(-1, B)
+            positions[a : a + _CHUNK] = bones["position"]
+            orientations[a : a + _CHUNK] = bones["orientation"]
+            valid[a : a + _CHUNK] = (bones["params"] & RigidBodyParams.TRACKING_VALID) != 0
+        out[f"{name}/skeleton_id"] = np.asarray(sid, np.int32)
+        out[f"{name}/bone_ids"] = bone_ids.astype(np.int32)
+        out[f"{name}/parent_ids"] = np.array([by_id[b].parent_id if b in by_id else -1 for b in bone_ids.tolist()], np.int32)
+        out[f"{name}/bone_names"] = np.array([by_id[b].name if b in by_id else "" for b in bone_ids.tolist()], dtype=str)
+        if mismatched:
+            log.warning("%s: %s: %d frames with a different bone list skipped", directory, name, mismatched)
+        emit(out)
+
+    order = _unique_order(runs, fn)
+    counts = col("marker_count")[order]
+    m_at = col("markers_at")[order]
+    item = LABELED_MARKER_DTYPE.itemsize
+    first = np.concatenate(([0], np.cumsum(counts))).astype(np.int64)
+    total = int(first[-1])
+    columns = {c: np.empty((total,) + LABELED_MARKER_DTYPE[c].shape, LABELED_MARKER_DTYPE[c].base) for c in LABELED_MARKER_DTYPE.names}
+    views = [memoryview(seg.buffer) if seg.buffer is not None else None for seg in segs]
+    order_l, at_l, nbytes_l = order.tolist(), m_at.tolist(), (counts * item).tolist()
+    try:
+        for a in range(0, order.size, _CHUNK):  # a chunk of frames' markers: copied together, then split into columns
+            b = min(a + _CHUNK, order.size)
+            raw = bytearray(int(first[b] - first[a]) * item)
+            with memoryview(raw) as dst:
+                j = 0
+                for f, at, c in zip(order_l[a:b], at_l[a:b], nbytes_l[a:b]):
+                    if at >= 0:
+                        dst[j : j + c] = views[seg_of[f]][at : at + c]
+                    else:
+                        dst[j : j + c] = slow_frames[slow_global[f]].labeled_markers.records.tobytes()
+                    j += c
+            chunk = np.frombuffer(raw, LABELED_MARKER_DTYPE)
+            for c, column in columns.items():
+                column[first[a] : first[b]] = chunk[c]
+            del chunk
+    finally:
+        for v in views:
+            if v is not None:
+                v.release()
+    out["markers/frame_number"] = fn[order]
+    out["markers/recv_ns"] = recv[order]
+    out["markers/run"] = runs[order]
+    out["markers/offsets"] = first
+    for column, dtype in (("id", np.int32), ("position", np.float32), ("size", np.float32), ("params", np.int16), ("residual", np.float32)):
+        out[f"markers/{column}"] = np.ascontiguousarray(columns[column], dtype=dtype)
+
+    truncated = [-1 if seg.truncated_at is None else seg.truncated_at for seg in segs]
+    out["performers"] = np.array(names, dtype=str)
+    out["natnet_version"] = np.array(str(segs[0].base_version) if segs[0].base_version else "")
+    out["malformed"] = np.asarray(len(malformed_offsets), np.int64)
+    out["malformed_offsets"] = np.asarray(malformed_offsets, np.int64)
+    out["malformed_files"] = np.array(malformed_files, dtype=str)
+    out["truncated_at"] = np.asarray(truncated[0], np.int64)
+    out["runs"] = np.asarray(run + 1 if nf else 0, np.int64)
+    out["segments"] = np.array([seg.name.rstrip("/") or "." for seg in segs], dtype=str)
+    out["segment_natnet_version"] = np.array([str(seg.base_version) if seg.base_version else "" for seg in segs], dtype=str)
+    out["segment_truncated_at"] = np.asarray(truncated, np.int64)
+    out["segment_frames"] = np.asarray(segment_frames, np.int64)
+    note = (f"{sum(len(seg) for seg in segs)} datagrams in {len(segs)} segment(s), {nf} frames, {len(names)} performers, "
+            f"{len(malformed_offsets)} malformed, {run + 1} runs")  # fmt: skip
+    return out, note
