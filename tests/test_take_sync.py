@@ -117,12 +117,20 @@ def test_consumer_api_on_a_computed_map(faulty):
     assert sm.frame_at_sample(sm.audio_sample[row] + 100) == row
 
 
-@pytest.mark.parametrize("unexplained_latency, paired", [(0.5, True), (0.85, False)])
-def test_pairing_follows_latency_up_to_its_limit_then_refuses(faulty, unexplained_latency, paired):
-    """Latency Motive does not report (NatNet 2.x frames carry no ticks: ~half a frame) still pairs;
-    near a whole frame the pairing is ambiguous and refused, never guessed."""
+@pytest.mark.parametrize("ticks, unexplained_latency, paired", [
+    (True, 0.25, True), (True, -0.45, True), (True, 0.45, False), (True, -0.65, False),
+    (False, 0.5, True), (False, 0.85, False),
+])  # fmt: skip
+def test_pairing_follows_latency_up_to_its_limit_then_refuses(faulty, ticks, unexplained_latency, paired):
+    """Unexplained latency pairs within its window: with Motive's ticks -0.5..+0.3 frame (the audio
+    path's delivery delay makes frames look early); NatNet 2.x frames carry no ticks and arrive ~half a
+    frame late: -0.1..+0.7. Near the rounding boundary the pairing is refused, never guessed."""
     take, edges = faulty
     skewed = inputs(take, edges)
+    if not ticks:
+        skewed.mocap.mid_exposure_ticks = skewed.mocap.transmit_ticks = None
+        system_latency = int(take.spec.system_latency_s * 1e9)  # now unexplained too: keep the total where the test puts it
+        skewed.mocap.recv_ns = skewed.mocap.recv_ns - system_latency
     skewed.mocap.recv_ns = skewed.mocap.recv_ns + int(unexplained_latency / 90 * 1e9)
     sm = compute_sync_map(skewed)
     refused = [w for w in sm.warnings if "not paired" in w]

@@ -35,11 +35,13 @@ time (say after a decoder fix). Which evidence it uses, best first:
 
 The integer that pairs NatNet frame numbers with pulse indices is resolved from
 host times, separately for each run of frame numbers between server restarts:
-the frames' stamps minus Motive's own reported latency should trail the pulses
-by a little (the network). An unexplained latency of up to 0.7 frame periods
-pairs; up to 0.9 the run is refused (no positions, a warning); a latency of more
-than a whole frame that nothing reports cannot be seen from host times at all
-(only timecode or LTC on the audio would tell).
+the frames' stamps minus Motive's own reported latency meet the pulses' host
+times up to the network (frames later) and the audio path's delivery delay
+(audio later, so frames look early). An unexplained latency from −0.5 to +0.3
+frame periods pairs (−0.1 to +0.7 for NatNet 2.x frames, which carry no ticks);
+closer to the rounding boundary the run is refused (no positions, a warning); a
+latency of more than a whole frame that nothing reports cannot be seen from
+host times at all (only timecode or LTC on the audio would tell).
 """
 
 from __future__ import annotations
@@ -58,7 +60,15 @@ log = logging.getLogger(__name__)
 
 REORDER_WINDOW = 16
 MIN_EDGES = 10  # fewer edges than this on a sync channel means it is not connected
-LATENCY_CENTRE = 0.3  # periods: unexplained mocap latency in [-0.1, 0.7] of a frame pairs; beyond, refused
+# Where the pairing expects the frames' unexplained latency (periods), so that a window of
+# -0.4..+0.4 around it pairs and the rest is refused. With Motive's ticks its own pipeline is
+# taken out and what is left is the network (small, positive) minus the audio path's delivery
+# delay after the block's last sample (positive on every interface: a driver's safety buffer,
+# USB frames; ~1 ms for the simulated JACK graph), so the frames look a little early: centred
+# on -0.1 period, -0.5..+0.3 pairs (-5.6..+3.3 ms at 90 fps, -1.4..+0.8 ms at 360 fps).
+# NatNet 2.x frames carry no ticks and arrive ~half a period after exposure: centred on 0.3.
+LATENCY_CENTRE = -0.1
+LATENCY_CENTRE_NO_TICKS = 0.3
 
 
 @dataclass
@@ -116,13 +126,15 @@ class _Run:
 
     frames: np.ndarray  # distinct frame numbers, sorted
     host_fit: robust.LineFit | None  # frame number → exposure host ns, under the arrivals
+    latency_known: bool = False  # Motive's own latency (ticks) was taken out of the arrivals
 
 
 def _mocap_runs(m: MocapLog, warnings: list[str], gaps: list[dict]) -> list[_Run]:
     frame_number = np.asarray(m.frame_number, dtype=np.int64)
     recv = np.asarray(m.recv_ns, dtype=np.int64)
     latency = np.zeros(len(recv))
-    if m.mid_exposure_ticks is not None and m.transmit_ticks is not None and m.clock_frequency:
+    latency_known = bool(m.mid_exposure_ticks is not None and m.transmit_ticks is not None and m.clock_frequency)
+    if latency_known:
         # Motive says how long exposure → transmit took; what is left is the network's.
         latency = (np.asarray(m.transmit_ticks, np.int64) - np.asarray(m.mid_exposure_ticks, np.int64)) / m.clock_frequency * 1e9
         latency[(latency < 0) | (latency > 1e9)] = 0.0
@@ -136,7 +148,7 @@ def _mocap_runs(m: MocapLog, warnings: list[str], gaps: list[dict]) -> list[_Run
         for gap in segments.find_gaps(frames):
             gaps.append({"stream": "mocap", "run": number, "after_frame": int(gap.after), "missing_frames": int(gap.missing)})
         fit = robust.lower_envelope_fit(frames.astype(np.float64), exposure.astype(np.float64)) if len(frames) >= 3 else None
-        runs.append(_Run(frames, fit))
+        runs.append(_Run(frames, fit, latency_known))
     return runs
 
 
@@ -335,12 +347,11 @@ def compute_sync_map(inputs: SyncInputs) -> SyncMap:
             lo, hi = np.floor(pulse_line(np.min(hosts))) - 2, np.ceil(pulse_line(np.max(hosts))) + 2
             grid = np.arange(lo, hi + 1)
             try:
-                # Host stamps are late, never early (latency ≥ 0): the frame's pulse is at or before the
-                # stamp. Centring the rounding on 0.3 period pairs an unexplained latency of -0.1..0.7
-                # period (Motive's own latency is already taken out when the frames carry their ticks;
-                # NatNet 2.x frames do not, and ~0.5 period is typical there) and refuses the rest.
+                # The rounding is centred where the unexplained latency is expected (see LATENCY_CENTRE):
+                # anything within 0.4 period of it pairs, the rest is refused, never guessed.
                 period = pulse_period_ns / frames_per_pulse
-                resolution = counting.resolve_offset(hosts - LATENCY_CENTRE * period, pulse_line.inverse(grid), period,
+                centre = LATENCY_CENTRE if run.latency_known else LATENCY_CENTRE_NO_TICKS
+                resolution = counting.resolve_offset(hosts - centre * period, pulse_line.inverse(grid), period,
                                                      a_counter=run.frames, b_counter=(grid * frames_per_pulse).astype(np.int64))
             except counting.AmbiguityError as exc:
                 # Never a guess: these frames keep no genlock time and no audio position.
