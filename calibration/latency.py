@@ -298,7 +298,6 @@ def hand_impacts(frames: np.ndarray, left: np.ndarray, right: np.ndarray, fps: f
     L, R = np.asarray(left, float), np.asarray(right, float)
     d = np.linalg.norm(L - R, axis=1)
     n = len(d)
-    dt = np.diff(t)
     found, speeds, dists = [], [], []
     last = -np.inf
     f = 2

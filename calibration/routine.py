@@ -175,12 +175,15 @@ class CalibrationRoutine:
     # ------------------------------------------------------------------ analyses
 
     def _analyse_rom(self, take: Path, step: Step) -> tuple[dict, list[str]]:
-        from .markers import dense_markers
+        from .markers import MarkerLayoutError, dense_markers
         from .skeleton import CalibrationError, estimate_skeleton
 
         try:
             trajectories = dense_markers(take, self.asset)
             result = estimate_skeleton(trajectories)
+        except MarkerLayoutError as exc:
+            raise CalibrationFailed(step.name, str(exc), f"check that Motive streams the skeleton asset {self.asset!r} "
+                                    "with its labeled markers, then redo the range-of-motion take") from exc  # fmt: skip
         except CalibrationError as exc:
             raise CalibrationFailed(step.name, str(exc), getattr(exc, "what_to_redo", None)) from exc
         part = result.to_json() if hasattr(result, "to_json") else dict(result)

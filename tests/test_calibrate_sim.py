@@ -1,0 +1,104 @@
+"""The calibration routine on the simulated rig: `rig calibrate` end to end, and bad input that
+must name what to redo instead of writing a profile.
+
+Real transports throughout (NatNet multicast, JACK through PortAudio, the pulse box pty, ZMQ);
+the simulated participant follows the routine's cues through Motive's command channel.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from calibration.profile import ProfileStore
+from calibration.routine import STEPS, CalibrationFailed, CalibrationRoutine, Step
+from rig.cli.simdevices import start_simulated_devices
+from rig.coordinator import Coordinator
+from rig.coordinator.config import load_config
+
+from natnet_server import free_udp_port
+
+pytestmark = pytest.mark.network
+
+
+def _config(tmp_path: Path, faults: str = "") -> Path:
+    group = f"239.255.{100 + os.getpid() % 8}.{10 + os.getpid() % 240}"
+    path = tmp_path / "rig.toml"
+    path.write_text(f"""
+[storage]
+root = "{tmp_path / 'data'}"
+[devices]
+mocap = "sim://"
+audio = "sim://"
+pulse = "sim://"
+[bus]
+control = "tcp://127.0.0.1:{free_udp_port()}"
+status = "tcp://127.0.0.1:{free_udp_port()}"
+[sim]
+command_port = {free_udp_port()}
+data_port = {free_udp_port()}
+multicast_group = "{group}"
+jack_server = "rig-cal-{os.getpid()}"
+faults = "{faults}"
+""")
+    return path
+
+
+def test_rig_calibrate_writes_a_profile_and_reports_it(tmp_path):
+    cfg = _config(tmp_path)
+    done = subprocess.run([sys.executable, "-m", "rig", "calibrate", "--participant", "P01", "--config", str(cfg), "--yes"],
+                          capture_output=True, text=True, timeout=400)  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "operator: P01: stand in the T-pose" in done.stdout and "operator: P01: clap five times" in done.stdout
+    profile = ProfileStore(tmp_path / "data").load("P01")
+    truth = None
+    assert len(profile.bone_lengths()) >= 45
+    assert profile.audio["noise_floor_dbfs"] < profile.audio["speech_dbfs"] - 20
+    assert profile.latency["claps"] >= 3 and abs(profile.latency["mean_offset_ms"]) < 11.1  # within a frame
+    assert sorted(Path(t).name for t in profile.takes) == ["P01-audio", "P01-claps", "P01-rom"]
+    report = subprocess.run([sys.executable, "-m", "rig", "calibrate", "report", "P01", "--config", str(cfg), "--json"],
+                            capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert report.returncode == 0 and json.loads(report.stdout)["version"] == 1
+    del truth
+
+
+@contextlib.contextmanager
+def _rig(tmp_path, faults):
+    config = load_config(_config(tmp_path, faults))
+    sim, devices = start_simulated_devices(config)
+    coordinator = Coordinator(config, devices=devices, min_free_bytes=0).start()
+    try:
+        assert coordinator.wait_ready(30.0)
+        yield coordinator, config
+    finally:
+        coordinator.shutdown()
+        sim.stop()
+
+
+def _routine(coordinator, config, steps):
+    return CalibrationRoutine(coordinator, "P01", asset="Performer1", channel=0, store=ProfileStore(config.storage.root),
+                              other_asset="Performer2", other_channel=1, simulated=True, steps=steps)  # fmt: skip
+
+
+def test_a_dead_microphone_asks_to_check_it_and_writes_no_profile(tmp_path):
+    audio = next(s for s in STEPS if s.name == "audio")
+    with _rig(tmp_path, "mic-dead=1") as (coordinator, config):
+        with pytest.raises(CalibrationFailed, match="carries no signal") as info:
+            _routine(coordinator, config, [audio]).run()
+    assert "plugged in" in info.value.what_to_redo
+    assert ProfileStore(config.storage.root).versions("P01") == []
+
+
+def test_a_missing_hand_asks_to_check_the_glove(tmp_path):
+    short_rom = Step("rom", "{p}: T-pose, then the range-of-motion video", ((0.0, "tpose"), (3.0, "rom")), 10.0)
+    with _rig(tmp_path, "hand-missing=1:L") as (coordinator, config):
+        with pytest.raises(CalibrationFailed, match="left hand") as info:
+            _routine(coordinator, config, [short_rom]).run()
+    assert "glove" in str(info.value)
+    assert ProfileStore(config.storage.root).versions("P01") == []
