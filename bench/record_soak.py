@@ -206,6 +206,12 @@ def disk_frames(packets: Path) -> dict:
             "out_of_order": int(np.count_nonzero(np.diff(a) < 0))}  # fmt: skip
 
 
+def _sent(sim) -> int | None:
+    """Frames the simulated Motive sent so far (None when it runs as its own process, as rig record runs it)."""
+    motive = getattr(sim, "motive", None)
+    return None if motive is None else motive.stats.frames
+
+
 def record_live(root: Path, fps: float, seconds: float, label: str, *, keep: bool, with_parts: bool = False) -> dict:
     """One take of ``seconds`` on the simulated rig at ``fps``; the figures of the take."""
     from rig.cli.simdevices import start_simulated_devices
@@ -240,7 +246,7 @@ def record_live(root: Path, fps: float, seconds: float, label: str, *, keep: boo
             mocap_pid = pids["mocap"]
             sockets_at_start = udp_sockets(mocap_pid)
             drops0 = sum(s["drops"] for s in sockets_at_start)
-            motive0 = sim.motive.stats.frames
+            motive0 = _sent(sim)
             take = coordinator.start_take(f"{label}-{time.strftime('%Y%m%d-%H%M%S')}", participants=("P01", "P02"))
             t0 = time.monotonic()
             samples: list[dict] = []
@@ -289,7 +295,7 @@ def record_live(root: Path, fps: float, seconds: float, label: str, *, keep: boo
                 status = original("mocap", "status")
             except Exception as exc:  # noqa: BLE001 - a bench reports
                 status = {"error": str(exc)}
-            motive1 = sim.motive.stats.frames
+            motive1 = _sent(sim)
             f0 = time.monotonic()
             if coordinator.take is not None:
                 manifest = coordinator.stop_take(wait=True)
@@ -306,7 +312,7 @@ def record_live(root: Path, fps: float, seconds: float, label: str, *, keep: boo
     summary = (replies.get("mocap") or {}).get("summary") or {}
     out["take"] = str(take_path)
     out["duration_s"] = end
-    out["motive_frames_sent"] = motive1 - motive0
+    out["motive_frames_sent"] = None if motive0 is None or motive1 is None else motive1 - motive0
     out["kernel_drops"] = drops1 - drops0
     out["kernel_drops_total"] = drops1
     out["udp_sockets"] = sockets_at_stop

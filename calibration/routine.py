@@ -59,7 +59,7 @@ class Step:
 STEPS = (
     Step("rom", "{p}: stand in the T-pose (arms out, palms down) until told, then follow the video: "
                 "gestures and large movements of the whole body and every finger",
-         ((0.0, "tpose"), (3.0, "rom")), 3.0 + 50.0),  # fmt: skip
+         ((0.0, "tpose"), (3.0, "rom")), 3.0 + 61.0),  # fmt: skip  (the video runs 59 s)
     Step("audio", "{p}: stay silent for four seconds, then read the passage aloud until told to stop",
          ((0.0, "silent"), (4.0, "speak")), 12.0),
     Step("claps", "{p}: clap five times in front of your chest, about once a second, hands in view",
@@ -180,7 +180,10 @@ class CalibrationRoutine:
 
         try:
             trajectories = dense_markers(take, self.asset)
-            result = estimate_skeleton(trajectories)
+            result = estimate_skeleton(trajectories, strict=False)
+            failing = {b: r for b, r in result.missing.items() if not _may_be_missing(b)}
+            if failing or not result.bones:
+                estimate_skeleton(trajectories)  # strict: raises with what to redo
         except MarkerLayoutError as exc:
             raise CalibrationFailed(step.name, str(exc), f"check that Motive streams the skeleton asset {self.asset!r} "
                                     "with its labeled markers, then redo the range-of-motion take") from exc  # fmt: skip
@@ -231,6 +234,13 @@ class CalibrationRoutine:
             raise CalibrationFailed(step.name, str(exc), getattr(exc, "what_to_redo", None)) from exc
         part = {"take": str(take.relative_to(self.coordinator.root)), **_as_dict(report)}
         return part, list(getattr(report, "flags", []) or [])
+
+
+def _may_be_missing(bone: str) -> bool:
+    """Bones a profile may lack (listed as missing with the reason): the toes, which this marker set
+    cannot locate, and the fingertip phalanges, the least observed (one marker each); any other bone
+    that could not be estimated fails the step."""
+    return bone.endswith("Toe") or bone.endswith("3") and any(f in bone for f in ("Thumb", "Index", "Middle", "Ring", "Pinky"))
 
 
 def _as_dict(obj: Any) -> Any:

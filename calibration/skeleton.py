@@ -547,7 +547,15 @@ def _find_tpose(P: np.ndarray, idx: dict[str, int], fps: float) -> np.ndarray:
         return np.zeros(0, np.int64)
     top = np.nanmax(span[good])
     cand = good & (span > 0.95 * top) & (level < 0.12) & (np.nan_to_num(speed, nan=0.0) < 0.08)
-    runs = [(a, b) for a, b in _runs(cand) if b - a >= max(5, int(0.25 * fps))]
+    # a wrist or shoulder marker occluded for a moment does not end the T-pose: frames that cannot be judged
+    # (a marker missing) inside a run of T-pose frames belong to it
+    runs = []
+    for a, b in _runs(cand | ~good):
+        inside = np.flatnonzero(cand[a:b])
+        if inside.size:
+            a, b = a + inside[0], a + inside[-1] + 1
+            if cand[a:b].sum() >= max(5, int(0.25 * fps)):
+                runs.append((a, b))
     if not runs:
         return np.zeros(0, np.int64)
     a, b = runs[0]
@@ -642,10 +650,34 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
     rom_rows = np.setdiff1d(np.arange(n), tpose)
     t_pick = tpose[np.linspace(0, tpose.size - 1, min(5, tpose.size)).astype(int)]
 
-    def pick(valid, budget):
+    def pick(valid, budget, feat=None):
+        """T-pose rows and up to ``budget`` ROM rows: half spread evenly in time, half spread over the chain's poses.
+
+        ``feat`` (n, F): the chain's markers in its root frame. A joint often moves in only a short part of the
+        routine (the fingers in a fifth of it); rows picked evenly in time alone would leave its motion a few
+        dozen frames, so the other half is a farthest-point sample of the poses (every pose the take visits).
+        """
         rows = rom_rows[valid[rom_rows]]
         if rows.size > budget:
-            rows = rows[np.linspace(0, rows.size - 1, budget).astype(int)]
+            even = rows[np.linspace(0, rows.size - 1, budget - budget // 2).astype(int)]
+            if feat is None:
+                rows = rows[np.linspace(0, rows.size - 1, budget).astype(int)]
+            else:
+                f = feat[rows]
+                f = np.where(np.isfinite(f), f - np.nanmedian(f, axis=0), 0.0)
+                d = np.full(rows.size, np.inf)
+                # distances to the evenly spaced rows, then greedy farthest points
+                fe = f[np.isin(rows, even)]
+                for c in range(0, fe.shape[0], 64):
+                    d = np.minimum(d, ((f[:, None, :] - fe[None, c : c + 64, :]) ** 2).sum(-1).min(axis=1))
+                chosen = []
+                for _ in range(budget // 2):
+                    k = int(np.argmax(d))
+                    if not d[k] > 0:
+                        break
+                    chosen.append(k)
+                    d = np.minimum(d, ((f - f[k]) ** 2).sum(-1))
+                rows = np.union1d(even, rows[chosen])
         t_rows = t_pick[valid[t_pick]]
         return np.concatenate([t_rows, rows]), np.r_[np.ones(t_rows.size, bool), np.zeros(rows.size, bool)]
 
@@ -672,7 +704,8 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
                 own = mj[chain.marker_bone == i]
                 if own.size:
                     valid &= seen[:, own].any(axis=1)
-        frames, tp = pick(valid, budget)
+        local = np.einsum("nji,nmj->nmi", R0a, P[:, mj] - p0a[:, None])  # the chain's markers in the root frame
+        frames, tp = pick(valid, budget, local.reshape(n, -1))
         if (~tp).sum() < 30:
             return None, f"its markers ({', '.join(markers[:4])}...) were seen together in only {int((~tp).sum())} frames"
         R0, p0 = R0a[frames], p0a[frames]
@@ -759,7 +792,7 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
         Rh[rows[good]], ph[rows[good]], okh[rows[good]] = Rw[good, 3], pw[good, 3], True
         for f in FINGERS:
             kinds = ["ball", "hinge", "hinge"]
-            fit, why = run_chain(f"{s}{f}", [f"{s}{f}1", f"{s}{f}2", f"{s}{f}3"], kinds, (Rh, ph, okh), 2 * max_frames, prior[f"{s}{f}1"])
+            fit, why = run_chain(f"{s}{f}", [f"{s}{f}1", f"{s}{f}2", f"{s}{f}3"], kinds, (Rh, ph, okh), 3 * max_frames, prior[f"{s}{f}1"])
             if fit is None:
                 failed[f"{s}{f}"] = why
 

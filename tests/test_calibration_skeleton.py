@@ -147,3 +147,39 @@ def test_dense_markers_reads_motion_npz(tmp_path):
     np.testing.assert_array_equal(bob.positions, truth[2].astype(np.float64))
     with pytest.raises(ValueError, match="Carol"):
         dense_markers(mocap, "Carol")
+
+
+def _sim_rom_take(seed: int = 0):
+    """The simulator's own ROM activity (rig.sim.activities), performer 0's labeled markers at 90 fps."""
+    from rig.sim.activities import ROM_DURATION_S
+    from rig.sim.conversation import Conversation
+    from rig.sim.performers import Performers
+
+    perf = Performers(Conversation(seed=seed), seed=seed)
+    perf.set_activity(1, "absent", at=0.0)
+    perf.set_activity(0, "tpose", at=0.5)
+    perf.set_activity(0, "rom", at=3.5)
+    n = int((3.5 + ROM_DURATION_S) * 90)
+    markers = np.full((n, len(sim.MARKER_NAMES), 3), np.nan)
+    for k in range(n):
+        lm = perf.frame(k, k / 90).labeled_markers
+        mine = lm.model_id == perf.ids[0]
+        markers[k, lm.marker_id[mine] - 1] = lm.position[mine]
+    return perf.bodies[0], markers
+
+
+def test_sim_rom_calibrates():
+    body, markers = _sim_rom_take(0)
+    truth = body.bone_lengths()
+    expected = set(sim.BONE_NAMES) - set(UNOBSERVABLE)
+    for label, m, limit in (("sim ROM", markers, 2.0), ("sim ROM + 5 % dropout", drop_markers(markers, 0.05, seed=3), 5.0)):
+        t0 = time.perf_counter()
+        cal = estimate_skeleton(_traj(m), strict=False)
+        elapsed = time.perf_counter() - t0
+        err = np.array([(e.length_m - truth[b]) * 1000 for b, e in cal.bones.items()])
+        rms = float(np.sqrt(np.mean(err**2)))
+        print(f"\n{label}: {len(cal.bones)} bones in {elapsed:.1f} s, RMS {rms:.2f} mm, missing {sorted(set(cal.missing) - set(UNOBSERVABLE))}")
+        assert {"Ab", "Chest", "Neck", "Head"} <= set(cal.bones)
+        assert len(expected - set(cal.bones)) <= 2  # at most two finger end joints flagged uncertain, never wrong silently
+        assert rms <= limit
+        assert elapsed < 15

@@ -354,38 +354,54 @@ def clap_profile(t_rel: np.ndarray, offsets: tuple[float, ...]) -> tuple[np.ndar
 #: amplitude × ½(1 − cos 2π·cycles·u), from 0 to the amplitude and back (integer cycles);
 #: ``u`` runs 0..1 over the term and the window rises and falls in 1 s (C²).
 ROM_SEGMENTS: tuple = (
-    ("spine and neck", 0.5, 7.0, (
-        ("ab.yaw", "swing", 0.30, 2.0, 0.0, 0.0), ("chest.yaw", "swing", 0.40, 2.0, 0.0, 0.0),
-        ("ab.pitch", "swing", 0.30, 1.5, 0.0, 0.0), ("chest.pitch", "swing", 0.35, 1.5, 0.0, 0.0),
-        ("ab.roll", "swing", 0.25, 2.5, 1.0, 0.0), ("chest.roll", "swing", 0.30, 2.5, 1.0, 0.0),
-        ("neck.yaw", "swing", 0.50, 2.5, 0.5, 0.0), ("head.yaw", "swing", 0.60, 2.5, 0.5, 0.0),
-        ("neck.pitch", "swing", 0.45, 3.0, 0.0, 0.0), ("head.pitch", "swing", 0.50, 3.0, 0.0, 0.0),
-        ("neck.roll", "swing", 0.35, 2.0, 2.0, 0.0), ("head.roll", "swing", 0.35, 2.0, 2.0, 0.0),
+    # the trunk bends forward/back, side to side and twists, the lumbar (Ab) and thoracic (Chest)
+    # parts each at their own pace; the head nods, tilts and turns while the neck tucks and juts
+    # the chin: every spine joint's motion is its own (frequencies and phases differ), so the
+    # calibration can tell where each of the four joints is
+    ("spine and neck", 0.5, 11.0, (
+        ("ab.yaw", "swing", 0.30, 2.0, 0.0, 0.0), ("chest.yaw", "swing", 0.40, 3.0, 1.2, 0.0),
+        ("ab.pitch", "swing", 0.30, 1.5, 0.0, 0.0), ("chest.pitch", "swing", 0.35, 2.5, 2.0, 0.0),
+        ("ab.roll", "swing", 0.25, 2.5, 1.0, 0.0), ("chest.roll", "swing", 0.30, 3.5, 0.3, 0.0),
+        ("neck.yaw", "swing", 0.50, 3.0, 0.5, 0.0), ("head.yaw", "swing", 0.60, 4.5, 2.5, 0.0),
+        ("neck.pitch", "swing", 0.40, 3.5, 0.0, 0.0), ("head.pitch", "swing", 0.45, 5.0, 1.8, 0.0),
+        ("neck.roll", "swing", 0.35, 2.0, 2.0, 0.0), ("head.roll", "swing", 0.35, 4.0, 0.4, 0.0),
     )),
-    ("shoulders", 7.5, 10.0, (
+    ("shoulders", 11.5, 10.0, (
         ("uarm.down", "swing", 0.70, 2.0, 0.0, 0.9), ("uarm.flex", "swing", 0.90, 2.5, 0.7, 0.0),
         ("uarm.lat", "swing", 0.80, 1.5, 1.5, -0.4), ("uarm.twist", "swing", 1.00, 3.5, 0.3, 0.0),
         ("clav.elev", "swing", 0.40, 3.0, 0.0, 0.0), ("clav.prot", "swing", 0.35, 2.0, 1.0, 0.0),
         ("elbow.flex", "flex", 0.80, 2.0, 0.0, 0.0),
     )),
-    ("elbows, forearms and wrists", 17.5, 9.0, (
+    ("elbows, forearms and wrists", 21.5, 9.0, (
         ("uarm.down", "hold", 0.90, 0.0, 0.0, 0.0), ("uarm.lat", "hold", -0.50, 0.0, 0.0, 0.0),
         ("uarm.twist", "swing", 0.40, 2.0, 0.0, 0.0),
         ("elbow.flex", "flex", 2.10, 3.0, 0.0, 0.0), ("elbow.pron", "swing", 1.10, 3.5, 0.0, 0.0),
         ("wrist.flex", "swing", 0.85, 4.5, 0.0, 0.0), ("wrist.dev", "swing", 0.40, 3.0, 1.0, 0.1),
     )),
-    ("fingers", 26.5, 9.0, (
+    ("fingers", 30.5, 16.0, (
         ("uarm.down", "hold", 0.60, 0.0, 0.0, 0.0), ("uarm.lat", "hold", -0.80, 0.0, 0.0, 0.0),
         ("elbow.flex", "hold", 0.60, 0.0, 0.0, 0.0),
-        ("Index1.spread", "swing", 0.30, 2.5, 0.0, 0.0), ("Middle1.spread", "swing", 0.15, 2.5, 0.0, 0.0),
-        ("Ring1.spread", "swing", -0.25, 2.5, 0.0, 0.0), ("Pinky1.spread", "swing", -0.35, 2.5, 0.0, 0.0),
-        ("Thumb1.spread", "swing", 0.45, 2.5, 1.0, 0.0),
+        ("Index1.spread", "swing", 0.30, 3.5, 0.0, 0.0), ("Middle1.spread", "swing", 0.15, 3.5, 0.0, 0.0),
+        ("Ring1.spread", "swing", -0.25, 3.5, 0.0, 0.0), ("Pinky1.spread", "swing", -0.35, 3.5, 0.0, 0.0),
+        ("Thumb1.spread", "swing", 0.45, 3.5, 1.0, 0.0),
     )),
-    ("hips, knees and ankles", 35.5, 12.0, ()),
+    ("hips, knees and ankles", 46.5, 12.0, ()),
 )  # fmt: skip
-ROM_DURATION_S = 48.0
+ROM_DURATION_S = 59.0
 
-_FINGER_FLEX = {"Thumb": (1.25, 1.25, 1.30), "Index": (1.45,) * 3, "Middle": (1.45,) * 3, "Ring": (1.45,) * 3, "Pinky": (1.45,) * 3}
+_THUMB_FLEX = (1.25, 1.25, 1.30)
+#: The long fingers' exercises, in order: ``(what, start s after the segment's, duration s, cycles, (MCP, PIP, DIP) flexion
+#: rad, (MCP, PIP, DIP) lag s)``. The knuckles alone (a "tabletop"), the two finger joints alone (a hook: the end joint
+#: follows the middle one by about 2/3, a little behind it, as tendons couple them), then fists, the fingers one
+#: after the other (a wave, the knuckles last).
+_FINGER_EXERCISES = (
+    ("tabletop", 0.3, 3.4, 2.0, (1.40, 0.0, 0.0), (0.0, 0.0, 0.0)),
+    ("hook", 3.9, 3.8, 2.0, (0.0, 1.55, 1.10), (0.0, 0.0, 0.40)),
+    ("fist", 7.9, 4.0, 2.0, (1.30, 1.50, 1.05), (0.45, 0.0, -0.30)),
+    ("end joints", 12.1, 3.4, 2.0, (0.0, 0.45, 1.20), (0.0, 0.0, 0.25)),
+)
+#: the thumb's end joint alone (the other thumb joints straight), during the fingers' "end joints"
+_THUMB_IP = (12.1, 3.4, 2.0, 1.15)
 
 
 def rom_terms() -> list[tuple[str, str, float, float, float, float, float, float]]:
@@ -395,10 +411,16 @@ def rom_terms() -> list[tuple[str, str, float, float, float, float, float, float
         for dof, kind, amp, cycles, phase, offset in items:
             terms.append((dof, kind, start, duration, amp, cycles, phase, offset))
         if name == "fingers":
-            # every finger joint flexes three times, the fingers one after the other (a wave)
-            for f, finger in enumerate(("Thumb", "Index", "Middle", "Ring", "Pinky")):
-                for j, amp in enumerate(_FINGER_FLEX[finger], start=1):
-                    terms.append((f"{finger}{j}.flex", "flex", start + 0.3 + 0.12 * f + 0.05 * j, duration - 1.2, amp, 3.0, 0.0, 0.0))
+            # the thumb flexes three times and circles (its spread) all along
+            for j, amp in enumerate(_THUMB_FLEX, start=1):
+                terms.append((f"Thumb{j}.flex", "flex", start + 0.3 + 0.05 * j, 11.4, amp, 3.0, 0.0, 0.0))
+            t0, length, cycles, amp = _THUMB_IP
+            terms.append(("Thumb3.flex", "flex", start + t0, length - 0.6, amp, cycles, 0.0, 0.0))
+            for _, t0, length, cycles, amps, lags in _FINGER_EXERCISES:
+                for f, finger in enumerate(("Index", "Middle", "Ring", "Pinky")):
+                    for j, (amp, lag) in enumerate(zip(amps, lags), start=1):
+                        if amp:
+                            terms.append((f"{finger}{j}.flex", "flex", start + t0 + 0.12 * f + lag, length - 0.6, amp, cycles, 0.0, 0.0))
         if name == "hips, knees and ankles":
             half = duration / 2
             for k, side in enumerate("LR"):
