@@ -112,3 +112,26 @@ def test_kill_9_mocap_recorder_mid_take(tmp_path):
     assert np.all(np.diff(pulses["index"]) == 1)
     crash_ns = crash["at_ns"]
     assert pulses["host_ns"][0] < crash_ns < pulses["host_ns"][-1]
+
+
+def test_a_recorder_whose_port_was_taken_comes_up_on_new_ports(tmp_path):
+    """Ports picked ahead can be taken before the recorder binds (any ephemeral port can land there)."""
+    import zmq
+
+    link = tmp_path / "pulsebox"
+    sim = SimRig(SimConfig(audio="none", pulse_box=True, command_port=0, data_port=free_udp_port(), pulse_link=str(link))).start()
+    sup = None
+    squatter = zmq.Context.instance().socket(zmq.REP)
+    try:
+        sup = Supervisor({"pulse": ("pulse", f"serial://{link}")})
+        squatter.bind(sup.recorders["pulse"].control)  # taken before the recorder starts
+        taken = sup.recorders["pulse"].control
+        sup.start()
+        assert sup.wait_ready(15.0), sup.events
+        assert sup.recorders["pulse"].control != taken
+        assert any(e["kind"] == "recorder_crashed" for e in sup.events)
+    finally:
+        squatter.close(0)
+        if sup is not None:
+            sup.shutdown()
+        sim.stop()

@@ -27,7 +27,7 @@ from typing import Any, Iterator
 
 from rig.coordinator import Coordinator, CoordinatorError, RootLockedError
 from rig.coordinator.config import ConfigError, load_config
-from rig.store import InvalidNameError, TakeExistsError
+from rig.store import InvalidNameError, TakeExistsError, validate_name
 
 __all__ = ["record_command", "demo_command", "status_line"]
 
@@ -176,6 +176,14 @@ def record_command(args: argparse.Namespace) -> int:
     if config is None:
         return 2
     participants = tuple(p for p in (args.participants or "").split(",") if p)
+    try:  # names first: a typo must not wait for the whole rig to start
+        validate_name("take", args.take)
+        validate_name("session", args.session or config.storage.session)
+        for p in participants:
+            validate_name("participant", p)
+    except InvalidNameError as exc:
+        print(f"rig record: {exc}", file=sys.stderr)
+        return 2
     signal.signal(signal.SIGTERM, _stop_on_sigterm)
     try:
         with running_rig(config, log_level=args.recorder_log_level) as coordinator:

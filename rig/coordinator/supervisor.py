@@ -118,6 +118,7 @@ class Supervisor:
         if not recorders:
             raise ValueError("no recorders to supervise")
         self.python = python
+        self.base_port = base_port
         self.log_level = log_level
         self.restart = restart
         self.recorders: dict[str, RecorderProcess] = {}
@@ -273,8 +274,22 @@ class Supervisor:
                 self._event("segment_closed", name=rec.name, file=str(path.relative_to(take.path)),
                             records_kept=report.complete_records, bytes_dropped=report.bytes_dropped)  # fmt: skip
 
+    def _new_ports(self, rec: RecorderProcess) -> None:
+        """Fresh free ports for a recorder that never came up: the ones picked at construction may
+        have been taken since (any socket's ephemeral port can land on them)."""
+        rec.control = f"tcp://127.0.0.1:{_free_tcp_port()}"
+        rec.status = f"tcp://127.0.0.1:{_free_tcp_port()}"
+        for old in (rec.subscriber, rec.client):
+            if old is not None:
+                old.close()
+        rec.subscriber = StatusSubscriber(rec.status, topics=(f"status.{rec.kind}",))
+        rec.client = ControlClient(rec.control, timeout=CONTROL_TIMEOUT)
+        log.info("recorder %r gets new endpoints: control %s, status %s", rec.name, rec.control, rec.status)
+
     def _restart(self, rec: RecorderProcess) -> None:
         rec.restart_at = None
+        if rec.last_status_at is None and self.base_port is None:
+            self._new_ports(rec)
         with self._lock:
             rec.restarts += 1
             rec.resume_pending = self.take is not None
