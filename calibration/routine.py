@@ -25,8 +25,12 @@ before each step and may block until the operator is ready. On the simulated rig
 (``simulated=True``) each step also cues the simulated participant through Motive's command
 channel (``SimActivity,<asset>,<activity>``), which real Motive ignores.
 
-A step whose analysis fails raises :class:`CalibrationFailed` naming the step and what to
-redo; no profile is written from a failed routine, and earlier profiles stay as they are.
+A step whose analysis fails is redone (the operator is told what to redo) up to
+``attempts`` times in all; ``redo`` (optional) is asked first and may decline. The last
+failure raises :class:`CalibrationFailed` naming the step and what to redo; no profile is
+written from a failed routine, and earlier profiles stay as they are. Every attempt's take is
+kept. ``session`` (default ``calibration``) is the session the takes go to; a session runner
+passes its own.
 """
 
 from __future__ import annotations
@@ -90,7 +94,8 @@ class CalibrationResult:
 class CalibrationRoutine:
     def __init__(self, coordinator: Coordinator, participant: str, *, asset: str, channel: int, store: ProfileStore,
                  other_channel: int | None = None, other_asset: str | None = None, prompt: Callable[[str], None] = log.info,
-                 confirm: Callable[[str], None] | None = None, simulated: bool = False, steps=STEPS) -> None:  # fmt: skip
+                 confirm: Callable[[str], None] | None = None, simulated: bool = False, steps=STEPS,
+                 session: str = SESSION, attempts: int = 2, redo: Callable[["CalibrationFailed"], bool] | None = None) -> None:  # fmt: skip
         self.coordinator = coordinator
         self.participant = participant
         self.asset = asset
@@ -102,6 +107,9 @@ class CalibrationRoutine:
         self.confirm = confirm
         self.simulated = simulated
         self.steps = tuple(steps)
+        self.session = session
+        self.attempts = max(1, int(attempts))
+        self.redo = redo
         self.takes: dict[str, Path] = {}
 
     # ------------------------------------------------------------------ recording
@@ -109,16 +117,13 @@ class CalibrationRoutine:
     def _cue(self, asset: str, activity: str) -> None:
         if not self.simulated:
             return
-        role = next((r for r, (kind, _) in self.coordinator.devices.items() if kind == "mocap"), None)
-        if role is None:
-            return
-        reply = self.coordinator.supervisor.request(role, "natnet_command", command=f"SimActivity,{asset},{activity}")
+        reply = self.coordinator.natnet_command(f"SimActivity,{asset},{activity}")
         if not reply.get("ok"):
             log.warning("the simulated participant did not take the cue %r: %s", activity, reply.get("error"))
 
     def _take_name(self, step: str) -> str:
         base = f"{self.participant}-{step}"
-        session_dir = Path(self.coordinator.root) / SESSION
+        session_dir = Path(self.coordinator.root) / self.session
         n, name = 1, base
         while (session_dir / name).exists():
             n += 1
@@ -131,7 +136,7 @@ class CalibrationRoutine:
         if self.confirm is not None:
             self.confirm(text)
         self.prompt(text)
-        take = self.coordinator.start_take(self._take_name(step.name), session=SESSION, participants=(self.participant,),
+        take = self.coordinator.start_take(self._take_name(step.name), session=self.session, participants=(self.participant,),
                                            protocol_step=f"calibration: {step.name}")  # fmt: skip
         started = time.monotonic()
         for at, activity in step.cues:
@@ -155,9 +160,7 @@ class CalibrationRoutine:
         warnings: list[str] = []
         try:
             for step in self.steps:
-                path = self.record(step)
-                analysis = getattr(self, f"_analyse_{step.name}")
-                part, step_warnings = analysis(path, step)
+                part, step_warnings = self._run_step(step)
                 parts[step.name] = part
                 warnings += step_warnings
         finally:
@@ -171,6 +174,19 @@ class CalibrationRoutine:
         )  # fmt: skip
         path = self.store.save(profile)
         return CalibrationResult(profile, path, {k: str(v) for k, v in self.takes.items()}, warnings)
+
+    def _run_step(self, step: Step) -> tuple[dict, list[str]]:
+        """Record and analyse one step, redoing it after a failure while attempts remain."""
+        for attempt in range(1, self.attempts + 1):
+            path = self.record(step)
+            try:
+                return getattr(self, f"_analyse_{step.name}")(path, step)
+            except CalibrationFailed as exc:
+                if attempt == self.attempts or (self.redo is not None and not self.redo(exc)):
+                    raise
+                log.warning("calibration of %s: %s; redoing (attempt %d of %d)", self.participant, exc, attempt + 1, self.attempts)
+                self.prompt(f"{self.participant}: that did not work ({exc}). Again: {exc.what_to_redo}")
+        raise AssertionError("unreachable")
 
     # ------------------------------------------------------------------ analyses
 

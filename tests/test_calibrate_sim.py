@@ -81,24 +81,28 @@ def _rig(tmp_path, faults):
         sim.stop()
 
 
-def _routine(coordinator, config, steps):
+def _routine(coordinator, config, steps, **options):
     return CalibrationRoutine(coordinator, "P01", asset="Performer1", channel=0, store=ProfileStore(config.storage.root),
-                              other_asset="Performer2", other_channel=1, simulated=True, steps=steps)  # fmt: skip
+                              other_asset="Performer2", other_channel=1, simulated=True, steps=steps, **options)  # fmt: skip
 
 
 def test_a_dead_microphone_asks_to_check_it_and_writes_no_profile(tmp_path):
     audio = next(s for s in STEPS if s.name == "audio")
     with _rig(tmp_path, "mic-dead=1") as (coordinator, config):
+        prompts = []
         with pytest.raises(CalibrationFailed, match="carries no signal") as info:
-            _routine(coordinator, config, [audio]).run()
+            _routine(coordinator, config, [audio], prompt=prompts.append).run()
     assert "plugged in" in info.value.what_to_redo
     assert ProfileStore(config.storage.root).versions("P01") == []
+    # redone once after telling the operator what to redo; both attempts' takes are kept
+    assert any("Again:" in p and "plugged in" in p for p in prompts)
+    assert sorted(p.name for p in (config.storage.root / "calibration").iterdir()) == ["P01-audio", "P01-audio-2"]
 
 
 def test_a_missing_hand_asks_to_check_the_glove(tmp_path):
     short_rom = Step("rom", "{p}: T-pose, then the range-of-motion video", ((0.0, "tpose"), (3.0, "rom")), 10.0)
     with _rig(tmp_path, "hand-missing=1:L") as (coordinator, config):
         with pytest.raises(CalibrationFailed, match="left hand") as info:
-            _routine(coordinator, config, [short_rom]).run()
+            _routine(coordinator, config, [short_rom], attempts=1).run()
     assert "glove" in str(info.value)
     assert ProfileStore(config.storage.root).versions("P01") == []

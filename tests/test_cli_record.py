@@ -1,4 +1,4 @@
-"""``rig record`` and ``rig demo`` as an operator runs them: real processes, Ctrl-C, exit codes."""
+"""``rig record`` as an operator runs it: real processes, Ctrl-C, exit codes."""
 
 from __future__ import annotations
 
@@ -86,12 +86,3 @@ def test_bad_config_and_names_are_clear_errors(tmp_path):
     r = subprocess.run([sys.executable, "-m", "rig", "record", "--take", "../T1", "--config", str(_config(tmp_path, tmp_path / "t")),
                         "--duration", "1"], capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 2 and "take" in r.stderr and "../T1" in r.stderr, r.stderr
-
-
-def test_rig_demo(tmp_path):
-    done = subprocess.run([sys.executable, "-m", "rig", "demo", "--config", str(_config(tmp_path, tmp_path / "takes")), "--seconds", "3"],
-                          capture_output=True, text=True, timeout=180)  # fmt: skip
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert done.stdout.count(": ready") == 2 and "verify  ok" in done.stdout, done.stdout
-    sessions = list((tmp_path / "takes").glob("demo-*"))
-    assert len(sessions) == 1 and sorted(p.name for p in sessions[0].iterdir()) == ["free-conversation", "retell"]

@@ -9,7 +9,9 @@ it does can be done from Python with the modules it calls.
             [--seed N] [--faults SPEC] [--truth DIR] [--duration S] [--json]
     rig take info|verify|recover PATH [--json]
     rig record --take NAME [--session S] [--duration S] [--config rig.toml] [--participants P01,P02]
-    rig demo [--root DIR] [--seconds S]
+    rig session run [PROTOCOL] [--session S] [--participants A,B] [--auto] [--osc-cue H:P] [--osc-control H:P]
+    rig session resume SESSION | rig session status SESSION [--json]
+    rig demo [--root DIR] [--session NAME]
     rig calibrate --participant ID [--asset Performer1] [--channel 1] | rig calibrate report ID
 """
 
@@ -21,6 +23,7 @@ import sys
 
 from rig.natnet.client import COMMAND_PORT
 
+from . import session
 from .natnet import _version, natnet_decode, natnet_listen
 from .sim import sim_run
 from .take import take_command
@@ -32,12 +35,6 @@ def _record(args: argparse.Namespace) -> int:
     from .record import record_command  # the coordinator and the bus load only when used
 
     return record_command(args)
-
-
-def _demo(args: argparse.Namespace) -> int:
-    from .record import demo_command
-
-    return demo_command(args)
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -120,13 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--recorder-log-level", default="WARNING", help="log level of the recorder processes")
     record.set_defaults(run=_record)
 
-    demo = rooms.add_parser("demo", help="a complete short capture session on the simulated rig")
-    demo.add_argument("--root", metavar="DIR", help="storage root (default: the config's, ./takes)")
-    demo.add_argument("--session", help="session name (default: demo-<date>-<time>)")
-    demo.add_argument("--seconds", type=float, default=6.0, help="length of each take (default 6)")
-    demo.add_argument("--config", metavar="rig.toml", help="a configuration with sim:// devices")
-    demo.add_argument("--recorder-log-level", default="WARNING")
-    demo.set_defaults(run=_demo)
+    session.register(rooms)  # rig session run|resume|status, rig demo
 
     cal = rooms.add_parser("calibrate", help="calibrate a participant (skeleton, audio levels, clap latency), or show a report",
                            description="rig calibrate --participant P01 | rig calibrate report P01")

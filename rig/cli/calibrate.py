@@ -9,7 +9,8 @@ The routine prompts the operator step by step (T-pose and the range-of-motion vi
 audio step, five claps), records one take per step in session ``calibration``, writes the
 participant's profile (``<root>/profiles/P01/vNNNN.json``) and prints the report. Without
 ``--yes`` it waits for Enter before each step. On the simulated rig (``sim://`` devices)
-the simulated participant follows the prompts by itself. Exit codes: 0 profile written;
+the simulated participant follows the prompts by itself. A step that fails is redone once
+(asked first, unless ``--yes``). Exit codes: 0 profile written;
 1 a step failed (the message says what to redo; no profile is written); 2 bad arguments.
 """
 
@@ -43,14 +44,19 @@ def calibrate_command(args: argparse.Namespace) -> int:
     def confirm(text: str) -> None:
         input(f"next: {text}\n  press Enter when ready ")
 
+    def redo(failure: CalibrationFailed) -> bool:
+        answer = input(f"{failure}\n  redo this step now? [Y/n] ").strip().lower()
+        return answer in ("", "y", "yes")
+
     try:
         with running_rig(config, log_level=args.recorder_log_level) as coordinator:
             _wait_ready(coordinator)
+            interactive = not (args.yes or config.uses_sim)
             other = {"Performer1": "Performer2", "Performer2": "Performer1"}.get(args.asset) if config.uses_sim else None
             routine = CalibrationRoutine(coordinator, args.participant, asset=args.asset, channel=channel, store=store,
                                          other_asset=other, other_channel=None if other is None else 1 - channel if channel in (0, 1) else None,
-                                         prompt=prompt, confirm=None if args.yes or config.uses_sim else confirm,
-                                         simulated=config.uses_sim)  # fmt: skip
+                                         prompt=prompt, confirm=confirm if interactive else None,
+                                         redo=redo if interactive else None, simulated=config.uses_sim)  # fmt: skip
             result = routine.run()
     except CalibrationFailed as exc:
         print(f"rig calibrate: {exc}", file=sys.stderr)

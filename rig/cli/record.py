@@ -1,9 +1,8 @@
-"""``rig record`` (one take) and ``rig demo`` (a short session), with a live status line.
+"""``rig record``: one take, with a live status line (the helpers the session commands share).
 
 ::
 
     rig record --take T003 [--session S01] [--duration 60] [--config rig.toml] [--participants P01,P02]
-    rig demo [--root DIR] [--seconds 6]
 
 With no ``--config`` the embedded default records from the simulated rig. Ctrl-C (or
 SIGTERM) stops the take cleanly: the recorders stop, the take is finalized, the summary
@@ -16,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime as _dt
 import json
 import signal
 import sys
@@ -29,7 +27,7 @@ from rig.coordinator import Coordinator, CoordinatorError, RootLockedError
 from rig.coordinator.config import ConfigError, load_config
 from rig.store import InvalidNameError, TakeExistsError, validate_name
 
-__all__ = ["record_command", "demo_command", "status_line"]
+__all__ = ["record_command", "status_line", "running_rig"]
 
 READY_TIMEOUT = 30.0  # s for every recorder to publish status (JACK and NatNet connect take a few)
 
@@ -204,51 +202,3 @@ def record_command(args: argparse.Namespace) -> int:
     else:
         print("\n".join(_summary(manifest)))
     return 0 if manifest.get("state") in ("ready", "recovered") and not manifest.get("error") else 1
-
-
-#: The demo: the paper's two kinds of subsession, shortened (issue 7 runs the full protocol).
-DEMO_TAKES = (
-    ("free-conversation", "free conversation: topic 'a trip you enjoyed'", {0.3: "topic shown"}),
-    ("retell", "video retelling: retell", {0.3: "retelling starts"}),
-)
-
-
-def demo_command(args: argparse.Namespace) -> int:
-    """``rig demo``: a short capture session on the simulated rig, every take finalized and verified."""
-    from rig.take.lifecycle import verify
-
-    config = _load(args, "rig demo")
-    if config is None:
-        return 2
-    if not config.uses_sim:
-        print("rig demo: the demo records from the simulated rig; this config names real devices (use rig record)", file=sys.stderr)
-        return 2
-    session = args.session or "demo-" + _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    signal.signal(signal.SIGTERM, _stop_on_sigterm)
-    failures = 0
-    print(f"rig demo: simulated rig, session {session} under {config.storage.root}", flush=True)
-    try:
-        with running_rig(config, log_level=args.recorder_log_level) as coordinator:
-            _wait_ready(coordinator)
-            print("rig demo: recorders up: " + status_line(coordinator.status()), flush=True)
-            for take, step, marks in DEMO_TAKES:
-                print(f"rig demo: recording {take} ({args.seconds:g} s): {step}", flush=True)
-                manifest = _record_one(coordinator, take, session=session, participants=("P01", "P02"), protocol_step=step,
-                                       duration=args.seconds, live=True, marks=marks)  # fmt: skip
-                path = Path(config.storage.root) / session / take
-                report = verify(path)
-                print("\n".join(_summary({**manifest, "path": path})), flush=True)
-                print(f"  verify  {'ok' if report.ok else 'FAILED'}: {report.checked} files" + "".join(f"\n  problem {p}" for p in report.problems))
-                if manifest.get("state") != "ready" or not report.ok:
-                    failures += 1
-    except KeyboardInterrupt:
-        print("rig demo: interrupted", file=sys.stderr)
-        return 1
-    except RootLockedError as exc:
-        print(f"rig demo: {exc}", file=sys.stderr)
-        return 3
-    except (CoordinatorError, OSError, ValueError) as exc:
-        print(f"rig demo: {exc}", file=sys.stderr)
-        return 1
-    print(f"rig demo: {'done' if not failures else f'{failures} take(s) not ready'}; takes in {Path(config.storage.root) / session}")
-    return 1 if failures else 0

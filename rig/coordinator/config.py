@@ -291,6 +291,19 @@ class BusConfig:
 
 
 @dataclass(frozen=True)
+class OscConfig:
+    """``[osc]``: OSC cues out (``cues``: ``host:port`` targets, e.g. the video playback machine) and the
+    operator's remote control in (``control``: ``host:port`` to listen on; empty = off). Listening
+    beyond loopback needs ``allow_remote = true`` (OSC has no authentication) and then accepts only
+    ``allowed_senders`` (IP addresses) when it lists any."""
+
+    cues: tuple[str, ...] = ()
+    control: str = ""
+    allow_remote: bool = False
+    allowed_senders: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class RigConfig:
     """A whole validated configuration. Build one with :func:`load_config` / :func:`parse_config`
     (constructing it directly skips validation); ``source`` is left out of ``==``.
@@ -305,6 +318,7 @@ class RigConfig:
     motive: MotiveConfig = MotiveConfig()
     bus: BusConfig = BusConfig()
     sim: dict[str, Any] = field(default_factory=dict)
+    osc: OscConfig = OscConfig()
     source: str = field(default=DEFAULT_SOURCE, compare=False)
 
     @property
@@ -365,6 +379,10 @@ class RigConfig:
                 value = getattr(self.bus.curve, name)
                 if value is not None:
                     out.append(f"{name} = {_toml_value(str(value))}")
+        if self.osc != OscConfig():
+            out += ["", "[osc]", f"cues = {_toml_value(list(self.osc.cues))}", f"control = {_toml_value(self.osc.control)}",
+                    f"allow_remote = {_toml_value(self.osc.allow_remote)}",
+                    f"allowed_senders = {_toml_value(list(self.osc.allowed_senders))}"]  # fmt: skip
         if self.sim:
             out += ["", "[sim]"]
             for key, value in self.sim.items():
@@ -473,7 +491,7 @@ def _toml_type(value: Any) -> str:
     return type(value).__name__  # datetime, date, time
 
 
-_SECTIONS = ("storage", "devices", "rates", "motive", "bus", "sim")
+_SECTIONS = ("storage", "devices", "rates", "motive", "bus", "sim", "osc")
 
 
 class _Loader:
@@ -544,6 +562,7 @@ class _Loader:
             motive=self.motive(data.get("motive", {})),
             bus=self.bus(data.get("bus", {})),
             sim=self.sim(data.get("sim", {}), rates),
+            osc=self.osc(data.get("osc", {})),
             source=self.source,
         )
 
@@ -724,6 +743,31 @@ class _Loader:
             raise self.error("bus.curve", "set authorized_keys_dir (to serve) and/or server_public_key_file (to connect)")
         return CurveConfig(secret_key_file=self.path("bus.curve.secret_key_file", t["secret_key_file"]), **optional)
 
+    def osc(self, value: Any) -> OscConfig:
+        t = self.table("osc", value, ("cues", "control", "allow_remote", "allowed_senders"))
+        cues = self.typed("osc.cues", t.get("cues", []), list)
+        senders = self.typed("osc.allowed_senders", t.get("allowed_senders", []), list)
+        for key, items in (("osc.cues", cues), ("osc.allowed_senders", senders)):
+            for item in items:
+                if not isinstance(item, str) or not item:
+                    raise self.error(key, f"{item!r} is not a non-empty string")
+        for target in cues:
+            self.host_port("osc.cues", target)
+        control = self.typed("osc.control", t.get("control", ""), str)
+        allow_remote = self.typed("osc.allow_remote", t.get("allow_remote", False), bool)
+        if control:
+            host, _ = self.host_port("osc.control", control)
+            if not allow_remote and not _is_loopback_host(host):
+                raise self.error("osc.control", f"{control} listens beyond loopback, and OSC has no authentication: "
+                                                "set allow_remote = true (and allowed_senders) to accept a tablet on the network")  # fmt: skip
+        return OscConfig(tuple(cues), control, allow_remote, tuple(senders))
+
+    def host_port(self, key: str, text: str) -> tuple[str, int]:
+        host, sep, port = text.removeprefix("osc.udp://").rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise self.error(key, f"{text!r} is not host:port (e.g. 127.0.0.1:9000)")
+        return host, int(port)
+
     def sim(self, value: Any, rates: Rates) -> dict[str, Any]:
         t = self.table("sim", value, tuple(SIM_KEYS))
         out: dict[str, Any] = {}
@@ -806,3 +850,14 @@ def _implied_kind(role: str, url: str) -> str | None:
     if scheme == "sim":
         return role if role in KINDS else None
     return SCHEME_KINDS.get(scheme)
+
+
+def _is_loopback_host(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False

@@ -30,6 +30,10 @@ What it guards, so a capture day is not lost to one fault:
   failed``). Earlier takes are never touched; the error says what and where.
 * **Abandoned takes.** Takes under the root left in state ``recording`` by a coordinator
   that died are listed in the status and the log (``rig take recover PATH`` finalizes them).
+* **Hand-off.** Every take that finalizes ``ready`` or ``recovered`` is written to the spool
+  (``<root>/spool/pending/<session>-<take>.json``) and announced as ``take.ready`` on
+  ``cfg.bus.handoff``, so feature extraction and exports can start; a consumer that was down
+  finds it in the spool. A hand-off that fails is logged; it never fails the take.
 * **Motive's own recording** (``[motive] record = true``): ``SetRecordTakeName``,
   ``StartRecording`` with every take and ``StopRecording`` after it, sent through the mocap
   recorder's NatNet client; the frames' recording flag is checked and a mismatch goes to the
@@ -50,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.bus import BusError, ControlServer, RateLimiter, StatusPublisher
+from rig.bus.handoff import HandoffPublisher, Spool
 from rig.store import validate_name
 from rig.take.lifecycle import Take, finalize, read_manifest, TakeError
 
@@ -142,7 +147,7 @@ class Coordinator:
     def __init__(self, config: Any, *, devices: dict[str, tuple[str, str]] | None = None,
                  control: str | None = None, status: str | None = None, server_curve: Any = None,
                  min_free_bytes: int = MIN_FREE_BYTES, stop_free_bytes: int = STOP_FREE_BYTES,
-                 recorder_log_level: str = "INFO") -> None:  # fmt: skip
+                 recorder_log_level: str = "INFO", handoff: str | None = None) -> None:  # fmt: skip
         self.config = config
         self.root = Path(config.storage.root)
         self.session = config.storage.session
@@ -153,6 +158,7 @@ class Coordinator:
         self.devices = dict(devices)
         self.control_endpoint = control or config.bus.control
         self.status_endpoint = status or config.bus.status
+        self.handoff_endpoint = handoff or config.bus.handoff
         self.server_curve = server_curve
         self.min_free_bytes = int(min_free_bytes)
         self.stop_free_bytes = int(stop_free_bytes)
@@ -161,6 +167,8 @@ class Coordinator:
         self._root_lock = RootLock(self.root)
         self._server: ControlServer | None = None
         self._publisher: StatusPublisher | None = None
+        self._handoff: HandoffPublisher | None = None
+        self._spool: Spool | None = None
         self._monitor: threading.Thread | None = None
         self._stop = threading.Event()
         self.take: Take | None = None
@@ -182,6 +190,7 @@ class Coordinator:
                 log.warning("take %s was left recording by a coordinator that stopped; `rig take recover %s` finalizes it", path, path)
             self._publisher = StatusPublisher(self.status_endpoint, curve=self.server_curve)
             self._server = ControlServer(self.control_endpoint, self._handlers(), curve=self.server_curve).start()
+            self._handoff = self._open_handoff()
             self.supervisor.start()
         except BaseException:
             self._close_bus()
@@ -233,7 +242,34 @@ class Coordinator:
         self._close_bus()
         self._root_lock.release()
 
+    def _open_handoff(self) -> HandoffPublisher | None:
+        try:
+            self._spool = Spool(self.root / "spool")
+        except OSError as exc:  # an unusable root is reported when a take starts
+            log.warning("no hand-off spool: %s", exc)
+            return None
+        try:
+            return HandoffPublisher(self.handoff_endpoint, spool=self._spool, curve=self.server_curve)
+        except BusError as exc:  # e.g. the port is taken: consumers still find every take in the spool
+            log.warning("take.ready will not be published on %s (%s); ready takes still go to the spool %s",
+                        self.handoff_endpoint, exc, self._spool.root)  # fmt: skip
+            return None
+
+    def _hand_off(self, path: Path, manifest: dict) -> None:
+        name = f"{manifest.get('session')}-{manifest.get('take')}"
+        try:
+            if self._handoff is not None:
+                self._handoff.publish_ready(str(path), manifest, name=name)
+            elif self._spool is not None:
+                self._spool.add({"name": name, "take_path": str(path), "manifest": manifest, "t_wall_ns": time.time_ns(),
+                                 "t_mono_ns": time.monotonic_ns()})  # fmt: skip
+        except (BusError, OSError, ValueError) as exc:
+            log.error("take %s is ready but its hand-off failed: %s", path, exc)
+
     def _close_bus(self) -> None:
+        if self._handoff is not None:
+            self._handoff.close()
+            self._handoff = None
         if self._server is not None:
             self._server.stop()
             self._server = None
@@ -331,6 +367,8 @@ class Coordinator:
             self.last_take = {"path": str(path), "state": manifest["state"], "verdict": (manifest.get("sync") or {}).get("verdict"),
                               "warnings": manifest.get("warnings", []), "error": reason}  # fmt: skip
             log.info("take %s %s (sync %s)", path, manifest["state"], self.last_take["verdict"])
+            if manifest["state"] in ("ready", "recovered"):
+                self._hand_off(path, manifest)
         except (OSError, TakeError) as exc:
             error = f"take {path} could not be finalized: {exc}; free space, then `rig take recover {path}`"
             log.error("%s", error)
@@ -347,14 +385,23 @@ class Coordinator:
     def _mocap_role(self) -> str | None:
         return next((r for r, (kind, _) in self.devices.items() if kind == "mocap"), None)
 
-    def _motive_command(self, take: Take, command: str) -> bool:
+    def natnet_command(self, command: str) -> dict:
+        """Send ``command`` to Motive's command port through the mocap recorder's NatNet client; its reply.
+
+        ``{"ok": False, "error": ...}`` when there is no mocap recorder or it did not answer.
+        """
         role = self._mocap_role()
         if role is None:
-            return False
+            return {"ok": False, "error": "no mocap recorder"}
         try:
-            reply = self.supervisor.request(role, "natnet_command", command=command)
+            return self.supervisor.request(role, "natnet_command", command=command)
         except BusError as exc:
-            reply = {"ok": False, "error": str(exc)}
+            return {"ok": False, "error": str(exc)}
+
+    def _motive_command(self, take: Take, command: str) -> bool:
+        if self._mocap_role() is None:
+            return False
+        reply = self.natnet_command(command)
         ok = bool(reply.get("ok")) and reply.get("result") in (0, None)
         if not ok:
             self._journal(take, "warning", source="motive", message=f"Motive command {command!r} failed: {reply.get('error') or reply}")

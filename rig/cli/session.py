@@ -1,0 +1,336 @@
+"""``rig session run|resume|status`` and ``rig demo``: a capture session by its protocol.
+
+::
+
+    rig session run [PROTOCOL.toml] [--session S01] [--participants P01,P02] [--seed N] [--auto]
+                    [--osc-cue HOST:PORT ...] [--osc-control HOST:PORT] [--config rig.toml] [--root DIR]
+    rig session resume S01 [--auto] [...]
+    rig session status S01 [--json]
+    rig demo [--root DIR] [--session NAME]
+
+``run`` walks the operator through the protocol (the shipped default without PROTOCOL):
+each instruction is printed, and the operator answers on the terminal or from an OSC
+tablet: Enter (or ``n``) = next, ``m TEXT`` = mark, ``s`` = skip, ``r`` = redo, ``a`` =
+abort. ``--auto`` runs unattended: each take starts at once and stops at its target time.
+``resume`` continues a session after a crash or an abort, exactly where it stopped.
+``demo`` runs the shipped demo protocol on the simulated rig with ``--auto``: the
+participants' audio and clap calibration, a short free conversation and a short retelling,
+every take finalized, verified and handed off, then the summary.
+
+Exit codes: 0 the session finished and every take is ready; 1 it stopped early or a take is
+not ready (the summary says which; ``resume`` continues); 2 bad arguments, a protocol or
+config error, an unknown participant or a session that exists; 3 the storage root is held by
+another coordinator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from rig.store import InvalidNameError, validate_name
+
+# The coordinator, the bus and the sessions load only when a command runs (``rig --help`` stays quick).
+
+__all__ = ["register", "session_run", "session_resume", "session_status", "demo_command"]
+
+_KEYS = {"": "next", "n": "next", "next": "next", "stop": "stop", "m": "mark", "mark": "mark", "s": "skip", "skip": "skip",
+         "r": "redo", "redo": "redo", "a": "abort", "q": "abort", "abort": "abort"}  # fmt: skip
+
+
+def register(rooms: argparse._SubParsersAction) -> None:
+    """Add ``rig session`` and ``rig demo`` to the top-level parser."""
+    session = rooms.add_parser("session", help="run a capture session by its protocol; resume it; show its state")
+    commands = session.add_subparsers(dest="command", required=True)
+    run = commands.add_parser("run", help="run a session: calibration, free conversations, video retellings")
+    run.add_argument("protocol", nargs="?", help="the protocol file (TOML; default: the shipped default session)")
+    run.add_argument("--session", help="the session name (default: the protocol's)")
+    run.add_argument("--participants", help="the two participants' ids, A then B (default: the protocol's)")
+    run.add_argument("--seed", type=int, help="the topic draw's seed (default: the protocol's)")
+    resume = commands.add_parser("resume", help="continue a session after a crash or an abort")
+    resume.add_argument("session")
+    for p in (run, resume):
+        _common(p)
+        p.add_argument("--auto", action="store_true", help="unattended: start each take at once, stop it at its target")
+        p.add_argument("--osc-cue", action="append", default=[], metavar="HOST:PORT", help="send OSC cues here too (repeatable)")
+        p.add_argument("--osc-control", metavar="HOST:PORT", help="listen for OSC remote control here (default: [osc] control)")
+        p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    run.set_defaults(run=session_run)
+    resume.set_defaults(run=session_resume)
+    status = commands.add_parser("status", help="where a session is: units done and to do, its takes")
+    status.add_argument("session")
+    _common(status)
+    status.add_argument("--json", action="store_true")
+    status.set_defaults(run=session_status)
+
+    demo = rooms.add_parser("demo", help="a complete short session on the simulated rig (the README's main command)")
+    _common(demo)
+    demo.add_argument("--session", help="the session name (default: demo-YYYYMMDD-HHMMSS)")
+    demo.set_defaults(run=demo_command)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="rig.toml (default: the simulated rig)")
+    p.add_argument("--root", help="the storage root (overrides the config's)")
+    p.add_argument("--recorder-log-level", default="WARNING", help=argparse.SUPPRESS)
+
+
+# ---------------------------------------------------------------------------- commands
+
+
+def session_run(args: argparse.Namespace) -> int:
+    from .record import _load
+    from sessions.protocol import ProtocolError, load_protocol
+
+    config = _load(args, "rig session run")
+    if config is None:
+        return 2
+    overrides: dict[str, Any] = {}
+    try:
+        if args.session:
+            overrides["session"] = validate_name("session", args.session)
+        if args.participants:
+            ids = [p.strip() for p in args.participants.split(",")]
+            if len(ids) != 2:
+                raise ValueError(f"--participants: give two ids, A then B (got {args.participants!r})")
+            overrides["participants"] = {"A": validate_name("participant", ids[0]), "B": validate_name("participant", ids[1])}
+        if args.seed is not None:
+            overrides["seed"] = args.seed
+        protocol = load_protocol(args.protocol, **overrides)
+    except (ProtocolError, InvalidNameError, ValueError, OSError) as exc:
+        print(f"rig session run: {exc}", file=sys.stderr)
+        return 2
+    problem = _refuse(config, protocol)
+    if problem:
+        print(f"rig session run: {problem}", file=sys.stderr)
+        return 2
+    text = Path(protocol.source).read_text(encoding="utf-8")
+    return _drive(args, config, "rig session run", lambda coordinator, **kw: _new_runner(coordinator, protocol, text, overrides, **kw))
+
+
+def session_resume(args: argparse.Namespace) -> int:
+    from .record import _load
+    from sessions.journal import JournalError
+    from sessions.runner import SessionError, SessionRunner
+
+    config = _load(args, "rig session resume")
+    if config is None:
+        return 2
+    try:
+        validate_name("session", args.session)
+        _journal_of(config, args.session)
+    except (InvalidNameError, JournalError) as exc:
+        print(f"rig session resume: {exc}", file=sys.stderr)
+        return 2
+
+    def make(coordinator, **kw):
+        try:
+            return SessionRunner.resume(coordinator, args.session, **kw)
+        except SessionError as exc:
+            raise _Refused(str(exc)) from None
+
+    return _drive(args, config, "rig session resume", make)
+
+
+def session_status(args: argparse.Namespace) -> int:
+    from .record import _load
+    from sessions.journal import JournalError
+    from sessions.runner import summarize
+
+    config = _load(args, "rig session status")
+    if config is None:
+        return 2
+    try:
+        validate_name("session", args.session)
+        summary = summarize(_journal_of(config, args.session).parent)
+    except (InvalidNameError, JournalError) as exc:
+        print(f"rig session status: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary.to_json(), indent=2, default=str) if args.json else "\n".join(summary.lines()))
+    return 0
+
+
+def demo_command(args: argparse.Namespace) -> int:
+    """``rig demo``: the demo protocol on the simulated rig, unattended, ending with the summary and the hand-off."""
+    from sessions.protocol import DEMO_PROTOCOL
+
+    from .record import _load
+
+    config = _load(args, "rig demo")
+    if config is None:
+        return 2
+    if not config.uses_sim:
+        print("rig demo: the demo records from the simulated rig; this config names real devices (use rig session run)", file=sys.stderr)
+        return 2
+    session = args.session or "demo-" + _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    print(f"rig demo: a short session on the simulated rig: {session} under {config.storage.root}", flush=True)
+    demo = argparse.Namespace(**{**vars(args), "protocol": str(DEMO_PROTOCOL), "session": session, "participants": None,
+                                 "seed": None, "auto": True, "osc_cue": [], "osc_control": None, "json": False})  # fmt: skip
+    started = time.monotonic()
+    code = session_run(demo)
+    if code in (0, 1):
+        _print_handoff(config, session)
+        print(f"rig demo: {'done' if code == 0 else 'finished with problems (see above)'} in {time.monotonic() - started:.0f} s; "
+              f"the session is in {Path(config.storage.root) / session}")  # fmt: skip
+    return code
+
+
+# ---------------------------------------------------------------------------- driving a runner
+
+
+class _Refused(Exception):
+    pass
+
+
+def _journal_of(config, session: str) -> Path:
+    from sessions.journal import JOURNAL_FILE, JournalError
+
+    path = Path(config.storage.root) / session / JOURNAL_FILE
+    if not path.is_file():
+        raise JournalError(f"no session {session!r} under {config.storage.root} ({path} does not exist)")
+    return path
+
+
+def _refuse(config, protocol) -> str | None:
+    """Why the session must not start (an unknown participant, a session that exists), or None."""
+    from calibration.profile import ProfileStore
+
+    root = Path(config.storage.root)
+    if (root / protocol.session).exists():
+        return (f"session {protocol.session} already exists under {root}: `rig session resume {protocol.session}` continues it, "
+                "or give another --session")  # fmt: skip
+    if not protocol.calibration.steps:
+        store = ProfileStore(root)
+        unknown = [p.id for p in protocol.participants if not store.versions(p.id)]
+        if unknown:
+            return (f"unknown participant(s) {', '.join(unknown)}: no calibration profile under {root / 'profiles'} and the "
+                    f"protocol does not calibrate; run `rig calibrate --participant {unknown[0]}` or use a protocol with [calibration] steps")  # fmt: skip
+    return None
+
+
+def _new_runner(coordinator, protocol, text: str, overrides: dict, **kw):
+    from sessions.runner import SessionRunner
+
+    return SessionRunner(coordinator, protocol, protocol_text=text, overrides=overrides, **kw)
+
+
+def _drive(args: argparse.Namespace, config, prog: str, make_runner) -> int:
+    from rig.coordinator import CoordinatorError, RootLockedError
+    from sessions.osc import CueSender, OscError, RemoteControl, parse_osc_target
+
+    from .record import _stop_on_sigterm, _wait_ready, running_rig
+
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    try:
+        cues = CueSender(list(config.osc.cues) + list(args.osc_cue))
+        control_at = args.osc_control or config.osc.control
+        if control_at:
+            parse_osc_target(control_at)
+    except (OscError, ValueError) as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    remote = None
+    try:
+        with running_rig(config, log_level=args.recorder_log_level) as coordinator:
+            _wait_ready(coordinator)
+            say, tick = _operator_output()
+            runner = make_runner(coordinator, say=say, tick=tick, auto=args.auto, simulated=config.uses_sim, cues=cues)
+            if control_at:
+                host, port = parse_osc_target(control_at)
+                remote = RemoteControl(lambda name, a: _forward(runner, name, a), host=host, port=port,
+                                       allow_remote=config.osc.allow_remote, allowed_senders=config.osc.allowed_senders).start()  # fmt: skip
+                print(f"{prog}: OSC remote control on {remote.address[0]}:{remote.address[1]} (/rig/next, /rig/mark, /rig/stop, "
+                      "/rig/skip, /rig/redo, /rig/abort)", flush=True)  # fmt: skip
+            if not args.auto:
+                _read_terminal(runner)
+            summary = runner.run()
+    except _Refused as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    except RootLockedError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 1
+    except (CoordinatorError, OSError, ValueError, RuntimeError) as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if remote is not None:
+            remote.close()
+        cues.close()
+    print(json.dumps(summary.to_json(), indent=2, default=str) if args.json else "\n".join(summary.lines()), flush=True)
+    ok = summary.finished and all(row.state in ("ready", "recovered") for row in summary.takes)
+    return 0 if ok else 1
+
+
+def _forward(runner, name: str, args: tuple) -> None:
+    runner.command(name, *args)
+
+
+def _operator_output():
+    from .record import status_line
+
+    tty = sys.stdout.isatty()
+    last = [0.0]
+
+    def say(text: str) -> None:
+        if tty:
+            print("\r" + " " * 120 + "\r", end="")
+        print(f"operator: {text}", flush=True)
+
+    def tick(info: dict) -> None:
+        now = time.monotonic()
+        if not tty and now - last[0] < 5.0:
+            return
+        last[0] = now
+        elapsed, target = info["elapsed_s"], info["target_s"]
+        line = f"{info['unit']} {_mmss(elapsed)} of {_mmss(target)}"
+        if info.get("status"):
+            line += " | " + status_line(info["status"])
+        print(f"\r{line[:160]:<160}" if tty else line, end="" if tty else "\n", flush=True)
+
+    return say, tick
+
+
+def _mmss(seconds: float) -> str:
+    return f"{int(seconds // 60):02d}:{seconds % 60:04.1f}"
+
+
+def _read_terminal(runner) -> None:
+    """Operator keys from stdin, on a thread: Enter/n next, m TEXT mark, s skip, r redo, a abort."""
+
+    def read() -> None:
+        for line in sys.stdin:
+            word, _, rest = line.strip().partition(" ")
+            name = _KEYS.get(word.lower())
+            if name is None:
+                print(f"operator: {word!r}? Enter/n next, m TEXT mark, s skip, r redo, a abort", flush=True)
+                continue
+            runner.command(name, *([rest] if rest and name == "mark" else []))
+
+    threading.Thread(target=read, name="rig.session.terminal", daemon=True).start()
+
+
+def _print_handoff(config, session: str) -> None:
+    from rig.bus.handoff import Spool
+
+    spool_dir = Path(config.storage.root) / "spool"
+    if not spool_dir.is_dir():
+        print("hand-off: no spool (no take was ready)")
+        return
+    entries = [e for e in Spool(spool_dir).pending() if (e.get("manifest") or {}).get("session") == session]
+    print(f"hand-off: {len(entries)} take(s) ready for feature extraction and export, announced as take.ready on "
+          f"{config.bus.handoff} and spooled in {spool_dir / 'pending'}")  # fmt: skip
+    for e in entries:
+        m = e.get("manifest") or {}
+        print(f"  {e['name']}: {m.get('state')}, sync {(m.get('sync') or {}).get('verdict')}")
+
