@@ -137,7 +137,8 @@ class CalibrationRoutine:
             self.confirm(text)
         self.prompt(text)
         take = self.coordinator.start_take(self._take_name(step.name), session=self.session, participants=(self.participant,),
-                                           protocol_step=f"calibration: {step.name}")  # fmt: skip
+                                           protocol_step=f"calibration: {step.name}",
+                                           cast={self.participant: {"asset": self.asset, "channel": self.channel + 1}})  # fmt: skip
         started = time.monotonic()
         for at, activity in step.cues:
             time.sleep(max(0.0, at - (time.monotonic() - started)))

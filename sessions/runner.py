@@ -64,7 +64,7 @@ log = logging.getLogger(__name__)
 
 COMMANDS = ("next", "stop", "mark", "skip", "redo", "abort")
 TICK_S = 1.0  # how often ``tick`` hears the elapsed time
-GOOD_VERDICTS = ("locked", "ok", "good")
+GOOD_VERDICTS = ("locked",)  # rig.take.syncmap.VERDICTS: "degraded" and "unlocked" ask for a look
 
 
 class SessionError(RuntimeError):
@@ -416,7 +416,8 @@ class SessionRunner:
         participants = tuple(p.id for p in self.protocol.participants if p.id != phase.outside)
         step = f"{sub.kind}: {sub.name} {phase.name}" + (f" (topics: {'; '.join(sub.topics)})" if sub.topics else "")
         try:
-            self.coordinator.start_take(take, session=self.protocol.session, participants=participants, protocol_step=step)
+            cast = {p.id: {"asset": p.asset, "channel": p.channel} for p in self.protocol.participants if p.id in participants}
+            self.coordinator.start_take(take, session=self.protocol.session, participants=participants, protocol_step=step, cast=cast)
         except (CoordinatorError, OSError, ValueError) as exc:
             self._log("step_failed", unit=unit.id, take=take, error=str(exc))
             raise SessionError(f"{unit.id}: the take {take} could not start: {exc}") from exc

@@ -186,3 +186,35 @@ def test_cli(finalized, tmp_path):
     assert json.loads(rec.stdout)["state"] == "recovered" and rig_cli("verify", copy).returncode == 0
     nope = rig_cli("info", tmp_path)
     assert nope.returncode == 2 and "not a take" in nope.stderr
+
+
+def test_open_aligned_puts_motion_and_audio_on_the_sync_map(finalized, tmp_path):
+    from rig.take.aligned import TakeNotReadyError, open_aligned
+    from rig.take.audio_files import read_audio
+
+    take_dir, manifest = finalized
+    take = open_aligned(take_dir)
+    sync = SyncMap.load(take_dir)
+    assert take.sync.verdict == sync.verdict and set(take.performers) == set(manifest["motion"]["performers"])
+    for motion in take.performers.values():
+        assert (motion.rows >= 0).all() and np.array_equal(sync.frame_number[motion.rows], motion.frame_number)
+        assert np.array_equal(motion.times, sync.genlock_time[motion.rows], equal_nan=True)
+        assert motion.positions.shape == (len(motion), len(motion.bone_names), 3) and motion.parents[0] == -1
+        assert np.nanmin(np.diff(motion.times)) > 0
+    if take.cast:  # paired in order when the take names no cast, and said so
+        assert any("names no cast" in w for w in take.warnings)
+    if take.has_audio:
+        first = next(iter(take.cast))
+        np.testing.assert_array_equal(take.audio(first, 100, 600), read_audio(take_dir, 100, 600)[:, take.channel(first)])
+        pos = take.audio_positions(np.array([0, -1]))
+        assert np.isnan(pos[1]) and (np.isnan(pos[0]) or pos[0] == sync.audio_sample[0])
+
+    copy = copy_of(take_dir, tmp_path)
+    (copy / "mocap" / "motion.npz").write_bytes(b"tampered")
+    with pytest.raises(TakeNotReadyError, match="failed verification"):
+        open_aligned(copy)
+    m = json.loads((copy / MANIFEST).read_text())
+    m["state"] = "stopped"
+    (copy / MANIFEST).write_text(json.dumps(m))
+    with pytest.raises(TakeNotReadyError, match="'stopped', not ready.*rig take recover"):
+        open_aligned(copy)

@@ -12,7 +12,7 @@
         manifest = coord.stop_take()                        # stopped, finalized: state "ready"
 
 It binds a control server (``cfg.bus.control``) with the commands ``status``, ``start_take``
-{take, session?, participants?, protocol_step?}, ``stop_take`` {wait?}, ``mark`` {label, ...}
+{take, session?, participants?, protocol_step?, cast?}, ``stop_take`` {wait?}, ``mark`` {label, ...}
 and ``shutdown``, and publishes ``status.coordinator`` on ``cfg.bus.status`` at
 :data:`STATUS_HZ`. Over the bus ``stop_take`` returns once the recorders have stopped and the
 take is marked stopped; finalize then runs in the background (``status.coordinator`` shows
@@ -285,7 +285,8 @@ class Coordinator:
 
     # ------------------------------------------------------------------ takes
 
-    def start_take(self, take: str, *, session: str | None = None, participants=(), protocol_step: str | None = None) -> Take:
+    def start_take(self, take: str, *, session: str | None = None, participants=(), protocol_step: str | None = None,
+                   cast: dict[str, dict] | None = None) -> Take:
         """Create ``<root>/<session>/<take>`` and start every recorder in it.
 
         Raises :class:`CoordinatorError` (a take is open, the disk is too full, the root is not
@@ -307,7 +308,7 @@ class Coordinator:
             rates = {k: v for k, v in vars(self.config.rates).items() if v is not None} if self.config.rates else {}
             try:
                 t = self.supervisor.start_take(self.root, session, take, participants=participants, protocol_step=protocol_step,
-                                               rates=rates, devices={r: u for r, (_, u) in self.devices.items()})  # fmt: skip
+                                               cast=cast, rates=rates, devices={r: u for r, (_, u) in self.devices.items()})  # fmt: skip
             except OSError as exc:
                 if isinstance(exc, FileExistsError):
                     raise
@@ -526,8 +527,9 @@ class Coordinator:
         return out
 
     def _handlers(self) -> dict:
-        def start_take(take: str, session: str | None = None, participants=(), protocol_step: str | None = None) -> dict:
-            t = self.start_take(take, session=session, participants=tuple(participants or ()), protocol_step=protocol_step)
+        def start_take(take: str, session: str | None = None, participants=(), protocol_step: str | None = None,
+                       cast: dict | None = None) -> dict:
+            t = self.start_take(take, session=session, participants=tuple(participants or ()), protocol_step=protocol_step, cast=cast)
             return {"path": str(t.path)}
 
         def stop_take(wait: bool = False, reason: str | None = None) -> dict:

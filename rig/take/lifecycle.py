@@ -254,15 +254,19 @@ class Take:
 
 
 def create_take(root: str | os.PathLike[str], session: str, take: str, *, participants=(), protocol_step: str | None = None,
-                devices: dict[str, str] | None = None, rates: dict | None = None, audio: dict | None = None) -> Take:
+                devices: dict[str, str] | None = None, rates: dict | None = None, audio: dict | None = None,
+                cast: dict[str, dict] | None = None) -> Take:
     """Create ``<root>/<session>/<take>/`` exclusively, write its manifest (state "recording"), open its journal.
 
     Names (session, take, every participant) must match ``[A-Za-z0-9_-]{1,64}``
     (:class:`rig.store.InvalidNameError`); an existing take raises :class:`rig.store.TakeExistsError`.
     ``audio`` may give ``{"sync_column": k}`` (0-based column of input.rf64); otherwise the
-    audio URL's ``sync=`` says which column it is.
+    audio URL's ``sync=`` says which column it is. ``cast`` says who is who:
+    ``{participant: {"asset": "Performer1", "channel": 1}}`` (the Motive skeleton asset and the
+    1-based audio column of the participant's headset), for the consumers of the take.
     """
     participants = [validate_name("participant", p) for p in participants]
+    cast = _validate_cast(cast or {}, participants)
     path = create_take_dir(root, session, take)  # validates session and take first
     utc_ns, host_ns = time.time_ns(), time.perf_counter_ns()
     manifest = {
@@ -271,13 +275,27 @@ def create_take(root: str | os.PathLike[str], session: str, take: str, *, partic
         "audio": dict(audio or {}), "state": "recording",
         "started_utc": _utc(utc_ns), "started_utc_ns": utc_ns, "started_host_ns": host_ns,
         "stopped_utc": None, "stopped_utc_ns": None, "stopped_host_ns": None,
-        "software": {"name": "talking-hands-rig", "version": rig.__version__},
+        "software": {"name": "talking-hands-rig", "version": rig.__version__}, "cast": cast,
     }  # fmt: skip
     manifest["audio"].setdefault("sync_column", _sync_column(manifest))
     _write_json_atomic(path / MANIFEST, manifest)
     t = Take(path, manifest)
     t.event("create", session=session, take=take)
     return t
+
+
+def _validate_cast(cast: dict, participants: list[str]) -> dict[str, dict]:
+    out = {}
+    for who, role in cast.items():
+        if who not in participants:
+            raise ValueError(f"cast: {who!r} is not one of the take's participants ({', '.join(participants) or 'none'})")
+        asset, channel = role.get("asset"), role.get("channel")
+        if not isinstance(asset, str) or not asset:
+            raise ValueError(f"cast.{who}.asset: {asset!r} is not a skeleton asset name")
+        if not isinstance(channel, int) or isinstance(channel, bool) or channel < 1:
+            raise ValueError(f"cast.{who}.channel: {channel!r} is not a 1-based audio channel")
+        out[who] = {"asset": asset, "channel": channel}
+    return out
 
 
 def open_take(take_dir: str | os.PathLike[str]) -> Take:

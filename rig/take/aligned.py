@@ -1,0 +1,222 @@
+"""A finished take opened as aligned arrays: what feature extraction, exports and synthesis read.
+
+::
+
+    from rig.take.aligned import open_aligned
+
+    take = open_aligned("takes/S01/conversation1-talk-pair")    # refuses a take that is not ready
+    alice = take.motion("P01")                  # by participant (the manifest's cast), or by asset
+    alice.times, alice.positions, alice.orientations   # (n,) genlock s; (n, B, 3) m; (n, B, 4) x y z w
+    voice = take.audio("P01")                   # (samples,) float32: P01's headset, the whole take
+    take.audio_positions(alice.rows)            # each frame's mid-exposure in that audio (samples)
+    take.sync.verdict                           # 'locked'
+
+Everything is on the take's genlock timeline (:mod:`rig.take.syncmap`): ``times`` are seconds
+from the take's first pulse, and ``audio_positions`` are fractional sample indices into the
+concatenated audio of the take (:func:`rig.take.audio_files.read_audio`), so a frame and the
+samples heard during its exposure are found by counting, never by host clocks.
+
+Who is who comes from the manifest's ``cast`` (``{participant: {asset, channel}}``, written by
+the session runner and the calibration routine). A take recorded without one (``rig record``)
+pairs the participants with the performers and the audio columns in order, and says so in
+:attr:`AlignedTake.warnings`.
+
+Only ``ready`` and ``recovered`` takes open, and (unless ``verify_files=False``) only when every
+file still matches its checksum: :class:`TakeNotReadyError` says why not.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .audio_files import audio_segments, read_audio
+from .lifecycle import TakeError, read_manifest, verify
+from .syncmap import SyncMap
+
+__all__ = ["AlignedTake", "PerformerMotion", "TakeNotReadyError", "open_aligned", "READY_STATES"]
+
+log = logging.getLogger(__name__)
+
+READY_STATES = ("ready", "recovered")
+
+
+class TakeNotReadyError(TakeError):
+    """The take is not finalized (``recording``, ``stopped``, ``failed``) or no longer verifies."""
+
+
+@dataclass
+class PerformerMotion:
+    """One skeleton asset's frames, each on the genlock timeline.
+
+    ``rows`` index the take's sync map (and :meth:`AlignedTake.audio_positions`); ``times`` is
+    NaN for a frame the sync map could not place. ``parents[b]`` is the index of bone ``b``'s
+    parent in these arrays (-1 for the root).
+    """
+
+    asset: str
+    participant: str | None
+    frame_number: np.ndarray  # (n,) int64
+    run: np.ndarray  # (n,) int64: Motive's numbering runs (a server restart starts a new one)
+    rows: np.ndarray  # (n,) int64 into the sync map, -1 if the frame is not in it
+    times: np.ndarray  # (n,) float64 genlock seconds
+    positions: np.ndarray  # (n, B, 3) float64, metres, Motive's world frame (Y up)
+    orientations: np.ndarray  # (n, B, 4) float64 quaternions x, y, z, w (world)
+    valid: np.ndarray  # (n, B) bool
+    bone_names: list[str]
+    bone_ids: np.ndarray
+    parents: np.ndarray  # (B,) int64
+
+    def __len__(self) -> int:
+        return len(self.frame_number)
+
+    def bone(self, name: str) -> int:
+        try:
+            return self.bone_names.index(name)
+        except ValueError:
+            raise KeyError(f"{self.asset} has no bone {name!r} (it has {', '.join(self.bone_names)})") from None
+
+
+@dataclass
+class AlignedTake:
+    path: Path
+    manifest: dict[str, Any]
+    sync: SyncMap
+    performers: dict[str, PerformerMotion]
+    cast: dict[str, dict[str, Any]]
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def fps(self) -> float:
+        return self.sync.fps
+
+    @property
+    def sample_rate(self) -> int:
+        return self.sync.sample_rate
+
+    @property
+    def participants(self) -> list[str]:
+        return list(self.manifest.get("participants") or [])
+
+    @property
+    def has_audio(self) -> bool:
+        return bool(self._audio_segments())
+
+    def _audio_segments(self):
+        if not hasattr(self, "_segments"):
+            self._segments = audio_segments(self.path)
+        return self._segments
+
+    def motion(self, who: str) -> PerformerMotion:
+        """The motion of a participant (by the cast) or of a skeleton asset."""
+        if who in self.performers:
+            return self.performers[who]
+        asset = (self.cast.get(who) or {}).get("asset")
+        if asset is None:
+            raise KeyError(f"{self.path}: {who!r} is neither a participant in the cast ({', '.join(self.cast) or 'none'}) "
+                           f"nor a skeleton asset ({', '.join(self.performers) or 'none'})")  # fmt: skip
+        if asset not in self.performers:
+            raise KeyError(f"{self.path}: {who}'s skeleton asset {asset!r} is not in the take's motion (it has {', '.join(self.performers)})")
+        return self.performers[asset]
+
+    def channel(self, who: str) -> int:
+        """The 0-based audio column of a participant's headset."""
+        role = self.cast.get(who)
+        if role is None:
+            raise KeyError(f"{self.path}: {who!r} is not a participant in the cast ({', '.join(self.cast) or 'none'})")
+        return int(role["channel"]) - 1
+
+    def audio(self, who: str | int, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """One headset's samples ``start..stop`` (positions of the take's audio), float32; by participant or 0-based column."""
+        segments = self._audio_segments()
+        if not segments:
+            raise FileNotFoundError(f"{self.path}: the take has no audio")
+        column = who if isinstance(who, int) else self.channel(who)
+        if not 0 <= column < segments[0].channels:
+            raise KeyError(f"{self.path}: audio column {column} is outside the recording's {segments[0].channels} channels")
+        stop = segments[-1].stop_position if stop is None else stop
+        return read_audio(self.path, start, stop, segments=segments)[:, column]
+
+    @property
+    def audio_length(self) -> int:
+        segments = self._audio_segments()
+        return segments[-1].stop_position if segments else 0
+
+    def audio_positions(self, rows: np.ndarray) -> np.ndarray:
+        """The fractional audio position of each sync-map row's mid-exposure (NaN for -1 or unmapped rows)."""
+        rows = np.asarray(rows, np.int64)
+        out = np.full(rows.shape, np.nan)
+        ok = rows >= 0
+        out[ok] = self.sync.audio_sample[rows[ok]]
+        return out
+
+
+def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True) -> AlignedTake:
+    """Open a finished take (see the module docstring); :class:`TakeNotReadyError` if it is not one."""
+    path = Path(take_dir)
+    manifest = read_manifest(path)
+    state = manifest.get("state")
+    if state not in READY_STATES:
+        raise TakeNotReadyError(f"{path}: the take is {state!r}, not ready: "
+                                + ("`rig take recover` finalizes it" if state in ("recording", "stopped") else "it cannot be used"))  # fmt: skip
+    if verify_files:
+        report = verify(path)
+        if not report.ok:
+            raise TakeNotReadyError(f"{path}: the take failed verification: {'; '.join(report.problems[:3])}")
+    sync = SyncMap.load(path)
+    motion_file = path / "mocap" / "motion.npz"
+    warnings: list[str] = []
+    performers: dict[str, PerformerMotion] = {}
+    cast = dict(manifest.get("cast") or {})
+    if motion_file.exists():
+        with np.load(motion_file) as npz:
+            assets = [str(a) for a in npz["performers"]] if "performers" in npz.files else []
+            if not cast and assets:
+                cast = _cast_by_order(manifest, assets, warnings)
+            owner = {role["asset"]: who for who, role in cast.items()}
+            keys = _row_keys(sync.mocap_segment, sync.frame_number)
+            for asset in assets:
+                performers[asset] = _performer(npz, asset, owner.get(asset), sync, keys)
+    else:
+        warnings.append("the take has no motion (mocap/motion.npz)")
+    return AlignedTake(path, manifest, sync, performers, cast, warnings)
+
+
+def _cast_by_order(manifest: dict, assets: list[str], warnings: list[str]) -> dict[str, dict]:
+    participants = list(manifest.get("participants") or [])
+    cast = {p: {"asset": a, "channel": i + 1} for i, (p, a) in enumerate(zip(participants, assets))}
+    if cast:
+        warnings.append("the take names no cast: participants paired with performers and audio columns in order ("
+                        + ", ".join(f"{p}={r['asset']}/ch{r['channel']}" for p, r in cast.items()) + ")")  # fmt: skip
+    return cast
+
+
+def _row_keys(run: np.ndarray, frame_number: np.ndarray) -> np.ndarray:
+    return (np.asarray(run, np.int64) << 40) + np.asarray(frame_number, np.int64)
+
+
+def _performer(npz, asset: str, participant: str | None, sync: SyncMap, sync_keys: np.ndarray) -> PerformerMotion:
+    fn = npz[f"{asset}/frame_number"].astype(np.int64)
+    run = npz[f"{asset}/run"].astype(np.int64)
+    order = np.argsort(sync_keys, kind="stable")
+    keys = _row_keys(run, fn)
+    at = np.searchsorted(sync_keys[order], keys)
+    at = np.clip(at, 0, max(len(order) - 1, 0))
+    rows = np.where(len(order) and (sync_keys[order][at] == keys), order[at] if len(order) else -1, -1).astype(np.int64)
+    times = np.full(len(fn), np.nan)
+    times[rows >= 0] = sync.genlock_time[rows[rows >= 0]]
+    bone_ids = npz[f"{asset}/bone_ids"].astype(np.int64)
+    parent_ids = npz[f"{asset}/parent_ids"].astype(np.int64)
+    index = {int(b): i for i, b in enumerate(bone_ids)}
+    parents = np.array([index.get(int(p), -1) for p in parent_ids], np.int64)
+    return PerformerMotion(
+        asset=asset, participant=participant, frame_number=fn, run=run, rows=rows, times=times,
+        positions=npz[f"{asset}/positions"].astype(np.float64), orientations=npz[f"{asset}/orientations"].astype(np.float64),
+        valid=npz[f"{asset}/valid"].astype(bool), bone_names=[str(b) for b in npz[f"{asset}/bone_names"]],
+        bone_ids=bone_ids, parents=parents,
+    )  # fmt: skip
