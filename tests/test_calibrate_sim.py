@@ -61,7 +61,8 @@ def test_rig_calibrate_writes_a_profile_and_reports_it(tmp_path):
     assert len(profile.bone_lengths()) >= 45
     assert profile.audio["noise_floor_dbfs"] < profile.audio["speech_dbfs"] - 20
     assert profile.latency["claps"] >= 3 and abs(profile.latency["mean_offset_ms"]) < 11.1  # within a frame
-    assert sorted(Path(t).name for t in profile.takes) == ["P01-audio", "P01-claps", "P01-rom"]
+    # one take per step (a step the analysis refused is redone once, into "-2": the profile names the take it used)
+    assert sorted(Path(t).name.removesuffix("-2") for t in profile.takes) == ["P01-audio", "P01-claps", "P01-rom"]
     report = subprocess.run([sys.executable, "-m", "rig", "calibrate", "report", "P01", "--config", str(cfg), "--json"],
                             capture_output=True, text=True, timeout=60)  # fmt: skip
     assert report.returncode == 0 and json.loads(report.stdout)["version"] == 1

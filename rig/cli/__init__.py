@@ -12,6 +12,7 @@ it does can be done from Python with the modules it calls.
     rig session run [PROTOCOL] [--session S] [--participants A,B] [--auto] [--osc-cue H:P] [--osc-control H:P]
     rig session resume SESSION | rig session status SESSION [--json]
     rig demo [--root DIR] [--session NAME]
+    rig monitor [--config rig.toml] [--once] [--json] | rig devices [--config rig.toml] [--json]
     rig calibrate --participant ID [--asset Performer1] [--channel 1] | rig calibrate report ID
 """
 
@@ -23,7 +24,7 @@ import sys
 
 from rig.natnet.client import COMMAND_PORT
 
-from . import session
+from . import devices, monitor, session
 from .natnet import _version, natnet_decode, natnet_listen
 from .sim import sim_run
 from .take import take_command
@@ -118,6 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
     record.set_defaults(run=_record)
 
     session.register(rooms)  # rig session run|resume|status, rig demo
+    monitor.register(rooms)
+    devices.register(rooms)
 
     cal = rooms.add_parser("calibrate", help="calibrate a participant (skeleton, audio levels, clap latency), or show a report",
                            description="rig calibrate --participant P01 | rig calibrate report P01")

@@ -53,6 +53,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import zmq
+
 from rig.bus import BusError, ControlServer, RateLimiter, StatusPublisher
 from rig.bus.handoff import HandoffPublisher, Spool
 from rig.store import validate_name
@@ -250,7 +252,7 @@ class Coordinator:
             return None
         try:
             return HandoffPublisher(self.handoff_endpoint, spool=self._spool, curve=self.server_curve)
-        except BusError as exc:  # e.g. the port is taken: consumers still find every take in the spool
+        except (BusError, zmq.ZMQError) as exc:  # e.g. the port is taken: consumers still find every take in the spool
             log.warning("take.ready will not be published on %s (%s); ready takes still go to the spool %s",
                         self.handoff_endpoint, exc, self._spool.root)  # fmt: skip
             return None
