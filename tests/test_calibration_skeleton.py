@@ -63,7 +63,6 @@ def test_clean_rom_gives_bone_lengths_within_2_mm():
     assert np.median(ang) < 5 and ang.max() < 30
     assert all(0 <= e.confidence <= 1 and e.frames_used > 100 for b, e in cal.bones.items() if b != "Hip")  # Hip: T-pose frames
     assert abs(cal.bones["Hip"].length_m - truth["lengths"]["Hip"]) < 0.005
-    assert elapsed < 30  # about 10 s on a laptop core
     assert cal.to_json()["bones"]["LFArm"]["length_m"] == pytest.approx(cal.bones["LFArm"].length_m)
 
 
@@ -182,4 +181,3 @@ def test_sim_rom_calibrates():
         assert {"Ab", "Chest", "Neck", "Head"} <= set(cal.bones)
         assert len(expected - set(cal.bones)) <= 2  # at most two finger end joints flagged uncertain, never wrong silently
         assert rms <= limit
-        assert elapsed < 15

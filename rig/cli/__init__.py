@@ -13,6 +13,7 @@ it does can be done from Python with the modules it calls.
     rig session resume SESSION | rig session status SESSION [--json]
     rig demo [--root DIR] [--session NAME]
     rig monitor [--config rig.toml] [--once] [--json] | rig devices [--config rig.toml] [--json]
+    rig features|export SESSION_DIR [--jobs N] | rig analyze SESSION_DIR [--out DIR]
     rig calibrate --participant ID [--asset Performer1] [--channel 1] | rig calibrate report ID
 """
 
@@ -24,7 +25,7 @@ import sys
 
 from rig.natnet.client import COMMAND_PORT
 
-from . import devices, monitor, session
+from . import analyze, batch, devices, monitor, session
 from .natnet import _version, natnet_decode, natnet_listen
 from .sim import sim_run
 from .take import take_command
@@ -121,6 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
     session.register(rooms)  # rig session run|resume|status, rig demo
     monitor.register(rooms)
     devices.register(rooms)
+    batch.register(rooms)  # rig features, rig export
+    analyze.register(rooms)
 
     cal = rooms.add_parser("calibrate", help="calibrate a participant (skeleton, audio levels, clap latency), or show a report",
                            description="rig calibrate --participant P01 | rig calibrate report P01")

@@ -6,7 +6,7 @@
 
     take = open_aligned("takes/S01/conversation1-talk-pair")    # refuses a take that is not ready
     alice = take.motion("P01")                  # by participant (the manifest's cast), or by asset
-    alice.times, alice.positions, alice.orientations   # (n,) genlock s; (n, B, 3) m; (n, B, 4) x y z w
+    alice.times, alice.positions, alice.orientations   # (n,) genlock s; (n, B, 3) m; (n, B, 4) x y z w (as streamed)
     voice = take.audio("P01")                   # (samples,) float32: P01's headset, the whole take
     take.audio_positions(alice.rows)            # each frame's mid-exposure in that audio (samples)
     take.sync.verdict                           # 'locked'
@@ -15,6 +15,10 @@ Everything is on the take's genlock timeline (:mod:`rig.take.syncmap`): ``times`
 from the take's first pulse, and ``audio_positions`` are fractional sample indices into the
 concatenated audio of the take (:func:`rig.take.audio_files.read_audio`), so a frame and the
 samples heard during its exposure are found by counting, never by host clocks.
+
+Bones are as Motive streams a skeleton (``rig.take.motion``): the root bone in the world
+(metres, Y up), every other bone relative to its parent (a constant offset and a local
+rotation); :func:`features.motion.forward_kinematics` gives world poses.
 
 Who is who comes from the manifest's ``cast`` (``{participant: {asset, channel}}``, written by
 the session runner and the calibration routine). A take recorded without one (``rig record``)
@@ -65,8 +69,8 @@ class PerformerMotion:
     run: np.ndarray  # (n,) int64: Motive's numbering runs (a server restart starts a new one)
     rows: np.ndarray  # (n,) int64 into the sync map, -1 if the frame is not in it
     times: np.ndarray  # (n,) float64 genlock seconds
-    positions: np.ndarray  # (n, B, 3) float64, metres, Motive's world frame (Y up)
-    orientations: np.ndarray  # (n, B, 4) float64 quaternions x, y, z, w (world)
+    positions: np.ndarray  # (n, B, 3) float64 metres: the root in the world (Y up), the others in their parent's frame
+    orientations: np.ndarray  # (n, B, 4) float64 quaternions x, y, z, w: the root's in the world, the others local
     valid: np.ndarray  # (n, B) bool
     bone_names: list[str]
     bone_ids: np.ndarray

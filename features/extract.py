@@ -1,0 +1,135 @@
+"""Everything ``features`` derives from one ready take, written next to each other: what ``rig features`` runs per take.
+
+::
+
+    from features.extract import extract_take
+
+    result = extract_take("takes/S01/conversation1-talk-pair", "takes/features/S01")
+    result["files"]      # acoustic-P01.npz, motion-P01.npz, synthesis-P01.npz, … features.json
+    result["warnings"]   # e.g. a take without audio: motion only
+
+Per participant of the take's cast (``out_dir/<take>/``):
+
+``acoustic-<P>.npz``   the eGeMAPS LLDs at every sync-map row (:mod:`features.acoustic`):
+                       ``names``, ``values`` (rows, k), ``rows``, ``times`` (genlock s),
+                       ``frame_number``, ``positions`` (audio samples), ``backend``
+``motion-<P>.npz``     the motion features (:mod:`features.motion`) at the performer's frames
+``synthesis-<P>.npz``  the synthesis-ready inputs, targets, mask and FK tables (:mod:`features.synthesis`)
+
+and ``features.json``: the take, its manifest's checksum, the software, the backend and the
+warnings. Outputs are derived data: a rerun replaces them (atomically); the take is only
+read. A take that is not ready or fails verification raises
+:class:`rig.take.aligned.TakeNotReadyError` with the reason; a take without audio gets its
+motion and synthesis files (no acoustic columns) and a warning.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import rig
+from rig.take.aligned import AlignedTake, open_aligned
+
+from .acoustic import AcousticFeatures, FeatureError, acoustic_features
+from .motion import MotionFeatures, motion_features
+from .synthesis import write_synthesis
+
+__all__ = ["extract_take", "MOTION_KEYS"]
+
+log = logging.getLogger(__name__)
+
+#: the MotionFeatures arrays written to ``motion-<P>.npz``
+MOTION_KEYS = ("frame_number", "rows", "times", "contiguous", "joint_rotvec", "joint_angvel", "wrist_position", "wrist_quat",
+               "finger_rotvec", "finger_angvel", "fingertips_hand", "fingertips_world", "wrist_height_above_pelvis",
+               "wrist_above_pelvis", "offsets")  # fmt: skip
+
+
+def extract_take(take_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, backend: str = "auto",
+                 profiles: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
+    """Write the take's features under ``out_dir/<take>/``; ``{"out", "files", "warnings"}`` (see the module docstring).
+
+    ``profiles``: ``{participant: profile JSON}`` to use; a participant not in it gets the
+    newest profile under the take's storage root, if any.
+    """
+    take = open_aligned(take_dir)
+    out = Path(out_dir) / take.path.name
+    out.mkdir(parents=True, exist_ok=True)
+    warnings = list(take.warnings)
+    files: list[str] = []
+    for who in take.cast:
+        profile = (profiles or {}).get(who)
+        acoustic = _acoustic(take, who, backend, warnings)
+        if acoustic is not None:
+            files.append(_save(out / f"acoustic-{who}.npz", _acoustic_arrays(take, acoustic)))
+        mf = motion_features(take, who, profile=profile)
+        warnings += mf.warnings
+        files.append(_save(out / f"motion-{who}.npz", _motion_arrays(mf)))
+        summary = write_synthesis(take, who, out / f"synthesis-{who}.npz", profile=profile,
+                                  acoustic=acoustic if acoustic is not None else False, overwrite=True)  # fmt: skip
+        files.append(summary["path"])
+        warnings += [w for w in summary["warnings"] if w not in warnings and "acoustic=False" not in w]
+    if not take.cast:
+        warnings.append(f"{take.path}: the take has no participants: nothing to extract")
+    report = {
+        "take": str(take.path), "session": take.manifest.get("session"), "manifest_sha256": _sha256(take.path / "take.json"),
+        "software": {"name": "talking-hands-rig", "version": rig.__version__}, "backend": backend,
+        "participants": list(take.cast), "files": [Path(f).name for f in files], "warnings": warnings,
+    }  # fmt: skip
+    files.append(_save_json(out / "features.json", report))
+    return {"out": str(out), "files": files, "warnings": warnings}
+
+
+def _acoustic(take: AlignedTake, who: str, backend: str, warnings: list[str]) -> AcousticFeatures | None:
+    if not take.has_audio:
+        warnings.append(f"{take.path.name}: the take has no audio: acoustic features of {who} skipped (motion only)")
+        return None
+    try:
+        return acoustic_features(take, who, backend=backend)
+    except FeatureError as exc:
+        warnings.append(f"{take.path.name}: acoustic features of {who} skipped: {exc}")
+        return None
+
+
+def _acoustic_arrays(take: AlignedTake, a: AcousticFeatures) -> dict[str, np.ndarray]:
+    return {"names": np.array(a.names), "values": a.values, "rows": a.rows, "times": take.sync.genlock_time[a.rows],
+            "frame_number": take.sync.frame_number[a.rows], "positions": a.positions, "backend": np.array(a.backend),
+            "sample_rate": np.array(a.sample_rate), "fps": np.array(a.fps)}  # fmt: skip
+
+
+def _motion_arrays(mf: MotionFeatures) -> dict[str, np.ndarray]:
+    arrays = {key: np.asarray(getattr(mf, key)) for key in MOTION_KEYS}
+    for key in ("joint_names", "finger_names", "bone_names", "wrist_names", "tip_names"):
+        if hasattr(mf, key):
+            arrays[key] = np.array(getattr(mf, key))
+    return arrays
+
+
+def _save(path: Path, arrays: dict[str, np.ndarray]) -> str:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz.tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return str(path)
+
+
+def _save_json(path: Path, obj: dict) -> str:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=str) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    return str(path)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
