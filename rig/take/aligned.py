@@ -25,6 +25,13 @@ the session runner and the calibration routine). A take recorded without one (``
 pairs the participants with the performers and the audio columns in order, and says so in
 :attr:`AlignedTake.warnings`.
 
+A take recorded without audio finalizes ``ready`` without a sync map (it needs the audio's
+sync channel or pulses). It still opens: its timeline is counted from the frames themselves,
+``t = (frame_number − first) / fps`` within a run of Motive's numbering (a later run, after
+a Motive restart, placed by its receive times on the frame grid), with
+``method="host_clock"``, ``verdict="unlocked"``, no audio positions, and
+:data:`NO_SYNC_WARNING` in the warnings.
+
 Only ``ready`` and ``recovered`` takes open, and (unless ``verify_files=False``) only when every
 file still matches its checksum: :class:`TakeNotReadyError` says why not.
 """
@@ -43,11 +50,12 @@ from .audio_files import audio_segments, read_audio
 from .lifecycle import TakeError, read_manifest, verify
 from .syncmap import SyncMap
 
-__all__ = ["AlignedTake", "PerformerMotion", "TakeNotReadyError", "open_aligned", "READY_STATES"]
+__all__ = ["AlignedTake", "PerformerMotion", "TakeNotReadyError", "open_aligned", "READY_STATES", "NO_SYNC_WARNING"]
 
 log = logging.getLogger(__name__)
 
 READY_STATES = ("ready", "recovered")
+NO_SYNC_WARNING = "the take has no sync map (no audio was recorded): times are counted from its first mocap frame, not genlock"
 
 
 class TakeNotReadyError(TakeError):
@@ -172,9 +180,14 @@ def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True)
         report = verify(path)
         if not report.ok:
             raise TakeNotReadyError(f"{path}: the take failed verification: {'; '.join(report.problems[:3])}")
-    sync = SyncMap.load(path)
     motion_file = path / "mocap" / "motion.npz"
     warnings: list[str] = []
+    if (path / "sync.json").exists() or not motion_file.exists():
+        sync = SyncMap.load(path)
+    else:
+        sync = _counted_sync(motion_file, manifest)
+        warnings.append(NO_SYNC_WARNING)
+        log.warning("%s: %s", path, NO_SYNC_WARNING)
     performers: dict[str, PerformerMotion] = {}
     cast = dict(manifest.get("cast") or {})
     if motion_file.exists():
@@ -189,6 +202,31 @@ def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True)
     else:
         warnings.append("the take has no motion (mocap/motion.npz)")
     return AlignedTake(path, manifest, sync, performers, cast, warnings)
+
+
+def _counted_sync(motion_file: Path, manifest: dict) -> SyncMap:
+    """A sync map from the frames alone, for a take without one (see the module docstring)."""
+    fps = float((manifest.get("mocap") or {}).get("fps") or 90.0)
+    rate = int((manifest.get("audio_summary") or {}).get("sample_rate") or 48000)
+    first_recv: dict[tuple[int, int], int] = {}
+    with np.load(motion_file) as npz:
+        for asset in (str(a) for a in npz["performers"]) if "performers" in npz.files else ():
+            for key, recv in zip(zip(npz[f"{asset}/run"].tolist(), npz[f"{asset}/frame_number"].tolist()), npz[f"{asset}/recv_ns"].tolist()):
+                first_recv.setdefault(key, recv)
+    keys = sorted(first_recv)
+    segment = np.array([run for run, _ in keys], np.int64)
+    frame_number = np.array([fn for _, fn in keys], np.int64)
+    recv = np.array([first_recv[k] for k in keys], np.int64)
+    times = np.full(len(keys), np.nan)
+    t_next = 0.0
+    for run in np.unique(segment):
+        sel = np.flatnonzero(segment == run)
+        base = 0.0 if run == segment[0] else max(round((recv[sel[0]] - recv[0]) / 1e9 * fps) / fps, t_next)
+        times[sel] = base + (frame_number[sel] - frame_number[sel[0]]) / fps
+        t_next = times[sel].max() + 1.0 / fps
+    return SyncMap(frame_number=frame_number, mocap_segment=segment, genlock_time=times, audio_sample=np.full(len(keys), np.nan),
+                   audio_segment=np.full(len(keys), -1, np.int64), fps=fps, sample_rate=rate, method="host_clock",
+                   verdict="unlocked", warnings=[NO_SYNC_WARNING])  # fmt: skip
 
 
 def _cast_by_order(manifest: dict, assets: list[str], warnings: list[str]) -> dict[str, dict]:
