@@ -223,3 +223,40 @@ def test_synthesis_data_of_a_real_take(session, tmp_path):
     assert 0.1 < data["mask"].mean() < 0.95 and data["valid"].mean() > 0.95
     assert np.isfinite(data.inputs(masked=True)).all()
     assert any("no skeleton" in w for w in summary["warnings"])  # the test's profiles carry no calibration
+
+
+def _rig(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "rig", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_rig_features_and_export_run_over_the_session_in_parallel(session, tmp_path):
+    takes = [CONVERSATION, "retelling1-retell-P01", "retelling1-tell-P02"]
+    done = _rig("features", str(session), "--backend", "numpy", "--jobs", "2", "--out", str(tmp_path / "features"))
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "3 of 3 take(s) done" in done.stdout and "P01-rom" not in done.stdout  # the calibration take is left out
+    for take in takes:
+        out = tmp_path / "features" / session.name / take
+        for p in ("P01", "P02"):
+            data = load_synthesis(out / f"synthesis-{p}.npz")
+            assert data.frames > 0 and "loudness" in data["acoustic_names"].tolist()
+            acoustic = np.load(out / f"acoustic-{p}.npz")
+            assert acoustic["values"].shape[0] == np.load(session / take / "sync.npz")["frame_number"].shape[0]
+        assert json.loads((out / "features.json").read_text())["participants"] == ["P01", "P02"]
+    done = _rig("export", str(session), "--formats", "bvh,wav", "--out", str(tmp_path / "export"))
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert sorted(p.name for p in (tmp_path / "export" / session.name / CONVERSATION).glob("P0?.*")) == [
+        "P01.bvh", "P01.wav", "P02.bvh", "P02.wav"]  # fmt: skip
+
+
+def test_rig_features_refuses_a_take_that_is_not_ready_and_does_the_others(session, tmp_path):
+    copy = tmp_path / "root" / session.name
+    for take in ("retelling1-tell-P02", "retelling1-retell-P01"):
+        shutil.copytree(session / take, copy / take)
+    manifest = json.loads((copy / "retelling1-tell-P02" / "take.json").read_text())
+    (copy / "retelling1-tell-P02" / "take.json").write_text(json.dumps({**manifest, "state": "stopped"}))
+    done = _rig("features", str(copy), "--backend", "numpy")
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "retelling1-tell-P02: refused:" in done.stdout and "not ready" in done.stdout, done.stdout
+    assert "1 of 2 take(s) done" in done.stdout and (tmp_path / "root" / "features" / session.name / "retelling1-retell-P01").is_dir()
+    bad = _rig("export", str(copy), "--formats", "bvh,mp4")
+    assert bad.returncode == 2 and "mp4" in bad.stderr
