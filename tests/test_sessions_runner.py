@@ -143,6 +143,11 @@ def test_rig_demo_runs_the_session_with_osc_cues_and_a_tablet_mark(tmp_path):
     assert catcher.messages[2][1] == ("demo1", "conversation1-talk-pair", "ready")
     assert catcher.messages[3][1] == ("story-1", "retelling1")
     assert len(list((root / "spool" / "pending").glob("demo1-*.json"))) == 7
+    # the consumer side: the session's takes caught up from the spool, features and exports written
+    for take in ("conversation1-talk-pair", "retelling1-tell-P01", "retelling1-retell-P02"):
+        assert (root / "features" / "demo1" / take / "synthesis-P01.npz").is_file(), done.stdout
+        assert {p.name for p in (root / "export" / "demo1" / take).iterdir()} >= {"P01.bvh", "P02.wav", f"{take}.xdf", "metadata.json"}
+    assert not (root / "features" / "demo1" / "P01-audio").exists()  # calibration takes are not handed to synthesis
 
 
 def test_the_runner_killed_mid_take_resumes_where_it_stopped(tmp_path):

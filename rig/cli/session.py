@@ -15,7 +15,9 @@ abort. ``--auto`` runs unattended: each take starts at once and stops at its tar
 ``resume`` continues a session after a crash or an abort, exactly where it stopped.
 ``demo`` runs the shipped demo protocol on the simulated rig with ``--auto``: the
 participants' audio and clap calibration, a short free conversation and a short retelling,
-every take finalized, verified and handed off, then the summary.
+every take finalized, verified and handed off; then the summary, and the consumer side of
+the hand-off: the session's takes caught up from the spool, their features
+(``<root>/features/<session>/``) and exports (``<root>/export/<session>/``) written.
 
 Exit codes: 0 the session finished and every take is ready; 1 it stopped early or a take is
 not ready (the summary says which; ``resume`` continues); 2 bad arguments, a protocol or
@@ -28,6 +30,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
+import logging
 import signal
 import sys
 import threading
@@ -175,8 +178,9 @@ def demo_command(args: argparse.Namespace) -> int:
                                  "seed": None, "auto": True, "osc_cue": [], "osc_control": None, "json": False})  # fmt: skip
     started = time.monotonic()
     code = session_run(demo)
+    if code in (0, 1) and _demo_handoff(config, session):
+        code = 1
     if code in (0, 1):
-        _print_handoff(config, session)
         print(f"rig demo: {'done' if code == 0 else 'finished with problems (see above)'} in {time.monotonic() - started:.0f} s; "
               f"the session is in {Path(config.storage.root) / session}")  # fmt: skip
     return code
@@ -320,17 +324,39 @@ def _read_terminal(runner) -> None:
     threading.Thread(target=read, name="rig.session.terminal", daemon=True).start()
 
 
-def _print_handoff(config, session: str) -> None:
-    from rig.bus.handoff import Spool
+def _demo_handoff(config, session: str) -> int:
+    """The consumer side of the demo: catch up on the session's takes from the spool, then features and exports."""
+    from features.extract import extract_take
+    from rig.export import export_take
+    from rig.handoff import TakeConsumer
+    from rig.take.aligned import TakeNotReadyError
 
-    spool_dir = Path(config.storage.root) / "spool"
-    if not spool_dir.is_dir():
-        print("hand-off: no spool (no take was ready)")
-        return
-    entries = [e for e in Spool(spool_dir).pending() if (e.get("manifest") or {}).get("session") == session]
-    print(f"hand-off: {len(entries)} take(s) ready for feature extraction and export, announced as take.ready on "
-          f"{config.bus.handoff} and spooled in {spool_dir / 'pending'}")  # fmt: skip
-    for e in entries:
-        m = e.get("manifest") or {}
-        print(f"  {e['name']}: {m.get('state')}, sync {(m.get('sync') or {}).get('verdict')}")
-
+    root = Path(config.storage.root)
+    # the consumers' notes (frames outside the audio, no skeleton in a demo profile) go to features.json and
+    # metadata.json; on the terminal they would bury the summary
+    for name in ("features", "rig.export"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+    with TakeConsumer(root, name=f"demo-{session}") as consumer:
+        entries = [e for e in consumer.pending() if (e.get("manifest") or {}).get("session") == session]
+        print(f"hand-off: {len(entries)} take(s) ready (spooled in {root / 'spool'}, announced as take.ready on {config.bus.handoff})")
+        failures = 0
+        for entry in entries:
+            manifest = entry.get("manifest") or {}
+            if str(manifest.get("protocol_step") or "").startswith("calibration"):
+                consumer.ack(entry["name"])
+                continue
+            try:
+                features = extract_take(entry["take_path"], root / "features" / session, backend="auto")
+                exported = export_take(entry["take_path"], root / "export" / session, overwrite=True)
+            except (TakeNotReadyError, OSError, ValueError, KeyError) as exc:
+                print(f"  {manifest.get('take')}: refused: {exc}")
+                failures += 1
+                continue
+            consumer.ack(entry["name"])
+            names = [n for n in exported["files"] if not n.startswith("take_")]  # the plain-name aliases
+            seconds = max([(exported["files"][n].get("duration_s") or 0.0) for n in names if n.endswith(".bvh")] or [0.0])
+            kinds = sorted({Path(f).name.split("-")[0] for f in features["files"] if f.endswith(".npz")})
+            notes = len(features["warnings"]) + len(exported.get("warnings", []))
+            print(f"  {manifest.get('take')}: features ({', '.join(kinds)}) in {features['out']}; exports ({', '.join(sorted(names))}, "
+                  f"{seconds:.1f} s) in {exported.get('out')}" + (f"; {notes} note(s) in features.json, metadata.json" if notes else ""))  # fmt: skip
+    return failures
