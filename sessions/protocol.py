@@ -92,7 +92,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rig.coordinator.config import _HEADER, _KEY_LINE, _TOML_POSITION, _dotted, _toml_type
+from rig.coordinator.config import _HEADER, _KEY_LINE, _TOML_POSITION, ConfigError, _dotted, _toml_type
 from rig.store import InvalidNameError, validate_name
 
 __all__ = [
@@ -136,19 +136,12 @@ _RETELL_TARGET_S = 240.0
 Key = tuple[str | int, ...]
 
 
-class ProtocolError(ValueError):
+class ProtocolError(ConfigError):
     """A protocol that cannot be run; ``path``, ``line`` (1-based) and ``key`` say where, ``None`` when unknown.
 
     ``str()`` reads ``default.toml:12: subsessions[1].kind: <message>``; unknown parts are left out.
+    The same shape as a ``rig.toml`` error (:class:`rig.coordinator.config.ConfigError`).
     """
-
-    def __init__(self, message: str, path: str | None = None, line: int | None = None, key: str | None = None) -> None:
-        self.message = message
-        self.path = path
-        self.line = line
-        self.key = key
-        where = "" if path is None else (f"{path}:{line}: " if line is not None else f"{path}: ")
-        super().__init__(f"{where}{key + ': ' if key else ''}{message}")
 
 
 # ---------------------------------------------------------------------------- the model

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -22,32 +21,13 @@ from rig.cli.simdevices import start_simulated_devices
 from rig.coordinator import Coordinator
 from rig.coordinator.config import load_config
 
-from natnet_server import free_udp_port
+from rig_config import sim_rig_toml
 
 pytestmark = pytest.mark.network
 
 
 def _config(tmp_path: Path, faults: str = "") -> Path:
-    group = f"239.255.{100 + os.getpid() % 8}.{10 + os.getpid() % 240}"
-    path = tmp_path / "rig.toml"
-    path.write_text(f"""
-[storage]
-root = "{tmp_path / 'data'}"
-[devices]
-mocap = "sim://"
-audio = "sim://"
-pulse = "sim://"
-[bus]
-control = "tcp://127.0.0.1:{free_udp_port()}"
-status = "tcp://127.0.0.1:{free_udp_port()}"
-[sim]
-command_port = {free_udp_port()}
-data_port = {free_udp_port()}
-multicast_group = "{group}"
-jack_server = "rig-cal-{os.getpid()}"
-faults = "{faults}"
-""")
-    return path
+    return sim_rig_toml(tmp_path, tmp_path / "data", "cal", faults=faults)
 
 
 def test_rig_calibrate_writes_a_profile_and_reports_it(tmp_path):

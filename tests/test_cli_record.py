@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -14,32 +13,13 @@ import pytest
 
 from rig.take.lifecycle import read_manifest, verify
 
-from natnet_server import free_udp_port
+from rig_config import sim_rig_toml
 
 pytestmark = pytest.mark.network
 
 
 def _config(tmp_path: Path, root: Path) -> Path:
-    group = f"239.255.{90 + os.getpid() % 8}.{10 + os.getpid() % 240}"
-    path = tmp_path / "rig.toml"
-    path.write_text(f"""
-[storage]
-root = "{root}"
-session = "S07"
-[devices]
-mocap = "sim://"
-audio = "sim://"
-pulse = "sim://"
-[bus]
-control = "tcp://127.0.0.1:{free_udp_port()}"
-status = "tcp://127.0.0.1:{free_udp_port()}"
-[sim]
-command_port = {free_udp_port()}
-data_port = {free_udp_port()}
-multicast_group = "{group}"
-jack_server = "rig-cli-{os.getpid()}"
-""")
-    return path
+    return sim_rig_toml(tmp_path, root, "cli", session="S07")
 
 
 def test_ctrl_c_stops_rig_record_cleanly(tmp_path):
