@@ -318,6 +318,8 @@ class SessionRunner:
                 raise SessionAborted(f"aborted before {unit.id}")
             if name == "mark":
                 self.say("no take is recording: nothing to mark")
+            elif name == "redo":
+                self.say(f"{unit.id} has not started: nothing to redo (next starts it)")
 
     def _calibrate(self, unit: Unit) -> None:
         p = self.protocol.participant(unit.participant)
