@@ -41,14 +41,20 @@ kinematic model to the markers over a few hundred frames spread over the take:
    offsets (each marker in its segment's frame), unknown hinge axes and per-frame joint
    rotations: spine + head (``Ab Chest Neck Head`` from the pelvis), each leg
    (``Thigh Shin Foot Toe`` from the pelvis), each arm (``Shoulder UArm FArm Hand`` from
-   the thorax) and each finger (3 bones from the arm's solved hand frame). Ball joints
+   the thorax) and each hand with its five fingers as one tree (``Hand`` and 3 bones per
+   finger, from the arm's solved forearm frame, in frames chosen to cover the fingers'
+   poses: the two hand markers alone would leave the hand's rotation, and so every
+   knuckle, off by as much as the markers' noise). Ball joints
    have 3 rotational DoF; the finger/thumb IP joints (and the thumb MCP) and the toes are
    hinges about an estimated axis: with one marker per phalanx a ball joint there would
    leave the phalanx lengths unobservable, and anatomically they are hinges.
    Solved by Levenberg-Marquardt with the Schur complement (per-frame blocks eliminated),
    the per-marker residuals reweighted each iteration (Cauchy, so swaps and ghost markers
    lose their pull), missing markers simply absent (dropout robustness: a frame is used
-   by whatever it shows). The T-pose frames carry a weak prior "every local rotation is
+   by whatever it shows; a finger counts in a frame only with all three of its markers).
+   A finger's two hinges reach the same tip bent either way, so once the geometry has
+   settled every frame is also tried the other way (and badly fitting ones from a grid of
+   angles), finger by finger, and the fit repeated. The T-pose frames carry a weak prior "every local rotation is
    zero", which fixes the frames of hidden segments (and the offsets' directions) without
    biasing any length; offsets have a weak anthropometric prior (3 cm), only felt along
    directions the data leave undetermined: a joint that did not move.
@@ -83,6 +89,11 @@ METHOD = "chain bundle adjustment (Kabsch pelvis/thorax, LM + Schur, Cauchy IRLS
 _SIGMA = 0.0005  # nominal marker residual (m) the residuals are scaled by
 _TPOSE_ROT_SIGMA = 0.05  # rad: how firmly the T-pose frames hold the rotations at zero
 _OFFSET_PRIOR_SIGMA = 0.03  # m
+#: m: where along its own axis a hinge joint sits no marker can tell (any point of the axis turns the same way), and
+#: a length's standard error that counted the 3 cm of _OFFSET_PRIOR_SIGMA there would be millimetres of a slanted
+#: finger's offset wandering on no evidence; anatomically the joint lies on the finger's line, within about half a
+#: finger's width, which is what the prior says
+_ALONG_AXIS_SIGMA = 0.005
 _MIN_RANGE_DEG = 3.0
 _MAX_SE_M = 0.003
 #: Bones this marker layout cannot locate: the two toe markers lie nearly along the toe joint's
@@ -247,6 +258,21 @@ def _kabsch(model: np.ndarray, obs: np.ndarray, w: np.ndarray, about_origin: boo
 # --------------------------------------------------------------------------- chains
 
 
+def _disjoint_groups(items: list[int], touches) -> list[list[int]]:
+    """Greedy colouring: groups of ``items`` whose ``touches(item)`` (bool masks) do not overlap."""
+    groups: list[tuple[list[int], np.ndarray]] = []
+    for j in items:
+        m = touches(j)
+        for members, used in groups:
+            if not (used & m).any():
+                members.append(j)
+                used |= m
+                break
+        else:
+            groups.append(([j], m.copy()))
+    return [members for members, _ in groups]
+
+
 class _Chain:
     """A kinematic chain hanging from a known per-frame root frame, with its markers."""
 
@@ -270,17 +296,58 @@ class _Chain:
         self.g_axis = 3 * B + np.arange(3 * H).reshape(H, 3) if H else np.zeros((0, 3), int)
         self.g_mark = 3 * B + 3 * H + np.arange(3 * M).reshape(M, 3)
         self.ng = 3 * (B + H + M)
+        # which markers each bone moves (its subtree's): in a tree (the hand and its fingers) the axes of
+        # different fingers touch disjoint markers and share one finite-difference evaluation
+        self.moves = np.zeros((B, M), bool)
+        for k, b in enumerate(self.marker_bone):
+            i = int(b)
+            while i >= 0:
+                self.moves[i, k] = True
+                i = self.parent[i]
+        # the markers a bone carries, as a slice where they are contiguous (the fingers' are): cheaper to index
+        self.carried = []
+        for i in range(B):
+            ks = np.flatnonzero(self.moves[i])
+            contiguous = ks.size > 0 and ks[-1] - ks[0] + 1 == ks.size
+            self.carried.append(slice(ks[0], ks[-1] + 1) if contiguous else ks)
+        self.axis_groups = _disjoint_groups(list(range(H)), lambda k: self.moves[self.hinges[k]])
+        # the globals that move each marker: its own offset, the joints from the root, the hinge axes on the way;
+        # and the per-frame parameters that do (its bone's and the ancestors')
+        self.marker_hinges = [[h for h in range(H) if self.moves[self.hinges[h], k]] for k in range(M)]
+        params = [np.arange(sl.start, sl.stop) for sl in self.pslice]
+        self.p_cols = [np.concatenate([params[i] for i in range(B) if self.moves[i, k]]) for k in range(M)]
+        self.g_cols = []
+        for k in range(M):
+            cols, i = [self.g_mark[k]], int(self.marker_bone[k])
+            while i >= 0:
+                cols.append(self.g_off[i])
+                i = self.parent[i]
+            self.g_cols.append(np.concatenate(cols + [self.g_axis[h] for h in self.marker_hinges[k]]))
+        # branches: the subtrees of a tree's fork (the fingers of the hand), re-seated frame by frame on their own
+        # (a finger in a wrong basin is a small part of its frame's error); a plain chain is one branch
+        heads = [j for j in range(B) if self.parent[j] >= 0 and self.parent.count(self.parent[j]) > 1] or [0]
+        self.branches = []
+        for j in heads:
+            bones_in = [i for i in range(B) if self._descends(i, j)]
+            hinge_params = [self.pslice[i].start for i in bones_in if kinds[i] == "hinge"]
+            self.branches.append((np.concatenate([params[i] for i in bones_in]), self.moves[j], hinge_params))
+
+    def _descends(self, i: int, j: int) -> bool:
+        while i >= 0 and i != j:
+            i = self.parent[i]
+        return i == j
+
+    def local_one(self, i: int, P: np.ndarray, G: np.ndarray) -> np.ndarray:
+        """Bone ``i``'s local rotations (N, 3, 3)."""
+        if self.kinds[i] == "ball":
+            return _exp(P[:, self.pslice[i]])
+        a = G[self.g_axis[self.hinges.index(i)]]
+        K = _skew(a / np.linalg.norm(a))
+        th = P[:, self.pslice[i].start][:, None, None]
+        return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)  # Rodrigues about the fixed axis
 
     def local(self, P: np.ndarray, G: np.ndarray) -> list[np.ndarray]:
-        out = []
-        for i, kind in enumerate(self.kinds):
-            if kind == "ball":
-                out.append(_exp(P[:, self.pslice[i]]))
-            else:
-                a = G[self.g_axis[self.hinges.index(i)]]
-                a = a / np.linalg.norm(a)
-                out.append(_exp(P[:, self.pslice[i]] * a))
-        return out
+        return [self.local_one(i, P, G) for i in range(len(self.bones))]
 
     def frames(self, R0, p0, P, G):
         """World rotations (N, B, 3, 3) and joint positions (N, B, 3)."""
@@ -314,31 +381,98 @@ class _ChainFit:
 
 
 def _fit_chain(chain: _Chain, R0, p0, obs, seen, P0, G0, Gprior_sigma, tpose, iterations=30, restarts=2) -> tuple:
-    """Bundle adjustment, then (``restarts`` times) every frame re-initialised from the refined geometry where that fits it better."""
+    """Bundle adjustment, then (``restarts`` times) the frames re-seated from the refined geometry (see :func:`_reseat`;
+    the first time every frame is also tried the other way along the two-hinge ambiguity)."""
     P, G, cov, rms = _fit_chain_once(chain, R0, p0, obs, seen, P0, G0, Gprior_sigma, tpose, iterations)
-    for _ in range(restarts):
-        obs0 = np.where(seen[..., None], obs, 0.0)
-        e = np.where(seen, np.linalg.norm(chain.predict(R0, p0, P, G) - obs0, axis=-1), 0)
-        per_frame = e.sum(axis=1) / np.maximum(seen.sum(axis=1), 1)
-        if not (per_frame > max(0.001, 5 * np.median(per_frame))).any():
+    for attempt in range(restarts):
+        Pn = _reseat(chain, R0, p0, obs, seen, P, G, tpose, swaps=attempt == 0)
+        if Pn is None:
             break  # every frame sits in its basin
-        Pi = _init_rotations(chain, R0, p0, obs, seen, G, tpose)
-        obs0 = np.where(seen[..., None], obs, 0.0)
-        e_now = np.where(seen, np.linalg.norm(chain.predict(R0, p0, P, G) - obs0, axis=-1), 0).sum(axis=1)
-        Pi, _ = _refine_frames(chain, R0, p0, obs0, seen, Pi, G, tpose)
-        e_new = np.where(seen, np.linalg.norm(chain.predict(R0, p0, Pi, G) - obs0, axis=-1), 0).sum(axis=1)
-        better = e_new < e_now - 1e-4
-        if not better.any():
-            break
-        P = np.where(better[:, None], Pi, P)
-        P, G, cov, rms = _fit_chain_once(chain, R0, p0, obs, seen, P, G, Gprior_sigma, tpose, iterations)
+        P, G, cov, rms = _fit_chain_once(chain, R0, p0, obs, seen, Pn, G0, Gprior_sigma, tpose, iterations, G_start=G)
     return P, G, cov, rms
+
+
+#: Start angles (rad) for the hinges of a branch that fits badly: two hinges in a row (a finger's middle and end
+#: joints) reach the same tip bent either way, and from one start a frame can settle in the wrong one.
+_HINGE_STARTS = (-1.4, -0.7, 0.0, 0.7, 1.4)
+#: Steps (rad) along that ambiguity, tried in every frame: the first hinge by d, the second by -2 d. A frame can sit
+#: there with a small error once the geometry has bent to suit it, so the error alone does not find them all.
+_HINGE_SWAPS = (-0.6, -0.3, 0.3, 0.6)
+
+
+def _reseat(chain: _Chain, R0, p0, obs, seen, P, G, tpose, swaps=True):
+    """New per-frame rotations, or None if no frame fits better: every frame re-initialised from the refined geometry
+    and (``swaps``) moved along the two-hinge ambiguity, the frames whose branch fits badly (mean marker error above
+    4x the median) also started from a grid of hinge angles (:func:`_hinge_starts`); per frame and branch the best
+    fit is kept."""
+    obs0 = np.where(seen[..., None], obs, 0.0)
+    counts = np.stack([np.maximum(seen[:, m].sum(axis=1), 1) for _, m, _ in chain.branches], axis=1)
+
+    def branch_errors(rows, P):
+        """(rows, branches): the sum of each branch's marker errors."""
+        e = np.where(seen[rows], np.linalg.norm(chain.predict(R0[rows], p0[rows], P, G) - obs0[rows], axis=-1), 0)
+        return np.stack([e[:, m].sum(axis=1) for _, m, _ in chain.branches], axis=1)
+
+    every = np.arange(P.shape[0])
+    now = branch_errors(every, P)
+    mean = now / counts
+    bad = mean > max(0.0005, 4 * np.median(mean[mean > 0])) if (mean > 0).any() else np.zeros_like(mean, bool)
+    swaps = swaps and any(len(h) >= 2 for _, _, h in chain.branches)
+    if not (bad.any() or swaps):
+        return None  # every frame sits in its basin
+    Pi, _ = _refine_frames(chain, R0, p0, obs0, seen, _init_rotations(chain, R0, p0, obs, seen, G, tpose), G, tpose)
+    best, err = Pi, branch_errors(every, Pi)
+    starts = [(every, _hinge_starts(chain, P, every, swap=True))] if swaps else []
+    bad_rows = np.flatnonzero(bad.any(axis=1))
+    starts.append((bad_rows, _hinge_starts(chain, P, bad_rows, swap=False)))
+    for rows, Ps in starts:
+        if not Ps.size:
+            continue
+        take = np.tile(rows, Ps.shape[0])
+        # a few iterations tell the basins apart; the bundle adjustment that follows polishes the winners
+        Pr, _ = _refine_frames(chain, R0[take], p0[take], obs0[take], seen[take], Ps.reshape(-1, chain.np), G, tpose[take],
+                               iterations=4)  # fmt: skip
+        ec = branch_errors(take, Pr).reshape(Ps.shape[0], rows.size, -1)
+        Pr = Pr.reshape(Ps.shape)
+        k = np.argmin(ec, axis=0)  # per frame and branch, the best start
+        for b, (params, _, _) in enumerate(chain.branches):
+            win = np.flatnonzero(ec[k[:, b], np.arange(rows.size), b] < err[rows, b])
+            best[np.ix_(rows[win], params)] = Pr[k[win, b], win][:, params]
+            err[rows[win], b] = ec[k[win, b], win, b]
+    Pn = P.copy()
+    changed = False
+    for b, (params, _, _) in enumerate(chain.branches):
+        better = np.flatnonzero(err[:, b] < now[:, b] - 1e-4)
+        Pn[np.ix_(better, params)] = best[np.ix_(better, params)]
+        changed |= better.size > 0
+    return Pn if changed else None
+
+
+def _hinge_starts(chain: _Chain, P, rows, swap: bool) -> np.ndarray:
+    """(C, rows, np): ``P[rows]`` with every branch's first two hinges moved along their ambiguity (``swap``: the first
+    by d, the second by -2 d, d in :data:`_HINGE_SWAPS`), or with all its hinges set to every combination of
+    :data:`_HINGE_STARTS`. Empty if no branch has the hinges for it."""
+    n_h = max(len(h) for _, _, h in chain.branches)
+    if not rows.size or n_h < (2 if swap else 1):
+        return np.zeros((0, rows.size, chain.np))
+    if swap:
+        steps = np.array(_HINGE_SWAPS)[:, None]
+        Ps = np.repeat(P[rows][None], len(_HINGE_SWAPS), axis=0)
+        for _, _, h in chain.branches:
+            if len(h) >= 2:
+                Ps[:, :, h[0]] += steps
+                Ps[:, :, h[1]] -= 2 * steps
+        return Ps
+    combos = np.array(np.meshgrid(*[_HINGE_STARTS] * n_h, indexing="ij")).reshape(n_h, -1).T  # (C, n_h)
+    Ps = np.repeat(P[rows][None], len(combos), axis=0)
+    for _, _, h in chain.branches:
+        Ps[:, :, h] = combos[:, None, : len(h)]
+    return Ps
 
 
 def _refine_frames(chain: _Chain, R0, p0, obs0, seen, P, G, tpose, iterations=8):
     """Gauss-Newton on the per-frame rotations only (the geometry fixed), frame by frame in one batch."""
     N = P.shape[0]
-    h = 1e-6
     lam = np.full(N, 1e-3)
     wp = np.where(tpose, 1.0 / _TPOSE_ROT_SIGMA**2, 0.0)
 
@@ -348,11 +482,7 @@ def _refine_frames(chain: _Chain, R0, p0, obs0, seen, P, G, tpose, iterations=8)
     r = res(P)
     c = (r * r).sum(axis=1) + wp * (P * P).sum(axis=1)
     for _ in range(iterations):
-        J = np.empty(r.shape + (chain.np,))
-        for j in range(chain.np):
-            Pj = P.copy()
-            Pj[:, j] += h
-            J[..., j] = (res(Pj) - r) / h
+        J = np.where(seen[..., None, None], _frame_jacobian(chain, R0, p0, P, G), 0.0).reshape(N, -1, chain.np)
         A = np.swapaxes(J, 1, 2) @ J + wp[:, None, None] * np.eye(chain.np)
         g = (np.swapaxes(J, 1, 2) @ r[..., None])[..., 0] + wp[:, None] * P
         A = A + (lam[:, None] * np.einsum("nii->ni", A) + 1e-9)[..., None] * np.eye(chain.np)
@@ -367,11 +497,12 @@ def _refine_frames(chain: _Chain, R0, p0, obs0, seen, P, G, tpose, iterations=8)
     return P, c
 
 
-def _fit_chain_once(chain: _Chain, R0, p0, obs, seen, P0, G0, Gprior_sigma, tpose, iterations=30) -> tuple:
-    """Levenberg-Marquardt with Schur complement and Cauchy reweighting. obs (N, M, 3), seen (N, M)."""
+def _fit_chain_once(chain: _Chain, R0, p0, obs, seen, P0, G0, Gprior_sigma, tpose, iterations=30, G_start=None) -> tuple:
+    """Levenberg-Marquardt with Schur complement and Cauchy reweighting. obs (N, M, 3), seen (N, M); the globals' priors
+    are centred on G0, the search starts from ``G_start`` (default G0)."""
     N, M = seen.shape
     obs0 = np.where(seen[..., None], obs, 0.0)
-    P, G = P0.copy(), G0.copy()
+    P, G = P0.copy(), (G0 if G_start is None else G_start).copy()
     wprior_g = np.where(np.isfinite(Gprior_sigma), 1.0 / np.where(np.isfinite(Gprior_sigma), Gprior_sigma, 1.0) ** 2, 0.0)
     wprior_p = np.where(tpose, 1.0 / _TPOSE_ROT_SIGMA**2, 0.0)  # (N,)
 
@@ -379,7 +510,8 @@ def _fit_chain_once(chain: _Chain, R0, p0, obs, seen, P0, G0, Gprior_sigma, tpos
         return (chain.predict(R0, p0, P, G) - obs0) / _SIGMA  # (N, M, 3)
 
     def cost(r, w, P, G):
-        return float((w[..., None] * r * r).sum() + (wprior_p[:, None] * P * P).sum() + (wprior_g * (G - G0) ** 2).sum())
+        prior = (wprior_g * (G - G0) ** 2).sum() + (_along_axis(chain, G, G0)[0] ** 2).sum()
+        return float((w[..., None] * r * r).sum() + (wprior_p[:, None] * P * P).sum() + prior)
 
     def weights(r):
         e = np.linalg.norm(r, axis=-1) * _SIGMA
@@ -393,27 +525,21 @@ def _fit_chain_once(chain: _Chain, R0, p0, obs, seen, P0, G0, Gprior_sigma, tpos
     current = cost(r, w, P, G)
     h = 1e-6
     for it in range(iterations):
-        JP = np.empty((N, M, 3, chain.np))
-        for j in range(chain.np):
-            Pj = P.copy()
-            Pj[:, j] += h
-            JP[..., j] = (residual(Pj, G) - r) / h
+        JP = _frame_jacobian(chain, R0, p0, P, G)
         JG = _jac_globals(chain, R0, p0, P, G, r, residual, h)
-        sw = np.broadcast_to(w[..., None], r.shape).reshape(N, -1)
-        JPf, JGf, rf = JP.reshape(N, -1, chain.np), JG.reshape(N, -1, chain.ng), r.reshape(N, -1)
-        JPw = JPf * sw[..., None]
-        A = np.swapaxes(JPw, 1, 2) @ JPf + wprior_p[:, None, None] * np.eye(chain.np)
-        Bm = np.swapaxes(JPw, 1, 2) @ JGf
-        JGw = (JGf * sw[..., None]).reshape(-1, chain.ng)
-        C = JGw.T @ JGf.reshape(-1, chain.ng) + np.diag(wprior_g)
-        gP = (np.swapaxes(JPw, 1, 2) @ rf[..., None])[..., 0] + wprior_p[:, None] * P
-        gG = JGw.T @ rf.reshape(-1) + wprior_g * (G - G0)
+        A, Bm, C, gP, gG = _normal_equations(chain, JP, JG, w, r)
+        ra, Ja = _along_axis(chain, G, G0)
+        A += wprior_p[:, None, None] * np.eye(chain.np)
+        C += np.diag(wprior_g) + Ja.T @ Ja
+        gP += wprior_p[:, None] * P
+        gG += wprior_g * (G - G0) + Ja.T @ ra
         improved = False
         for _ in range(8):
             Ad = A + (mu * np.einsum("nii->ni", A) + 1e-9)[..., None] * np.eye(chain.np)
             Cd = C + np.diag(mu * np.diag(C) + 1e-9)
-            AiB = np.linalg.solve(Ad, Bm)
-            Aig = np.linalg.solve(Ad, gP[..., None])[..., 0]
+            Ai = np.linalg.inv(Ad)  # small damped blocks: the inverse times B is cheaper than a solve with many columns
+            AiB = Ai @ Bm
+            Aig = (Ai @ gP[..., None])[..., 0]
             S = Cd - np.tensordot(Bm, AiB, axes=([0, 1], [0, 1]))
             rhs = -gG + np.tensordot(Bm, Aig, axes=([0, 1], [0, 1]))
             dG = np.linalg.lstsq(S, rhs, rcond=1e-12)[0]
@@ -432,7 +558,7 @@ def _fit_chain_once(chain: _Chain, R0, p0, obs, seen, P0, G0, Gprior_sigma, tpos
         w = weights(r)
         prev, current = current, cost(r, w, P, G)
         log.debug("%s it %d cost %.6g mu %.2g", chain.name, it, current, mu)
-        if not improved or (it > 5 and abs(prev - current) < 1e-5 * max(prev, 1.0)):
+        if not improved or (it > 5 and abs(prev - current) < 1e-4 * max(prev, 1.0)):
             break
     # covariance of the globals: Schur complement without damping, scaled by the residual variance
     n_obs = 3 * int(w.sum())
@@ -446,27 +572,93 @@ def _fit_chain_once(chain: _Chain, R0, p0, obs, seen, P0, G0, Gprior_sigma, tpos
     return P, G, cov, rms
 
 
-def _jac_globals(chain: _Chain, R0, p0, P, G, r, residual, h) -> np.ndarray:
-    """d residual / d globals: analytic for the offsets and marker offsets (linear), numeric for the hinge axes."""
-    N, M = r.shape[:2]
-    J = np.zeros((N, M, 3, chain.ng))
+def _along_axis(chain: _Chain, G, G0):
+    """The prior on every hinge joint's place along its own axis (:data:`_ALONG_AXIS_SIGMA`): residuals (H,) and
+    their Jacobian (H, ng)."""
+    H = len(chain.hinges)
+    r, J = np.zeros(H), np.zeros((H, chain.ng))
+    for k, i in enumerate(chain.hinges):
+        a = G[chain.g_axis[k]]
+        n = np.linalg.norm(a)
+        u, d = a / n, G[chain.g_off[i]] - G0[chain.g_off[i]]
+        r[k] = u @ d / _ALONG_AXIS_SIGMA
+        J[k, chain.g_off[i]] = u / _ALONG_AXIS_SIGMA
+        J[k, chain.g_axis[k]] = (d - u * (u @ d)) / (n * _ALONG_AXIS_SIGMA)
+    return r, J
+
+
+def _jac_globals(chain: _Chain, R0, p0, P, G, r, residual, h) -> list[np.ndarray]:
+    """d residual / d globals, marker by marker over the globals that move it (``chain.g_cols[k]``): (N, 3, len)
+    each; analytic for the offsets and marker offsets (linear), numeric for the hinge axes."""
     Rw, _ = chain.frames(R0, p0, P, G)
-    for k in range(M):
-        b = int(chain.marker_bone[k])
+    d_axis = {}
+    for group in chain.axis_groups:  # axes of different fingers move disjoint markers: one evaluation for all
         for c in range(3):
-            J[:, k, :, chain.g_mark[k][c]] = Rw[:, b, :, c] / _SIGMA
-        i = b
-        while i >= 0:  # every joint on the way from the root moves the marker by R_parent(i) o_i
-            pi = chain.parent[i]
-            Rp = R0 if pi < 0 else Rw[:, pi]
-            for c in range(3):
-                J[:, k, :, chain.g_off[i][c]] = Rp[:, :, c] / _SIGMA
-            i = pi
-    for k in range(len(chain.hinges)):
-        for j in chain.g_axis[k]:
             Gj = G.copy()
-            Gj[j] += h
-            J[..., j] = (residual(P, Gj) - r) / h
+            Gj[[chain.g_axis[k][c] for k in group]] += h
+            d = (residual(P, Gj) - r) / h
+            for k in group:
+                d_axis[k, c] = d
+    out = []
+    for k in range(r.shape[1]):
+        i = int(chain.marker_bone[k])
+        rot = [Rw[:, i]]  # the marker offset, then every joint on the way from the root: R_parent(i) o_i
+        while i >= 0:
+            rot.append(R0 if chain.parent[i] < 0 else Rw[:, chain.parent[i]])
+            i = chain.parent[i]
+        axes = [np.stack([d_axis[a, c][:, k] for c in range(3)], axis=-1) for a in chain.marker_hinges[k]]
+        out.append(np.concatenate([np.concatenate(rot, axis=-1) / _SIGMA] + axes, axis=-1))
+    return out
+
+
+def _normal_equations(chain: _Chain, JP, JG, w, r):
+    """The Gauss-Newton blocks: per-frame A (N, np, np), coupling B (N, np, ng), global C (ng, ng) and the gradients."""
+    N = r.shape[0]
+    JPw = JP * w[..., None, None]
+    JPt = np.swapaxes(JPw.reshape(N, -1, chain.np), 1, 2)
+    A = JPt @ JP.reshape(N, -1, chain.np)
+    gP = (JPt @ r.reshape(N, -1, 1))[..., 0]
+    B = np.zeros((N, chain.np, chain.ng))
+    C = np.zeros((chain.ng, chain.ng))
+    gG = np.zeros(chain.ng)
+    for k, (cols, pc, Jk) in enumerate(zip(chain.g_cols, chain.p_cols, JG)):  # a marker touches only its own parameters
+        Jw = (Jk * w[:, k, None, None]).reshape(-1, cols.size)
+        C[np.ix_(cols, cols)] += Jw.T @ Jk.reshape(-1, cols.size)
+        gG[cols] += Jw.T @ r[:, k].reshape(-1)
+        B[:, pc[:, None], cols[None, :]] += np.swapaxes(JPw[:, k][..., pc], 1, 2) @ Jk
+    return A, B, C, gP, gG
+
+
+def _right_jacobian(v: np.ndarray) -> np.ndarray:
+    """(N, 3, 3): exp(v + d) = exp(v) exp(J d) for small d."""
+    th2 = np.einsum("ni,ni->n", v, v)
+    th = np.sqrt(th2)
+    small = th < 1e-6
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / (ths * ths))
+    b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / (ths * ths * ths))
+    K = _skew(v)
+    return np.eye(3) - a[:, None, None] * K + b[:, None, None] * (K @ K)
+
+
+def _frame_jacobian(chain: _Chain, R0, p0, P, G) -> np.ndarray:
+    """d residual (N, M, 3) / d per-frame parameters, analytic: turning bone i by w (in its frame) moves every marker
+    it carries by (R_i w) x (x - joint_i)."""
+    Rw, pw = chain.frames(R0, p0, P, G)
+    mo = G[chain.g_mark]
+    x = pw[:, chain.marker_bone] + (Rw[:, chain.marker_bone] @ mo[None, :, :, None])[..., 0]
+    J = np.zeros(x.shape + (chain.np,))
+    for i, kind in enumerate(chain.kinds):
+        m = chain.carried[i]
+        arm = x[:, m] - pw[:, i, None]
+        j0 = chain.pslice[i].start
+        if kind == "hinge":
+            a = G[chain.g_axis[chain.hinges.index(i)]]
+            W = (Rw[:, i] @ (a / (np.linalg.norm(a) * _SIGMA)))[..., None]  # (N, 3, 1)
+        else:
+            W = Rw[:, i] @ (_right_jacobian(P[:, chain.pslice[i]]) / _SIGMA)
+        for c in range(W.shape[-1]):
+            J[..., j0 + c][:, m] = np.cross(W[:, None, :, c], arm)
     return J
 
 
@@ -507,17 +699,23 @@ def _init_rotations(chain: _Chain, R0, p0, obs, seen, G, tpose) -> np.ndarray:
         Rb = Rp.copy()
         if ok.any():
             # rotate the rest model (in the parent's frame) onto the observations, about the joint
-            obs_local = np.einsum("nji,nmj->nmi", Rp, obs - joint[:, None])
-            Rl, _ = _kabsch(model, np.nan_to_num(obs_local), w, about_origin=True)
-            loc = _log(Rl)
-            loc[~ok] = 0.0
-            loc[tpose] = 0.0
+            obs_local = np.nan_to_num(np.einsum("nji,nmj->nmi", Rp, obs - joint[:, None]))
             if chain.kinds[i] == "hinge":
+                # the best angle about the axis in closed form (a full rotation projected on the axis can be far off)
                 a = G[chain.g_axis[chain.hinges.index(i)]]
-                th = loc @ (a / np.linalg.norm(a))
+                a = a / np.linalg.norm(a)
+                mp = model - np.outer(model @ a, a)
+                op = obs_local - (obs_local @ a)[..., None] * a
+                sin_part = (w * np.einsum("mi,nmi->nm", np.cross(a, mp), op)).sum(axis=1)
+                th = np.arctan2(sin_part, (w * np.einsum("mi,nmi->nm", mp, op)).sum(axis=1))
+                th[~ok | tpose] = 0.0
                 P[:, chain.pslice[i]] = th[:, None]
-                Rl = _exp(th[:, None] * a / np.linalg.norm(a))
+                Rl = _exp(th[:, None] * a)
             else:
+                Rl, _ = _kabsch(model, obs_local, w, about_origin=True)
+                loc = _log(Rl)
+                loc[~ok] = 0.0
+                loc[tpose] = 0.0
                 # one-marker Kabsch is ill-posed about the marker's own ray: keep the smallest rotation
                 P[:, chain.pslice[i]] = loc
                 Rl = _exp(loc)
@@ -539,9 +737,11 @@ def _find_tpose(P: np.ndarray, idx: dict[str, int], fps: float) -> np.ndarray:
     ls, rs = P[:, idx["LShoulderTop"]], P[:, idx["RShoulderTop"]]
     span = np.linalg.norm((lw - rw)[:, [0, 2]], axis=1)
     level = np.maximum(np.abs(lw[:, 1] - ls[:, 1]), np.abs(rw[:, 1] - rs[:, 1]))
+    # the hands' speed over 0.1 s: from one frame to the next, the markers' noise alone (0.15 mm) reads as 5 cm/s
+    k = max(1, int(round(0.05 * fps)))
     speed = np.zeros(len(P))
     hands = np.concatenate([lw, rw], axis=1)
-    speed[1:] = np.linalg.norm(np.diff(hands, axis=0), axis=1) * fps
+    speed[k:-k] = np.linalg.norm(hands[2 * k :] - hands[: -2 * k], axis=1) * fps / (2 * k)
     good = np.isfinite(span) & np.isfinite(level)
     if not good.any():
         return np.zeros(0, np.int64)
@@ -665,18 +865,17 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
             else:
                 f = feat[rows]
                 f = np.where(np.isfinite(f), f - np.nanmedian(f, axis=0), 0.0)
-                d = np.full(rows.size, np.inf)
+                sq = (f * f).sum(axis=1)  # squared distances as |a|^2 + |b|^2 - 2 a.b: matrix products
                 # distances to the evenly spaced rows, then greedy farthest points
-                fe = f[np.isin(rows, even)]
-                for c in range(0, fe.shape[0], 64):
-                    d = np.minimum(d, ((f[:, None, :] - fe[None, c : c + 64, :]) ** 2).sum(-1).min(axis=1))
+                e = np.isin(rows, even)
+                d = np.maximum((sq[:, None] + sq[e][None, :] - 2.0 * f @ f[e].T).min(axis=1), 0.0)
                 chosen = []
                 for _ in range(budget // 2):
                     k = int(np.argmax(d))
-                    if not d[k] > 0:
+                    if not d[k] > 1e-12:  # (1 um)^2: every pose already has a chosen row on it
                         break
                     chosen.append(k)
-                    d = np.minimum(d, ((f - f[k]) ** 2).sum(-1))
+                    d = np.minimum(d, sq + sq[k] - 2.0 * f @ f[k])
                 rows = np.union1d(even, rows[chosen])
         t_rows = t_pick[valid[t_pick]]
         return np.concatenate([t_rows, rows]), np.r_[np.ones(t_rows.size, bool), np.zeros(rows.size, bool)]
@@ -686,30 +885,36 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
 
     fits: dict[str, _ChainFit] = {}
 
-    def run_chain(name, bones, kinds, root, budget, first_prior):
-        """root: (R0 (n,3,3), p0 (n,3), ok (n,)); first_prior: the first bone's prior offset in the root frame."""
+    def chain_markers(bones):
+        return [m for m in order if MARKER_SEGMENT[m] in bones]
+
+    def run_chain(name, bones, kinds, root, budget, first_prior, usable=None):
+        """root: (R0 (n,3,3), p0 (n,3), ok (n,)); first_prior: the first bone's prior offset in the root frame;
+        usable (n, the chain's markers): which markers count in which rows (default: the rule below)."""
         R0a, p0a, oka = root
-        markers = [m for m in order if MARKER_SEGMENT[m] in bones]
+        markers = chain_markers(bones)
         chain = _Chain(name, bones, kinds, markers)
         mj = np.array([idx[m] for m in markers])
-        # a frame counts for the chain when every marked segment shows at least one marker (and most are seen):
-        # a segment with none would be free to spin about its joint and drag the fit into a wrong basin
-        # Frames with all of the chain's markers are preferred (a two-marker segment missing one is free
-        # to spin about its joint, which can drag a frame into a wrong basin); if the take has too few
-        # of those, a frame counts when every marked segment shows at least one marker and most are seen.
-        valid = oka & seen[:, mj].all(axis=1)
-        if valid[rom_rows].sum() < min(budget, 150):
-            valid = oka & (seen[:, mj].mean(axis=1) >= 0.6)
-            for i in range(len(bones)):
-                own = mj[chain.marker_bone == i]
-                if own.size:
-                    valid &= seen[:, own].any(axis=1)
+        if usable is None:
+            # Frames with all of the chain's markers are preferred (a two-marker segment missing one is free
+            # to spin about its joint, which can drag a frame into a wrong basin); if the take has too few
+            # of those, a frame counts when every marked segment shows at least one marker and most are seen.
+            usable = seen[:, mj]
+            valid = oka & seen[:, mj].all(axis=1)
+            if valid[rom_rows].sum() < min(budget, 150):
+                valid = oka & (seen[:, mj].mean(axis=1) >= 0.6)
+                for i in range(len(bones)):
+                    own = mj[chain.marker_bone == i]
+                    if own.size:
+                        valid &= seen[:, own].any(axis=1)
+        else:
+            valid = oka & usable.any(axis=1)
         local = np.einsum("nji,nmj->nmi", R0a, P[:, mj] - p0a[:, None])  # the chain's markers in the root frame
         frames, tp = pick(valid, budget, local.reshape(n, -1))
         if (~tp).sum() < 30:
             return None, f"its markers ({', '.join(markers[:4])}...) were seen together in only {int((~tp).sum())} frames"
         R0, p0 = R0a[frames], p0a[frames]
-        obs, sn = P[frames][:, mj], seen[frames][:, mj]
+        obs, sn = P[frames][:, mj], usable[frames]
         G0 = np.zeros(chain.ng)
         sig = np.full(chain.ng, np.inf)
         for i, b in enumerate(bones):
@@ -726,20 +931,30 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
                 a /= np.linalg.norm(a)
             G0[chain.g_axis[k]] = a
             sig[chain.g_axis[k]] = 1.0
-        # marker offsets from the T-pose frames: observed (in the root frame) minus the prior joint
+        # marker offsets from the T-pose frames (all that have the root): observed (in the root frame) minus the prior joint
         rest = np.zeros((len(bones), 3))
         for i in range(len(bones)):
             rest[i] = (0 if chain.parent[i] < 0 else rest[chain.parent[i]]) + G0[chain.g_off[i]]
-        tp_local = np.einsum("nji,nmj->nmi", R0[tp], obs[tp] - p0[tp][:, None])
-        tp_local[~sn[tp]] = np.nan
+        t_rows = tpose[oka[tpose]]
+        tp_local = np.einsum("nji,nmj->nmi", R0a[t_rows], P[t_rows][:, mj] - p0a[t_rows][:, None])
+        tp_local[~seen[t_rows][:, mj]] = np.nan
         with np.errstate(all="ignore"), _quiet():
-            m_T = np.nanmedian(tp_local, axis=0)
-        for k, m in enumerate(markers):
-            b = chain.marker_bone[k]
-            G0[chain.g_mark[k]] = (m_T[k] - rest[b]) if np.isfinite(m_T[k]).all() else np.zeros(3)
+            m_T = np.nanmedian(tp_local, axis=0) if t_rows.size else np.full((len(markers), 3), np.nan)
+        unseen = ~np.isfinite(m_T).all(axis=1)
+        for k in np.flatnonzero(~unseen):
+            G0[chain.g_mark[k]] = m_T[k] - rest[chain.marker_bone[k]]
         t0 = time.perf_counter()
-        P0 = _init_rotations(chain, R0, p0, obs, sn, G0, tp)
-        P0, _ = _refine_frames(chain, R0, p0, np.where(sn[..., None], obs, 0.0), sn, P0, G0, tp)
+        obs0 = np.where(sn[..., None], obs, 0.0)
+        P0 = _init_rotations(chain, R0, p0, obs, sn & ~unseen, G0, tp)
+        P0, _ = _refine_frames(chain, R0, p0, obs0, sn & ~unseen, P0, G0, tp)
+        if unseen.any():
+            # a marker the T-pose never saw: its offset from the frames that do, once the others have placed its segment
+            Rw, pw = chain.frames(R0, p0, P0, G0)
+            for k in np.flatnonzero(unseen):
+                b = chain.marker_bone[k]
+                loc = np.einsum("nji,nj->ni", Rw[:, b], obs[:, k] - pw[:, b])[sn[:, k]]
+                G0[chain.g_mark[k]] = np.median(loc, axis=0) if loc.size else 0.0
+            P0, _ = _refine_frames(chain, R0, p0, obs0, sn, P0, G0, tp)
         Pf, Gf, cov, rms = _fit_chain(chain, R0, p0, obs, sn, P0, G0, sig, tp)
         Rw, pw = chain.frames(R0, p0, Pf, Gf)
         fits[name] = _ChainFit(chain, Gf, Pf, cov, frames, ~tp, Rw, pw, rms, sn)
@@ -757,6 +972,13 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
         chain_defs.append((f"{s}arm", [f"{s}Shoulder", f"{s}UArm", f"{s}FArm", f"{s}Hand"], ["ball"] * 4, chest_root,
                            chest_joint_T + prior[f"{s}Shoulder"] - chest_centroid))  # fmt: skip
         del sx
+
+    def finger_poses(s):
+        """(n, F): the glove's finger markers in a rough hand frame (a rigid fit of the hand and knuckle markers)."""
+        Rr, tr, _ = cluster((f"{s}HandOut", f"{s}HandIn") + tuple(f"{s}{f}Knuckle" for f in FINGERS[1:]))
+        fm = [idx[f"{s}{f}{p}"] for f in FINGERS for p in ("Knuckle", "Mid", "Tip")]
+        return np.einsum("nji,nmj->nmi", Rr, P[:, fm] - tr[:, None]).reshape(n, -1)
+
     failed: dict[str, str] = {}
     for name, bones, kinds, root, first in chain_defs:
         fit, why = run_chain(name, bones, kinds, root, max_frames, first)
@@ -767,17 +989,14 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
         if arm is None:
             failed |= {f"{s}{f}": "the arm could not be solved" for f in FINGERS}
             continue
-        # the hand frame (rotation and wrist joint) in more frames than the arm chain used: the arm's
-        # geometry fixed, its rotations solved frame by frame; frames it does not fit are left out
+        # the forearm frame (rotation and elbow joint) in more frames than the arm chain used, chosen to cover
+        # the fingers' poses (they move in a fifth of the routine): the arm's geometry fixed, its rotations
+        # solved frame by frame; frames it does not fit are left out
         ch = arm.chain
         mj = np.array([idx[m] for m in ch.markers])
         hand_seen = seen[:, idx[f"{s}HandOut"]] & seen[:, idx[f"{s}HandIn"]] & (seen[:, idx[f"{s}WristOut"]] | seen[:, idx[f"{s}WristIn"]])
         valid = ok_chest & hand_seen & (seen[:, mj].mean(axis=1) >= 0.75)  # the hand's own markers fix its rotation
-        rows = rom_rows[valid[rom_rows]]
-        if rows.size > 3 * max_frames:
-            rows = rows[np.linspace(0, rows.size - 1, 3 * max_frames).astype(int)]
-        rows = np.concatenate([t_pick[valid[t_pick]], rows])
-        tp = np.isin(rows, tpose)
+        rows, tp = pick(valid, 3 * max_frames, finger_poses(s))
         obs, sn = P[rows][:, mj], seen[rows][:, mj]
         obs0 = np.where(sn[..., None], obs, 0.0)
         R0, p0 = R_chest[rows], t_chest[rows]
@@ -786,15 +1005,25 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
         e = np.where(sn, np.linalg.norm(ch.predict(R0, p0, Pa, arm.G) - obs0, axis=-1), 0).sum(axis=1) / np.maximum(sn.sum(axis=1), 1)
         good = e < max(0.001, 4 * np.median(e))
         Rw, pw = ch.frames(R0, p0, Pa, arm.G)
-        Rh = np.tile(np.eye(3), (n, 1, 1))
-        ph = np.zeros((n, 3))
-        okh = np.zeros(n, bool)
-        Rh[rows[good]], ph[rows[good]], okh[rows[good]] = Rw[good, 3], pw[good, 3], True
+        Rf = np.tile(np.eye(3), (n, 1, 1))
+        pf = np.zeros((n, 3))
+        okf = np.zeros(n, bool)
+        Rf[rows[good]], pf[rows[good]], okf[rows[good]] = Rw[good, 2], pw[good, 2], True
+        # The hand and its five fingers are one tree hanging from the forearm: two hand markers alone leave
+        # the hand's rotation a few tenths of a degree off in every frame, as much at the knuckles as the
+        # markers' noise, which a finger fitted on a fixed hand frame cannot absorb (biased, over-confident
+        # lengths, wrong basins); fitted together, the knuckles and fingers hold the hand too.
+        bones_h = [f"{s}Hand"] + [f"{s}{f}{j}" for f in FINGERS for j in (1, 2, 3)]
+        kinds = ["ball"] + ["ball", "hinge", "hinge"] * len(FINGERS)
+        hm = chain_markers(bones_h)
+        usable = seen[:, [idx[m] for m in hm]] & okf[:, None]
         for f in FINGERS:
-            kinds = ["ball", "hinge", "hinge"]
-            fit, why = run_chain(f"{s}{f}", [f"{s}{f}1", f"{s}{f}2", f"{s}{f}3"], kinds, (Rh, ph, okh), 3 * max_frames, prior[f"{s}{f}1"])
-            if fit is None:
-                failed[f"{s}{f}"] = why
+            # a finger counts in a frame only with all three of its markers: one phalanx unseen is free to spin
+            k = [j for j, m in enumerate(hm) if m.startswith(s + f)]
+            usable[:, k] &= usable[:, k].all(axis=1, keepdims=True)
+        fit, why = run_chain(f"{s}hand", bones_h, kinds, (Rf, pf, okf), 3 * max_frames, arm.G[ch.g_off[3]], usable)
+        if fit is None:
+            failed |= {f"{s}{f}": why for f in FINGERS}
 
     # ---- assemble the bones
     bones: dict[str, BoneEstimate] = {}
@@ -811,8 +1040,8 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
         return float(np.degrees(sv[0]))
 
     def frames_used(fit: _ChainFit, i: int) -> int:
-        own = [k for k, b in enumerate(fit.chain.marker_bone) if b >= i]
-        return int((fit.seen[fit.rom][:, own].any(axis=1)).sum()) if own else 0
+        own = np.flatnonzero(fit.chain.moves[i])
+        return int((fit.seen[fit.rom][:, own].any(axis=1)).sum()) if own.size else 0
 
     def put(bone, offset, cov, fit, i, method, extra_var=0.0, range_from=None):
         length = float(np.linalg.norm(offset))
@@ -901,16 +1130,22 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
         for i in (1, 2, 3):
             o, c = off_cov(arm, i)
             put(arm.chain.bones[i], o, c, arm, i, "arm chain bundle adjustment")
+        # the hand tree takes the forearm frames as exact; where along the forearm the wrist sits is as uncertain
+        # as the arm chain's forearm length, and every knuckle's offset from the wrist shares that
+        oH, cH = off_cov(arm, 3)
+        uH = oH / np.linalg.norm(oH)
         for f in FINGERS:
-            fit = fits.get(f"{s}{f}")
+            fit = fits.get(f"{s}hand")
             if fit is None:
                 continue
-            for i in range(3):
+            for j in range(3):
+                i = fit.chain.bones.index(f"{s}{f}{j + 1}")
                 o, c = off_cov(fit, i)
-                method = "finger chain from the solved hand frame" + (" (ball MCP/CMC)" if i == 0 else " (hinge)")
-                if f == "Thumb" and i == 0:
+                method = "hand and fingers bundle adjustment from the forearm" + (" (ball MCP/CMC)" if j == 0 else " (hinge)")
+                if f == "Thumb" and j == 0:
                     method += ", unmarked metacarpal"
-                put(fit.chain.bones[i], o, c, fit, i, method)
+                wrist = (o @ uH / np.linalg.norm(o)) ** 2 * (uH @ cH @ uH) if j == 0 else 0.0
+                put(fit.chain.bones[i], o, c, fit, i, method, extra_var=wrist)
     for name, why in failed.items():
         problems.append(f"{name}: {why}")
     for bone in BONE_NAMES:
@@ -928,7 +1163,7 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
         tips["Head"] = float(np.linalg.norm(spine.G[spine.chain.g_mark[j]]))
     for s in "LR":
         for f in FINGERS:
-            fit = fits.get(f"{s}{f}")
+            fit = fits.get(f"{s}hand")
             if fit is not None:
                 j = fit.chain.markers.index(f"{s}{f}Tip")
                 tips[f"{s}{f}3"] = float(np.linalg.norm(fit.G[fit.chain.g_mark[j]]))
