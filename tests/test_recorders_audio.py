@@ -148,7 +148,12 @@ def test_audio_recorder_process_through_portaudio_jack(jack_server, tmp_path):
     # The take holds the signal: the sync pulses every 1600/3 samples, sound on the headsets.
     sync = audio[:, SYNC_COLUMN]
     edges = np.flatnonzero((sync[:-1] < 0.25) & (sync[1:] >= 0.25))
-    assert len(edges) > 150 and np.allclose(np.diff(edges), 1600 / 3, atol=1.01)
+    regular = np.isclose(np.diff(edges), 1600 / 3, atol=1.01)
+    assert len(edges) > 150
+    if xruns == 0 and summary["overflows"] == 0:
+        assert regular.all()
+    else:  # an xrun drops a period at the seam: the pulse train is regular on either side of it
+        assert regular.mean() > 0.95, (xruns, summary["overflows"], np.diff(edges)[~regular])
     # (one talker may be silent for these 2 s: then its microphone still picks up the other's bleed)
     assert np.all(np.abs(audio[:, :2]).max(axis=0) > 1e-4)
 
