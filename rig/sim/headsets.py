@@ -41,6 +41,12 @@ Channels (any order, any subset, by name):
     crossing of half the amplitude recovers the edge to ~0.01 sample (0.2 µs at
     48 kHz). With ``ac_coupling_hz`` the pulse train passes a first-order
     high-pass (as an AC-coupled line input would), evaluated analytically.
+``ltc``
+    SMPTE linear timecode from the sync generator, on the genlock timeline
+    (:class:`rig.sim.ltc.LtcSignal`, given as ``ltc``; by default 30 fps LTC, 29.97
+    drop-frame for NTSC mocap rates, 25 where the rate is no multiple of 30, from
+    ``10:00:00:00`` at genlock 0): ±``level_dbfs`` (−10 dBFS) with 40 µs transitions,
+    plus the noise floor (unless ``sync_noise=False``, as for ``sync``).
 ``silence``
     An unused input: the noise floor only.
 
@@ -92,11 +98,12 @@ import numpy as np
 
 from rig.sim.activities import Activities, ClapEvent, Monologue
 from rig.sim.conversation import Conversation
+from rig.sim.ltc import LtcSignal, default_rate
 from rig.sim.timeline import Timeline
 
 __all__ = ["HeadsetSignal", "BlockTruth", "DropPolicy", "CHANNEL_KINDS", "SPEED_OF_SOUND"]
 
-CHANNEL_KINDS = ("headset1", "headset2", "sync", "silence")
+CHANNEL_KINDS = ("headset1", "headset2", "sync", "ltc", "silence")
 SPEED_OF_SOUND = 343.0  # m/s
 
 _GRID = 64  # tile size of the absolute sample grid (see the module docstring)
@@ -167,7 +174,9 @@ class BlockTruth:
     recorder. ``device_frame`` is the device's own frame counter where the block
     was (or would have been) delivered (JACK's frame time; ``None`` in-process) and
     ``host_ns`` the master clock's host time (``time.perf_counter_ns`` domain) of
-    the first sample.
+    the first sample. ``fingerprint`` is the first :data:`FINGERPRINT_SAMPLES` samples of
+    the first channel as played (``None`` for a dropped block): a judge finds every block
+    in a recording by its content, without the recorder's own logs.
     """
 
     block: int
@@ -177,6 +186,16 @@ class BlockTruth:
     dropped: bool
     host_ns: int | None = None
     device_frame: int | None = None
+    fingerprint: tuple[float, ...] | None = None
+
+
+#: How many samples of a played block its :class:`BlockTruth` keeps to be found again by content.
+FINGERPRINT_SAMPLES = 16
+
+
+def fingerprint(data: np.ndarray) -> tuple[float, ...]:
+    """The fingerprint of a played block ``(frames, channels)``: its first samples of channel 0."""
+    return tuple(float(v) for v in data[:FINGERPRINT_SAMPLES, 0])
 
 
 class DropPolicy:
@@ -263,6 +282,7 @@ class HeadsetSignal:
         swap_mics: bool = False,
         dead_mic_dbfs: float = -90.0,
         clap_dbfs_at_1m: float = -13.0,
+        ltc: LtcSignal | None = None,
     ):
         channels = tuple(channels)
         unknown = [c for c in channels if c not in CHANNEL_KINDS]
@@ -312,6 +332,11 @@ class HeadsetSignal:
         self.clap_dbfs_at_1m = float(clap_dbfs_at_1m)
         self._readers: dict[int, Monologue] = {}
         self._bursts: dict[tuple, tuple[int, np.ndarray]] = {}
+        if ltc is None and "ltc" in channels:
+            ltc = LtcSignal(timeline, default_rate(timeline.fps))
+        if ltc is not None and ltc.timeline != timeline:
+            raise ValueError("the LTC signal must run on the headsets' timeline (one genlock)")
+        self.ltc = ltc
 
     # ------------------------------------------------------------------ public API
 
@@ -340,10 +365,13 @@ class HeadsetSignal:
             va = _floor_grid(first_sample - self.bleed_delay_samples)
             voices[speaker] = (va, self._voice_grid(speaker, va, b))
         sync = self._sync_grid(a, b) if "sync" in self.channels else None
+        ltc = self.ltc.render64(a, b - a) if "ltc" in self.channels else None
         for col, name in enumerate(self.channels):
-            x = self._noise_grid(name, a, b)[lo:hi] if self._noise_rms and (name != "sync" or self.sync_noise) else 0.0
+            x = self._noise_grid(name, a, b)[lo:hi] if self._noise_rms and (name not in ("sync", "ltc") or self.sync_noise) else 0.0
             if name == "sync":
                 x = sync[lo:hi] + x
+            elif name == "ltc":
+                x = ltc[lo:hi] + x
             elif name.startswith("headset"):
                 own = self._mic_of(name)  # the mic this channel carries (swap-mics)
                 if own in self.dead_mics:

@@ -81,7 +81,7 @@ from collections.abc import Collection, Sequence
 
 import jack
 
-from rig.sim.headsets import BlockTruth, DropPolicy, HeadsetSignal
+from rig.sim.headsets import BlockTruth, DropPolicy, HeadsetSignal, fingerprint
 
 __all__ = ["JackServer", "JackHeadsets", "JackClock", "JackServerError"]
 
@@ -515,7 +515,7 @@ class JackHeadsets:
             data = self.signal.render(position, frames)
             for k, port in enumerate(self.ports):
                 port.get_array()[:] = data[:, k]
-            self.truth.append(BlockTruth(self._block, position, frames, self._genlock(position), False, host_ns, jf))
+            self.truth.append(BlockTruth(self._block, position, frames, self._genlock(position), False, host_ns, jf, fingerprint(data)))
             self._block += 1
         except Exception as exc:  # never let an exception kill JACK's thread: play silence, keep the error
             if self.error is None:

@@ -255,7 +255,8 @@ class SimRig:
         if self.truth is None:
             return
         for record in getattr(source, "truth", []):
-            self.truth.audio_block(record.block, record.first_sample, record.frames, record.genlock_time, record.dropped)
+            self.truth.audio_block(record.block, record.first_sample, record.frames, record.genlock_time, record.dropped,
+                                   record.device_frame, record.fingerprint)
 
     def _write_pulse_truth(self, last_T: float) -> None:
         """The sync channel's pulses up to ``last_T``: they follow from the timeline exactly."""

@@ -84,7 +84,9 @@ class SyntheticSpec:
     restart_outage_s: float = 2.0
     first_frame_number: int = 120_000
     # audio path
-    overflow_at_s: list[float] = field(default_factory=list)  # a block dropped there
+    overflow_at_s: list[float] = field(default_factory=list)  # a block dropped there (PortAudio flags the next one)
+    silent_drops: list[tuple[float, int]] = field(default_factory=list)  # (T, n): n blocks dropped at T with no flag
+    flags_without_loss_at_s: list[float] = field(default_factory=list)  # an overflow flag at T, nothing lost (a JACK xrun)
     drift_ppm: float = 0.0
     drift_onset_s: float | None = None
     callback_delay_s: float = 0.0004  # mean extra delay of the audio callback after its block
@@ -236,11 +238,15 @@ def synthesize(spec: SyntheticSpec) -> SyntheticTake:
     block_stream_first = np.concatenate(stream_first)
     block_segment = np.concatenate(segment_of_block)
     drops = []
-    for t_drop in sorted(spec.overflow_at_s):
+    silent: set[int] = set()
+    for t_drop, n_blocks in sorted([(t, 1) for t in spec.overflow_at_s] + [(t, -n) for t, n in spec.silent_drops]):
         s_drop = int(timeline.sample_at(t_drop))
         hit = np.flatnonzero((block_true_first <= s_drop) & (s_drop < block_true_first + bf))
-        if len(hit):
-            drops.append((int(block_true_first[hit[0]]), bf))
+        for h in hit[:1]:
+            for b in range(int(h), min(int(h) + abs(n_blocks), len(block_true_first))):
+                drops.append((int(block_true_first[b]), bf))
+                if n_blocks < 0:
+                    silent.add(int(block_true_first[b]))
     dropped = np.isin(block_true_first, [d[0] for d in drops])
     delivered_true = block_true_first[~dropped]
     block_segment = block_segment[~dropped]
@@ -256,6 +262,10 @@ def synthesize(spec: SyntheticSpec) -> SyntheticTake:
     overflow_flag = np.zeros(len(delivered_true), bool)
     for first, _ in drops:
         after = np.searchsorted(delivered_true, first)
+        if after < len(overflow_flag) and first not in silent:
+            overflow_flag[after] = True
+    for t_flag in spec.flags_without_loss_at_s:
+        after = np.searchsorted(delivered_true, int(timeline.sample_at(t_flag)))
         if after < len(overflow_flag):
             overflow_flag[after] = True
     for number in range(1, len(streams)):  # a restart gap: from the end of one segment's blocks to the next's first

@@ -20,7 +20,11 @@
 ``audio_blocks.csv``
     one row per audio block the headsets produced: ``block``, ``first_sample`` (true
     sample index of its first sample), ``frames``, ``genlock_time_s`` (of its first
-    sample), ``dropped`` (1 = never reached the recorder: an overflow).
+    sample), ``dropped`` (1 = never reached the recorder: an overflow), ``device_frame``
+    (JACK's frame counter where it was played; empty in-process) and ``fingerprint``
+    (the block's first 16 samples of the first channel as played, space-separated;
+    empty for a dropped block), by which :mod:`rig.sim.judge` finds each block in a
+    recording without the recorder's logs.
 ``pulsebox.csv``
     the pulse box's own record (see :mod:`rig.sim.pulsebox`).
 ``claps.csv``
@@ -65,7 +69,7 @@ from pathlib import Path
 
 FRAME_COLUMNS = ("frame_number", "genlock_index", "genlock_time_s", "audio_sample", "mid_exposure_ticks", "sent_host_ns", "outcome")
 PULSE_COLUMNS = ("pulse_index", "genlock_time_s", "audio_sample")
-BLOCK_COLUMNS = ("block", "first_sample", "frames", "genlock_time_s", "dropped")
+BLOCK_COLUMNS = ("block", "first_sample", "frames", "genlock_time_s", "dropped", "device_frame", "fingerprint")
 CLAP_COLUMNS = (
     "performer", "performer_index", "clap", "genlock_time_s", "audio_sample", "contact_x", "contact_y", "contact_z",
     "mic1_distance_m", "mic1_travel_s", "mic1_arrival_sample", "mic2_distance_m", "mic2_travel_s", "mic2_arrival_sample",
@@ -112,8 +116,11 @@ class TruthWriter:
     def pulse(self, pulse_index: int, genlock_time_s: float, audio_sample: float) -> None:
         self._row("pulses", (pulse_index, repr(float(genlock_time_s)), repr(float(audio_sample))))
 
-    def audio_block(self, block: int, first_sample: int, frames: int, genlock_time_s: float, dropped: bool) -> None:
-        self._row("audio_blocks", (block, first_sample, frames, repr(float(genlock_time_s)), int(bool(dropped))))
+    def audio_block(self, block: int, first_sample: int, frames: int, genlock_time_s: float, dropped: bool,
+                    device_frame: int | None = None, fingerprint: tuple[float, ...] | None = None) -> None:
+        prints = "" if fingerprint is None else " ".join(repr(v) for v in fingerprint)
+        self._row("audio_blocks", (block, first_sample, frames, repr(float(genlock_time_s)), int(bool(dropped)),
+                                   "" if device_frame is None else int(device_frame), prints))
 
     def clap(self, performer: str, performer_index: int, clap: int, genlock_time_s: float, audio_sample: float,
              contact, distance_m, travel_s, arrival_sample) -> None:

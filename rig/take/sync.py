@@ -4,50 +4,71 @@
 
     >>> from rig.take.sync import SyncInputs, MocapLog, AudioLog, compute_sync_map   # doctest: +SKIP
     >>> sync_map = compute_sync_map(SyncInputs(mocap=mocap_log, audio=audio_log))
-    >>> sync_map.save(take_dir)
+    >>> sync_map.verdict, sync_map.bound_s
+    ('locked', 1e-06)
 
-The map is a pure function of the inputs, so finalize can run it again at any
-time (say after a decoder fix). Which evidence it uses, best first:
+The map is a pure function of the inputs, so finalize can run it again at any time (say
+after a decoder fix). Which evidence places the frames, best first (the method; what each
+promises is :mod:`rig.take.verdict`):
 
 ``sync_channel``
-    Rising edges of the genlock pulse on a spare audio channel. With genlock,
-    audio samples per pulse are an exact rational (1600/3 at 48 kHz and 90 fps),
-    so per audio segment only the phase is fitted (the median of
-    ``edge − ratio · index``); the lock monitor compares the free slope with the
-    nominal one and, when the word clock let go, that part of the segment is
-    flagged ``unlocked`` and mapped by the measured edges themselves. Overflows
-    (samples the recorder never got) split the audio into segments; their size
-    is measured by the pulse train: the pulses elapsed between the last edge
-    before and the first edge after (counted on host time, far finer than a
-    period) less the samples recorded in between; each is a ``gaps`` entry
-    ``{"stream": "audio", "at_sample", "missing_samples", "cause": "discontinuity"}``.
-    A recorder restart (a new audio segment, :mod:`rig.take.lifecycle`) is flagged
-    like an overflow and measured the same way.
+    Rising edges of the genlock pulse on a spare audio channel.
+``ltc``
+    SMPTE LTC from the sync generator on a spare audio channel, decoded by libltc: every
+    LTC frame start is a labelled edge.
 ``pulse_box``
-    The serial pulse box: its microsecond clock latched at every edge, mapped to
-    host time by a fit under the line arrival times (serial latency is always
-    positive); the audio is mapped to host time the same way from its block log,
-    and the exact ratio again leaves only a phase per segment.
+    The serial pulse box: its microsecond clock latched at every edge, mapped to host time;
+    the audio is mapped to host time through its block log.
 ``host_clock``
-    No genlock evidence: both streams against host time, each by a robust fit
-    under its arrival times. The constant latency floors of the two paths cannot
-    be observed this way; the map says so (``unobservable_bias_s``).
+    No genlock evidence: both streams against host time.
 
-The integer that pairs NatNet frame numbers with pulse indices is resolved from
-host times, separately for each run of frame numbers between server restarts:
-the frames' stamps minus Motive's own reported latency meet the pulses' host
-times up to the network (frames later) and the audio path's delivery delay
-(audio later, so frames look early). An unexplained latency from −0.5 to +0.3
-frame periods pairs (−0.1 to +0.7 for NatNet 2.x frames, which carry no ticks);
-closer to the rounding boundary the run is refused (no positions, a warning); a
-latency of more than a whole frame that nothing reports cannot be seen from
-host times at all (only timecode or LTC on the audio would tell).
+**Stretches.** The audio is cut into *stretches* in which no sample is missing: at every
+flagged discontinuity (an ``input_overflow``, a recorder restart) and at every step of the
+pulse train (samples lost without a flag: ``position − ratio · index`` jumps by what was
+lost, modulo one pulse period). Inside a stretch, the edges' relative pulse indices are
+exact (they follow from the grid) and the phase is fitted with the exact nominal ratio.
+
+**How many pulse periods a gap holds** is what the edges cannot say: a gap of 2048 samples
+at 90 fps looks like one of 448 or 981.3. Each stretch is placed on the take's genlock count
+independently by every clue the take has, each with its own bound (``margin`` is the
+distance of the measured offset from a rounding boundary, in periods; a clue is used only
+when its error bound is under half a period):
+
+* *NatNet frames* (frame numbers are exact genlock counters inside a run between server
+  restarts): the frames received while the stretch was recorded are paired with its edges
+  by host time, Motive's own latency taken out with its ticks. The bound is the host-time
+  jitter and the unexplained latency between the two paths against the period: a window of
+  −0.5..+0.3 period (−5.6..+3.3 ms at 90 fps, −1.4..+0.8 ms at 360 fps) pairs.
+* *The pulse box* (its counter counts the same pulses): its lines are paired with the edges
+  by host time the same way; window ±0.4 period.
+* *LTC* on the audio: absolute labels, so every stretch that holds LTC frames is placed
+  exactly, with no host time at all (an LTC frame start is measured to a fraction of a
+  sample, a pulse period is hundreds of samples).
+* *Motive's ticks* across a server restart: Motive's clock keeps running when frame numbers
+  start again, so two runs are joined by their mid-exposure ticks (a clock error of ppm over
+  seconds: far under a period).
+* *The block log's host times* (last resort, only where nothing above joins two stretches):
+  the host time elapsed across the gap, counted in pulses. It assumes the audio device's
+  callbacks kept time with the genlock across the gap, which is what a lost buffer does not
+  always do; so it never overrules a measured clue, and a disagreement is a warning.
+
+Clues are combined as a graph of integer offsets (stretches, runs of frame numbers, runs of
+the box's counter, LTC) solved from the strongest clue down; a clue that contradicts the
+stretch's placement by a stronger one *disputes* the stretch, and a disputed or unplaced
+stretch maps no frame (a warning says which clues disagreed). Never a guess: a frame whose
+pulse cannot be decided keeps no genlock time and no audio position.
+
+**Word-clock lock.** Per stretch the lock monitor (:mod:`rig.timebase.lock`) compares the
+free slope with the nominal one; where the word clock let go, positions follow the
+measured edges, smoothed by a sliding line over ±``UNLOCKED_HALF_WINDOW`` edges (a free
+crystal is a straight line over a second; the edge noise averages down).
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from fractions import Fraction
 
 import numpy as np
@@ -55,11 +76,14 @@ import numpy as np
 from rig.timebase import counting, lock, robust, segments
 
 from .syncmap import Segment, SyncMap
+from .verdict import assess
 
 log = logging.getLogger(__name__)
 
 REORDER_WINDOW = 16
 MIN_EDGES = 10  # fewer edges than this on a sync channel means it is not connected
+MIN_PAIRED = 8  # events of each side a host-time pairing needs
+UNLOCKED_HALF_WINDOW = 32  # edges each side of the sliding line through an unlocked stretch
 # Where the pairing expects the frames' unexplained latency (periods), so that a window of
 # -0.4..+0.4 around it pairs and the rest is refused. With Motive's ticks its own pipeline is
 # taken out and what is left is the network (small, positive) minus the audio path's delivery
@@ -69,11 +93,19 @@ MIN_EDGES = 10  # fewer edges than this on a sync channel means it is not connec
 # NatNet 2.x frames carry no ticks and arrive ~half a period after exposure: centred on 0.3.
 LATENCY_CENTRE = -0.1
 LATENCY_CENTRE_NO_TICKS = 0.3
+LATENCY_CENTRE_BOX = 0.0  # both the box's lines and the audio blocks are fitted under their arrivals
+PAIR_MARGIN = 0.1  # periods from the rounding boundary a host-time pairing needs
+LABEL_MARGIN = 0.25  # periods from the rounding boundary a label (LTC, ticks) needs
 
 
 @dataclass
 class MocapLog:
-    """Per received frame datagram, in arrival order (duplicates and resets included)."""
+    """Per received frame datagram, in arrival order (duplicates and resets included).
+
+    ``timecode``/``timecode_subframe`` are NatNet's packed SMPTE timecode and subframe per
+    datagram (``None`` when the take has none), with ``timecode_rate`` (LTC frames per
+    second, a Fraction; drop-frame for 30000/1001).
+    """
 
     frame_number: np.ndarray
     recv_ns: np.ndarray
@@ -81,6 +113,8 @@ class MocapLog:
     mid_exposure_ticks: np.ndarray | None = None
     transmit_ticks: np.ndarray | None = None
     clock_frequency: int | None = None
+    timecode: np.ndarray | None = None
+    timecode_subframe: np.ndarray | None = None
 
 
 @dataclass
@@ -89,7 +123,9 @@ class AudioLog:
 
     ``block_overflow`` marks a discontinuity before a block: samples lost there (an input
     overflow, or a recorder restart between segment files), their number unknown to the
-    recorder and measured from the pulses.
+    recorder and measured from the pulses. ``ltc`` holds the LTC frames decoded from an LTC
+    channel (:class:`rig.pulse.ltc.LtcFrames`: ``start`` positions, absolute ``count``,
+    ``rate``), or ``None``.
     """
 
     sample_rate: int
@@ -98,6 +134,7 @@ class AudioLog:
     block_host_ns: np.ndarray
     block_overflow: np.ndarray
     sync_edges: np.ndarray | None = None
+    ltc: object | None = None
 
 
 @dataclass
@@ -117,19 +154,47 @@ class SyncInputs:
     pulse_divider: int = 1
 
 
+@dataclass
+class _Notes:
+    """What the computation found on the way: warnings, gaps, segments, stats."""
+
+    warnings: list[str] = field(default_factory=list)
+    gaps: list[dict] = field(default_factory=list)
+    segments: list[Segment] = field(default_factory=list)
+    stats: dict = field(default_factory=dict)
+    unmapped: dict[str, int] = field(default_factory=dict)  # reason → frames, for frames the evidence could not place
+    in_lost_audio: int = 0  # frames whose mid-exposure fell in samples the recording lost (a sized gap): nothing to place
+
+    def warn(self, text: str) -> None:
+        if text not in self.warnings:
+            self.warnings.append(text)
+
+    def leave_unmapped(self, reason: str, frames: int) -> None:
+        if frames > 0:
+            self.unmapped[reason] = self.unmapped.get(reason, 0) + int(frames)
+
+
 # ---------------------------------------------------------------------------- mocap
 
 
 @dataclass
 class _Run:
-    """One run of frame numbers between server restarts: distinct frames and their host model."""
+    """One run of frame numbers between server restarts: distinct frames, their exposure host times, ticks."""
 
+    number: int
     frames: np.ndarray  # distinct frame numbers, sorted
-    host_fit: robust.LineFit | None  # frame number → exposure host ns, under the arrivals
-    latency_known: bool = False  # Motive's own latency (ticks) was taken out of the arrivals
+    exposure_ns: np.ndarray  # per frame: first arrival − Motive's reported latency (ns, float64 from a reference)
+    latency_known: bool
+    ticks: np.ndarray | None  # mid-exposure ticks per frame
+    host_fit: robust.LineFit | None  # frame number → exposure host ns, under the arrivals (whole run)
+    tc_index: np.ndarray | None = None  # per frame: mocap frames since 00:00:00:00 from the timecode
+
+    @property
+    def node(self) -> str:
+        return f"run{self.number}"
 
 
-def _mocap_runs(m: MocapLog, warnings: list[str], gaps: list[dict]) -> list[_Run]:
+def _mocap_runs(m: MocapLog, notes: _Notes, origin_ns: int) -> list[_Run]:
     frame_number = np.asarray(m.frame_number, dtype=np.int64)
     recv = np.asarray(m.recv_ns, dtype=np.int64)
     latency = np.zeros(len(recv))
@@ -141,15 +206,37 @@ def _mocap_runs(m: MocapLog, warnings: list[str], gaps: list[dict]) -> list[_Run
     runs = []
     slices = segments.split_at_resets(frame_number, window=REORDER_WINDOW)
     if len(slices) > 1:
-        warnings.append(f"NatNet frame numbers started again {len(slices) - 1} time(s): server restart; each run is paired separately")
+        notes.warn(f"NatNet frame numbers started again {len(slices) - 1} time(s): server restart; each run is placed separately")
     for number, part in enumerate(slices):
         frames, first = np.unique(frame_number[part], return_index=True)
-        exposure = recv[part][first] - latency[part][first]
+        exposure = (recv[part][first] - origin_ns).astype(np.float64) - latency[part][first]
         for gap in segments.find_gaps(frames):
-            gaps.append({"stream": "mocap", "run": number, "after_frame": int(gap.after), "missing_frames": int(gap.missing)})
-        fit = robust.lower_envelope_fit(frames.astype(np.float64), exposure.astype(np.float64)) if len(frames) >= 3 else None
-        runs.append(_Run(frames, fit, latency_known))
+            notes.gaps.append({"stream": "mocap", "run": number, "after_frame": int(gap.after), "missing_frames": int(gap.missing)})
+        ticks = np.asarray(m.mid_exposure_ticks, np.int64)[part][first] if latency_known else None
+        fit = robust.lower_envelope_fit(frames.astype(np.float64), exposure) if len(frames) >= 3 else None
+        tc_index = _timecode_index(m, part, first, notes)
+        runs.append(_Run(number, frames, exposure, latency_known, ticks, fit, tc_index))
     return runs
+
+
+def _timecode_index(m: MocapLog, part: slice, first: np.ndarray, notes: _Notes) -> np.ndarray | None:
+    """Mocap frames since 00:00:00:00 from NatNet's timecode and subframe, or None when absent or unusable."""
+    if m.timecode is None or m.timecode_subframe is None or getattr(m, "timecode_rate", None) is None:
+        return None
+    from rig.pulse.timecode import TimecodeError, mocap_frame_index
+
+    rate = Fraction(m.timecode_rate)
+    drop = rate.denominator != 1
+    tc_rate = round(rate)
+    packed = np.asarray(m.timecode, np.int64)[part][first]
+    if not np.any(packed):
+        return None
+    try:
+        return np.asarray(mocap_frame_index(packed, np.asarray(m.timecode_subframe, np.int64)[part][first], fps=m.fps,
+                                            tc_rate=tc_rate, drop_frame=drop), dtype=np.int64)  # fmt: skip
+    except (TimecodeError, ValueError) as exc:
+        notes.warn(f"NatNet timecode unusable ({exc})")
+        return None
 
 
 # ---------------------------------------------------------------------------- audio
@@ -157,138 +244,461 @@ def _mocap_runs(m: MocapLog, warnings: list[str], gaps: list[dict]) -> list[_Run
 
 @dataclass
 class _AudioPart:
-    """Audio blocks between two overflows: a stretch of the recorded file with no samples missing."""
+    """Audio blocks between two flagged discontinuities: no flag inside (samples may still be lost unflagged)."""
 
     first_sample: int
     stop_sample: int
     host_fit: robust.LineFit  # recorded sample → host ns, under the callback times
+    flagged_start: bool  # a discontinuity flag (overflow, restart) opens this part
+    blocks: slice
 
 
-def _audio_parts(a: AudioLog, warnings: list[str]) -> list[_AudioPart]:
+def _audio_parts(a: AudioLog, origin_ns: int) -> list[_AudioPart]:
     ends = (np.asarray(a.block_first_sample, np.int64) + np.asarray(a.block_frames, np.int64)).astype(np.float64)
-    host = np.asarray(a.block_host_ns, np.int64).astype(np.float64)
+    host = (np.asarray(a.block_host_ns, np.int64) - origin_ns).astype(np.float64)
     starts = np.flatnonzero(np.asarray(a.block_overflow, bool))
     bounds = np.unique(np.r_[0, starts, len(ends)])
-    if len(starts):
-        warnings.append(f"the audio has {len(starts)} discontinuit{'y' if len(starts) == 1 else 'ies'} (input overflow "
-                        "or recorder restart): samples were lost there")  # fmt: skip
     parts = []
     for b0, b1 in zip(bounds[:-1], bounds[1:]):
         if b1 - b0 < 3:
             continue
         fit = robust.lower_envelope_fit(ends[b0:b1], host[b0:b1])
-        parts.append(_AudioPart(int(a.block_first_sample[b0]), int(ends[b1 - 1]), fit))
+        parts.append(_AudioPart(int(a.block_first_sample[b0]), int(ends[b1 - 1]), fit, bool(b0 in set(starts.tolist())), slice(int(b0), int(b1))))
     return parts
 
 
-def _sample_of_host(part: _AudioPart, host_ns: np.ndarray) -> np.ndarray:
-    return np.asarray(part.host_fit.inverse(host_ns), dtype=np.float64)
-
-
-# ---------------------------------------------------------------------------- pulses on the sync channel
+# ---------------------------------------------------------------------------- stretches of the sync channel
 
 
 @dataclass
-class _PulseModel:
-    """Global pulse index → recorded sample position, piece by piece."""
+class _Stretch:
+    """Edges with no sample lost between them: exact relative pulse indices, one clock model (per lock state)."""
 
-    pieces: list[tuple[int, int, str, object]]  # (first j, last j, mode, model), model: (phase, ratio) or (j array, e array)
+    number: int
+    part: int
+    edges: np.ndarray  # recorded sample positions
+    j: np.ndarray  # pulse indices, 0 at the first edge
+    valid_from: float  # recorded samples where the model holds (a frame's position must lie inside)
+    valid_to: float
+    host: robust.LineFit | None  # recorded sample → host ns (under the blocks of this stretch)
+    pieces: list = field(default_factory=list)  # (j0, j1, mode, model); model: (phase, ratio) or (j array, e array)
+    gap_before: str = ""  # "flagged" | "unflagged" | "" (the first)
+    spacing: float = 1.0  # frames per index step (the pulse divider; frames per LTC frame)
+    labels: np.ndarray | None = None  # LTC stretches: each edge's absolute frame-grid index (mocap frames since midnight)
+    offset: int | None = None  # frame-grid index of edge j = 0 (0 for LTC stretches: their labels are absolute), once placed
+    reason: str = ""  # why it was not placed
 
-    def position(self, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        out = np.full(len(j), np.nan)
-        which = np.full(len(j), -1)
-        for number, (j0, j1, mode, model) in enumerate(self.pieces):
-            inside = (j >= j0 - 0.5) & (j <= j1 + 0.5)
+    @property
+    def node(self) -> str:
+        return f"stretch{self.number}"
+
+    def host_of(self, positions: np.ndarray) -> np.ndarray:
+        return np.asarray(self.host(positions), dtype=np.float64)
+
+    def edge_grid(self) -> np.ndarray:
+        """Frame-grid index of every edge (placed stretches only)."""
+        if self.labels is not None:
+            return self.labels + self.offset
+        return self.offset + self.spacing * self.j
+
+    def relative_grid(self) -> np.ndarray:
+        """Frame-grid index of every edge less the stretch's offset (known before it is placed)."""
+        return self.labels if self.labels is not None else self.spacing * self.j
+
+    def index_of(self, g: np.ndarray) -> np.ndarray:
+        """The stretch's own (fractional) index of frame-grid indices ``g``: what :meth:`position` takes."""
+        if self.labels is not None:
+            return g - self.offset
+        return (g - self.offset) / self.spacing
+
+    def position(self, jf: np.ndarray) -> np.ndarray:
+        """Recorded sample position of fractional pulse indices ``jf`` (NaN outside the pieces)."""
+        out = np.full(len(jf), np.nan)
+        for j0, j1, mode, model in self.pieces:
+            inside = (jf >= j0 - 0.5) & (jf <= j1 + 0.5)
+            if not np.any(inside):
+                continue
             if mode == "locked":
                 phase, ratio = model
-                out[inside] = phase + ratio * j[inside]
+                out[inside] = phase + ratio * jf[inside]
             else:
                 js, es = model
-                out[inside] = np.interp(j[inside], js, es)
-                # beyond the end edges, along the local slope
-                for edge, k0, k1 in ((j[inside] < js[0], 0, 1), (j[inside] > js[-1], -2, -1)):
-                    idx = np.flatnonzero(inside)[edge]
-                    if len(idx) and len(js) > 1:
-                        slope = (es[k1] - es[k0]) / (js[k1] - js[k0])
-                        ref = 0 if k0 == 0 else -1
-                        out[idx] = es[ref] + slope * (j[idx] - js[ref])
-            which[inside] = number
-        return out, which
+                x = jf[inside]
+                y = np.interp(x, js, es)
+                if len(js) > 1:  # beyond the end edges, along the local slope
+                    lo, hi = x < js[0], x > js[-1]
+                    y[lo] = es[0] + (es[1] - es[0]) / (js[1] - js[0]) * (x[lo] - js[0])
+                    y[hi] = es[-1] + (es[-1] - es[-2]) / (js[-1] - js[-2]) * (x[hi] - js[-1])
+                out[inside] = y
+        return out
 
 
-def _sync_channel_model(a: AudioLog, parts: list[_AudioPart], ratio: Fraction, pulse_period_ns: float,
-                        segs: list[Segment], warnings: list[str], stats: dict, gaps: list[dict]) -> tuple[_PulseModel, np.ndarray, np.ndarray]:
-    """Index every edge globally and model each gap-free, single-lock-state stretch.
+def _block_host_fit(a: AudioLog, origin_ns: int, lo: float, hi: float) -> robust.LineFit | None:
+    """Recorded sample → host ns under the callbacks of the blocks that end inside [lo, hi]."""
+    ends = (np.asarray(a.block_first_sample, np.int64) + np.asarray(a.block_frames, np.int64)).astype(np.float64)
+    inside = (ends >= lo) & (ends <= hi)
+    if inside.sum() < 3:
+        return None
+    host = (np.asarray(a.block_host_ns, np.int64)[inside] - origin_ns).astype(np.float64)
+    return robust.lower_envelope_fit(ends[inside], host)
 
-    Returns the model and the (global pulse index, host ns) of every edge used.
-    """
+
+def _smoothed(j: np.ndarray, e: np.ndarray, half: int = UNLOCKED_HALF_WINDOW) -> np.ndarray:
+    """Each edge replaced by a least-squares line through its ±``half`` neighbours, evaluated there."""
+    n = len(e)
+    if n < 5:
+        return e.astype(np.float64)
+    x = j.astype(np.float64)
+    out = np.empty(n)
+    for i in range(n):
+        a, b = max(0, i - half), min(n, i + half + 1)
+        xs, ys = x[a:b] - x[i], e[a:b]
+        xm, ym = xs.mean(), ys.mean()
+        sxx = float(np.sum((xs - xm) ** 2))
+        slope = float(np.sum((xs - xm) * (ys - ym)) / sxx) if sxx > 0 else 0.0
+        out[i] = ym - slope * xm
+    return out
+
+
+def _stretches(a: AudioLog, parts: list[_AudioPart], ratio: Fraction, divider: int, pulse_rate: float, origin_ns: int,
+               notes: _Notes) -> list[_Stretch]:  # fmt: skip
     edges = np.asarray(a.sync_edges, dtype=np.float64)
     fs = a.sample_rate
-    pieces, all_j, all_host = [], [], []
-    reference = None  # (host ns, global j) of the first indexed edge
-    previous = None  # (global j, edge position) of the last edge of the previous stretch used
-    for part in parts:
+    out: list[_Stretch] = []
+    for p_i, part in enumerate(parts):
         e = edges[(edges >= part.first_sample) & (edges < part.stop_sample)]
         if len(e) < MIN_EDGES:
             continue
         where = f"samples {part.first_sample}..{part.stop_sample}"
-        host_all = part.host_fit(e)
-        # host time in samples is a gap-free clock, good to far better than half a spacing
-        assignment = counting.assign_indices(e, ratio, clock=(host_all - host_all[0]) / 1e9 * fs)
-        if assignment.rejected:
-            warnings.append(f"{len(assignment.rejected)} sync edge(s) off the pulse grid ignored ({where})")
-        if assignment.missing:
-            warnings.append(f"{assignment.missing} pulse edge(s) missing on the sync channel ({where})")
-        e, j_local = assignment.positions, assignment.indices
-        sample_gaps = segments.find_sample_gaps(e, j_local, ratio)
-        for gap in sample_gaps:
-            gaps.append({"stream": "audio", "at_sample": float(gap.at), "missing_samples": float(gap.missing_estimate)})
-            warnings.append(f"{gap.missing_estimate:.1f} audio samples lost near sample {gap.at:.0f} without an overflow flag")
-        host = part.host_fit(e)
-        if reference is None:
-            # pulses against host time, measured: the host clock runs some ppm off the genlock,
-            # which over a long take is more than a pulse period
-            reference = robust.siegel_fit(host, j_local.astype(np.float64))
-        # Across an overflow the number of pulses in between comes from host time: far finer than a period.
-        offset = int(np.round(np.median(reference(host[:64]) - j_local[:64])))
-        j = j_local + offset
-        if previous is not None:
-            # The gap, measured: pulses elapsed × samples per pulse, less the samples recorded in between.
-            lost = float(ratio) * (j[0] - previous[0]) - (e[0] - previous[1])
-            gaps.append({"stream": "audio", "at_sample": float(part.first_sample), "missing_samples": lost,
-                         "cause": "discontinuity", "measured_by": "sync_channel"})  # fmt: skip
-        previous = (int(j[-1]), float(e[-1]))
-        report = lock.detect_lock_loss(j_local, e, ratio, sample_gaps=sample_gaps, pulse_rate=1e9 / pulse_period_ns)
-        if not report.locked and "lock_lost_j" not in stats:
-            stats["lock_lost_j"] = int(report.onset_index + offset)
-            stats["lock_lost_detected_j"] = int(report.detected_index + offset)
-            warnings.append(f"word-clock lock lost near pulse {report.onset_index + offset} ({report.slope_ppm:+.1f} ppm, "
-                            f"noticed {report.detection_delay_s:.2f} s later): mapped by the measured edges from there")  # fmt: skip
-        cuts = {0, len(e)} | {g.after_edge + 1 for g in sample_gaps}
-        cuts |= {int(np.searchsorted(j_local, seg.start)) for seg in report.segments}
-        cuts = sorted(c for c in cuts if 0 <= c <= len(e))
+        # No host-time hint: across a loss the count is the clues' business, not the grid's.
+        assignment = counting.assign_indices(e, ratio)
+        rejected = e[~assignment.accepted]
+        e, j = assignment.positions, assignment.indices
+        gaps = segments.find_sample_gaps(e, j, ratio)
+        cuts = [0] + [g.after_edge + 1 for g in gaps] + [len(e)]
+        # a pulse cut in two by a loss leaves an edge off the grid: that is the gap, not a bad edge
+        cut_by_loss = np.zeros(len(rejected), bool)
+        for g in gaps:
+            cut_by_loss |= (rejected > g.lo) & (rejected < g.hi)
+        if np.count_nonzero(~cut_by_loss):
+            notes.warn(f"{int(np.count_nonzero(~cut_by_loss))} sync edge(s) off the pulse grid ignored ({where})")
+        missing = sum(int(j[c1 - 1] - j[c0] + 1 - (c1 - c0)) for c0, c1 in zip(cuts[:-1], cuts[1:]) if c1 > c0)
+        if missing:
+            notes.warn(f"{missing} pulse edge(s) missing on the sync channel ({where})")
         for c0, c1 in zip(cuts[:-1], cuts[1:]):
-            if c1 - c0 < 2:
+            es, js = e[c0:c1], j[c0:c1]
+            first_in_part = c0 == 0
+            last_in_part = c1 == len(e)
+            valid_from = float(part.first_sample) if first_in_part else float(es[0])
+            valid_to = float(part.stop_sample) if last_in_part else float(es[-1]) + 1e-6
+            if len(es) < 2:
+                notes.leave_unmapped("a stretch of the sync channel too short to fit", 0)
                 continue
-            js, es = j[c0:c1], e[c0:c1]
-            state = next((seg for seg in report.segments if seg.start <= j_local[c0] < seg.stop), None)
-            if state is None or state.locked:
-                fit = counting.fit_phase(js, es, ratio)
-                pieces.append((int(js[0]), int(js[-1]), "locked", (fit.phase, float(ratio))))
-                segs.append(Segment("audio", int(es[0]), int(es[-1]), "locked", phase=fit.phase, slope=float(ratio),
-                                    slope_ppm=fit.slope_ppm, residual_rms_s=fit.rms / fs, residual_max_s=fit.max_abs / fs,
-                                    points=len(js)))  # fmt: skip
-            else:
-                free = robust.siegel_fit(js, es)
-                pieces.append((int(js[0]), int(js[-1]), "unlocked", (js.astype(np.float64), es)))
-                segs.append(Segment("audio", int(es[0]), int(es[-1]), "unlocked", slope=free.slope,
-                                    slope_ppm=(free.slope / float(ratio) - 1) * 1e6, points=len(js),
-                                    note="word clock not locked: positions interpolated between the measured edges"))  # fmt: skip
-        all_j.append(j)
-        all_host.append(host)
-    if not pieces:
-        raise ValueError("no stretch of the sync channel has enough edges")
-    return _PulseModel(pieces), np.concatenate(all_j), np.concatenate(all_host)
+            host = _block_host_fit(a, origin_ns, valid_from, valid_to + ratio) if len(es) >= 2 else None
+            gap_before = "" if first_in_part and not out else ("flagged" if first_in_part else "unflagged")
+            stretch = _Stretch(len(out), p_i, es, js - js[0], valid_from, valid_to, host, gap_before=gap_before,
+                               spacing=float(divider))
+            _model_stretch(stretch, ratio, fs, pulse_rate, notes)
+            out.append(stretch)
+    return out
+
+
+def _model_stretch(s: _Stretch, ratio: Fraction, fs: int, pulse_rate: float, notes: _Notes) -> None:
+    """The stretch's pieces: the exact ratio with a fitted phase where locked, smoothed edges where not."""
+    j, e = s.j, s.edges
+    report = None
+    if len(e) >= 8:
+        try:
+            report = lock.detect_lock_loss(j, e, ratio, pulse_rate=pulse_rate)
+        except ValueError as exc:
+            log.debug("lock monitor skipped on stretch %d: %s", s.number, exc)
+    states = [(int(seg.start), bool(seg.locked)) for seg in report.segments] if report is not None else [(0, True)]
+    if report is not None and not report.locked:
+        s.pieces = []
+        key = "lock_lost_local"
+        notes.stats.setdefault(key, []).append((s.number, int(report.onset_index), int(report.detected_index), float(report.slope_ppm),
+                                                float(report.detection_delay_s or 0.0)))  # fmt: skip
+    cuts = sorted({0, len(e)} | {int(np.searchsorted(j, start)) for start, _ in states})
+    for c0, c1 in zip(cuts[:-1], cuts[1:]):
+        if c1 - c0 < 2:
+            continue
+        js, es = j[c0:c1], e[c0:c1]
+        locked = next((lk for start, lk in reversed(states) if start <= js[0]), True)
+        if locked:
+            fit = counting.fit_phase(js, es, ratio)
+            s.pieces.append((int(js[0]), int(js[-1]), "locked", (fit.phase, float(ratio))))
+            notes.segments.append(Segment("audio", int(es[0]), int(es[-1]), "locked", phase=fit.phase, slope=float(ratio),
+                                          slope_ppm=fit.slope_ppm, residual_rms_s=fit.rms / fs, residual_max_s=fit.max_abs / fs,
+                                          points=len(js)))  # fmt: skip
+        else:
+            free = robust.siegel_fit(js, es)
+            s.pieces.append((int(js[0]), int(js[-1]), "unlocked", (js.astype(np.float64), _smoothed(js, es))))
+            notes.segments.append(Segment("audio", int(es[0]), int(es[-1]), "unlocked", slope=free.slope,
+                                          slope_ppm=(free.slope / float(ratio) - 1) * 1e6, points=len(js),
+                                          note="word clock not locked: positions follow the measured edges (sliding line)"))  # fmt: skip
+
+
+# ---------------------------------------------------------------------------- the offset graph
+
+
+@dataclass(frozen=True)
+class _Clue:
+    """``potential(a) − potential(b) = offset`` (frame-grid units), from ``source``; ``margin`` in periods."""
+
+    a: str
+    b: str
+    offset: int
+    source: str  # "ltc", "timecode", "natnet", "pulse_box", "ticks", "host"
+    margin: float
+    detail: str = ""
+
+
+_STRENGTH = {"ltc": 0, "timecode": 0, "natnet": 1, "pulse_box": 1, "ticks": 2, "host": 3}
+
+
+class _Offsets:
+    """Integer potentials by weighted union-find."""
+
+    def __init__(self):
+        self.parent: dict[str, str] = {}
+        self.delta: dict[str, int] = {}  # potential(x) − potential(parent)
+
+    def find(self, x: str) -> tuple[str, int]:
+        self.parent.setdefault(x, x)
+        self.delta.setdefault(x, 0)
+        path = []
+        while self.parent[x] != x:
+            path.append(x)
+            x = self.parent[x]
+        root, total = x, 0
+        for node in reversed(path):
+            total += self.delta[node]
+            self.parent[node], self.delta[node] = root, total
+        return root, 0 if not path else self.delta[path[0]]
+
+    def implied(self, a: str, b: str) -> int | None:
+        (ra, da), (rb, db) = self.find(a), self.find(b)
+        return da - db if ra == rb else None
+
+    def union(self, a: str, b: str, offset: int) -> None:
+        (ra, da), (rb, db) = self.find(a), self.find(b)
+        if ra != rb:  # potential(ra) − potential(rb) = offset − da + db
+            self.parent[ra], self.delta[ra] = rb, offset - da + db
+
+
+def _solve(clues: list[_Clue], stretches: list[_Stretch], notes: _Notes) -> _Offsets:
+    """Potentials from the clues, strongest first; a stretch that two clues place differently is disputed."""
+    disputed: set[str] = set()
+    for _ in range(4):
+        graph = _Offsets()
+        new: set[str] = set()
+        usable = [c for c in clues if c.a not in disputed and c.b not in disputed]
+        for c in sorted(usable, key=lambda c: (_STRENGTH[c.source], -c.margin)):
+            have = graph.implied(c.a, c.b)
+            if have is None:
+                graph.union(c.a, c.b, c.offset)
+                continue
+            if have == c.offset:
+                continue
+            if c.source == "host":  # the weakest clue never overrules a measured one
+                notes.warn(f"the audio host times across the gap before {c.a} say {c.offset - have:+d} frame period(s) more than "
+                           f"the other clues; the audio device's callbacks did not keep time with the genlock there")  # fmt: skip
+                continue
+            target = next((n for n in (c.a, c.b) if n.startswith("stretch")), None)
+            if target is None:
+                notes.warn(f"clue {c.source} ({c.detail}) disagrees with the others by {c.offset - have:+d} and is ignored")
+                continue
+            new.add(target)
+            notes.warn(f"{target.replace('stretch', 'audio stretch ')}: {c.source} ({c.detail}) disagrees by {c.offset - have:+d} "
+                       "frame period(s) with the other clues: its frames are left unmapped")  # fmt: skip
+        if not new:
+            break
+        disputed |= new
+    for s in stretches:
+        if s.node in disputed:
+            s.reason = "clues disagree on its pulse count"
+    return graph
+
+
+@dataclass(frozen=True)
+class _Pairing:
+    offset: int  # counter_b − counter_a at the same instant
+    margin: float  # distance of the measured offset from the rounding boundary, in units
+    spread: float  # robust σ of the per-event offsets, in units
+    n: int
+
+
+def _pair(t_a: np.ndarray, counter_a: np.ndarray, t_b: np.ndarray, counter_b: np.ndarray, period_ns: float, centre: float,
+          unit: int = 1) -> _Pairing:  # fmt: skip
+    """``counter_b − counter_a`` at the same instant, a whole multiple of ``unit``, from host times.
+
+    Every A event reads B's (fractional) count at its host time, interpolated between B's
+    events, so drift over a long stretch and missing events do not matter; ``centre`` is
+    A's expected latency against B in periods (``period_ns``). Refused with
+    :class:`rig.timebase.counting.AmbiguityError` when the median is within
+    :data:`PAIR_MARGIN` (or 4 standard errors) of a rounding boundary, or when fewer than
+    half the events round to it on their own.
+    """
+    order = np.argsort(t_b, kind="stable")
+    tb, cb = t_b[order], np.asarray(counter_b, np.float64)[order]
+    ta = t_a - centre * period_ns
+    inside = (ta >= tb[0]) & (ta <= tb[-1])
+    n = int(inside.sum())
+    if n < MIN_PAIRED or len(tb) < 2:
+        raise counting.AmbiguityError(f"too few events overlap in host time ({n} of {len(ta)})")
+    d = (np.interp(ta[inside], tb, cb) - np.asarray(counter_a, np.float64)[inside]) / unit
+    base = math.floor(float(np.median(d)))
+    rel = d - base
+    med = float(np.median(rel))
+    offset_rel = int(np.rint(med))
+    margin = 0.5 - abs(med - offset_rel)
+    spread = float(robust.MAD_TO_SIGMA * np.median(np.abs(rel - med)))
+    sem = 1.2533 * spread / math.sqrt(n)
+    agreement = float(np.mean(np.rint(rel) == offset_rel))
+    if margin < max(PAIR_MARGIN, 4 * sem):
+        raise counting.AmbiguityError(f"offset {base + offset_rel} is {margin:.3f} of a period from the rounding boundary "
+                                      f"(needs {max(PAIR_MARGIN, 4 * sem):.3f}); spread {spread:.3f} periods over {n} events")  # fmt: skip
+    if agreement < 0.5:
+        raise counting.AmbiguityError(f"only {agreement:.0%} of {n} events agree on offset {base + offset_rel} (spread {spread:.3f})")
+    return _Pairing((base + offset_rel) * unit, float(margin), spread, n)
+
+
+def _window(host: np.ndarray, lo: float, hi: float, period_ns: float) -> np.ndarray:
+    """Events inside [lo, hi] host ns, less a few periods at each end (where two regimes meet)."""
+    trim = min(2 * period_ns, 0.1 * (hi - lo))
+    return (host >= lo + trim) & (host <= hi - trim)
+
+
+def _local_fit(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """y under its arrivals along x (lower envelope), or y itself when too few to fit."""
+    if len(x) < 16:
+        return y
+    return np.asarray(robust.lower_envelope_fit(x.astype(np.float64), y)(x.astype(np.float64)), dtype=np.float64)
+
+
+def _pairing_clues(runs: list[_Run], box: list[tuple[np.ndarray, np.ndarray]], stretches: list[_Stretch], divider: int,
+                   frame_ns: float, notes: _Notes) -> list[_Clue]:  # fmt: skip
+    clues = []
+    period_ns = frame_ns * divider
+    for s in stretches:
+        if s.host is None:
+            continue
+        edge_host = s.host_of(s.edges)
+        lo, hi = float(edge_host[0]), float(edge_host[-1])
+        for run in runs:
+            inside = _window(run.exposure_ns, lo, hi, frame_ns)
+            if inside.sum() < MIN_PAIRED:
+                continue
+            frames = run.frames[inside]
+            host = _local_fit(frames, run.exposure_ns[inside])
+            centre = LATENCY_CENTRE if run.latency_known else LATENCY_CENTRE_NO_TICKS
+            try:
+                res = _pair(host, frames, edge_host, s.relative_grid(), frame_ns, centre)
+            except counting.AmbiguityError as exc:
+                notes.warn(f"mocap run {run.number} not paired with audio stretch {s.number} by host time: {exc}")
+                continue
+            clues.append(_Clue(run.node, s.node, int(res.offset), "natnet", res.margin,
+                               f"frames {int(frames[0])}..{int(frames[-1])}, margin {res.margin:.2f}"))  # fmt: skip
+        for b, (index, host_all) in enumerate(box):
+            inside = _window(host_all, lo, hi, period_ns)
+            if inside.sum() < MIN_PAIRED:
+                continue
+            idx = index[inside]
+            host = _local_fit(idx, host_all[inside])
+            try:
+                res = _pair(host, idx * divider, edge_host, s.relative_grid(), period_ns, LATENCY_CENTRE_BOX, unit=divider)
+            except counting.AmbiguityError as exc:
+                notes.warn(f"pulse box run {b} not paired with audio stretch {s.number} by host time: {exc}")
+                continue
+            clues.append(_Clue(f"box{b}", s.node, int(res.offset), "pulse_box", res.margin, f"margin {res.margin:.2f}"))
+    return clues
+
+
+def _ltc_clues(ltc, stretches: list[_Stretch], fps: float, sample_rate: int, divider: int, notes: _Notes) -> list[_Clue]:
+    """Each stretch's LTC labels → its frame-grid index (fractional phase common to the take)."""
+    if ltc is None or not len(getattr(ltc, "start", ())):
+        return []
+    starts = np.asarray(ltc.start, np.float64)
+    absolute = np.asarray(ltc.count, np.int64).astype(np.float64) * (float(Fraction(fps).limit_denominator(1001)) / float(ltc.rate))
+    measured = []
+    for s in stretches:
+        inside = (starts >= s.edges[0]) & (starts <= s.edges[-1])
+        if inside.sum() < 2:
+            continue
+        # the LTC count at every edge, interpolated between the LTC frames of this stretch (no gap inside)
+        at = np.interp(s.edges, starts[inside], absolute[inside])
+        keep = (s.edges >= starts[inside][0]) & (s.edges <= starts[inside][-1])
+        if keep.sum() < 2:
+            continue
+        d = at[keep] - s.j[keep] * divider
+        measured.append((s, float(np.median(d)), int(keep.sum())))
+    if not measured:
+        return []
+    reference = max(measured, key=lambda m: m[2])[1]
+    phase = reference - math.floor(reference)
+    clues = []
+    for s, d, n in measured:
+        k = d - phase
+        offset = int(np.rint(k))
+        margin = 0.5 - abs(k - offset)
+        if margin < LABEL_MARGIN:
+            notes.warn(f"LTC on audio stretch {s.number} is {abs(k - offset):.2f} frame off the pulses: not used there")
+            continue
+        # labels ≈ G + K: potential(ltc) − potential(stretch) = −round(median(label − spacing·j) − phase)
+        clues.append(_Clue("ltc", s.node, -offset, "ltc", margin, f"{n} edges"))
+    notes.stats["ltc_pulse_phase_frames"] = phase
+    return clues
+
+
+def _tick_clues(runs: list[_Run], fps: float) -> list[_Clue]:
+    """Consecutive runs joined by Motive's mid-exposure ticks (its clock runs on through a restart)."""
+    clues = []
+    for r1, r2 in zip(runs[:-1], runs[1:]):
+        if r1.ticks is None or r2.ticks is None or len(r1.frames) < 16 or len(r2.frames) < 16:
+            continue
+        tail = slice(max(0, len(r1.frames) - 256), None)
+        line = robust.siegel_fit(r1.frames[tail].astype(np.float64), r1.ticks[tail].astype(np.float64))
+        head = slice(0, min(256, len(r2.frames)))
+        f_star = np.asarray(line.inverse(r2.ticks[head].astype(np.float64))) - r2.frames[head]
+        est = float(np.median(f_star))
+        offset = int(np.rint(est))  # potential(run2) − potential(run1): the same frame-grid index
+        margin = 0.5 - abs(est - offset)
+        if margin >= LABEL_MARGIN:
+            clues.append(_Clue(r2.node, r1.node, offset, "ticks", margin, f"runs {r1.number}→{r2.number}"))
+    return clues
+
+
+def _timecode_clues(runs: list[_Run], node: str = "timecode") -> list[_Clue]:
+    clues = []
+    for run in runs:
+        if run.tc_index is None or len(run.tc_index) < 2:
+            continue
+        d = run.tc_index - run.frames
+        offset = int(np.median(d))
+        if np.mean(d == offset) < 0.9:
+            continue
+        # G = frame + potential(run) = timecode index + potential(timecode)
+        clues.append(_Clue(node, run.node, -offset, "timecode", 0.5, f"run {run.number}"))
+    return clues
+
+
+def _host_clues(stretches: list[_Stretch], divider: int, frame_ns: float) -> list[_Clue]:
+    """Across each gap: the host time elapsed, in frame periods (the block log's own clue)."""
+    clues = []
+    for s1, s2 in zip(stretches[:-1], stretches[1:]):
+        if s1.host is None or s2.host is None:
+            continue
+        t1 = float(s1.host_of(np.array([s1.edges[-1]]))[0])
+        t2 = float(s2.host_of(np.array([s2.edges[0]]))[0])
+        elapsed = (t2 - t1) / frame_ns  # frames from the last edge of s1 to the first of s2
+        grid = elapsed - (s2.j[0] - s1.j[-1]) * divider
+        # potential(s2) − potential(s1) = frame index of s2's edge 0 − that of s1's: G2(j=0) − G1(j=0)
+        raw = s1.j[-1] * divider + elapsed - s2.j[0] * divider
+        offset = int(np.rint(raw / divider)) * divider if divider > 1 else int(np.rint(raw))
+        margin = 0.5 - abs(raw - offset) / divider
+        if margin >= PAIR_MARGIN:
+            clues.append(_Clue(s2.node, s1.node, offset, "host", margin, f"{grid:.2f}"))
+    return clues
 
 
 # ---------------------------------------------------------------------------- the map
@@ -298,159 +708,370 @@ def compute_sync_map(inputs: SyncInputs) -> SyncMap:
     """The sync map of a take (see the module docstring for the methods and their order)."""
     m, a = inputs.mocap, inputs.audio
     fs, fps = int(a.sample_rate), float(m.fps)
-    ratio = counting.nominal_ratio(fs, fps) * inputs.pulse_divider
-    pulse_period_ns = inputs.pulse_divider / fps * 1e9
-    warnings: list[str] = []
-    gaps: list[dict] = []
-    segs: list[Segment] = []
-    stats: dict = {}
-    runs = _mocap_runs(m, warnings, gaps)
-    parts = _audio_parts(a, warnings)
+    divider = int(inputs.pulse_divider)
+    ratio = counting.nominal_ratio(fs, fps) * divider
+    frame_ns = 1e9 / float(counting.exact_rate(fps))
+    notes = _Notes()
+    origin_ns = int(np.asarray(a.block_host_ns, np.int64)[0]) if len(a.block_host_ns) else 0
+    runs = _mocap_runs(m, notes, origin_ns)
+    parts = _audio_parts(a, origin_ns)
     if not parts:
         raise ValueError("the audio log has too few blocks to map")
-
-    method = "host_clock"
-    model = None
-    if a.sync_edges is not None and len(a.sync_edges) >= MIN_EDGES:
-        try:
-            model, pulse_j, pulse_host = _sync_channel_model(a, parts, ratio, pulse_period_ns, segs, warnings, stats, gaps)
-            method = "sync_channel"
-        except (ValueError, counting.AmbiguityError) as exc:
-            warnings.append(f"sync channel unusable ({exc}); falling back")
-    elif a.sync_edges is not None:
-        warnings.append(f"the sync channel has {len(a.sync_edges)} edges: unplugged? falling back")
-    if model is None and inputs.pulses is not None and len(inputs.pulses.index) >= MIN_EDGES:
-        model, pulse_j, pulse_host = _pulse_box_model(inputs.pulses, parts, ratio, fs, segs, warnings, stats, gaps)
-        method = "pulse_box"
+    flags = int(np.count_nonzero(np.asarray(a.block_overflow, bool)))
+    if flags:
+        notes.stats["discontinuity_flags"] = flags
 
     n_rows = sum(len(r.frames) for r in runs)
     frame_number = np.concatenate([r.frames for r in runs]) if runs else np.zeros(0, np.int64)
     mocap_segment = np.concatenate([np.full(len(r.frames), i) for i, r in enumerate(runs)]) if runs else np.zeros(0, np.int64)
-    genlock = np.full(n_rows, np.nan)
-    audio_sample = np.full(n_rows, np.nan)
-    audio_segment = np.full(n_rows, -1)
-    row = 0
+    columns = (np.full(n_rows, np.nan), np.full(n_rows, np.nan), np.full(n_rows, -1))
+
+    method = None
+    if a.sync_edges is not None and len(a.sync_edges) >= MIN_EDGES:
+        stretches = _stretches(a, parts, ratio, divider, float(counting.exact_rate(fps)) / divider, origin_ns, notes)
+        if stretches:
+            method = "sync_channel"
+            _map_by_stretches(runs, stretches, inputs, frame_ns, origin_ns, notes, columns)
+        else:
+            notes.warn("sync channel unusable (no stretch has enough edges); falling back")
+    elif a.sync_edges is not None:
+        notes.warn(f"the sync channel has {len(a.sync_edges)} edges: unplugged? falling back")
+    if method is None and a.ltc is not None and len(getattr(a.ltc, "start", ())) >= MIN_EDGES:
+        stretches = _ltc_stretches(a, parts, fps, origin_ns, notes)
+        if stretches:
+            method = "ltc"
+            _map_by_stretches(runs, stretches, inputs, frame_ns, origin_ns, notes, columns, ltc_only=True)
     bias = None
-    if model is not None:
-        # Pulses tick on the genlock and the host clock is a crystal: host → pulse index is one line,
-        # which also reaches runs of frames where no pulse was seen (a stuck box, an unplugged channel).
-        pulse_line = robust.siegel_fit(pulse_host, pulse_j.astype(np.float64))
-        frames_per_pulse = inputs.pulse_divider
-        paired = []
-        for number, run in enumerate(runs):
-            rows = slice(row, row + len(run.frames))
-            row += len(run.frames)
-            if run.host_fit is None:
-                warnings.append(f"mocap run {number} has too few frames to pair with pulses")
-                continue
-            hosts = run.host_fit(run.frames.astype(np.float64))
-            lo, hi = np.floor(pulse_line(np.min(hosts))) - 2, np.ceil(pulse_line(np.max(hosts))) + 2
-            grid = np.arange(lo, hi + 1)
-            try:
-                # The rounding is centred where the unexplained latency is expected (see LATENCY_CENTRE):
-                # anything within 0.4 period of it pairs, the rest is refused, never guessed.
-                period = pulse_period_ns / frames_per_pulse
-                centre = LATENCY_CENTRE if run.latency_known else LATENCY_CENTRE_NO_TICKS
-                resolution = counting.resolve_offset(hosts - centre * period, pulse_line.inverse(grid), period,
-                                                     a_counter=run.frames, b_counter=(grid * frames_per_pulse).astype(np.int64))
-            except counting.AmbiguityError as exc:
-                # Never a guess: these frames keep no genlock time and no audio position.
-                warnings.append(f"mocap run {number} (frames {int(run.frames[0])}..{int(run.frames[-1])}) not paired with pulses: {exc}")
-                continue
-            paired.append((rows, run, resolution, (run.frames + resolution.offset) / frames_per_pulse))
-        j_origin = min([float(np.min(pulse_j))] + [float(j[0]) for *_, j in paired])  # the take's first pulse
-        for key in ("lock_lost", "lock_lost_detected"):
-            if f"{key}_j" in stats:
-                stats[f"{key}_at_s"] = (stats[f"{key}_j"] - j_origin) * pulse_period_ns / 1e9
-        for rows, run, resolution, j in paired:
-            position, which = model.position(j)
-            genlock[rows] = (j - j_origin) * pulse_period_ns / 1e9
-            audio_sample[rows] = position
-            audio_segment[rows] = which
-            segs.append(Segment("mocap", rows.start, rows.stop - 1, "locked", phase=float(resolution.offset),
-                                points=len(run.frames), note=f"frame {int(run.frames[0])} ↔ pulse {int(run.frames[0] + resolution.offset)} "
-                                f"(margin {resolution.margin:.2f} of a period)"))  # fmt: skip
-    else:
-        h0 = None
-        for number, run in enumerate(runs):
-            rows = slice(row, row + len(run.frames))
-            row += len(run.frames)
-            if run.host_fit is None:
-                continue
-            host = run.host_fit(run.frames.astype(np.float64))
-            h0 = host[0] if h0 is None else h0
-            genlock[rows] = (host - h0) / 1e9
-            for k, part in enumerate(parts):
-                n = _sample_of_host(part, host)
-                inside = (n >= part.first_sample) & (n < part.stop_sample)
-                audio_sample[rows][inside] = n[inside]
-                audio_segment[rows][inside] = k
-            segs.append(Segment("mocap", rows.start, rows.stop - 1, "host", slope=float(run.host_fit.slope), points=len(run.frames)))
-        for k, part in enumerate(parts):
-            segs.append(Segment("audio", part.first_sample, part.stop_sample - 1, "host", slope=float(part.host_fit.slope)))
-            if k:  # host time from the end of the previous stretch to the start of this one, in samples
-                elapsed = (part.host_fit(part.first_sample) - parts[k - 1].host_fit(parts[k - 1].stop_sample)) / 1e9 * fs
-                gaps.append({"stream": "audio", "at_sample": float(part.first_sample), "missing_samples": float(elapsed),
-                             "cause": "discontinuity", "measured_by": "host_clock"})  # fmt: skip
-        floors = [r.host_fit.bias for r in runs if r.host_fit is not None] + [p.host_fit.bias for p in parts]
-        bias = float(np.sum(floors)) / 1e9 if floors else None
-        warnings.append("no genlock evidence (no sync channel, no pulse box): aligned by host clocks; "
-                        "the constant latency floors of both paths are not observable")  # fmt: skip
-    modes = {s.mode for s in segs if s.kind == "audio"}
-    if method == "host_clock":
-        verdict = "unlocked"
-    elif modes == {"locked"} and method == "sync_channel" and not any("edge" in w or "not paired" in w for w in warnings):
-        verdict = "locked"
-    else:
-        verdict = "degraded"
+    if method is None and inputs.pulses is not None and len(inputs.pulses.index) >= MIN_EDGES:
+        method = "pulse_box"
+        _map_by_pulse_box(runs, parts, inputs.pulses, ratio, fs, divider, frame_ns, origin_ns, notes, columns)
+    if method is None:
+        method = "host_clock"
+        bias = _map_by_host_clock(runs, parts, fs, notes, columns)
+    genlock, audio_sample, audio_segment = columns
+    for reason, count in notes.unmapped.items():
+        notes.warn(f"{count} frame(s) left unmapped: {reason}")
+    verdict, bound = assess(method, notes.segments, notes.warnings, notes.unmapped, fs)
+    notes.stats["unmapped"] = dict(notes.unmapped)
+    if notes.in_lost_audio:
+        notes.stats["frames_in_lost_audio"] = notes.in_lost_audio
     return SyncMap(frame_number.astype(np.int64), mocap_segment.astype(np.int64), genlock, audio_sample,
-                   audio_segment.astype(np.int64), fps, fs, method, verdict, segs, gaps, warnings, bias, stats)  # fmt: skip
+                   audio_segment.astype(np.int64), fps, fs, method, verdict, notes.segments, notes.gaps, notes.warnings, bias,
+                   notes.stats, bound_s=bound)  # fmt: skip
 
 
-def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, sample_rate: int, segs: list[Segment],
-                     warnings: list[str], stats: dict, gaps: list[dict]) -> tuple[_PulseModel, np.ndarray, np.ndarray]:
+def _map_by_stretches(runs: list[_Run], stretches: list[_Stretch], inputs: SyncInputs, frame_ns: float, origin_ns: int,
+                      notes: _Notes, columns, ltc_only: bool = False) -> None:  # fmt: skip
+    """Place every stretch on the frame grid from the clues, then every frame in its stretch."""
+    fs, fps = int(inputs.audio.sample_rate), float(inputs.mocap.fps)
+    divider = 1 if ltc_only else int(inputs.pulse_divider)
+    box = _box_runs(inputs.pulses, origin_ns) if not ltc_only else []
+    clues: list[_Clue] = []
+    if ltc_only:
+        clues += [_Clue("ltc", s.node, 0, "ltc", 0.5, "labels") for s in stretches]
+        clues += _timecode_clues(runs, node="ltc")  # NatNet timecode is the same LTC, stamped by the eSync
+        clues += _pairing_clues(runs, [], stretches, 1, frame_ns, notes)
+    else:
+        clues += _ltc_clues(inputs.audio.ltc, stretches, fps, fs, divider, notes)
+        clues += _timecode_clues(runs)
+        clues += _pairing_clues(runs, box, stretches, divider, frame_ns, notes)
+        clues += _tick_clues(runs, fps)
+        clues += _host_clues(stretches, divider, frame_ns)
+    graph = _solve(clues, stretches, notes)
+    # The reference: the component that holds the most frames.
+    weight: dict[str, int] = {}
+    for run in runs:
+        root, _ = graph.find(run.node)
+        weight[root] = weight.get(root, 0) + len(run.frames)
+    if not weight:
+        return
+    main = max(weight, key=weight.get)
+    for s in stretches:
+        if s.reason:
+            continue
+        root, pot = graph.find(s.node)
+        if root == main:
+            s.offset = pot  # a stretch's potential is the frame-grid index of its edge 0 (see _Clue)
+        else:
+            s.reason = "no clue places it on the take's genlock count"
+    _record_gaps(stretches, fs, fps, notes, ltc_only)
+    placed = [s for s in stretches if s.offset is not None]
+    for s in stretches:
+        if s.offset is None:
+            inside = sum(int(np.count_nonzero((r.exposure_ns >= s.host_of(s.edges[:1])[0]) & (r.exposure_ns <= s.host_of(s.edges[-1:])[0])))
+                         for r in runs) if s.host is not None else 0  # fmt: skip
+            notes.leave_unmapped(f"audio stretch {s.number} ({s.reason})", inside)
+    genlock, audio_sample, audio_segment = columns
+    g_origin = min([float(s.edge_grid()[0]) for s in placed], default=0.0)
+    row = 0
+    for run in runs:
+        rows = slice(row, row + len(run.frames))
+        row += len(run.frames)
+        root, pot = graph.find(run.node)
+        if root != main:
+            notes.leave_unmapped(f"mocap run {run.number} is not paired with the audio", len(run.frames))
+            continue
+        g = run.frames + pot  # a run's potential: frame-grid index − frame number
+        g_origin = min(g_origin, float(g[0]))
+        pos = np.full(len(g), np.nan)
+        which = np.full(len(g), -1)
+        for s in placed:
+            grid = s.edge_grid()
+            near = (g >= grid[0] - s.spacing) & (g <= grid[-1] + s.spacing)
+            if not np.any(near):
+                continue
+            p = s.position(s.index_of(g[near].astype(np.float64)))
+            ok = np.isfinite(p) & (p >= s.valid_from) & (p < s.valid_to)
+            idx = np.flatnonzero(near)[ok]
+            pos[idx] = p[ok]
+            which[idx] = s.number
+        _count_unplaced(g[np.isnan(pos)], stretches, notes)
+        audio_sample[rows] = pos
+        audio_segment[rows] = which
+        genlock[rows] = g.astype(np.float64)  # made relative below
+        notes.segments.append(Segment("mocap", rows.start, rows.stop - 1, "locked", phase=float(-pot), points=len(run.frames),
+                                      note=f"frame {int(run.frames[0])} ↔ frame-grid index {int(g[0])}"))  # fmt: skip
+    placed_rows = np.isfinite(genlock)
+    genlock[placed_rows] = (genlock[placed_rows] - g_origin) * frame_ns / 1e9
+    for s in placed:
+        notes.segments.append(Segment("stretch", int(s.edges[0]), int(s.edges[-1]), "placed", phase=float(s.offset), points=len(s.edges),
+                                      note=f"gap before: {s.gap_before or 'none'}"))  # fmt: skip
+    for key in ("lock_lost_local",):
+        for number, onset, detected, ppm, delay in notes.stats.pop(key, []):
+            s = stretches[number]
+            if s.offset is None:
+                continue
+            onset_s = ((s.offset + onset * divider) - g_origin) * frame_ns / 1e9
+            notes.stats.setdefault("lock_lost_at_s", onset_s)
+            notes.stats.setdefault("lock_lost_detected_at_s", ((s.offset + detected * divider) - g_origin) * frame_ns / 1e9)
+            notes.warn(f"word-clock lock lost near {onset_s:.2f} s ({ppm:+.1f} ppm, noticed {delay:.2f} s later): "
+                       "mapped by the measured edges from there")  # fmt: skip
+
+
+def _count_unplaced(g: np.ndarray, stretches: list[_Stretch], notes: _Notes) -> None:
+    """Frames between placed stretches: in lost audio (a sized gap) or undecided (an unplaced stretch lies between)."""
+    placed = [k for k, s in enumerate(stretches) if s.offset is not None]
+    for k1, k2 in zip(placed[:-1], placed[1:]):
+        lo, hi = float(stretches[k1].edge_grid()[-1]), float(stretches[k2].edge_grid()[0])
+        n = int(np.count_nonzero((g > lo) & (g < hi)))
+        if k2 == k1 + 1:
+            notes.in_lost_audio += n
+        else:
+            notes.leave_unmapped("their audio is in a stretch that could not be placed", n)
+
+
+def _record_gaps(stretches: list[_Stretch], fs: int, fps: float, notes: _Notes, ltc_only: bool) -> None:
+    """Samples lost between consecutive stretches, measured in whole periods by the placed offsets."""
+    spf = float(Fraction(fs) / counting.exact_rate(fps))  # samples per frame
+    for s1, s2 in zip(stretches[:-1], stretches[1:]):
+        if not s2.gap_before:
+            continue
+        entry = {"stream": "audio", "at_sample": float(s2.valid_from if s2.gap_before == "flagged" else 0.5 * (s1.edges[-1] + s2.edges[0])),
+                 "cause": "discontinuity" if s2.gap_before == "flagged" else "unflagged", "measured_by": "ltc" if ltc_only else "sync_channel"}  # fmt: skip
+        if s1.offset is None or s2.offset is None:
+            entry["missing_samples"] = None
+            entry["note"] = "not sized: a stretch on either side could not be placed"
+            notes.gaps.append(entry)
+            notes.warn(f"audio samples lost near sample {entry['at_sample']:.0f}: how many could not be decided")
+            continue
+        g1 = float(s1.edge_grid()[-1])
+        g2 = float(s2.edge_grid()[0])
+        lost = spf * (g2 - g1) - (float(s2.edges[0]) - float(s1.edges[-1]))
+        if abs(lost) < 0.5:
+            notes.stats["discontinuities_without_loss"] = notes.stats.get("discontinuities_without_loss", 0) + 1
+            continue
+        entry["missing_samples"] = float(lost)
+        notes.gaps.append(entry)
+        how = ("at a flagged discontinuity (input overflow or recorder restart)" if s2.gap_before == "flagged"
+               else "without an overflow flag")  # fmt: skip
+        notes.warn(f"{lost:.1f} audio samples lost near sample {entry['at_sample']:.0f} {how}, sized by the pulse count")
+
+
+def _box_runs(p: PulseLog | None, origin_ns: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The box's counter in runs between resets: (index, host ns of each line's arrival)."""
+    if p is None or len(p.index) < MIN_EDGES:
+        return []
+    index = np.asarray(p.index, np.int64)
+    host = np.asarray(p.host_ns, np.int64)
+    runs = []
+    for part in segments.split_at_resets(index, window=REORDER_WINDOW):
+        if part.stop - part.start < MIN_EDGES:
+            continue
+        runs.append((index[part], (host[part] - origin_ns).astype(np.float64)))
+    return runs
+
+
+def _ltc_stretches(a: AudioLog, parts: list[_AudioPart], fps: float, origin_ns: int, notes: _Notes) -> list[_Stretch]:
+    """LTC frames as labelled edges: stretches in absolute frame-grid units (mocap frames since midnight)."""
+    ltc = a.ltc
+    fs = a.sample_rate
+    rate = Fraction(ltc.rate)
+    per_frame_samples = Fraction(fs) / rate  # samples per LTC frame (1600 at 30, 1601.6 at 29.97)
+    frames_per_ltc = counting.exact_rate(fps) / rate
+    starts = np.asarray(ltc.start, np.float64)
+    count = np.asarray(ltc.count, np.int64)
+    out: list[_Stretch] = []
+    for p_i, part in enumerate(parts):
+        inside = (starts >= part.first_sample) & (starts < part.stop_sample)
+        s, c = starts[inside], count[inside]
+        if len(s) < 4:
+            continue
+        # a stretch ends where the label and the position stop agreeing (samples lost unflagged)
+        resid = s - counting.exact_multiple(per_frame_samples, c - c[0])
+        steps = np.flatnonzero(np.abs(np.diff(resid)) > 0.5) + 1
+        cuts = [0] + steps.tolist() + [len(s)]
+        for c0, c1 in zip(cuts[:-1], cuts[1:]):
+            if c1 - c0 < 3:
+                continue
+            es, cs = s[c0:c1], c[c0:c1]
+            valid_from = float(part.first_sample) if c0 == 0 else float(es[0])
+            valid_to = float(part.stop_sample) if c1 == len(s) else float(es[-1]) + 1e-6
+            host = _block_host_fit(a, origin_ns, valid_from, valid_to)
+            gap_before = "" if (c0 == 0 and not out) else ("flagged" if c0 == 0 else "unflagged")
+            # pulse index j counts LTC frames; "frames per pulse" is fps/ltc: positions per mocap frame index below
+            g = counting.exact_multiple(frames_per_ltc, cs)
+            phase = float(np.median(es - float(Fraction(fs) / counting.exact_rate(fps)) * g))
+            spf = float(Fraction(fs) / counting.exact_rate(fps))
+            stretch = _Stretch(len(out), p_i, es, (cs - cs[0]).astype(np.int64), valid_from, valid_to, host, gap_before=gap_before,
+                               spacing=float(frames_per_ltc), labels=g.astype(np.float64))  # fmt: skip
+            stretch.pieces = [(-(2**62), 2**62, "locked", (phase, spf))]
+            residual = es - (phase + spf * g.astype(np.float64))
+            notes.segments.append(Segment("audio", int(es[0]), int(es[-1]), "locked", phase=phase, slope=spf,
+                                          residual_rms_s=float(np.sqrt(np.mean(residual**2))) / fs,
+                                          residual_max_s=float(np.max(np.abs(residual))) / fs, points=len(es),
+                                          note="phase from LTC frame starts (absolute labels)"))  # fmt: skip
+            out.append(stretch)
+    return out
+
+
+def _map_by_pulse_box(runs: list[_Run], parts: list[_AudioPart], p: PulseLog, ratio: Fraction, fs: int, divider: int,
+                      frame_ns: float, origin_ns: int, notes: _Notes, columns) -> None:  # fmt: skip
     """Box pulses → host time (under the serial arrivals) → audio samples (through the block log)."""
+    model, pulse_j, pulse_host = _pulse_box_model(p, parts, ratio, fs, origin_ns, notes)
+    genlock, audio_sample, audio_segment = columns
+    pulse_line = robust.siegel_fit(pulse_host, pulse_j.astype(np.float64))
+    period = frame_ns
+    row = 0
+    paired = []
+    for run in runs:
+        rows = slice(row, row + len(run.frames))
+        row += len(run.frames)
+        if run.host_fit is None:
+            notes.leave_unmapped(f"mocap run {run.number} has too few frames to pair", len(run.frames))
+            continue
+        hosts = run.host_fit(run.frames.astype(np.float64))
+        lo, hi = np.floor(pulse_line(np.min(hosts))) - 2, np.ceil(pulse_line(np.max(hosts))) + 2
+        grid = np.arange(lo, hi + 1)
+        centre = LATENCY_CENTRE if run.latency_known else LATENCY_CENTRE_NO_TICKS
+        try:
+            res = counting.resolve_offset(hosts - centre * period, pulse_line.inverse(grid), period,
+                                          a_counter=run.frames, b_counter=(grid * divider).astype(np.int64))  # fmt: skip
+        except counting.AmbiguityError as exc:
+            notes.warn(f"mocap run {run.number} (frames {int(run.frames[0])}..{int(run.frames[-1])}) not paired with pulses: {exc}")
+            notes.leave_unmapped(f"mocap run {run.number} could not be paired with the pulse box", len(run.frames))
+            continue
+        paired.append((rows, run, res, (run.frames + res.offset) / divider))
+    j_origin = min([float(np.min(pulse_j))] + [float(j[0]) for *_, j in paired])
+    for rows, run, res, j in paired:
+        position, which = model.position(j)
+        genlock[rows] = (j - j_origin) * divider * frame_ns / 1e9
+        audio_sample[rows] = position
+        audio_segment[rows] = which
+        notes.segments.append(Segment("mocap", rows.start, rows.stop - 1, "locked", phase=float(res.offset), points=len(run.frames),
+                                      note=f"frame {int(run.frames[0])} ↔ pulse {int(run.frames[0] + res.offset)} (margin {res.margin:.2f})"))  # fmt: skip
+
+
+class _BoxModel:
+    """Box pulse index → recorded sample, per audio part (exact ratio, phase through host time)."""
+
+    def __init__(self, pieces: list[tuple[int, int, float, float, float, float]]):
+        self.pieces = pieces  # (first j, last j, phase, ratio, first sample, stop sample)
+
+    def position(self, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        out = np.full(len(j), np.nan)
+        which = np.full(len(j), -1)
+        for number, (j0, j1, phase, r, first, stop) in enumerate(self.pieces):
+            p = phase + r * j
+            inside = (p >= first) & (p < stop)
+            out[inside] = p[inside]
+            which[inside] = number
+        return out, which
+
+
+def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, sample_rate: int, origin_ns: int,
+                     notes: _Notes) -> tuple[_BoxModel, np.ndarray, np.ndarray]:  # fmt: skip
+    """Per audio part, the box's pulses placed in the samples through host time: the exact ratio and a phase."""
     index = np.asarray(p.index, np.int64)
     box_us = np.asarray(p.box_us, np.int64).astype(np.float64)
-    host = np.asarray(p.host_ns, np.int64).astype(np.float64)
+    host = (np.asarray(p.host_ns, np.int64) - origin_ns).astype(np.float64)
     runs = segments.split_at_resets(index, window=REORDER_WINDOW)
     if len(runs) > 1:
-        warnings.append(f"the pulse box restarted {len(runs) - 1} time(s)")
-    part_of_run = max(runs, key=lambda s: s.stop - s.start)  # the longest run of the box's counter
-    j = index[part_of_run]
-    fit = robust.lower_envelope_fit(box_us[part_of_run], host[part_of_run])
-    edge_host = fit(box_us[part_of_run])
+        notes.warn(f"the pulse box restarted {len(runs) - 1} time(s)")
+    longest = max(runs, key=lambda s: s.stop - s.start)
+    j = index[longest]
+    fit = robust.lower_envelope_fit(box_us[longest], host[longest])
+    edge_host = np.asarray(fit(box_us[longest]), dtype=np.float64)
     r = float(ratio)
     pieces = []
     previous_phase = None
-    for k, part in enumerate(parts):
-        n = _sample_of_host(part, edge_host)
+    for part in parts:
+        n = np.asarray(part.host_fit.inverse(edge_host), dtype=np.float64)
         inside = (n >= part.first_sample) & (n < part.stop_sample)
         if inside.sum() < MIN_EDGES:
             continue
         phase = counting.fit_phase(j[inside], n[inside], ratio)
         residual = n[inside] - (phase.phase + r * j[inside])
-        pieces.append((int(j[inside][0]), int(j[inside][-1]), "locked", (phase.phase, r)))
-        if previous_phase is not None:  # both stretches on the nominal ratio: the lost samples are the phase step
-            gaps.append({"stream": "audio", "at_sample": float(part.first_sample), "missing_samples": float(previous_phase - phase.phase),
-                         "cause": "discontinuity", "measured_by": "pulse_box"})  # fmt: skip
+        pieces.append((int(j[inside][0]), int(j[inside][-1]), float(phase.phase), r, float(part.first_sample), float(part.stop_sample)))
+        if previous_phase is not None:
+            lost = float(previous_phase - phase.phase)
+            if abs(lost) >= 0.5:
+                notes.gaps.append({"stream": "audio", "at_sample": float(part.first_sample), "missing_samples": lost,
+                                   "cause": "discontinuity", "measured_by": "pulse_box"})  # fmt: skip
         previous_phase = phase.phase
-        segs.append(Segment("audio", part.first_sample, part.stop_sample - 1, "locked", phase=float(phase.phase), slope=r,
-                            slope_ppm=float(phase.slope_ppm), residual_rms_s=float(np.sqrt(np.mean(residual**2)) / sample_rate),
-                            points=int(inside.sum()), note="phase from the pulse box through host time"))  # fmt: skip
+        notes.segments.append(Segment("audio", part.first_sample, part.stop_sample - 1, "locked", phase=float(phase.phase), slope=r,
+                                      slope_ppm=float(phase.slope_ppm), residual_rms_s=float(np.sqrt(np.mean(residual**2)) / sample_rate),
+                                      points=int(inside.sum()), note="phase from the pulse box through host time"))  # fmt: skip
     missing = int(j[-1] - j[0] + 1 - len(j))
     if missing:
-        warnings.append(f"the pulse box log misses {missing} pulse(s)")
+        notes.warn(f"the pulse box log misses {missing} pulse(s)")
     audio_start, audio_end = parts[0].host_fit(parts[0].first_sample), parts[-1].host_fit(parts[-1].stop_sample)
-    silent = [(audio_start, edge_host[0]), (edge_host[-1], audio_end)] + [
-        (t0, t1) for t0, t1 in zip(edge_host[:-1], edge_host[1:]) if t1 - t0 > 2e9
-    ]
+    silent = [(audio_start, edge_host[0]), (edge_host[-1], audio_end)] + list(zip(edge_host[:-1], edge_host[1:]))
     for t0, t1 in silent:
         if t1 - t0 > 2e9:
-            warnings.append(f"the pulse box reported nothing for {(t1 - t0) / 1e9:.1f} s (stuck or disconnected): "
-                            "the phase there is carried by the lock, not measured")  # fmt: skip
-    warnings.append("no sync channel: the phase comes from the serial pulse box through host time (about 0.1 ms)")
-    stats["pulse_box_bias_ns"] = float(fit.bias)
+            notes.warn(f"the pulse box reported nothing for {(t1 - t0) / 1e9:.1f} s (stuck or disconnected): "
+                       "the phase there is carried by the lock, not measured")  # fmt: skip
+    notes.stats["pulse_box_bias_ns"] = float(fit.bias)
     if not pieces:
         raise ValueError("the pulse box and the audio do not overlap")
-    return _PulseModel(pieces), j.astype(np.float64), edge_host
+    return _BoxModel(pieces), j.astype(np.float64), edge_host
+
+
+def _map_by_host_clock(runs: list[_Run], parts: list[_AudioPart], fs: int, notes: _Notes, columns) -> float | None:
+    genlock, audio_sample, audio_segment = columns
+    h0 = None
+    row = 0
+    for run in runs:
+        rows = slice(row, row + len(run.frames))
+        row += len(run.frames)
+        if run.host_fit is None:
+            continue
+        host = np.asarray(run.host_fit(run.frames.astype(np.float64)), dtype=np.float64)
+        h0 = host[0] if h0 is None else h0
+        genlock[rows] = (host - h0) / 1e9
+        for k, part in enumerate(parts):
+            n = np.asarray(part.host_fit.inverse(host), dtype=np.float64)
+            inside = (n >= part.first_sample) & (n < part.stop_sample)
+            audio_sample[rows][inside] = n[inside]
+            audio_segment[rows][inside] = k
+        notes.segments.append(Segment("mocap", rows.start, rows.stop - 1, "host", slope=float(run.host_fit.slope), points=len(run.frames)))
+    for k, part in enumerate(parts):
+        notes.segments.append(Segment("audio", part.first_sample, part.stop_sample - 1, "host", slope=float(part.host_fit.slope)))
+        if k:  # host time from the end of the previous stretch to the start of this one, in samples
+            elapsed = (part.host_fit(part.first_sample) - parts[k - 1].host_fit(parts[k - 1].stop_sample)) / 1e9 * fs
+            if abs(elapsed) >= 0.5:
+                notes.gaps.append({"stream": "audio", "at_sample": float(part.first_sample), "missing_samples": float(elapsed),
+                                   "cause": "discontinuity", "measured_by": "host_clock"})  # fmt: skip
+    floors = [r.host_fit.bias for r in runs if r.host_fit is not None] + [p.host_fit.bias for p in parts]
+    notes.warn("no genlock evidence (no sync channel, no LTC, no pulse box): aligned by host clocks; "
+               "the constant latency floors of both paths are not observable")  # fmt: skip
+    return float(np.sum(floors)) / 1e9 if floors else None

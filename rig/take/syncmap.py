@@ -32,10 +32,9 @@ Per mocap frame (one row per distinct frame received, in take order):
 ``audio_segment``
     which audio segment the position comes from (-1 when outside the audio).
 
-Verdicts: ``locked`` (every segment on the exact nominal ratio, the phase
-measured from pulses), ``degraded`` (something fell back: lock lost for a
-segment, pulses missing, a restart; see ``warnings``), ``unlocked`` (no
-genlock evidence at all: host clocks only).
+Verdict and bound: ``verdict`` is ``locked``, ``degraded`` or ``unlocked`` and
+``bound_s`` the largest error any mapped frame's ``audio_sample`` may have for the
+method that made the map; both are defined in one place, :mod:`rig.take.verdict`.
 """
 
 from __future__ import annotations
@@ -46,8 +45,9 @@ from pathlib import Path
 
 import numpy as np
 
-VERDICTS = ("locked", "degraded", "unlocked")
-METHODS = ("sync_channel", "pulse_box", "host_clock")
+from .verdict import VERDICTS, bound_s as _bound_s
+
+METHODS = ("sync_channel", "ltc", "pulse_box", "host_clock")
 ARRAYS = ("frame_number", "mocap_segment", "genlock_time", "audio_sample", "audio_segment")
 
 
@@ -91,12 +91,15 @@ class SyncMap:
     warnings: list[str] = field(default_factory=list)
     unobservable_bias_s: float | None = None
     stats: dict = field(default_factory=dict)
+    bound_s: float | None = None
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"sync map method {self.method!r} is not one of {METHODS}")
         if self.verdict not in VERDICTS:
             raise ValueError(f"sync map verdict {self.verdict!r} is not one of {VERDICTS}")
+        if self.bound_s is None:  # maps written before bounds were stated: the method's
+            self.bound_s = _bound_s(self.method, self.sample_rate)
         n = len(self.frame_number)
         for name in ARRAYS:
             if len(getattr(self, name)) != n:
@@ -176,6 +179,7 @@ class SyncMap:
             "fps": self.fps, "sample_rate": self.sample_rate, "method": self.method, "verdict": self.verdict,
             "frames": int(len(self.frame_number)), "segments": [asdict(s) for s in self.segments], "gaps": self.gaps,
             "warnings": self.warnings, "unobservable_bias_s": self.unobservable_bias_s, "stats": self.stats,
+            "bound_s": self.bound_s,
         })  # fmt: skip
 
     @classmethod
@@ -187,5 +191,5 @@ class SyncMap:
         return cls(
             **columns, fps=meta["fps"], sample_rate=meta["sample_rate"], method=meta["method"], verdict=meta["verdict"],
             segments=[Segment(**s) for s in meta["segments"]], gaps=meta["gaps"], warnings=meta["warnings"],
-            unobservable_bias_s=meta["unobservable_bias_s"], stats=meta["stats"],
+            unobservable_bias_s=meta["unobservable_bias_s"], stats=meta["stats"], bound_s=meta.get("bound_s"),
         )  # fmt: skip
