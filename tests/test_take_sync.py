@@ -118,19 +118,17 @@ def test_consumer_api_on_a_computed_map(faulty):
 
 
 @pytest.mark.parametrize("ticks, unexplained_latency, paired", [
-    (True, 0.25, True), (True, -0.45, True), (True, 0.45, False), (True, -0.65, False),
-    (False, 0.5, True), (False, 0.85, False),
+    (True, 0.3, True), (True, -0.35, True), (True, 0.45, False), (True, -0.45, False),
+    (False, 0.3, True), (False, -0.3, True), (False, 0.45, False),
 ])  # fmt: skip
 def test_pairing_follows_latency_up_to_its_limit_then_refuses(faulty, ticks, unexplained_latency, paired):
-    """Unexplained latency pairs within its window: with Motive's ticks -0.5..+0.3 frame (the audio
-    path's delivery delay makes frames look early); NatNet 2.x frames carry no ticks and arrive ~half a
-    frame late: -0.1..+0.7. Near the rounding boundary the pairing is refused, never guessed."""
+    """Host-time pairing is centred on the latencies it expects (the audio path's delivery delay, the
+    network, and Motive's pipeline when frames carry no ticks) and pairs within 0.4 period of that;
+    an unexplained latency beyond it is refused, never guessed."""
     take, edges = faulty
     skewed = inputs(take, edges)
-    if not ticks:
+    if not ticks:  # NatNet 2.x: no ticks, so Motive's pipeline (mid-exposure → transmit) is not taken out
         skewed.mocap.mid_exposure_ticks = skewed.mocap.transmit_ticks = None
-        system_latency = int(take.spec.system_latency_s * 1e9)  # now unexplained too: keep the total where the test puts it
-        skewed.mocap.recv_ns = skewed.mocap.recv_ns - system_latency
     skewed.mocap.recv_ns = skewed.mocap.recv_ns + int(unexplained_latency / 90 * 1e9)
     sm = compute_sync_map(skewed)
     refused = [w for w in sm.warnings if "not paired" in w]
@@ -138,3 +136,30 @@ def test_pairing_follows_latency_up_to_its_limit_then_refuses(faulty, ticks, une
         assert not refused and np.max(np.abs(errors_us(take, sm))) < 10.0
     else:
         assert refused and sm.verdict == "degraded" and np.isnan(sm.audio_sample).all()
+
+
+def test_an_unflagged_loss_is_sized_in_whole_periods_by_the_frames():
+    """Blocks lost with no overflow flag: the pulse train sees the loss modulo one period; the frames
+    received meanwhile say how many periods, so no frame is paired with a wrong pulse."""
+    take = synthesize(SyntheticSpec(duration_s=40, fps=360, seed=3, block_frames=2048, silent_drops=[(12.0, 2)],
+                                    flags_without_loss_at_s=[25.0]))  # fmt: skip
+    sm = compute_sync_map(inputs(take, edges_of(take)))
+    assert sm.verdict == "locked" and sm.bound_s == 1e-6, sm.warnings
+    err = errors_us(take, sm)
+    assert np.max(np.abs(err)) < 1.0 and len(err) > 0.99 * len(sm.frame_number)
+    lost = [g for g in sm.gaps if g["stream"] == "audio"]
+    assert len(lost) == 1 and abs(lost[0]["missing_samples"] - 4096) < 0.01 and lost[0]["cause"] == "unflagged"
+    assert not any("lost" in w and "flagged discontinuity" in w for w in sm.warnings)  # the flag lost nothing: no warning
+    assert sm.stats["discontinuities_without_loss"] == 1
+
+
+def test_a_stretch_no_clue_can_place_is_left_unmapped():
+    """Mocap gone while the audio lost blocks unflagged (no frames to count the periods with) and no pulse
+    box: the stretch after the loss cannot be placed, so its frames are left unmapped, with the reason."""
+    take = synthesize(SyntheticSpec(duration_s=40, seed=5, block_frames=2048, silent_drops=[(15.0, 1)], restart_at_s=14.0,
+                                    restart_outage_s=3.0))  # fmt: skip
+    sm = compute_sync_map(inputs(take, edges_of(take)))
+    err = errors_us(take, sm)
+    assert np.max(np.abs(err)) < 1.0  # nothing mapped wrong
+    if len(err) < len(sm.frame_number) - 10:
+        assert sm.verdict == "degraded" and any("left unmapped" in w for w in sm.warnings)

@@ -90,6 +90,7 @@ class SyntheticSpec:
     drift_ppm: float = 0.0
     drift_onset_s: float | None = None
     callback_delay_s: float = 0.0004  # mean extra delay of the audio callback after its block
+    audio_delay_s: float = 0.0012  # the audio path's delivery delay: the earliest a callback runs after its block
     # host and box clocks
     host_ppm: float = 30.0
     box_ppm: float = -15.0
@@ -258,7 +259,7 @@ def synthesize(spec: SyntheticSpec) -> SyntheticTake:
             block_stream_first[rows] = block_stream_first[rows[0]] + np.arange(len(rows), dtype=np.int64) * bf
     block_first_rec = np.arange(len(delivered_true), dtype=np.int64) * bf  # the concatenation of the recorded files
     end_T = timeline.time_at_sample(delivered_true + bf)
-    block_host = host_ns(end_T) + (0.0001 + rng.exponential(spec.callback_delay_s, len(delivered_true))) * 1e9
+    block_host = host_ns(end_T) + (spec.audio_delay_s + rng.exponential(spec.callback_delay_s, len(delivered_true))) * 1e9
     overflow_flag = np.zeros(len(delivered_true), bool)
     for first, _ in drops:
         after = np.searchsorted(delivered_true, first)

@@ -23,8 +23,10 @@
     protocol_step       free text or null
     devices             {role: URL}, e.g. {"mocap": "natnet://…", "audio": "sounddevice://…"}
     rates               {"fps": …, "sample_rate": …, "pulse_divider": …} as configured
-    audio               {"sync_column": int | null}: 0-based column of input.rf64 holding the
-                        genlock pulse; from the ``audio`` argument, else the audio URL's ``sync=``
+    audio               {"sync_column": int | null, "ltc_column": int | null, "ltc_rate": str | null}:
+                        0-based columns of input.rf64 holding the genlock pulse and the SMPTE LTC,
+                        and the LTC's rate ("24", "25", "29.97df", "30"; null: detected); from the
+                        ``audio`` argument, else the audio URL's ``sync=``, ``ltc=``, ``ltc_rate=``
     state               recording | stopped | ready | recovered | failed
     started_utc, started_utc_ns, started_host_ns        (host_ns: time.perf_counter_ns)
     stopped_utc, stopped_utc_ns, stopped_host_ns        (set by stop, null before)
@@ -34,9 +36,10 @@
     files               {relative path: {"size": bytes, "sha256": hex}} of every file but take.json
     motion              {"frames": {performer: n}, "performers": [...], "malformed": n} or null
     mocap               {"datagrams": n, "frames": n, "fps": f, "fps_source": ...} or null
-    audio_summary       {"sample_rate", "channels", "frames", "seconds", "blocks", "overflows", "sync_edges",
+    audio_summary       {"sample_rate", "channels", "frames", "seconds", "blocks", "overflows", "sync_edges", "ltc_frames",
                         "files": [{"path": "audio/input.rf64", "first_position": 0, "frames": n}, ...]} or null
-                        (``frames`` is the total over ``files``; ``overflows`` counts the interface's flags)
+                        (``frames`` is the total over ``files``; ``overflows`` counts the interface's flags;
+                        ``ltc_frames``: LTC frames decoded on the LTC column, null without one)
     sync                {"method", "verdict", "frames", "mapped_frames", "warnings"} or null
     segments            {role: [segment dirs]}, e.g. {"mocap": ["mocap", "mocap/segment-1"], "audio": ["audio"],
                         "pulse": []}: every recorder segment found (see below)
@@ -57,8 +60,8 @@ segments concatenated (the box's index runs on), the audio segments as below. Ea
 is a warning (``"mocap: recorder restarted 1 time(s): 2 segments"``).
 
 Finalize's work is spread over the machine's two cores (it runs after the take, when the
-recorders are idle): the recorders' files are hashed and the sync channel's edges found on
-worker threads while the motion decodes, and motion.npz is written (and hashed) by a thread
+recorders are idle): the recorders' files are hashed and the sync channel's edges found (and
+the LTC decoded) on worker threads while the motion decodes, and motion.npz is written (and hashed) by a thread
 while the sync map is computed. Each result is used only if it still describes the file on
 disk (inode, size, mtime), so the manifest is the one a serial run would write.
 
@@ -195,21 +198,42 @@ def _data_files(take_dir: Path) -> list[str]:
     return sorted(out)
 
 
+def _audio_spec(manifest: dict):
+    url = (manifest.get("devices") or {}).get("audio")
+    if not url:
+        return None
+    try:
+        from rig.audio.url import parse_audio_url
+
+        return parse_audio_url(url)
+    except Exception:  # a sim:// or unknown URL says nothing about columns
+        return None
+
+
 def _sync_column(manifest: dict) -> int | None:
     audio = manifest.get("audio") or {}
     if audio.get("sync_column") is not None:
         return int(audio["sync_column"])
-    url = (manifest.get("devices") or {}).get("audio")
-    if url:
-        try:
-            from rig.audio.url import parse_audio_url
+    spec = _audio_spec(manifest)
+    return None if spec is None else spec.sync_column
 
-            spec = parse_audio_url(url)
-        except Exception:  # a sim:// or unknown URL says nothing about columns
-            return None
-        if spec.sync_channel is not None:
-            return list(spec.channels).index(spec.sync_channel)
-    return None
+
+def _ltc_column(manifest: dict) -> int | None:
+    """0-based column of input.rf64 carrying LTC: the manifest's ``audio.ltc_column``, else the URL's ``ltc=``."""
+    audio = manifest.get("audio") or {}
+    if audio.get("ltc_column") is not None:
+        return int(audio["ltc_column"])
+    spec = _audio_spec(manifest)
+    return None if spec is None else spec.ltc_column
+
+
+def _ltc_rate(manifest: dict) -> str | None:
+    """The LTC rate the manifest or the URL's ``ltc_rate=`` gives, or None (detect it)."""
+    audio = manifest.get("audio") or {}
+    if audio.get("ltc_rate") is not None:
+        return str(audio["ltc_rate"])
+    spec = _audio_spec(manifest)
+    return None if spec is None else spec.ltc_rate
 
 
 # ---------------------------------------------------------------------------- create / stop
@@ -260,8 +284,8 @@ def create_take(root: str | os.PathLike[str], session: str, take: str, *, partic
 
     Names (session, take, every participant) must match ``[A-Za-z0-9_-]{1,64}``
     (:class:`rig.store.InvalidNameError`); an existing take raises :class:`rig.store.TakeExistsError`.
-    ``audio`` may give ``{"sync_column": k}`` (0-based column of input.rf64); otherwise the
-    audio URL's ``sync=`` says which column it is. ``cast`` says who is who:
+    ``audio`` may give ``{"sync_column": k, "ltc_column": m, "ltc_rate": "30"}`` (0-based
+    columns of input.rf64); otherwise the audio URL's ``sync=``, ``ltc=`` and ``ltc_rate=`` say. ``cast`` says who is who:
     ``{participant: {"asset": "Performer1", "channel": 1}}`` (the Motive skeleton asset and the
     1-based audio column of the participant's headset), for the consumers of the take.
     """
@@ -278,6 +302,9 @@ def create_take(root: str | os.PathLike[str], session: str, take: str, *, partic
         "software": {"name": "talking-hands-rig", "version": rig.__version__}, "cast": cast,
     }  # fmt: skip
     manifest["audio"].setdefault("sync_column", _sync_column(manifest))
+    manifest["audio"].setdefault("ltc_column", _ltc_column(manifest))
+    if manifest["audio"]["ltc_column"] is not None:
+        manifest["audio"].setdefault("ltc_rate", _ltc_rate(manifest))
     _write_json_atomic(path / MANIFEST, manifest)
     t = Take(path, manifest)
     t.event("create", session=session, take=take)
@@ -438,6 +465,47 @@ def _prefetch_sync_edges(pool: ThreadPoolExecutor, take_dir: Path, manifest: dic
     return _edges_key(files, column), pool.submit(_all_sync_edges, files, column)
 
 
+def _ltc_frames(path: Path, column: int, sample_rate: int, offset: int, rate: str | None):
+    """The LTC frames on the LTC column of one audio file, at positions ``offset + frame`` (like :func:`_sync_edges`)."""
+    from rig.pulse.ltc import LtcDecoder, LtcFrames
+
+    found, pos = [], offset
+    with LtcDecoder(sample_rate, rate) as decoder:  # a fresh decoder per file: the LTC is not continuous across a seam
+        for chunk in read_column(path, column, int(CHUNK_S * sample_rate)):
+            found.append(decoder.feed(chunk, pos))
+            pos += len(chunk)
+        found.append(decoder.flush())
+        stats = decoder.stats
+    if stats.jumps or stats.invalid:
+        log.info("%s: LTC: %d frames, %d jumps, %d invalid labels", path, stats.frames, stats.jumps, stats.invalid)
+    return LtcFrames.concatenate(found)
+
+
+def _all_ltc_frames(files: list[AudioSegment], column: int, rate: str | None):
+    """The LTC of every audio file, concatenated; a rate detected in the first file is kept for the others."""
+    from rig.pulse.ltc import LtcFrames
+
+    parts = []
+    for f in files:
+        part = _ltc_frames(f.path, column, f.sample_rate, f.first_position, rate)
+        if rate is None and part.rate is not None:
+            rate = "29.97df" if part.drop_frame else str(part.nominal)
+        parts.append(part)
+    return LtcFrames.concatenate(parts)
+
+
+def _prefetch_ltc(pool: ThreadPoolExecutor, take_dir: Path, manifest: dict):
+    """Start decoding the LTC column of the take's audio files on ``pool``: ``(key, future)``, or None."""
+    try:
+        files, _ = _scan_audio(take_dir)
+        column, rate = _ltc_column(manifest), _ltc_rate(manifest)
+    except Exception:  # _audio_log meets the same problem and reports it
+        return None
+    if not files or column is None or not 0 <= column < files[0].channels:
+        return None
+    return (_edges_key(files, column), rate), pool.submit(_all_ltc_frames, files, column, rate)
+
+
 def _stat_key(path: Path) -> tuple | None:
     try:
         st = path.stat()
@@ -470,11 +538,11 @@ def _checksum(path: Path, job) -> str:
     return _sha256(path)
 
 
-def _audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_job=None) -> tuple[AudioLog, dict]:
+def _audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_job=None, ltc_job=None) -> tuple[AudioLog, dict]:
     """One AudioLog over the audio segments: positions in the concatenation of their files (module docstring).
 
     ``edges_job`` (:func:`_prefetch_sync_edges`) has the sync edges computed already, if it
-    was started on these very files and column.
+    was started on these very files and column; ``ltc_job`` (:func:`_prefetch_ltc`) the LTC.
     """
     from rig.audio.capture import INPUT_OVERFLOW, read_block_log
 
@@ -490,7 +558,11 @@ def _audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_job=No
     if files and column is not None and not 0 <= column < files[0].channels:
         warnings.append(f"sync column {column} is not among the {files[0].channels} channels of {AUDIO_FILE}")
         column = None
-    parts_first, parts_frames, parts_host, parts_overflow, parts_edges = [], [], [], [], []
+    ltc_column, ltc_rate = _ltc_column(manifest), _ltc_rate(manifest)
+    if files and ltc_column is not None and not 0 <= ltc_column < files[0].channels:
+        warnings.append(f"LTC column {ltc_column} is not among the {files[0].channels} channels of {AUDIO_FILE}")
+        ltc_column = None
+    parts_first, parts_frames, parts_host, parts_overflow, parts_delay = [], [], [], [], []
     n_blocks = n_overflows = block_frames = 0
     for k, directory in enumerate(with_blocks):
         rel = directory.relative_to(take_dir).as_posix()
@@ -523,6 +595,7 @@ def _audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_job=No
         parts_first.append(first)
         parts_frames.append(blocks["frames"].astype(np.int64))
         parts_host.append(blocks["recv_ns"].astype(np.int64))
+        parts_delay.append(_callback_delay_ns(blocks, int(file.sample_rate if file is not None else sample_rate_hint(manifest))))
         parts_overflow.append(overflow)
     if not parts_first:
         raise ValueError("the audio block log is empty")
@@ -543,12 +616,46 @@ def _audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_job=No
         warnings.append(f"audio/{AUDIO_FILE} is missing: sync edges unavailable")
     if column is None:
         summary["sync_edges"] = None
+    ltc = None
+    if files and ltc_column is not None:
+        try:
+            if ltc_job is not None and ltc_job[0] == (_edges_key(files, ltc_column), ltc_rate):
+                ltc = ltc_job[1].result()
+            else:
+                ltc = _all_ltc_frames(files, ltc_column, ltc_rate)
+        except Exception as exc:  # libltc missing, or LTC at two rates: the take keeps its other evidence
+            warnings.append(f"LTC on column {ltc_column}: {type(exc).__name__}: {exc}")
+        else:
+            if not len(ltc):
+                warnings.append(f"LTC column {ltc_column} holds no LTC frames")
+            elif ltc.jumps:
+                warnings.append(f"LTC: {ltc.jumps} of {len(ltc)} frames do not follow their predecessor")
+    summary["ltc_frames"] = None if ltc is None else int(len(ltc))
     summary["files"] = [{"path": f.relative_path, "first_position": f.first_position, "frames": f.frames} for f in files]
     if not sample_rate:
         raise ValueError("the audio sample rate is unknown (no input.rf64, no rates.sample_rate)")
     a = AudioLog(int(sample_rate), np.concatenate(parts_first), np.concatenate(parts_frames), np.concatenate(parts_host),
-                 np.concatenate(parts_overflow), edges)  # fmt: skip
+                 np.concatenate(parts_overflow), edges, ltc=ltc, block_delay_ns=np.concatenate(parts_delay))  # fmt: skip
     return a, summary
+
+
+def sample_rate_hint(manifest: dict) -> int:
+    return int((manifest.get("rates") or {}).get("sample_rate") or 48_000)
+
+
+def _callback_delay_ns(blocks: np.ndarray, sample_rate: int) -> np.ndarray:
+    """Per block, ns from its last sample's capture to its callback, from PortAudio's times; 0 where they make no sense.
+
+    ``currentTime − inputBufferAdcTime`` is how long before the callback the block's first
+    sample was captured (both on the stream's clock); less the block's own length, the
+    delay after its last. Host APIs that leave the times at 0, or report them on clocks
+    that do not agree, give nothing usable: those blocks keep their callback time.
+    """
+    delay = (blocks["current_time"].astype(np.float64) - blocks["adc_time"].astype(np.float64)) - blocks["frames"] / sample_rate
+    usable = np.isfinite(delay) & (blocks["adc_time"] != 0) & (delay > -1e-3) & (delay < 1.0)
+    if usable.mean() < 0.9:  # not a clock this host API keeps: the callback times alone
+        return np.zeros(len(blocks))
+    return np.where(usable, np.maximum(delay, 0.0) * 1e9, 0.0)
 
 
 def _rel(segment: Path) -> str:
@@ -613,6 +720,7 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
     scan = None
     try:
         edges_job = _prefetch_sync_edges(pool, take_dir, manifest)
+        ltc_job = _prefetch_ltc(pool, take_dir, manifest)
         written = {f"mocap/{MOTION}", "sync.npz", "sync.json", EVENTS}  # finalize rewrites these: hashed once written
         hashes = _prefetch_checksums(pool, take_dir, [r for r in _data_files(take_dir) if r not in written])
         if found["mocap"]:
@@ -620,7 +728,7 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
                 scan = scan_mocap(mocap_dir, found["mocap"])
             except Exception as exc:  # the per-part paths below report it as before
                 log.debug("%s: one-pass mocap read failed (%s); reading part by part", take_dir, exc)
-        return _finalize(take_dir, manifest, warnings, segments, found, scan, edges_job, hashes, pool, writer)
+        return _finalize(take_dir, manifest, warnings, segments, found, scan, edges_job, hashes, pool, writer, ltc_job=ltc_job)
     finally:
         writer.shutdown(wait=True)
         if scan is not None:
@@ -629,7 +737,7 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
 
 
 def _finalize(take_dir: Path, manifest: dict, warnings: list[str], segments: dict, found: dict, scan: MocapScan | None,
-              edges_job, hashes: dict, pool: ThreadPoolExecutor, writer: ThreadPoolExecutor) -> dict:  # fmt: skip
+              edges_job, hashes: dict, pool: ThreadPoolExecutor, writer: ThreadPoolExecutor, ltc_job=None) -> dict:  # fmt: skip
     mocap_dir = take_dir / "mocap"
     motion = None
     motion_written = None  # (future path, index in warnings, summary) while motion.npz is being written
@@ -658,7 +766,7 @@ def _finalize(take_dir: Path, manifest: dict, warnings: list[str], segments: dic
     audio_log = audio_summary = None
     if _segments_of(take_dir, AUDIO_DIR, BLOCK_LOG):
         try:
-            audio_log, audio_summary = _audio_log(take_dir, manifest, warnings, edges_job=edges_job)
+            audio_log, audio_summary = _audio_log(take_dir, manifest, warnings, edges_job=edges_job, ltc_job=ltc_job)
         except Exception as exc:
             warnings.append(f"audio: {type(exc).__name__}: {exc}")
     else:

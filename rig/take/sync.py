@@ -84,16 +84,23 @@ REORDER_WINDOW = 16
 MIN_EDGES = 10  # fewer edges than this on a sync channel means it is not connected
 MIN_PAIRED = 8  # events of each side a host-time pairing needs
 UNLOCKED_HALF_WINDOW = 32  # edges each side of the sliding line through an unlocked stretch
-# Where the pairing expects the frames' unexplained latency (periods), so that a window of
-# -0.4..+0.4 around it pairs and the rest is refused. With Motive's ticks its own pipeline is
-# taken out and what is left is the network (small, positive) minus the audio path's delivery
-# delay after the block's last sample (positive on every interface: a driver's safety buffer,
-# USB frames; ~1 ms for the simulated JACK graph), so the frames look a little early: centred
-# on -0.1 period, -0.5..+0.3 pairs (-5.6..+3.3 ms at 90 fps, -1.4..+0.8 ms at 360 fps).
-# NatNet 2.x frames carry no ticks and arrive ~half a period after exposure: centred on 0.3.
-LATENCY_CENTRE = -0.1
-LATENCY_CENTRE_NO_TICKS = 0.3
-LATENCY_CENTRE_BOX = 0.0  # both the box's lines and the audio blocks are fitted under their arrivals
+# Host-time pairing compares when two paths saw the same pulse; what their stamps do not take
+# out is a constant each, and the pairing is centred on their expected difference so that
+# ±0.4 period around it pairs and the rest is refused (never guessed):
+#   * the audio path's delivery delay: from a block's last sample to its callback, beyond what
+#     PortAudio's times say (a driver's safety buffer, USB frames; under JACK the graph runs
+#     the simulated headsets' client before the recorder's: 1.2 ms measured). It is measured in
+#     every take with a sync channel (``stats["audio_delay_s"]``) and can be configured
+#     (``SyncInputs.audio_delay_s``); it is a time, so at 360 fps it is half a period;
+#   * the network: a frame reaches the recorder ~0.1 ms after Motive sent it (its ticks take
+#     Motive's own pipeline out); NatNet 2.x frames carry no ticks: Motive's pipeline,
+#     ~5.5 ms from mid-exposure to transmit, is then assumed.
+# So frames look early against the audio by the delivery delay less the network. The window is
+# half a period either side: an unexplained latency further off than that cannot be seen from
+# host times at all (only LTC on the audio tells), which is why the delay is measured.
+AUDIO_DELAY_S = 1.2e-3
+NETWORK_S = 0.1e-3
+MOTIVE_PIPELINE_S = 5.5e-3
 PAIR_MARGIN = 0.1  # periods from the rounding boundary a host-time pairing needs
 LABEL_MARGIN = 0.25  # periods from the rounding boundary a label (LTC, ticks) needs
 
@@ -123,7 +130,12 @@ class AudioLog:
 
     ``block_overflow`` marks a discontinuity before a block: samples lost there (an input
     overflow, or a recorder restart between segment files), their number unknown to the
-    recorder and measured from the pulses. ``ltc`` holds the LTC frames decoded from an LTC
+    recorder and measured from the pulses. ``block_delay_ns`` is, per block, how long
+    after its last sample was captured the callback ran, as PortAudio tells it
+    (``currentTime − inputBufferAdcTime − frames/rate``, both on the stream's own clock):
+    taken off the callback's host time, it leaves the host time of the block's end with the
+    scheduling jitter of one clock reading instead of the callback's (PortAudio may hand a
+    device buffer over in several callbacks at once). ``ltc`` holds the LTC frames decoded from an LTC
     channel (:class:`rig.pulse.ltc.LtcFrames`: ``start`` positions, absolute ``count``,
     ``rate``), or ``None``.
     """
@@ -135,6 +147,14 @@ class AudioLog:
     block_overflow: np.ndarray
     sync_edges: np.ndarray | None = None
     ltc: object | None = None
+    block_delay_ns: np.ndarray | None = None
+
+    def block_end_host_ns(self, origin_ns: int) -> np.ndarray:
+        """Host time (ns from ``origin_ns``) at which each block's last sample was captured, as well as the log tells."""
+        host = (np.asarray(self.block_host_ns, np.int64) - origin_ns).astype(np.float64)
+        if self.block_delay_ns is not None:
+            host = host - np.asarray(self.block_delay_ns, np.float64)
+        return host
 
 
 @dataclass
@@ -148,10 +168,22 @@ class PulseLog:
 
 @dataclass
 class SyncInputs:
+    """What the recorders logged, and ``audio_delay_s``: the audio path's delivery delay (see :data:`AUDIO_DELAY_S`)."""
+
     mocap: MocapLog
     audio: AudioLog
     pulses: PulseLog | None = None
     pulse_divider: int = 1
+    audio_delay_s: float | None = None
+
+    @property
+    def delay_s(self) -> float:
+        return AUDIO_DELAY_S if self.audio_delay_s is None else float(self.audio_delay_s)
+
+
+def _frames_late_s(run, audio_delay_s: float) -> float:
+    """How much later than the audio (or the box) a run's frame stamps are expected to see the same pulse (s)."""
+    return NETWORK_S + (0.0 if run.latency_known else MOTIVE_PIPELINE_S) - audio_delay_s
 
 
 @dataclass
@@ -164,6 +196,7 @@ class _Notes:
     stats: dict = field(default_factory=dict)
     unmapped: dict[str, int] = field(default_factory=dict)  # reason → frames, for frames the evidence could not place
     in_lost_audio: int = 0  # frames whose mid-exposure fell in samples the recording lost (a sized gap): nothing to place
+    delays: list[tuple[float, int]] = field(default_factory=list)  # (audio delivery delay measured, events) per pairing
 
     def warn(self, text: str) -> None:
         if text not in self.warnings:
@@ -255,7 +288,7 @@ class _AudioPart:
 
 def _audio_parts(a: AudioLog, origin_ns: int) -> list[_AudioPart]:
     ends = (np.asarray(a.block_first_sample, np.int64) + np.asarray(a.block_frames, np.int64)).astype(np.float64)
-    host = (np.asarray(a.block_host_ns, np.int64) - origin_ns).astype(np.float64)
+    host = a.block_end_host_ns(origin_ns)
     starts = np.flatnonzero(np.asarray(a.block_overflow, bool))
     bounds = np.unique(np.r_[0, starts, len(ends)])
     parts = []
@@ -281,6 +314,7 @@ class _Stretch:
     valid_from: float  # recorded samples where the model holds (a frame's position must lie inside)
     valid_to: float
     host: robust.LineFit | None  # recorded sample → host ns (under the blocks of this stretch)
+    blocks: tuple[np.ndarray, np.ndarray] | None = None  # (last sample, its host ns) of every block inside
     pieces: list = field(default_factory=list)  # (j0, j1, mode, model); model: (phase, ratio) or (j array, e array)
     gap_before: str = ""  # "flagged" | "unflagged" | "" (the first)
     spacing: float = 1.0  # frames per index step (the pulse divider; frames per LTC frame)
@@ -294,6 +328,23 @@ class _Stretch:
 
     def host_of(self, positions: np.ndarray) -> np.ndarray:
         return np.asarray(self.host(positions), dtype=np.float64)
+
+    def samples_per_frame(self) -> float:
+        """The stretch's own samples per frame-grid step (robust free slope of its edges)."""
+        return float(robust.siegel_fit(self.relative_grid(), self.edges).slope)
+
+    def edge_host_at_rate(self, ns_per_sample: float) -> np.ndarray | None:
+        """Host ns of every edge on a line of the given slope under this stretch's block arrivals.
+
+        The slope comes from a sharper clock (the frames' or the box's, through the pulse
+        ratio): the audio callbacks' lateness varies too much for a slope of their own over
+        a short stretch, but their floor is sharp enough for the one number left.
+        """
+        if self.blocks is None or len(self.blocks[0]) < 3:
+            return None
+        ends, host = self.blocks
+        floor = float(np.quantile(host - ns_per_sample * ends, 0.02))
+        return floor + ns_per_sample * self.edges
 
     def edge_grid(self) -> np.ndarray:
         """Frame-grid index of every edge (placed stretches only)."""
@@ -333,14 +384,16 @@ class _Stretch:
         return out
 
 
-def _block_host_fit(a: AudioLog, origin_ns: int, lo: float, hi: float) -> robust.LineFit | None:
-    """Recorded sample → host ns under the callbacks of the blocks that end inside [lo, hi]."""
+def _blocks_inside(a: AudioLog, origin_ns: int, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """(last sample, host ns of it) of the blocks that end inside [lo, hi]."""
     ends = (np.asarray(a.block_first_sample, np.int64) + np.asarray(a.block_frames, np.int64)).astype(np.float64)
     inside = (ends >= lo) & (ends <= hi)
-    if inside.sum() < 3:
-        return None
-    host = (np.asarray(a.block_host_ns, np.int64)[inside] - origin_ns).astype(np.float64)
-    return robust.lower_envelope_fit(ends[inside], host)
+    return ends[inside], a.block_end_host_ns(origin_ns)[inside]
+
+
+def _block_host_fit(blocks: tuple[np.ndarray, np.ndarray]) -> robust.LineFit | None:
+    """Recorded sample → host ns under the callbacks of these blocks."""
+    return robust.lower_envelope_fit(*blocks) if len(blocks[0]) >= 3 else None
 
 
 def _smoothed(j: np.ndarray, e: np.ndarray, half: int = UNLOCKED_HALF_WINDOW) -> np.ndarray:
@@ -394,10 +447,10 @@ def _stretches(a: AudioLog, parts: list[_AudioPart], ratio: Fraction, divider: i
             if len(es) < 2:
                 notes.leave_unmapped("a stretch of the sync channel too short to fit", 0)
                 continue
-            host = _block_host_fit(a, origin_ns, valid_from, valid_to + ratio) if len(es) >= 2 else None
+            blocks = _blocks_inside(a, origin_ns, valid_from, valid_to + float(ratio))
             gap_before = "" if first_in_part and not out else ("flagged" if first_in_part else "unflagged")
-            stretch = _Stretch(len(out), p_i, es, js - js[0], valid_from, valid_to, host, gap_before=gap_before,
-                               spacing=float(divider))
+            stretch = _Stretch(len(out), p_i, es, js - js[0], valid_from, valid_to, _block_host_fit(blocks), blocks,
+                               gap_before=gap_before, spacing=float(divider))
             _model_stretch(stretch, ratio, fs, pulse_rate, notes)
             out.append(stretch)
     return out
@@ -523,6 +576,7 @@ def _solve(clues: list[_Clue], stretches: list[_Stretch], notes: _Notes) -> _Off
 @dataclass(frozen=True)
 class _Pairing:
     offset: int  # counter_b − counter_a at the same instant
+    fraction: float  # measured − offset, in units (what the latency differed from the expected one)
     margin: float  # distance of the measured offset from the rounding boundary, in units
     spread: float  # robust σ of the per-event offsets, in units
     n: int
@@ -560,7 +614,7 @@ def _pair(t_a: np.ndarray, counter_a: np.ndarray, t_b: np.ndarray, counter_b: np
                                       f"(needs {max(PAIR_MARGIN, 4 * sem):.3f}); spread {spread:.3f} periods over {n} events")  # fmt: skip
     if agreement < 0.5:
         raise counting.AmbiguityError(f"only {agreement:.0%} of {n} events agree on offset {base + offset_rel} (spread {spread:.3f})")
-    return _Pairing((base + offset_rel) * unit, float(margin), spread, n)
+    return _Pairing((base + offset_rel) * unit, float(med - offset_rel), float(margin), spread, n)
 
 
 def _window(host: np.ndarray, lo: float, hi: float, period_ns: float) -> np.ndarray:
@@ -569,44 +623,52 @@ def _window(host: np.ndarray, lo: float, hi: float, period_ns: float) -> np.ndar
     return (host >= lo + trim) & (host <= hi - trim)
 
 
-def _local_fit(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """y under its arrivals along x (lower envelope), or y itself when too few to fit."""
-    if len(x) < 16:
-        return y
-    return np.asarray(robust.lower_envelope_fit(x.astype(np.float64), y)(x.astype(np.float64)), dtype=np.float64)
+def _local_line(x: np.ndarray, y: np.ndarray, period_ns: float) -> robust.LineFit:
+    """The line under the arrivals ``y`` (ns) of counter values ``x`` (lower envelope); nominal slope when too few."""
+    if len(x) >= 16:
+        return robust.lower_envelope_fit(x.astype(np.float64), y)
+    floor = float(np.min(y - period_ns * x))
+    return robust.LineFit(period_ns, floor, y - (floor + period_ns * x), 0.0, len(x), "nominal", intercept_ref=floor)
 
 
 def _pairing_clues(runs: list[_Run], box: list[tuple[np.ndarray, np.ndarray]], stretches: list[_Stretch], divider: int,
-                   frame_ns: float, notes: _Notes) -> list[_Clue]:  # fmt: skip
+                   frame_ns: float, audio_delay_s: float, notes: _Notes) -> list[_Clue]:  # fmt: skip
+    """Each stretch paired with the frames and the box pulses seen while it was recorded, by host time."""
     clues = []
     period_ns = frame_ns * divider
     for s in stretches:
         if s.host is None:
             continue
-        edge_host = s.host_of(s.edges)
-        lo, hi = float(edge_host[0]), float(edge_host[-1])
+        lo, hi = (float(v) for v in s.host_of(s.edges[[0, -1]]))
+        spf = s.samples_per_frame()
         for run in runs:
             inside = _window(run.exposure_ns, lo, hi, frame_ns)
             if inside.sum() < MIN_PAIRED:
                 continue
             frames = run.frames[inside]
-            host = _local_fit(frames, run.exposure_ns[inside])
-            centre = LATENCY_CENTRE if run.latency_known else LATENCY_CENTRE_NO_TICKS
+            line = _local_line(frames, run.exposure_ns[inside], frame_ns)
+            edge_host = s.edge_host_at_rate(line.slope / spf)
+            late_ns = _frames_late_s(run, audio_delay_s) * 1e9
             try:
-                res = _pair(host, frames, edge_host, s.relative_grid(), frame_ns, centre)
+                res = _pair(np.asarray(line(frames.astype(np.float64))), frames, edge_host, s.relative_grid(), frame_ns,
+                            late_ns / frame_ns)  # fmt: skip
             except counting.AmbiguityError as exc:
                 notes.warn(f"mocap run {run.number} not paired with audio stretch {s.number} by host time: {exc}")
                 continue
             clues.append(_Clue(run.node, s.node, int(res.offset), "natnet", res.margin,
                                f"frames {int(frames[0])}..{int(frames[-1])}, margin {res.margin:.2f}"))  # fmt: skip
+            if run.latency_known:  # the delivery delay as this pairing measured it (less the network)
+                notes.delays.append((audio_delay_s - res.fraction * frame_ns / 1e9, res.n))
         for b, (index, host_all) in enumerate(box):
             inside = _window(host_all, lo, hi, period_ns)
             if inside.sum() < MIN_PAIRED:
                 continue
             idx = index[inside]
-            host = _local_fit(idx, host_all[inside])
+            line = _local_line(idx, host_all[inside], period_ns)
+            edge_host = s.edge_host_at_rate(line.slope / divider / spf)
             try:
-                res = _pair(host, idx * divider, edge_host, s.relative_grid(), period_ns, LATENCY_CENTRE_BOX, unit=divider)
+                res = _pair(np.asarray(line(idx.astype(np.float64))), idx * divider, edge_host, s.relative_grid(), period_ns,
+                            -audio_delay_s * 1e9 / period_ns, unit=divider)  # fmt: skip
             except counting.AmbiguityError as exc:
                 notes.warn(f"pulse box run {b} not paired with audio stretch {s.number} by host time: {exc}")
                 continue
@@ -683,10 +745,16 @@ def _timecode_clues(runs: list[_Run], node: str = "timecode") -> list[_Clue]:
 
 
 def _host_clues(stretches: list[_Stretch], divider: int, frame_ns: float) -> list[_Clue]:
-    """Across each gap: the host time elapsed, in frame periods (the block log's own clue)."""
+    """Across each flagged gap: the host time elapsed, in frame periods (the block log's own clue).
+
+    Only where the block log itself says something happened (an overflow flag, a recorder
+    restart): a device that loses samples without telling may not keep its callbacks on
+    time either (the simulated headsets do not), so across an unflagged gap the block log's
+    host times are no evidence.
+    """
     clues = []
     for s1, s2 in zip(stretches[:-1], stretches[1:]):
-        if s1.host is None or s2.host is None:
+        if s1.host is None or s2.host is None or s2.gap_before != "flagged":
             continue
         t1 = float(s1.host_of(np.array([s1.edges[-1]]))[0])
         t2 = float(s2.host_of(np.array([s2.edges[0]]))[0])
@@ -744,15 +812,21 @@ def compute_sync_map(inputs: SyncInputs) -> SyncMap:
     bias = None
     if method is None and inputs.pulses is not None and len(inputs.pulses.index) >= MIN_EDGES:
         method = "pulse_box"
-        _map_by_pulse_box(runs, parts, inputs.pulses, ratio, fs, divider, frame_ns, origin_ns, notes, columns)
+        _map_by_pulse_box(runs, parts, inputs.pulses, ratio, fs, divider, frame_ns, origin_ns, inputs.delay_s, notes, columns)
     if method is None:
         method = "host_clock"
-        bias = _map_by_host_clock(runs, parts, fs, notes, columns)
+        bias = _map_by_host_clock(runs, parts, fs, inputs.delay_s, notes, columns)
     genlock, audio_sample, audio_segment = columns
     for reason, count in notes.unmapped.items():
         notes.warn(f"{count} frame(s) left unmapped: {reason}")
     verdict, bound = assess(method, notes.segments, notes.warnings, notes.unmapped, fs)
     notes.stats["unmapped"] = dict(notes.unmapped)
+    if notes.delays:
+        values = np.array([d for d, _ in notes.delays])
+        weights = np.array([n for _, n in notes.delays], dtype=np.float64)
+        notes.stats["audio_delay_s"] = float(np.sum(values * weights) / np.sum(weights))
+        notes.stats["audio_delay_spread_s"] = float(np.max(values) - np.min(values)) if len(values) > 1 else 0.0
+    notes.stats["audio_delay_assumed_s"] = inputs.delay_s
     if notes.in_lost_audio:
         notes.stats["frames_in_lost_audio"] = notes.in_lost_audio
     return SyncMap(frame_number.astype(np.int64), mocap_segment.astype(np.int64), genlock, audio_sample,
@@ -770,11 +844,11 @@ def _map_by_stretches(runs: list[_Run], stretches: list[_Stretch], inputs: SyncI
     if ltc_only:
         clues += [_Clue("ltc", s.node, 0, "ltc", 0.5, "labels") for s in stretches]
         clues += _timecode_clues(runs, node="ltc")  # NatNet timecode is the same LTC, stamped by the eSync
-        clues += _pairing_clues(runs, [], stretches, 1, frame_ns, notes)
+        clues += _pairing_clues(runs, [], stretches, 1, frame_ns, inputs.delay_s, notes)
     else:
         clues += _ltc_clues(inputs.audio.ltc, stretches, fps, fs, divider, notes)
         clues += _timecode_clues(runs)
-        clues += _pairing_clues(runs, box, stretches, divider, frame_ns, notes)
+        clues += _pairing_clues(runs, box, stretches, divider, frame_ns, inputs.delay_s, notes)
         clues += _tick_clues(runs, fps)
         clues += _host_clues(stretches, divider, frame_ns)
     graph = _solve(clues, stretches, notes)
@@ -926,13 +1000,14 @@ def _ltc_stretches(a: AudioLog, parts: list[_AudioPart], fps: float, origin_ns: 
             es, cs = s[c0:c1], c[c0:c1]
             valid_from = float(part.first_sample) if c0 == 0 else float(es[0])
             valid_to = float(part.stop_sample) if c1 == len(s) else float(es[-1]) + 1e-6
-            host = _block_host_fit(a, origin_ns, valid_from, valid_to)
+            blocks = _blocks_inside(a, origin_ns, valid_from, valid_to)
+            host = _block_host_fit(blocks)
             gap_before = "" if (c0 == 0 and not out) else ("flagged" if c0 == 0 else "unflagged")
             # pulse index j counts LTC frames; "frames per pulse" is fps/ltc: positions per mocap frame index below
             g = counting.exact_multiple(frames_per_ltc, cs)
             phase = float(np.median(es - float(Fraction(fs) / counting.exact_rate(fps)) * g))
             spf = float(Fraction(fs) / counting.exact_rate(fps))
-            stretch = _Stretch(len(out), p_i, es, (cs - cs[0]).astype(np.int64), valid_from, valid_to, host, gap_before=gap_before,
+            stretch = _Stretch(len(out), p_i, es, (cs - cs[0]).astype(np.int64), valid_from, valid_to, host, blocks, gap_before=gap_before,
                                spacing=float(frames_per_ltc), labels=g.astype(np.float64))  # fmt: skip
             stretch.pieces = [(-(2**62), 2**62, "locked", (phase, spf))]
             residual = es - (phase + spf * g.astype(np.float64))
@@ -945,9 +1020,9 @@ def _ltc_stretches(a: AudioLog, parts: list[_AudioPart], fps: float, origin_ns: 
 
 
 def _map_by_pulse_box(runs: list[_Run], parts: list[_AudioPart], p: PulseLog, ratio: Fraction, fs: int, divider: int,
-                      frame_ns: float, origin_ns: int, notes: _Notes, columns) -> None:  # fmt: skip
-    """Box pulses → host time (under the serial arrivals) → audio samples (through the block log)."""
-    model, pulse_j, pulse_host = _pulse_box_model(p, parts, ratio, fs, origin_ns, notes)
+                      frame_ns: float, origin_ns: int, audio_delay_s: float, notes: _Notes, columns) -> None:  # fmt: skip
+    """Box pulses → host time (under the serial arrivals) → audio samples (through the block log, less its delay)."""
+    model, pulse_j, pulse_host = _pulse_box_model(p, parts, ratio, fs, origin_ns, audio_delay_s, notes)
     genlock, audio_sample, audio_segment = columns
     pulse_line = robust.siegel_fit(pulse_host, pulse_j.astype(np.float64))
     period = frame_ns
@@ -962,9 +1037,9 @@ def _map_by_pulse_box(runs: list[_Run], parts: list[_AudioPart], p: PulseLog, ra
         hosts = run.host_fit(run.frames.astype(np.float64))
         lo, hi = np.floor(pulse_line(np.min(hosts))) - 2, np.ceil(pulse_line(np.max(hosts))) + 2
         grid = np.arange(lo, hi + 1)
-        centre = LATENCY_CENTRE if run.latency_known else LATENCY_CENTRE_NO_TICKS
+        late_ns = (NETWORK_S + (0.0 if run.latency_known else MOTIVE_PIPELINE_S)) * 1e9  # against the box: no audio path
         try:
-            res = counting.resolve_offset(hosts - centre * period, pulse_line.inverse(grid), period,
+            res = counting.resolve_offset(hosts - late_ns, pulse_line.inverse(grid), period,
                                           a_counter=run.frames, b_counter=(grid * divider).astype(np.int64))  # fmt: skip
         except counting.AmbiguityError as exc:
             notes.warn(f"mocap run {run.number} (frames {int(run.frames[0])}..{int(run.frames[-1])}) not paired with pulses: {exc}")
@@ -999,7 +1074,7 @@ class _BoxModel:
 
 
 def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, sample_rate: int, origin_ns: int,
-                     notes: _Notes) -> tuple[_BoxModel, np.ndarray, np.ndarray]:  # fmt: skip
+                     audio_delay_s: float, notes: _Notes) -> tuple[_BoxModel, np.ndarray, np.ndarray]:  # fmt: skip
     """Per audio part, the box's pulses placed in the samples through host time: the exact ratio and a phase."""
     index = np.asarray(p.index, np.int64)
     box_us = np.asarray(p.box_us, np.int64).astype(np.float64)
@@ -1015,7 +1090,8 @@ def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, samp
     pieces = []
     previous_phase = None
     for part in parts:
-        n = np.asarray(part.host_fit.inverse(edge_host), dtype=np.float64)
+        # the blocks' host times are late by the audio path's delivery delay: a pulse at host t is in sample n(t + delay)
+        n = np.asarray(part.host_fit.inverse(edge_host + audio_delay_s * 1e9), dtype=np.float64)
         inside = (n >= part.first_sample) & (n < part.stop_sample)
         if inside.sum() < MIN_EDGES:
             continue
@@ -1046,7 +1122,8 @@ def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, samp
     return _BoxModel(pieces), j.astype(np.float64), edge_host
 
 
-def _map_by_host_clock(runs: list[_Run], parts: list[_AudioPart], fs: int, notes: _Notes, columns) -> float | None:
+def _map_by_host_clock(runs: list[_Run], parts: list[_AudioPart], fs: int, audio_delay_s: float, notes: _Notes,
+                       columns) -> float | None:  # fmt: skip
     genlock, audio_sample, audio_segment = columns
     h0 = None
     row = 0
@@ -1059,7 +1136,7 @@ def _map_by_host_clock(runs: list[_Run], parts: list[_AudioPart], fs: int, notes
         h0 = host[0] if h0 is None else h0
         genlock[rows] = (host - h0) / 1e9
         for k, part in enumerate(parts):
-            n = np.asarray(part.host_fit.inverse(host), dtype=np.float64)
+            n = np.asarray(part.host_fit.inverse(host + audio_delay_s * 1e9), dtype=np.float64)
             inside = (n >= part.first_sample) & (n < part.stop_sample)
             audio_sample[rows][inside] = n[inside]
             audio_segment[rows][inside] = k
