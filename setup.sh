@@ -9,12 +9,13 @@ cd "$(dirname "$0")"
 
 # PortAudio (sounddevice) and a JACK server with the dummy driver: the simulated headsets
 # play into it and the audio recorder captures through PortAudio, as from a real interface.
-if ! command -v jackd >/dev/null 2>&1 || ! ldconfig -p | grep -q libportaudio.so.2; then
+# libltc decodes SMPTE LTC recorded on an audio channel (rig.pulse.ltc, through ctypes).
+if ! command -v jackd >/dev/null 2>&1 || ! ldconfig -p | grep -q libportaudio.so.2 || ! ldconfig -p | grep -q libltc.so.11; then
     sudo=""
     if [ "$(id -u)" != 0 ]; then sudo="sudo"; fi
     export DEBIAN_FRONTEND=noninteractive
     $sudo apt-get update -qq
-    $sudo apt-get install -y -qq --no-install-recommends jackd2 libportaudio2 >/dev/null
+    $sudo apt-get install -y -qq --no-install-recommends jackd2 libportaudio2 libltc11 >/dev/null
 fi
 
 extras=""

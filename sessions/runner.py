@@ -53,6 +53,7 @@ from calibration.routine import CalibrationFailed, CalibrationRoutine
 from rig.coordinator import Coordinator, CoordinatorError
 from rig.store import validate_name
 from rig.take.lifecycle import TakeError, read_manifest, recover, verify
+from rig.take.verdict import format_bound
 
 from .journal import JOURNAL_FILE, JournalState, SessionJournal, read_entries
 from .osc import CueSender
@@ -107,6 +108,7 @@ class TakeRow:
     verified: bool | None
     warnings: list[str]
     note: str = ""
+    bound_s: float | None = None
 
     @property
     def quality(self) -> str:
@@ -137,7 +139,8 @@ class SessionSummary:
             out.append(f"  calibration {participant}: {text}")
         for row in self.takes:
             duration = "-" if row.duration_s is None else f"{row.duration_s:6.1f} s"
-            out.append(f"  {row.quality:5s} {row.take:34s} {row.state:9s} {duration:>8s}  sync {row.verdict or '-'}"
+            bound = f" (≤ {format_bound(row.bound_s)})" if row.verdict and row.bound_s is not None else ""
+            out.append(f"  {row.quality:5s} {row.take:34s} {row.state:9s} {duration:>8s}  sync {row.verdict or '-'}{bound}"
                        + ("" if row.verified is None else "  verified" if row.verified else "  VERIFY FAILED")
                        + (f"  ({row.note})" if row.note else ""))  # fmt: skip
             out += [f"        warning: {w}" for w in row.warnings]
@@ -430,7 +433,8 @@ class SessionRunner:
         facts = self._take_facts(self.session_dir / take, manifest)
         self._log("take_stopped", unit=unit.id, take=take, **facts)
         self.cues.take_stopped(self.protocol.session, take, facts["state"])
-        self.say(f"{take}: {facts['state']}, {facts['duration_s'] or 0:.1f} s, sync {facts['verdict']}"
+        bound = f" (every mapped frame within {format_bound(facts['bound_s'])})" if facts.get("bound_s") is not None else ""
+        self.say(f"{take}: {facts['state']}, {facts['duration_s'] or 0:.1f} s, sync {facts['verdict']}{bound}"
                  + "".join(f"; warning: {w}" for w in facts["warnings"]))  # fmt: skip
         if outcome == "redo":
             self._log("step_redo", unit=unit.id, take=take)
@@ -537,14 +541,17 @@ def take_facts(path: Path, manifest: dict | None = None) -> dict[str, Any]:
     try:
         m = read_manifest(path)
     except (TakeError, OSError) as exc:
-        return {"state": "missing", "duration_s": None, "verdict": None, "verified": False, "warnings": [], "error": str(exc)}
+        return {"state": "missing", "duration_s": None, "verdict": None, "bound_s": None, "verified": False, "warnings": [],
+                "error": str(exc)}  # fmt: skip
     duration = None
     if m.get("stopped_host_ns") and m.get("started_host_ns"):
         duration = round((m["stopped_host_ns"] - m["started_host_ns"]) / 1e9, 3)
     verified = verify(path).ok if m.get("state") in ("ready", "recovered") else None
     error = (manifest or {}).get("error")
-    return {"state": m.get("state"), "duration_s": duration, "verdict": (m.get("sync") or {}).get("verdict"),
-            "verified": verified, "warnings": list(m.get("warnings") or []), "error": error}  # fmt: skip
+    sync = m.get("sync") or {}
+    warnings = list(m.get("warnings") or []) + [f"sync: {w}" for w in sync.get("warnings") or []]
+    return {"state": m.get("state"), "duration_s": duration, "verdict": sync.get("verdict"), "bound_s": sync.get("bound_s"),
+            "verified": verified, "warnings": warnings, "error": error}  # fmt: skip
 
 
 def summarize(session_dir: str | Path) -> SessionSummary:
@@ -559,7 +566,7 @@ def summarize(session_dir: str | Path) -> SessionSummary:
         facts = take_facts(session_dir / take)
         note = "interrupted by a crash" if entry["kind"] == "take_recovered" else ""
         rows.append(TakeRow(entry.get("unit", "?"), take, facts["state"], facts["duration_s"], facts["verdict"], facts["verified"],
-                            facts["warnings"], note))  # fmt: skip
+                            facts["warnings"], note, facts.get("bound_s")))  # fmt: skip
     calibration = {}
     warnings = []
     for entry in entries:

@@ -24,6 +24,17 @@ def test_defaults_ranges_index_and_escapes():
     assert spec.stream_channels == 7
 
 
+def test_ltc_channel_column_and_rate():
+    spec = parse_audio_url("sounddevice://OctaMic?channels=1,2,4,3&sync=4&ltc=3&ltc_rate=29.97DF")
+    assert spec.ltc_channel == 3 and spec.ltc_column == 3 and spec.sync_column == 2 and spec.ltc_rate == "29.97df"
+    for rate in ("24", "25", "30"):
+        assert parse_audio_url(f"sounddevice://?channels=1-4&ltc=4&ltc_rate={rate}").ltc_rate == rate
+    spec = parse_audio_url("sounddevice://?channels=1-4&ltc=4")
+    assert spec.ltc_rate is None and spec.sync_column is None and spec.ltc_column == 3  # the rate is detected
+    assert parse_audio_url("sounddevice://?channels=1,2").ltc_column is None
+    assert "ltc" in ACCEPTED_KEYS and "ltc_rate" in ACCEPTED_KEYS
+
+
 @pytest.mark.parametrize(
     "url, field",
     [
@@ -41,6 +52,12 @@ def test_defaults_ranges_index_and_escapes():
         ("sounddevice://OctaMic?latency=medium", "latency"),
         ("sounddevice://OctaMic?rate=48000&rate=44100", "rate"),
         ("sounddevice://OctaMic?hostapi=", "hostapi"),
+        ("sounddevice://OctaMic?channels=1-3&ltc=4", "ltc"),
+        ("sounddevice://OctaMic?channels=1-4&sync=4&ltc=4", "ltc"),
+        ("sounddevice://OctaMic?channels=1-4&ltc=x", "ltc"),
+        ("sounddevice://OctaMic?channels=1-4&ltc=4&ltc_rate=29.97", "ltc_rate"),
+        ("sounddevice://OctaMic?channels=1-4&ltc_rate=30", "ltc_rate"),
+        ("sounddevice://OctaMic?channels=1-4&ltc=4&ltc_rate=", "ltc_rate"),
     ],
 )
 def test_bad_urls_name_the_url_the_field_and_the_keys(url, field):

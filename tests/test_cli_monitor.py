@@ -90,7 +90,9 @@ def test_idle_shows_no_take_and_the_last_one():
     first = text.splitlines()[0]
     assert first.startswith("IDLE  (no take)  last take S01/T002: ready, sync locked")
     assert "RECORDING" not in text
-    assert render(_status("finalizing", last_take={"path": "/x/S01/T002"}), {}, 100.0).startswith("FINALIZING  S01/T002")
+    # the take being finalized is named, not the one before it (still last_take until this one is done)
+    finalizing = render(_status("finalizing", finalizing="/x/S01/T003", last_take={"path": "/x/S01/T002"}), {}, 100.0)
+    assert finalizing.startswith("FINALIZING  S01/T003") and "T002" not in finalizing.splitlines()[0]
     assert render({}, {}, 0.0) == "coordinator: no status yet"
 
 

@@ -230,7 +230,7 @@ def test_minimum_empty_frame_payload(v):
 def test_connect_forms_cover_every_form():
     seen = set()
 
-    @settings(max_examples=60, deadline=None)
+    @settings(max_examples=200, deadline=None, derandomize=True)  # every form, every run: not by luck
     @given(m=connects())
     def collect(m):
         seen.add((type(m).__name__, m.form))

@@ -156,8 +156,8 @@ def test_render_is_deterministic_and_block_size_independent():
 
 
 def test_bad_channel_names_are_rejected_with_the_accepted_list():
-    with pytest.raises(ValueError, match="headset1, headset2, sync, silence"):
-        signal(channels=("headset1", "ltc"))
+    with pytest.raises(ValueError, match="headset1, headset2, sync, ltc, silence"):
+        signal(channels=("headset1", "vitc"))
 
 
 def test_drop_policy_is_reproducible():

@@ -12,6 +12,9 @@ URL (ARCHITECTURE principle 5)::
     (3, 4)
     >>> parse_audio_url("sounddevice://?channels=1,2").device is None    # the default input device
     True
+    >>> spec = parse_audio_url("sounddevice://OctaMic?channels=1-4&sync=4&ltc=3&ltc_rate=29.97df")
+    >>> spec.ltc_channel, spec.ltc_column, spec.ltc_rate      # LTC from the sync generator on input 3
+    (3, 2, '29.97df')
 
 Keys (all optional):
 
@@ -20,6 +23,13 @@ Keys (all optional):
     Default ``1``. The stream opens ``max(channels)`` inputs and keeps the listed ones.
 ``sync``
     1-based device channel carrying the genlock reference pulse; must be one of ``channels``.
+``ltc``
+    1-based device channel carrying SMPTE linear timecode (LTC) from the sync generator;
+    must be one of ``channels`` and not the ``sync`` channel. Finalize decodes it
+    (:mod:`rig.pulse.ltc`, libltc).
+``ltc_rate``
+    The LTC's frame rate: ``30``, ``25``, ``24`` or ``29.97df`` (drop-frame); only with
+    ``ltc``. Without it the rate is detected from the decoded frames.
 ``rate``
     Sample rate in Hz (integer), default 48000.
 ``blocksize``
@@ -40,12 +50,14 @@ import logging
 from dataclasses import dataclass
 from urllib.parse import parse_qsl, unquote, urlsplit
 
+from rig.pulse.ltc import LTC_RATES  # the rates ltc_rate accepts
+
 log = logging.getLogger(__name__)
 
 __all__ = ["ACCEPTED_KEYS", "SCHEME", "AudioDeviceSpec", "AudioURLError", "parse_audio_url"]
 
 SCHEME = "sounddevice"
-ACCEPTED_KEYS = ("channels", "sync", "rate", "blocksize", "hostapi", "latency")
+ACCEPTED_KEYS = ("channels", "sync", "ltc", "ltc_rate", "rate", "blocksize", "hostapi", "latency")
 DEFAULT_SAMPLE_RATE = 48_000
 
 
@@ -66,6 +78,8 @@ class AudioDeviceSpec:
     device: str | int | None
     channels: tuple[int, ...] = (1,)
     sync_channel: int | None = None
+    ltc_channel: int | None = None
+    ltc_rate: str | None = None
     sample_rate: int = DEFAULT_SAMPLE_RATE
     blocksize: int = 0
     hostapi: str | None = None
@@ -82,6 +96,14 @@ class AudioDeviceSpec:
             raise AudioURLError(url, "channels", f"a channel is listed twice: {list(self.channels)}")
         if self.sync_channel is not None and self.sync_channel not in self.channels:
             raise AudioURLError(url, "sync", f"sync channel {self.sync_channel} is not among channels {list(self.channels)}")
+        if self.ltc_channel is not None and self.ltc_channel not in self.channels:
+            raise AudioURLError(url, "ltc", f"LTC channel {self.ltc_channel} is not among channels {list(self.channels)}")
+        if self.ltc_channel is not None and self.ltc_channel == self.sync_channel:
+            raise AudioURLError(url, "ltc", f"channel {self.ltc_channel} is the sync channel already; LTC needs its own")
+        if self.ltc_rate is not None and self.ltc_rate not in LTC_RATES:
+            raise AudioURLError(url, "ltc_rate", f"must be one of {', '.join(LTC_RATES)}, got {self.ltc_rate!r}")
+        if self.ltc_rate is not None and self.ltc_channel is None:
+            raise AudioURLError(url, "ltc_rate", "given without ltc= (which channel carries the LTC?)")
         if self.sample_rate <= 0:
             raise AudioURLError(url, "rate", f"must be a positive integer, got {self.sample_rate}")
         if self.blocksize < 0:
@@ -100,6 +122,11 @@ class AudioDeviceSpec:
     def sync_column(self) -> int | None:
         """0-based column of the sync channel in the captured blocks and the file (or ``None``)."""
         return None if self.sync_channel is None else self.channels.index(self.sync_channel)
+
+    @property
+    def ltc_column(self) -> int | None:
+        """0-based column of the LTC channel in the captured blocks and the file (or ``None``)."""
+        return None if self.ltc_channel is None else self.channels.index(self.ltc_channel)
 
 
 def _parse_int(url: str, key: str, value: str) -> int:
@@ -127,7 +154,7 @@ def _parse_channels(url: str, value: str) -> tuple[int, ...]:
 
 
 def parse_audio_url(url: str) -> AudioDeviceSpec:
-    """Parse ``sounddevice://DEVICE?channels=...&sync=...&rate=...&blocksize=...&hostapi=...&latency=...``.
+    """Parse ``sounddevice://DEVICE?channels=...&sync=...&ltc=...&ltc_rate=...&rate=...&blocksize=...&hostapi=...&latency=...``.
 
     Raises :class:`AudioURLError` (a :class:`ValueError`) for another scheme, an unknown or
     repeated key, or a value that does not parse or fit (see the module docstring).
@@ -160,6 +187,10 @@ def parse_audio_url(url: str) -> AudioDeviceSpec:
             fields["channels"] = _parse_channels(url, value)
         elif key == "sync":
             fields["sync_channel"] = _parse_int(url, key, value)
+        elif key == "ltc":
+            fields["ltc_channel"] = _parse_int(url, key, value)
+        elif key == "ltc_rate":
+            fields["ltc_rate"] = value.strip().lower()
         elif key == "rate":
             try:
                 rate = float(value)

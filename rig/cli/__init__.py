@@ -6,7 +6,7 @@ it does can be done from Python with the modules it calls.
     rig natnet decode [--version X.Y] FILE...
     rig natnet listen [--server HOST] [--multicast|--unicast] [--local IP] [--duration S]
     rig sim [--natnet-version 4.1] [--fps 90] [--unicast|--multicast] [--audio jack|inproc|none]
-            [--seed N] [--faults SPEC] [--truth DIR] [--duration S] [--json]
+            [--seed N] [--faults SPEC] [--truth DIR] [--ltc 24|25|29.97df|30] [--duration S] [--json]
     rig take info|verify|recover PATH [--json]
     rig record --take NAME [--session S] [--duration S] [--config rig.toml] [--participants P01,P02]
     rig session run [PROTOCOL] [--session S] [--participants A,B] [--auto] [--osc-cue H:P] [--osc-control H:P]
@@ -24,6 +24,7 @@ import logging
 import sys
 
 from rig.natnet.client import COMMAND_PORT
+from rig.pulse.ltc import LTC_RATES
 
 from . import analyze, batch, devices, monitor, session
 from .natnet import _version, natnet_decode, natnet_listen
@@ -103,6 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--jack-server", default="rig-sim", help="name of the JACK server to start or join")
     sim.add_argument("--pulse-link", metavar="PATH", help="a stable symlink to the pulse box's pseudo-terminal")
     sim.add_argument("--no-pulse-box", action="store_true")
+    sim.add_argument("--ltc", choices=LTC_RATES, metavar="RATE",
+                     help=f"SMPTE LTC at this rate ({', '.join(LTC_RATES)}) on audio input 4, and as Motive's timecode "
+                          "(input 3 instead of the pulse: --options '{\"ltc_channel\": 3, \"sync_channel\": false}')")
     sim.add_argument("--options", metavar="JSON", help="simulator settings as a JSON object (override the flags)")
     sim.add_argument("--exit-with-parent", action="store_true", help="stop when the process that started this one is gone")
     sim.set_defaults(run=sim_run, mode="multicast")

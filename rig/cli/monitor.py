@@ -178,8 +178,11 @@ def _recorder_lines(name: str, s: dict | None, status: dict, now: float, bar: in
     free, root_free = s.get("disk_free_bytes"), status.get("disk_free_bytes")
     if free is not None and (root_free is None or abs(free - root_free) > GIB / 2):
         disk = _gib(free)
+    # While a take records, its own counts (from 0 at its start); between takes, the recorder's.
+    counts = dict(s)
+    counts.update(((status.get("take_faults") or {}).get(name) or {}).get("counts") or {})
     if kind == "mocap":
-        parts = [f"{s.get('fps') or 0.0:.1f} fps", f"dropped {s.get('dropped', 0)}", f"malformed {s.get('malformed', 0)}"]
+        parts = [f"{s.get('fps') or 0.0:.1f} fps", f"dropped {counts.get('dropped', 0)}", f"malformed {counts.get('malformed', 0)}"]
         latency = s.get("latency_ms")
         if latency is not None or s.get("server_latency_ms") is not None:
             text = f"latency {latency:.1f} ms" if latency is not None else "latency -"
@@ -192,15 +195,15 @@ def _recorder_lines(name: str, s: dict | None, status: dict, now: float, bar: in
             parts.append(f"performers {s['performers']}")
         if s.get("motive_recording") is not None:
             parts.append(f"Motive recording {'on' if s['motive_recording'] else 'off'}")
-        if s.get("queue_overflows"):
-            parts.append(f"QUEUE OVERFLOWS {s['queue_overflows']}")
-        if s.get("restarts"):
-            parts.append(f"server restarts {s['restarts']}")
+        if counts.get("queue_overflows"):
+            parts.append(f"QUEUE OVERFLOWS {counts['queue_overflows']}")
+        if counts.get("restarts"):
+            parts.append(f"server restarts {counts['restarts']}")
         if disk:
             parts.append(f"disk {disk}")
         lines += _pack(parts, pad, width)
     elif kind == "audio":
-        overflows = s.get("overflows") or 0
+        overflows = counts.get("overflows") or 0
         parts = [f"{s['sample_rate']} Hz" if s.get("sample_rate") else "? Hz", f"overflows {overflows}"]
         if overflows:
             parts[-1] += " XRUN"
@@ -261,8 +264,9 @@ def render(status: dict, recorders: dict[str, dict], now: float, width: int = 10
     if take:
         title = f"{'RECORDING' if state == 'recording' else state.upper()}  {_take_name(take)}  {_clock(status.get('elapsed_s'))}"
     elif state in ("stopping", "finalizing"):
-        last = status.get("last_take") or {}
-        title = f"{state.upper()}  {_take_name(last.get('path'))}" if last.get("path") else state.upper()
+        # the take being finalized, not the one before it (last_take is that one until this finishes)
+        current = status.get("finalizing")
+        title = f"{state.upper()}  {_take_name(current)}" if current else state.upper()
     else:
         title = "IDLE  (no take)" if state == "idle" else state.upper()
         last = status.get("last_take") or {}

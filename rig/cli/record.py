@@ -26,8 +26,9 @@ from typing import Any, Iterator
 from rig.coordinator import Coordinator, CoordinatorError, RootLockedError
 from rig.coordinator.config import ConfigError, load_config
 from rig.store import InvalidNameError, TakeExistsError, validate_name
+from rig.take.verdict import format_bound
 
-__all__ = ["record_command", "status_line", "running_rig"]
+__all__ = ["record_command", "status_line", "running_rig", "sync_line"]
 
 READY_TIMEOUT = 30.0  # s for every recorder to publish status (JACK and NatNet connect take a few)
 
@@ -43,13 +44,20 @@ def _db(values) -> str:
 
 
 def status_line(status: dict) -> str:
-    """One line for the operator: take, time, and the health of every recorder."""
+    """One line for the operator: take, time, and the health of every recorder.
+
+    While a take records, counters are the take's own (they start at 0 with it) and a fault
+    going on now is said in capitals: ``DISCONNECTED``, ``NO PULSES``, ``STALLED``, ``DOWN``.
+    """
     parts = []
     if status.get("take"):
         elapsed = status.get("elapsed_s") or 0.0
         parts.append(f"{Path(status['take']).name} {int(elapsed // 60):02d}:{elapsed % 60:04.1f}")
+    elif status.get("finalizing"):
+        parts.append(f"finalizing {Path(status['finalizing']).name}")
     else:
         parts.append(status.get("state", "?"))
+    faults = status.get("take_faults") or {}
     for name, s in (status.get("recorders") or {}).items():
         if s is None:
             parts.append(f"{name} (starting)")
@@ -58,15 +66,37 @@ def status_line(status: dict) -> str:
         flag = "" if alive else " DOWN"
         if s.get("state") == "failed":
             flag += " FAILED"
+        mine = faults.get(name) or {}
+        counts = mine.get("counts") or {}
+        conditions = mine.get("conditions") or {}
+
+        def count(key: str) -> int:
+            return int(counts[key]) if key in counts else int(s.get(key) or 0)
+
         kind = s.get("kind")
         if kind == "mocap":
-            parts.append(f"{name} {s.get('fps') or 0:.1f} fps drop {s.get('dropped', 0)}{flag}")
+            text = f"{name} {s.get('fps') or 0:.1f} fps drop {count('dropped')}"
+            if count("restarts"):
+                text += f" MOTIVE RESTARTED {count('restarts')}"
+            if "no_frames" in conditions:
+                text += " NO FRAMES"
+            parts.append(text + flag)
         elif kind == "audio":
-            parts.append(f"{name} peak {_db(s.get('peak_dbfs'))} dBFS xrun {s.get('overflows', 0)}{flag}")
+            text = f"{name} peak {_db(s.get('peak_dbfs'))} dBFS xrun {count('overflows')}"
+            if "stream_stopped" in conditions or ("failed" in conditions and "no audio" in conditions["failed"]):
+                text += " STALLED"
+            parts.append(text + flag)
         elif kind == "pulse":
             rate = s.get("rate_hz")
             lock = (status.get("pulse_lock") or {}).get(name, "")
-            parts.append((f"{name} {rate:.2f} Hz" if rate else f"{name} {s.get('pulses', 0)} pulses") + (f" {lock}" if lock else "") + flag)
+            if "disconnected" in conditions:
+                lock = "DISCONNECTED"
+            elif "no_pulses" in conditions:
+                lock = "NO PULSES"
+            text = (f"{name} {rate:.2f} Hz" if rate and lock not in ("DISCONNECTED", "NO PULSES") else f"{name}") + (f" {lock}" if lock else "")
+            if count("disconnects"):
+                text += f" disconnects {count('disconnects')}"
+            parts.append(text + flag)
         else:
             parts.append(f"{name}{flag}")
     restarts = sum((status.get("restarts") or {}).values())
@@ -136,6 +166,19 @@ def _record_one(coordinator: Coordinator, take: str, *, session: str | None, par
     return {"path": last.get("path"), "state": last.get("state"), "error": coordinator.last_error, "warnings": last.get("warnings", [])}
 
 
+def sync_line(sync: dict) -> str:
+    """``locked by sync_channel (every mapped frame within 1 µs): 2253 of 2259 frames mapped; 1 audio gap (2048 samples)``."""
+    line = (f"{sync.get('verdict')} by {sync.get('method')} (every mapped frame within {format_bound(sync.get('bound_s'))}): "
+            f"{sync.get('mapped_frames')} of {sync.get('frames')} frames mapped")  # fmt: skip
+    gaps = sync.get("audio_gaps")
+    if gaps:
+        lost = sync.get("samples_lost")
+        line += f"; {gaps} audio gap{'s' if gaps > 1 else ''} (" + (f"{lost:.0f} samples lost)" if lost is not None else "size undecided)")
+    if sync.get("frames_lost"):
+        line += f"; {sync['frames_lost']} mocap frames lost"
+    return line
+
+
 def _summary(manifest: dict) -> list[str]:
     mocap = manifest.get("mocap") or {}
     audio = manifest.get("audio_summary") or {}
@@ -149,9 +192,11 @@ def _summary(manifest: dict) -> list[str]:
         lines.append(f"  audio   {audio.get('seconds', 0):.2f} s, {audio.get('channels')} channels at {audio.get('sample_rate')} Hz, "
                      f"overflows {audio.get('overflows')}, sync edges {audio.get('sync_edges')}")  # fmt: skip
     if sync:
-        lines.append(f"  sync    {sync.get('verdict')} by {sync.get('method')}: {sync.get('mapped_frames')} of {sync.get('frames')} frames mapped")
+        lines.append(f"  sync    {sync_line(sync)}")
     for w in manifest.get("warnings") or []:
         lines.append(f"  warning {w}")
+    for w in sync.get("warnings") or []:
+        lines.append(f"  sync warning {w}")
     if manifest.get("error"):
         lines.append(f"  error   {manifest['error']}")
     return lines

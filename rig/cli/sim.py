@@ -18,6 +18,9 @@ def _describe(endpoints: dict) -> str:
     if "jack" in endpoints:
         jack = endpoints["jack"]
         parts.append(f"jack server {jack['server']} ports {','.join(jack['ports'])}")
+    if endpoints.get("ltc"):
+        ltc = endpoints["ltc"]
+        parts.append(f"LTC {ltc['rate']} fps from {ltc['start']} on input {ltc['channel']}")
     else:
         parts.append(f"audio {endpoints['audio']}")
     if "pulse_box" in endpoints:
@@ -52,7 +55,7 @@ def sim_run(args: argparse.Namespace) -> int:
             natnet_version=args.natnet_version, fps=args.fps, multicast=args.mode != "unicast", audio=args.audio,
             sample_rate=args.sample_rate, seed=args.seed, faults=args.faults or "", truth=args.truth,
             command_port=args.command_port, data_port=args.data_port, jack_server=args.jack_server,
-            pulse_box=not args.no_pulse_box, pulse_link=args.pulse_link,
+            pulse_box=not args.no_pulse_box, pulse_link=args.pulse_link, ltc=args.ltc,
         )  # fmt: skip
         if args.options:
             options.update(_options(args.options))

@@ -33,10 +33,25 @@ from typing import Any
 
 log = logging.getLogger(__name__)
 
-__all__ = ["start_simulated_devices", "SimProcess", "SIM_AUDIO_URL"]
+__all__ = ["start_simulated_devices", "SimProcess", "SIM_AUDIO_URL", "sim_audio_url"]
 
 #: The simulated headsets: left, right, genlock pulse, on JACK capture ports 1-3.
 SIM_AUDIO_URL = "sounddevice://system?hostapi=JACK&channels=1,2,3&sync=3&rate={rate}"
+
+
+def sim_audio_url(jack: dict, ltc: dict | None = None) -> str:
+    """The audio URL of the simulator's JACK inputs: every one it plays, with ``sync=`` and ``ltc=`` where they are.
+
+    ``jack`` is the ready line's ``jack`` entry (``channels``: what inputs 1, 2, ... carry),
+    ``ltc`` its ``ltc`` entry (the rate goes into the URL as ``ltc_rate``).
+    """
+    kinds = jack.get("channels") or ["headset1", "headset2", "sync"]
+    url = "sounddevice://system?hostapi=JACK&channels=" + ",".join(str(i) for i in range(1, len(kinds) + 1))
+    if "sync" in kinds:
+        url += f"&sync={kinds.index('sync') + 1}"
+    if "ltc" in kinds:
+        url += f"&ltc={kinds.index('ltc') + 1}" + (f"&ltc_rate={ltc['rate']}" if ltc else "")
+    return url + f"&rate={jack['sample_rate']}"
 
 
 class SimProcess:
@@ -120,7 +135,7 @@ def _resolve(kind: str, endpoints: dict) -> str:
     if kind == "audio":
         if "jack" not in endpoints:
             raise ValueError("a sim:// audio device needs the simulator's JACK audio ([sim] audio = \"jack\")")
-        return SIM_AUDIO_URL.format(rate=endpoints["jack"]["sample_rate"])
+        return sim_audio_url(endpoints["jack"], endpoints.get("ltc"))
     if kind == "pulse":
         return f"serial://{endpoints['pulse_box']['path']}"
     raise ValueError(f"the simulator has no {kind!r} device")

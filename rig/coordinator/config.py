@@ -54,6 +54,8 @@ The file (and :data:`DEFAULT_TOML`, the embedded default)::
     audio = "jack"
     faults = ""
     seed = 0
+    ltc = "30"                     # optional: SMPTE LTC ("24", "25", "29.97df", "30") on audio input 4
+    ltc_channel = 4                # (3: instead of the pulse, with sync_channel = false)
 
 Device kinds by scheme: ``natnet://`` → mocap (checked with
 :func:`rig.recorders.process.parse_natnet_url`), ``sounddevice://`` → audio (checked with
@@ -84,6 +86,7 @@ from urllib.parse import parse_qsl, urlsplit
 
 from rig.audio.url import AudioURLError, parse_audio_url
 from rig.bus.endpoints import DEFAULT_CONTROL, DEFAULT_HANDOFF, DEFAULT_STATUS, is_loopback
+from rig.pulse.ltc import LTC_RATES
 from rig.pulse.serial_box import device_path
 from rig.recorders.process import parse_natnet_url
 from rig.store.names import InvalidNameError, validate_name
@@ -145,6 +148,8 @@ SIM_KEYS: dict[str, type] = {
     "pulse_link": str,
     "pulse_divider": int,
     "sync_channel": bool,
+    "ltc": str,
+    "ltc_channel": int,
     "extra": dict,
 }
 _SIM_AUDIO = ("jack", "inproc", "none")  # rig.sim.rig.AUDIO_BACKENDS
@@ -229,6 +234,10 @@ class Rates:
     fps: float | None = None
     sample_rate: int | None = None
     pulse_divider: int = 1
+    #: The audio path's delivery delay (ms from a sample's capture to its callback, beyond what
+    #: PortAudio's times say), as a sync-channel take measures it (``rig take info``:
+    #: ``audio_delay``); used where host time places the audio (pulse box only, host clocks).
+    audio_delay_ms: float | None = None
 
 
 @dataclass(frozen=True)
@@ -364,6 +373,8 @@ class RigConfig:
         if self.rates.sample_rate is not None:
             out.append(f"sample_rate = {_toml_value(self.rates.sample_rate)}")
         out.append(f"pulse_divider = {_toml_value(self.rates.pulse_divider)}")
+        if self.rates.audio_delay_ms is not None:
+            out.append(f"audio_delay_ms = {_toml_value(float(self.rates.audio_delay_ms))}")
         out += ["", "[motive]"]
         out.append(f"record = {_toml_value(self.motive.record)}")
         out.append(f"check_recording_flag = {_toml_value(self.motive.check_recording_flag)}")
@@ -672,7 +683,7 @@ class _Loader:
                 raise self.error(key, f"bad serial URL {url!r}: baudrate={value!r} is not a positive integer")
 
     def rates(self, value: Any) -> Rates:
-        t = self.table("rates", value, ("fps", "sample_rate", "pulse_divider"))
+        t = self.table("rates", value, ("fps", "sample_rate", "pulse_divider", "audio_delay_ms"))
         fps = None
         if "fps" in t:
             fps = self.typed("rates.fps", t["fps"], float)
@@ -686,7 +697,12 @@ class _Loader:
         divider = self.typed("rates.pulse_divider", t.get("pulse_divider", 1), int)
         if divider < 1:
             raise self.error("rates.pulse_divider", f"expected an integer >= 1, got {divider}")
-        return Rates(fps=fps, sample_rate=sample_rate, pulse_divider=divider)
+        delay = None
+        if "audio_delay_ms" in t:
+            delay = self.typed("rates.audio_delay_ms", t["audio_delay_ms"], float)
+            if not 0 <= delay < 100:
+                raise self.error("rates.audio_delay_ms", f"expected a delay of 0 to 100 ms, got {delay!r}")
+        return Rates(fps=fps, sample_rate=sample_rate, pulse_divider=divider, audio_delay_ms=delay)
 
     def motive(self, value: Any) -> MotiveConfig:
         t = self.table("motive", value, ("record", "check_recording_flag", "take_name_prefix"))
@@ -778,6 +794,10 @@ class _Loader:
                 v = str(self.path(key, v))
             elif name == "audio" and v not in _SIM_AUDIO:
                 raise self.error(key, f"{v!r} is not one of {', '.join(_SIM_AUDIO)}")
+            elif name == "ltc" and v not in LTC_RATES:
+                raise self.error(key, f"{v!r} is not an LTC rate: one of {', '.join(repr(r) for r in LTC_RATES)}")
+            elif name == "ltc_channel" and v not in (3, 4):
+                raise self.error(key, f"{v!r}: the LTC goes on audio input 3 (instead of the pulse) or 4")
             elif name == "natnet_version" and not re.fullmatch(r"\d+(\.\d+){1,3}", v):
                 raise self.error(key, f"{v!r} is not a NatNet version like \"4.1\"")
             elif name in ("command_port", "data_port"):

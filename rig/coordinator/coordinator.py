@@ -60,6 +60,8 @@ from rig.bus.handoff import HandoffPublisher, Spool
 from rig.store import validate_name
 from rig.take.lifecycle import Take, finalize, read_manifest, TakeError
 
+from .take_faults import TakeFaults
+
 from .supervisor import Supervisor
 
 __all__ = ["Coordinator", "CoordinatorError", "RootLockedError", "RootLock", "STATUS_HZ", "LOCK_FILE"]
@@ -176,6 +178,8 @@ class Coordinator:
         self.take: Take | None = None
         self.state = "starting"  # starting | idle | recording | stopping | finalizing | shut down
         self.last_take: dict | None = None  # {"path", "state", "verdict", "warnings", "error"}
+        self.finalizing: str | None = None  # the take being finalized now
+        self._faults: TakeFaults | None = None
         self.last_error: str | None = None
         self.abandoned: list[str] = []
         self._take_started = 0.0
@@ -318,6 +322,7 @@ class Coordinator:
             failed = list(self.supervisor.start_failures)
             self.take = t
             self._take_started = time.monotonic()
+            self._faults = TakeFaults(self.supervisor.status())
             self._motive_checked = False
             self.state = "recording"
             self.last_error = None
@@ -358,6 +363,7 @@ class Coordinator:
                 log.error("%s", self.last_error)
             self.take = None
             self.state = "finalizing"
+            self.finalizing = str(t.path)
         if wait:
             return self._finalize(t.path, reason)
         self._finalizer = threading.Thread(target=self._finalize, args=(t.path, reason), name="rig.coordinator.finalize", daemon=True)
@@ -381,6 +387,8 @@ class Coordinator:
         with self._lock:
             if self.state == "finalizing":
                 self.state = "idle"
+            if self.finalizing == str(path):
+                self.finalizing = None
         return manifest
 
     # ------------------------------------------------------------------ Motive
@@ -464,6 +472,10 @@ class Coordinator:
         if take is None or self.state != "recording":
             return
         recorders = self.supervisor.status()
+        if self._faults is not None:  # device faults of this take, in its journal as they happen
+            for event in self._faults.update(recorders, time.monotonic()):
+                log.warning("take %s: %s: %s", take.path, event["recorder"], event["detail"])
+                self._journal(take, "device_fault", **event)
         failed = {n: s.get("error") for n, s in recorders.items() if s is not None and s.get("state") == "failed"}
         free = self.disk_free()
         reason = None
@@ -500,6 +512,8 @@ class Coordinator:
             "root": str(self.root),
             "take": str(take.path) if take is not None else None,
             "elapsed_s": round(time.monotonic() - self._take_started, 3) if take is not None else None,
+            "take_faults": self._faults.status() if take is not None and self._faults is not None else None,
+            "finalizing": self.finalizing,
             "disk_free_bytes": self.disk_free(),
             "recorders": recorders,
             "restarts": {n: r.restarts for n, r in self.supervisor.recorders.items()},

@@ -1,6 +1,6 @@
 """Pulse sources: where the genlock reference pulses are seen, as counters the timebase can fit.
 
-Three sources, one module each (floor 2: uses numpy, pyserial and the standard library;
+Four sources, one module each (floor 2: uses numpy, pyserial and the standard library;
 never ``rig.sim``):
 
 * :mod:`rig.pulse.edges` — leading edges of the reference pulse on a spare audio channel,
@@ -28,6 +28,10 @@ never ``rig.sim``):
       >>> from rig.pulse import mocap_frame_index
       >>> mocap_frame_index(0x0A000102, 2, fps=90, tc_rate=30, drop_frame=False)
       3240098
+
+* :mod:`rig.pulse.ltc` — SMPTE LTC recorded on an audio channel, decoded by libltc (Debian
+  ``libltc11``, through ctypes): :class:`LtcDecoder` (streaming, like :class:`EdgeDetector`)
+  gives :class:`LtcFrames`, every frame's label as a count and its start to ~0.003 sample.
 """
 
 from rig.pulse.edges import (
@@ -39,6 +43,7 @@ from rig.pulse.edges import (
     check_pulse_train,
     find_edges,
 )
+from rig.pulse.ltc import LTC_RATES, LtcDecoder, LtcFrames, LtcLibraryError, LtcStats, decode_ltc
 from rig.pulse.serial_box import (
     PROTOCOL_VERSION,
     BoxEvent,
@@ -79,6 +84,13 @@ __all__ = [
     "TrainReport",
     "check_pulse_train",
     "find_edges",
+    # LTC on audio
+    "LTC_RATES",
+    "LtcDecoder",
+    "LtcFrames",
+    "LtcLibraryError",
+    "LtcStats",
+    "decode_ltc",
     # serial box
     "PROTOCOL_VERSION",
     "BoxEvent",

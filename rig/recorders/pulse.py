@@ -170,7 +170,8 @@ class PulseRecorder:
         state = "failed" if failure is not None else ("recording" if self._writer is not None else "idle")
         return {"state": state, "error": failure, "pulses": self.pulses_seen, "written": self.written,
                 "recording": self._writer is not None, "last_index": None if last is None else last.index,
-                "bad_lines": stats.bad_lines, "connected": self.reader.connected, "rate_hz": self.rate_hz(),
+                "bad_lines": stats.bad_lines, "disconnects": stats.disconnects, "connected": self.reader.connected,
+                "rate_hz": self.rate_hz(),
                 "last_pulse_age_s": None if last is None else (time.perf_counter_ns() - last.host_ns) / 1e9}  # fmt: skip
 
     def rate_hz(self) -> float | None:

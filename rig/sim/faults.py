@@ -19,7 +19,10 @@ Keys (times are genlock seconds from the start of the simulation):
 ``truncate=P``         a frame datagram cut short at a random length
 ``restart@T``          Motive restarts at T (frame numbers reset, clients forgotten)
 ``models@T``           the asset list changes at T (a rigid body appears)
-``overflow@T``         the audio interface drops one block at T
+``overflow@T[:N]``     the audio interface drops N blocks (default 1) at T, with no
+                       overflow flag (the loss PortAudio cannot see)
+``xrun@T``             the simulated headsets' JACK client stalls for 1.5 periods at
+                       T: a real JACK xrun, which PortAudio flags (nothing is lost)
 ``drift=Xppm@T``       the audio sample clock drifts X ppm from T on (word clock lost)
 ``pulse-miss=P``       the pulse box misses a pulse with probability P
 ``pulse-extra=P``      the pulse box reports a spurious pulse with probability P
@@ -54,7 +57,7 @@ import numpy as np
 
 ACCEPTED = (
     "loss=P", "burst=P:N", "reorder=P", "dup=P", "jitter=Xms", "truncate=P", "restart@T", "models@T",
-    "overflow@T", "drift=Xppm@T", "pulse-miss=P", "pulse-extra=P", "serial-noise=P", "stuck@T:D", "disconnect@T:D",
+    "overflow@T[:N]", "xrun@T", "drift=Xppm@T", "pulse-miss=P", "pulse-extra=P", "serial-noise=P", "stuck@T:D", "disconnect@T:D",
     "mic-dead=P", "hand-missing=P:L|R", "swap-mics",
 )  # fmt: skip
 
@@ -95,6 +98,8 @@ class FaultPlan:
     restart_at: list[float] = field(default_factory=list)
     models_at: list[float] = field(default_factory=list)
     overflow_at: list[float] = field(default_factory=list)
+    overflow_blocks: list[int] = field(default_factory=list)  # per overflow_at entry: blocks dropped in a row
+    xrun_at: list[float] = field(default_factory=list)
     drift_ppm: float = 0.0
     drift_onset: float | None = None
     pulse_miss: float = 0.0
@@ -147,7 +152,15 @@ class FaultPlan:
             return
         if "@" in item and "=" not in item.split("@")[0]:
             key, _, when = item.partition("@")
-            if key in ("restart", "models", "overflow"):
+            if key == "overflow":
+                start, sep, count = when.partition(":")
+                blocks = int(number(count, "block count")) if sep else 1
+                if blocks < 1:
+                    raise FaultSpecError(spec, item, f"block count {blocks} is not at least 1")
+                self.overflow_at.append(number(start, "time"))
+                self.overflow_blocks.append(blocks)
+                return
+            if key in ("restart", "models", "xrun"):
                 getattr(self, f"{key}_at").append(number(when, "time"))
                 return
             if key in ("stuck", "disconnect"):
@@ -287,3 +300,9 @@ class FaultyLink:
             self._cv.notify()
         if self._thread is not None:
             self._thread.join(1.0)
+
+
+def drop_times(plan: FaultPlan, block_s: float) -> list[float]:
+    """Genlock times of every block the overflow faults drop (``N`` blocks of ``block_s`` from each ``T``)."""
+    counts = plan.overflow_blocks + [1] * (len(plan.overflow_at) - len(plan.overflow_blocks))
+    return [t + k * block_s for t, n in zip(plan.overflow_at, counts) for k in range(n)]

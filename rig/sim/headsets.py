@@ -1,4 +1,4 @@
-"""The simulated headsets: two speech-like voices and the genlock pulse train, as audio samples.
+"""The simulated headsets: two speech-like voices, the genlock pulse train and LTC, as audio samples.
 
 :class:`HeadsetSignal` is a pure function of the sample index: ``render(n0, frames)``
 gives the same samples whatever block size, order or thread asks for them, so
@@ -367,7 +367,8 @@ class HeadsetSignal:
         sync = self._sync_grid(a, b) if "sync" in self.channels else None
         ltc = self.ltc.render64(a, b - a) if "ltc" in self.channels else None
         for col, name in enumerate(self.channels):
-            x = self._noise_grid(name, a, b)[lo:hi] if self._noise_rms and (name not in ("sync", "ltc") or self.sync_noise) else 0.0
+            noisy = self._noise_rms and (name not in ("sync", "ltc") or self.sync_noise)
+            x = self._noise_grid(name, a, b)[lo:hi] if noisy else 0.0
             if name == "sync":
                 x = sync[lo:hi] + x
             elif name == "ltc":

@@ -359,7 +359,8 @@ class JackHeadsets:
     ``default``); the server's sample rate must be the signal's. ``connect_to`` are
     the clients to feed automatically (``None``: none); ``input_ports`` optionally
     says which input (0-based, in natural order) each signal channel goes to.
-    ``drop_blocks``/``drop_at`` (genlock seconds)/``seed``: the overflow fault. ``origin`` is the JACK frame that
+    ``drop_blocks``/``drop_at`` (genlock seconds)/``seed``: the overflow fault; ``stall_at`` (genlock
+    seconds): the xrun fault (the callback sleeps 1.5 periods, so JACK reports an xrun). ``origin`` is the JACK frame that
     is signal sample 0 (default: the first cycle's first frame).
 
     A context manager: ``start()`` on entry (activates, connects, waits for the
@@ -378,6 +379,7 @@ class JackHeadsets:
         seed: int = 0,
         input_ports: Sequence[int] | None = None,
         origin: int | None = None,
+        stall_at: Sequence[float] = (),
     ):
         self.signal = signal
         self.server_name = server_name
@@ -386,6 +388,8 @@ class JackHeadsets:
             raise ValueError(f"input_ports needs one entry per channel ({signal.n_channels})")
         self._input_ports = list(input_ports) if input_ports is not None else list(range(signal.n_channels))
         self._drop = DropPolicy(drop_blocks, seed, [signal.timeline.sample_at(float(t)) for t in drop_at])
+        # xrun faults: the process callback stalls 1.5 periods once the block holding each of these samples is due
+        self._stalls = sorted(signal.timeline.sample_at(float(t)) for t in stall_at)
         self._libjack = _LibJack()
         self._ptr = 0
         _quiet_jack_errors()
@@ -513,6 +517,9 @@ class JackHeadsets:
                 self._block += 1
                 self._add_segment(position, jf)
             data = self.signal.render(position, frames)
+            if self._stalls and self._stalls[0] < position + frames:
+                self._stalls.pop(0)
+                time.sleep(1.5 * frames / self.signal.sample_rate)  # late for the graph: JACK reports an xrun
             for k, port in enumerate(self.ports):
                 port.get_array()[:] = data[:, k]
             self.truth.append(BlockTruth(self._block, position, frames, self._genlock(position), False, host_ns, jf, fingerprint(data)))

@@ -173,9 +173,9 @@ def _audio_files(take_dir: Path) -> list[Path]:
 class Judge:
     """True file positions of a take's frames; :meth:`load` it, then :meth:`check` a sync map's columns."""
 
-    def __init__(self, pieces: list[Piece], frames: dict[int, dict[int, float]], sample_rate: int):
+    def __init__(self, pieces: list[Piece], frames: dict[int, dict[int, tuple[float, float]]], sample_rate: int):
         self.pieces = pieces
-        self.frames = frames  # take run → frame number → true signal sample of mid-exposure
+        self.frames = frames  # take run → frame number → (true signal sample of mid-exposure, genlock time)
         self.sample_rate = sample_rate
         self._signal = np.array([p.signal for p in pieces], dtype=np.int64)
         self._order = np.argsort(self._signal)
@@ -197,6 +197,8 @@ class Judge:
 
     def true_position(self, signal_sample: float) -> float:
         """The recorded position of a (fractional) signal sample, NaN if it was not recorded."""
+        if not np.isfinite(signal_sample):
+            return float("nan")
         k = int(np.searchsorted(self._signal[self._order], np.floor(signal_sample), side="right")) - 1
         if k < 0:
             return float("nan")
@@ -214,7 +216,7 @@ class Judge:
             if truth is None:
                 unmatched += 1
                 continue
-            true = self.true_position(truth)
+            true = self.true_position(truth[0])
             recordable += bool(np.isfinite(true))
             if not np.isfinite(claimed):
                 continue
@@ -227,13 +229,25 @@ class Judge:
         return Check(len(frame_number), mapped, recordable, np.array(errors), np.array(checked, dtype=np.int64), phantom, unmatched)
 
 
-def _take_runs(truth_dir: Path, manifest: dict) -> dict[int, dict[int, float]]:
+    def genlock_of(self, frame_number: np.ndarray, mocap_segment: np.ndarray) -> np.ndarray:
+        """The true genlock time of every row (NaN for a row the truth does not have)."""
+        return np.array([self.frames.get(int(r), {}).get(int(n), (np.nan, np.nan))[1]
+                         for r, n in zip(np.asarray(mocap_segment).tolist(), np.asarray(frame_number).tolist())])  # fmt: skip
+
+    def recordable(self, frame_number: np.ndarray, mocap_segment: np.ndarray) -> np.ndarray:
+        """Whether every row's mid-exposure was recorded (only those can be mapped)."""
+        return np.array([np.isfinite(self.true_position(self.frames.get(int(r), {}).get(int(n), (np.nan, np.nan))[0]))
+                         if int(n) in self.frames.get(int(r), {}) else False
+                         for r, n in zip(np.asarray(mocap_segment).tolist(), np.asarray(frame_number).tolist())])  # fmt: skip
+
+
+def _take_runs(truth_dir: Path, manifest: dict) -> dict[int, dict[int, tuple[float, float]]]:
     """The truth's runs of frame numbers sent while the take recorded, numbered 0, 1, … as a sync map numbers them."""
     numbers, samples, sent = [], [], []
     with open(truth_dir / "frames.csv", newline="") as f:
         for row in csv.DictReader(f):
             numbers.append(int(row["frame_number"]))
-            samples.append(float(row["audio_sample"]))
+            samples.append((float(row["audio_sample"]), float(row["genlock_time_s"])))
             sent.append(int(row["sent_host_ns"]) if row["sent_host_ns"] else -1)
     numbers_a, sent_a = np.array(numbers, dtype=np.int64), np.array(sent, dtype=np.int64)
     run = np.r_[0, np.cumsum(np.diff(numbers_a) < -32)] if len(numbers_a) else np.zeros(0, np.int64)
@@ -241,7 +255,7 @@ def _take_runs(truth_dir: Path, manifest: dict) -> dict[int, dict[int, float]]:
     stop = manifest.get("stopped_host_ns") or np.iinfo(np.int64).max
     slack = 2_000_000_000
     during = (sent_a >= start - slack) & (sent_a <= stop + slack) & (sent_a >= 0)
-    runs: dict[int, dict[int, float]] = {}
+    runs: dict[int, dict[int, tuple[float, float]]] = {}
     for number, r in enumerate(sorted(set(run[during].tolist()))):
         rows = np.flatnonzero(run == r)
         runs[number] = {int(numbers_a[i]): samples[i] for i in rows}

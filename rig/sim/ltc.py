@@ -163,19 +163,21 @@ def default_rate(fps: float) -> str:
     return "29.97df" if ntsc else ("30" if round(fps) % 30 == 0 else "25")
 
 
-def natnet_timecode(k: int, fps: Fraction, rate: LtcRate, start_count: int) -> tuple[int, int]:
-    """NatNet's (``Timecode``, ``TimecodeSubframe``) of mocap frame ``k`` (mid-exposure at genlock ``k / fps``).
+def natnet_timecode(T: float, fps: float, rate: LtcRate, start_count: int) -> tuple[int, int]:
+    """NatNet's (``Timecode``, ``TimecodeSubframe``) of the mocap frame exposed (mid-exposure) at genlock ``T``.
 
-    The timecode is the LTC frame in progress at mid-exposure, packed ``hh<<24 | mm<<16 |
-    ss<<8 | ff``; the subframe counts the mocap frames before ``k`` whose mid-exposure lies in
-    the same LTC frame (0, 1, 2 at 90 fps on 30 fps LTC; 0..3 at 90 fps on 25). Exact in
-    rational arithmetic, so a mid-exposure on a frame boundary belongs to the frame it starts.
+    The timecode is the LTC frame in progress at ``T``, packed ``hh<<24 | mm<<16 | ss<<8 |
+    ff``; the subframe counts the exposures at ``fps`` before ``T`` within the same LTC frame
+    (0, 1, 2 at 90 fps on 30 fps LTC; 0..3 at 90 fps on 25, whose frames hold 3.6 exposures).
+    An exposure on an LTC frame boundary belongs to the frame it starts (``T`` is allowed a
+    rounding error of 1e-6 LTC frames; the exposure count 1e-3 mocap frames, since Motive's
+    89.91 fps is written rounded from 90000/1001).
     """
-    ratio = rate.fps / fps  # LTC frames per mocap frame
-    n = math.floor(k * ratio)
-    first = math.ceil(n / ratio)  # the first mocap frame exposed in LTC frame n
+    n = math.floor(T * float(rate.fps) + 1e-6)
+    t_n = n * rate.fps.denominator / rate.fps.numerator
+    sub = max(0, math.floor((T - t_n) * fps + 1e-3))
     hh, mm, ss, ff = (int(v) for v in rate.labels(start_count + n))
-    return (hh << 24) | (mm << 16) | (ss << 8) | ff, k - first
+    return (hh << 24) | (mm << 16) | (ss << 8) | ff, sub
 
 
 class LtcSignal:
@@ -276,18 +278,20 @@ class LtcSignal:
         return (np.asarray(h, dtype=np.int64) * self.rate.fps.denominator).astype(np.float64) / float(self._half_den)
 
     def _bits(self, n: np.ndarray) -> np.ndarray:
-        """Frame bits for frames ``n`` (counted from genlock 0), cached per frame: renders often revisit them."""
-        out = np.empty((len(n), FRAME_BITS), np.uint8)
-        missing = [i for i, v in enumerate(n.tolist()) if v not in self._bits_cache]
+        """Frame bits for frames ``n`` (counted from genlock 0), cached per frame: renders often revisit them.
+
+        Renders come from several threads (the JACK callback, a helper): the rows are taken
+        from the cache once, never looked up again after another thread may have cleared it.
+        """
+        rows = [self._bits_cache.get(v) for v in n.tolist()]
+        missing = [i for i, row in enumerate(rows) if row is None]
         if missing:
             fresh = self.frame_bits(self.start_count + n[missing])
             if len(self._bits_cache) > 4096:
                 self._bits_cache.clear()
             for i, row in zip(missing, fresh):
-                self._bits_cache[int(n[i])] = row
-        for i, v in enumerate(n.tolist()):
-            out[i] = self._bits_cache[v]
-        return out
+                rows[i] = self._bits_cache[int(n[i])] = row
+        return np.stack(rows)
 
     def _grid(self, a: int, b: int) -> np.ndarray:
         """The signal on the grid-aligned range [a, b) (float64)."""

@@ -21,7 +21,11 @@ come. The three HPC timestamps are the host's monotonic clock in ticks of
 data received < transmit. ``fTimestamp`` is ``frame_number / fps`` as in every
 capture, and the SMPTE timecode (30 or 25 fps timecode, 29.97 drop-frame for
 NTSC rates) counts genlock time from ``timecode_start`` with the subframe
-index of the mocap frame within the timecode frame.
+index of the mocap frame within the timecode frame. With ``ltc_rate`` (one of
+:data:`rig.sim.ltc.LTC_RATES`) the timecode is that of the sync generator's LTC
+on the eSync 2's timecode input, as :class:`rig.sim.ltc.LtcSignal` renders it on
+the audio: the LTC frame in progress at the frame's mid-exposure, and the index
+of the mocap frame within it (:func:`rig.sim.ltc.natnet_timecode`).
 
 Simulation commands. Besides Motive's own string commands the sim answers
 ``SimActivity,<performer>,<activity>`` (performer: asset name or 1-based index;
@@ -80,6 +84,7 @@ from rig.natnet.layout import as_version
 
 from .activities import COMMAND_LEAD_S
 from .faults import FaultyLink, NetworkFaults
+from .ltc import LtcRate, natnet_timecode, smpte
 from .timeline import MasterClock, Timeline
 
 log = logging.getLogger(__name__)
@@ -115,6 +120,7 @@ class MotiveConfig:
     receive_to_transmit_s: float = 0.0009
     first_frame_number: int = 120_000
     timecode_start: str = "10:00:00:00"
+    ltc_rate: str | None = None  # the LTC on the timecode input (rig.sim.ltc.LTC_RATES); None: Motive's own choice
     quirks: bool = True
     seed: int = 0
 
@@ -126,6 +132,8 @@ class MotiveConfig:
         self.natnet_version = version
         if not 30 <= self.fps <= 360:
             raise ValueError(f"frame rate {self.fps} is outside Motive's 30..360 fps")
+        if self.ltc_rate is not None:
+            LtcRate.parse(self.ltc_rate).count_of(self.timecode_start)  # a rate and a start label that exist
 
 
 @dataclass
@@ -145,18 +153,6 @@ class MotiveStats:
     restarts: int = 0
     model_changes: int = 0
     commands: list[str] = field(default_factory=list)
-
-
-def smpte(frame_count: int, rate: int, drop_frame: bool) -> tuple[int, int, int, int]:
-    """(hh, mm, ss, ff) of a timecode frame count; drop-frame skips ff 0–1 each minute but every tenth."""
-    if drop_frame:
-        per_10min = rate * 600 - 18
-        per_min = rate * 60 - 2
-        tens, rest = divmod(frame_count, per_10min)
-        frame_count += 18 * tens + (2 * ((rest - 2) // per_min) if rest >= 2 else 0)
-    ff = frame_count % rate
-    total_s = frame_count // rate
-    return (total_s // 3600) % 24, (total_s // 60) % 60, total_s % 60, ff
 
 
 class SimMotive:
@@ -198,6 +194,10 @@ class SimMotive:
             minutes = hh * 60 + mm
             origin -= 2 * (minutes - minutes // 10)
         self._tc_origin = origin
+        self._ltc = None if config.ltc_rate is None else LtcRate.parse(config.ltc_rate)
+        if self._ltc is not None:
+            self._tc_rate, self._tc_drop = self._ltc.nominal, self._ltc.drop_frame
+            self._tc_origin = self._ltc.count_of(config.timecode_start)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -486,7 +486,10 @@ class SimMotive:
 
     # ------------------------------------------------------------------ frames
 
-    def _timecode(self, k: int) -> tuple[int, int]:
+    def _timecode(self, k: int, T: float | None = None) -> tuple[int, int]:
+        """(packed timecode, subframe) of genlock frame ``k``, exposed at ``T`` (``k / fps`` if not given)."""
+        if self._ltc is not None:  # the LTC frame in progress at mid-exposure (the frame rate may have changed)
+            return natnet_timecode(k / self.fps if T is None else T, self.fps, self._ltc, self._tc_origin)
         sub_per_frame = max(1, round(self.fps / (29.97 if self._tc_drop else self._tc_rate)))
         count = self._tc_origin + k // sub_per_frame
         hh, mm, ss, ff = smpte(count, self._tc_rate, self._tc_drop)
@@ -499,7 +502,7 @@ class SimMotive:
         mid = self._ticks_at(exposure_ns)
         received = mid + int(c.exposure_to_receive_s * c.clock_frequency)
         number = self._frame_base + k
-        timecode, subframe = self._timecode(k)
+        timecode, subframe = self._timecode(k, T)
         params = extra_params | (FrameParams.RECORDING if self.recording else 0) | (FrameParams.EDIT_MODE if self.edit_mode else 0)
         rigid_bodies = getattr(content, "rigid_bodies", None) or RigidBodies()
         if self._extra_models:  # the props that appeared: at rest where they were put

@@ -10,6 +10,12 @@ With ``audio="jack"`` the rig starts (or joins) a JACK server with the dummy
 driver, plays the headsets and the sync channel into the input ports of any
 recorder that connects through PortAudio, and takes JACK's sample clock as the
 master of everything: mocap frames and audio are then genlocked for real.
+The interface's inputs are ``headset1``, ``headset2`` and the pulse on input 3
+(``sync_channel=False``: an unused input there); ``ltc`` (``"24"``, ``"25"``,
+``"29.97df"`` or ``"30"``) adds the sync generator's SMPTE LTC on input
+``ltc_channel`` (4, or 3 instead of the pulse, with ``sync_channel=False``), and
+the simulated Motive then stamps its frames with the same timecode (both from
+``10:00:00:00`` at genlock 0; :mod:`rig.sim.ltc`).
 With ``audio="inproc"`` or ``"none"`` the host's monotonic clock is the master;
 ``inproc`` keeps an in-process input stream (:attr:`SimRig.audio_stream`) for
 tests in the same process.
@@ -33,7 +39,7 @@ from pathlib import Path
 from rig.natnet import Version
 
 from .conversation import Conversation
-from .faults import FaultPlan
+from .faults import FaultPlan, drop_times
 from .motive import MotiveConfig, SimMotive
 from .timeline import HostClock, Timeline
 from .truth import TruthWriter
@@ -41,6 +47,7 @@ from .truth import TruthWriter
 log = logging.getLogger(__name__)
 
 AUDIO_BACKENDS = ("jack", "inproc", "none")
+LTC_START = "10:00:00:00"  # the label of the LTC frame at genlock 0, and the start of Motive's timecode
 
 
 @dataclass
@@ -64,7 +71,9 @@ class SimConfig:
     pulse_box: bool = True
     pulse_link: str | None = None  # a stable path (symlink) for the pulse box's pty
     pulse_divider: int = 1
-    sync_channel: bool = True
+    sync_channel: bool = True  # the genlock pulse on input 3 (False: an unused input)
+    ltc: str | None = None  # SMPTE LTC at this rate (rig.sim.ltc.LTC_RATES) on input ltc_channel; None: no LTC
+    ltc_channel: int = 4  # 4 (after the pulse) or 3 (instead of it: sync_channel=False)
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -80,6 +89,22 @@ class SimConfig:
             raise ValueError(f"NatNet {version} is not streamed by the simulated Motive; choose {', '.join(map(str, STREAMABLE))}")
         if self.sample_rate not in (44_100, 48_000):
             raise ValueError(f"sample rate {self.sample_rate} is not 44100 or 48000")
+        if self.ltc is not None:
+            from .ltc import LtcRate
+
+            self.ltc = LtcRate.parse(self.ltc).name  # "30" for 30
+        if isinstance(self.ltc_channel, bool) or self.ltc_channel not in (3, 4):
+            raise ValueError(f"ltc_channel is input 3 (instead of the pulse) or 4 (after it), not {self.ltc_channel!r}")
+        if self.ltc is not None and self.ltc_channel == 3 and self.sync_channel:
+            raise ValueError("input 3 carries the genlock pulse: set sync_channel=False to put the LTC there, or ltc_channel=4")
+
+    @property
+    def audio_channels(self) -> tuple[str, ...]:
+        """What the interface's inputs 1, 2, ... carry (:data:`rig.sim.headsets.CHANNEL_KINDS`)."""
+        third = "sync" if self.sync_channel else "silence"
+        if self.ltc is None:
+            return ("headset1", "headset2", third)
+        return ("headset1", "headset2", "ltc") if self.ltc_channel == 3 else ("headset1", "headset2", third, "ltc")
 
 
 class SimRig:
@@ -150,7 +175,8 @@ class SimRig:
             self.clock = self._start_audio()
             self.motive = SimMotive(
                 MotiveConfig(natnet_version=c.natnet_version, fps=c.fps, multicast=c.multicast, address=c.address,
-                             command_port=c.command_port, data_port=c.data_port, multicast_group=c.multicast_group, seed=c.seed),
+                             command_port=c.command_port, data_port=c.data_port, multicast_group=c.multicast_group, seed=c.seed,
+                             timecode_start=LTC_START, ltc_rate=c.ltc),
                 self.performers, self.clock, self.timeline, self.plan.network, self.truth,
             )  # fmt: skip
             for t in self.plan.restart_at:
@@ -214,22 +240,27 @@ class SimRig:
         if c.audio == "none":
             return HostClock(c.sample_rate)
         from .headsets import HeadsetSignal
+        from .ltc import LtcSignal
 
-        signal = HeadsetSignal(self.conversation, self.timeline, seed=c.seed, activities=self.performers.activities,
-                               dead_mics=self.dead_mics, swap_mics=self.plan.swap_mics)
+        ltc = None if c.ltc is None else LtcSignal(self.timeline, c.ltc, LTC_START)  # the timecode Motive's frames carry
+        signal = HeadsetSignal(self.conversation, self.timeline, channels=c.audio_channels, seed=c.seed,
+                               activities=self.performers.activities, dead_mics=self.dead_mics, swap_mics=self.plan.swap_mics,
+                               ltc=ltc)  # fmt: skip
         self.signal = signal
         if c.audio == "inproc":
             from .headsets import InProcessInputStream
 
             clock = HostClock(c.sample_rate)
             self.audio_stream_factory = lambda **kw: InProcessInputStream(
-                signal=signal, clock=clock, drop_at=self.plan.overflow_at, seed=c.seed, **kw
+                signal=signal, clock=clock, drop_at=drop_times(self.plan, c.jack_period / c.sample_rate), seed=c.seed, **kw
             )
             return clock
         from .headsets import JackHeadsets, JackServer
 
-        self.jack_server = JackServer(name=c.jack_server, sample_rate=c.sample_rate, period=c.jack_period).start()
-        self.headsets = JackHeadsets(signal, server_name=self.jack_server.name, drop_at=self.plan.overflow_at, seed=c.seed).start()
+        self.jack_server = JackServer(name=c.jack_server, sample_rate=c.sample_rate, period=c.jack_period,
+                                      capture_channels=max(8, len(c.audio_channels))).start()
+        self.headsets = JackHeadsets(signal, server_name=self.jack_server.name, seed=c.seed, stall_at=self.plan.xrun_at,
+                                     drop_at=drop_times(self.plan, c.jack_period / c.sample_rate)).start()  # fmt: skip
         return self.headsets.clock
 
     def _start_pulse_box(self) -> None:
@@ -248,8 +279,20 @@ class SimRig:
             "fps": c.fps, "sample_rate": c.sample_rate, "natnet_version": str(Version.parse(c.natnet_version)),
             "seed": c.seed, "faults": c.faults, "clock_frequency": 10_000_000, "drift_ppm": self.plan.drift_ppm,
             "drift_onset": self.plan.drift_onset, "pulse_divider": c.pulse_divider, "audio": c.audio,
+            "audio_channels": list(c.audio_channels), "ltc": self._ltc_meta(),
             "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(), "pid": os.getpid(),
         }  # fmt: skip
+
+    def _ltc_meta(self) -> dict | None:
+        c = self.config
+        if c.ltc is None:
+            return None
+        from .ltc import LtcRate
+
+        rate = LtcRate.parse(c.ltc)
+        return {"rate": rate.name, "fps": str(rate.fps), "drop_frame": rate.drop_frame, "start": LTC_START,
+                "start_count": rate.count_of(LTC_START), "origin_genlock_s": 0.0,
+                "channel": c.audio_channels.index("ltc") + 1}  # fmt: skip
 
     def _write_audio_truth(self, source) -> None:
         if self.truth is None:
@@ -270,9 +313,12 @@ class SimRig:
         out = {"natnet": self.motive.endpoints() if self.motive else None}
         if self.config.audio == "jack" and self.headsets is not None:
             out["jack"] = {"server": self.jack_server.name, "client": self.headsets.client_name,
-                           "ports": list(self.headsets.port_names), "sample_rate": self.config.sample_rate}
+                           "ports": list(self.headsets.port_names), "sample_rate": self.config.sample_rate,
+                           "channels": list(self.config.audio_channels)}
         else:
             out["audio"] = self.config.audio
+        if self.config.ltc is not None:
+            out["ltc"] = self._ltc_meta()
         if self.pulse_box is not None:
             out["pulse_box"] = {"path": self.pulse_box.path, "link": self.config.pulse_link}
         if self.config.truth:

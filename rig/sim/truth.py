@@ -5,7 +5,14 @@
 ``meta.json``
     ``fps``, ``sample_rate``, ``natnet_version``, ``seed``, ``faults`` (the spec),
     ``clock_frequency`` (server ticks per second), ``drift_ppm``, ``drift_onset``,
-    ``pulse_divider``, ``started_utc``.
+    ``pulse_divider``, ``audio_channels`` (what the interface's inputs 1, 2, ... carry:
+    ``headset1``, ``headset2``, ``sync``, ``ltc``, ``silence``), ``ltc`` (``null`` without
+    LTC, else ``{"rate": "24"|"25"|"29.97df"|"30", "fps": the exact rate as a fraction
+    string ("30000/1001"), "drop_frame", "start": the label of the frame that begins at
+    genlock ``origin_genlock_s`` (0.0), "start_count": that label as frames since
+    00:00:00:00, "channel": its 1-based input}``: LTC frame ``start_count + n`` begins at
+    genlock ``n / fps``, and the simulated Motive's NatNet timecode is the LTC frame in
+    progress at each frame's mid-exposure, :mod:`rig.sim.ltc`), ``started_utc``.
 ``frames.csv``
     one row per mocap frame the simulated Motive produced, whether or not it
     reached a client: ``frame_number`` (as on the wire), ``genlock_index`` (k, counts

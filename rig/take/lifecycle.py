@@ -88,6 +88,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fractions import Fraction
+
 import numpy as np
 
 import rig
@@ -100,11 +102,12 @@ from rig.store import recover as recover_records
 from .audio_files import AUDIO_DIR, AUDIO_FILE, AudioSegment, audio_segments, read_audio, read_column
 from .audio_files import _scan as _scan_audio
 from .motion import MOTION, PACKETS, SEGMENT_PREFIX, STREAM, MocapScan, finalize_motion, scan_mocap, segment_dirs, start_finalize_motion
+from .journal import device_fault_warnings, read_events
 from .sync import AudioLog, MocapLog, PulseLog, SyncInputs, compute_sync_map
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MANIFEST", "EVENTS", "STATES", "AudioSegment", "Take", "TakeError", "VerifyReport", "audio_segments",
+__all__ = ["MANIFEST", "EVENTS", "STATES", "sync_inputs", "sync_summary", "AudioSegment", "Take", "TakeError", "VerifyReport", "audio_segments",
            "create_take", "finalize", "info", "open_take", "read_audio", "read_manifest", "recover", "segment_dirs",
            "verify"]  # fmt: skip
 
@@ -344,7 +347,7 @@ def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str], s
     ``scan`` (:func:`rig.take.motion.scan_mocap` of the same segments) saves reading the
     packets again: its frame log gives what the datagram-by-datagram loop below would.
     """
-    numbers, recv, mid, transmit, stamps = [], [], [], [], []
+    numbers, recv, mid, transmit, stamps, tcs, subs = [], [], [], [], [], [], []
     datagrams = undecodable = 0
     clock = None
     frame_log = None
@@ -369,6 +372,8 @@ def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str], s
             mid.append(entry["mid_exposure_ticks"])
             transmit.append(entry["transmit_ticks"])
             stamps.append(entry["timestamp"])
+            tcs.append(entry["timecode"])
+            subs.append(entry["timecode_subframe"])
             continue
         try:
             reader = RecordReader(segment / PACKETS, resync=True)
@@ -377,7 +382,7 @@ def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str], s
                 raise
             warnings.append(f"mocap log: {_rel(segment)}/{PACKETS} is unreadable, its frames are left out: {exc}")
             continue
-        s_numbers, s_recv, s_mid, s_transmit, s_stamps = [], [], [], [], []
+        s_numbers, s_recv, s_mid, s_transmit, s_stamps, s_tc, s_sub = [], [], [], [], [], [], []
         with reader:
             for index, record in enumerate(reader):
                 datagrams += 1
@@ -399,14 +404,19 @@ def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str], s
                 s_transmit.append(suffix.get("transmit_ticks") or 0)
                 stamp = suffix.get("timestamp")
                 s_stamps.append(np.nan if stamp is None else stamp)
+                s_tc.append(suffix.get("timecode") or 0)
+                s_sub.append(suffix.get("timecode_subframe") or 0)
         numbers.append(np.asarray(s_numbers, np.int64))
         recv.append(np.asarray(s_recv, np.int64))
         mid.append(np.asarray(s_mid, np.int64))
         transmit.append(np.asarray(s_transmit, np.int64))
         stamps.append(np.asarray(s_stamps, np.float64))
+        tcs.append(np.asarray(s_tc, np.int64))
+        subs.append(np.asarray(s_sub, np.int64))
     join = (lambda parts, dtype: np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype))
     numbers, recv, mid, transmit, stamps = (join(numbers, np.int64), join(recv, np.int64), join(mid, np.int64),
                                             join(transmit, np.int64), join(stamps, np.float64))  # fmt: skip
+    timecode, subframe = join(tcs, np.int64), join(subs, np.int64)
     fn = np.asarray(numbers, np.int64)
     fps, source = (manifest.get("rates") or {}).get("fps"), "manifest"
     if not fps:
@@ -422,10 +432,33 @@ def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str], s
                 raise ValueError("too few frames to measure the frame rate")
             fps, source = _snap_fps(float(1e9 / np.median(dr[ok] / dn[ok]))), "receive times"
     has_ticks = clock and bool(np.any(mid))
+    tc_rate = _timecode_rate(manifest, float(fps), subframe) if np.any(timecode) else None
     m = MocapLog(fn, np.asarray(recv, np.int64), float(fps),
                  np.asarray(mid, np.int64) if has_ticks else None, np.asarray(transmit, np.int64) if has_ticks else None,
-                 int(clock) if has_ticks else None)  # fmt: skip
+                 int(clock) if has_ticks else None, timecode if tc_rate else None, subframe if tc_rate else None, tc_rate)  # fmt: skip
     return m, {"datagrams": datagrams, "frames": len(fn), "undecodable_frames": undecodable, "fps": float(fps), "fps_source": source}
+
+
+def _timecode_rate(manifest: dict, fps: float, subframe: np.ndarray) -> Fraction | None:
+    """The rate of the frames' SMPTE timecode: the audio URL's ``ltc_rate`` (the same LTC feeds the eSync), else
+    what the subframes say (``fps / (largest subframe + 1)`` when that is a timecode rate); None if it cannot be told."""
+    from rig.pulse.ltc import ltc_rate
+    from rig.timebase.counting import exact_rate
+
+    named = (manifest.get("audio") or {}).get("ltc_rate")
+    if named:
+        try:
+            return ltc_rate(named)[2]
+        except ValueError:
+            return None
+    per = int(np.max(subframe)) + 1 if len(subframe) else 0
+    if per < 1:
+        return None
+    rate = exact_rate(fps) / per
+    for candidate in (Fraction(24), Fraction(25), Fraction(30), Fraction(30_000, 1001)):
+        if rate == candidate:
+            return candidate
+    return None
 
 
 def _sync_edges(path: Path, column: int, sample_rate: int, offset: int) -> np.ndarray:
@@ -658,6 +691,21 @@ def _callback_delay_ns(blocks: np.ndarray, sample_rate: int) -> np.ndarray:
     return np.where(usable, np.maximum(delay, 0.0) * 1e9, 0.0)
 
 
+def sync_summary(sm) -> dict:
+    """The manifest's ``sync`` entry: method, verdict and its bound, frames mapped, gaps, warnings."""
+    audio_gaps = [g for g in sm.gaps if g.get("stream") == "audio"]
+    sized = [g["missing_samples"] for g in audio_gaps if g.get("missing_samples") is not None]
+    return {
+        "method": sm.method, "verdict": sm.verdict, "bound_s": sm.bound_s, "frames": int(len(sm.frame_number)),
+        "mapped_frames": int(np.count_nonzero(np.isfinite(sm.audio_sample))),
+        "audio_gaps": len(audio_gaps), "samples_lost": float(sum(sized)) if len(sized) == len(audio_gaps) else None,
+        "mocap_gaps": sum(1 for g in sm.gaps if g.get("stream") == "mocap"),
+        "frames_lost": int(sum(g.get("missing_frames", 0) for g in sm.gaps if g.get("stream") == "mocap")),
+        "unmapped": dict(sm.stats.get("unmapped") or {}), "audio_delay_s": sm.stats.get("audio_delay_s"),
+        "warnings": list(sm.warnings),
+    }  # fmt: skip
+
+
 def _rel(segment: Path) -> str:
     """``mocap`` or ``mocap/segment-1``: a segment directory as the manifest names it."""
     return f"{segment.parent.name}/{segment.name}" if segment.name.startswith(SEGMENT_PREFIX) else segment.name
@@ -736,6 +784,34 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+def _inputs(manifest: dict, mocap_log: MocapLog, audio_log: AudioLog, pulses: PulseLog | None) -> SyncInputs:
+    rates = manifest.get("rates") or {}
+    delay = rates.get("audio_delay_ms")
+    return SyncInputs(mocap_log, audio_log, pulses, pulse_divider=int(rates.get("pulse_divider", 1)),
+                      audio_delay_s=None if delay is None else float(delay) / 1e3)  # fmt: skip
+
+
+def sync_inputs(take_dir: str | os.PathLike[str]) -> SyncInputs:
+    """What the take's recorders logged, as :func:`rig.take.sync.compute_sync_map` takes it (re-computing a map).
+
+    ::
+
+        inputs = sync_inputs(take)
+        inputs.pulses = None                      # e.g. the map without the pulse box
+        sm = compute_sync_map(inputs)
+    """
+    take_dir = Path(take_dir)
+    manifest = read_manifest(take_dir)
+    warnings: list[str] = []
+    mocap_log, _ = _mocap_log(_segments_of(take_dir, "mocap", PACKETS), manifest, warnings)
+    audio_log, _ = _audio_log(take_dir, manifest, warnings)
+    found = _segments_of(take_dir, "pulse", PULSE_EVENTS)
+    pulses = _pulse_log(found, warnings) if found else None
+    for w in warnings:
+        log.info("%s: %s", take_dir, w)
+    return _inputs(manifest, mocap_log, audio_log, pulses)
+
+
 def _finalize(take_dir: Path, manifest: dict, warnings: list[str], segments: dict, found: dict, scan: MocapScan | None,
               edges_job, hashes: dict, pool: ThreadPoolExecutor, writer: ThreadPoolExecutor, ltc_job=None) -> dict:  # fmt: skip
     mocap_dir = take_dir / "mocap"
@@ -782,11 +858,9 @@ def _finalize(take_dir: Path, manifest: dict, warnings: list[str], segments: dic
     sync = None
     if mocap_log is not None and audio_log is not None:
         try:
-            divider = int((manifest.get("rates") or {}).get("pulse_divider", 1))
-            sm = compute_sync_map(SyncInputs(mocap_log, audio_log, pulses, pulse_divider=divider))
+            sm = compute_sync_map(_inputs(manifest, mocap_log, audio_log, pulses))
             sm.save(take_dir)
-            sync = {"method": sm.method, "verdict": sm.verdict, "frames": int(len(sm.frame_number)),
-                    "mapped_frames": int(np.count_nonzero(np.isfinite(sm.audio_sample))), "warnings": list(sm.warnings)}  # fmt: skip
+            sync = sync_summary(sm)
         except Exception as exc:
             warnings.append(f"sync map: {type(exc).__name__}: {exc}")
     else:
@@ -801,6 +875,7 @@ def _finalize(take_dir: Path, manifest: dict, warnings: list[str], segments: dic
         except Exception as exc:  # in the place the warning had when finalize_motion ran first
             warnings.insert(at, f"motion: {type(exc).__name__}: {exc}")
 
+    warnings.extend(device_fault_warnings(read_events(take_dir, EVENTS)))
     for w in warnings:
         log.warning("%s: %s", take_dir, w)
     _append_event(take_dir, "finalize", warnings=warnings, verdict=sync["verdict"] if sync else None)
@@ -949,8 +1024,10 @@ def info(take_dir: str | os.PathLike[str]) -> dict:
         "participants": m.get("participants", []), "protocol_step": m.get("protocol_step"),
         "started_utc": m.get("started_utc"), "stopped_utc": m.get("stopped_utc"), "duration_s": duration,
         "frames": mocap.get("frames"), "fps": mocap.get("fps"), "audio_seconds": audio.get("seconds"),
-        "sync_method": sync.get("method"), "verdict": sync.get("verdict"), "mapped_frames": sync.get("mapped_frames"),
-        "files": len(files), "bytes": sum(f["size"] for f in files.values()), "warnings": m.get("warnings", []),
+        "sync_method": sync.get("method"), "verdict": sync.get("verdict"), "bound_s": sync.get("bound_s"),
+        "mapped_frames": sync.get("mapped_frames"), "audio_gaps": sync.get("audio_gaps"), "samples_lost": sync.get("samples_lost"),
+        "files": len(files), "bytes": sum(f["size"] for f in files.values()),
+        "warnings": list(m.get("warnings", [])) + [f"sync: {w}" for w in sync.get("warnings") or []],
         "recovered": m.get("recovery") is not None,
         "recorder_restarts": {role: len(dirs) - 1 for role, dirs in (m.get("segments") or {}).items() if dirs},
     }  # fmt: skip

@@ -590,7 +590,7 @@ class MocapScan:
         """Per segment, the timing of every frame datagram as the mocap log reads it; ``None``: read it the slow way.
 
         Each entry: ``{"open_error", "datagrams", "undecodable", "frame_number", "recv_ns",
-        "mid_exposure_ticks", "transmit_ticks", "timestamp"}``: exactly what
+        "mid_exposure_ticks", "transmit_ticks", "timestamp", "timecode", "timecode_subframe"}``: exactly what
         ``frame_number_of`` and ``frame_suffix_of`` give datagram by datagram. ``None`` when that
         is not reproducible here (a frame without a version; tick counts past int64).
         """
@@ -615,6 +615,8 @@ class MocapScan:
             good = np.zeros(rows.size, bool)
             mid = np.zeros(rows.size, np.int64)
             transmit = np.zeros(rows.size, np.int64)
+            timecode = np.zeros(rows.size, np.int64)
+            subframe = np.zeros(rows.size, np.int64)
             stamp = np.full(rows.size, np.nan)
             vidx = seg.version_index[rows]
             for k in np.unique(vidx).tolist():
@@ -639,10 +641,14 @@ class MocapScan:
                         column[sel] = v.astype(np.int64)
                 if "timestamp" in names:
                     stamp[sel] = suf["timestamp"].astype(np.float64)
+                for name, column in (("timecode", timecode), ("timecode_subframe", subframe)):
+                    if name in names:
+                        column[sel] = suf[name].astype(np.int64)
             entry["undecodable"] = int(rows.size - np.count_nonzero(good))
             keep = rows[good]
             entry.update(frame_number=fn[good], recv_ns=seg.recv_ns[keep], mid_exposure_ticks=mid[good],
-                         transmit_ticks=transmit[good], timestamp=stamp[good])  # fmt: skip
+                         transmit_ticks=transmit[good], timestamp=stamp[good], timecode=timecode[good],
+                         timecode_subframe=subframe[good])  # fmt: skip
             out.append(entry)
         return out
 

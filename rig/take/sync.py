@@ -122,6 +122,7 @@ class MocapLog:
     clock_frequency: int | None = None
     timecode: np.ndarray | None = None
     timecode_subframe: np.ndarray | None = None
+    timecode_rate: Fraction | None = None
 
 
 @dataclass
@@ -681,7 +682,7 @@ def _ltc_clues(ltc, stretches: list[_Stretch], fps: float, sample_rate: int, div
     if ltc is None or not len(getattr(ltc, "start", ())):
         return []
     starts = np.asarray(ltc.start, np.float64)
-    absolute = np.asarray(ltc.count, np.int64).astype(np.float64) * (float(Fraction(fps).limit_denominator(1001)) / float(ltc.rate))
+    absolute = counting.exact_multiple(counting.exact_rate(fps) / Fraction(ltc.rate), np.asarray(ltc.count, np.int64))
     measured = []
     for s in stretches:
         inside = (starts >= s.edges[0]) & (starts <= s.edges[-1])

@@ -51,7 +51,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 
-__all__ = ["HOST_CLOCK_BOUND_S", "LTC_BOUND_SAMPLES", "PULSE_BOX_BOUND_S", "SYNC_CHANNEL_BOUND_S", "VERDICTS", "assess", "bound_s"]
+__all__ = ["HOST_CLOCK_BOUND_S", "LTC_BOUND_SAMPLES", "PULSE_BOX_BOUND_S", "SYNC_CHANNEL_BOUND_S", "VERDICTS", "assess", "bound_s",
+           "format_bound"]
 
 VERDICTS = ("locked", "degraded", "unlocked")
 SYNC_CHANNEL_BOUND_S = 1e-6
@@ -87,3 +88,12 @@ def assess(method: str, segments: Iterable, warnings: Iterable[str], unmapped: M
     if method in ("sync_channel", "ltc") and modes == {"locked"} and clean:
         return "locked", bound
     return "degraded", bound
+
+
+def format_bound(seconds: float | None) -> str:
+    """A bound for people: ``1 µs``, ``20.8 µs``, ``0.5 ms`` (``?`` when unknown)."""
+    if seconds is None:
+        return "?"
+    if seconds < 1e-3:
+        return f"{seconds * 1e6:.3g} µs"
+    return f"{seconds * 1e3:.3g} ms"
