@@ -13,7 +13,10 @@ taken away (:func:`rig.take.lifecycle.sync_inputs`):
 ``sync``        the pulse channel (and the NatNet frames, the pulse box, the block log)
 ``sync+ltc``    the pulse channel and LTC
 ``ltc``         LTC alone (no pulse channel)
-``box``         the pulse box alone (no pulse channel, no LTC)
+``box``         the pulse box alone (no pulse channel, no LTC), with the delay of the audio
+                against the box's lines as the ``sync+ltc`` map of the same take measured it (what a
+                lab puts in ``[rates] box_delay_ms`` after one such take)
+``box*``        the same with the delay left at its default (no measurement: a wider bound)
 
 and judged by :mod:`rig.sim.judge`, which finds every played audio block in the recording by
 its content and takes each frame's true mid-exposure sample from the truth: it never reads the
@@ -67,11 +70,11 @@ FAULTS: dict[str, str] = {
     "unlock": "drift=20ppm@12",
     "two": "overflow@9:2,restart@15",
 }
-METHODS = ("sync", "sync+ltc", "ltc", "box")
+METHODS = ("sync", "sync+ltc", "ltc", "box", "box*")
 UNTOUCHED_S = 0.5
 
 
-def inputs_for(take: Path, method: str):
+def inputs_for(take: Path, method: str, measured_delay_s: float | None = None):
     inputs = sync_inputs(take)
     a = inputs.audio
     if method == "sync":
@@ -79,8 +82,9 @@ def inputs_for(take: Path, method: str):
     elif method == "ltc":
         a.sync_edges = None
         inputs.pulses = None
-    elif method == "box":
+    elif method in ("box", "box*"):
         a.sync_edges, a.ltc = None, None
+        inputs.box_delay_s = measured_delay_s if method == "box" else None
     return inputs
 
 
@@ -122,9 +126,12 @@ def judge_cells(take: Path, fault: str, fps: float, spec: str) -> list[Cell]:
     judge = Judge.load(take.parent.parent.parent / "truth", take)
     times = fault_times(spec)
     cells = []
+    measured = None
     for method in METHODS:
         try:
-            sm = compute_sync_map(inputs_for(take, method))
+            sm = compute_sync_map(inputs_for(take, method, measured))
+            if method == "sync+ltc":
+                measured = sm.stats.get("box_delay_s")
         except Exception as exc:  # a method with no evidence at all: say so, as a row
             print(f"  {fault} {fps:.0f} {method}: no map ({type(exc).__name__}: {exc})")
             continue

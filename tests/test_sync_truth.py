@@ -41,7 +41,7 @@ def judged(request, tmp_path_factory):
 
 def test_no_mapped_frame_is_outside_its_bound(judged):
     name, cells = judged
-    assert set(cells) == {"sync", "sync+ltc", "ltc", "box"}, cells
+    assert set(cells) == {"sync", "sync+ltc", "ltc", "box", "box*"}, cells
     for method, c in cells.items():
         assert c.outside == 0, (name, method, c)
         assert c.rows > 0 and c.mapped > 0, (name, method, c)

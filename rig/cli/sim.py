@@ -64,6 +64,9 @@ def sim_run(args: argparse.Namespace) -> int:
         print(f"rig sim: {exc}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    # The simulator's real-time threads (the JACK callback, the NatNet sender) wait for the GIL while
+    # its render thread works: a short switch interval keeps that wait well under a millisecond.
+    sys.setswitchinterval(2e-4)
     try:
         rig.start()
     except (OSError, RuntimeError, FileExistsError) as exc:

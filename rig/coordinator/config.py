@@ -238,6 +238,9 @@ class Rates:
     #: PortAudio's times say), as a sync-channel take measures it (``rig take info``:
     #: ``audio_delay``); used where host time places the audio (pulse box only, host clocks).
     audio_delay_ms: float | None = None
+    #: How much later the audio sees a pulse than the pulse box's lines do (ms), as a take with a
+    #: sync channel measures it (``box_delay``): what places the audio when the box is the only clock.
+    box_delay_ms: float | None = None
 
 
 @dataclass(frozen=True)
@@ -375,6 +378,8 @@ class RigConfig:
         out.append(f"pulse_divider = {_toml_value(self.rates.pulse_divider)}")
         if self.rates.audio_delay_ms is not None:
             out.append(f"audio_delay_ms = {_toml_value(float(self.rates.audio_delay_ms))}")
+        if self.rates.box_delay_ms is not None:
+            out.append(f"box_delay_ms = {_toml_value(float(self.rates.box_delay_ms))}")
         out += ["", "[motive]"]
         out.append(f"record = {_toml_value(self.motive.record)}")
         out.append(f"check_recording_flag = {_toml_value(self.motive.check_recording_flag)}")
@@ -683,7 +688,7 @@ class _Loader:
                 raise self.error(key, f"bad serial URL {url!r}: baudrate={value!r} is not a positive integer")
 
     def rates(self, value: Any) -> Rates:
-        t = self.table("rates", value, ("fps", "sample_rate", "pulse_divider", "audio_delay_ms"))
+        t = self.table("rates", value, ("fps", "sample_rate", "pulse_divider", "audio_delay_ms", "box_delay_ms"))
         fps = None
         if "fps" in t:
             fps = self.typed("rates.fps", t["fps"], float)
@@ -702,7 +707,12 @@ class _Loader:
             delay = self.typed("rates.audio_delay_ms", t["audio_delay_ms"], float)
             if not 0 <= delay < 100:
                 raise self.error("rates.audio_delay_ms", f"expected a delay of 0 to 100 ms, got {delay!r}")
-        return Rates(fps=fps, sample_rate=sample_rate, pulse_divider=divider, audio_delay_ms=delay)
+        box = None
+        if "box_delay_ms" in t:
+            box = self.typed("rates.box_delay_ms", t["box_delay_ms"], float)
+            if not -100 < box < 100:
+                raise self.error("rates.box_delay_ms", f"expected a delay within ±100 ms, got {box!r}")
+        return Rates(fps=fps, sample_rate=sample_rate, pulse_divider=divider, audio_delay_ms=delay, box_delay_ms=box)
 
     def motive(self, value: Any) -> MotiveConfig:
         t = self.table("motive", value, ("record", "check_recording_flag", "take_name_prefix"))

@@ -80,6 +80,7 @@ import time
 from collections.abc import Collection, Sequence
 
 import jack
+import numpy as np
 
 from rig.sim.headsets import BlockTruth, DropPolicy, HeadsetSignal, fingerprint
 
@@ -90,6 +91,7 @@ log = logging.getLogger(__name__)
 _names = itertools.count()
 PREFETCH_INTERVAL_S = 0.5  # how often the helper thread generates the script ahead
 PREFETCH_AHEAD_S = 30.0  # and how far
+RENDER_AHEAD_BLOCKS = 3  # blocks the render thread keeps ready, so the process callback only copies
 
 
 class JackServerError(RuntimeError):
@@ -332,13 +334,13 @@ class JackClock:
         h = self._h
         if h._origin is None:
             raise RuntimeError("the JACK clock starts with the first process cycle (call JackHeadsets.start())")
-        return h._jack_to_signal(self._jack_now_frames()) + self._h.client.blocksize
+        return h._captured_at(self._jack_now_frames())
 
     def host_ns_at(self, samples: float) -> int:
         h = self._h
         if h._origin is None:
             raise RuntimeError("the JACK clock starts with the first process cycle (call JackHeadsets.start())")
-        frame = h._signal_to_jack(samples - self._h.client.blocksize)
+        frame = h._capture_frame(samples)
         whole = int(frame // 1)
         us = self._libjack.lib.jack_frames_to_time(self._ptr, whole & 0xFFFFFFFF)
         ns = int(us) * 1000 + int(round((frame - whole) * 1e9 / self.sample_rate))
@@ -418,6 +420,14 @@ class JackHeadsets:
         self._first_cycle = threading.Event()
         self._events: queue.Queue = queue.Queue()
         self._worker: threading.Thread | None = None
+        # Blocks rendered ahead by a thread of their own: the process callback copies one, so the
+        # recorder's client (which JACK runs after this one) gets its block ~0.1 ms after the cycle
+        # starts, as from an interface, instead of after a render of several ms that varies.
+        self._ahead: dict[int, np.ndarray] = {}
+        self._next_position: int | None = None
+        self._advanced = threading.Event()
+        self._renderer: threading.Thread | None = None
+        self.render_misses = 0  # blocks the callback had to render itself (the render thread was behind)
         self._active = False
         self._closed = False
         self.client.set_process_callback(self._process)
@@ -439,6 +449,8 @@ class JackHeadsets:
         self.client.get_ports()  # so that unregistration callbacks get Port objects (see JACK-Client)
         self._worker = threading.Thread(target=self._work, name=f"{self.name}-connect", daemon=True)
         self._worker.start()
+        self._renderer = threading.Thread(target=self._render_ahead, name=f"{self.name}-render", daemon=True)
+        self._renderer.start()
         self._events.put("scan")
         if not self._first_cycle.wait(timeout):
             raise JackServerError(f"no JACK process cycle within {timeout} s")
@@ -448,8 +460,11 @@ class JackHeadsets:
         if self._active:
             self._active = False
             self._events.put(None)
+            self._advanced.set()
             if self._worker is not None:
                 self._worker.join(2.0)
+            if self._renderer is not None:
+                self._renderer.join(2.0)
             try:
                 self.client.deactivate()
             except jack.JackError:
@@ -507,16 +522,15 @@ class JackHeadsets:
                     self._origin = raw
             jf = self._unwrap(raw)
             self._last = (jf, raw)
+            host_ns = self._libjack.lib.jack_frames_to_time(self._ptr, raw) * 1000 + self.clock._jack_to_perf_offset_ns()
             if not self._seg_signal:
                 self._add_segment(jf - self._origin, jf)
+                self._plan(jf - self._origin - frames, jf - frames, frames, host_ns)  # the first block's drops
             position = self._jack_to_signal(jf)
-            host_ns = self._libjack.lib.jack_frames_to_time(self._ptr, raw) * 1000 + self.clock._jack_to_perf_offset_ns()
-            while self._drop(self._block, position, frames):
-                self.truth.append(BlockTruth(self._block, position, frames, self._genlock(position), True, host_ns, jf))
-                position += frames
-                self._block += 1
-                self._add_segment(position, jf)
-            data = self.signal.render(position, frames)
+            data = self._ahead.pop(position, None)
+            if data is None or data.shape[0] != frames:
+                data = self.signal.render(position, frames)
+                self.render_misses += 1
             if self._stalls and self._stalls[0] < position + frames:
                 self._stalls.pop(0)
                 time.sleep(1.5 * frames / self.signal.sample_rate)  # late for the graph: JACK reports an xrun
@@ -524,6 +538,8 @@ class JackHeadsets:
                 port.get_array()[:] = data[:, k]
             self.truth.append(BlockTruth(self._block, position, frames, self._genlock(position), False, host_ns, jf, fingerprint(data)))
             self._block += 1
+            self._next_position = self._plan(position, jf, frames, host_ns)
+            self._advanced.set()
         except Exception as exc:  # never let an exception kill JACK's thread: play silence, keep the error
             if self.error is None:
                 log.exception("JackHeadsets process callback failed; playing silence")
@@ -532,6 +548,43 @@ class JackHeadsets:
                 port.get_array().fill(0.0)
         finally:
             self._first_cycle.set()
+
+    def _plan(self, position: int, jf: int, frames: int, host_ns: int) -> int:
+        """Decide the drops of the block after ``position`` one cycle ahead; the position the next cycle plays.
+
+        A block's samples are captured over the period before the cycle that plays it, so the
+        clock (:meth:`_capture_frame`, which times the mocap frames and the pulse box) must know
+        of a skip before that period begins: the decision for the next cycle is made in this one.
+        """
+        nxt = position + frames
+        while self._drop(self._block, nxt, frames):
+            self.truth.append(BlockTruth(self._block, nxt, frames, self._genlock(nxt), True, host_ns, jf + frames))
+            nxt += frames
+            self._block += 1
+        if nxt != position + frames:
+            self._add_segment(nxt, jf + frames)
+        return nxt
+
+    def _render_ahead(self) -> None:
+        """Keep the next :data:`RENDER_AHEAD_BLOCKS` blocks rendered (a block lost to a drop is simply not used)."""
+        frames = self.client.blocksize
+        while self._active:
+            self._advanced.wait(0.5)
+            self._advanced.clear()
+            start = self._next_position
+            if start is None or not self._active:
+                continue
+            for stale in [p for p in list(self._ahead) if p < start]:
+                self._ahead.pop(stale, None)
+            for k in range(RENDER_AHEAD_BLOCKS):
+                position = start + k * frames
+                if position in self._ahead:
+                    continue
+                try:
+                    self._ahead[position] = self.signal.render(position, frames)
+                except Exception:  # the callback renders it itself and reports the error there
+                    log.exception("rendering ahead failed")
+                    break
 
     def _genlock(self, sample: int) -> float:
         return float(self.signal.timeline.time_at_sample(float(sample)))
@@ -546,12 +599,31 @@ class JackHeadsets:
         i = max(bisect.bisect_right(self._seg_jack, frame, 0, n) - 1, 0)
         return self._seg_signal[i] + (frame - self._seg_jack[i])
 
-    def _signal_to_jack(self, sample: float) -> float:
+    def _captured_at(self, frame: float) -> float:
+        """The signal sample captured at JACK frame ``frame`` (the inverse of :meth:`_capture_frame`)."""
+        ahead = frame + self.client.blocksize  # what is captured now is played by the cycle one period on
+        n = min(len(self._seg_signal), len(self._seg_jack))
+        i = max(bisect.bisect_right(self._seg_jack, ahead, 0, n) - 1, 0)
+        return self._seg_signal[i] + (ahead - self._seg_jack[i])
+
+    def _capture_frame(self, sample: float) -> float:
+        """The JACK frame at which signal sample ``sample`` is captured (the ADC view of :class:`JackClock`).
+
+        The block a cycle at frame ``F`` plays holds signal ``S0 .. S0 + period``, captured over
+        the period before ``F``: sample ``s`` at ``F − period + (s − S0)``, with ``S0``/``F`` those
+        of the stretch between skipped blocks that holds ``s``. A sample of a skipped block was never
+        captured; its instant is placed where the skip happened (the end of the block before), so
+        that time never runs back for the mocap frames and pulses timed by this clock.
+        """
+        period = self.client.blocksize
         n = min(len(self._seg_signal), len(self._seg_jack))
         if n == 0:
-            return self._origin + sample
+            return self._origin + sample - period
         i = max(bisect.bisect_right(self._seg_signal, sample, 0, n) - 1, 0)
-        return self._seg_jack[i] + (sample - self._seg_signal[i])
+        frame = self._seg_jack[i] + (sample - self._seg_signal[i]) - period
+        if i + 1 < n:
+            frame = min(frame, self._seg_jack[i + 1] - period)
+        return frame
 
     def _on_xrun(self, delay_usecs: float) -> None:
         self.xruns += 1

@@ -702,6 +702,7 @@ def sync_summary(sm) -> dict:
         "mocap_gaps": sum(1 for g in sm.gaps if g.get("stream") == "mocap"),
         "frames_lost": int(sum(g.get("missing_frames", 0) for g in sm.gaps if g.get("stream") == "mocap")),
         "unmapped": dict(sm.stats.get("unmapped") or {}), "audio_delay_s": sm.stats.get("audio_delay_s"),
+        "box_delay_s": sm.stats.get("box_delay_s"),
         "warnings": list(sm.warnings),
     }  # fmt: skip
 
@@ -786,9 +787,10 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
 
 def _inputs(manifest: dict, mocap_log: MocapLog, audio_log: AudioLog, pulses: PulseLog | None) -> SyncInputs:
     rates = manifest.get("rates") or {}
-    delay = rates.get("audio_delay_ms")
+    delay, box = rates.get("audio_delay_ms"), rates.get("box_delay_ms")
     return SyncInputs(mocap_log, audio_log, pulses, pulse_divider=int(rates.get("pulse_divider", 1)),
-                      audio_delay_s=None if delay is None else float(delay) / 1e3)  # fmt: skip
+                      audio_delay_s=None if delay is None else float(delay) / 1e3,
+                      box_delay_s=None if box is None else float(box) / 1e3)  # fmt: skip
 
 
 def sync_inputs(take_dir: str | os.PathLike[str]) -> SyncInputs:

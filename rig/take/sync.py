@@ -89,7 +89,7 @@ UNLOCKED_HALF_WINDOW = 32  # edges each side of the sliding line through an unlo
 # ±0.4 period around it pairs and the rest is refused (never guessed):
 #   * the audio path's delivery delay: from a block's last sample to its callback, beyond what
 #     PortAudio's times say (a driver's safety buffer, USB frames; under JACK the graph runs
-#     the simulated headsets' client before the recorder's: 1.2 ms measured). It is measured in
+#     the simulated headsets' client before the recorder's: 0.25 ms measured). It is measured in
 #     every take with a sync channel (``stats["audio_delay_s"]``) and can be configured
 #     (``SyncInputs.audio_delay_s``); it is a time, so at 360 fps it is half a period;
 #   * the network: a frame reaches the recorder ~0.1 ms after Motive sent it (its ticks take
@@ -98,7 +98,12 @@ UNLOCKED_HALF_WINDOW = 32  # edges each side of the sliding line through an unlo
 # So frames look early against the audio by the delivery delay less the network. The window is
 # half a period either side: an unexplained latency further off than that cannot be seen from
 # host times at all (only LTC on the audio tells), which is why the delay is measured.
-AUDIO_DELAY_S = 1.2e-3
+AUDIO_DELAY_S = 0.3e-3
+# The pulse box's lines are fitted under their arrivals like the audio callbacks; what separates
+# the two floors (the box's line latency against the audio's delivery delay) is measured in every
+# take with a sync channel (``stats["box_delay_s"]``: how much later the audio sees a pulse than
+# the box's lines) and configured as ``SyncInputs.box_delay_s`` for takes with the box alone.
+BOX_DELAY_S = 0.0
 NETWORK_S = 0.1e-3
 MOTIVE_PIPELINE_S = 5.5e-3
 PAIR_MARGIN = 0.1  # periods from the rounding boundary a host-time pairing needs
@@ -169,17 +174,23 @@ class PulseLog:
 
 @dataclass
 class SyncInputs:
-    """What the recorders logged, and ``audio_delay_s``: the audio path's delivery delay (see :data:`AUDIO_DELAY_S`)."""
+    """What the recorders logged; ``audio_delay_s`` (the audio path's delivery delay, :data:`AUDIO_DELAY_S`) and
+    ``box_delay_s`` (the audio against the box's lines, :data:`BOX_DELAY_S`) as measured, or None for the defaults."""
 
     mocap: MocapLog
     audio: AudioLog
     pulses: PulseLog | None = None
     pulse_divider: int = 1
     audio_delay_s: float | None = None
+    box_delay_s: float | None = None
 
     @property
     def delay_s(self) -> float:
         return AUDIO_DELAY_S if self.audio_delay_s is None else float(self.audio_delay_s)
+
+    @property
+    def box_lead_s(self) -> float:
+        return BOX_DELAY_S if self.box_delay_s is None else float(self.box_delay_s)
 
 
 def _frames_late_s(run, audio_delay_s: float) -> float:
@@ -197,7 +208,6 @@ class _Notes:
     stats: dict = field(default_factory=dict)
     unmapped: dict[str, int] = field(default_factory=dict)  # reason → frames, for frames the evidence could not place
     in_lost_audio: int = 0  # frames whose mid-exposure fell in samples the recording lost (a sized gap): nothing to place
-    delays: list[tuple[float, int]] = field(default_factory=list)  # (audio delivery delay measured, events) per pairing
 
     def warn(self, text: str) -> None:
         if text not in self.warnings:
@@ -505,6 +515,7 @@ class _Clue:
     source: str  # "ltc", "timecode", "natnet", "pulse_box", "ticks", "host"
     margin: float
     detail: str = ""
+    measured: float | None = None  # host-time pairings: the offset as measured (fractional) with the latency assumed
 
 
 _STRENGTH = {"ltc": 0, "timecode": 0, "natnet": 1, "pulse_box": 1, "ticks": 2, "host": 3}
@@ -540,14 +551,38 @@ class _Offsets:
             self.parent[ra], self.delta[ra] = rb, offset - da + db
 
 
+_LABELS = ("ltc", "timecode")
+
+
 def _solve(clues: list[_Clue], stretches: list[_Stretch], notes: _Notes) -> _Offsets:
-    """Potentials from the clues, strongest first; a stretch that two clues place differently is disputed."""
+    """Potentials from the clues, strongest first; a stretch that two clues place differently is disputed.
+
+    Labels (LTC, NatNet timecode) are exact: a host-time clue that contradicts what they
+    say is wrong (the latency was not what it was assumed to be) and is dropped with a
+    warning, it disputes nothing. Between clues of the same kind a contradiction disputes
+    the stretch: neither can be believed, so its frames stay unmapped.
+    """
+    labels = _Offsets()
+    for c in sorted((c for c in clues if c.source in _LABELS), key=lambda c: -c.margin):
+        have = labels.implied(c.a, c.b)
+        if have is None:
+            labels.union(c.a, c.b, c.offset)
+        elif have != c.offset:
+            notes.warn(f"{c.source} ({c.detail}) disagrees by {c.offset - have:+d} frame period(s) with the other labels: ignored")
     disputed: set[str] = set()
     for _ in range(4):
         graph = _Offsets()
+        for c in clues:
+            if c.source in _LABELS and labels.implied(c.a, c.b) == c.offset:
+                graph.union(c.a, c.b, c.offset)
         new: set[str] = set()
-        usable = [c for c in clues if c.a not in disputed and c.b not in disputed]
+        usable = [c for c in clues if c.source not in _LABELS and c.a not in disputed and c.b not in disputed]
         for c in sorted(usable, key=lambda c: (_STRENGTH[c.source], -c.margin)):
+            by_labels = labels.implied(c.a, c.b)
+            if by_labels is not None and by_labels != c.offset:
+                notes.warn(f"{c.source} pairing ({c.detail}) is {c.offset - by_labels:+d} frame period(s) off what the labels say: "
+                           "ignored (the latency it assumed is off by more than half a period)")  # fmt: skip
+                continue
             have = graph.implied(c.a, c.b)
             if have is None:
                 graph.union(c.a, c.b, c.offset)
@@ -571,6 +606,7 @@ def _solve(clues: list[_Clue], stretches: list[_Stretch], notes: _Notes) -> _Off
     for s in stretches:
         if s.node in disputed:
             s.reason = "clues disagree on its pulse count"
+    graph.labels = labels  # type: ignore[attr-defined]
     return graph
 
 
@@ -633,7 +669,7 @@ def _local_line(x: np.ndarray, y: np.ndarray, period_ns: float) -> robust.LineFi
 
 
 def _pairing_clues(runs: list[_Run], box: list[tuple[np.ndarray, np.ndarray]], stretches: list[_Stretch], divider: int,
-                   frame_ns: float, audio_delay_s: float, notes: _Notes) -> list[_Clue]:  # fmt: skip
+                   frame_ns: float, audio_delay_s: float, notes: _Notes, box_delay_s: float = BOX_DELAY_S) -> list[_Clue]:  # fmt: skip
     """Each stretch paired with the frames and the box pulses seen while it was recorded, by host time."""
     clues = []
     period_ns = frame_ns * divider
@@ -657,9 +693,8 @@ def _pairing_clues(runs: list[_Run], box: list[tuple[np.ndarray, np.ndarray]], s
                 notes.warn(f"mocap run {run.number} not paired with audio stretch {s.number} by host time: {exc}")
                 continue
             clues.append(_Clue(run.node, s.node, int(res.offset), "natnet", res.margin,
-                               f"frames {int(frames[0])}..{int(frames[-1])}, margin {res.margin:.2f}"))  # fmt: skip
-            if run.latency_known:  # the delivery delay as this pairing measured it (less the network)
-                notes.delays.append((audio_delay_s - res.fraction * frame_ns / 1e9, res.n))
+                               f"frames {int(frames[0])}..{int(frames[-1])}, margin {res.margin:.2f}",
+                               res.offset + res.fraction if run.latency_known else None))  # fmt: skip
         for b, (index, host_all) in enumerate(box):
             inside = _window(host_all, lo, hi, period_ns)
             if inside.sum() < MIN_PAIRED:
@@ -669,11 +704,12 @@ def _pairing_clues(runs: list[_Run], box: list[tuple[np.ndarray, np.ndarray]], s
             edge_host = s.edge_host_at_rate(line.slope / divider / spf)
             try:
                 res = _pair(np.asarray(line(idx.astype(np.float64))), idx * divider, edge_host, s.relative_grid(), period_ns,
-                            -audio_delay_s * 1e9 / period_ns, unit=divider)  # fmt: skip
+                            -box_delay_s * 1e9 / period_ns, unit=divider)  # fmt: skip
             except counting.AmbiguityError as exc:
                 notes.warn(f"pulse box run {b} not paired with audio stretch {s.number} by host time: {exc}")
                 continue
-            clues.append(_Clue(f"box{b}", s.node, int(res.offset), "pulse_box", res.margin, f"margin {res.margin:.2f}"))
+            clues.append(_Clue(f"box{b}", s.node, int(res.offset), "pulse_box", res.margin, f"margin {res.margin:.2f}",
+                               res.offset + res.fraction * divider))  # fmt: skip
     return clues
 
 
@@ -710,6 +746,10 @@ def _ltc_clues(ltc, stretches: list[_Stretch], fps: float, sample_rate: int, div
         # labels ≈ G + K: potential(ltc) − potential(stretch) = −round(median(label − spacing·j) − phase)
         clues.append(_Clue("ltc", s.node, -offset, "ltc", margin, f"{n} edges"))
     notes.stats["ltc_pulse_phase_frames"] = phase
+    if min(phase, 1 - phase) < LABEL_MARGIN:
+        # The eSync stamps each frame with the LTC frame in progress: NatNet's timecode index and the
+        # LTC's labels count the same frames (the phase, ~0, is the LTC's start against the exposures).
+        clues.append(_Clue("ltc", "timecode", int(round(phase)), "ltc", 0.5 - min(phase, 1 - phase), "NatNet timecode is the LTC"))
     return clues
 
 
@@ -813,20 +853,16 @@ def compute_sync_map(inputs: SyncInputs) -> SyncMap:
     bias = None
     if method is None and inputs.pulses is not None and len(inputs.pulses.index) >= MIN_EDGES:
         method = "pulse_box"
-        _map_by_pulse_box(runs, parts, inputs.pulses, ratio, fs, divider, frame_ns, origin_ns, inputs.delay_s, notes, columns)
+        _map_by_pulse_box(runs, parts, inputs.pulses, ratio, fs, divider, frame_ns, origin_ns, inputs.box_lead_s, notes, columns)
     if method is None:
         method = "host_clock"
         bias = _map_by_host_clock(runs, parts, fs, inputs.delay_s, notes, columns)
     genlock, audio_sample, audio_segment = columns
     for reason, count in notes.unmapped.items():
         notes.warn(f"{count} frame(s) left unmapped: {reason}")
-    verdict, bound = assess(method, notes.segments, notes.warnings, notes.unmapped, fs)
+    measured = (inputs.box_delay_s if method == "pulse_box" else inputs.audio_delay_s) is not None
+    verdict, bound = assess(method, notes.segments, notes.warnings, notes.unmapped, fs, delay_measured=measured)
     notes.stats["unmapped"] = dict(notes.unmapped)
-    if notes.delays:
-        values = np.array([d for d, _ in notes.delays])
-        weights = np.array([n for _, n in notes.delays], dtype=np.float64)
-        notes.stats["audio_delay_s"] = float(np.sum(values * weights) / np.sum(weights))
-        notes.stats["audio_delay_spread_s"] = float(np.max(values) - np.min(values)) if len(values) > 1 else 0.0
     notes.stats["audio_delay_assumed_s"] = inputs.delay_s
     if notes.in_lost_audio:
         notes.stats["frames_in_lost_audio"] = notes.in_lost_audio
@@ -841,18 +877,36 @@ def _map_by_stretches(runs: list[_Run], stretches: list[_Stretch], inputs: SyncI
     fs, fps = int(inputs.audio.sample_rate), float(inputs.mocap.fps)
     divider = 1 if ltc_only else int(inputs.pulse_divider)
     box = _box_runs(inputs.pulses, origin_ns) if not ltc_only else []
-    clues: list[_Clue] = []
-    if ltc_only:
-        clues += [_Clue("ltc", s.node, 0, "ltc", 0.5, "labels") for s in stretches]
-        clues += _timecode_clues(runs, node="ltc")  # NatNet timecode is the same LTC, stamped by the eSync
-        clues += _pairing_clues(runs, [], stretches, 1, frame_ns, inputs.delay_s, notes)
-    else:
-        clues += _ltc_clues(inputs.audio.ltc, stretches, fps, fs, divider, notes)
-        clues += _timecode_clues(runs)
-        clues += _pairing_clues(runs, box, stretches, divider, frame_ns, inputs.delay_s, notes)
-        clues += _tick_clues(runs, fps)
-        clues += _host_clues(stretches, divider, frame_ns)
-    graph = _solve(clues, stretches, notes)
+    def gather(delay_s: float, scratch: _Notes) -> list[_Clue]:
+        if ltc_only:
+            return ([_Clue("ltc", s.node, 0, "ltc", 0.5, "labels") for s in stretches]
+                    + _timecode_clues(runs, node="ltc")  # NatNet timecode is the same LTC, stamped by the eSync
+                    + _pairing_clues(runs, [], stretches, 1, frame_ns, delay_s, scratch))  # fmt: skip
+        return (_ltc_clues(inputs.audio.ltc, stretches, fps, fs, divider, scratch) + _timecode_clues(runs)
+                + _pairing_clues(runs, box, stretches, divider, frame_ns, delay_s, scratch, inputs.box_lead_s) + _tick_clues(runs, fps)
+                + _host_clues(stretches, divider, frame_ns))  # fmt: skip
+
+    delay_s = inputs.delay_s
+    first = _Notes()
+    clues = gather(delay_s, first)
+    graph = _solve(clues, stretches, first)
+    measured = _measured_delay(clues, graph, delay_s, frame_ns)
+    if measured is not None and measured[1] == "labels" and abs(measured[0] - delay_s) > 0.1e-3:
+        # LTC measured the audio path's delay: pair the stretches it does not cover with it
+        delay_s = measured[0]
+        first = _Notes()
+        clues = gather(delay_s, first)
+        graph = _solve(clues, stretches, first)
+        measured = _measured_delay(clues, graph, delay_s, frame_ns) or measured
+    for w in first.warnings:
+        notes.warn(w)
+    notes.stats.update(first.stats)
+    if measured is not None:
+        notes.stats["audio_delay_s"], notes.stats["audio_delay_measured_by"] = measured
+    notes.stats["audio_delay_used_s"] = delay_s
+    box_measured = _measured_delay(clues, graph, inputs.box_lead_s, frame_ns, source="pulse_box")
+    if box_measured is not None:
+        notes.stats["box_delay_s"], notes.stats["box_delay_measured_by"] = box_measured
     # The reference: the component that holds the most frames.
     weight: dict[str, int] = {}
     for run in runs:
@@ -921,6 +975,32 @@ def _map_by_stretches(runs: list[_Run], stretches: list[_Stretch], inputs: SyncI
             notes.stats.setdefault("lock_lost_detected_at_s", ((s.offset + detected * divider) - g_origin) * frame_ns / 1e9)
             notes.warn(f"word-clock lock lost near {onset_s:.2f} s ({ppm:+.1f} ppm, noticed {delay:.2f} s later): "
                        "mapped by the measured edges from there")  # fmt: skip
+
+
+def _measured_delay(clues: list[_Clue], graph: _Offsets, assumed_s: float, frame_ns: float,
+                    source: str = "natnet") -> tuple[float, str] | None:  # fmt: skip
+    """The delay (s) the ``source`` pairings measured against the audio, where their offset is known to be right.
+
+    With ``assumed_s`` the delay the pairing was centred on, the measured one is ``assumed −
+    (measured offset − true offset) · period``. ``(delay s, "labels")`` when LTC or NatNet
+    timecode vouch for the offsets, ``(delay s, "pairing")`` when only the pairings themselves
+    do (a delay more than half a period off what was assumed cannot be seen then); None
+    without such a pairing.
+    """
+    labels = getattr(graph, "labels", None)
+    found: dict[str, list[float]] = {"labels": [], "pairing": []}
+    for c in clues:
+        if c.source != source or c.measured is None:
+            continue
+        by_labels = labels.implied(c.a, c.b) if labels is not None else None
+        true = by_labels if by_labels is not None else graph.implied(c.a, c.b)
+        if true is None or (by_labels is None and abs(c.measured - true) > 0.5):
+            continue
+        found["labels" if by_labels is not None else "pairing"].append(assumed_s - (c.measured - true) * frame_ns / 1e9)
+    for kind in ("labels", "pairing"):
+        if found[kind]:
+            return float(np.median(found[kind])), kind
+    return None
 
 
 def _count_unplaced(g: np.ndarray, stretches: list[_Stretch], notes: _Notes) -> None:
@@ -1021,27 +1101,22 @@ def _ltc_stretches(a: AudioLog, parts: list[_AudioPart], fps: float, origin_ns: 
 
 
 def _map_by_pulse_box(runs: list[_Run], parts: list[_AudioPart], p: PulseLog, ratio: Fraction, fs: int, divider: int,
-                      frame_ns: float, origin_ns: int, audio_delay_s: float, notes: _Notes, columns) -> None:  # fmt: skip
-    """Box pulses → host time (under the serial arrivals) → audio samples (through the block log, less its delay)."""
-    model, pulse_j, pulse_host = _pulse_box_model(p, parts, ratio, fs, origin_ns, audio_delay_s, notes)
+                      frame_ns: float, origin_ns: int, box_delay_s: float, notes: _Notes, columns) -> None:  # fmt: skip
+    """Box pulses → host time (under the serial arrivals) → audio samples (through the block log, less the box delay)."""
+    model, pulse_j, pulse_host = _pulse_box_model(p, parts, ratio, fs, origin_ns, box_delay_s, notes)
     genlock, audio_sample, audio_segment = columns
-    pulse_line = robust.siegel_fit(pulse_host, pulse_j.astype(np.float64))
-    period = frame_ns
+    line_host = (np.asarray(p.host_ns, np.int64) - origin_ns).astype(np.float64)
+    index = np.asarray(p.index, np.int64)
     row = 0
     paired = []
     for run in runs:
         rows = slice(row, row + len(run.frames))
         row += len(run.frames)
-        if run.host_fit is None:
-            notes.leave_unmapped(f"mocap run {run.number} has too few frames to pair", len(run.frames))
-            continue
-        hosts = run.host_fit(run.frames.astype(np.float64))
-        lo, hi = np.floor(pulse_line(np.min(hosts))) - 2, np.ceil(pulse_line(np.max(hosts))) + 2
-        grid = np.arange(lo, hi + 1)
         late_ns = (NETWORK_S + (0.0 if run.latency_known else MOTIVE_PIPELINE_S)) * 1e9  # against the box: no audio path
         try:
-            res = counting.resolve_offset(hosts - late_ns, pulse_line.inverse(grid), period,
-                                          a_counter=run.frames, b_counter=(grid * divider).astype(np.int64))  # fmt: skip
+            # each frame against the box's own lines (both sharp, both on host time): no line through either, so a
+            # jump of the genlock against the host clock moves both alike
+            res = _pair(run.exposure_ns, run.frames, line_host, index * divider, frame_ns, late_ns / frame_ns)
         except counting.AmbiguityError as exc:
             notes.warn(f"mocap run {run.number} (frames {int(run.frames[0])}..{int(run.frames[-1])}) not paired with pulses: {exc}")
             notes.leave_unmapped(f"mocap run {run.number} could not be paired with the pulse box", len(run.frames))
@@ -1053,12 +1128,13 @@ def _map_by_pulse_box(runs: list[_Run], parts: list[_AudioPart], p: PulseLog, ra
         genlock[rows] = (j - j_origin) * divider * frame_ns / 1e9
         audio_sample[rows] = position
         audio_segment[rows] = which
+        notes.leave_unmapped("between pieces the pulse box could not place", int(np.count_nonzero(np.isnan(position) & model.inside(j))))
         notes.segments.append(Segment("mocap", rows.start, rows.stop - 1, "locked", phase=float(res.offset), points=len(run.frames),
                                       note=f"frame {int(run.frames[0])} ↔ pulse {int(run.frames[0] + res.offset)} (margin {res.margin:.2f})"))  # fmt: skip
 
 
 class _BoxModel:
-    """Box pulse index → recorded sample, per audio part (exact ratio, phase through host time)."""
+    """Box pulse index → recorded sample, per piece (exact ratio, phase through host time)."""
 
     def __init__(self, pieces: list[tuple[int, int, float, float, float, float]]):
         self.pieces = pieces  # (first j, last j, phase, ratio, first sample, stop sample)
@@ -1068,15 +1144,41 @@ class _BoxModel:
         which = np.full(len(j), -1)
         for number, (j0, j1, phase, r, first, stop) in enumerate(self.pieces):
             p = phase + r * j
-            inside = (p >= first) & (p < stop)
+            inside = (j >= j0 - 0.5) & (j <= j1 + 0.5) & (p >= first) & (p < stop)
             out[inside] = p[inside]
             which[inside] = number
         return out, which
 
+    def inside(self, j: np.ndarray) -> np.ndarray:
+        """Pulse indices between the first piece's start and the last one's end."""
+        if not self.pieces:
+            return np.zeros(len(j), bool)
+        return (j >= min(p[0] for p in self.pieces)) & (j <= max(p[1] for p in self.pieces))
+
+
+def _steps(residual: np.ndarray, threshold: float) -> list[int]:
+    """Where a piecewise-constant residual jumps by more than ``threshold`` (indices of the first point after)."""
+    if len(residual) < 16:
+        return []
+    from scipy.ndimage import median_filter
+
+    smooth = median_filter(residual, size=15, mode="nearest")
+    jumps = np.flatnonzero(np.abs(np.diff(smooth)) > threshold) + 1
+    out: list[int] = []
+    for k in jumps.tolist():  # one cut per jump (a median filter's step spreads over a few points)
+        if not out or k - out[-1] > 8:
+            out.append(k)
+    return out
+
 
 def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, sample_rate: int, origin_ns: int,
-                     audio_delay_s: float, notes: _Notes) -> tuple[_BoxModel, np.ndarray, np.ndarray]:  # fmt: skip
-    """Per audio part, the box's pulses placed in the samples through host time: the exact ratio and a phase."""
+                     box_delay_s: float, notes: _Notes) -> tuple[_BoxModel, np.ndarray, np.ndarray]:  # fmt: skip
+    """Per audio part, the box's pulses placed in the samples through host time: the exact ratio and a phase.
+
+    Inside a part the phase may step (samples lost with no flag, or the genlock and the host
+    clock parted): each stretch between steps gets a phase of its own, and the pulses at a
+    step are left out.
+    """
     index = np.asarray(p.index, np.int64)
     box_us = np.asarray(p.box_us, np.int64).astype(np.float64)
     host = (np.asarray(p.host_ns, np.int64) - origin_ns).astype(np.float64)
@@ -1087,27 +1189,53 @@ def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, samp
     j = index[longest]
     fit = robust.lower_envelope_fit(box_us[longest], host[longest])
     edge_host = np.asarray(fit(box_us[longest]), dtype=np.float64)
+    line_host = host[longest]
     r = float(ratio)
     pieces = []
     previous_phase = None
     for part in parts:
-        # the blocks' host times are late by the audio path's delivery delay: a pulse at host t is in sample n(t + delay)
-        n = np.asarray(part.host_fit.inverse(edge_host + audio_delay_s * 1e9), dtype=np.float64)
-        inside = (n >= part.first_sample) & (n < part.stop_sample)
+        # the audio sees a pulse box_delay later than the box's lines do: a pulse at host t is in sample n(t + delay)
+        n_line = np.asarray(part.host_fit.inverse(line_host + box_delay_s * 1e9), dtype=np.float64)
+        inside = (n_line >= part.first_sample) & (n_line < part.stop_sample)
         if inside.sum() < MIN_EDGES:
             continue
-        phase = counting.fit_phase(j[inside], n[inside], ratio)
-        residual = n[inside] - (phase.phase + r * j[inside])
-        pieces.append((int(j[inside][0]), int(j[inside][-1]), float(phase.phase), r, float(part.first_sample), float(part.stop_sample)))
-        if previous_phase is not None:
-            lost = float(previous_phase - phase.phase)
-            if abs(lost) >= 0.5:
-                notes.gaps.append({"stream": "audio", "at_sample": float(part.first_sample), "missing_samples": lost,
-                                   "cause": "discontinuity", "measured_by": "pulse_box"})  # fmt: skip
-        previous_phase = phase.phase
-        notes.segments.append(Segment("audio", part.first_sample, part.stop_sample - 1, "locked", phase=float(phase.phase), slope=r,
-                                      slope_ppm=float(phase.slope_ppm), residual_rms_s=float(np.sqrt(np.mean(residual**2)) / sample_rate),
-                                      points=int(inside.sum()), note="phase from the pulse box through host time"))  # fmt: skip
+        # steps are found on the lines' own arrivals (the box clock's fit would smooth a jump of the genlock away)
+        jj, nn = j[inside], n_line[inside]
+        cuts = [0] + _steps(nn - r * jj, max(0.002 * sample_rate, 0.25 * r)) + [len(jj)]
+        us_in, host_in = box_us[longest][inside], line_host[inside]
+        for c0, c1 in zip(cuts[:-1], cuts[1:]):
+            lo, hi = c0 + (4 if c0 else 0), c1 - (4 if c1 < len(jj) else 0)  # the pulses at a step are left out
+            if hi - lo < MIN_EDGES:
+                continue
+            js = jj[lo:hi]
+            # the box clock under the line arrivals of this piece alone: a step of the genlock against host time
+            # (which the simulated rig shows where samples were lost unflagged) does not bend it
+            # pulses near a step belong to neither side (the genlock's instants in lost samples all arrive at the
+            # moment of the loss): keep the ones on the piece's own line
+            res = nn[lo:hi] - r * js
+            on_line = np.abs(res - np.median(res)) < max(0.002 * sample_rate, 0.25 * r) / 2
+            if c0 or c1 < len(jj):
+                keep = np.flatnonzero(on_line)
+                if len(keep) < MIN_EDGES:
+                    continue
+                lo, hi = lo + int(keep[0]), lo + int(keep[-1]) + 1
+                js = jj[lo:hi]
+            piece_fit = fit if len(cuts) == 2 else robust.lower_envelope_fit(us_in[lo:hi], host_in[lo:hi])
+            ns = np.asarray(part.host_fit.inverse(np.asarray(piece_fit(us_in[lo:hi])) + box_delay_s * 1e9), dtype=np.float64)
+            phase = counting.fit_phase(js, ns, ratio)
+            residual = ns - (phase.phase + r * js)
+            first = float(part.first_sample) if c0 == 0 else float(phase.phase + r * js[0])
+            stop = float(part.stop_sample) if c1 == len(jj) else float(phase.phase + r * js[-1]) + 1e-6
+            pieces.append((int(js[0]), int(js[-1]), float(phase.phase), r, first, stop))
+            if previous_phase is not None:
+                lost = float(previous_phase - phase.phase)
+                if abs(lost) >= 0.5:
+                    notes.gaps.append({"stream": "audio", "at_sample": first, "missing_samples": lost,
+                                       "cause": "discontinuity" if c0 == 0 else "unflagged", "measured_by": "pulse_box"})  # fmt: skip
+            previous_phase = phase.phase
+            notes.segments.append(Segment("audio", int(first), int(stop) - 1, "locked", phase=float(phase.phase), slope=r,
+                                          slope_ppm=float(phase.slope_ppm), residual_rms_s=float(np.sqrt(np.mean(residual**2)) / sample_rate),
+                                          points=len(js), note="phase from the pulse box through host time"))  # fmt: skip
     missing = int(j[-1] - j[0] + 1 - len(j))
     if missing:
         notes.warn(f"the pulse box log misses {missing} pulse(s)")

@@ -27,9 +27,12 @@ method             bound (every mapped frame, mid-exposure ↔ audio sample)
                    assumes the LTC frame starts at the mid-exposure of the mocap frame it
                    labels with subframe 0 (the sync generator's LTC-to-video phase; a
                    constant that a pulse channel measures and LTC alone cannot).
-``pulse_box``      :data:`PULSE_BOX_BOUND_S`: the box's pulses reach the audio only through
-                   host time (its serial lines, the audio callbacks), each fitted under its
-                   arrivals; what is left is the difference of the two paths' latency floors.
+``pulse_box``      :data:`PULSE_BOX_BOUND_S` (0.5 ms) when the audio path's delivery delay
+                   is configured as measured (``[rates] audio_delay_ms``), else
+                   :data:`PULSE_BOX_UNMEASURED_BOUND_S` (2 ms): the box's pulses reach the
+                   audio only through host time (its serial lines, the audio callbacks), each
+                   fitted under its arrivals; what is left is the difference of the two
+                   paths' latency floors, which is that delay.
 ``host_clock``     :data:`HOST_CLOCK_BOUND_S`: no genlock evidence; both streams against
                    host time. The constant latency floors of the paths are not observable.
 =================  =========================================================================
@@ -51,36 +54,42 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 
-__all__ = ["HOST_CLOCK_BOUND_S", "LTC_BOUND_SAMPLES", "PULSE_BOX_BOUND_S", "SYNC_CHANNEL_BOUND_S", "VERDICTS", "assess", "bound_s",
-           "format_bound"]
+__all__ = ["HOST_CLOCK_BOUND_S", "LTC_BOUND_SAMPLES", "PULSE_BOX_BOUND_S", "PULSE_BOX_UNMEASURED_BOUND_S", "SYNC_CHANNEL_BOUND_S",
+           "VERDICTS", "assess", "bound_s", "format_bound"]
 
 VERDICTS = ("locked", "degraded", "unlocked")
 SYNC_CHANNEL_BOUND_S = 1e-6
 LTC_BOUND_SAMPLES = 1.0
 PULSE_BOX_BOUND_S = 0.5e-3
+PULSE_BOX_UNMEASURED_BOUND_S = 2e-3
 HOST_CLOCK_BOUND_S = 20e-3
 
 # Warnings that mean the evidence itself was imperfect (the verdict drops to degraded).
-_DEGRADING = ("off the pulse grid", "missing on the sync channel", "not paired", "disagrees", "could not be decided",
-              "lock lost", "left unmapped")  # fmt: skip
+_DEGRADING = ("off the pulse grid", "missing on the sync channel", "disagrees", "could not be decided", "lock lost",
+              "left unmapped")  # fmt: skip
 
 
-def bound_s(method: str, sample_rate: int) -> float:
-    """The largest alignment error (s) the method promises for any mapped frame."""
+def bound_s(method: str, sample_rate: int, *, delay_measured: bool = True) -> float:
+    """The largest alignment error (s) the method promises for any mapped frame.
+
+    ``delay_measured``: the audio path's delivery delay was configured from a measurement
+    (it matters to the pulse box only).
+    """
     if method == "sync_channel":
         return SYNC_CHANNEL_BOUND_S
     if method == "ltc":
         return LTC_BOUND_SAMPLES / sample_rate
     if method == "pulse_box":
-        return PULSE_BOX_BOUND_S
+        return PULSE_BOX_BOUND_S if delay_measured else PULSE_BOX_UNMEASURED_BOUND_S
     if method == "host_clock":
         return HOST_CLOCK_BOUND_S
     raise ValueError(f"unknown sync method {method!r}")
 
 
-def assess(method: str, segments: Iterable, warnings: Iterable[str], unmapped: Mapping[str, int], sample_rate: int) -> tuple[str, float]:
+def assess(method: str, segments: Iterable, warnings: Iterable[str], unmapped: Mapping[str, int], sample_rate: int, *,
+           delay_measured: bool = True) -> tuple[str, float]:  # fmt: skip
     """``(verdict, bound_s)`` of a sync map made by ``method`` with these audio segments, warnings and unmapped frames."""
-    bound = bound_s(method, sample_rate)
+    bound = bound_s(method, sample_rate, delay_measured=delay_measured)
     if method == "host_clock":
         return "unlocked", bound
     modes = {s.mode for s in segments if s.kind == "audio"}
