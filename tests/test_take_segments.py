@@ -252,6 +252,8 @@ def test_pulse_segments_are_concatenated(segmented, tmp_path):
     copy = copy_of(take_dir, tmp_path)
     manifest = read_manifest(copy)
     manifest["audio"]["sync_column"] = None  # no sync channel: the pulse box is the evidence
+    # the box's delay against the audio, as the take with its sync channel measured it ([rates] box_delay_ms)
+    manifest["rates"]["box_delay_ms"] = SyncMap.load(take_dir).stats["box_delay_s"] * 1e3
     (copy / MANIFEST).write_text(json.dumps(manifest))
     m = finalize(copy)
     sm = SyncMap.load(copy)

@@ -71,18 +71,32 @@ def test_missing_and_extra_edges_are_survived_and_reported(faulty):
     assert sm.verdict == "degraded"
 
 
+def box_delay(take, edges) -> float:
+    """What a lab measures once, on a take with the sync channel: how much later the audio sees a pulse than the box."""
+    sm = compute_sync_map(inputs(take, edges, box(take)))
+    assert sm.stats["box_delay_measured_by"] == "pairing"
+    return sm.stats["box_delay_s"]
+
+
 def test_unplugged_sync_channel_falls_back_to_the_pulse_box(faulty):
-    take, _ = faulty
-    sm = compute_sync_map(inputs(take, np.zeros(0), box(take)))
-    assert sm.method == "pulse_box" and sm.verdict == "degraded"
-    assert any("unplugged" in w for w in sm.warnings)
+    take, edges = faulty
+    unmeasured = compute_sync_map(inputs(take, np.zeros(0), box(take)))
+    assert unmeasured.method == "pulse_box" and unmeasured.verdict == "degraded" and unmeasured.bound_s == 2e-3
+    assert any("unplugged" in w for w in unmeasured.warnings)
+    assert np.max(np.abs(errors_us(take, unmeasured))) < 2000.0
+    measured = inputs(take, np.zeros(0), box(take))
+    measured.box_delay_s = box_delay(take, edges)
+    sm = compute_sync_map(measured)
+    assert sm.bound_s == 0.5e-3 and np.max(np.abs(errors_us(take, sm))) < 500.0
     assert np.sqrt(np.mean(errors_us(take, sm) ** 2)) < 100.0
 
 
 def test_a_stuck_pulse_box_is_reported_and_the_lock_carries_the_phase(faulty):
-    take, _ = faulty
+    take, edges = faulty
     keep = take.pulse_index < 90 * 20  # the box stops after 20 s
-    sm = compute_sync_map(inputs(take, None, box(take, keep)))
+    stuck = inputs(take, None, box(take, keep))
+    stuck.box_delay_s = box_delay(take, edges)
+    sm = compute_sync_map(stuck)
     assert sm.method == "pulse_box"
     assert any("reported nothing" in w for w in sm.warnings)
     assert np.sqrt(np.mean(errors_us(take, sm) ** 2)) < 100.0

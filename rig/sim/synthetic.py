@@ -90,7 +90,7 @@ class SyntheticSpec:
     drift_ppm: float = 0.0
     drift_onset_s: float | None = None
     callback_delay_s: float = 0.0004  # mean extra delay of the audio callback after its block
-    audio_delay_s: float = 0.0012  # the audio path's delivery delay: the earliest a callback runs after its block
+    audio_delay_s: float = 0.0003  # the audio path's delivery delay: the earliest a callback runs after its block
     # host and box clocks
     host_ppm: float = 30.0
     box_ppm: float = -15.0

@@ -407,20 +407,30 @@ def _block_host_fit(blocks: tuple[np.ndarray, np.ndarray]) -> robust.LineFit | N
     return robust.lower_envelope_fit(*blocks) if len(blocks[0]) >= 3 else None
 
 
-def _smoothed(j: np.ndarray, e: np.ndarray, half: int = UNLOCKED_HALF_WINDOW) -> np.ndarray:
-    """Each edge replaced by a least-squares line through its ±``half`` neighbours, evaluated there."""
+def _smoothed(j: np.ndarray, e: np.ndarray, spacing: float, half: int = UNLOCKED_HALF_WINDOW, chunk: int = 4096) -> np.ndarray:
+    """Each edge replaced by a least-squares line through its ±``half`` neighbours, evaluated there.
+
+    Vectorised with running sums, chunk by chunk, on small numbers: the residual from the
+    nominal grid against the index within the chunk (so sums of squares stay exact enough).
+    """
     n = len(e)
     if n < 5:
         return e.astype(np.float64)
-    x = j.astype(np.float64)
     out = np.empty(n)
-    for i in range(n):
-        a, b = max(0, i - half), min(n, i + half + 1)
-        xs, ys = x[a:b] - x[i], e[a:b]
-        xm, ym = xs.mean(), ys.mean()
-        sxx = float(np.sum((xs - xm) ** 2))
-        slope = float(np.sum((xs - xm) * (ys - ym)) / sxx) if sxx > 0 else 0.0
-        out[i] = ym - slope * xm
+    i = np.arange(n)
+    for c0 in range(0, n, chunk):
+        c1 = min(n, c0 + chunk)
+        lo, hi = max(0, c0 - half), min(n, c1 + half)
+        x = (j[lo:hi] - j[lo]).astype(np.float64)
+        y = e[lo:hi] - spacing * x - e[lo]
+        cs = [np.r_[0.0, np.cumsum(v)] for v in (np.ones_like(x), x, y, x * x, x * y)]
+        a = np.maximum(i[c0:c1] - half, 0) - lo
+        b = np.minimum(i[c0:c1] + half + 1, n) - lo
+        m, sx, sy, sxx, sxy = (c[b] - c[a] for c in cs)
+        den = m * sxx - sx * sx
+        slope = np.where(den > 0, (m * sxy - sx * sy) / np.where(den > 0, den, 1.0), 0.0)
+        at = x[c0 - lo : c1 - lo]
+        out[c0:c1] = (sy - slope * sx) / m + slope * at + spacing * at + e[lo]
     return out
 
 
@@ -456,7 +466,6 @@ def _stretches(a: AudioLog, parts: list[_AudioPart], ratio: Fraction, divider: i
             valid_from = float(part.first_sample) if first_in_part else float(es[0])
             valid_to = float(part.stop_sample) if last_in_part else float(es[-1]) + 1e-6
             if len(es) < 2:
-                notes.leave_unmapped("a stretch of the sync channel too short to fit", 0)
                 continue
             blocks = _blocks_inside(a, origin_ns, valid_from, valid_to + float(ratio))
             gap_before = "" if first_in_part and not out else ("flagged" if first_in_part else "unflagged")
@@ -496,7 +505,7 @@ def _model_stretch(s: _Stretch, ratio: Fraction, fs: int, pulse_rate: float, not
                                           points=len(js)))  # fmt: skip
         else:
             free = robust.siegel_fit(js, es)
-            s.pieces.append((int(js[0]), int(js[-1]), "unlocked", (js.astype(np.float64), _smoothed(js, es))))
+            s.pieces.append((int(js[0]), int(js[-1]), "unlocked", (js.astype(np.float64), _smoothed(js, es, float(ratio)))))
             notes.segments.append(Segment("audio", int(es[0]), int(es[-1]), "unlocked", slope=free.slope,
                                           slope_ppm=(free.slope / float(ratio) - 1) * 1e6, points=len(js),
                                           note="word clock not locked: positions follow the measured edges (sliding line)"))  # fmt: skip
