@@ -159,7 +159,7 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def rig_config(root: Path, fps: float, tag: str):
+def rig_config(root: Path, fps: float, tag: str, faults: str = "", truth: Path | None = None):
     from rig.coordinator.config import parse_config
 
     text = f"""
@@ -182,7 +182,8 @@ natnet_version = "4.1"
 audio = "jack"
 jack_server = "rig-soak-{tag}"
 seed = 0
-"""
+faults = "{faults}"
+""" + (f'truth = "{truth}"\n' if truth is not None else "")
     return parse_config(text, source="<record_soak>")
 
 
@@ -212,14 +213,16 @@ def _sent(sim) -> int | None:
     return None if motive is None else motive.stats.frames
 
 
-def record_live(root: Path, fps: float, seconds: float, label: str, *, keep: bool, with_parts: bool = False) -> dict:
-    """One take of ``seconds`` on the simulated rig at ``fps``; the figures of the take."""
+def record_live(root: Path, fps: float, seconds: float, label: str, *, keep: bool, with_parts: bool = False,
+                faults: str = "") -> dict:  # fmt: skip
+    """One take of ``seconds`` on the simulated rig at ``fps``; the figures of the take (and the judge's, from the truth)."""
     from rig.cli.simdevices import start_simulated_devices
     from rig.coordinator import Coordinator
 
     tag = f"{os.getpid()}-{label}"
     group = f"239.255.{80 + os.getpid() % 16}.{10 + (os.getpid() + int(fps)) % 240}"
-    config = rig_config(root, fps, tag)
+    truth = root / f"truth-{label}-{time.strftime('%Y%m%d-%H%M%S')}"
+    config = rig_config(root, fps, tag, faults, truth)
     print(f"[{label}] simulated rig at {fps:g} fps, two performers, 3-channel 48 kHz JACK audio, pulse box; "
           f"one take of {seconds:g} s", flush=True)  # fmt: skip
     sim, devices = start_simulated_devices(config, command_port=0, data_port=free_udp_port(), multicast_group=group)
@@ -351,6 +354,7 @@ def record_live(root: Path, fps: float, seconds: float, label: str, *, keep: boo
     except OSError:
         pass
     out["events"] = events
+    out["judged"] = judge_take(truth, take_path, sync)
     # CPU over the take past its first seconds; RSS at the baseline and the growth after it
     names = [n for n in samples[0] if n != "t"]
     cpu = {}
@@ -540,6 +544,22 @@ def build_finalize_take(cache: Path, minutes: float, seed: int = 0) -> Path:
     return take_dir
 
 
+def judge_take(truth: Path, take_dir: Path, sync: dict) -> dict | None:
+    """The take's sync map against the simulator's truth (rig.sim.judge: by the recorded audio's content)."""
+    from rig.sim.judge import Judge
+    from rig.take.syncmap import SyncMap
+
+    try:
+        judge = Judge.load(truth, take_dir)
+        sm = SyncMap.load(take_dir)
+    except (OSError, ValueError) as exc:
+        return {"error": str(exc)}
+    check = judge.check(sm.frame_number, sm.mocap_segment, sm.audio_sample)
+    return {"verdict": sm.verdict, "bound_s": sm.bound_s, "max_error_s": check.max_error_s, "outside": check.outside(sm.bound_s),
+            "mapped": check.mapped, "recordable": check.recordable, "rows": check.rows,
+            "audio_gaps": sync.get("audio_gaps"), "samples_lost": sync.get("samples_lost")}  # fmt: skip
+
+
 def time_finalize(take_dir: Path) -> dict:
     """Wall time of ``finalize(take)``, then of its parts called one by one (same order, same inputs)."""
     from rig.take import lifecycle as L
@@ -600,6 +620,7 @@ def main() -> int:
     parser.add_argument("--root", help="storage root and cache of the generated finalize take")
     parser.add_argument("--json", help="also write the figures here")
     parser.add_argument("--keep", action="store_true", help="keep the live takes (they are deleted after measuring)")
+    parser.add_argument("--faults", default="", help="faults of the soak take (rig.sim.faults), e.g. xrun@60,overflow@120:2")
     args = parser.parse_args()
     root = Path(args.root or Path(tempfile.gettempdir()) / "rig-record-soak").resolve()
     root.mkdir(parents=True, exist_ok=True)
@@ -636,7 +657,8 @@ def main() -> int:
                            f"{cpu:.2f} %" if cpu is not None else "n/a"))  # fmt: skip
             print()
         with stderr_to(log_path):
-            r = record_live(live, args.fps, args.minutes * 60.0, f"soak{int(args.fps)}", keep=args.keep, with_parts=True)
+            r = record_live(live, args.fps, args.minutes * 60.0, f"soak{int(args.fps)}", keep=args.keep, with_parts=True,
+                            faults=args.faults)  # fmt: skip
         figures["soak"] = r
         s, mf = r["stop_summary"], r["manifest"]
         print()
@@ -662,6 +684,16 @@ def main() -> int:
         line(f"{p}.audio_overflows", mf["audio_overflows"], "0")
         line(f"{p}.audio", f"{mf['audio_seconds']} s, {mf['audio_blocks']} blocks, {mf['sync_edges']} sync edges")
         line(f"{p}.sync_verdict", f"{mf['sync_verdict']} by {mf['sync_method']}, {mf['mapped_frames']} frames mapped")
+        jd = r.get("judged") or {}
+        if "max_error_s" in jd:
+            share = jd["mapped"] / jd["recordable"] if jd["recordable"] else float("nan")
+            line(f"{p}.sync_against_truth", f"bound {jd['bound_s'] * 1e6:g} µs, max error {jd['max_error_s'] * 1e6:.4f} µs, "
+                 f"{jd['outside']} outside the bound, {jd['mapped']} of {jd['recordable']} recordable frames mapped ({share:.2%}); "
+                 f"audio gaps {jd['audio_gaps']} ({jd['samples_lost']} samples lost)", "0 outside, >= 99 % mapped")  # fmt: skip
+            checks.append(("sync within its bound against the truth", jd["outside"] == 0 and share >= 0.99,
+                           f"{jd['outside']} outside, {share:.2%} mapped"))  # fmt: skip
+        elif jd:
+            line(f"{p}.sync_against_truth", jd.get("error"))
         if mf["warnings"]:
             line(f"{p}.warnings", mf["warnings"])
         if r["events"]:

@@ -104,6 +104,10 @@ AUDIO_DELAY_S = 0.3e-3
 # take with a sync channel (``stats["box_delay_s"]``: how much later the audio sees a pulse than
 # the box's lines) and configured as ``SyncInputs.box_delay_s`` for takes with the box alone.
 BOX_DELAY_S = 0.0
+BOX_UNLOCKED_PPM = 2.0  # free slope of the positions through the pulse box, against the exact ratio, beyond which it is unlocked
+BOX_UNLOCKED_S = 0.1e-3  # ... or the span of their smoothed phase beyond which it is
+BOX_SMOOTH_S = 2.0  # the running median through the pulse box's positions where the word clock is not locked
+FLOOR_WINDOW_S = 4.0  # the running floor of the audio callbacks' lateness, where it bends off its line
 NETWORK_S = 0.1e-3
 MOTIVE_PIPELINE_S = 5.5e-3
 PAIR_MARGIN = 0.1  # periods from the rounding boundary a host-time pairing needs
@@ -295,6 +299,40 @@ class _AudioPart:
     host_fit: robust.LineFit  # recorded sample → host ns, under the callback times
     flagged_start: bool  # a discontinuity flag (overflow, restart) opens this part
     blocks: slice
+    curve: tuple[np.ndarray, np.ndarray] | None = None  # (host ns, sample) under the callbacks where they bend off the line
+
+    def sample_at(self, host_ns: np.ndarray) -> np.ndarray:
+        """The recorded sample captured at host time ``host_ns``: on the line, or on the floor curve where the audio's
+        clock bent away from it (a word clock lost: a free crystal against the host's)."""
+        if self.curve is None:
+            return np.asarray(self.host_fit.inverse(host_ns), dtype=np.float64)
+        hosts, samples = self.curve
+        out = np.interp(host_ns, hosts, samples)
+        slope = 1.0 / self.host_fit.slope
+        return out + np.where(host_ns < hosts[0], (host_ns - hosts[0]) * slope, 0.0) + np.where(host_ns > hosts[-1], (host_ns - hosts[-1]) * slope, 0.0)
+
+
+def _floor_curve(ends: np.ndarray, host: np.ndarray, fit: robust.LineFit, sample_rate: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The callbacks' floor as a curve (host ns, sample) when it bends off the line by more than :data:`BOX_UNLOCKED_S`.
+
+    Each block's lateness over the line, its running low quantile over :data:`FLOOR_WINDOW_S`
+    of blocks: a kink (the audio's clock let go of the genlock, so it runs on a crystal of its
+    own against the host's) shows as a floor that walks away; a locked one stays flat and the
+    line is kept (it is the better estimate then).
+    """
+    n = len(ends)
+    per_s = n / max((ends[-1] - ends[0]) / sample_rate, 1e-9)
+    width = int(FLOOR_WINDOW_S * per_s) | 1
+    if n < 3 * width:
+        return None
+    late = host - np.asarray(fit(ends), dtype=np.float64)
+    from scipy.ndimage import percentile_filter
+
+    floor = percentile_filter(late, 5, size=width, mode="nearest")
+    if np.ptp(floor) * 1e-9 < BOX_UNLOCKED_S:
+        return None
+    floor -= np.quantile(late - floor, 0.02)  # back onto the line's own floor
+    return np.asarray(fit(ends), dtype=np.float64) + floor, ends.astype(np.float64)
 
 
 def _audio_parts(a: AudioLog, origin_ns: int) -> list[_AudioPart]:
@@ -307,7 +345,8 @@ def _audio_parts(a: AudioLog, origin_ns: int) -> list[_AudioPart]:
         if b1 - b0 < 3:
             continue
         fit = robust.lower_envelope_fit(ends[b0:b1], host[b0:b1])
-        parts.append(_AudioPart(int(a.block_first_sample[b0]), int(ends[b1 - 1]), fit, bool(b0 in set(starts.tolist())), slice(int(b0), int(b1))))
+        parts.append(_AudioPart(int(a.block_first_sample[b0]), int(ends[b1 - 1]), fit, bool(b0 in set(starts.tolist())),
+                                slice(int(b0), int(b1)), _floor_curve(ends[b0:b1], host[b0:b1], fit, a.sample_rate)))  # fmt: skip
     return parts
 
 
@@ -339,6 +378,11 @@ class _Stretch:
 
     def host_of(self, positions: np.ndarray) -> np.ndarray:
         return np.asarray(self.host(positions), dtype=np.float64)
+
+    @property
+    def locked(self) -> bool:
+        """The word clock held over the whole stretch (every piece on the exact ratio)."""
+        return bool(self.pieces) and all(mode == "locked" for *_, mode, _ in self.pieces)
 
     def samples_per_frame(self) -> float:
         """The stretch's own samples per frame-grid step (robust free slope of its edges)."""
@@ -376,8 +420,9 @@ class _Stretch:
     def position(self, jf: np.ndarray) -> np.ndarray:
         """Recorded sample position of fractional pulse indices ``jf`` (NaN outside the pieces)."""
         out = np.full(len(jf), np.nan)
+        pad = 0.5 * (self.spacing if self.labels is not None else 1.0)  # half a step of the stretch's own index
         for j0, j1, mode, model in self.pieces:
-            inside = (jf >= j0 - 0.5) & (jf <= j1 + 0.5)
+            inside = (jf >= j0 - pad) & (jf <= j1 + pad)
             if not np.any(inside):
                 continue
             if mode == "locked":
@@ -701,9 +746,10 @@ def _pairing_clues(runs: list[_Run], box: list[tuple[np.ndarray, np.ndarray]], s
             except counting.AmbiguityError as exc:
                 notes.warn(f"mocap run {run.number} not paired with audio stretch {s.number} by host time: {exc}")
                 continue
+            # the delay is measured where the audio's clock held (a line through its callbacks is then true)
             clues.append(_Clue(run.node, s.node, int(res.offset), "natnet", res.margin,
                                f"frames {int(frames[0])}..{int(frames[-1])}, margin {res.margin:.2f}",
-                               res.offset + res.fraction if run.latency_known else None))  # fmt: skip
+                               res.offset + res.fraction if run.latency_known and s.locked else None))  # fmt: skip
         for b, (index, host_all) in enumerate(box):
             inside = _window(host_all, lo, hi, period_ns)
             if inside.sum() < MIN_PAIRED:
@@ -718,7 +764,7 @@ def _pairing_clues(runs: list[_Run], box: list[tuple[np.ndarray, np.ndarray]], s
                 notes.warn(f"pulse box run {b} not paired with audio stretch {s.number} by host time: {exc}")
                 continue
             clues.append(_Clue(f"box{b}", s.node, int(res.offset), "pulse_box", res.margin, f"margin {res.margin:.2f}",
-                               res.offset + res.fraction * divider))  # fmt: skip
+                               res.offset + res.fraction * divider if s.locked else None))  # fmt: skip
     return clues
 
 
@@ -1093,26 +1139,52 @@ def _ltc_stretches(a: AudioLog, parts: list[_AudioPart], fps: float, origin_ns: 
             blocks = _blocks_inside(a, origin_ns, valid_from, valid_to)
             host = _block_host_fit(blocks)
             gap_before = "" if (c0 == 0 and not out) else ("flagged" if c0 == 0 else "unflagged")
-            # pulse index j counts LTC frames; "frames per pulse" is fps/ltc: positions per mocap frame index below
-            g = counting.exact_multiple(frames_per_ltc, cs)
-            phase = float(np.median(es - float(Fraction(fs) / counting.exact_rate(fps)) * g))
-            spf = float(Fraction(fs) / counting.exact_rate(fps))
+            g = counting.exact_multiple(frames_per_ltc, cs)  # each LTC frame start's frame-grid index (absolute)
             stretch = _Stretch(len(out), p_i, es, (cs - cs[0]).astype(np.int64), valid_from, valid_to, host, blocks, gap_before=gap_before,
                                spacing=float(frames_per_ltc), labels=g.astype(np.float64))  # fmt: skip
-            stretch.pieces = [(-(2**62), 2**62, "locked", (phase, spf))]
-            residual = es - (phase + spf * g.astype(np.float64))
+            _model_ltc_stretch(stretch, g, per_frame_samples, float(Fraction(fs) / counting.exact_rate(fps)), fs, float(rate), notes)
+            out.append(stretch)
+    return out
+
+
+def _model_ltc_stretch(s: _Stretch, g: np.ndarray, per_ltc: Fraction, spf: float, fs: int, ltc_rate: float, notes: _Notes) -> None:
+    """Pieces of an LTC stretch in frame-grid units: the exact ratio with a fitted phase where the word clock held,
+    the measured LTC frame starts (a sliding line through them) where it let go."""
+    j, e = s.j, s.edges
+    states = [(0, True)]
+    if len(e) >= 8:
+        try:
+            report = lock.detect_lock_loss(j, e, per_ltc, pulse_rate=ltc_rate)
+            states = [(int(seg.start), bool(seg.locked)) for seg in report.segments] or states
+            if not report.locked:
+                notes.warn(f"word-clock lock lost in LTC stretch {s.number} ({report.slope_ppm:+.1f} ppm): "
+                           "mapped by the measured LTC frame starts from there")  # fmt: skip
+        except ValueError as exc:
+            log.debug("lock monitor skipped on LTC stretch %d: %s", s.number, exc)
+    cuts = sorted({0, len(e)} | {int(np.searchsorted(j, start)) for start, _ in states})
+    for c0, c1 in zip(cuts[:-1], cuts[1:]):
+        if c1 - c0 < 2:
+            continue
+        gs, es = g[c0:c1], e[c0:c1]
+        locked = next((lk for start, lk in reversed(states) if start <= j[c0]), True)
+        if locked:
+            phase = float(np.median(es - spf * gs))
+            residual = es - (phase + spf * gs)
+            s.pieces.append((float(gs[0]), float(gs[-1]), "locked", (phase, spf)))
             notes.segments.append(Segment("audio", int(es[0]), int(es[-1]), "locked", phase=phase, slope=spf,
                                           residual_rms_s=float(np.sqrt(np.mean(residual**2))) / fs,
                                           residual_max_s=float(np.max(np.abs(residual))) / fs, points=len(es),
                                           note="phase from LTC frame starts (absolute labels)"))  # fmt: skip
-            out.append(stretch)
-    return out
+        else:
+            s.pieces.append((float(gs[0]), float(gs[-1]), "unlocked", (gs, _smoothed(j[c0:c1], es, float(per_ltc)))))
+            notes.segments.append(Segment("audio", int(es[0]), int(es[-1]), "unlocked", points=len(es),
+                                          note="word clock not locked: positions follow the measured LTC frame starts"))  # fmt: skip
 
 
 def _map_by_pulse_box(runs: list[_Run], parts: list[_AudioPart], p: PulseLog, ratio: Fraction, fs: int, divider: int,
                       frame_ns: float, origin_ns: int, box_delay_s: float, notes: _Notes, columns) -> None:  # fmt: skip
     """Box pulses → host time (under the serial arrivals) → audio samples (through the block log, less the box delay)."""
-    model, pulse_j, pulse_host = _pulse_box_model(p, parts, ratio, fs, origin_ns, box_delay_s, notes)
+    model, pulse_j, pulse_host = _pulse_box_model(p, parts, ratio, fs, origin_ns, box_delay_s, notes, 1e9 / frame_ns / divider)
     genlock, audio_sample, audio_segment = columns
     line_host = (np.asarray(p.host_ns, np.int64) - origin_ns).astype(np.float64)
     index = np.asarray(p.index, np.int64)
@@ -1143,16 +1215,19 @@ def _map_by_pulse_box(runs: list[_Run], parts: list[_AudioPart], p: PulseLog, ra
 
 
 class _BoxModel:
-    """Box pulse index → recorded sample, per piece (exact ratio, phase through host time)."""
+    """Box pulse index → recorded sample, per piece (exact ratio and a phase, or the smoothed measured positions)."""
 
-    def __init__(self, pieces: list[tuple[int, int, float, float, float, float]]):
-        self.pieces = pieces  # (first j, last j, phase, ratio, first sample, stop sample)
+    def __init__(self, pieces: list[tuple]):
+        self.pieces = pieces  # (first j, last j, intercept, slope, first sample, stop sample, curve or None)
 
     def position(self, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out = np.full(len(j), np.nan)
         which = np.full(len(j), -1)
-        for number, (j0, j1, phase, r, first, stop) in enumerate(self.pieces):
-            p = phase + r * j
+        for number, (j0, j1, intercept, slope, first, stop, curve) in enumerate(self.pieces):
+            p = intercept + slope * j
+            if curve is not None:  # inside, the smoothed positions; beyond the ends, along the average slope
+                js, ps = curve
+                p = np.interp(j, js, ps) + np.where(j < js[0], slope * (j - js[0]), 0.0) + np.where(j > js[-1], slope * (j - js[-1]), 0.0)
             inside = (j >= j0 - 0.5) & (j <= j1 + 0.5) & (p >= first) & (p < stop)
             out[inside] = p[inside]
             which[inside] = number
@@ -1180,8 +1255,44 @@ def _steps(residual: np.ndarray, threshold: float) -> list[int]:
     return out
 
 
+def _box_lock_pieces(js: np.ndarray, ns: np.ndarray, ratio: Fraction, pulse_rate: float, first_at: float | None,
+                     stop_at: float | None, sample_rate: int, notes: _Notes) -> list[tuple]:  # fmt: skip
+    """The box's pulses of one step-free stretch, placed in the samples: ``(j0, j1, intercept, slope, first, stop, curve)``.
+
+    Where the word clock held, the exact ratio and a fitted phase (``curve`` None). Where the
+    positions walk away from it (the running median of their residual from the exact ratio
+    spans more than :data:`BOX_UNLOCKED_S`, or the free slope is off by more than
+    :data:`BOX_UNLOCKED_PPM`), the audio's clock is not locked and the positions follow the
+    measured ones, smoothed by a running median over :data:`BOX_SMOOTH_S` (``curve`` = (j,
+    position)): host time is noisy, but hundreds of pulses a second average it out.
+    ``first_at``/``stop_at``: the stretch's sample bounds when a discontinuity or the
+    recording ends it (else half a pulse beyond its first and last).
+    """
+    from scipy.ndimage import median_filter
+
+    r = float(ratio)
+    phase = counting.fit_phase(js, ns, ratio)
+    residual = ns - r * js
+    width = max(31, int(BOX_SMOOTH_S * pulse_rate)) | 1
+    smooth = median_filter(residual, size=min(width, len(js) - (1 - len(js) % 2)), mode="nearest")
+    drifting = float(np.ptp(smooth)) > BOX_UNLOCKED_S * sample_rate or abs(phase.slope_ppm) > max(BOX_UNLOCKED_PPM, 5 * phase.slope_ppm_se)
+    if drifting:
+        notes.warn(f"the pulse box says the audio runs off the genlock ({phase.slope_ppm:+.1f} ppm on average, the phase "
+                   f"wandering {np.ptp(smooth) / sample_rate * 1e3:.2f} ms): word-clock lock lost? mapped on the measured pulses")  # fmt: skip
+        intercept, slope, curve, mode = float(phase.free(0.0)), float(phase.free.slope), (js.astype(np.float64), smooth + r * js), "unlocked"
+    else:
+        intercept, slope, curve, mode = float(phase.phase), r, None, "locked"
+    first = first_at if first_at is not None else intercept + slope * (js[0] - 0.5)
+    stop = stop_at if stop_at is not None else intercept + slope * (js[-1] + 0.5)
+    fitted = (np.interp(js, *curve) if curve is not None else intercept + slope * js)
+    notes.segments.append(Segment("audio", int(first), int(stop) - 1, mode, phase=intercept, slope=slope,
+                                  slope_ppm=float(phase.slope_ppm), residual_rms_s=float(np.sqrt(np.mean((ns - fitted) ** 2)) / sample_rate),
+                                  points=len(js), note="phase from the pulse box through host time"))  # fmt: skip
+    return [(int(js[0]), int(js[-1]), intercept, slope, float(first), float(stop), curve)]
+
+
 def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, sample_rate: int, origin_ns: int,
-                     box_delay_s: float, notes: _Notes) -> tuple[_BoxModel, np.ndarray, np.ndarray]:  # fmt: skip
+                     box_delay_s: float, notes: _Notes, pulse_rate: float = 90.0) -> tuple[_BoxModel, np.ndarray, np.ndarray]:  # fmt: skip
     """Per audio part, the box's pulses placed in the samples through host time: the exact ratio and a phase.
 
     Inside a part the phase may step (samples lost with no flag, or the genlock and the host
@@ -1200,11 +1311,11 @@ def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, samp
     edge_host = np.asarray(fit(box_us[longest]), dtype=np.float64)
     line_host = host[longest]
     r = float(ratio)
-    pieces = []
-    previous_phase = None
+    pieces: list[tuple] = []
+    previous = None
     for part in parts:
         # the audio sees a pulse box_delay later than the box's lines do: a pulse at host t is in sample n(t + delay)
-        n_line = np.asarray(part.host_fit.inverse(line_host + box_delay_s * 1e9), dtype=np.float64)
+        n_line = part.sample_at(line_host + box_delay_s * 1e9)
         inside = (n_line >= part.first_sample) & (n_line < part.stop_sample)
         if inside.sum() < MIN_EDGES:
             continue
@@ -1230,21 +1341,18 @@ def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, samp
                 lo, hi = lo + int(keep[0]), lo + int(keep[-1]) + 1
                 js = jj[lo:hi]
             piece_fit = fit if len(cuts) == 2 else robust.lower_envelope_fit(us_in[lo:hi], host_in[lo:hi])
-            ns = np.asarray(part.host_fit.inverse(np.asarray(piece_fit(us_in[lo:hi])) + box_delay_s * 1e9), dtype=np.float64)
-            phase = counting.fit_phase(js, ns, ratio)
-            residual = ns - (phase.phase + r * js)
-            first = float(part.first_sample) if c0 == 0 else float(phase.phase + r * js[0])
-            stop = float(part.stop_sample) if c1 == len(jj) else float(phase.phase + r * js[-1]) + 1e-6
-            pieces.append((int(js[0]), int(js[-1]), float(phase.phase), r, first, stop))
-            if previous_phase is not None:
-                lost = float(previous_phase - phase.phase)
-                if abs(lost) >= 0.5:
-                    notes.gaps.append({"stream": "audio", "at_sample": first, "missing_samples": lost,
-                                       "cause": "discontinuity" if c0 == 0 else "unflagged", "measured_by": "pulse_box"})  # fmt: skip
-            previous_phase = phase.phase
-            notes.segments.append(Segment("audio", int(first), int(stop) - 1, "locked", phase=float(phase.phase), slope=r,
-                                          slope_ppm=float(phase.slope_ppm), residual_rms_s=float(np.sqrt(np.mean(residual**2)) / sample_rate),
-                                          points=len(js), note="phase from the pulse box through host time"))  # fmt: skip
+            ns = part.sample_at(np.asarray(piece_fit(us_in[lo:hi])) + box_delay_s * 1e9)
+            first_at = float(part.first_sample) if c0 == 0 else None
+            stop_at = float(part.stop_sample) if c1 == len(jj) else None
+            for piece in _box_lock_pieces(js, ns, ratio, pulse_rate, first_at, stop_at, sample_rate, notes):
+                j0, first = piece[0], piece[4]
+                if previous is not None:  # the samples lost: where the previous model put this piece's first pulse, less where it is
+                    lost = float(previous[2] + previous[3] * j0 - (piece[2] + piece[3] * j0))
+                    if abs(lost) >= 0.5:
+                        notes.gaps.append({"stream": "audio", "at_sample": first, "missing_samples": lost,
+                                           "cause": "discontinuity" if c0 == 0 else "unflagged", "measured_by": "pulse_box"})  # fmt: skip
+                previous = piece
+                pieces.append(piece)
     missing = int(j[-1] - j[0] + 1 - len(j))
     if missing:
         notes.warn(f"the pulse box log misses {missing} pulse(s)")
@@ -1274,7 +1382,7 @@ def _map_by_host_clock(runs: list[_Run], parts: list[_AudioPart], fs: int, audio
         h0 = host[0] if h0 is None else h0
         genlock[rows] = (host - h0) / 1e9
         for k, part in enumerate(parts):
-            n = np.asarray(part.host_fit.inverse(host + audio_delay_s * 1e9), dtype=np.float64)
+            n = part.sample_at(host + audio_delay_s * 1e9)
             inside = (n >= part.first_sample) & (n < part.stop_sample)
             audio_sample[rows][inside] = n[inside]
             audio_segment[rows][inside] = k
