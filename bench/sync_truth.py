@@ -28,7 +28,7 @@ no fault touched (more than 0.5 s from every fault's time).
 
 ``--check`` exits 1 when any cell has a frame outside its bound, when a ``sync`` cell states a
 bound above 1 µs, or when fewer than 99 % of the untouched frames are mapped. A cell takes
-about ``--seconds`` + 10 s; the whole matrix (12 faults × 3 rates) about 20 minutes.
+about ``--seconds`` + 15 s; the whole matrix (14 faults × 3 rates) about 25 minutes.
 """
 
 from __future__ import annotations
@@ -68,6 +68,7 @@ FAULTS: dict[str, str] = {
     "disconnect": "disconnect@9:4",
     "drift": "drift=20ppm@0",
     "unlock": "drift=20ppm@12",
+    "jack": "jack-restart@10:3",
     "two": "overflow@9:2,restart@15",
 }
 METHODS = ("sync", "sync+ltc", "ltc", "box", "box*")

@@ -11,24 +11,21 @@ Use::
         cap.stop_recording()
     blocks = read_block_log(take_dir / "audio" / "blocks.rec")
 
-Imports rig.store, numpy and sounddevice only (ARCHITECTURE floors; never rig.sim).
+Imports rig.store, numpy and sounddevice only (ARCHITECTURE floors; never rig.sim). The
+stream half (:mod:`rig.audio.capture`, which imports sounddevice and so starts PortAudio) is
+imported on first use of one of its names: a process that only reads takes (finalize, the
+coordinator) never starts PortAudio.
 """
 
-from rig.audio.capture import (
+from rig.audio.blocklog import (
     AUDIO_FILE_NAME,
     BLOCK_DTYPE,
     BLOCK_LOG_KIND,
     BLOCK_LOG_NAME,
     BLOCK_STRUCT,
     INPUT_OVERFLOW,
-    AudioCapture,
-    AudioCaptureError,
-    AudioDeviceNotFoundError,
-    AudioStatus,
     BlockLogError,
-    RecordingSummary,
     read_block_log,
-    resolve_device,
 )
 from rig.audio.url import ACCEPTED_KEYS, AudioDeviceSpec, AudioURLError, parse_audio_url
 
@@ -52,3 +49,14 @@ __all__ = [
     "read_block_log",
     "resolve_device",
 ]
+
+
+_CAPTURE = ("AudioCapture", "AudioCaptureError", "AudioDeviceNotFoundError", "AudioStatus", "RecordingSummary", "resolve_device")
+
+
+def __getattr__(name: str):
+    if name in _CAPTURE:
+        from rig.audio import capture
+
+        return getattr(capture, name)
+    raise AttributeError(f"module 'rig.audio' has no attribute {name!r}")

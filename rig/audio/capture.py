@@ -68,6 +68,17 @@ import numpy as np
 import sounddevice as sd
 import soundfile as sf
 
+from rig.audio.blocklog import (
+    AUDIO_FILE_NAME,
+    BLOCK_DTYPE,
+    BLOCK_LOG_KIND,
+    BLOCK_LOG_NAME,
+    BLOCK_STRUCT,
+    INPUT_OVERFLOW,
+    INPUT_UNDERFLOW,
+    BlockLogError,
+    read_block_log,
+)
 from rig.audio.url import AudioDeviceSpec
 from rig.store import AudioFileWriter, RecordReader, RecordWriter, read_index
 from rig.store.records import RECORD_HEADER_SIZE
@@ -92,23 +103,11 @@ __all__ = [
     "resolve_device",
 ]
 
-AUDIO_FILE_NAME = "input.rf64"
-BLOCK_LOG_NAME = "blocks.rec"
-BLOCK_LOG_KIND = "audio-blocks"
-INPUT_UNDERFLOW = 0x1
-INPUT_OVERFLOW = 0x2
 MONITOR_WINDOW_S = 0.25
 #: While recording, the block log is flushed (and a failing disk noticed) at least this often;
 #: the audio file itself has no user-space buffer, so its errors show at the write.
 LOG_FLUSH_INTERVAL_S = 0.5
 
-#: The block log payload (see the module docstring); packed, little-endian.
-BLOCK_STRUCT = np.dtype(
-    [("first_sample", "<i8"), ("frames", "<i4"), ("adc_time", "<f8"), ("current_time", "<f8"), ("status", "<u4")]
-)
-assert BLOCK_STRUCT.itemsize == 32
-#: What :func:`read_block_log` returns: the payload fields plus the record's host times.
-BLOCK_DTYPE = np.dtype(BLOCK_STRUCT.descr + [("recv_ns", "<i8"), ("wall_ns", "<i8")])
 
 
 class AudioCaptureError(RuntimeError):
@@ -123,10 +122,6 @@ class AudioCaptureError(RuntimeError):
 
 class AudioDeviceNotFoundError(AudioCaptureError, LookupError):
     """No (or more than one) input device matches the spec's device name and host API."""
-
-
-class BlockLogError(ValueError):
-    """A file is not a readable audio block log."""
 
 
 @dataclass(frozen=True)
@@ -622,35 +617,3 @@ class AudioCapture:
 
     def _running(self) -> bool:
         return self._stream is not None and bool(getattr(self._stream, "active", True))
-
-
-def read_block_log(path: str | os.PathLike[str]) -> np.ndarray:
-    """All complete records of a block log as a :data:`BLOCK_DTYPE` structured array.
-
-    Works on a log still being written or left by ``kill -9`` (a torn tail is ignored, as
-    :func:`rig.store.read_index` does). Raises :class:`BlockLogError` if the file is not an
-    ``audio-blocks`` record file or a payload is not :data:`BLOCK_STRUCT`-sized.
-    """
-    path = Path(path)
-    with RecordReader(path) as reader:
-        kind = reader.kind
-    if kind != BLOCK_LOG_KIND:
-        raise BlockLogError(f"{path}: record kind is {kind!r}, not {BLOCK_LOG_KIND!r}")
-    idx = read_index(path)
-    n = len(idx.offset)
-    out = np.zeros(n, BLOCK_DTYPE)
-    if n == 0:
-        return out
-    bad = np.flatnonzero(idx.length != BLOCK_STRUCT.itemsize)
-    if len(bad):
-        raise BlockLogError(f"{path}: record at byte {int(idx.offset[bad[0]])} has a {int(idx.length[bad[0]])}-byte payload, "
-                            f"expected {BLOCK_STRUCT.itemsize}")
-    raw = np.fromfile(path, dtype=np.uint8)
-    starts = idx.offset + RECORD_HEADER_SIZE
-    gathered = raw[starts[:, None] + np.arange(BLOCK_STRUCT.itemsize)]
-    payload = np.ascontiguousarray(gathered).view(BLOCK_STRUCT).reshape(n)
-    for name in BLOCK_STRUCT.names:
-        out[name] = payload[name]
-    out["recv_ns"] = idx.recv_ns
-    out["wall_ns"] = idx.wall_ns
-    return out

@@ -83,7 +83,7 @@ def status_line(status: dict) -> str:
             parts.append(text + flag)
         elif kind == "audio":
             text = f"{name} peak {_db(s.get('peak_dbfs'))} dBFS xrun {count('overflows')}"
-            if "stream_stopped" in conditions or ("failed" in conditions and "no audio" in conditions["failed"]):
+            if "stream_stopped" in conditions or "audio_stalled" in conditions or s.get("device_error"):
                 text += " STALLED"
             parts.append(text + flag)
         elif kind == "pulse":

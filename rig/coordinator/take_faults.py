@@ -57,7 +57,9 @@ def _conditions(name: str, s: Mapping[str, Any] | None) -> dict[str, str]:
             out["disconnected"] = "pulse box disconnected"
         elif age is None or age > NO_PULSE_S:
             out["no_pulses"] = "no pulses" + (f" for {age:.1f} s" if age is not None else "")
-    if kind == "audio" and s.get("running") is False:
+    if kind == "audio" and s.get("device_error"):
+        out["audio_stalled"] = str(s["device_error"])
+    elif kind == "audio" and s.get("running") is False:
         out["stream_stopped"] = "audio stream stopped"
     if kind == "mocap" and s.get("frames") is not None and not s.get("fps"):
         out["no_frames"] = "no mocap frames"

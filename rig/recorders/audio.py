@@ -19,8 +19,11 @@ Same contract as :class:`rig.recorders.mocap.MocapRecorder` and
 summary with ``error`` instead of raising.
 
 A stream that delivers nothing for :data:`STALL_S` (the interface unplugged, its JACK server
-gone: PortAudio may still call such a stream active) is ``failed`` too, with an ``error``
-saying so, until blocks arrive again.
+gone: PortAudio may still call such a stream active) has a ``device_error`` saying so, until
+blocks arrive again; after :data:`DEVICE_LOST_S` (or a stream that stopped) ``device_lost`` is
+set, and the recorder process (:mod:`rig.recorders.process`) ends its take segment and exits
+so that a fresh process reopens the device. A device error is not a failed take: the other
+recorders go on and the take records the gap.
 
 Levels are dBFS over the capture's monitoring window (~0.25 s), one entry per recorded
 channel in file order. JSON has no ``-inf``, so digital silence (and anything below it)
@@ -40,12 +43,16 @@ from rig.audio import AudioCapture, AudioCaptureError, RecordingSummary
 
 log = logging.getLogger(__name__)
 
-__all__ = ["AudioRecorder", "SILENCE_DBFS", "STALL_S", "input_devices_listing"]
+__all__ = ["AudioRecorder", "DEVICE_LOST_S", "SILENCE_DBFS", "STALL_S", "input_devices_listing"]
 
 #: What a silent channel reads (below a 24-bit LSB, -138.5 dBFS, so never a real level).
 SILENCE_DBFS = -150.0
 #: No block for this long means the stream has stopped delivering (blocks come every <= 0.1 s).
 STALL_S = 2.0
+#: ... and this long that the device is gone: the recorder process ends its take segment cleanly and
+#: exits, so that its supervisor starts a fresh one (a new PortAudio, which finds the device again
+#: when it is back) into the next segment of the take, as after a crash.
+DEVICE_LOST_S = 3.0
 
 
 def _dbfs(values: tuple[float, ...]) -> list[float]:
@@ -145,19 +152,23 @@ class AudioRecorder:
         if st.blocks != self._blocks_seen:
             self._blocks_seen, self._last_block_at = st.blocks, now
         error = st.recording_error
-        if error is None and self.capture.stream is not None:
+        device_error = None
+        silent = now - self._last_block_at
+        if self.capture.stream is not None:
             if not st.running:
-                error = f"{spec.url or spec}: the input stream stopped"
-            elif now - self._last_block_at > STALL_S:
-                error = (f"{spec.url or spec}: no audio for {now - self._last_block_at:.1f} s "
-                         f"(the interface unplugged, or its JACK server gone?)")  # fmt: skip
-        if error is not None:
+                device_error = f"{spec.url or spec}: the input stream stopped"
+            elif silent > STALL_S:
+                device_error = (f"{spec.url or spec}: no audio for {silent:.1f} s "
+                                f"(the interface unplugged, or its JACK server gone?)")  # fmt: skip
+        if error is not None:  # a write error fails the take; a device that went quiet is the device's
             state = "failed"
         else:
             state = "recording" if self._directory is not None else "idle"
         return {
             "state": state,
-            "error": error if error is not None else st.error,
+            "error": error if error is not None else (device_error or st.error),
+            "device_error": device_error,
+            "device_lost": device_error is not None and (not st.running or silent > DEVICE_LOST_S),
             "running": st.running,
             "sample_rate": spec.sample_rate,
             "channels": list(spec.channels),

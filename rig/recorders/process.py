@@ -62,6 +62,9 @@ log = logging.getLogger(__name__)
 
 KINDS = ("mocap", "pulse", "audio")
 STATUS_HZ = 4.0
+#: The exit code of a recorder whose device went away (``device_lost`` in its status): its supervisor
+#: restarts it, as after a crash, into the next segment of an open take.
+DEVICE_LOST_EXIT = 3
 
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
@@ -261,6 +264,7 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
         return {}
 
     handlers = {"status": status, "start_take": start_take, "stop_take": stop_take, "shutdown": shutdown}
+    exit_code = 0
     handlers.update(getattr(device, "handlers", dict)())  # the kind's own commands (mocap: natnet_command)
     publisher = server = None
     try:
@@ -271,9 +275,16 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
         while not stop.is_set():
             if limiter.ready():
                 try:
-                    publisher.publish(topic, status())
+                    current = status()
+                    publisher.publish(topic, current)
                 except Exception:
                     log.exception("%s recorder: could not publish status", kind)
+                    current = {}
+                if current.get("device_lost"):
+                    # the take's segment is closed below; the supervisor starts a fresh process into the next one
+                    log.error("%s recorder: %s: exiting so that a fresh process reopens the device", kind, current.get("device_error"))
+                    exit_code = DEVICE_LOST_EXIT
+                    break
                 if parent_pid is not None and os.getppid() != parent_pid:
                     log.warning("%s recorder: parent process %d is gone; stopping (an open take is closed)", kind, parent_pid)
                     break
@@ -292,7 +303,7 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
         if publisher is not None:
             publisher.close()
         log.info("%s recorder (pid %d) stopped", kind, os.getpid())
-    return 0
+    return exit_code
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,6 +23,9 @@ Keys (times are genlock seconds from the start of the simulation):
                        overflow flag (the loss PortAudio cannot see)
 ``xrun@T``             the simulated headsets' JACK client stalls for 1.5 periods at
                        T: a real JACK xrun, which PortAudio flags (nothing is lost)
+``jack-restart@T:D``   the JACK server goes away at T and comes back D seconds later
+                       (the audio interface unplugged and plugged in again); the
+                       genlock runs on (:class:`rig.sim.timeline.HoldoverClock`)
 ``drift=Xppm@T``       the audio sample clock drifts X ppm from T on (word clock lost)
 ``pulse-miss=P``       the pulse box misses a pulse with probability P
 ``pulse-extra=P``      the pulse box reports a spurious pulse with probability P
@@ -57,7 +60,7 @@ import numpy as np
 
 ACCEPTED = (
     "loss=P", "burst=P:N", "reorder=P", "dup=P", "jitter=Xms", "truncate=P", "restart@T", "models@T",
-    "overflow@T[:N]", "xrun@T", "drift=Xppm@T", "pulse-miss=P", "pulse-extra=P", "serial-noise=P", "stuck@T:D", "disconnect@T:D",
+    "overflow@T[:N]", "xrun@T", "jack-restart@T:D", "drift=Xppm@T", "pulse-miss=P", "pulse-extra=P", "serial-noise=P", "stuck@T:D", "disconnect@T:D",
     "mic-dead=P", "hand-missing=P:L|R", "swap-mics",
 )  # fmt: skip
 
@@ -100,6 +103,7 @@ class FaultPlan:
     overflow_at: list[float] = field(default_factory=list)
     overflow_blocks: list[int] = field(default_factory=list)  # per overflow_at entry: blocks dropped in a row
     xrun_at: list[float] = field(default_factory=list)
+    jack_restart: list[tuple[float, float]] = field(default_factory=list)
     drift_ppm: float = 0.0
     drift_onset: float | None = None
     pulse_miss: float = 0.0
@@ -163,11 +167,11 @@ class FaultPlan:
             if key in ("restart", "models", "xrun"):
                 getattr(self, f"{key}_at").append(number(when, "time"))
                 return
-            if key in ("stuck", "disconnect"):
+            if key in ("stuck", "disconnect", "jack-restart"):
                 start, sep, duration = when.partition(":")
                 if not sep:
                     raise FaultSpecError(spec, item, "needs a duration: KEY@T:D")
-                getattr(self, key).append((number(start, "time"), number(duration, "duration")))
+                getattr(self, key.replace("-", "_")).append((number(start, "time"), number(duration, "duration")))
                 return
             raise FaultSpecError(spec, item, f"unknown fault {key!r}")
         key, sep, value = item.partition("=")

@@ -77,7 +77,7 @@ import subprocess
 import tempfile
 import threading
 import time
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 
 import jack
 import numpy as np
@@ -362,7 +362,9 @@ class JackHeadsets:
     the clients to feed automatically (``None``: none); ``input_ports`` optionally
     says which input (0-based, in natural order) each signal channel goes to.
     ``drop_blocks``/``drop_at`` (genlock seconds)/``seed``: the overflow fault; ``stall_at`` (genlock
-    seconds): the xrun fault (the callback sleeps 1.5 periods, so JACK reports an xrun). ``origin`` is the JACK frame that
+    seconds): the xrun fault (the callback sleeps 1.5 periods, so JACK reports an xrun).
+    ``start_sample``/``first_block``: a client on a server started again mid-run continues the
+    signal where the genlock is (``start_sample()`` at its first cycle) and the block count. ``origin`` is the JACK frame that
     is signal sample 0 (default: the first cycle's first frame).
 
     A context manager: ``start()`` on entry (activates, connects, waits for the
@@ -382,6 +384,8 @@ class JackHeadsets:
         input_ports: Sequence[int] | None = None,
         origin: int | None = None,
         stall_at: Sequence[float] = (),
+        start_sample: Callable[[], float] | None = None,
+        first_block: int = 0,
     ):
         self.signal = signal
         self.server_name = server_name
@@ -413,7 +417,10 @@ class JackHeadsets:
         self._origin = None if origin is None else int(origin)
         self._fixed_origin = origin is not None
         self._last = (0, 0)  # (unwrapped frame, raw uint32 frame) of the latest cycle
-        self._block = 0  # next timeline block
+        self._block = int(first_block)  # next timeline block
+        # A server started again mid-run (the jack-restart fault): its first cycle plays the block whose
+        # last sample is captured at the position the genlock has reached then (start_sample()).
+        self._start_sample = start_sample
         # Where each stretch between skipped blocks begins: signal sample ↔ JACK frame.
         self._seg_signal: list[int] = []
         self._seg_jack: list[int] = []
@@ -524,8 +531,9 @@ class JackHeadsets:
             self._last = (jf, raw)
             host_ns = self._libjack.lib.jack_frames_to_time(self._ptr, raw) * 1000 + self.clock._jack_to_perf_offset_ns()
             if not self._seg_signal:
-                self._add_segment(jf - self._origin, jf)
-                self._plan(jf - self._origin - frames, jf - frames, frames, host_ns)  # the first block's drops
+                first = jf - self._origin if self._start_sample is None else int(round(self._start_sample())) - frames
+                self._add_segment(first, jf)
+                self._plan(first - frames, jf - frames, frames, host_ns)  # the first block's drops
             position = self._jack_to_signal(jf)
             data = self._ahead.pop(position, None)
             if data is None or data.shape[0] != frames:

@@ -33,6 +33,7 @@ from __future__ import annotations
 import datetime as _dt
 import logging
 import os
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -128,6 +129,9 @@ class SimRig:
         self.truth: TruthWriter | None = None
         self.jack_server = None
         self.headsets = None
+        self._retired_headsets: list = []  # the headsets of JACK servers that went away (jack-restart)
+        self._restarter: threading.Thread | None = None
+        self._stopping = threading.Event()
         self.audio_stream = None
         self.pulse_box = None
         self.motive: SimMotive | None = None
@@ -193,6 +197,9 @@ class SimRig:
 
     def stop(self) -> None:
         """Stop every part that started, in reverse order; safe to call twice."""
+        self._stopping.set()
+        if self._restarter is not None:
+            self._restarter.join(15.0)
         end_T = None
         if self.truth is not None and self.clock is not None:
             try:  # where the timeline got to, read while the master clock still runs
@@ -210,10 +217,16 @@ class SimRig:
                     method()
                 except Exception:  # one part failing to stop must not keep the others running
                     log.exception("while stopping %s", type(part).__name__)
+        if self.truth is not None:
+            for number, headsets in enumerate([*self._retired_headsets, self.headsets]):
+                if headsets is not None:  # JACK's xrun reports, per server the headsets played into
+                    self.truth.event("jack_xruns", server=number, xruns=headsets.xruns, render_misses=headsets.render_misses)
         if self.audio_stream is not None:
             self._write_audio_truth(self.audio_stream)
-        elif self.headsets is not None:
-            self._write_audio_truth(self.headsets)
+        else:
+            for headsets in [*self._retired_headsets, self.headsets]:  # every server's, in order
+                if headsets is not None:
+                    self._write_audio_truth(headsets)
         if self.pulse_box is not None and self.truth is not None:
             self.pulse_box.write_truth(Path(self.config.truth) / "pulsebox.csv")
         if self.truth is not None:
@@ -261,7 +274,51 @@ class SimRig:
                                       capture_channels=max(8, len(c.audio_channels))).start()
         self.headsets = JackHeadsets(signal, server_name=self.jack_server.name, seed=c.seed, stall_at=self.plan.xrun_at,
                                      drop_at=drop_times(self.plan, c.jack_period / c.sample_rate)).start()  # fmt: skip
-        return self.headsets.clock
+        if not self.plan.jack_restart:
+            return self.headsets.clock
+        from .timeline import HoldoverClock
+
+        clock = HoldoverClock(self.headsets.clock, c.sample_rate)
+        self._restarter = threading.Thread(target=self._restart_jack, args=(clock, signal), name="sim-jack-restart", daemon=True)
+        self._restarter.start()
+        return clock
+
+    def _restart_jack(self, clock, signal) -> None:
+        """The jack-restart fault: the server goes away at T and is back D seconds later; the genlock runs on."""
+        from .headsets import JackHeadsets, JackServer
+
+        c = self.config
+        for T, D in sorted(self.plan.jack_restart):
+            due = self.timeline.sample_at(T)
+            while not self._stopping.is_set() and clock.now_samples() < due:
+                self._stopping.wait(0.01)
+            if self._stopping.is_set():
+                return
+            log.warning("simulated JACK server %s going away at genlock %.3f s for %.1f s", c.jack_server, T, D)
+            if self.truth is not None:
+                self.truth.event("jack_restart", genlock_time=T, duration_s=D)
+            clock.hold()
+            old = self.headsets
+            self._retired_headsets.append(old)
+            # The server first, as an interface that is unplugged: the recorder's callbacks stop there and
+            # then (closing the headsets first would leave it a few cycles of silence from nowhere).
+            self.jack_server.stop()
+            try:
+                old.close()
+            except Exception:  # its server is gone: nothing to say goodbye to
+                log.debug("closing the headsets of a stopped JACK server", exc_info=True)
+            if self._stopping.wait(D):
+                return
+            self.jack_server = JackServer(name=c.jack_server, sample_rate=c.sample_rate, period=c.jack_period,
+                                          capture_channels=max(8, len(c.audio_channels))).start()  # fmt: skip
+            now = clock.now_samples()
+            later = [t for t in self.plan.xrun_at if self.timeline.sample_at(t) > now]
+            self.headsets = JackHeadsets(signal, server_name=self.jack_server.name, seed=c.seed, stall_at=later,
+                                         drop_at=[t for t in drop_times(self.plan, c.jack_period / c.sample_rate)
+                                                  if self.timeline.sample_at(t) > now],
+                                         start_sample=clock.now_samples, first_block=old._block).start()  # fmt: skip
+            clock.follow(self.headsets.clock)
+            log.warning("simulated JACK server %s back at genlock %.3f s", c.jack_server, self.timeline.time_at_sample(clock.now_samples()))
 
     def _start_pulse_box(self) -> None:
         from .pulsebox import PulseBox, PulseBoxFaults

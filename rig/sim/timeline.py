@@ -96,6 +96,55 @@ class MasterClock(Protocol):
     def host_ns_at(self, samples: float) -> int: ...
 
 
+class HoldoverClock:
+    """A master clock that runs on when the device it follows goes away, like a lab's sync generator.
+
+    The simulated rig is timed by JACK's sample clock (:class:`rig.sim.jack_backend.JackClock`).
+    When the JACK server goes away (the ``jack-restart`` fault), the genlock does not: this
+    clock then carries the position on from the last reading at the nominal rate by the host
+    clock (:meth:`hold`), and follows the clock of a new server once it is there
+    (:meth:`follow`; the new server is started at the position this clock has reached)::
+
+        clock = HoldoverClock(headsets.clock, 48_000)
+        clock.hold()                 # before the server stops
+        ...                          # now_samples() runs on with perf_counter
+        clock.follow(new_headsets.clock)
+    """
+
+    def __init__(self, clock: MasterClock, sample_rate: int):
+        self.sample_rate = sample_rate
+        self._clock: MasterClock | None = clock
+        self._anchor: tuple[float, int] | None = None  # (samples, perf_counter_ns) of the last reading
+
+    def hold(self) -> None:
+        """Carry on alone from now (call while the followed clock still answers)."""
+        clock = self._clock
+        if clock is not None:
+            self._anchor = (clock.now_samples(), time.perf_counter_ns())
+        self._clock = None
+
+    def follow(self, clock: MasterClock) -> None:
+        self._clock = clock
+
+    def now_samples(self) -> float:
+        clock = self._clock
+        if clock is not None:
+            return clock.now_samples()
+        if self._anchor is None:
+            raise RuntimeError("the holdover clock has no reading to carry on from")
+        samples, ns = self._anchor
+        return samples + (time.perf_counter_ns() - ns) * self.sample_rate / 1e9
+
+    def host_ns_at(self, samples: float) -> int:
+        clock = self._clock
+        if clock is not None:
+            return clock.host_ns_at(samples)
+        if self._anchor is None:
+            raise RuntimeError("the holdover clock has no reading to carry on from")
+        s0, ns = self._anchor
+        return ns + int((samples - s0) * 1e9 / self.sample_rate)
+
+
 class HostClock:
     """The host's monotonic clock as the master, at the nominal sample rate.
 

@@ -577,7 +577,7 @@ def _audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_job=No
     ``edges_job`` (:func:`_prefetch_sync_edges`) has the sync edges computed already, if it
     was started on these very files and column; ``ltc_job`` (:func:`_prefetch_ltc`) the LTC.
     """
-    from rig.audio.capture import INPUT_OVERFLOW, read_block_log
+    from rig.audio.blocklog import INPUT_OVERFLOW, read_block_log
 
     audio = take_dir / AUDIO_DIR
     files, problems = _scan_audio(take_dir)
