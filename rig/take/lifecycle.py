@@ -213,30 +213,28 @@ def _audio_spec(manifest: dict):
         return None
 
 
-def _sync_column(manifest: dict) -> int | None:
+def _audio_field(manifest: dict, key: str, cast):
+    """``manifest["audio"][key]`` if set, else the audio URL's attribute of that name (None when neither says)."""
     audio = manifest.get("audio") or {}
-    if audio.get("sync_column") is not None:
-        return int(audio["sync_column"])
+    if audio.get(key) is not None:
+        return cast(audio[key])
     spec = _audio_spec(manifest)
-    return None if spec is None else spec.sync_column
+    return None if spec is None else getattr(spec, key)
+
+
+def _sync_column(manifest: dict) -> int | None:
+    """0-based column of input.rf64 carrying the genlock pulse: ``audio.sync_column``, else the URL's ``sync=``."""
+    return _audio_field(manifest, "sync_column", int)
 
 
 def _ltc_column(manifest: dict) -> int | None:
     """0-based column of input.rf64 carrying LTC: the manifest's ``audio.ltc_column``, else the URL's ``ltc=``."""
-    audio = manifest.get("audio") or {}
-    if audio.get("ltc_column") is not None:
-        return int(audio["ltc_column"])
-    spec = _audio_spec(manifest)
-    return None if spec is None else spec.ltc_column
+    return _audio_field(manifest, "ltc_column", int)
 
 
 def _ltc_rate(manifest: dict) -> str | None:
     """The LTC rate the manifest or the URL's ``ltc_rate=`` gives, or None (detect it)."""
-    audio = manifest.get("audio") or {}
-    if audio.get("ltc_rate") is not None:
-        return str(audio["ltc_rate"])
-    spec = _audio_spec(manifest)
-    return None if spec is None else spec.ltc_rate
+    return _audio_field(manifest, "ltc_rate", str)
 
 
 # ---------------------------------------------------------------------------- create / stop

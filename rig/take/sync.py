@@ -532,9 +532,7 @@ def _model_stretch(s: _Stretch, ratio: Fraction, fs: int, pulse_rate: float, not
             log.debug("lock monitor skipped on stretch %d: %s", s.number, exc)
     states = [(int(seg.start), bool(seg.locked)) for seg in report.segments] if report is not None else [(0, True)]
     if report is not None and not report.locked:
-        s.pieces = []
-        key = "lock_lost_local"
-        notes.stats.setdefault(key, []).append((s.number, int(report.onset_index), int(report.detected_index), float(report.slope_ppm),
+        notes.stats.setdefault("lock_lost_local", []).append((s.number, int(report.onset_index), int(report.detected_index), float(report.slope_ppm),
                                                 float(report.detection_delay_s or 0.0)))  # fmt: skip
     cuts = sorted({0, len(e)} | {int(np.searchsorted(j, start)) for start, _ in states})
     for c0, c1 in zip(cuts[:-1], cuts[1:]):
@@ -932,6 +930,7 @@ def _map_by_stretches(runs: list[_Run], stretches: list[_Stretch], inputs: SyncI
     fs, fps = int(inputs.audio.sample_rate), float(inputs.mocap.fps)
     divider = 1 if ltc_only else int(inputs.pulse_divider)
     box = _box_runs(inputs.pulses, origin_ns) if not ltc_only else []
+
     def gather(delay_s: float, scratch: _Notes) -> list[_Clue]:
         if ltc_only:
             return ([_Clue("ltc", s.node, 0, "ltc", 0.5, "labels") for s in stretches]
@@ -1013,23 +1012,22 @@ def _map_by_stretches(runs: list[_Run], stretches: list[_Stretch], inputs: SyncI
         audio_sample[rows] = pos
         audio_segment[rows] = which
         genlock[rows] = g.astype(np.float64)  # made relative below
-        notes.segments.append(Segment("mocap", rows.start, rows.stop - 1, "locked", phase=float(-pot), points=len(run.frames),
+        notes.segments.append(Segment("mocap", rows.start, rows.stop - 1, "locked", phase=float(pot), points=len(run.frames),
                                       note=f"frame {int(run.frames[0])} ↔ frame-grid index {int(g[0])}"))  # fmt: skip
     placed_rows = np.isfinite(genlock)
     genlock[placed_rows] = (genlock[placed_rows] - g_origin) * frame_ns / 1e9
     for s in placed:
         notes.segments.append(Segment("stretch", int(s.edges[0]), int(s.edges[-1]), "placed", phase=float(s.offset), points=len(s.edges),
                                       note=f"gap before: {s.gap_before or 'none'}"))  # fmt: skip
-    for key in ("lock_lost_local",):
-        for number, onset, detected, ppm, delay in notes.stats.pop(key, []):
-            s = stretches[number]
-            if s.offset is None:
-                continue
-            onset_s = ((s.offset + onset * divider) - g_origin) * frame_ns / 1e9
-            notes.stats.setdefault("lock_lost_at_s", onset_s)
-            notes.stats.setdefault("lock_lost_detected_at_s", ((s.offset + detected * divider) - g_origin) * frame_ns / 1e9)
-            notes.warn(f"word-clock lock lost near {onset_s:.2f} s ({ppm:+.1f} ppm, noticed {delay:.2f} s later): "
-                       "mapped by the measured edges from there")  # fmt: skip
+    for number, onset, detected, ppm, delay in notes.stats.pop("lock_lost_local", []):  # now on the genlock timeline
+        s = stretches[number]
+        if s.offset is None:
+            continue
+        onset_s = ((s.offset + onset * divider) - g_origin) * frame_ns / 1e9
+        notes.stats.setdefault("lock_lost_at_s", onset_s)
+        notes.stats.setdefault("lock_lost_detected_at_s", ((s.offset + detected * divider) - g_origin) * frame_ns / 1e9)
+        notes.warn(f"word-clock lock lost near {onset_s:.2f} s ({ppm:+.1f} ppm, noticed {delay:.2f} s later): "
+                   "mapped by the measured edges from there")  # fmt: skip
 
 
 def _measured_delay(clues: list[_Clue], graph: _Offsets, assumed_s: float, frame_ns: float,

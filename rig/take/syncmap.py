@@ -55,10 +55,12 @@ ARRAYS = ("frame_number", "mocap_segment", "genlock_time", "audio_sample", "audi
 class Segment:
     """A stretch of one stream with one clock model.
 
-    ``kind`` is ``"mocap"`` or ``"audio"``; ``first``/``last`` are frame rows
-    (mocap) or recorded samples (audio); ``mode`` is ``"locked"`` (exact nominal
-    ratio, phase fitted), ``"unlocked"`` (free robust line) or ``"host"`` (a
-    fit against host time only). ``slope_ppm`` is the fitted slope against the
+    ``kind`` is ``"mocap"``, ``"audio"`` or ``"stretch"``; ``first``/``last`` are frame
+    rows (mocap) or recorded samples (audio, stretch); ``mode`` is ``"locked"`` (exact
+    nominal ratio, phase fitted), ``"unlocked"`` (following the measured edges) or
+    ``"host"`` (a fit against host time only). A ``"stretch"`` (mode ``"placed"``) is audio
+    with no sample lost, placed on the take's frame grid: ``phase`` is the frame-grid index
+    of its first edge; a ``"mocap"`` segment's ``phase`` is frame-grid index − frame number. ``slope_ppm`` is the fitted slope against the
     nominal one; ``residual_rms_s``/``residual_max_s`` describe the fit.
     """
 
