@@ -107,6 +107,10 @@ BOX_DELAY_S = 0.0
 BOX_UNLOCKED_PPM = 2.0  # free slope of the positions through the pulse box, against the exact ratio, beyond which it is unlocked
 BOX_UNLOCKED_S = 0.1e-3  # ... or the span of their smoothed phase beyond which it is
 BOX_SMOOTH_S = 2.0  # the running median through the pulse box's positions where the word clock is not locked
+BOX_STEP_S = 5e-3  # through the pulse box, a phase step smaller than this (samples lost unflagged) is not told from host jitter
+BOX_STEP_WINDOW_S = 1.0  # ... and a step must hold this long on either side
+BOX_MIN_PIECE_S = 2.0  # a stretch between steps shorter than this maps nothing through the pulse box
+BOX_DRIFT_MIN_S = 10.0  # a free slope is believed over at least this long
 FLOOR_WINDOW_S = 4.0  # the running floor of the audio callbacks' lateness, where it bends off its line
 NETWORK_S = 0.1e-3
 MOTIVE_PIPELINE_S = 5.5e-3
@@ -300,6 +304,16 @@ class _AudioPart:
     flagged_start: bool  # a discontinuity flag (overflow, restart) opens this part
     blocks: slice
     curve: tuple[np.ndarray, np.ndarray] | None = None  # (host ns, sample) under the callbacks where they bend off the line
+    first_block: int = 0  # frames of its first and last blocks (next to a flag, those may hold a damaged or repeated buffer)
+    last_block: int = 0
+
+    def inner(self, lo: float, hi: float, at_start: bool, at_end: bool) -> tuple[float, float]:
+        """``(lo, hi)`` kept off the blocks next to the flags that bound the part (``at_start``/``at_end``: there is one)."""
+        if at_start:
+            lo = max(lo, float(self.first_sample + self.first_block))
+        if at_end:
+            hi = min(hi, float(self.stop_sample - self.last_block))
+        return lo, hi
 
     def sample_at(self, host_ns: np.ndarray) -> np.ndarray:
         """The recorded sample captured at host time ``host_ns``: on the line, or on the floor curve where the audio's
@@ -345,8 +359,10 @@ def _audio_parts(a: AudioLog, origin_ns: int) -> list[_AudioPart]:
         if b1 - b0 < 3:
             continue
         fit = robust.lower_envelope_fit(ends[b0:b1], host[b0:b1])
+        frames = np.asarray(a.block_frames, np.int64)
         parts.append(_AudioPart(int(a.block_first_sample[b0]), int(ends[b1 - 1]), fit, bool(b0 in set(starts.tolist())),
-                                slice(int(b0), int(b1)), _floor_curve(ends[b0:b1], host[b0:b1], fit, a.sample_rate)))  # fmt: skip
+                                slice(int(b0), int(b1)), _floor_curve(ends[b0:b1], host[b0:b1], fit, a.sample_rate),
+                                int(frames[b0]), int(frames[b1 - 1])))  # fmt: skip
     return parts
 
 
@@ -479,6 +495,31 @@ def _smoothed(j: np.ndarray, e: np.ndarray, spacing: float, half: int = UNLOCKED
     return out
 
 
+def _valid_range(parts: list[_AudioPart], p_i: int, first_in_part: bool, last_in_part: bool, first: float, last: float,
+                 slack: float) -> tuple[float, float]:  # fmt: skip
+    """The recorded samples a stretch's model may place frames in: its evidence, and no further than the bounds it can vouch for.
+
+    At the recording's own start and end the model runs to the edge of the file; at a flagged
+    discontinuity only ``slack`` samples past the first and last evidence (edge, LTC frame):
+    an xrun can leave a repeated or a damaged block just before the flag as well as the loss
+    after it; at an unflagged loss, to the evidence exactly.
+    """
+    part = parts[p_i]
+    if not first_in_part:
+        lo = first
+    elif p_i == 0 and not part.flagged_start:
+        lo = float(part.first_sample)
+    else:
+        lo = max(float(part.first_sample), first - slack)
+    if not last_in_part:
+        hi = last + 1e-6
+    elif p_i == len(parts) - 1:
+        hi = float(part.stop_sample)
+    else:
+        hi = min(float(part.stop_sample), last + slack + 1e-6)
+    return lo, hi
+
+
 def _stretches(a: AudioLog, parts: list[_AudioPart], ratio: Fraction, divider: int, pulse_rate: float, origin_ns: int,
                notes: _Notes) -> list[_Stretch]:  # fmt: skip
     edges = np.asarray(a.sync_edges, dtype=np.float64)
@@ -508,8 +549,7 @@ def _stretches(a: AudioLog, parts: list[_AudioPart], ratio: Fraction, divider: i
             es, js = e[c0:c1], j[c0:c1]
             first_in_part = c0 == 0
             last_in_part = c1 == len(e)
-            valid_from = float(part.first_sample) if first_in_part else float(es[0])
-            valid_to = float(part.stop_sample) if last_in_part else float(es[-1]) + 1e-6
+            valid_from, valid_to = _valid_range(parts, p_i, first_in_part, last_in_part, float(es[0]), float(es[-1]), 0.5 * float(ratio))
             if len(es) < 2:
                 continue
             blocks = _blocks_inside(a, origin_ns, valid_from, valid_to + float(ratio))
@@ -1132,8 +1172,11 @@ def _ltc_stretches(a: AudioLog, parts: list[_AudioPart], fps: float, origin_ns: 
             if c1 - c0 < 3:
                 continue
             es, cs = s[c0:c1], c[c0:c1]
-            valid_from = float(part.first_sample) if c0 == 0 else float(es[0])
-            valid_to = float(part.stop_sample) if c1 == len(s) else float(es[-1]) + 1e-6
+            # an LTC frame that decoded vouches for its own samples, up to its end; LTC frames are sparse, so the
+            # blocks next to a flag (where an xrun may leave a repeated buffer) are left out as well
+            valid_from, valid_to = _valid_range(parts, p_i, c0 == 0, c1 == len(s), float(es[0]), float(es[-1]) + float(per_frame_samples), 0.0)
+            valid_from, valid_to = part.inner(valid_from, valid_to, c0 == 0 and (p_i > 0 or part.flagged_start),
+                                              c1 == len(s) and p_i < len(parts) - 1)  # fmt: skip
             blocks = _blocks_inside(a, origin_ns, valid_from, valid_to)
             host = _block_host_fit(blocks)
             gap_before = "" if (c0 == 0 and not out) else ("flagged" if c0 == 0 else "unflagged")
@@ -1238,18 +1281,31 @@ class _BoxModel:
         return (j >= min(p[0] for p in self.pieces)) & (j <= max(p[1] for p in self.pieces))
 
 
-def _steps(residual: np.ndarray, threshold: float) -> list[int]:
-    """Where a piecewise-constant residual jumps by more than ``threshold`` (indices of the first point after)."""
-    if len(residual) < 16:
-        return []
-    from scipy.ndimage import median_filter
+def _steps(residual: np.ndarray, threshold: float, window: int = 31) -> list[int]:
+    """Where a residual that is late-biased noise on a level jumps by more than ``threshold`` and stays there.
 
-    smooth = median_filter(residual, size=15, mode="nearest")
-    jumps = np.flatnonzero(np.abs(np.diff(smooth)) > threshold) + 1
+    Serial lines arrive late, never early, and in bursts when the host is busy: the level is
+    the running low quantile (10 %) over ``window`` points, and a step counts only where the
+    quantiles of the ``window`` points on either side differ by more than ``threshold``.
+    Returns the indices of the first point after each step.
+    """
+    n = len(residual)
+    if n < 2 * window:
+        return []
+    from scipy.ndimage import percentile_filter
+
+    level = percentile_filter(residual, 10, size=window, mode="nearest")
+    half = window // 2
+    before = np.r_[np.full(half, level[0]), level[:-half]]  # the level a half window back
+    after = np.r_[level[half:], np.full(half, level[-1])]  # and a half window ahead
+    jumps = np.flatnonzero(np.abs(after - before) > threshold)
     out: list[int] = []
-    for k in jumps.tolist():  # one cut per jump (a median filter's step spreads over a few points)
-        if not out or k - out[-1] > 8:
-            out.append(k)
+    for k in jumps.tolist():  # one cut per jump, at the biggest change within it
+        if out and k - out[-1] <= window:
+            continue
+        seg = slice(k, min(n - 1, k + window))
+        d = np.abs(np.diff(level[seg.start : seg.stop + 1]))
+        out.append(int(seg.start + (int(np.argmax(d)) if len(d) else 0)) + 1)
     return out
 
 
@@ -1273,7 +1329,9 @@ def _box_lock_pieces(js: np.ndarray, ns: np.ndarray, ratio: Fraction, pulse_rate
     residual = ns - r * js
     width = max(31, int(BOX_SMOOTH_S * pulse_rate)) | 1
     smooth = median_filter(residual, size=min(width, len(js) - (1 - len(js) % 2)), mode="nearest")
-    drifting = float(np.ptp(smooth)) > BOX_UNLOCKED_S * sample_rate or abs(phase.slope_ppm) > max(BOX_UNLOCKED_PPM, 5 * phase.slope_ppm_se)
+    # host time is a noisy ruler: a drift is believed only over a long piece, by the span of the smoothed phase
+    long_enough = (js[-1] - js[0]) / pulse_rate >= BOX_DRIFT_MIN_S
+    drifting = long_enough and float(np.ptp(smooth)) > BOX_UNLOCKED_S * sample_rate and abs(phase.slope_ppm) > BOX_UNLOCKED_PPM
     if drifting:
         notes.warn(f"the pulse box says the audio runs off the genlock ({phase.slope_ppm:+.1f} ppm on average, the phase "
                    f"wandering {np.ptp(smooth) / sample_rate * 1e3:.2f} ms): word-clock lock lost? mapped on the measured pulses")  # fmt: skip
@@ -1311,7 +1369,7 @@ def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, samp
     r = float(ratio)
     pieces: list[tuple] = []
     previous = None
-    for part in parts:
+    for p_i, part in enumerate(parts):
         # the audio sees a pulse box_delay later than the box's lines do: a pulse at host t is in sample n(t + delay)
         n_line = part.sample_at(line_host + box_delay_s * 1e9)
         inside = (n_line >= part.first_sample) & (n_line < part.stop_sample)
@@ -1319,7 +1377,9 @@ def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, samp
             continue
         # steps are found on the lines' own arrivals (the box clock's fit would smooth a jump of the genlock away)
         jj, nn = j[inside], n_line[inside]
-        cuts = [0] + _steps(nn - r * jj, max(0.002 * sample_rate, 0.25 * r)) + [len(jj)]
+        # a level held for a second either side: a busy host delays lines for a moment, a loss moves them for good
+        window = max(31, int(BOX_STEP_WINDOW_S * pulse_rate)) | 1
+        cuts = [0] + _steps(nn - r * jj, max(BOX_STEP_S * sample_rate, 0.25 * r), window) + [len(jj)]
         us_in, host_in = box_us[longest][inside], line_host[inside]
         for c0, c1 in zip(cuts[:-1], cuts[1:]):
             lo, hi = c0 + (4 if c0 else 0), c1 - (4 if c1 < len(jj) else 0)  # the pulses at a step are left out
@@ -1331,7 +1391,7 @@ def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, samp
             # pulses near a step belong to neither side (the genlock's instants in lost samples all arrive at the
             # moment of the loss): keep the ones on the piece's own line
             res = nn[lo:hi] - r * js
-            on_line = np.abs(res - np.median(res)) < max(0.002 * sample_rate, 0.25 * r) / 2
+            on_line = np.abs(res - np.median(res)) < max(BOX_STEP_S * sample_rate, 0.25 * r) / 2
             if c0 or c1 < len(jj):
                 keep = np.flatnonzero(on_line)
                 if len(keep) < MIN_EDGES:
@@ -1340,9 +1400,16 @@ def _pulse_box_model(p: PulseLog, parts: list[_AudioPart], ratio: Fraction, samp
                 js = jj[lo:hi]
             piece_fit = fit if len(cuts) == 2 else robust.lower_envelope_fit(us_in[lo:hi], host_in[lo:hi])
             ns = part.sample_at(np.asarray(piece_fit(us_in[lo:hi])) + box_delay_s * 1e9)
-            first_at = float(part.first_sample) if c0 == 0 else None
-            stop_at = float(part.stop_sample) if c1 == len(jj) else None
+            if (js[-1] - js[0]) / pulse_rate < BOX_MIN_PIECE_S and len(cuts) > 2:
+                continue  # too short to fit between two steps: its frames stay unmapped
+            # the file's own start and end bound a piece there; at a flag only its pulses do (see _valid_range)
+            first_at = float(part.first_sample) if c0 == 0 and p_i == 0 and not part.flagged_start else None
+            stop_at = float(part.stop_sample) if c1 == len(jj) and p_i == len(parts) - 1 else None
             for piece in _box_lock_pieces(js, ns, ratio, pulse_rate, first_at, stop_at, sample_rate, notes):
+                # never beyond the part's own samples, nor into the blocks next to its flags (an xrun may leave a
+                # repeated or damaged buffer there, which the box cannot see)
+                lo, hi = part.inner(piece[4], piece[5], p_i > 0 or part.flagged_start, p_i < len(parts) - 1)
+                piece = (*piece[:4], max(lo, float(part.first_sample)), min(hi, float(part.stop_sample)), piece[6])
                 j0, first = piece[0], piece[4]
                 if previous is not None:  # the samples lost: where the previous model put this piece's first pulse, less where it is
                     lost = float(previous[2] + previous[3] * j0 - (piece[2] + piece[3] * j0))
