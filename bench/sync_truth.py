@@ -104,6 +104,7 @@ class Cell:
     untouched: int
     untouched_mapped: int
     rows: int
+    take: str = ""
 
     @property
     def mapped_share(self) -> float:
@@ -145,7 +146,8 @@ def judge_cells(take: Path, fault: str, fps: float, spec: str) -> list[Cell]:
         untouched = far & recordable
         mapped = np.isfinite(sm.audio_sample)
         cells.append(Cell(fault, fps, method, sm.verdict, sm.method, float(sm.bound_s), check.max_error_s, check.outside(sm.bound_s),
-                          check.mapped, check.recordable, int(untouched.sum()), int((untouched & mapped).sum()), check.rows))  # fmt: skip
+                          check.mapped, check.recordable, int(untouched.sum()), int((untouched & mapped).sum()), check.rows,
+                          str(take)))  # fmt: skip
     return cells
 
 

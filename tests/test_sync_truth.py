@@ -9,6 +9,7 @@ away), so one take checks four promises.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -19,23 +20,28 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
 
 from sync_truth import judge_cells  # noqa: E402
 
+from rig.sim.judge import Judge  # noqa: E402
 from rig.sim.lab import record_lab_take  # noqa: E402
+from rig.take.lifecycle import info  # noqa: E402
 
 pytestmark = pytest.mark.timeout(240) if hasattr(pytest.mark, "timeout") else []
 
+# Fault times are the simulator's: the take starts 3-8 s after it does (rig record brings up its recorders),
+# so they sit in the middle of a 20-s take.
 CELLS = {
     # two faults in one take at 360 fps: blocks lost with no flag (the pulse train sees them modulo
     # a period: only the frames and LTC can count the periods), then Motive restarts
-    "drop2+restart@360": (360.0, "overflow@9:2,restart@14"),
-    # a real JACK xrun (flagged, nothing lost) and the pulse box unplugged for 3 s
-    "xrun+disconnect@90": (90.0, "xrun@9,disconnect@10:3"),
+    "drop2+restart@360": (360.0, "overflow@12:2,restart@16"),
+    # a real JACK xrun (flagged, nothing lost), the pulse box unplugged for 3 s, and the JACK server gone for 3 s
+    # (the audio recorder closes its segment, a fresh one records the next when the server is back)
+    "xrun+disconnect+jack@90": (90.0, "xrun@11,disconnect@12:3,jack-restart@15:3"),
 }
 
 
 @pytest.fixture(scope="module", params=list(CELLS))
 def judged(request, tmp_path_factory):
     fps, faults = CELLS[request.param]
-    take = record_lab_take(tmp_path_factory.mktemp(request.param.replace("@", "-").replace("+", "-")), fps, faults, seconds=12)
+    take = record_lab_take(tmp_path_factory.mktemp(request.param.replace("@", "-").replace("+", "-")) / "lab", fps, faults, seconds=20)
     return request.param, {c.method: c for c in judge_cells(take, request.param, fps, faults)}
 
 
@@ -57,8 +63,41 @@ def test_the_sync_channel_promises_a_microsecond_and_maps_the_untouched_frames(j
         assert c.max_error_s <= c.bound_s
 
 
+def recorded_span_s(take: Path) -> tuple[float, float]:
+    """The genlock seconds the take's audio covers, from the truth (the simulator's clock, as the faults are timed)."""
+    truth = take.parents[2] / "truth"
+    judge = Judge.load(truth, take)
+    fs = json.loads((truth / "meta.json").read_text())["sample_rate"]
+    return min(p.signal for p in judge.pieces) / fs, max(p.signal + p.length for p in judge.pieces) / fs
+
+
+def test_the_take_tells_what_happened(judged):
+    """Every fault that fell inside the take is in its warnings (rig take info shows them): the operator is told."""
+    name, cells = judged
+    take = Path(cells["sync"].take)
+    summary = info(take)
+    assert summary["state"] == "ready" and summary["verdict"] in ("locked", "degraded") and summary["bound_s"] == 1e-6
+    t0, t1 = recorded_span_s(take)
+    expected = {  # fault → what the take must say when the fault fell inside it (the take starts when rig record is up)
+        "overflow": lambda w: "lost" in w and "without an overflow flag" in w,
+        "restart": lambda w: "Motive restarted" in w,
+        "disconnect": lambda w: "pulse box disconnect" in w,
+        "jack-restart": lambda w: "audio" in w and ("stopped" in w or "no audio" in w),
+    }  # fmt: skip
+    checked = 0
+    for item in CELLS[name][1].split(","):
+        key, _, when = item.partition("@")
+        at = float(when.split(":")[0])
+        if key in expected and t0 + 1.0 < at < t1 - 1.0:
+            assert any(expected[key](w) for w in summary["warnings"]), (item, summary["warnings"])
+            checked += 1
+    assert checked >= 1, f"no fault fell inside the take ({t0:.1f}..{t1:.1f} s): the machine was too slow to start rig record"
+    if "jack" in name and t0 + 1.0 < 15.0 < t1 - 1.0:
+        assert summary["recorder_restarts"]["audio"] >= 1  # the device came back into a new segment
+
+
 def test_ltc_aligns_within_a_sample_without_the_pulse(judged):
     name, cells = judged
     c = cells["ltc"]
     assert c.used == "ltc" and c.max_error_s < 1 / 48_000, (name, c)
-    assert c.mapped_share >= 0.99 and np.isfinite(c.max_error_s)
+    assert c.untouched_share >= 0.99 and np.isfinite(c.max_error_s)
