@@ -11,6 +11,7 @@ import contextlib
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -68,7 +69,9 @@ def _routine(coordinator, config, steps, **options):
 
 
 def test_a_dead_microphone_asks_to_check_it_and_writes_no_profile(tmp_path):
-    audio = next(s for s in STEPS if s.name == "audio")
+    # The routine's own audio step (prompt and cues), cut from 12 s to 5 s: a dead input is digital
+    # silence from its first sample, and the analysis still gets a silent stretch and a spoken one.
+    audio = replace(next(s for s in STEPS if s.name == "audio"), cues=((0.0, "silent"), (2.0, "speak")), seconds=5.0)
     with _rig(tmp_path, "mic-dead=1") as (coordinator, config):
         prompts = []
         with pytest.raises(CalibrationFailed, match="carries no signal") as info:
@@ -81,7 +84,9 @@ def test_a_dead_microphone_asks_to_check_it_and_writes_no_profile(tmp_path):
 
 
 def test_a_missing_hand_asks_to_check_the_glove(tmp_path):
-    short_rom = Step("rom", "{p}: T-pose, then the range-of-motion video", ((0.0, "tpose"), (3.0, "rom")), 10.0)
+    # 7 s: a glove that is never seen is refused at once, and the take still holds the 5 s in view
+    # the analysis needs before it looks at the hands (a shorter take would be refused for that instead)
+    short_rom = Step("rom", "{p}: T-pose, then the range-of-motion video", ((0.0, "tpose"), (3.0, "rom")), 7.0)
     with _rig(tmp_path, "hand-missing=1:L") as (coordinator, config):
         with pytest.raises(CalibrationFailed, match="left hand") as info:
             _routine(coordinator, config, [short_rom], attempts=1).run()

@@ -140,7 +140,9 @@ def test_without_portaudio_the_rest_is_still_listed(tmp_path):
     assert not report["portaudio"]["available"] and "PortAudio library not found" in report["portaudio"]["error"]
     assert "libportaudio2" in report["portaudio"]["error"] and "libportaudio2" in done.stderr
     assert [(d["role"], d["status"]) for d in report["devices"]][0] == ("mocap", "simulated")
-    assert "not validated" in report["config_note"]
+    # the configuration is still validated: its loader does not need PortAudio (rig.audio imports
+    # sounddevice only when a stream is opened)
+    assert report["config_note"] is None and report["config"]
     cfg = tmp_path / "rig.toml"
     cfg.write_text('[devices]\ninterface = "sounddevice://OctaMic?channels=1,2"\nbox = "serial:///dev/ttyNOSUCH0"\n')
     text = _devices("--config", str(cfg), env=env)

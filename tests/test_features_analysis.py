@@ -1,8 +1,12 @@
 """The paper's §3.3 analysis on a real simulated session: the analysis finds the simulator's couplings.
 
 One session is recorded for the module on the simulated rig (NatNet multicast, JACK through
-PortAudio, the pulse box's pty, ZMQ), through ``rig session run --auto``: a 40 s free
+PortAudio, the pulse box's pty, ZMQ), through ``rig session run --auto``: a 25 s free
 conversation and a short retelling, no calibration steps (the participants' profiles exist).
+(25 s, not 40: in this simulated conversation every coupling below still clears its threshold
+at 25 s by as much as at 40 s, the tightest being a finger speed's correlation with its own
+loudness at lag 0, 0.22 against 0.1, also with the recorded window shifted by up to 16 s; three
+other simulated conversations pass too. At 20 s the speech-gesture margins grow thin.)
 The simulator (``rig.sim.performers``, ``rig.sim.conversation``) moves each person's fingers
 with their own wrist and makes hand motion follow the speaker's syllables, so:
 
@@ -56,7 +60,7 @@ reuse_profiles = true
 name = "conversation1"
 kind = "conversation"
 topics = 2
-target_s = 40
+target_s = 25
 [[subsessions]]
 name = "retelling1"
 kind = "retelling"
@@ -104,7 +108,7 @@ def test_the_analysis_reads_every_conversation_and_retelling_take_and_skips_cali
     assert report["skipped"] == [{"take": "P01-rom", "reason": "a calibration take"}]
     assert report["participants"] == ["P01", "P02"]
     conv = next(t for t in report["takes"] if t["take"] == CONVERSATION)
-    assert conv["seconds"] > 35 and conv["acoustic"]
+    assert conv["seconds"] > 20 and conv["acoustic"]  # the whole 25 s take
     for p in ("P01", "P02"):
         m = np.array(report["intra"][p]["matrix"], dtype=float)
         assert m.shape == (len(FEATURES), len(FEATURES)) and np.allclose(np.diag(m), 1.0)

@@ -62,8 +62,11 @@ def _plain(v: Version) -> bool:
     return tuple(v.effective())[:2] >= (3, 0)
 
 
+# 150 examples, not 300: they reach the same lines and branches of rig.natnet (every section
+# of index_frames and decode, assets included) as 300 under every seed tried and derandomized
+# as in CI; 100 sometimes drew no 4.1+ frame with assets.
 @IGNORE_NAN_CAST
-@settings(max_examples=300, **FUZZ_SETTINGS)
+@settings(max_examples=150, **FUZZ_SETTINGS)
 @given(data=st.data(), version=st.sampled_from(VERSIONS), n=st.integers(1, 4))
 def test_valid_frames_agree_and_take_the_fast_path(data, version, n):
     fs = [data.draw(frames(version)) for _ in range(n)]  # varying marker counts, empty sections, assets, analog

@@ -14,8 +14,11 @@ random NatNet version. Properties:
 * a decoded message re-encodes in the same version or raises :class:`NatNetEncodeError`,
   and its JSON view serialises.
 
-The hypothesis tests run 20,000 + 4,000 examples; the deterministic sweeps below them
+The hypothesis tests run 5,000 + 4,000 examples; the deterministic sweeps below them
 truncate every seed at every offset and patch every offset with huge/negative int32s.
+(5,000 mutations, not 20,000: with the sweeps, the file reaches the same lines, branches and
+raise sites of the decoder at 5,000 as at 20,000 under every seed tried, derandomized as in
+CI included; at 2,000 one seed missed an error path of the frame suffix.)
 """
 
 from __future__ import annotations
@@ -309,7 +312,7 @@ VERSION_CHOICES = (OWN,) * len(VERSIONS) + VERSIONS
 
 
 @IGNORE_NAN_CAST
-@settings(max_examples=20_000, **FUZZ_SETTINGS)
+@settings(max_examples=5_000, **FUZZ_SETTINGS)
 @given(
     seed=st.sampled_from(WEIGHTED_SEEDS),
     mutations=st.lists(MUTATION, min_size=1, max_size=4),

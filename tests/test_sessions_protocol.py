@@ -91,8 +91,8 @@ def test_demo_fits_three_minutes():
     p = load_protocol(DEMO_PROTOCOL)
     assert p.session == "demo" and p.calibration.steps == ("audio", "claps")
     conv, ret = p.subsessions
-    assert len(conv.topics) == 2 and conv.phases[0].target_s == 20.0
-    assert ret.watcher == "P01" and [ph.target_s for ph in ret.phases] == [4.0, 12.0, 10.0]
+    assert len(conv.topics) == 2 and conv.phases[0].target_s == 10.0
+    assert ret.watcher == "P01" and [ph.target_s for ph in ret.phases] == [2.0, 6.0, 5.0]
     assert sum(ph.target_s for _, ph in p.steps()) < 60
 
 

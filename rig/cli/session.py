@@ -120,7 +120,7 @@ def session_run(args: argparse.Namespace) -> int:
 
 def session_resume(args: argparse.Namespace) -> int:
     from .record import _load
-    from sessions.journal import JournalError
+    from sessions.journal import JournalError, JournalState, read_entries
     from sessions.runner import SessionError, SessionRunner
 
     config = _load(args, "rig session resume")
@@ -128,7 +128,11 @@ def session_resume(args: argparse.Namespace) -> int:
         return 2
     try:
         validate_name("session", args.session)
-        _journal_of(config, args.session)
+        journal = _journal_of(config, args.session)
+        if JournalState.replay(read_entries(journal)).finished:
+            # refused before the rig starts, as SessionRunner.resume would refuse it once the rig is up
+            print(f"rig session resume: session {args.session} is finished ({journal}); nothing to resume", file=sys.stderr)
+            return 2
     except (InvalidNameError, JournalError) as exc:
         print(f"rig session resume: {exc}", file=sys.stderr)
         return 2
