@@ -134,6 +134,154 @@ def udp_drops(pid: int) -> int:
     return sum(s["drops"] for s in udp_sockets(pid))
 
 
+class CpuTimeline:
+    """Every second, the CPU seconds of every process of the rig (and of this process's threads).
+
+    ``processes``: name → pid (changed with :meth:`watch`); this process is split into its threads
+    (the simulated Motive, the headsets' JACK client and its render thread, the coordinator ...),
+    named by their Python thread names. Rows are ``(perf_counter_ns, {name: cpu_s})``.
+    """
+
+    def __init__(self, processes: dict[str, int], every_s: float = 1.0) -> None:
+        import threading
+
+        self.processes = dict(processes)
+        self.every_s = every_s
+        self.rows: list[tuple[int, dict[str, float]]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="cpu-timeline", daemon=True)
+
+    def start(self) -> CpuTimeline:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+    def watch(self, name: str, pid: int) -> None:
+        self.processes[name] = pid
+
+    def _sample(self) -> dict[str, float]:
+        import threading
+
+        row: dict[str, float] = {}
+        for name, pid in list(self.processes.items()):
+            try:
+                row[name] = cpu_seconds(pid)
+            except (OSError, IndexError, ValueError):
+                pass
+        names = {t.native_id: t.name for t in threading.enumerate()}
+        me = os.getpid()
+        for tid in os.listdir(f"/proc/{me}/task"):
+            try:
+                cpu = cpu_seconds_of(f"/proc/{me}/task/{tid}/stat")
+            except (OSError, IndexError, ValueError):
+                continue
+            name = names.get(int(tid), "other threads")
+            key = f"bench:{name}"
+            row[key] = row.get(key, 0.0) + cpu
+        return row
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.rows.append((time.perf_counter_ns(), self._sample()))
+            self._stop.wait(self.every_s)
+
+    def around(self, at_ns: int, before_s: float = 5.0, after_s: float = 2.0) -> list[dict]:
+        """CPU % of one core, per name, per interval from ``before_s`` before ``at_ns`` to ``after_s`` after."""
+        out = []
+        for (t0, a), (t1, b) in zip(self.rows, self.rows[1:]):
+            if t1 < at_ns - before_s * 1e9 or t0 > at_ns + after_s * 1e9:
+                continue
+            dt = (t1 - t0) / 1e9
+            pct = {n: round(100.0 * (b[n] - a[n]) / dt, 1) for n in b if n in a and b[n] - a[n] > 0.005 * dt}
+            out.append({"t_s": round((t0 - at_ns) / 1e9, 2), "cpu_pct": pct})
+        return out
+
+    def busiest(self, top: int = 8) -> dict[str, float]:
+        """Mean CPU % per name over the whole timeline, the ``top`` busiest."""
+        if len(self.rows) < 2:
+            return {}
+        (t0, a), (t1, b) = self.rows[0], self.rows[-1]
+        dt = (t1 - t0) / 1e9
+        pct = {n: 100.0 * (b[n] - a[n]) / dt for n in b if n in a}
+        return dict(sorted(((n, round(v, 2)) for n, v in pct.items()), key=lambda kv: -kv[1])[:top])
+
+
+class GcPauses:
+    """Every garbage collection of this process (the simulated rig's): generation, start, length.
+
+    A collection holds the GIL for its whole length, so the headsets' JACK callback in this
+    process waits for it; a long one is a late cycle (a JACK xrun) for every client.
+    """
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[int, int, int]] = []  # (generation, start perf_counter_ns, ns)
+        self._start = 0
+
+    def __enter__(self) -> GcPauses:
+        import gc
+
+        gc.callbacks.append(self._callback)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import gc
+
+        gc.callbacks.remove(self._callback)
+
+    def _callback(self, phase: str, info: dict) -> None:
+        now = time.perf_counter_ns()
+        if phase == "start":
+            self._start = now
+        elif self._start:
+            self.rows.append((int(info.get("generation", -1)), self._start, now - self._start))
+
+    def summary(self) -> dict:
+        out = {}
+        for gen in (0, 1, 2):
+            ns = [d for g, _, d in self.rows if g == gen]
+            if ns:
+                out[f"gen{gen}"] = {"count": len(ns), "max_ms": round(max(ns) / 1e6, 2), "total_s": round(sum(ns) / 1e9, 2)}
+        return out
+
+    def near(self, at_ns: int, before_s: float = 1.0) -> list[dict]:
+        return [{"gen": g, "t_s": round((t - at_ns) / 1e9, 3), "ms": round(d / 1e6, 2)}
+                for g, t, d in self.rows if at_ns - before_s * 1e9 <= t <= at_ns and d > 1e6]  # fmt: skip
+
+
+def cpu_seconds_of(stat_path: str) -> float:
+    with open(stat_path) as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def audio_flags(take: Path) -> list[dict]:
+    """The take's audio blocks with a PortAudio or ring flag: host time, stream sample, flags."""
+    from rig.audio.blocklog import BLOCK_LOG_NAME, INPUT_OVERFLOW
+    from rig.audio.ring import RING_OVERRUN
+    from rig.store import RecordReader
+
+    out = []
+    for path in sorted(take.glob(f"audio*/**/{BLOCK_LOG_NAME}")):
+        from rig.audio.blocklog import BLOCK_STRUCT
+
+        with RecordReader(path) as reader:
+            for record in reader:
+                row = np.frombuffer(record.payload, BLOCK_STRUCT)[0]
+                if int(row["status"]) & (INPUT_OVERFLOW | RING_OVERRUN):
+                    out.append({"host_ns": int(record.recv_ns), "first_sample": int(row["first_sample"]),
+                                "status": int(row["status"]), "file": str(path.relative_to(take))})  # fmt: skip
+    return out
+
+
+def xrun_lines(output: str) -> list[str]:
+    """jackd's reports of xruns and late clients."""
+    keys = ("xrun", "not finished", "Process error", "timeout")
+    return [line.strip() for line in output.splitlines() if any(k.lower() in line.lower() for k in keys)]
+
+
 # ---------------------------------------------------------------------------- the live rig
 
 
@@ -207,6 +355,13 @@ def disk_frames(packets: Path) -> dict:
             "out_of_order": int(np.count_nonzero(np.diff(a) < 0))}  # fmt: skip
 
 
+def _request_or_error(request, name: str) -> dict:
+    try:
+        return request(name, "status")
+    except Exception as exc:  # noqa: BLE001 - a bench reports
+        return {"error": str(exc)}
+
+
 def _sent(sim) -> int | None:
     """Frames the simulated Motive sent so far (None when it runs as its own process, as rig record runs it)."""
     motive = getattr(sim, "motive", None)
@@ -247,11 +402,15 @@ def record_live(root: Path, fps: float, seconds: float, label: str, *, keep: boo
             time.sleep(2.0)  # the recorders stream for a moment before the take, as on a capture day
             pids = {name: rec.pid for name, rec in sup.recorders.items()}
             mocap_pid = pids["mocap"]
+            jack_pid = getattr(getattr(sim, "jack_server", None), "pid", None)
+            timeline = CpuTimeline({**pids, **({"jackd": jack_pid} if jack_pid else {})}).start()
+            gc_pauses = GcPauses().__enter__()
             sockets_at_start = udp_sockets(mocap_pid)
             drops0 = sum(s["drops"] for s in sockets_at_start)
             motive0 = _sent(sim)
             take = coordinator.start_take(f"{label}-{time.strftime('%Y%m%d-%H%M%S')}", participants=("P01", "P02"))
             t0 = time.monotonic()
+            t0_ns = time.perf_counter_ns()
             samples: list[dict] = []
             cpu_mark: dict[str, tuple[float, float]] = {}
             next_sample = 0.0
@@ -267,6 +426,7 @@ def record_live(root: Path, fps: float, seconds: float, label: str, *, keep: boo
                         if rec.pid != pids[name]:
                             out.setdefault("pid_changed", []).append(name)
                             pids[name] = rec.pid
+                            timeline.watch(name, rec.pid)
                         try:
                             row[name] = {"rss": rss_bytes(rec.pid), "cpu_s": cpu_seconds(rec.pid)}
                         except OSError:
@@ -299,6 +459,17 @@ def record_live(root: Path, fps: float, seconds: float, label: str, *, keep: boo
             except Exception as exc:  # noqa: BLE001 - a bench reports
                 status = {"error": str(exc)}
             motive1 = _sent(sim)
+            timeline.stop()
+            gc_pauses.__exit__()
+            headsets = getattr(sim, "headsets", None)
+            if headsets is not None:
+                out["headsets"] = {"xruns": headsets.xruns, "render_misses": headsets.render_misses,
+                                   "late_max_ms": headsets.late_max_ns / 1e6, "callback_max_ms": headsets.callback_max_ns / 1e6,
+                                   "xrun_log": headsets.xrun_log}  # fmt: skip
+            server = getattr(sim, "jack_server", None)
+            out["jackd_xrun_lines"] = xrun_lines(server.output_so_far()) if server is not None else []
+            out["audio_status_at_stop"] = {k: v for k, v in (_request_or_error(original, "audio")).items()
+                                           if k in ("overflows", "ring_overruns", "queue_depth", "timing")}  # fmt: skip
             f0 = time.monotonic()
             if coordinator.take is not None:
                 manifest = coordinator.stop_take(wait=True)
@@ -355,6 +526,19 @@ def record_live(root: Path, fps: float, seconds: float, label: str, *, keep: boo
         pass
     out["events"] = events
     out["judged"] = judge_take(truth, take_path, sync)
+    out["audio_timing"] = ((replies.get("audio") or {}).get("summary") or {}).get("timing")
+    out["cpu_busiest_pct"] = timeline.busiest()
+    flagged = audio_flags(take_path)
+    for f in flagged:
+        f["t_s"] = round((f["host_ns"] - t0_ns) / 1e9, 3)
+        f["cpu_around"] = timeline.around(f["host_ns"])
+        f["gc_before"] = gc_pauses.near(f["host_ns"], before_s=1.0)
+        for at_ns, delay_us in (out.get("headsets") or {}).get("xrun_log") or []:
+            if f["host_ns"] - 1e9 <= at_ns <= f["host_ns"]:
+                f.setdefault("headsets_xruns_before", []).append({"t_s": round((at_ns - f["host_ns"]) / 1e9, 3),
+                                                                  "delay_us": delay_us})  # fmt: skip
+    out["gc_pauses_bench_process"] = gc_pauses.summary()
+    out["audio_flagged_blocks"] = flagged
     # CPU over the take past its first seconds; RSS at the baseline and the growth after it
     names = [n for n in samples[0] if n != "t"]
     cpu = {}
@@ -682,6 +866,30 @@ def main() -> int:
         line(f"{p}.frames_lost_by_recorder", r["frames_lost_by_recorder"], "0 (missing on disk - Motive side)")
         line(f"{p}.status_at_stop", r["mocap_status"])
         line(f"{p}.audio_overflows", mf["audio_overflows"], "0")
+        timing = r.get("audio_timing") or {}
+        if timing:
+            line(f"{p}.audio_callback_max_us", timing.get("callback_max_us"), "a copy: well under a period")
+            line(f"{p}.audio_callback_us_histogram", timing.get("callback_us_histogram"))
+            line(f"{p}.audio_callback_lateness_max_ms", timing.get("lateness_max_ms"), "below the JACK period")
+            line(f"{p}.audio_ring_high_water", f"{timing.get('ring_high_water_blocks')} blocks, {timing.get('ring_high_water_s')} s")
+            line(f"{p}.audio_to_disk_max_ms", timing.get("to_disk_max_ms"))
+        st = r.get("audio_status_at_stop") or {}
+        line(f"{p}.audio_ring_overruns", st.get("ring_overruns"), "0")
+        hs = r.get("headsets") or {}
+        if hs:
+            line(f"{p}.sim_headsets", f"xruns seen by the client {hs['xruns']}, late start max {hs['late_max_ms']:.2f} ms, "
+                 f"callback max {hs['callback_max_ms']:.2f} ms, render misses {hs['render_misses']}")  # fmt: skip
+        if r.get("jackd_xrun_lines"):
+            line(f"{p}.jackd_xrun_reports", r["jackd_xrun_lines"][:20])
+        line(f"{p}.cpu_busiest_pct", r.get("cpu_busiest_pct"))
+        line(f"{p}.gc_pauses_of_the_sim_process", r.get("gc_pauses_bench_process"))
+        for f in r.get("audio_flagged_blocks") or []:
+            line(f"{p}.audio_flag_at_{f['t_s']:.1f}s", f"status 0x{f['status']:x} before stream sample {f['first_sample']}; "
+                 f"GC of the sim process in the second before: {f.get('gc_before')}; headsets' xruns: "
+                 f"{f.get('headsets_xruns_before')}")  # fmt: skip
+            for row in f["cpu_around"]:
+                print(f"    {row['t_s']:+6.1f} s  " + ", ".join(f"{n} {v:g}" for n, v in
+                      sorted(row["cpu_pct"].items(), key=lambda kv: -kv[1])[:8]), flush=True)  # fmt: skip
         line(f"{p}.audio", f"{mf['audio_seconds']} s, {mf['audio_blocks']} blocks, {mf['sync_edges']} sync edges")
         line(f"{p}.sync_verdict", f"{mf['sync_verdict']} by {mf['sync_method']}, {mf['mapped_frames']} frames mapped")
         jd = r.get("judged") or {}

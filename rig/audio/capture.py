@@ -1,10 +1,15 @@
 """Capture from a sounddevice input stream: monitor while idle, write RF64 + a block log while recording.
 
 The pattern of python-sounddevice's ``rec_unlimited.py`` (reference ``sync-and-recording.md``
-§3.1): the PortAudio callback only copies the block and its timing into a
-:class:`queue.SimpleQueue`; one consumer thread drains the queue, computes the monitoring
-levels and, while recording, writes the blocks to ``input.rf64`` and one record per block
-to ``blocks.rec``. The stream runs from :meth:`AudioCapture.open` to :meth:`AudioCapture.close`
+§3.1), without its allocation: the PortAudio callback only copies the block and its timing
+into preallocated memory (:class:`rig.audio.ring.BlockRing`, :data:`RING_SECONDS` of audio)
+and wakes the consumer; one consumer thread drains the ring, computes the monitoring levels
+and, while recording, writes the blocks to ``input.rf64`` and one record per block to
+``blocks.rec``. A ring that fills (the consumer :data:`RING_SECONDS` behind) loses blocks
+the way an interface's overflow does, flagged (``INPUT_OVERFLOW | RING_OVERRUN``) on the
+next block stored. :meth:`AudioCapture.status` and each recording's summary carry the
+callback's timing (:class:`rig.audio.ring.CallbackTimes`: run time, lateness, ring high-water,
+time to disk). The stream runs from :meth:`AudioCapture.open` to :meth:`AudioCapture.close`
 (so levels are live between takes); files exist only between :meth:`start_recording` and
 :meth:`stop_recording`::
 
@@ -79,6 +84,7 @@ from rig.audio.blocklog import (
     BlockLogError,
     read_block_log,
 )
+from rig.audio.ring import RING_OVERRUN, BlockRing, CallbackTimes
 from rig.audio.url import AudioDeviceSpec
 from rig.store import AudioFileWriter, RecordReader, RecordWriter, read_index
 from rig.store.records import RECORD_HEADER_SIZE
@@ -93,6 +99,7 @@ __all__ = [
     "BLOCK_STRUCT",
     "INPUT_OVERFLOW",
     "INPUT_UNDERFLOW",
+    "RING_OVERRUN",
     "AudioCapture",
     "AudioCaptureError",
     "AudioDeviceNotFoundError",
@@ -107,6 +114,8 @@ MONITOR_WINDOW_S = 0.25
 #: While recording, the block log is flushed (and a failing disk noticed) at least this often;
 #: the audio file itself has no user-space buffer, so its errors show at the write.
 LOG_FLUSH_INTERVAL_S = 0.5
+#: Audio the callback can store ahead of the consumer (a disk that stalls, a starved process).
+RING_SECONDS = 8.0
 
 
 
@@ -137,10 +146,13 @@ class AudioStatus:
     rms: tuple[float, ...]
     recorded_frames: int
     first_recorded_sample: int | None
-    queue_depth: int
+    queue_depth: int  # blocks in the ring, not yet handled by the consumer
     error: str | None  # the consumer thread's last unexpected exception (repr), if any
     #: Why the open recording stopped writing (``"<file>: [Errno 28] No space left on device"``), else None.
     recording_error: str | None = None
+    ring_overruns: int = 0  # blocks lost because the consumer was RING_SECONDS behind
+    #: The callback's timing since the stream opened (:meth:`rig.audio.ring.CallbackTimes.summary`).
+    timing: dict | None = None
 
     @property
     def peak_dbfs(self) -> tuple[float, ...]:
@@ -157,6 +169,8 @@ class RecordingSummary:
     first_sample: int | None
     overflows: int
     error: str | None = None  # why writing stopped early (the files hold everything before it)
+    #: The callback's timing over the recording (:meth:`rig.audio.ring.CallbackTimes.summary`).
+    timing: dict | None = None
 
 
 _ERRNO_BY_TEXT = {os.strerror(code): code for code in errno.errorcode}
@@ -266,6 +280,7 @@ class _Recording:
 
     def __init__(self, directory: Path, sample_rate: int, channels: int, start_ns: int) -> None:
         self.directory = directory
+        self.times = CallbackTimes(sample_rate)
         self.start_ns = start_ns
         self.stop_ns: int | None = None
         self.done = threading.Event()
@@ -332,9 +347,11 @@ class AudioCapture:
         self.dtype = dtype
         self._factory = stream_factory
         self._resolve = (stream_factory is sd.InputStream) if resolve is None else resolve
-        self._columns = np.asarray([c - 1 for c in spec.channels], dtype=np.intp)
-        self._all_columns = list(self._columns) == list(range(spec.stream_channels))
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        columns = [c - 1 for c in spec.channels]
+        self._columns = None if columns == list(range(spec.stream_channels)) else columns
+        self._inbox = BlockRing(len(columns), RING_SECONDS, spec.sample_rate, dtype=dtype)
+        self._wake: queue.SimpleQueue = queue.SimpleQueue()  # one None per stored block
+        self._times = CallbackTimes(spec.sample_rate)
         self._lock = threading.Lock()
         self._stream: Any = None
         self._consumer: threading.Thread | None = None
@@ -360,12 +377,14 @@ class AudioCapture:
     # ------------------------------------------------------------------ the audio thread
 
     def _callback(self, indata: np.ndarray, frames: int, time_info: Any, status: Any) -> None:
-        # Real-time thread: copy and enqueue, nothing else (no allocation beyond the copy, no I/O).
+        # Real-time thread: a copy into the preallocated ring and a wake-up, nothing else (no
+        # allocation, no lock, no I/O, no logging). A block the full ring cannot take is not
+        # counted: the stream's sample index runs on the stored samples, as after an overflow.
         host_ns = time.perf_counter_ns()
-        block = indata.copy() if self._all_columns else indata[:, self._columns]  # fancy indexing copies
-        first = self._next_sample
-        self._next_sample = first + frames
-        self._queue.put((block, first, frames, time_info.inputBufferAdcTime, time_info.currentTime, host_ns, _flags_of(status)))
+        if self._inbox.put(indata, self._columns, self._next_sample, time_info.inputBufferAdcTime,
+                           time_info.currentTime, host_ns, _flags_of(status)):  # fmt: skip
+            self._next_sample += frames
+            self._wake.put(None)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -470,7 +489,8 @@ class AudioCapture:
         if not rec.done.wait(timeout):
             raise AudioCaptureError(f"stop_recording(): the writer did not finish within {timeout} s")
         error = None if rec.error is None else _describe(rec.error)
-        summary = RecordingSummary(rec.directory, rec.audio.frames_written, rec.blocks, rec.first_sample, rec.overflows, error)
+        summary = RecordingSummary(rec.directory, rec.audio.frames_written, rec.blocks, rec.first_sample, rec.overflows, error,
+                                   rec.times.summary())
         if rec.error is not None:
             exc = AudioCaptureError(f"recording to {rec.directory} failed: {error}")
             exc.summary = summary
@@ -482,19 +502,26 @@ class AudioCapture:
     # ------------------------------------------------------------------ the consumer thread
 
     def _consume(self) -> None:
-        get = self._queue.get
+        get = self._wake.get
+        inbox = self._inbox
         while True:
             try:
-                item = get(timeout=0.05)
+                get(timeout=0.05)
             except queue.Empty:
-                item = None
-                if self._closing.is_set():
+                if self._closing.is_set() and inbox.depth == 0:
                     self._finish_recordings()
                     return
             try:
-                if item is not None:
+                handled = False
+                for row, block in inbox.drain():
+                    handled = True
+                    self._times.add(row, inbox.depth + 1, inbox.depth_frames + len(block))
+                    item = (block, int(row["first_sample"]), int(row["frames"]), float(row["adc_time"]),
+                            float(row["current_time"]), int(row["host_ns"]), int(row["flags"]))  # fmt: skip
                     self._monitor(item)
-                self._route(item)
+                    self._route(item, row)
+                if not handled:
+                    self._route(None)
             except BaseException as exc:  # keep monitoring alive; the recording reports the error
                 log.exception("audio consumer failed")
                 self._error = exc
@@ -527,10 +554,13 @@ class AudioCapture:
             self._frames += frames
             if flags & INPUT_OVERFLOW:
                 self._overflows += 1
-        if flags & INPUT_OVERFLOW:
+        if flags & RING_OVERRUN:
+            log.warning("audio ring full (the consumer was %.0f s behind): blocks lost before stream sample %d",
+                        RING_SECONDS, _first)  # fmt: skip
+        elif flags & INPUT_OVERFLOW:
             log.warning("audio input overflow before stream sample %d", _first)
 
-    def _route(self, item: tuple | None) -> None:
+    def _route(self, item: tuple | None, row: np.void | None = None) -> None:
         host_ns = None if item is None else item[5]
         while True:
             with self._lock:
@@ -544,7 +574,12 @@ class AudioCapture:
                 self._close_recording(rec)
                 continue  # a next recording may already wait for this block
             if item is not None and host_ns >= rec.start_ns and rec.error is None:
+                if row is not None:
+                    rec.times.add(row, self._inbox.depth + 1, self._inbox.depth_frames + item[2])
                 self._write(rec, item)
+                if rec.error is None:
+                    self._times.written(host_ns)
+                    rec.times.written(host_ns)
             return
 
     def _write(self, rec: _Recording, item: tuple) -> None:
@@ -610,9 +645,11 @@ class AudioCapture:
                 rms=self._rms,
                 recorded_frames=rec.audio.frames_written if rec is not None else 0,
                 first_recorded_sample=rec.first_sample if rec is not None else None,
-                queue_depth=self._queue.qsize(),
+                queue_depth=self._inbox.depth,
                 error=None if self._error is None else repr(self._error),
                 recording_error=None if rec is None or rec.error is None else _describe(rec.error),
+                ring_overruns=self._inbox.overruns,
+                timing=self._times.summary(),
             )
 
     def _running(self) -> bool:

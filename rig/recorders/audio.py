@@ -126,7 +126,8 @@ class AudioRecorder:
         """Stop writing (every block captured before now is written) and summarise.
 
         ``directory``, ``frames``, ``blocks``, ``first_sample`` (stream sample index of the
-        file's frame 0), ``overflows``, ``sample_rate``, ``channels`` and ``error``: ``None``,
+        file's frame 0), ``overflows``, ``sample_rate``, ``channels``, ``timing`` (the callback's, see
+        :class:`rig.audio.ring.CallbackTimes`) and ``error``: ``None``,
         or why writing stopped early (``"<file>: [Errno 28] ..."``; the files hold everything
         before it).
         """
@@ -142,7 +143,8 @@ class AudioRecorder:
         spec = self.capture.spec
         return {"directory": str(summary.directory), "frames": summary.frames, "blocks": summary.blocks,
                 "first_sample": summary.first_sample, "overflows": summary.overflows,
-                "sample_rate": spec.sample_rate, "channels": list(spec.channels), "error": summary.error}  # fmt: skip
+                "sample_rate": spec.sample_rate, "channels": list(spec.channels), "error": summary.error,
+                "timing": summary.timing}  # fmt: skip
 
     def status(self) -> dict[str, Any]:
         """Levels and counters for monitoring (see the module docstring)."""
@@ -181,5 +183,7 @@ class AudioRecorder:
             "recorded_frames": st.recorded_frames,
             "first_recorded_sample": st.first_recorded_sample,
             "queue_depth": st.queue_depth,
+            "ring_overruns": st.ring_overruns,
+            "timing": st.timing,
             "device_index": self.capture.device_index,
         }

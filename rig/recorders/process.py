@@ -38,6 +38,18 @@ summary holding the ``error``. ``start_take`` into a directory that cannot be ma
 replies ``{"ok": false, "error": "...", "directory": ..., "errno": ...}`` and the recorder
 stays idle.
 
+Scheduling. Each process first lowers its nice value to :data:`NICENESS` (``--nice`` overrides
+it): audio -15, mocap -10, pulse -5, so that on a busy host (the simulated rig on the same two
+cores, a lab PC running other software) the recorders run before everything else, the audio
+recorder first. The reason is the audio callback: JACK runs it on a real-time thread, but it
+needs the GIL, and a GIL held by a thread of this process that the kernel has put aside for
+some other program holds the callback up with it; every thread of the process must therefore
+be first in line. The audio recorder also shortens the interpreter's switch interval to
+:data:`AUDIO_SWITCH_INTERVAL_S`, so that the callback waits at most that long for the GIL. A
+system that does not allow a lower nice value (an unprivileged user without ``nice`` in
+``/etc/security/limits.conf``; JACK's ``audio`` group usually has ``rtprio`` and ``memlock``
+only) is logged once and the recorder runs at its inherited priority.
+
 Exit codes: 0 clean, 2 the device could not be opened (logged with the URL and, for audio,
 the PortAudio input devices there are).
 """
@@ -45,8 +57,10 @@ the PortAudio input devices there are).
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
+import resource
 import shutil
 import signal
 import sys
@@ -65,6 +79,11 @@ STATUS_HZ = 4.0
 #: The exit code of a recorder whose device went away (``device_lost`` in its status): its supervisor
 #: restarts it, as after a crash, into the next segment of an open take.
 DEVICE_LOST_EXIT = 3
+
+#: The nice value each recorder kind asks for (see the module docstring).
+NICENESS = {"audio": -15, "mocap": -10, "pulse": -5}
+#: The audio recorder's ``sys.setswitchinterval`` (CPython's default is 5 ms).
+AUDIO_SWITCH_INTERVAL_S = 0.001
 
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
@@ -228,6 +247,9 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
         log.error("%s recorder: could not open %s: %s: %s", kind, device_url, type(exc).__name__, exc)
         return 2
     recorder = device.recorder
+    # What start-up made (modules, the device) lives as long as the process: out of the collector's
+    # sight, a full collection (which holds the GIL the audio callback waits for) has less to walk.
+    gc.freeze()
     lock = threading.Lock()
     state: dict[str, Any] = {"directory": None}
 
@@ -306,6 +328,26 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
     return exit_code
 
 
+def raise_priority(nice: int) -> int:
+    """Lower this process's nice value to ``nice`` where allowed; the nice value it runs at.
+
+    Call it before any thread starts: on Linux a nice value belongs to a thread, and threads
+    created later (ZMQ's, PortAudio's) inherit it from the one that creates them.
+    """
+    current = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice >= current:
+        return current
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except OSError as exc:
+        limit = 20 - os.getrlimit(resource.RLIMIT_NICE)[0] if hasattr(resource, "RLIMIT_NICE") else None
+        log.warning("cannot run at nice %d (%s; RLIMIT_NICE allows %s): running at nice %d. Allow it with a "
+                    "'nice' line for the recording user in /etc/security/limits.conf", nice, exc.strerror,
+                    limit, current)  # fmt: skip
+        return current
+    return os.getpriority(os.PRIO_PROCESS, 0)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m rig.recorders.process", description="Run one recorder process.")
     p.add_argument("--kind", required=True, choices=KINDS)
@@ -313,10 +355,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--control", required=True, help="control endpoint to bind (tcp://127.0.0.1:P)")
     p.add_argument("--status", required=True, help="status endpoint to bind (tcp://127.0.0.1:Q)")
     p.add_argument("--log-level", default="INFO")
+    p.add_argument("--nice", type=int, help="the nice value to run at (default: by kind, %s)" %
+                   ", ".join(f"{k} {v}" for k, v in NICENESS.items()))  # fmt: skip
     p.add_argument("--keep-running-orphaned", action="store_true",
                    help="keep recording when the parent process (the coordinator) dies; by default stop cleanly")
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s {args.kind}[%(process)d] %(levelname)s %(name)s: %(message)s")
+    nice = raise_priority(NICENESS[args.kind] if args.nice is None else args.nice)
+    if args.kind == "audio":
+        sys.setswitchinterval(AUDIO_SWITCH_INTERVAL_S)
+    log.debug("%s recorder runs at nice %d", args.kind, nice)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

@@ -208,6 +208,12 @@ class JackServer:
         self._terminate()
         return False
 
+    def output_so_far(self) -> str:
+        """What jackd has printed up to now (its xrun reports name the client that was late)."""
+        if self._log is None:
+            return self.output
+        return os.pread(self._log.fileno(), 1 << 24, 0).decode("utf-8", "replace")
+
     def stop(self, timeout: float = 5.0) -> None:
         if self.owned:
             self._terminate(timeout)
@@ -413,6 +419,9 @@ class JackHeadsets:
         self.port_names = [p.name for p in self.ports]
         self.truth: list[BlockTruth] = []
         self.xruns = 0
+        self.xrun_log: list[tuple[int, float]] = []  # (perf_counter_ns, JACK's delay in µs) per xrun
+        self.late_max_ns = 0  # the latest start of the process callback after its cycle began
+        self.callback_max_ns = 0  # the longest process callback
         self.error: BaseException | None = None
         self._origin = None if origin is None else int(origin)
         self._fixed_origin = origin is not None
@@ -521,6 +530,7 @@ class JackHeadsets:
         return last + diff
 
     def _process(self, frames: int) -> None:
+        entered_ns = time.perf_counter_ns()
         try:
             raw = self.client.last_frame_time
             if not self._first_cycle.is_set():
@@ -548,6 +558,9 @@ class JackHeadsets:
             self._block += 1
             self._next_position = self._plan(position, jf, frames, host_ns)
             self._advanced.set()
+            # How late this cycle's callback started (the GIL, a starved core) and how long it ran.
+            self.late_max_ns = max(self.late_max_ns, entered_ns - host_ns)
+            self.callback_max_ns = max(self.callback_max_ns, time.perf_counter_ns() - entered_ns)
         except Exception as exc:  # never let an exception kill JACK's thread: play silence, keep the error
             if self.error is None:
                 log.exception("JackHeadsets process callback failed; playing silence")
@@ -635,6 +648,7 @@ class JackHeadsets:
 
     def _on_xrun(self, delay_usecs: float) -> None:
         self.xruns += 1
+        self.xrun_log.append((time.perf_counter_ns(), float(delay_usecs)))
 
     def _on_shutdown(self, status, reason) -> None:
         log.warning("JACK server shut %s down: %s", self.name, reason)
