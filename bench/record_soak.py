@@ -64,6 +64,8 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's rig, not an installed one
+
 TARGETS = {
     "frames_lost_by_recorder": 0,
     "audio_overflows": 0,
@@ -840,6 +842,7 @@ def main() -> int:
             checks.append(("mocap CPU at 90 fps <= 5 %", None if cpu is None else cpu <= TARGETS["mocap_cpu_90fps_pct"],
                            f"{cpu:.2f} %" if cpu is not None else "n/a"))  # fmt: skip
             print()
+        soak_log_offset = log_path.stat().st_size
         with stderr_to(log_path):
             r = record_live(live, args.fps, args.minutes * 60.0, f"soak{int(args.fps)}", keep=args.keep, with_parts=True,
                             faults=args.faults)  # fmt: skip
@@ -882,7 +885,12 @@ def main() -> int:
         if r.get("jackd_xrun_lines"):
             line(f"{p}.jackd_xrun_reports", r["jackd_xrun_lines"][:20])
         line(f"{p}.cpu_busiest_pct", r.get("cpu_busiest_pct"))
-        line(f"{p}.gc_pauses_of_the_sim_process", r.get("gc_pauses_bench_process"))
+        line(f"{p}.gc_pauses_of_the_bench_process", r.get("gc_pauses_bench_process"))
+        with log_path.open("rb") as f:  # the simulator's log of this run (it logs to the bench's stderr)
+            f.seek(soak_log_offset)
+            long_gc = [x.split("WARNING", 1)[-1].strip() for x in f.read().decode(errors="replace").splitlines()
+                       if "held the GIL" in x]  # fmt: skip
+        line(f"{p}.long_gc_in_the_simulator", long_gc[-10:] or "none logged (> 10 ms)")
         for f in r.get("audio_flagged_blocks") or []:
             line(f"{p}.audio_flag_at_{f['t_s']:.1f}s", f"status 0x{f['status']:x} before stream sample {f['first_sample']}; "
                  f"GC of the sim process in the second before: {f.get('gc_before')}; headsets' xruns: "

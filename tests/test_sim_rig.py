@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from jack_helpers import jack_system_device, portaudio_on
 
+from rig.cli.sim import _describe as describe_endpoints
 from rig.natnet.client import NatNetClient
 
 from natnet_server import free_udp_port
@@ -61,6 +62,10 @@ def test_rig_sim_with_jack_audio_natnet_and_the_pulse_box(tmp_path):
         natnet, jack, box = endpoints["natnet"], endpoints["jack"], endpoints["pulse_box"]
         assert natnet["multicast"] is False and natnet["natnet_version"] == "4.1" and natnet["fps"] == 90
         assert jack["server"] == server and len(jack["ports"]) == 3
+        # the ready line without --json, from these endpoints (it once looked for "audio" there)
+        line = describe_endpoints(endpoints)
+        assert line.startswith("ready natnet 127.0.0.1:") and f"jack server {server} ports " in line
+        assert f"pulse box {box['path']}" in line and f"truth {truth}" in line
 
         # Mocap: two performers, full skeletons with fingers, on a 90 fps grid.
         with NatNetClient("127.0.0.1", command_port=natnet["command_port"]) as client:

@@ -18,11 +18,11 @@ def _describe(endpoints: dict) -> str:
     if "jack" in endpoints:
         jack = endpoints["jack"]
         parts.append(f"jack server {jack['server']} ports {','.join(jack['ports'])}")
+    elif "audio" in endpoints:
+        parts.append(f"audio {endpoints['audio']}")
     if endpoints.get("ltc"):
         ltc = endpoints["ltc"]
         parts.append(f"LTC {ltc['rate']} fps from {ltc['start']} on input {ltc['channel']}")
-    else:
-        parts.append(f"audio {endpoints['audio']}")
     if "pulse_box" in endpoints:
         parts.append(f"pulse box {endpoints['pulse_box']['path']}")
     if "truth" in endpoints:

@@ -47,6 +47,7 @@ import sounddevice as sd
 
 from rig.sim.conversation import Conversation
 from rig.sim.headsets import BlockTruth, DropPolicy, HeadsetSignal
+from rig.sim.records import Records
 from rig.sim.timeline import HostClock, MasterClock, Timeline
 
 __all__ = ["InProcessInputStream", "CallbackTime"]
@@ -139,7 +140,7 @@ class InProcessInputStream:
         self._start_sample = start_sample
         self._max_lag = float(max_lag)
         self.device = device
-        self.truth: list[BlockTruth] = []
+        self.truth: Records[BlockTruth] = Records(BlockTruth)
         self.error: BaseException | None = None  # what a failing callback raised
         self._block = 0
         self._next_sample: int | None = None

@@ -83,6 +83,7 @@ import jack
 import numpy as np
 
 from rig.sim.headsets import BlockTruth, DropPolicy, HeadsetSignal, fingerprint
+from rig.sim.records import Records
 
 __all__ = ["JackServer", "JackHeadsets", "JackClock", "JackServerError"]
 
@@ -417,7 +418,7 @@ class JackHeadsets:
         self._ptr = _LibJack.pointer(self.client)
         self.ports = [self.client.outports.register(ch) for ch in signal.channels]
         self.port_names = [p.name for p in self.ports]
-        self.truth: list[BlockTruth] = []
+        self.truth: Records[BlockTruth] = Records(BlockTruth)  # tuples: a GC pass does not walk them
         self.xruns = 0
         self.xrun_log: list[tuple[int, float]] = []  # (perf_counter_ns, JACK's delay in µs) per xrun
         self.late_max_ns = 0  # the latest start of the process callback after its cycle began

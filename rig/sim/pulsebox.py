@@ -164,6 +164,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rig.sim.records import Records
 from rig.sim.timeline import MasterClock, Timeline
 
 log = logging.getLogger(__name__)
@@ -405,7 +406,7 @@ class PulseBox:
         self.drift_ppm = float(drift_ppm)
         self.heartbeat_s = float(heartbeat_s)
         self.power_up_delay = float(power_up_delay)
-        self.truth: list[PulseTruth] = []
+        self.truth: Records[PulseTruth] = Records(PulseTruth)  # tuples: a GC pass does not walk them
         self.events: list[dict[str, Any]] = []
         self.error: BaseException | None = None
         self._rate = 1.0 + self.drift_ppm * 1e-6

@@ -31,9 +31,11 @@ lengths), ``claps.csv`` and the activity changes (:mod:`rig.sim.truth`).
 from __future__ import annotations
 
 import datetime as _dt
+import gc
 import logging
 import os
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -49,6 +51,20 @@ log = logging.getLogger(__name__)
 
 AUDIO_BACKENDS = ("jack", "inproc", "none")
 LTC_START = "10:00:00:00"  # the label of the LTC frame at genlock 0, and the start of Motive's timecode
+
+
+#: A garbage collection longer than this is logged (it delays the headsets' JACK cycle as long).
+LONG_COLLECTION_S = 0.010
+_collection_started = [0.0]
+
+
+def _log_long_collections(phase: str, info: dict) -> None:
+    now = time.perf_counter()
+    if phase == "start":
+        _collection_started[0] = now
+    elif _collection_started[0] and now - _collection_started[0] > LONG_COLLECTION_S:
+        log.warning("simulated rig: a garbage collection (generation %s, %d objects collected) held the GIL for %.1f ms",
+                    info.get("generation"), info.get("collected", 0), (now - _collection_started[0]) * 1e3)  # fmt: skip
 
 
 @dataclass
@@ -193,6 +209,13 @@ class SimRig:
         except BaseException:
             self.stop()
             raise
+        # The headsets' JACK callback shares this process's GIL with everything else here, and a
+        # garbage collection holds it throughout: what start-up built (modules, the conversation
+        # script, the skeletons) is frozen out of every later collection's walk, the truth kept
+        # as it runs is untracked (rig.sim.records), and a long collection is logged.
+        gc.freeze()
+        if _log_long_collections not in gc.callbacks:
+            gc.callbacks.append(_log_long_collections)
         return self
 
     def stop(self) -> None:
