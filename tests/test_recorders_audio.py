@@ -19,6 +19,7 @@ import soundfile as sf
 
 from rig.audio import read_block_log
 from rig.bus import ControlClient, StatusSubscriber
+from rig.recorders.process import NICENESS, raise_priority
 
 FS = 48_000
 JACK_PERIOD = 1024  # 21 ms: room for a Python JACK client and a Python PortAudio callback on one GIL
@@ -125,6 +126,10 @@ def test_audio_recorder_process_through_portaudio_jack(jack_server, tmp_path):
             after = rec.wait_status(lambda s: s["state"] == "idle", 3.0)
             assert after["directory"] is None and after["disk_free_bytes"] is None
             xruns = headsets.xruns
+            # The process runs ahead of everything else where it may (as root it may), and says how its callback fared.
+            nice = int(Path(f"/proc/{rec.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
+            assert nice == NICENESS["audio"] or os.geteuid() != 0
+            assert after["ring_overruns"] == 0 and after["timing"]["blocks"] >= summary["blocks"]
 
             rec.proc.send_signal(signal.SIGTERM)
             assert rec.proc.wait(10) == 0, rec.log()
@@ -132,6 +137,10 @@ def test_audio_recorder_process_through_portaudio_jack(jack_server, tmp_path):
             rec.close()
 
     assert summary["error"] is None and summary["directory"] == str(take)
+    timing = summary["timing"]
+    assert timing["blocks"] == summary["blocks"] and sum(timing["callback_us_histogram"].values()) == summary["blocks"]
+    assert 0 < timing["callback_max_us"] < JACK_PERIOD / FS * 1e6  # a copy, far inside a period
+    assert timing["ring_high_water_blocks"] >= 1 and timing["to_disk_max_ms"] > 0
     audio, rate = sf.read(take / "input.rf64", dtype="float64")
     assert rate == FS and audio.ndim == 2 and audio.shape[1] == 3
     # Blocks whose callback ran between the start and the stop: the window lies within
@@ -173,3 +182,16 @@ def test_audio_recorder_process_exits_2_on_a_bad_device(jack_server, tmp_path):
                 assert needle in text, (needle, text)
         finally:
             rec.close()
+
+
+def test_a_nice_value_the_system_refuses_is_logged_and_the_recorder_runs_on(monkeypatch, caplog):
+    import rig.recorders.process as process
+
+    def refuse(*_):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(process.os, "setpriority", refuse)
+    current = os.getpriority(os.PRIO_PROCESS, 0)
+    assert raise_priority(current - 5) == current
+    assert "cannot run at nice" in caplog.text and "limits.conf" in caplog.text
+    assert raise_priority(current + 1) == current  # never made lower in priority than it is
