@@ -76,6 +76,7 @@ class CalibrationFailed(RuntimeError):
 
     def __init__(self, step: str, message: str, what_to_redo: str | None = None) -> None:
         self.step = step
+        self.problem = message  # what went wrong, without what to redo
         self.what_to_redo = what_to_redo or f"redo the {step} step"
         super().__init__(f"calibration step {step!r}: {message} — {self.what_to_redo}")
 
@@ -186,7 +187,7 @@ class CalibrationRoutine:
                 if attempt == self.attempts or (self.redo is not None and not self.redo(exc)):
                     raise
                 log.warning("calibration of %s: %s; redoing (attempt %d of %d)", self.participant, exc, attempt + 1, self.attempts)
-                self.prompt(f"{self.participant}: that did not work ({exc}). Again: {exc.what_to_redo}")
+                self.prompt(f"{self.participant}: that did not work ({exc.problem}). Again: {exc.what_to_redo}")
         raise AssertionError("unreachable")
 
     # ------------------------------------------------------------------ analyses
@@ -204,8 +205,8 @@ class CalibrationRoutine:
         except MarkerLayoutError as exc:
             raise CalibrationFailed(step.name, str(exc), f"check that Motive streams the skeleton asset {self.asset!r} "
                                     "with its labeled markers, then redo the range-of-motion take") from exc  # fmt: skip
-        except CalibrationError as exc:
-            raise CalibrationFailed(step.name, str(exc), getattr(exc, "what_to_redo", None)) from exc
+        except CalibrationError as exc:  # its message alone: what to redo is said once, by CalibrationFailed
+            raise CalibrationFailed(step.name, exc.message, exc.what_to_redo) from exc
         part = result.to_json() if hasattr(result, "to_json") else dict(result)
         part.update(take=str(take.relative_to(self.coordinator.root)), asset=self.asset)
         return part, list(getattr(result, "problems", []) or [])

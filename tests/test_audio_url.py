@@ -58,6 +58,8 @@ def test_ltc_channel_column_and_rate():
         ("sounddevice://OctaMic?channels=1-4&ltc=4&ltc_rate=29.97", "ltc_rate"),
         ("sounddevice://OctaMic?channels=1-4&ltc_rate=30", "ltc_rate"),
         ("sounddevice://OctaMic?channels=1-4&ltc=4&ltc_rate=", "ltc_rate"),
+        ("sounddevice://system?channels=1-3&jack_server=lab", "jack_server"),  # not a JACK host API
+        ("sounddevice://system?hostapi=JACK&jack_server=../lab", "jack_server"),
     ],
 )
 def test_bad_urls_name_the_url_the_field_and_the_keys(url, field):
@@ -103,3 +105,14 @@ def test_resolve_errors_list_the_devices(url, match):
     if "host API" not in match:
         assert "'system' (JACK Audio Connection Kit, 2 in)" in str(info.value)
         assert "Speakers" not in str(info.value)  # output-only devices are not listed
+
+
+def test_the_jack_server_is_named_in_the_url_and_in_the_error_when_jack_is_not_there():
+    spec = parse_audio_url("sounddevice://system?hostapi=JACK&channels=1-3&jack_server=rig-lab")
+    assert spec.jack_server == "rig-lab" and spec.hostapi == "JACK"
+    assert parse_audio_url("sounddevice://system?hostapi=JACK").jack_server is None
+    with pytest.raises(AudioDeviceNotFoundError) as info:
+        resolve_device(spec, devices=DEVICES[:1], hostapis=APIS[:1])
+    text = str(info.value)
+    assert "no host API matches 'JACK'; available: 'ALSA'" in text
+    assert "is jackd running" in text and "'rig-lab'" in text and "jackd -n rig-lab" in text

@@ -96,8 +96,13 @@ jack_server = "{jack.name}"
         motive.stop()
         os.close(master)
         os.close(slave)
-    assert done.returncode == 0, done.stderr
+    # a go/no-go check: three of the devices cannot be used, each is named, and the exit status says no
+    assert done.returncode == 1, done.stderr
+    assert "NOT READY: spare_motive (NO ANSWER" in done.stderr and "missing_interface (NOT FOUND" in done.stderr
+    assert "gone_box (MISSING" in done.stderr
     report = json.loads(done.stdout)
+    assert report["ready"] is False
+    assert [d["role"] for d in report["devices"] if not d["ok"]] == ["spare_motive", "missing_interface", "gone_box"]
     assert report["config"] == str(cfg) and report["config_note"] is None and report["jack_server"] == jack.name
     by_role = {d["role"]: d for d in report["devices"]}
     roles = ["mocap", "audio", "pulse", "motive", "spare_motive", "interface", "missing_interface", "box", "gone_box"]
@@ -123,7 +128,7 @@ jack_server = "{jack.name}"
     assert sorted(system["selected_by"]) == ["audio", "interface"]
     assert isinstance(report["serial_ports"], list) and all("device" in p for p in report["serial_ports"])
     # the same as text
-    assert text.returncode == 0, text.stderr
+    assert text.returncode == 1, text.stderr
     assert f"[{system['index']}] 'system'  JACK Audio Connection Kit  4 in  48000 Hz" in text.stdout
     assert "<- audio  <- interface" in text.stdout and "NO ANSWER" in text.stdout and "serial ports:" in text.stdout
 
@@ -146,7 +151,7 @@ def test_without_portaudio_the_rest_is_still_listed(tmp_path):
     cfg = tmp_path / "rig.toml"
     cfg.write_text('[devices]\ninterface = "sounddevice://OctaMic?channels=1,2"\nbox = "serial:///dev/ttyNOSUCH0"\n')
     text = _devices("--config", str(cfg), env=env)
-    assert text.returncode == 0, text.stderr
+    assert text.returncode == 1, text.stderr  # neither device can be used
     assert "interface  audio  sounddevice://OctaMic?channels=1,2" in text.stdout
     assert "NOT FOUND: PortAudio is not available" in text.stdout
     assert "MISSING" in text.stdout and "PortAudio: PortAudio is not available" in text.stdout

@@ -325,3 +325,15 @@ def test_round_trip_keeps_relative_paths_meaning(tmp_path):
     (tmp_path / "elsewhere").mkdir()
     again = load_config(write(tmp_path / "elsewhere", cfg.to_toml()))
     assert again == cfg and again.sim["truth"] == str(tmp_path.resolve() / "truth")
+
+
+def test_an_external_simulator_takes_cues_when_the_config_says_so():
+    real = '[devices]\nmocap = "natnet://127.0.0.1?command_port=1510"\n'
+    cfg = parse_config(real)
+    assert not cfg.uses_sim and not cfg.cues_simulator  # real Motive: no SimActivity cues
+    cfg = parse_config(real + "[motive]\nsimulator = true\n")
+    assert not cfg.uses_sim and cfg.cues_simulator and cfg.motive.simulator
+    assert parse_config(cfg.to_toml()) == cfg
+    assert parse_config("").cues_simulator  # sim:// devices always do
+    with pytest.raises(ConfigError, match="motive.simulator"):
+        parse_config(real + '[motive]\nsimulator = "yes"\n')

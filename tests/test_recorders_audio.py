@@ -38,11 +38,13 @@ def _free_tcp_port() -> int:
 class AudioProcess:
     """``python -m rig.recorders.process --kind audio`` on the JACK server ``server_name``, with its bus clients."""
 
-    def __init__(self, server_name: str, url: str, log_path: Path):
+    def __init__(self, server_name: str | None, url: str, log_path: Path):
         self.control = f"tcp://127.0.0.1:{_free_tcp_port()}"
         self.status_endpoint = f"tcp://127.0.0.1:{_free_tcp_port()}"
         self.log_path = log_path
-        env = dict(os.environ, JACK_DEFAULT_SERVER=server_name)  # PortAudio's JACK host API reads it at init
+        env = {k: v for k, v in os.environ.items() if k != "JACK_DEFAULT_SERVER"}
+        if server_name is not None:  # PortAudio's JACK host API reads it at init (or the URL names the server)
+            env["JACK_DEFAULT_SERVER"] = server_name
         cmd = [sys.executable, "-m", "rig.recorders.process", "--kind", "audio", "--device", url,
                "--control", self.control, "--status", self.status_endpoint]  # fmt: skip
         self._log = open(log_path, "wb")
@@ -167,11 +169,24 @@ def test_audio_recorder_process_through_portaudio_jack(jack_server, tmp_path):
     assert np.all(np.abs(audio[:, :2]).max(axis=0) > 1e-4)
 
 
+def test_the_url_names_the_jack_server(jack_server, tmp_path):
+    """No $JACK_DEFAULT_SERVER: the recorder finds the server by the URL's jack_server= alone."""
+    rec = AudioProcess(None, f"{URL}&jack_server={jack_server.name}", tmp_path / "recorder.log")
+    try:
+        status = rec.wait_status(lambda s: s["blocks"] > 0, 20.0)
+        assert status["state"] == "idle" and status["error"] is None and status["running"]
+    finally:
+        rec.close()
+
+
 def test_audio_recorder_process_exits_2_on_a_bad_device(jack_server, tmp_path):
     for url, expect in [
         ("sounddevice://NoSuchInterface?hostapi=JACK&channels=1,2", ["NoSuchInterface", "input devices", "'system'"]),
         ("sounddevice://system?hostapi=JACK&channels=1-9", ["channels=1-9", ">= 9 inputs", "'system'"]),  # 4 capture ports
         ("sounddevice://system?hostapi=JACK&bogus=1", ["bogus", "unknown key"]),
+        # a server that is not running: PortAudio has no JACK host API, and the error says what to check
+        ("sounddevice://system?hostapi=JACK&jack_server=rig-no-such-server",
+         ["no host API matches 'JACK'", "is jackd running", "jackd -n rig-no-such-server"]),
     ]:
         rec = AudioProcess(jack_server.name, url, tmp_path / "bad.log")
         try:

@@ -27,7 +27,7 @@ from rig.audio.blocklog import (
     BlockLogError,
     read_block_log,
 )
-from rig.audio.url import ACCEPTED_KEYS, AudioDeviceSpec, AudioURLError, parse_audio_url
+from rig.audio.url import ACCEPTED_KEYS, AudioDeviceSpec, AudioURLError, parse_audio_url, use_jack_server
 
 __all__ = [
     "ACCEPTED_KEYS",
@@ -48,6 +48,7 @@ __all__ = [
     "parse_audio_url",
     "read_block_log",
     "resolve_device",
+    "use_jack_server",
 ]
 
 

@@ -249,7 +249,13 @@ def resolve_device(
         api_ids = exact or {i for i, a in enumerate(hostapis) if want in a["name"].lower()}
         if not api_ids:
             names = ", ".join(repr(a["name"]) for a in hostapis)
-            raise AudioDeviceNotFoundError(f"{spec.url or spec}: no host API matches {spec.hostapi!r}; available: {names}")
+            hint = ""
+            if "jack" in want:
+                server = spec.jack_server or os.environ.get("JACK_DEFAULT_SERVER") or "default"
+                hint = (f". PortAudio lists its JACK host API only when it reached a running JACK server as it started: "
+                        f"is jackd running, as the same user, with the name {server!r} (`jackd -n {server} ...`; "
+                        f"name another with jack_server= in the URL or $JACK_DEFAULT_SERVER)?")  # fmt: skip
+            raise AudioDeviceNotFoundError(f"{spec.url or spec}: no host API matches {spec.hostapi!r}; available: {names}{hint}")
     candidates = [
         (i, d) for i, d in enumerate(devices)
         if (api_ids is None or d["hostapi"] in api_ids) and d["max_input_channels"] >= spec.stream_channels

@@ -38,6 +38,11 @@ Keys (all optional):
     Host API name or a case-insensitive part of it (``JACK``, ``ALSA``, ``ASIO``, ``WASAPI``).
 ``latency``
     ``high`` (default), ``low`` or seconds (``0.1``).
+``jack_server``
+    The JACK server PortAudio's JACK host API connects to (``jackd -n NAME``); only with
+    ``hostapi=JACK``. Without it, ``$JACK_DEFAULT_SERVER``, else the server named ``default``.
+    PortAudio reads the name once, when it initialises, so the recorder sets it before that
+    (:func:`use_jack_server`).
 
 The device is the URL's host and path, percent-decoded (``%20`` for spaces); all-digit
 device names are PortAudio device indices. Errors raise :class:`AudioURLError`, which names
@@ -47,6 +52,7 @@ the URL, the offending field and the accepted keys.
 from __future__ import annotations
 
 import logging
+import re
 from dataclasses import dataclass
 from urllib.parse import parse_qsl, unquote, urlsplit
 
@@ -54,10 +60,11 @@ from rig.pulse.ltc import LTC_RATES  # the rates ltc_rate accepts
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ACCEPTED_KEYS", "SCHEME", "AudioDeviceSpec", "AudioURLError", "parse_audio_url"]
+__all__ = ["ACCEPTED_KEYS", "SCHEME", "AudioDeviceSpec", "AudioURLError", "parse_audio_url", "use_jack_server"]
 
 SCHEME = "sounddevice"
-ACCEPTED_KEYS = ("channels", "sync", "ltc", "ltc_rate", "rate", "blocksize", "hostapi", "latency")
+ACCEPTED_KEYS = ("channels", "sync", "ltc", "ltc_rate", "rate", "blocksize", "hostapi", "latency", "jack_server")
+_JACK_NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 DEFAULT_SAMPLE_RATE = 48_000
 
 
@@ -84,6 +91,7 @@ class AudioDeviceSpec:
     blocksize: int = 0
     hostapi: str | None = None
     latency: str | float = "high"
+    jack_server: str | None = None
     url: str = ""
 
     def __post_init__(self) -> None:
@@ -112,6 +120,11 @@ class AudioDeviceSpec:
             raise AudioURLError(url, "latency", f"must be 'high', 'low' or seconds, got {self.latency!r}")
         if not isinstance(self.latency, str) and not self.latency > 0:
             raise AudioURLError(url, "latency", f"seconds must be > 0, got {self.latency!r}")
+        if self.jack_server is not None:
+            if "jack" not in (self.hostapi or "").lower():
+                raise AudioURLError(url, "jack_server", "given without hostapi=JACK (only PortAudio's JACK host API has servers)")
+            if not _JACK_NAME.fullmatch(self.jack_server):
+                raise AudioURLError(url, "jack_server", f"{self.jack_server!r} is not a JACK server name (letters, digits, _ . -)")
 
     @property
     def stream_channels(self) -> int:
@@ -203,6 +216,8 @@ def parse_audio_url(url: str) -> AudioDeviceSpec:
             fields["blocksize"] = _parse_int(url, key, value)
         elif key == "hostapi":
             fields["hostapi"] = value
+        elif key == "jack_server":
+            fields["jack_server"] = value
         elif key == "latency":
             if value in ("high", "low"):
                 fields["latency"] = value
@@ -214,3 +229,22 @@ def parse_audio_url(url: str) -> AudioDeviceSpec:
     spec = AudioDeviceSpec(device=device, url=url, **fields)  # type: ignore[arg-type]
     log.debug("parsed %s -> %s", url, spec)
     return spec
+
+
+def use_jack_server(name: str) -> None:
+    """Make PortAudio's JACK host API connect to the JACK server ``name`` from now on.
+
+    PortAudio reads ``JACK_DEFAULT_SERVER`` when it initialises (on ``import sounddevice``):
+    this sets it, and re-initialises PortAudio if sounddevice is imported already.
+    """
+    import os
+    import sys
+
+    if os.environ.get("JACK_DEFAULT_SERVER") == name:
+        return
+    os.environ["JACK_DEFAULT_SERVER"] = name
+    sd = sys.modules.get("sounddevice")
+    if sd is not None:
+        sd._terminate()
+        sd._initialize()
+    log.info("PortAudio's JACK host API connects to JACK server %r", name)

@@ -56,7 +56,7 @@ def calibrate_command(args: argparse.Namespace) -> int:
             routine = CalibrationRoutine(coordinator, args.participant, asset=args.asset, channel=channel, store=store,
                                          other_asset=other, other_channel=None if other is None else 1 - channel if channel in (0, 1) else None,
                                          prompt=prompt, confirm=confirm if interactive else None,
-                                         redo=redo if interactive else None, simulated=config.uses_sim)  # fmt: skip
+                                         redo=redo if interactive else None, simulated=config.cues_simulator)  # fmt: skip
             result = routine.run()
     except CalibrationFailed as exc:
         print(f"rig calibrate: {exc}", file=sys.stderr)

@@ -25,8 +25,10 @@ device of PortAudio's JACK host API while ``rig sim`` (or ``rig record``) runs.
 Without the PortAudio library the audio part says so (and how to install it) and the rest is
 still listed; the configured devices are then read from the file without the full
 validation (the configuration loader needs the audio stack). ``--json`` prints one JSON
-object: ``config``, ``devices``, ``portaudio``, ``serial_ports``. Exit 0; 2 for a
-configuration that cannot be read.
+object: ``config``, ``devices`` (each with ``status`` and ``ok``), ``ready``, ``portaudio``,
+``serial_ports``. A go/no-go check before a capture day: exit 0 when every configured device
+is usable (simulated, answering, selected, present), 1 when one is not (each named on stderr:
+``NOT READY: audio (NOT FOUND: ...)``), 2 for a configuration that cannot be read.
 """
 
 from __future__ import annotations
@@ -291,7 +293,21 @@ def _describe(role: str, kind: str, url: str, *, portaudio: dict, ports: list, s
             entry["status"] = "present (not a listed serial port: a pseudo-terminal?)"
     else:
         entry["status"] = f"unknown scheme {scheme + '://' if scheme else '(none)'}"
+    entry["ok"] = _usable(entry, scheme)
     return entry
+
+
+def _usable(entry: dict[str, Any], scheme: str) -> bool:
+    """Go or no-go for one device: simulated, answering, selected without error, or present."""
+    if entry["sim"]:
+        return True
+    if scheme == "natnet":
+        return bool(entry["natnet"]["answered"])
+    if scheme == "sounddevice":
+        return "index" in entry["selects"] and not entry["selects"].get("error")
+    if scheme == "serial":
+        return not entry["serial"].get("error") and bool(entry["serial"]["exists"])
+    return False
 
 
 def _text(report: dict[str, Any]) -> str:
@@ -335,6 +351,10 @@ def devices_report(config_path: str | None) -> dict[str, Any]:
         jack_server = str(sim.get("jack_server") or SIM_JACK_SERVER)
         os.environ["JACK_DEFAULT_SERVER"] = jack_server
         rescan = "sounddevice" in sys.modules
+    named = _url_jack_server(devices) if jack_server is None else None
+    if named is not None:  # a sounddevice:// URL names its JACK server: list what PortAudio sees there
+        jack_server = os.environ["JACK_DEFAULT_SERVER"] = named
+        rescan = "sounddevice" in sys.modules
     portaudio = list_portaudio(rescan=rescan)
     ports = list_serial_ports()
     entries = [_describe(role, kind, url, portaudio=portaudio, ports=ports, sim=sim, jack_server=jack_server)
@@ -346,11 +366,26 @@ def devices_report(config_path: str | None) -> dict[str, Any]:
                 d["selected_by"].append(entry["role"])
     portaudio.pop("_raw", None)
     return {"config": source, "config_note": note, "jack_server": jack_server, "devices": entries,
-            "portaudio": portaudio, "serial_ports": ports}  # fmt: skip
+            "ready": all(e["ok"] for e in entries), "portaudio": portaudio, "serial_ports": ports}  # fmt: skip
+
+
+def _url_jack_server(devices: dict[str, tuple[str, str]]) -> str | None:
+    """The first ``jack_server=`` of the configured ``sounddevice://`` URLs."""
+    from rig.audio.url import parse_audio_url
+
+    for _kind, url in devices.values():
+        if url.startswith("sounddevice:"):
+            try:
+                name = parse_audio_url(url).jack_server
+            except ValueError:
+                continue  # its entry says what is wrong with it
+            if name:
+                return name
+    return None
 
 
 def devices_command(args: argparse.Namespace) -> int:
-    """``rig devices``: see the module docstring. Exit 0, or 2 for a configuration that cannot be read."""
+    """``rig devices``: see the module docstring. Exit 0 (every device usable), 1 (one is not), 2 (bad configuration)."""
     try:
         report = devices_report(args.config)
     except ValueError as exc:
@@ -362,6 +397,10 @@ def devices_command(args: argparse.Namespace) -> int:
         print(_text(report))
     if not report["portaudio"]["available"]:
         print(f"rig devices: {report['portaudio']['error']}", file=sys.stderr)
+    if not report["ready"]:
+        bad = [f"{e['role']} ({e['status']})" for e in report["devices"] if not e["ok"]]
+        print(f"rig devices: NOT READY: {'; '.join(bad)}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -249,7 +249,7 @@ def _drive(args: argparse.Namespace, config, prog: str, make_runner) -> int:
         with running_rig(config, log_level=args.recorder_log_level) as coordinator:
             _wait_ready(coordinator)
             say, tick = _operator_output()
-            runner = make_runner(coordinator, say=say, tick=tick, auto=args.auto, simulated=config.uses_sim, cues=cues)
+            runner = make_runner(coordinator, say=say, tick=tick, auto=args.auto, simulated=config.cues_simulator, cues=cues)
             if control_at:
                 host, port = parse_osc_target(control_at)
                 remote = RemoteControl(lambda name, a: _forward(runner, name, a), host=host, port=port,

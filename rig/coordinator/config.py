@@ -37,6 +37,7 @@ The file (and :data:`DEFAULT_TOML`, the embedded default)::
     record = false                 # also drive Motive's own recording
     check_recording_flag = true
     take_name_prefix = ""
+    simulator = false              # true: the NatNet server is `rig sim` on its own; cue its participants
 
     [bus]
     control = "tcp://127.0.0.1:5700"
@@ -250,6 +251,9 @@ class MotiveConfig:
     record: bool = False
     check_recording_flag: bool = True
     take_name_prefix: str = ""
+    #: The NatNet server is ``rig sim`` started on its own (``natnet://`` to it): its simulated
+    #: participants take cues (``SimActivity`` commands), as with ``sim://`` devices.
+    simulator: bool = False
 
 
 @dataclass(frozen=True)
@@ -338,6 +342,11 @@ class RigConfig:
         """Whether any device is ``sim://`` (then the CLI starts the simulated rig)."""
         return any(d.is_sim for d in self.devices.values())
 
+    @property
+    def cues_simulator(self) -> bool:
+        """Whether calibration and sessions cue simulated participants: ``sim://``, or ``[motive] simulator``."""
+        return self.uses_sim or self.motive.simulator
+
     def devices_of(self, kind: str) -> dict[str, DeviceConfig]:
         """The devices of one kind, by role."""
         return {role: d for role, d in self.devices.items() if d.kind == kind}
@@ -384,6 +393,8 @@ class RigConfig:
         out.append(f"record = {_toml_value(self.motive.record)}")
         out.append(f"check_recording_flag = {_toml_value(self.motive.check_recording_flag)}")
         out.append(f"take_name_prefix = {_toml_value(self.motive.take_name_prefix)}")
+        if self.motive.simulator:
+            out.append(f"simulator = {_toml_value(self.motive.simulator)}")
         out += ["", "[bus]"]
         for name in ("control", "status", "handoff"):
             out.append(f"{name} = {_toml_value(getattr(self.bus, name))}")
@@ -715,7 +726,7 @@ class _Loader:
         return Rates(fps=fps, sample_rate=sample_rate, pulse_divider=divider, audio_delay_ms=delay, box_delay_ms=box)
 
     def motive(self, value: Any) -> MotiveConfig:
-        t = self.table("motive", value, ("record", "check_recording_flag", "take_name_prefix"))
+        t = self.table("motive", value, ("record", "check_recording_flag", "take_name_prefix", "simulator"))
         prefix = self.typed("motive.take_name_prefix", t.get("take_name_prefix", ""), str)
         if prefix:
             try:  # the prefix ends up in a take name, so it must be a name itself (and leave room)
@@ -728,6 +739,7 @@ class _Loader:
             record=self.typed("motive.record", t.get("record", False), bool),
             check_recording_flag=self.typed("motive.check_recording_flag", t.get("check_recording_flag", True), bool),
             take_name_prefix=prefix,
+            simulator=self.typed("motive.simulator", t.get("simulator", False), bool),
         )
 
     def bus(self, value: Any) -> BusConfig:

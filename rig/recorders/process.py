@@ -23,8 +23,8 @@ Kinds:
     ``serial:///dev/...``
 ``audio``
     ``sounddevice://DEVICE?channels=...&sync=...&hostapi=...`` (:func:`rig.audio.parse_audio_url`).
-    Under JACK the server is the one ``JACK_DEFAULT_SERVER`` names (PortAudio's JACK host API
-    reads it when it initialises); the process inherits it from its parent's environment::
+    Under JACK the server is the URL's ``jack_server=NAME``, else the one ``JACK_DEFAULT_SERVER``
+    names (PortAudio's JACK host API reads it when it initialises), inherited from the parent::
 
         JACK_DEFAULT_SERVER=rig python -m rig.recorders.process --kind audio \\
             --device 'sounddevice://system?hostapi=JACK&channels=1,2,3&sync=3' \\
@@ -178,10 +178,14 @@ class _Pulse:
 
 class _Audio:
     def __init__(self, url: str):
-        from rig.audio import AudioCapture, AudioCaptureError, parse_audio_url
-        from rig.recorders.audio import AudioRecorder, input_devices_listing
+        from rig.audio import parse_audio_url, use_jack_server
 
         spec = parse_audio_url(url)
+        if spec.jack_server is not None:  # before PortAudio initialises (importing the capture half)
+            use_jack_server(spec.jack_server)
+        from rig.audio import AudioCapture, AudioCaptureError
+        from rig.recorders.audio import AudioRecorder, input_devices_listing
+
         capture = AudioCapture(spec)
         try:
             capture.open()

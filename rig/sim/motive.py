@@ -4,7 +4,11 @@ It follows ``../shared/reference/natnet-protocol.md`` §10: a command socket tha
 answers connect and discovery in every payload variant, model definitions,
 echo and the string commands an operator's software sends; frames by
 multicast, or by unicast to the endpoint that connected (dropped after a
-keep-alive timeout) and optionally also to ``client_ip:data_port``::
+keep-alive timeout) and optionally also to ``client_ip:data_port``, always from the
+data socket (source port 1511) as Motive sends them. A unicast client's requested
+bitstream is honoured when the sim can encode it and it is not newer than the simulated
+Motive's own NatNet (SERVERINFO always announces that one); a client is sent frames
+only once its SERVERINFO reply has gone out::
 
     >>> from rig.sim.motive import MotiveConfig, SimMotive             # doctest: +SKIP
     >>> motive = SimMotive(MotiveConfig(natnet_version="4.1", multicast=False), scene, clock, timeline).start()
@@ -173,6 +177,7 @@ class SimMotive:
         self.take_name = ""
         self.subscriptions: list[str] = []
         self.clients: dict[tuple[str, int], _Client] = {}
+        self._connecting: _Client | None = None  # a unicast client whose SERVERINFO reply is being sent
         self._extra_models: list = []
         self._models_changed_frames = 0
         self._lock = threading.RLock()
@@ -221,7 +226,9 @@ class SimMotive:
             self.data.bind((c.address, 0))  # the data port is taken (a client on this host listens there)
         period = 1.0 / self.fps
         self._multicast_link = FaultyLink(self.data, self.faults, c.seed, period)
-        self._unicast_link = FaultyLink(self.command, self.faults, c.seed + 1, period)
+        # Unicast frames leave from the data socket too (source port 1511), as Motive's do: NatNetLib
+        # drops frames that come from the server's command port (natnet-protocol.md §2, "Source port").
+        self._unicast_link = FaultyLink(self.data, self.faults, c.seed + 1, period)
         self._stop.clear()
         self._T_next = max(0.0, self.timeline.time_at_sample(self.clock.now_samples()))
         self._k = int(round(self._T_next * self.fps))
@@ -336,6 +343,10 @@ class SimMotive:
                     self.command.sendto(reply, source)
                 except OSError as exc:
                     log.debug("cannot reply to %s: %s", source, exc)
+            if self._connecting is not None:
+                with self._lock:
+                    self.clients[self._connecting.endpoint] = self._connecting
+                self._connecting = None
 
     def _client_version(self, source) -> Version:
         client = self.clients.get(source)
@@ -346,11 +357,12 @@ class SimMotive:
         if isinstance(message, Connect):  # and Discovery
             version = self.config.natnet_version
             if (not self.config.multicast and message.form is ConnectForm.SENDER_OPTIONS
-                    and message.bitstream_version != Version(0) and message.bitstream_version[:2] in [v[:2] for v in STREAMABLE]):
+                    and message.bitstream_version != Version(0) and self._can_stream(message.bitstream_version)):
                 version = Version(*message.bitstream_version[:2])  # honoured only in unicast, as Motive does
             if not self.config.multicast and type(message) is Connect:
-                with self._lock:
-                    self.clients[source] = _Client(source, version, now)
+                # registered once the SERVERINFO reply is out (_serve_commands): no frame may reach a
+                # new client before it, a client cannot decode one without the server's description
+                self._connecting = _Client(source, version, now)
             return [encode(self.server_info())]
         if isinstance(message, KeepAlive):
             with self._lock:
@@ -471,6 +483,15 @@ class SimMotive:
             self.truth.clap(names[clap.performer], clap.performer + 1, clap.index, clap.T, tl.sample_at(clap.T), clap.point,
                             clap.mic_distance, clap.travel_s, [tl.sample_at(clap.T + d) for d in clap.travel_s])  # fmt: skip
 
+    def _can_stream(self, version: Version) -> bool:
+        """A bitstream this Motive can send: one the sim encodes, and not newer than its own NatNet.
+
+        A Motive whose NatNet is 4.1 cannot stream 4.2; the SDK 4.3 Python sample asks for 4.2 in its
+        NAT_CONNECT and then decodes with the version in SERVERINFO (natnet-protocol.md §3.1).
+        """
+        own = tuple(self.config.natnet_version[:2])
+        return tuple(version[:2]) in [tuple(v[:2]) for v in STREAMABLE] and tuple(version[:2]) <= own
+
     def _set_bitstream(self, args: str, source):
         try:
             version = Version.parse(args)
@@ -478,8 +499,8 @@ class SimMotive:
             return Response.of_int(1)
         with self._lock:
             client = self.clients.get(source)
-            if self.config.multicast or client is None or version[:2] not in [v[:2] for v in STREAMABLE]:
-                return Response.of_int(1)  # multicast always streams Motive's own bitstream
+            if self.config.multicast or client is None or not self._can_stream(version):
+                return Response.of_int(1)  # multicast always streams Motive's own bitstream, and never a newer one
             client.version = Version(*version[:2])
             client.bitstream_changed = True
         return Response.of_int(0)
