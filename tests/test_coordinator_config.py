@@ -334,6 +334,6 @@ def test_an_external_simulator_takes_cues_when_the_config_says_so():
     cfg = parse_config(real + "[motive]\nsimulator = true\n")
     assert not cfg.uses_sim and cfg.cues_simulator and cfg.motive.simulator
     assert parse_config(cfg.to_toml()) == cfg
-    assert parse_config("").cues_simulator  # sim:// devices always do
+    assert default_config().cues_simulator  # sim:// devices always do
     with pytest.raises(ConfigError, match="motive.simulator"):
         parse_config(real + '[motive]\nsimulator = "yes"\n')

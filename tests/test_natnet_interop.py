@@ -208,6 +208,7 @@ class ReferenceClient:
         self.server = server
         self.multicast = multicast
         self.command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.command.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)  # as NatNet clients do
         self.command.bind(("127.0.0.1", 0))
         self.command.settimeout(0.2)
         self.data: socket.socket | None = None
@@ -219,6 +220,7 @@ class ReferenceClient:
         if multicast:
             self.data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.data.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.data.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
             self.data.bind(("", self.info["data_port"]))
             group = socket.inet_aton(self.info["group"]) + socket.inet_aton("127.0.0.1")
             self.data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, group)
@@ -252,11 +254,12 @@ class ReferenceClient:
         return self._wait(NAT_MODELDEF, lambda p: parse_model_definitions(p, self.version))
 
     def frames(self, n: int, timeout: float = 10.0) -> list[dict]:
+        """``n`` frames (parsed once all are in: receiving keeps up with the stream on a busy host)."""
         sock = self.data if self.multicast else self.command
-        out: list[dict] = []
+        raw: list[tuple[bytes, int]] = []
         deadline = time.monotonic() + timeout
         last_keepalive = 0.0
-        while len(out) < n and time.monotonic() < deadline:
+        while len(raw) < n and time.monotonic() < deadline:
             if not self.multicast and time.monotonic() - last_keepalive > 1.0:
                 self.command.sendto(HDR.pack(NAT_KEEPALIVE, 0), self.server)
                 last_keepalive = time.monotonic()
@@ -270,8 +273,8 @@ class ReferenceClient:
             if not self.multicast and source[1] == self.server[1]:
                 self.frames_from_command_port += 1  # NatNetLib drops these
                 continue
-            out.append(parse_frame(data[4:4 + size], self.version) | {"source_port": source[1]})
-        return out
+            raw.append((data[4:4 + size], source[1]))
+        return [parse_frame(payload, self.version) | {"source_port": port} for payload, port in raw]
 
 
 # ---------------------------------------------------------------------------- the simulator as "the lab"

@@ -45,10 +45,19 @@ def _options(text: str) -> dict:
     return options
 
 
+#: The simulated rig stands in for hardware (Motive's cameras, the audio interface, the pulse
+#: box), which no other program on the host can hold up: it runs before ordinary programs, as
+#: the recorders do (``rig.recorders.process.NICENESS``), where the system allows it.
+SIM_NICE = -10
+
+
 def sim_run(args: argparse.Namespace) -> int:
     """Run the simulated rig in the foreground until Ctrl-C or --duration."""
+    from rig.recorders.process import raise_priority
     from rig.sim.faults import FaultSpecError
     from rig.sim.rig import SimConfig, SimRig
+
+    raise_priority(SIM_NICE)  # before any thread starts: its threads inherit it
 
     try:
         options = dict(

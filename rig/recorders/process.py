@@ -344,7 +344,7 @@ def raise_priority(nice: int) -> int:
     try:
         os.setpriority(os.PRIO_PROCESS, 0, nice)
     except OSError as exc:
-        limit = 20 - os.getrlimit(resource.RLIMIT_NICE)[0] if hasattr(resource, "RLIMIT_NICE") else None
+        limit = 20 - resource.getrlimit(resource.RLIMIT_NICE)[0] if hasattr(resource, "RLIMIT_NICE") else None
         log.warning("cannot run at nice %d (%s; RLIMIT_NICE allows %s): running at nice %d. Allow it with a "
                     "'nice' line for the recording user in /etc/security/limits.conf", nice, exc.strerror,
                     limit, current)  # fmt: skip
