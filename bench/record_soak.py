@@ -86,9 +86,7 @@ GEN_VERSION = 1  # bump when the generated finalize take changes, so the cache i
 
 
 def cpu_seconds(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+    return cpu_seconds_of(f"/proc/{pid}/stat")
 
 
 def rss_bytes(pid: int) -> int:
@@ -261,14 +259,12 @@ def cpu_seconds_of(stat_path: str) -> float:
 
 def audio_flags(take: Path) -> list[dict]:
     """The take's audio blocks with a PortAudio or ring flag: host time, stream sample, flags."""
-    from rig.audio.blocklog import BLOCK_LOG_NAME, INPUT_OVERFLOW
+    from rig.audio.blocklog import BLOCK_LOG_NAME, BLOCK_STRUCT, INPUT_OVERFLOW
     from rig.audio.ring import RING_OVERRUN
     from rig.store import RecordReader
 
     out = []
     for path in sorted(take.glob(f"audio*/**/{BLOCK_LOG_NAME}")):
-        from rig.audio.blocklog import BLOCK_STRUCT
-
         with RecordReader(path) as reader:
             for record in reader:
                 row = np.frombuffer(record.payload, BLOCK_STRUCT)[0]
