@@ -12,7 +12,8 @@
 Steps (each one take in session ``calibration``, named ``<participant>-<step>`` and
 ``-2``, ``-3`` … when redone, never overwritten):
 
-``rom``     T-pose, then the range-of-motion video (gestures and large movements):
+``rom``     T-pose, then the range-of-motion video (gestures and large movements; the full
+            video or the quick one, :func:`calibration_steps`):
             :func:`calibration.skeleton.estimate_skeleton` → bone lengths and offsets.
 ``audio``   silence, then reading aloud: :func:`calibration.audio.audio_levels` (noise
             floor, speech level, peak, clipping, gain), the bleed into the other headset,
@@ -25,8 +26,10 @@ before each step and may block until the operator is ready. On the simulated rig
 (``simulated=True``) each step also cues the simulated participant through Motive's command
 channel (``SimActivity,<asset>,<activity>``), which real Motive ignores.
 
-A step whose analysis fails is redone (the operator is told what to redo) up to
-``attempts`` times in all; ``redo`` (optional) is asked first and may decline. The last
+The range-of-motion fit (10-20 s) runs in a separate process at a low priority while the
+next steps record (``background=False``: before them); its result is awaited before the
+profile is written. A step whose analysis fails is redone (the operator is told what to redo; a
+failed range of motion after the other steps) up to ``attempts`` times in all; ``redo`` (optional) is asked first and may decline. The last
 failure raises :class:`CalibrationFailed` naming the step and what to redo; no profile is
 written from a failed routine, and earlier profiles stay as they are. Every attempt's take is
 kept. ``session`` (default ``calibration``) is the session the takes go to; a session runner
@@ -36,7 +39,10 @@ passes its own.
 from __future__ import annotations
 
 import logging
+import multiprocessing
+import os
 import time
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -45,11 +51,15 @@ from rig.coordinator import Coordinator
 
 from .profile import ParticipantProfile, ProfileStore
 
-__all__ = ["CalibrationRoutine", "CalibrationFailed", "CalibrationResult", "STEPS", "Step"]
+__all__ = ["CUE_SETTLE_S", "CalibrationRoutine", "CalibrationFailed", "CalibrationResult", "ROM_VIDEOS", "STEPS", "Step", "calibration_steps"]
 
 log = logging.getLogger(__name__)
 
 SESSION = "calibration"
+#: A simulated performer changes activity 0.1 s after its ``SimActivity`` cue arrives (its markers
+#: reappear then): the routine waits this long after its last cues, so that the next take does not
+#: start with a performer still out of view.
+CUE_SETTLE_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -60,15 +70,35 @@ class Step:
     seconds: float
 
 
+_ROM_PROMPT = ("{p}: stand in the T-pose (arms out, palms down) until told, then follow the video: "
+               "gestures and large movements of the whole body and every finger")
 STEPS = (
-    Step("rom", "{p}: stand in the T-pose (arms out, palms down) until told, then follow the video: "
-                "gestures and large movements of the whole body and every finger",
-         ((0.0, "tpose"), (3.0, "rom")), 3.0 + 61.0),  # fmt: skip  (the video runs 59 s)
+    Step("rom", _ROM_PROMPT, ((0.0, "tpose"), (3.0, "rom")), 3.0 + 61.0),  # the video runs 59 s
     Step("audio", "{p}: stay silent for four seconds, then read the passage aloud until told to stop",
          ((0.0, "silent"), (4.0, "speak")), 12.0),
     Step("claps", "{p}: clap five times in front of your chest, about once a second, hands in view",
          ((0.5, "claps"),), 8.0),
 )
+
+
+#: The ROM videos (``[calibration] rom`` of a protocol, ``rig calibrate --rom``): ``full`` is the
+#: 59-s video; ``quick`` shows the same movements at three times the pace (20 s), for a demo or a
+#: short session: the skeleton's fit uses a few hundred frames of the routine, so it needs every
+#: pose, not the time (0.2 mm RMS on the simulator either way).
+ROM_VIDEOS = {
+    "full": STEPS[0],
+    "quick": Step("rom", _ROM_PROMPT.replace("the video", "the quick video"), ((0.0, "tpose"), (3.0, "rom-quick")), 3.0 + 21.5),
+}
+
+
+def calibration_steps(names=("rom", "audio", "claps"), *, rom: str = "full") -> tuple[Step, ...]:
+    """The steps named (in the routine's order), the range of motion with the ``rom`` video (see :data:`ROM_VIDEOS`)."""
+    if rom not in ROM_VIDEOS:
+        raise ValueError(f"unknown ROM video {rom!r} (accepted: {', '.join(ROM_VIDEOS)})")
+    unknown = sorted(set(names) - {s.name for s in STEPS})
+    if unknown:
+        raise ValueError(f"unknown calibration step(s) {', '.join(unknown)} (accepted: {', '.join(s.name for s in STEPS)})")
+    return tuple(ROM_VIDEOS[rom] if s.name == "rom" else s for s in STEPS if s.name in names)
 
 
 class CalibrationFailed(RuntimeError):
@@ -79,6 +109,9 @@ class CalibrationFailed(RuntimeError):
         self.problem = message  # what went wrong, without what to redo
         self.what_to_redo = what_to_redo or f"redo the {step} step"
         super().__init__(f"calibration step {step!r}: {message} — {self.what_to_redo}")
+
+    def __reduce__(self):  # comes back whole from the analysis process
+        return (type(self), (self.step, self.problem, self.what_to_redo))
 
 
 @dataclass
@@ -96,7 +129,8 @@ class CalibrationRoutine:
     def __init__(self, coordinator: Coordinator, participant: str, *, asset: str, channel: int, store: ProfileStore,
                  other_channel: int | None = None, other_asset: str | None = None, prompt: Callable[[str], None] = log.info,
                  confirm: Callable[[str], None] | None = None, simulated: bool = False, steps=STEPS,
-                 session: str = SESSION, attempts: int = 2, redo: Callable[["CalibrationFailed"], bool] | None = None) -> None:  # fmt: skip
+                 session: str = SESSION, attempts: int = 2, redo: Callable[["CalibrationFailed"], bool] | None = None,
+                 background: bool = True) -> None:  # fmt: skip
         self.coordinator = coordinator
         self.participant = participant
         self.asset = asset
@@ -111,6 +145,7 @@ class CalibrationRoutine:
         self.session = session
         self.attempts = max(1, int(attempts))
         self.redo = redo
+        self.background = background
         self.takes: dict[str, Path] = {}
 
     # ------------------------------------------------------------------ recording
@@ -160,15 +195,29 @@ class CalibrationRoutine:
             self._cue(self.other_asset, "absent")  # alone in the volume while calibrating
         parts: dict[str, Any] = {}
         warnings: list[str] = []
+        pool = None
         try:
+            fitting: tuple[Step, Future] | None = None
             for step in self.steps:
-                part, step_warnings = self._run_step(step)
-                parts[step.name] = part
+                if step.name == "rom" and self.background and step is not self.steps[-1]:
+                    # the skeleton's fit (10-20 s) runs while the next steps record; a failed fit is redone after them
+                    path = self.record(step)
+                    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_analysis_process_init)
+                    fitting = (step, pool.submit(analyse_rom, path, self.asset, Path(self.coordinator.root)))
+                    continue
+                parts[step.name], step_warnings = self._run_step(step)
+                warnings += step_warnings
+            if fitting is not None:
+                parts["rom"], step_warnings = self._fitted(*fitting)
                 warnings += step_warnings
         finally:
+            if pool is not None:
+                pool.shutdown(wait=False, cancel_futures=True)  # after a failure elsewhere: do not wait for the fit
             self._cue(self.asset, "conversation")
             if self.other_asset:
                 self._cue(self.other_asset, "conversation")
+            if self.simulated:  # a cue takes effect 0.1 s after it arrives: the next take starts with both in view
+                time.sleep(CUE_SETTLE_S)
         root = Path(self.coordinator.root)
         profile = ParticipantProfile.new(
             self.participant, skeleton=parts.get("rom"), audio=parts.get("audio"), latency=parts.get("claps"),
@@ -177,39 +226,35 @@ class CalibrationRoutine:
         path = self.store.save(profile)
         return CalibrationResult(profile, path, {k: str(v) for k, v in self.takes.items()}, warnings)
 
-    def _run_step(self, step: Step) -> tuple[dict, list[str]]:
+    def _run_step(self, step: Step, first_attempt: int = 1) -> tuple[dict, list[str]]:
         """Record and analyse one step, redoing it after a failure while attempts remain."""
-        for attempt in range(1, self.attempts + 1):
+        for attempt in range(first_attempt, self.attempts + 1):
             path = self.record(step)
             try:
                 return getattr(self, f"_analyse_{step.name}")(path, step)
             except CalibrationFailed as exc:
-                if attempt == self.attempts or (self.redo is not None and not self.redo(exc)):
-                    raise
-                log.warning("calibration of %s: %s; redoing (attempt %d of %d)", self.participant, exc, attempt + 1, self.attempts)
-                self.prompt(f"{self.participant}: that did not work ({exc.problem}). Again: {exc.what_to_redo}")
+                self._may_redo(exc, attempt)
         raise AssertionError("unreachable")
+
+    def _fitted(self, step: Step, fit: Future) -> tuple[dict, list[str]]:
+        """The result of a step analysed in the background; redone (recorded and analysed here) if it failed."""
+        try:
+            return fit.result()
+        except CalibrationFailed as exc:
+            self._may_redo(exc, 1)
+        return self._run_step(step, first_attempt=2)
+
+    def _may_redo(self, exc: CalibrationFailed, attempt: int) -> None:
+        """After attempt ``attempt`` failed with ``exc``: raise it, unless another attempt may follow (then say so)."""
+        if attempt >= self.attempts or (self.redo is not None and not self.redo(exc)):
+            raise exc
+        log.warning("calibration of %s: %s; redoing (attempt %d of %d)", self.participant, exc, attempt + 1, self.attempts)
+        self.prompt(f"{self.participant}: that did not work ({exc.problem}). Again: {exc.what_to_redo}")
 
     # ------------------------------------------------------------------ analyses
 
     def _analyse_rom(self, take: Path, step: Step) -> tuple[dict, list[str]]:
-        from .markers import MarkerLayoutError, dense_markers
-        from .skeleton import CalibrationError, estimate_skeleton
-
-        try:
-            trajectories = dense_markers(take, self.asset)
-            result = estimate_skeleton(trajectories, strict=False)
-            failing = {b: r for b, r in result.missing.items() if not _may_be_missing(b)}
-            if failing or not result.bones:
-                estimate_skeleton(trajectories)  # strict: raises with what to redo
-        except MarkerLayoutError as exc:
-            raise CalibrationFailed(step.name, str(exc), f"check that Motive streams the skeleton asset {self.asset!r} "
-                                    "with its labeled markers, then redo the range-of-motion take") from exc  # fmt: skip
-        except CalibrationError as exc:  # its message alone: what to redo is said once, by CalibrationFailed
-            raise CalibrationFailed(step.name, exc.message, exc.what_to_redo) from exc
-        part = result.to_json() if hasattr(result, "to_json") else dict(result)
-        part.update(take=str(take.relative_to(self.coordinator.root)), asset=self.asset)
-        return part, list(getattr(result, "problems", []) or [])
+        return analyse_rom(take, self.asset, Path(self.coordinator.root))
 
     def _analyse_audio(self, take: Path, step: Step) -> tuple[dict, list[str]]:
         from rig.take.audio_files import audio_segments, read_audio
@@ -252,6 +297,39 @@ class CalibrationRoutine:
             raise CalibrationFailed(step.name, str(exc), getattr(exc, "what_to_redo", None)) from exc
         part = {"take": str(take.relative_to(self.coordinator.root)), **_as_dict(report)}
         return part, list(getattr(report, "flags", []) or [])
+
+
+def analyse_rom(take: Path, asset: str, root: Path) -> tuple[dict, list[str]]:
+    """The skeleton part of a profile from a range-of-motion take, and its warnings; raises :class:`CalibrationFailed`."""
+    from .markers import MarkerLayoutError, dense_markers
+    from .skeleton import CalibrationError, estimate_skeleton
+
+    try:
+        trajectories = dense_markers(take, asset)
+        result = estimate_skeleton(trajectories, strict=False)
+        failing = {b: r for b, r in result.missing.items() if not _may_be_missing(b)}
+        if failing or not result.bones:
+            estimate_skeleton(trajectories)  # strict: raises with what to redo
+    except MarkerLayoutError as exc:
+        raise CalibrationFailed("rom", str(exc), f"check that Motive streams the skeleton asset {asset!r} "
+                                "with its labeled markers, then redo the range-of-motion take") from exc  # fmt: skip
+    except CalibrationError as exc:  # its message alone: what to redo is said once, by CalibrationFailed
+        raise CalibrationFailed("rom", exc.message, exc.what_to_redo) from exc
+    part = result.to_json() if hasattr(result, "to_json") else dict(result)
+    part.update(take=str(Path(take).relative_to(root)), asset=asset)
+    return part, list(getattr(result, "problems", []) or [])
+
+
+#: The analysis process runs this much nicer than ordinary programs: the recorders (and a
+#: simulator in the same host) keep the CPU while the next steps record.
+ANALYSIS_NICENESS = 10
+
+
+def _analysis_process_init() -> None:
+    try:
+        os.nice(ANALYSIS_NICENESS)
+    except OSError:
+        pass
 
 
 def _may_be_missing(bone: str) -> bool:

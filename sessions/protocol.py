@@ -20,8 +20,8 @@ may interrupt to ask), then the listener retells it (the teller may correct).
     ['retelling1-watch', 'retelling1-tell-P13', 'retelling1-retell-P14']
     >>> p.participant("B").channel, p.participant("P13").asset
     (2, 'Performer1')
-    >>> load_protocol(DEMO_PROTOCOL).calibration.steps
-    ('audio', 'claps')
+    >>> load_protocol(DEMO_PROTOCOL).calibration.steps, load_protocol(DEMO_PROTOCOL).calibration.rom
+    (('rom', 'audio', 'claps'), 'quick')
 
 The file (TOML)::
 
@@ -43,6 +43,7 @@ The file (TOML)::
     [calibration]             # optional; default: all steps, reuse_profiles = true
     steps = ["rom", "audio", "claps"]   # a subset, in this order; [] = no calibration
     reuse_profiles = true     # a participant with a stored profile is not calibrated again
+    rom = "full"              # the range-of-motion video: "full" (59 s) or "quick" (the same, 3x the pace)
 
     [[subsessions]]           # 1 to 8 of them, run in file order
     name = "conversation1"
@@ -122,6 +123,7 @@ DEMO_PROTOCOL = _DATA / "demo.toml"
 ROLES = ("A", "B")
 KINDS = ("conversation", "retelling")
 CALIBRATION_STEPS = ("rom", "audio", "claps")
+ROM_VIDEOS = ("full", "quick")  # calibration.routine.ROM_VIDEOS
 PHASES = {"conversation": ("talk",), "retelling": ("watch", "tell", "retell")}
 MAX_SUBSESSIONS = 8
 _DEFAULT_ASSET = {"A": "Performer1", "B": "Performer2"}
@@ -203,6 +205,7 @@ class CalibrationPlan:
 
     steps: tuple[str, ...] = CALIBRATION_STEPS
     reuse_profiles: bool = True
+    rom: str = "full"  # the range-of-motion video: "full" (59 s) or "quick" (the same at three times the pace)
 
 
 @dataclass(frozen=True)
@@ -499,7 +502,7 @@ class _Loader:
 
     def calibration(self, value: Any) -> CalibrationPlan:
         key: Key = ("calibration",)
-        t = self.table(key, value, ("steps", "reuse_profiles"))
+        t = self.table(key, value, ("steps", "reuse_profiles", "rom"))
         raw = t.get("steps", list(CALIBRATION_STEPS))
         if not isinstance(raw, list) or not all(isinstance(s, str) for s in raw):
             raise self.error((*key, "steps"), f"expected an array of step names, got {_toml_type(raw)} {raw!r}")
@@ -510,7 +513,10 @@ class _Loader:
             raise self.error((*key, "steps"), f"expected each step at most once, in the order {', '.join(CALIBRATION_STEPS)}; "
                                               f"got {', '.join(raw)}")  # fmt: skip
         reuse = self.typed((*key, "reuse_profiles"), t.get("reuse_profiles", True), bool, "a boolean (true or false)")
-        return CalibrationPlan(tuple(raw), reuse)
+        rom = self.typed((*key, "rom"), t.get("rom", "full"), str, "a string")
+        if rom not in ROM_VIDEOS:
+            raise self.error((*key, "rom"), f"unknown ROM video {rom!r} (accepted: {', '.join(ROM_VIDEOS)})")
+        return CalibrationPlan(tuple(raw), reuse, rom)
 
     def subsession_kind(self, i: int, value: Any) -> str:
         key: Key = ("subsessions", i)

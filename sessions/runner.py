@@ -48,8 +48,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from calibration.profile import ProfileError, ProfileStore
-from calibration.routine import STEPS as CALIBRATION_STEPS
-from calibration.routine import CalibrationFailed, CalibrationRoutine
+from calibration.routine import CUE_SETTLE_S, CalibrationFailed, CalibrationRoutine, calibration_steps
 from rig.coordinator import Coordinator, CoordinatorError
 from rig.store import validate_name
 from rig.take.lifecycle import TakeError, read_manifest, recover, verify
@@ -342,7 +341,7 @@ class SessionRunner:
         except _Skipped:
             return
         other = next(x for x in self.protocol.participants if x.id != p.id)
-        steps = [s for name in self.protocol.calibration.steps for s in CALIBRATION_STEPS if s.name == name]
+        steps = calibration_steps(self.protocol.calibration.steps, rom=self.protocol.calibration.rom)
         attempt = self.state.attempts.get(unit.id, 0) + 1
         self._log("step_started", unit=unit.id, attempt=attempt)
         routine = CalibrationRoutine(self.coordinator, p.id, asset=p.asset, channel=p.channel - 1, store=store,
@@ -520,6 +519,7 @@ class SessionRunner:
             reply = self.coordinator.natnet_command(f"SimActivity,{p.asset},{activity}")
             if not reply.get("ok"):
                 log.warning("the simulated participant %s did not take the cue %r: %s", p.id, activity, reply.get("error"))
+        time.sleep(CUE_SETTLE_S)  # the take starts when both are in their activity (a returning one in view)
 
 
 class _Skipped(Exception):

@@ -63,8 +63,9 @@ def _read(path: Path):
     return mocap, names, parents, values
 
 
-def _fk(names, parents, values) -> np.ndarray:
-    """World joint positions (F, J, 3) with standard BVH semantics: translation = position channel."""
+def _fk(names, parents, values, *, rotations: bool = False):
+    """World joint positions (F, J, 3) with standard BVH semantics: translation = position channel
+    (and with ``rotations`` the joints' world rotations, a list of scipy Rotations)."""
     F, J, _ = values.shape
     world = [None] * J
     pos = np.zeros((F, J, 3))
@@ -76,7 +77,16 @@ def _fk(names, parents, values) -> np.ndarray:
         else:
             pos[:, j] = pos[:, p] + world[p].apply(values[:, j, :3])
             world[j] = world[p] * rot
-    return pos
+    return (pos, world) if rotations else pos
+
+
+def end_site(path: Path, joint: str) -> np.ndarray:
+    """The OFFSET of ``joint``'s End Site, read from the file's text."""
+    text = path.read_text()
+    block = text[text.index(f"JOINT {joint}\n"):]
+    block = block[block.index("End Site"):]
+    line = next(ln for ln in block.splitlines() if ln.strip().startswith("OFFSET"))
+    return np.array([float(v) for v in line.split()[1:4]])
 
 
 def test_the_embedded_template_is_the_fixture():
@@ -138,6 +148,12 @@ def test_forward_kinematics_of_the_bvh_puts_every_mapped_joint_where_motive_has_
     assert max(errors.values()) < 0.01, sorted(errors.items(), key=lambda e: -e[1])[:5]  # cm
     for twh in ("b_l_wrist", "b_r_wrist", "b_l_index3", "b_r_thumb3"):
         assert errors[twh] < 0.005
+    # Motive's toe bones place the feet's End Sites on the balls of the feet
+    pos, world = _fk(names, parents, values, rotations=True)
+    for s, S in (("l", "L"), ("r", "R")):
+        j = names.index(f"b_{s}_foot")
+        ball = pos[:, j] + world[j].apply(end_site(info.path, f"b_{s}_foot"))
+        assert np.abs(ball - truth[:, BONE_NAMES.index(f"{S}Toe")] * 100).max() < 0.01
 
 
 def test_the_streamed_skeleton_gives_the_same_offsets_as_the_model(tmp_path):
@@ -250,7 +266,8 @@ def test_offsets_from_a_profile_replace_scale_or_keep_the_template():
     off = dict(zip(BONE_NAMES, body.offsets()))
     got = offsets_from_profile({"bones": {"LUArm": {"offset_m": list(off["LUArm"])}, "LFArm": {"length_m": 0.40},
                                           "LToe": {"offset_m": [0, 0, 0.1]}, "Hip": {"length_m": 0.95, "offset_m": [0, 0.95, 0]}}})  # fmt: skip
-    assert set(got) == {"p_l_scap", "b_l_arm", "b_l_arm_twist", "b_l_forearm", "b_root"}  # LToe has no TWH joint
+    assert set(got) == {"p_l_scap", "b_l_arm", "b_l_arm_twist", "b_l_forearm", "b_root", "b_l_foot_Nub"}  # LToe: the foot's End Site
+    assert np.linalg.norm(got["b_l_foot_Nub"]) == pytest.approx(10.0)
     assert np.allclose(got["b_root"], [0, 95, 0])
     forearm_chain = np.linalg.norm(np.add(got["b_l_arm_twist"], got["b_l_forearm"]))
     assert forearm_chain == pytest.approx(40.0)

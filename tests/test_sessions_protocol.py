@@ -89,11 +89,20 @@ def test_default_is_the_papers_session():
 
 def test_demo_fits_three_minutes():
     p = load_protocol(DEMO_PROTOCOL)
-    assert p.session == "demo" and p.calibration.steps == ("audio", "claps")
+    assert p.session == "demo" and p.calibration.steps == ("rom", "audio", "claps") and p.calibration.rom == "quick"
     conv, ret = p.subsessions
     assert len(conv.topics) == 2 and conv.phases[0].target_s == 10.0
     assert ret.watcher == "P01" and [ph.target_s for ph in ret.phases] == [2.0, 6.0, 5.0]
     assert sum(ph.target_s for _, ph in p.steps()) < 60
+
+
+def test_the_rom_videos_are_the_calibration_routines():
+    from calibration.routine import ROM_VIDEOS, calibration_steps
+    from sessions.protocol import ROM_VIDEOS as NAMES
+
+    assert tuple(ROM_VIDEOS) == NAMES
+    quick = calibration_steps(("rom", "claps"), rom="quick")
+    assert [s.name for s in quick] == ["rom", "claps"] and quick[0].cues[-1][1] == "rom-quick" and quick[0].seconds < 30
 
 
 def test_package_data_ships_the_data_files():
@@ -320,6 +329,8 @@ ERRORS = [
     ("calibration-step", '["rom", "audio", "claps"]', '["rom", "audio", "clap"]  # <-', "calibration.steps", "unknown step 'clap'"),
     ("calibration-order", '["rom", "audio", "claps"]', '["claps", "audio"]  # <-', "calibration.steps", "in the order"),
     ("calibration-reuse", 'reuse_profiles = true', 'reuse_profiles = "yes"  # <-', "calibration.reuse_profiles", "boolean"),
+    ("calibration-rom", 'reuse_profiles = true', 'reuse_profiles = true\nrom = "short"  # <-', "calibration.rom",
+     "unknown ROM video 'short' (accepted: full, quick)"),
     ("kind-unknown", 'kind = "retelling"', 'kind = "retell"  # <-', "subsessions[1].kind", "unknown kind 'retell'"),
     ("kind-missing", '[[subsessions]]\nname = "retelling1"\nkind = "retelling"\n', '[[subsessions]]  # <-\nname = "retelling1"\n',
      "subsessions[1]", "missing kind"),

@@ -12,7 +12,7 @@ import pytest
 
 from rig.natnet import ModelDefinitions
 from rig.natnet.client import NatNetClient
-from rig.sim.activities import ACTIVITIES, BLEND_S, CLAP_COUNT, ROM_DURATION_S, Activities
+from rig.sim.activities import ACTIVITIES, BLEND_S, CLAP_COUNT, ROM_DURATION_S, ROM_QUICK_DURATION_S, ROM_QUICK_PACE, Activities
 from rig.sim.conversation import Conversation
 from rig.sim.faults import FaultPlan, FaultSpecError
 from rig.sim.headsets import HeadsetSignal
@@ -77,7 +77,7 @@ def test_schedule_switches_blends_and_the_last_cue_wins():
         acts.set("C", "rom", 1.0)
     with pytest.raises(ValueError, match="0-based"):
         acts.set(2, "rom", 1.0)
-    assert set(ACTIVITIES) == {"conversation", "tpose", "rom", "claps", "silent", "speak", "absent"}
+    assert set(ACTIVITIES) == {"conversation", "tpose", "rom", "rom-quick", "claps", "silent", "speak", "absent"}
 
 
 def test_no_activity_leaves_the_conversation_bit_identical():
@@ -152,6 +152,23 @@ def test_rom_takes_every_joint_far_off_its_rest_pose():
     # then the T-pose again
     after = perf.motion(np.array([start + ROM_DURATION_S + 1.0]))
     assert np.degrees(np.linalg.norm(rotation_vectors(after.local_quaternions[0, 0, 1:]), axis=-1).max()) < 4.0
+
+
+
+def test_the_quick_rom_is_the_same_routine_at_three_times_the_pace():
+    assert ROM_QUICK_PACE == 3.0 and ROM_QUICK_DURATION_S == pytest.approx(ROM_DURATION_S / 3)
+    full, quick = make(), make()
+    full.set_activity(0, "rom", at=2.0)
+    quick.set_activity(0, "rom-quick", at=2.0)
+    # away from the blend into the routine, the quick pose at 2 + u/3 is the full pose at 2 + u, up to the idle sway
+    u = np.arange(1.0, ROM_DURATION_S, 0.5)
+    a = full.motion(2.0 + u).local_quaternions[:, 0]
+    b = quick.motion(2.0 + u / ROM_QUICK_PACE).local_quaternions[:, 0]
+    dot = np.abs(np.sum(a * b, axis=-1)).clip(0, 1)
+    differ = np.degrees(2 * np.arccos(dot))
+    assert np.median(differ) < 1.0 and differ.max() < 10.0  # the idle sway differs by time, a few degrees at most
+    rv = np.degrees(np.linalg.norm(rotation_vectors(b), axis=-1))
+    assert rv[:, bone_index("LShin")].max() >= 70 and rv[:, bone_index("RIndex2")].max() >= 60
 
 
 # ---------------------------------------------------------------------- claps

@@ -14,7 +14,7 @@ it does can be done from Python with the modules it calls.
     rig demo [--root DIR] [--session NAME]
     rig monitor [--config rig.toml] [--once] [--json] | rig devices [--config rig.toml] [--json]
     rig features|export SESSION_DIR [--jobs N] | rig analyze SESSION_DIR [--out DIR]
-    rig calibrate --participant ID [--asset Performer1] [--channel 1] | rig calibrate report ID
+    rig calibrate --participant ID [--asset Performer1] [--channel 1] [--rom quick] | rig calibrate report ID
 """
 
 from __future__ import annotations
@@ -138,6 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--channel", type=int, default=1, help="the participant's headset input, 1-based column of the recording (default 1)")
     cal.add_argument("--version", type=int, help="report: a profile version (default: the newest)")
     cal.add_argument("--json", action="store_true", help="report: print the profile as JSON")
+    cal.add_argument("--rom", choices=("full", "quick"), default="full",
+                     help="the range-of-motion video: full (59 s, default) or quick (the same movements at three times the pace)")
     cal.add_argument("--yes", action="store_true", help="do not wait for Enter before each step")
     cal.add_argument("--config", metavar="rig.toml")
     cal.add_argument("--root", metavar="DIR")

@@ -2,14 +2,15 @@
 
 ::
 
-    rig calibrate --participant P01 [--asset Performer1] [--channel 1] [--config rig.toml] [--root DIR] [--yes]
+    rig calibrate --participant P01 [--asset Performer1] [--channel 1] [--rom full|quick] [--config rig.toml] [--root DIR] [--yes]
     rig calibrate report P01 [--version N] [--root DIR] [--json]
 
 The routine prompts the operator step by step (T-pose and the range-of-motion video, the
 audio step, five claps), records one take per step in session ``calibration``, writes the
 participant's profile (``<root>/profiles/P01/vNNNN.json``) and prints the report. Without
-``--yes`` it waits for Enter before each step. On the simulated rig (``sim://`` devices)
-the simulated participant follows the prompts by itself. A step that fails is redone once
+``--yes`` it waits for Enter before each step. On the simulated rig (``sim://`` devices, or
+``[motive] simulator = true`` for a separately started ``rig sim``) the simulated participant
+follows the prompts by itself (and the other one steps out of view). A step that fails is redone once
 (asked first, unless ``--yes``). Exit codes: 0 profile written;
 1 a step failed (the message says what to redo; no profile is written); 2 bad arguments.
 """
@@ -22,7 +23,7 @@ import signal
 import sys
 
 from calibration.profile import ProfileError, ProfileStore
-from calibration.routine import CalibrationFailed, CalibrationRoutine, report_lines
+from calibration.routine import CalibrationFailed, CalibrationRoutine, calibration_steps, report_lines
 from rig.coordinator import CoordinatorError, RootLockedError
 
 from .record import _load, _stop_on_sigterm, _wait_ready, running_rig
@@ -52,11 +53,12 @@ def calibrate_command(args: argparse.Namespace) -> int:
         with running_rig(config, log_level=args.recorder_log_level) as coordinator:
             _wait_ready(coordinator)
             interactive = not (args.yes or config.uses_sim)
-            other = {"Performer1": "Performer2", "Performer2": "Performer1"}.get(args.asset) if config.uses_sim else None
+            other = {"Performer1": "Performer2", "Performer2": "Performer1"}.get(args.asset) if config.cues_simulator else None
             routine = CalibrationRoutine(coordinator, args.participant, asset=args.asset, channel=channel, store=store,
                                          other_asset=other, other_channel=None if other is None else 1 - channel if channel in (0, 1) else None,
                                          prompt=prompt, confirm=confirm if interactive else None,
-                                         redo=redo if interactive else None, simulated=config.cues_simulator)  # fmt: skip
+                                         redo=redo if interactive else None, simulated=config.cues_simulator,
+                                         steps=calibration_steps(rom=getattr(args, "rom", "full")))  # fmt: skip
             result = routine.run()
     except CalibrationFailed as exc:
         print(f"rig calibrate: {exc}", file=sys.stderr)

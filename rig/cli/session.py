@@ -335,11 +335,14 @@ def _demo_handoff(config, session: str) -> int:
     from rig.handoff import TakeConsumer
     from rig.take.aligned import TakeNotReadyError
 
+    from .batch import _profiles
+
     root = Path(config.storage.root)
-    # the consumers' notes (frames outside the audio, no skeleton in a demo profile) go to features.json and
+    # the consumers' notes (frames at the take's edges outside the audio) go to features.json and
     # metadata.json; on the terminal they would bury the summary
     for name in ("features", "rig.export"):
         logging.getLogger(name).setLevel(logging.ERROR)
+    profiles = _profiles(root)  # the calibration of this session: the skeletons of the BVHs and of the features' FK
     with TakeConsumer(root, name=f"demo-{session}") as consumer:
         entries = [e for e in consumer.pending() if (e.get("manifest") or {}).get("session") == session]
         print(f"hand-off: {len(entries)} take(s) ready (spooled in {root / 'spool'}, announced as take.ready on {config.bus.handoff})")
@@ -350,8 +353,8 @@ def _demo_handoff(config, session: str) -> int:
                 consumer.ack(entry["name"])
                 continue
             try:
-                features = extract_take(entry["take_path"], root / "features" / session, backend="auto")
-                exported = export_take(entry["take_path"], root / "export" / session, overwrite=True)
+                features = extract_take(entry["take_path"], root / "features" / session, backend="auto", profiles=profiles)
+                exported = export_take(entry["take_path"], root / "export" / session, overwrite=True, profiles=profiles)
             except (TakeNotReadyError, OSError, ValueError, KeyError) as exc:
                 print(f"  {manifest.get('take')}: refused: {exc}")
                 failures += 1

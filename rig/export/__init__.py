@@ -61,7 +61,7 @@ import numpy as np
 import rig
 from rig.take.aligned import TakeNotReadyError
 
-from .bvh import BvhInfo, motive_bone_names, read_bvh_header, write_bvh
+from .bvh import BvhInfo, motive_bone_names, motive_offsets, read_bvh_header, write_bvh
 from .metadata import METADATA_FORMAT, calibration_summary, parse_protocol_step
 from .skeleton import MOTIVE_FINGER_BONES, offsets_from_profile
 from rig.take.aligned import open_aligned as open_take
@@ -107,6 +107,20 @@ def _sha256(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def _calibrated_offsets(profile: Mapping, motion, unmapped: str, who: str, warnings: list[str]) -> dict:
+    """The BVH OFFSETs from a profile's skeleton; bones it could not estimate (the toes: the ball of the foot is
+    unobservable from the suit's markers) take the offsets of Motive's own skeleton in the take, with a note."""
+    bones = dict((profile.get("skeleton") or {}).get("bones") or {})
+    if not bones:
+        return {}
+    own = motive_offsets(motion)
+    filled = sorted(b for b in (profile.get("skeleton") or {}).get("missing") or {} if b not in bones and b in own)
+    if filled:
+        bones.update({b: own[b] for b in filled})
+        warnings.append(f"{who}: bones not in the calibration profile ({', '.join(filled)}): the BVH has Motive's own offsets for them")
+    return offsets_from_profile({"bones": bones}, unmapped=unmapped)
 
 
 def export_take(take_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, formats: Iterable[str] = FORMATS,
@@ -170,7 +184,7 @@ def export_take(take_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str
             has_fingers = MOTIVE_FINGER_BONES <= names
             is_deep = _is_deep(deep, p)
             profile = (profiles or {}).get(p)
-            offsets = offsets_from_profile((profile or {}).get("skeleton"), unmapped=unmapped) if profile else {}
+            offsets = _calibrated_offsets(profile, motion, unmapped, p, warnings) if profile else {}
             if profiles is not None and profile is None:
                 warnings.append(f"{p}: no calibration profile given: the BVH has the TWH template's bone offsets")
             elif profile is not None and not offsets:

@@ -299,18 +299,25 @@ def _hold(values: np.ndarray, have: np.ndarray, initial: np.ndarray | None) -> n
     return out
 
 
-def _offsets(bone_offsets_cm: Mapping[str, tuple[float, float, float]] | None) -> tuple[np.ndarray, tuple[str, ...]]:
+def _offsets(bone_offsets_cm: Mapping[str, tuple[float, float, float]] | None) -> tuple[np.ndarray, dict[int, np.ndarray], tuple[str, ...]]:
+    """The OFFSETs of the joints and of the End Sites (``<joint>_Nub`` keys), and the names replaced."""
     offsets = TEMPLATE_OFFSETS.copy()
+    ends = dict(END_SITES)
+    nubs = {f"{JOINT_NAMES[j]}_Nub": j for j in END_SITES}
     replaced: list[str] = []
     for name, vec in (bone_offsets_cm or {}).items():
-        if name not in JOINT_NAMES:
-            raise KeyError(f"bone_offsets_cm: {name!r} is not a TWH joint (they are {', '.join(JOINT_NAMES)})")
+        if name not in JOINT_NAMES and name not in nubs:
+            raise KeyError(f"bone_offsets_cm: {name!r} is not a TWH joint or End Site (they are {', '.join(JOINT_NAMES)} "
+                           "and <joint>_Nub for a joint's End Site)")  # fmt: skip
         v = np.asarray(vec, dtype=float)
         if v.shape != (3,) or not np.isfinite(v).all():
             raise ValueError(f"bone_offsets_cm[{name!r}] = {vec!r} is not a finite 3-vector (cm)")
-        offsets[JOINT_NAMES.index(name)] = v
+        if name in nubs:
+            ends[nubs[name]] = v
+        else:
+            offsets[JOINT_NAMES.index(name)] = v
         replaced.append(name)
-    return offsets, tuple(replaced)
+    return offsets, ends, tuple(replaced)
 
 
 def _num(v: float) -> str:
@@ -322,7 +329,7 @@ def _num(v: float) -> str:
     return s
 
 
-def _hierarchy(offsets: np.ndarray) -> list[str]:
+def _hierarchy(offsets: np.ndarray, ends: Mapping[int, np.ndarray]) -> list[str]:
     children: dict[int, list[int]] = {i: [] for i in range(len(JOINT_NAMES))}
     for j, p in enumerate(JOINT_PARENTS):
         if p >= 0:
@@ -337,10 +344,10 @@ def _hierarchy(offsets: np.ndarray) -> list[str]:
         lines.append(f"{pad}  CHANNELS 6 {' '.join(CHANNELS)}")
         for c in children[j]:
             emit(c, depth + 1)
-        if j in END_SITES:
+        if j in ends:
             lines.append(f"{pad}  End Site")
             lines.append(f"{pad}  {{")
-            lines.append(f"{pad}    OFFSET {' '.join(_num(v) for v in END_SITES[j])}")
+            lines.append(f"{pad}    OFFSET {' '.join(_num(v) for v in ends[j])}")
             lines.append(f"{pad}  }}")
         lines.append(f"{pad}}}")
 
@@ -405,7 +412,7 @@ def write_bvh(path: str | os.PathLike[str], motion, *, bone_offsets_cm: Mapping[
     root_pos = _hold(grid_root[:, None], root_have[:, None], None)[:, 0] if frames else grid_root
 
     r = retarget(unmapped)
-    offsets, replaced = _offsets(bone_offsets_cm)
+    offsets, ends, replaced = _offsets(bone_offsets_cm)
     motive_of = np.full(len(JOINT_NAMES), -1)
     missing = []
     for j, name in enumerate(JOINT_NAMES):
@@ -422,7 +429,7 @@ def write_bvh(path: str | os.PathLike[str], motion, *, bone_offsets_cm: Mapping[
 
     frame_time = frame_time_text(fps)
     with open(path, "w", encoding="ascii", newline="\n") as f:
-        f.write("\n".join(_hierarchy(offsets)) + "\n")
+        f.write("\n".join(_hierarchy(offsets, ends)) + "\n")
         f.write(f"MOTION\nFrames: {frames}\nFrame Time: {frame_time}\n")
         for a in range(0, frames, _CHUNK):
             b = min(frames, a + _CHUNK)

@@ -25,7 +25,7 @@ The mapping (:data:`JOINT_MAP`; ``<s>``/``<S>`` = ``l``/``L`` and ``r``/``R``)::
     b_<s>_foot                <S>Foot       ankle: the foot
 
 49 of Motive's 51 bones are mapped; ``LToe``/``RToe`` (ankle → ball of the foot) have no TWH
-joint (the TWH foot ends in an End Site). The other 33 TWH joints have no Motive
+joint: the TWH foot ends in an End Site, which their offsets place (:func:`offsets_from_motive`). The other 33 TWH joints have no Motive
 counterpart (:data:`UNMAPPED`): ``b_spine1``, ``b_spine2``, ``p_navel``, the face
 (``b_head_null``, eyes, jaw, teeth, tongue), ``p_<s>_scap``, ``p_l_delt``,
 ``b_<s>_arm_twist``, ``b_<s>_wrist_twist``, ``b_<s>_thumb0``, ``b_<s>_foot_twist``. They move
@@ -306,8 +306,9 @@ def offsets_from_motive(bones: Mapping[str, Mapping], *, unmapped: str = "rest")
 
     ``offset_m`` is the vector from the parent's joint to the bone's joint in the T-pose
     skeleton frame (as Motive's model definition and the calibration profile give it); a
-    bone with only ``length_m`` scales the template chain to that length. Bones that are
-    missing, or unmapped (``LToe``/``RToe``), leave the template. Every joint of a replaced chain
+    bone with only ``length_m`` scales the template chain to that length. ``LToe``/``RToe`` (no
+    TWH joint) set the foot's End Site (key ``b_<s>_foot_Nub``), so that it lands on Motive's
+    ball of the foot. Bones that are missing leave the template. Every joint of a replaced chain
     is in the result (e.g. ``p_l_scap`` and ``b_l_arm`` for ``LUArm``); ``Hip`` sets
     ``b_root``'s OFFSET (its length is the hip height above the floor).
     """
@@ -316,6 +317,11 @@ def offsets_from_motive(bones: Mapping[str, Mapping], *, unmapped: str = "rest")
     out: dict[str, tuple[float, float, float]] = {}
     for bone, entry in bones.items():
         j = by_bone.get(bone)
+        if bone in _TOE_ENDS and isinstance(entry, Mapping):
+            nub = _toe_end_site(r, bone, entry)
+            if nub is not None:
+                out[f"{JOINT_NAMES[_TOE_ENDS[bone]]}_Nub"] = nub
+            continue
         if j is None or not isinstance(entry, Mapping):
             continue
         offset = entry.get("offset_m")
@@ -346,6 +352,21 @@ def offsets_from_motive(bones: Mapping[str, Mapping], *, unmapped: str = "rest")
         for k, f in zip(chain, frames):
             out[JOINT_NAMES[k]] = tuple(map(float, f.T @ Q @ f @ TEMPLATE_OFFSETS[k]))
     return out
+
+
+#: Motive's toe bones (ankle -> ball of the foot) end the TWH foot: its End Site.
+_TOE_ENDS = {f"{S}Toe": JOINT_NAMES.index(f"b_{s}_foot") for s, S in (("l", "L"), ("r", "R"))}
+
+
+def _toe_end_site(r: Retarget, bone: str, entry: Mapping) -> tuple[float, float, float] | None:
+    """The foot's End Site OFFSET (cm, in the TWH foot's frame) that puts it on Motive's toe joint (the ball of the foot)."""
+    j = _TOE_ENDS[bone]
+    offset, length = entry.get("offset_m"), entry.get("length_m")
+    if offset is not None:
+        return tuple(map(float, r.T[j].T @ (np.asarray(offset, dtype=float) * 100.0)))
+    if length is not None and np.linalg.norm(END_SITES[j]) > 0:
+        return tuple(map(float, END_SITES[j] / np.linalg.norm(END_SITES[j]) * float(length) * 100.0))
+    return None
 
 
 def offsets_from_profile(profile_skeleton: Mapping | None, *, unmapped: str = "rest") -> dict[str, tuple[float, float, float]]:

@@ -32,6 +32,11 @@ Activities (:data:`ACTIVITIES`):
     large angle, in at least two axes where it has them (the skeleton
     calibration fits joint centres from this). Then the T-pose again, held.
     Silent.
+``rom-quick``
+    The same routine at :data:`ROM_QUICK_PACE` times the pace
+    (:data:`ROM_QUICK_DURATION_S`): the same poses, faster, for a short demo; the
+    calibration's fit uses a few hundred frames of the routine, so it needs the
+    poses, not the time.
 ``claps``
     Arms forward, elbows bent, palms facing: :data:`CLAP_COUNT` claps about
     1 s apart (the first :data:`FIRST_CLAP_S` after the start). The hands close
@@ -76,11 +81,11 @@ import numpy as np
 from .conversation import Conversation, Turn, Voiced
 
 __all__ = [
-    "ACTIVITIES", "BLEND_S", "COMMAND_LEAD_S", "ROM_DURATION_S", "ROM_SEGMENTS", "CLAP_COUNT", "FIRST_CLAP_S",
+    "ACTIVITIES", "BLEND_S", "COMMAND_LEAD_S", "ROM_DURATION_S", "ROM_QUICK_PACE", "ROM_QUICK_DURATION_S", "ROM_SEGMENTS", "CLAP_COUNT", "FIRST_CLAP_S",
     "Activities", "ActivityChange", "ClapEvent", "Monologue", "rom_terms", "clap_profile",
 ]  # fmt: skip
 
-ACTIVITIES = ("conversation", "tpose", "rom", "claps", "silent", "speak", "absent")
+ACTIVITIES = ("conversation", "tpose", "rom", "rom-quick", "claps", "silent", "speak", "absent")
 #: Pose and voice cross-fade between two activities (s).
 BLEND_S = 0.3
 #: A ``SimActivity`` command takes effect this long after it arrives (s): later than any
@@ -388,6 +393,9 @@ ROM_SEGMENTS: tuple = (
     ("hips, knees and ankles", 46.5, 12.0, ()),
 )  # fmt: skip
 ROM_DURATION_S = 59.0
+#: ``rom-quick``: the routine this many times faster (about 20 s).
+ROM_QUICK_PACE = 3.0
+ROM_QUICK_DURATION_S = ROM_DURATION_S / ROM_QUICK_PACE
 
 _THUMB_FLEX = (1.25, 1.25, 1.30)
 #: The long fingers' exercises, in order: ``(what, start s after the segment's, duration s, cycles, (MCP, PIP, DIP) flexion

@@ -100,7 +100,7 @@ from rig.natnet import (
     SkeletonData,
 )
 
-from .activities import ACTIVITIES, Activities, ActivityChange, ClapEvent, RomTimeline, clap_profile, rom_terms
+from .activities import ACTIVITIES, ROM_QUICK_PACE, Activities, ActivityChange, ClapEvent, RomTimeline, clap_profile, rom_terms
 from .conversation import Conversation
 from .skeleton import (
     BONE_IDS,
@@ -932,8 +932,9 @@ class Performers:
         sway = S[:, p, :ns] @ self._patterns[p, :ns]  # breathing, idle sway, finger drift: (n, D)
         if activity == "tpose":
             return model["still"] * sway
-        if activity == "rom":
-            return model["still"] * sway + model["rom"].activations(t - start) @ model["rom_patterns"]
+        if activity in ("rom", "rom-quick"):
+            pace = ROM_QUICK_PACE if activity == "rom-quick" else 1.0
+            return model["still"] * sway + model["rom"].activations((t - start) * pace) @ model["rom_patterns"]
         idle = self._base[p] + sway
         _soft_limit(idle[:, :_ROOT_T])
         if activity in ("silent", "speak", "absent"):
