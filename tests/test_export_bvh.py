@@ -24,6 +24,8 @@ from rig.export.twh_template import TWH_TEMPLATE
 from rig.sim.skeleton import BONE_IDS, BONE_NAMES, PARENTS, Body, forward_kinematics
 from rig.take.aligned import PerformerMotion
 
+from bvh_fk import bvh_positions, end_site, read_bvh
+
 TWH = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "twh"
 FPS = 90.0
 
@@ -52,41 +54,6 @@ def _motion(n: int = 40, *, seed: int = 1, frame: str = "local", body: Body | No
                              bone_names=[f"Performer1_{b}" for b in BONE_NAMES], bone_ids=BONE_IDS.astype(np.int64),
                              parents=PARENTS.astype(np.int64))  # fmt: skip
     return motion, world_p
-
-
-def _read(path: Path):
-    """Joint names, parents, values (F, J, 6) via the ``bvh`` package."""
-    mocap = bvhlib.Bvh(path.read_text())
-    names = mocap.get_joints_names()
-    parents = [names.index(mocap.joint_parent(n).name) if mocap.joint_parent(n) is not None else -1 for n in names]
-    values = np.array([[float(v) for v in frame] for frame in mocap.frames]).reshape(mocap.nframes, len(names), 6)
-    return mocap, names, parents, values
-
-
-def _fk(names, parents, values, *, rotations: bool = False):
-    """World joint positions (F, J, 3) with standard BVH semantics: translation = position channel
-    (and with ``rotations`` the joints' world rotations, a list of scipy Rotations)."""
-    F, J, _ = values.shape
-    world = [None] * J
-    pos = np.zeros((F, J, 3))
-    for j in range(J):
-        rot = Rotation.from_euler("ZXY", values[:, j, 3:], degrees=True)
-        p = parents[j]
-        if p < 0:
-            world[j], pos[:, j] = rot, values[:, j, :3]
-        else:
-            pos[:, j] = pos[:, p] + world[p].apply(values[:, j, :3])
-            world[j] = world[p] * rot
-    return (pos, world) if rotations else pos
-
-
-def end_site(path: Path, joint: str) -> np.ndarray:
-    """The OFFSET of ``joint``'s End Site, read from the file's text."""
-    text = path.read_text()
-    block = text[text.index(f"JOINT {joint}\n"):]
-    block = block[block.index("End Site"):]
-    line = next(ln for ln in block.splitlines() if ln.strip().startswith("OFFSET"))
-    return np.array([float(v) for v in line.split()[1:4]])
 
 
 def test_the_embedded_template_is_the_fixture():
@@ -140,8 +107,8 @@ def test_forward_kinematics_of_the_bvh_puts_every_mapped_joint_where_motive_has_
     offsets = offsets_from_profile({"bones": bones}, unmapped=unmapped)
     info = write_bvh(tmp_path / "p.bvh", motion, bone_offsets_cm=offsets, fps=FPS, unmapped=unmapped)
     assert info.offsets == "calibrated" and info.bone_frame == frame and info.frames == 30
-    mocap, names, parents, values = _read(info.path)
-    pos = _fk(names, parents, values)
+    mocap, names, parents, values = read_bvh(info.path)
+    pos = bvh_positions(names, parents, values)
     errors = {}
     for twh, bone in JOINT_MAP.items():
         errors[twh] = np.abs(pos[:, names.index(twh)] - truth[:, BONE_NAMES.index(bone)] * 100).max()
@@ -149,7 +116,7 @@ def test_forward_kinematics_of_the_bvh_puts_every_mapped_joint_where_motive_has_
     for twh in ("b_l_wrist", "b_r_wrist", "b_l_index3", "b_r_thumb3"):
         assert errors[twh] < 0.005
     # Motive's toe bones place the feet's End Sites on the balls of the feet
-    pos, world = _fk(names, parents, values, rotations=True)
+    pos, world = bvh_positions(names, parents, values, rotations=True)
     for s, S in (("l", "L"), ("r", "R")):
         j = names.index(f"b_{s}_foot")
         ball = pos[:, j] + world[j].apply(end_site(info.path, f"b_{s}_foot"))
@@ -171,7 +138,7 @@ def test_the_streamed_skeleton_gives_the_same_offsets_as_the_model(tmp_path):
 def test_the_header_is_the_twh_layout_and_the_template_is_the_default(tmp_path):
     motion, _ = _motion(12)
     info = write_bvh(tmp_path / "t.bvh", motion, fps=FPS)
-    mocap, names, parents, values = _read(info.path)
+    mocap, names, parents, values = read_bvh(info.path)
     assert names == list(JOINT_NAMES)
     assert mocap.get_joints_names()[0] == "body_world"
     for n in names:
@@ -191,8 +158,8 @@ def test_the_rest_frames_make_motives_t_pose_a_t_pose(tmp_path):
     motion, _ = _motion(1, spread=0.0)
     motion.orientations[:] = [0.0, 0.0, 0.0, 1.0]
     info = write_bvh(tmp_path / "t.bvh", motion, fps=FPS)
-    _, names, parents, values = _read(info.path)
-    pos = _fk(names, parents, values)[0]
+    _, names, parents, values = read_bvh(info.path)
+    pos = bvh_positions(names, parents, values)[0]
     P = {n: pos[names.index(n)] for n in names}
     for s, sx in (("l", 1), ("r", -1)):
         arm = P[f"b_{s}_wrist"] - P[f"b_{s}_arm"]
@@ -227,13 +194,13 @@ def test_dropped_frames_and_dropouts_are_held_never_nan(tmp_path):
         setattr(motion, name, getattr(motion, name)[keep])
     info = write_bvh(tmp_path / "g.bvh", motion, fps=FPS)
     assert info.frames == 20 and info.grid_frames_filled == 3 and info.bone_frames_filled == 4 + 2 + 1
-    _, names, _, values = _read(info.path)
+    _, names, _, values = read_bvh(info.path)
     assert np.isfinite(values).all()
     assert np.array_equal(values[7], values[6]) and np.array_equal(values[9], values[6])  # held through the gap
     w = names.index("b_l_wrist")
     assert np.allclose(values[10, w], values[9, w]) and np.allclose(values[11, w], values[9, w])
     rest = write_bvh(tmp_path / "r.bvh", _identity(motion), fps=FPS)
-    _, _, _, rv = _read(rest.path)
+    _, _, _, rv = read_bvh(rest.path)
     assert np.allclose(values[0, w, 3:], rv[0, w, 3:], atol=1e-3)  # the hand at rest before it was first seen
     r = names.index("b_r_wrist")
     assert np.allclose(values[12, r], values[11, r])
@@ -250,12 +217,12 @@ def _identity(motion: PerformerMotion) -> PerformerMotion:
 def test_frames_and_start_time_place_the_grid(tmp_path):
     motion, _ = _motion(10)
     info = write_bvh(tmp_path / "s.bvh", motion, fps=FPS, start_time=-2 / FPS, frames=15)
-    _, _, _, values = _read(info.path)
+    _, _, _, values = read_bvh(info.path)
     assert info.frames == 15 and info.first_frame_number is None and info.grid_frames_filled == 5
     assert np.array_equal(values[14], values[11])  # after the last frame: held
     assert np.array_equal(values[0, 0, :3], values[2, 0, :3])  # before the first: the root where it is first seen ...
     rest = write_bvh(tmp_path / "r.bvh", _identity(motion), fps=FPS, start_time=-2 / FPS, frames=15)
-    _, _, _, rv = _read(rest.path)
+    _, _, _, rv = read_bvh(rest.path)
     assert np.array_equal(values[0, 1:], rv[0, 1:])  # ... in the rest pose
     with pytest.raises(ValueError):
         write_bvh(tmp_path / "x.bvh", motion, fps=FPS, frames=-1)
@@ -284,8 +251,8 @@ def test_rotations_are_written_as_intrinsic_zxy(tmp_path):
     turned = _identity(motion)
     turned.orientations[0, 0] = Rotation.from_euler("y", 30, degrees=True).as_quat()  # the pelvis turns left 30° about world Y
     info = write_bvh(tmp_path / "b.bvh", turned, fps=FPS)
-    _, names, parents, v0 = _read(base.path)
-    _, _, _, v1 = _read(info.path)
+    _, names, parents, v0 = read_bvh(base.path)
+    _, _, _, v1 = read_bvh(info.path)
     r = names.index("b_root")
     before = Rotation.from_euler("ZXY", v0[0, r, 3:], degrees=True)
     after = Rotation.from_euler("ZXY", v1[0, r, 3:], degrees=True)

@@ -17,6 +17,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import ThreadingOSCUDPServer
@@ -31,6 +32,7 @@ from sessions.journal import JOURNAL_FILE, read_entries
 from sessions.protocol import parse_protocol
 from sessions.runner import SessionRunner, summarize
 
+from bvh_fk import feet_heights
 from natnet_server import free_udp_port
 from rig_config import sim_rig_toml
 
@@ -127,13 +129,17 @@ def test_rig_demo_runs_the_session_with_osc_cues_and_a_tablet_mark(tmp_path):
         catcher.close()
     print(f"\nrig demo: {time.monotonic() - started:.0f} s")
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "session demo1" in done.stdout and ": finished" in done.stdout and "hand-off: 7 take(s)" in done.stdout, done.stdout
+    assert "session demo1" in done.stdout and ": finished" in done.stdout and "hand-off: 9 take(s)" in done.stdout, done.stdout
     takes = sorted(p.name for p in session_dir.iterdir() if p.is_dir())
-    assert takes == ["P01-audio", "P01-claps", "P02-audio", "P02-claps", "conversation1-talk-pair", "retelling1-retell-P02",
-                     "retelling1-tell-P01"]  # fmt: skip
+    assert takes == ["P01-audio", "P01-claps", "P01-rom", "P02-audio", "P02-claps", "P02-rom", "conversation1-talk-pair",
+                     "retelling1-retell-P02", "retelling1-tell-P01"]  # fmt: skip: every step passed the first time
     for take in takes:
         assert read_manifest(session_dir / take)["state"] == "ready" and verify(session_dir / take).ok, take
-    assert [v for v in ProfileStore(root).versions("P01")] == [1] and ProfileStore(root).versions("P02") == [1]
+    # the whole calibration: a skeleton, audio levels and the clap latency in each participant's profile
+    for who in ("P01", "P02"):
+        assert ProfileStore(root).versions(who) == [1]
+        profile = ProfileStore(root).load(who)
+        assert len(profile.bone_lengths()) >= 45 and profile.audio and profile.latency["claps"] >= 3, who
     events = [json.loads(line) for line in (session_dir / "conversation1-talk-pair" / "events.jsonl").read_text().splitlines()]
     assert any(e.get("kind") == "mark" and e.get("label") == "laugh" for e in events), events
     addresses = [a for a, _ in catcher.messages]
@@ -142,11 +148,23 @@ def test_rig_demo_runs_the_session_with_osc_cues_and_a_tablet_mark(tmp_path):
     assert catcher.messages[1][1] == ("demo1", "conversation1-talk-pair", "conversation1", "talk")
     assert catcher.messages[2][1] == ("demo1", "conversation1-talk-pair", "ready")
     assert catcher.messages[3][1] == ("story-1", "retelling1")
-    assert len(list((root / "spool" / "pending").glob("demo1-*.json"))) == 7
+    assert len(list((root / "spool" / "pending").glob("demo1-*.json"))) == 9
     # the consumer side: the session's takes caught up from the spool, features and exports written
     for take in ("conversation1-talk-pair", "retelling1-tell-P01", "retelling1-retell-P02"):
         assert (root / "features" / "demo1" / take / "synthesis-P01.npz").is_file(), done.stdout
-        assert {p.name for p in (root / "export" / "demo1" / take).iterdir()} >= {"P01.bvh", "P02.wav", f"{take}.xdf", "metadata.json"}
+        export = root / "export" / "demo1" / take
+        assert {p.name for p in export.iterdir()} >= {"P01.bvh", "P02.wav", f"{take}.xdf", "metadata.json"}
+        notes = json.loads((root / "features" / "demo1" / take / "features.json").read_text())["warnings"]
+        # the profiles' skeletons, not the take's offsets or the template; every bone tracked (nobody out of view)
+        assert not [n for n in notes if "no skeleton" in n or "not tracked" in n or "template" in n], notes
+        participants = json.loads((export / "metadata.json").read_text())["participants"]
+        for who in ("P01", "P02"):
+            assert participants[who]["offsets"] == "calibrated", participants[who]
+            feet = feet_heights(export / f"{who}.bvh")  # the simulated performers stand: both feet on the floor
+            for side in "lr":
+                ball = feet[f"{side}_ball"]
+                assert np.abs(ball).max() < 2.0, (take, who, side, ball.min(), ball.max())  # cm
+                assert 5.0 < np.median(feet[f"{side}_ankle"]) < 9.0  # the ankle above it, where a person's is (template: 1.7-10 cm)
     assert not (root / "features" / "demo1" / "P01-audio").exists()  # calibration takes are not handed to synthesis
 
 
