@@ -1,5 +1,6 @@
-"""The calibration routine on the simulated rig: `rig calibrate` end to end, and bad input that
-must name what to redo instead of writing a profile.
+"""The calibration routine on the simulated rig: bad input that must name what to redo instead
+of writing a profile (`rig calibrate` end to end, against a separately started `rig sim`, is in
+test_external_lab.py).
 
 Real transports throughout (NatNet multicast, JACK through PortAudio, the pulse box pty, ZMQ);
 the simulated participant follows the routine's cues through Motive's command channel.
@@ -8,9 +9,6 @@ the simulated participant follows the routine's cues through Motive's command ch
 from __future__ import annotations
 
 import contextlib
-import json
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -29,25 +27,6 @@ pytestmark = pytest.mark.network
 
 def _config(tmp_path: Path, faults: str = "") -> Path:
     return sim_rig_toml(tmp_path, tmp_path / "data", "cal", faults=faults)
-
-
-def test_rig_calibrate_writes_a_profile_and_reports_it(tmp_path):
-    cfg = _config(tmp_path)
-    done = subprocess.run([sys.executable, "-m", "rig", "calibrate", "--participant", "P01", "--config", str(cfg), "--yes"],
-                          capture_output=True, text=True, timeout=400)  # fmt: skip
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert "operator: P01: stand in the T-pose" in done.stdout and "operator: P01: clap five times" in done.stdout
-    profile = ProfileStore(tmp_path / "data").load("P01")
-    truth = None
-    assert len(profile.bone_lengths()) >= 45
-    assert profile.audio["noise_floor_dbfs"] < profile.audio["speech_dbfs"] - 20
-    assert profile.latency["claps"] >= 3 and abs(profile.latency["mean_offset_ms"]) < 11.1  # within a frame
-    # one take per step (a step the analysis refused is redone once, into "-2": the profile names the take it used)
-    assert sorted(Path(t).name.removesuffix("-2") for t in profile.takes) == ["P01-audio", "P01-claps", "P01-rom"]
-    report = subprocess.run([sys.executable, "-m", "rig", "calibrate", "report", "P01", "--config", str(cfg), "--json"],
-                            capture_output=True, text=True, timeout=60)  # fmt: skip
-    assert report.returncode == 0 and json.loads(report.stdout)["version"] == 1
-    del truth
 
 
 @contextlib.contextmanager

@@ -30,7 +30,7 @@ from rig.coordinator.config import load_config
 from rig.take.lifecycle import read_manifest, verify
 from sessions.journal import JOURNAL_FILE, read_entries
 from sessions.protocol import parse_protocol
-from sessions.runner import SessionRunner, summarize
+from sessions.runner import SessionRunner
 
 from bvh_fk import feet_heights
 from natnet_server import free_udp_port
