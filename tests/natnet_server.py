@@ -2,7 +2,7 @@
 
 It answers what the client asks (connect, discovery, model definitions, echo,
 string commands, keep-alive) and streams frames by unicast to the endpoints
-that connected or by multicast on loopback. Tests steer it: skip frame numbers
+that connected (from its data port, as Motive does) or by multicast on loopback. Tests steer it: skip frame numbers
 (dropped frames), change the models (frame params bit 0x02), stop and start
 again with frame numbers reset (a server restart). The full Motive simulator
 with performers lives in ``rig.sim``; this one only has to be exact on the wire.
@@ -92,7 +92,9 @@ class LoopbackServer:
         self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
         self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
         self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
-        self.data.bind(("127.0.0.1", 0))
+        # Motive sends unicast frames from its data port (1511), not from the command port the client
+        # talks to (NatNetLib drops frames from the command port): so does this server
+        self.data.bind(("127.0.0.1", 0 if self.multicast else self.data_port))
         self._stop.clear()
         self._threads = [threading.Thread(target=self._serve, daemon=True), threading.Thread(target=self._stream, daemon=True)]
         for t in self._threads:
@@ -213,7 +215,7 @@ class LoopbackServer:
                     if now - seen > 5.0:
                         self.clients.pop(endpoint, None)
                         continue
-                    self.command.sendto(packet, endpoint)
+                    self.data.sendto(packet, endpoint)
             self.frames_sent += 1
             self.frame_number += 1 + self.skip_next
             self.skip_next = 0

@@ -55,6 +55,20 @@ def test_connects_and_receives_models_and_frames(server):
         assert client.stats.malformed == 0
 
 
+def test_unicast_frames_from_the_data_port_reach_the_command_endpoint():
+    # Motive answers commands from 1510 and streams unicast frames from 1511 to the endpoint the client
+    # connected from: the client reads both on its one socket
+    srv = LoopbackServer(multicast=False).start()
+    try:
+        assert srv.data.getsockname()[1] == srv.data_port != srv.command_port
+        with make_client(srv) as client:
+            assert not client.multicast
+            got = [frame for _, frame in zip(range(30), (f for _, f in client.frames(timeout=2.0)))]
+            assert len(got) == 30 and client.stats.malformed == 0
+    finally:
+        srv.stop()
+
+
 def test_every_datagram_is_kept_with_its_receive_time(server):
     with make_client(server) as client:
         assert wait_for(lambda: client.stats.frames >= 30)
