@@ -309,7 +309,7 @@ def analyse_rom(take: Path, asset: str, root: Path) -> tuple[dict, list[str]]:
         result = estimate_skeleton(trajectories, strict=False)
         failing = {b: r for b, r in result.missing.items() if not _may_be_missing(b)}
         if failing or not result.bones:
-            estimate_skeleton(trajectories)  # strict: raises with what to redo
+            result.check()  # raises what strict estimation would, with what to redo
     except MarkerLayoutError as exc:
         raise CalibrationFailed("rom", str(exc), f"check that Motive streams the skeleton asset {asset!r} "
                                 "with its labeled markers, then redo the range-of-motion take") from exc  # fmt: skip

@@ -142,6 +142,13 @@ class SkeletonCalibration:
     def lengths(self) -> dict[str, float]:
         return {b: e.length_m for b, e in self.bones.items()}
 
+    def check(self) -> None:
+        """Raise the :class:`CalibrationError` that ``estimate_skeleton(..., strict=True)`` raises for this result
+        (a bone that could not be estimated, other than the unobservable toes, or a problem); else nothing."""
+        failing = {b: why for b, why in self.missing.items() if b not in UNOBSERVABLE}
+        if failing or any(not p.startswith("markers never seen") for p in self.problems):
+            raise CalibrationError(_summary(failing or self.missing), _redo(failing or self.missing))
+
     def to_json(self) -> dict:
         return {"method": self.method, "bones": {b: e.to_json() for b, e in self.bones.items()}, "missing": dict(self.missing),
                 "problems": list(self.problems), "tips": {k: float(v) for k, v in self.tips.items()}, "height_m": float(self.height_m)}  # fmt: skip
@@ -1170,9 +1177,8 @@ def estimate_skeleton(trajectories: MarkerTrajectories, *, tpose_frames=None, st
     if never:
         problems.append(f"markers never seen: {', '.join(never)}")
     result = SkeletonCalibration(bones, missing, problems, tips, height, tpose)
-    failing = {b: why for b, why in missing.items() if b not in UNOBSERVABLE}
-    if strict and (failing or any(not p.startswith("markers never seen") for p in problems)):
-        raise CalibrationError(_summary(failing or missing), _redo(failing or missing))
+    if strict:
+        result.check()
     return result
 
 

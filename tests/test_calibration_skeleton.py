@@ -99,12 +99,12 @@ def test_missing_hand_names_the_glove():
 def test_frozen_knee_is_named_and_never_returned():
     body = sim.Body.random(7)
     markers, _ = rom_take(body, seed=7, duration=30, freeze=("LShin",))
-    with pytest.raises(CalibrationError) as info:
-        estimate_skeleton(_traj(markers))
-    assert "left knee" in str(info.value) and "left knee" in info.value.what_to_redo
     cal = estimate_skeleton(_traj(markers), strict=False)
     assert "LShin" in cal.missing and "LShin" not in cal.bones and cal.problems
     assert "RShin" in cal.bones  # the other knee is fine
+    with pytest.raises(CalibrationError) as info:
+        cal.check()  # what strict estimation raises (the routine asks this of a result, not for a second fit)
+    assert "left knee" in str(info.value) and "left knee" in info.value.what_to_redo
 
 
 def test_no_tpose_is_reported():
@@ -171,7 +171,8 @@ def test_sim_rom_calibrates():
     body, markers = _sim_rom_take(0)
     truth = body.bone_lengths()
     expected = set(sim.BONE_NAMES) - set(UNOBSERVABLE)
-    for label, m, limit in (("sim ROM", markers, 2.0), ("sim ROM + 5 % dropout", drop_markers(markers, 0.05, seed=3), 5.0)):
+    # (dropouts: test_five_percent_dropout_gives_bone_lengths_within_5_mm)
+    for label, m, limit in (("sim ROM", markers, 2.0),):
         t0 = time.perf_counter()
         cal = estimate_skeleton(_traj(m), strict=False)
         elapsed = time.perf_counter() - t0

@@ -38,7 +38,7 @@ id = "P02"
 role = "B"
 
 [calibration]
-steps = ["rom", "audio", "claps"]
+steps = ["rom"]                # the skeleton: rig calibrate does the audio and clap steps for P01
 rom = "quick"
 reuse_profiles = true          # P01 was calibrated with rig calibrate
 
@@ -112,7 +112,7 @@ def test_rig_session_run_calibrates_records_and_cues_the_external_simulator(lab)
     assert "calibration of P01: reusing profile v1" in session.stdout, session.stdout
     session_dir = root / "L01"
     takes = sorted(p.name for p in session_dir.iterdir() if p.is_dir())
-    assert takes == ["P02-audio", "P02-claps", "P02-rom", "conversation1-talk-pair", "retelling1-retell-P01", "retelling1-tell-P02"]
+    assert takes == ["P02-rom", "conversation1-talk-pair", "retelling1-retell-P01", "retelling1-tell-P02"]
     for take in takes:
         manifest = read_manifest(session_dir / take)
         assert manifest["state"] == "ready" and verify(session_dir / take).ok, (take, manifest.get("error"))
@@ -123,6 +123,6 @@ def test_rig_session_run_calibrates_records_and_cues_the_external_simulator(lab)
     # the cues reached the simulated performers: the simulator's own record of what they did
     events = [json.loads(line) for line in (running.truth / "events.jsonl").read_text().splitlines()]
     did = [(e["performer"], e["activity"]) for e in events if e.get("event") == "activity"]
-    for cue in [("Performer1", "rom-quick"), ("Performer2", "rom-quick"), ("Performer2", "claps"), ("Performer1", "absent"),
+    for cue in [("Performer1", "rom-quick"), ("Performer1", "claps"), ("Performer2", "rom-quick"), ("Performer1", "absent"),
                 ("Performer2", "speak"), ("Performer1", "silent"), ("Performer1", "speak")]:  # fmt: skip
         assert cue in did, (cue, did)
