@@ -89,12 +89,13 @@ class LoopbackServer:
         self.command_port = self.command.getsockname()[1]
         self.command.settimeout(0.05)
         self.data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.data.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
         self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
         self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
-        # Motive sends unicast frames from its data port (1511), not from the command port the client
-        # talks to (NatNetLib drops frames from the command port): so does this server
-        self.data.bind(("127.0.0.1", 0 if self.multicast else self.data_port))
+        # Motive sends frames from its data port (1511), not from the command port the client talks
+        # to (NatNetLib drops unicast frames from the command port): so does this server
+        self.data.bind(("127.0.0.1", self.data_port))
         self._stop.clear()
         self._threads = [threading.Thread(target=self._serve, daemon=True), threading.Thread(target=self._stream, daemon=True)]
         for t in self._threads:

@@ -98,6 +98,7 @@ UINT8 = st.integers(0, 255)
 UINT16 = st.integers(0, 2**16 - 1)
 UINT32 = st.integers(0, 2**32 - 1)
 UINT64 = st.integers(0, 2**64 - 1)
+TICKS = st.integers(0, (1 << 63) - 1)  # uint64 on the wire; from 2**63 a frame is malformed (rig.natnet.decode)
 
 #: A finite float32 value as a Python float (exactly representable in float32).
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
@@ -240,9 +241,9 @@ def frames(draw, version) -> FrameOfData:
         f.timestamp = draw(f32 if v < (2, 7) else F64)
         f.params = draw(INT16)
     if v >= (3, 0):
-        f.mid_exposure_ticks = draw(UINT64)
-        f.data_received_ticks = draw(UINT64)
-        f.transmit_ticks = draw(UINT64)
+        f.mid_exposure_ticks = draw(TICKS)
+        f.data_received_ticks = draw(TICKS)
+        f.transmit_ticks = draw(TICKS)
     if v >= (4, 1):
         f.precision_timestamp_secs = draw(UINT32)
         f.precision_timestamp_frac = draw(UINT32)

@@ -160,13 +160,36 @@ def test_clock_mapping_from_echoes(server):
 def test_malformed_datagrams_are_counted_not_fatal(server):
     with make_client(server) as client:
         assert wait_for(lambda: client.stats.frames >= 5)
-        import socket
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            target = client._command.getsockname()
-            s.sendto(b"\x07\x00\x10\x00garbage", target)
-            s.sendto(b"\x05\x00", target)
-            s.sendto(b"\x63\x00\x00\x00", target)
+        target = client._command.getsockname()
+        server.data.sendto(b"\x07\x00\x10\x00garbage", target)  # a truncated frame from the server's data port
+        server.command.sendto(b"\x05\x00", target)  # a truncated model definition from its command port
+        server.command.sendto(b"\x63\x00\x00\x00", target)  # an unknown message id
         assert wait_for(lambda: client.stats.malformed >= 3)
+        frames = client.stats.frames
+        assert wait_for(lambda: client.stats.frames > frames + 5)
+
+
+def test_datagrams_from_anyone_but_the_server_are_dropped_and_counted(server):
+    import socket
+
+    from rig.natnet import encode
+
+    with make_client(server) as client:
+        assert wait_for(lambda: client.stats.frames >= 5)
+        forged = encode(server.make_frame(), server.version)  # a well-formed frame, from a stranger
+        targets = [client._command.getsockname()]
+        if server.multicast:
+            targets.append((server.group, server.data_port))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+            for target in targets:
+                for _ in range(50):
+                    s.sendto(forged, target)
+                s.sendto(b"\x03\x00\x04\x00\x00\x00\x00\x00", target)  # a "response"
+        # a frame from the server's command port is not one of its frames either
+        server.command.sendto(forged, client._command.getsockname())
+        assert wait_for(lambda: client.stats.foreign >= 51 * len(targets) + 1), client.stats
+        assert client.stats.malformed == 0 and client.stats.restarts == 0 and client.stats.duplicate_frames == 0
         frames = client.stats.frames
         assert wait_for(lambda: client.stats.frames > frames + 5)
 

@@ -406,3 +406,22 @@ def test_encoding_a_force_plate_with_a_signalling_nan_does_not_warn():
     v = Version(3, 0)
     data = _patched_after(encode(model_definitions(v), v), b"FP-1\0", 24)
     encode(decode(data, v), v)
+
+
+@pytest.mark.parametrize("version", ["4.1", "4.2"])
+@pytest.mark.parametrize("field", ["mid_exposure_ticks", "data_received_ticks", "transmit_ticks"])
+def test_a_tick_counter_out_of_range_makes_the_frame_malformed(version, field):
+    # uint64 on the wire, QueryPerformanceCounter values in practice: 2**63 and up would overflow every
+    # signed clock computation of a take, so the frame is refused where it is read, by both readers
+    from rig.natnet import FrameOfData, NatNetDecodeError, decode, encode
+    from rig.natnet.decode import frame_suffix_of
+
+    frame = FrameOfData(1234, mid_exposure_ticks=10, data_received_ticks=11, transmit_ticks=12)
+    assert decode(encode(frame, version), version).transmit_ticks == 12
+    setattr(frame, field, 2**64 - 1)
+    packet = encode(frame, version)
+    for read in (lambda: decode(packet, version), lambda: frame_suffix_of(packet, version)):
+        with pytest.raises(NatNetDecodeError, match=field):
+            read()
+    setattr(frame, field, 2**63 - 1)  # the largest it may be
+    assert getattr(decode(encode(frame, version), version), field) == 2**63 - 1

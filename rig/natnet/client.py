@@ -125,6 +125,7 @@ class ClientStats:
     late_frames: int = 0  # arrived out of order (and so are not dropped)
     duplicate_frames: int = 0
     malformed: int = 0
+    foreign: int = 0  # datagrams from anyone but the server (another host, or another port of it): dropped
     queue_overflows: int = 0  # datagrams the lossless queue had to refuse
     restarts: int = 0  # server restarts detected
     reconnects: int = 0  # connect requests re-sent after silence
@@ -133,6 +134,14 @@ class ClientStats:
     last_frame_number: int | None = None
     fps: float = 0.0
     errors: list[str] = field(default_factory=list)  # the last few malformed-datagram messages
+
+
+def _resolve(host: str) -> str:
+    """The IPv4 address datagrams from ``host`` come from (a name is looked up once)."""
+    try:
+        return socket.gethostbyname(host)
+    except (OSError, UnicodeError):
+        return host  # connect() then says it cannot reach it
 
 
 class _FrameTracker:
@@ -194,6 +203,11 @@ class NatNetClient:
     queue_datagrams:
         Keep every datagram for :meth:`datagrams` (the lossless path). Turn it
         off for monitoring only (:meth:`latest`), so nothing accumulates.
+    check_source:
+        Take datagrams only from the server: its address, replies from its command port,
+        frames from the data port its server info names (Motive sends both multicast and
+        unicast frames from it). Anything else is counted (``stats.foreign``), logged and
+        dropped before it reaches :meth:`datagrams`. Off only for a server behind NAT.
     """
 
     def __init__(
@@ -212,8 +226,12 @@ class NatNetClient:
         keepalive_interval: float = 1.0,
         echo_interval: float = 1.0,
         silence_timeout: float = 2.0,
+        check_source: bool = True,
     ):
         self.server = server
+        self.check_source = check_source
+        self._server_ip = _resolve(server)
+        self._frame_source_port: int | None = None  # the server's data port, once its server info names it
         self.local = local
         self.command_port = command_port
         self._want_multicast = multicast
@@ -529,7 +547,30 @@ class NatNetClient:
             wall_ns = _kernel_time(ancillary) or time.time_ns()
             self._handle(Datagram(data, recv_ns, wall_ns, source, self.version))
 
+    def _is_foreign(self, packet: Datagram) -> bool:
+        """Not from the server: another address, or a port the server does not send that message from.
+
+        Motive answers from its command port and streams frames (multicast and unicast) from its
+        data port, which its server info names from NatNet 3.0 on (natnet-protocol.md §1).
+        """
+        host, port = packet.source[0], packet.source[1]
+        if host != self._server_ip:
+            return True
+        if packet.message_id == MessageId.FRAME_OF_DATA:
+            return self._frame_source_port is not None and port != self._frame_source_port
+        return port != self.command_port
+
+    def _foreign(self, packet: Datagram) -> None:
+        self.stats.foreign += 1
+        if self.stats.foreign <= 10 or self.stats.foreign % 1000 == 0:
+            log.warning("datagram #%d of %d bytes from %s:%d, not from the server %s (commands :%d, frames :%s): dropped",
+                        self.stats.foreign, len(packet.data), packet.source[0], packet.source[1], self.server, self.command_port,
+                        self._frame_source_port or "any")  # fmt: skip
+
     def _handle(self, packet: Datagram) -> None:
+        if self.check_source and self._is_foreign(packet):
+            self._foreign(packet)
+            return
         self.stats.datagrams += 1
         data = packet.data
         message_id = packet.message_id
@@ -618,6 +659,7 @@ class NatNetClient:
                         previous.app_name, previous.natnet_version, info.app_name, info.natnet_version)
             self._on_restart(ask_server_info=False)
         self.server_info = info
+        self._frame_source_port = info.data_port  # None before NatNet 3.0: any port of the server
         if previous is None or not previous.same_server(info):
             # The native version until a unicast bitstream request says otherwise (connect()).
             self._set_version(info.natnet_version)

@@ -223,7 +223,8 @@ def frame_suffix_of(data: bytes, version: "Version | str") -> dict | None:
     tail = L.suffix.size + 4
     if length < 4 + tail:
         raise NatNetDecodeError("frame", "suffix", HEADER_SIZE, f"{length} payload bytes cannot hold the {tail}-byte NatNet {L.version} suffix")
-    return dict(zip(L.suffix_fields, L.suffix.unpack_from(data, HEADER_SIZE + length - tail)))
+    at = HEADER_SIZE + length - tail
+    return dict(_checked_suffix(L, L.suffix.unpack_from(data, at), at))
 
 
 # --------------------------------------------------------------------------- frames
@@ -401,9 +402,25 @@ def decode_frame(buf: bytes, version: Version) -> FrameOfData:
             raise _frame_error("suffix", pos, f"{left - tail} bytes more than the NatNet {L.version} suffix; wrong version?")
         pos = end - tail  # a newer server's sections that this version does not know: the suffix is at the end
     frame = FrameOfData(frame_number, marker_sets, legacy_markers, rigid_bodies, skeletons, assets, labeled_markers, *analog)
-    for name, value in zip(L.suffix_fields, suffix.unpack_from(buf, pos)):
+    for name, value in _checked_suffix(L, suffix.unpack_from(buf, pos), pos + HEADER_SIZE):
         setattr(frame, name, value)
     return frame
+
+
+#: Motive's tick counters (uint64 on the wire) are QueryPerformanceCounter values: far below 2**63
+#: on any real host. A larger value is a forged or corrupted frame; it would overflow every
+#: signed 64-bit clock computation downstream, so the frame is malformed.
+_TICK_FIELDS = ("mid_exposure_ticks", "data_received_ticks", "transmit_ticks")
+_TICK_LIMIT = 1 << 63
+
+
+def _checked_suffix(L, values: tuple, offset: int) -> list[tuple[str, object]]:
+    """The suffix's ``(field, value)`` pairs; :class:`NatNetDecodeError` for a value out of range."""
+    pairs = list(zip(L.suffix_fields, values))
+    for name, value in pairs:
+        if name in _TICK_FIELDS and value >= _TICK_LIMIT:
+            raise NatNetDecodeError("frame", name, offset, f"{value} is out of range for a tick counter (>= 2**63)")
+    return pairs
 
 
 def _widen_markers(raw: np.ndarray) -> np.ndarray:

@@ -633,12 +633,13 @@ class MocapScan:
                 names = L.suffix_fields
                 dtype = np.dtype([(nm, _SUFFIX_CODES[c]) for nm, c in zip(names, L.suffix.format.lstrip("<"))])
                 suf = _rows(buf, seg.start[r] + _HEAD + length[r] - tail, L.suffix.size).view(dtype).ravel()
+                for name in ("mid_exposure_ticks", "data_received_ticks", "transmit_ticks"):
+                    if name in names:  # a tick counter >= 2**63 is a forged or corrupted frame (rig.natnet.decode)
+                        bad = suf[name] >= np.uint64(1 << 63)
+                        good[sel[bad]] = False
                 for name, column in (("mid_exposure_ticks", mid), ("transmit_ticks", transmit)):
                     if name in names:
-                        v = suf[name]
-                        if (v >= np.uint64(1 << 63)).any():
-                            return None
-                        column[sel] = v.astype(np.int64)
+                        column[sel] = suf[name].astype(np.int64)  # wraps the bad rows, which are left out
                 if "timestamp" in names:
                     stamp[sel] = suf["timestamp"].astype(np.float64)
                 for name, column in (("timecode", timecode), ("timecode_subframe", subframe)):
