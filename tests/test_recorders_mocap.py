@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import time
 
 import numpy as np
@@ -52,10 +51,10 @@ def take(rig, tmp_path_factory):
     idle = {"frames": recorder.stats.frames, "exists": directory.exists(), "status": recorder.status()}
     recorder.start_take(directory)
     time.sleep(0.7)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    for junk in GARBAGE:
-        sock.sendto(junk, client._command.getsockname())
-    sock.close()
+    # broken datagrams from the server itself (the client drops anyone else's): a frame that is not one
+    # from its data port, four words from its command port
+    sim.motive.data.sendto(GARBAGE[0], client._command.getsockname())
+    sim.motive.command.sendto(GARBAGE[1], client._command.getsockname())
     time.sleep(0.8)
     summary = recorder.stop_take()
     return directory, summary, idle, statuses

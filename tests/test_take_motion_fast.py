@@ -200,3 +200,28 @@ def test_finalize_with_messy_mocap_matches_serial_parts(messy, tmp_path):
         if rel != L.EVENTS:
             assert entry["sha256"] == L._sha256(take / rel), rel
     assert L.verify(take).checked == len(m["files"])
+
+
+def test_forged_frames_add_no_performer_and_no_frame(tmp_path):
+    """A frame with a skeleton no model definition describes, and one with its tick counters out of
+    range, as a sender that got past the client's source check (or a corrupted record) leaves them."""
+    from rig.natnet.messages import SkeletonData
+
+    good = [encode(_frame(100 + i, V41, markers=2), V41) for i in range(20)]
+    phantom = _frame(120, V41, markers=2)
+    phantom.skeletons = [SkeletonData(77, phantom.skeletons[0].bones)]
+    ticks = _frame(121, V41, markers=2)
+    ticks.mid_exposure_ticks = ticks.transmit_ticks = 2**64 - 1
+    take = tmp_path / "take"
+    _segment(take / "mocap", good + [encode(phantom, V41), encode(ticks, V41)] + [encode(_frame(122, V41, markers=2), V41)], V41)
+    described = {s.id for s in model_definitions(V41).skeletons}
+    assert 77 not in described
+    for finalize in (M.finalize_motion, M._finalize_motion_per_record):
+        z = _arrays(finalize(take / "mocap"))
+        ids = {int(z[k]) for k in z if k.endswith("/skeleton_id")}
+        assert ids <= described, ids
+        for k in (k for k in z if k.endswith("/frame_number")):
+            assert 121 not in z[k].tolist()  # the frame with impossible ticks is malformed, not a frame
+        assert int(z["malformed"]) == 1
+    log = L._mocap_log([take / "mocap"], {"rates": {"fps": 90}}, [])[0]
+    assert 121 not in log.frame_number.tolist() and log.frame_number.max() == 122

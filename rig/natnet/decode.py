@@ -581,7 +581,20 @@ def index_frames(buf: np.ndarray, starts: np.ndarray, stops: np.ndarray, version
     tail = L.suffix.size + 4
     left = end - pos
     ok &= (left == tail) | (sizes & (left > tail))
+    for offset in _tick_offsets(L):  # the tick counters' high bytes: >= 2**63 is malformed, as decode_frame says
+        at = np.where(ok, end - tail + offset + 7, 0)
+        ok &= buf[at] < 0x80
     return FrameIndex(ok, frame_number, skeleton_count, skeleton_id, bones_at, bone_count, markers_at, marker_count)
+
+
+def _tick_offsets(L) -> list[int]:
+    """Byte offsets of the tick counters in the version's frame suffix."""
+    out, at = [], 0
+    for name, code in zip(L.suffix_fields, L.suffix.format.lstrip("<")):
+        if name in _TICK_FIELDS:
+            out.append(at)
+        at += struct.calcsize("<" + code)
+    return out
 
 
 def _find_nul(buf: np.ndarray, pos: np.ndarray, stop: np.ndarray, act: np.ndarray) -> np.ndarray:

@@ -351,7 +351,7 @@ class MocapRecorder:
                 raise
             s = client.stats
             self._client_at_start = {"datagrams": s.datagrams, "frames": s.frames, "dropped_frames": s.dropped_frames,
-                                     "malformed": s.malformed, "queue_overflows": s.queue_overflows}  # fmt: skip
+                                     "malformed": s.malformed, "queue_overflows": s.queue_overflows, "foreign": s.foreign}  # fmt: skip
             self.stats.written = self.stats.written_frames = 0
             self.stats.takes += 1
             self._take_stop_ns = None
@@ -373,7 +373,8 @@ class MocapRecorder:
 
         Returns a summary: ``written`` (datagrams), ``frames``, ``model_defs`` and the
         client's counter deltas over the take (``client_frames``, ``client_dropped_frames``,
-        ``client_malformed``, ``client_queue_overflows``: non-zero means the recorder lost data),
+        ``client_malformed``, ``client_queue_overflows``: non-zero means the recorder lost data;
+        ``client_foreign``: datagrams from anyone but the server, dropped),
         and ``error``: ``None``, or why writing stopped early (``"<file>: [Errno 28] ..."``;
         the files hold everything up to there). A write error is reported, never raised.
         """
@@ -410,6 +411,7 @@ class MocapRecorder:
             "client_frames": s.frames - a["frames"],
             "client_dropped_frames": s.dropped_frames - a["dropped_frames"],
             "client_malformed": s.malformed - a["malformed"],
+            "client_foreign": s.foreign - a["foreign"],  # datagrams from anyone but the server: dropped, not written
             "client_queue_overflows": s.queue_overflows - a["queue_overflows"],
             "start_recv_ns": self._take_start_ns,
             "stop_recv_ns": self._take_stop_ns,
@@ -527,6 +529,7 @@ class MocapRecorder:
             "fps": round(c.fps, 3),
             "dropped": c.dropped_frames,
             "malformed": c.malformed,
+            "foreign": c.foreign,
             "queue_overflows": c.queue_overflows,
             "restarts": c.restarts,
             "datagrams": self.stats.datagrams,

@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 #: Faults that count something, and how an operator reads them.
 COUNTED_FAULTS = {
     "frames_lost": "frames lost", "motive_restart": "Motive restarted", "malformed_packets": "malformed NatNet packets",
+    "foreign_datagrams": "datagrams from other senders than Motive (dropped)",
     "queue_overflows": "frames dropped by the client queue", "xrun": "audio overflows/xruns",
     "disconnect": "pulse box disconnects", "bad_lines": "garbled pulse-box lines",
 }  # fmt: skip

@@ -305,7 +305,10 @@ def _finalize_motion_per_record(directory: str | os.PathLike[str], segments: Seq
     out: dict[str, np.ndarray] = {}
     names: list[str] = []
     for sid, p in performers.items():
-        d = p.description
+        d = p.description if p.description is not None else _description(sid, models)
+        if d is None and models:
+            _phantom(directory, sid, len(p.frame_number))
+            continue
         name = d.name if d is not None else f"skeleton{sid}"
         if name in names:
             name = f"{name}#{sid}"
@@ -654,6 +657,21 @@ class MocapScan:
         return out
 
 
+def _description(sid: int, models) -> "SkeletonDescription | None":
+    """The description of skeleton ``sid`` in any of the take's model definitions (``[(recv_ns, ModelDefinitions)]``)."""
+    for _, definitions in models:
+        d = next((x for x in definitions.skeletons if x.id == sid), None)
+        if d is not None:
+            return d
+    return None
+
+
+def _phantom(directory, sid: int, frames: int) -> None:
+    # Motive describes every skeleton it streams: one that no model definition of the take names is
+    # a forged or corrupted frame's, not a performer (it would become one in motion.npz)
+    log.warning("%s: skeleton id %d is in %d frame(s) but in none of the take's model definitions: left out", directory, sid, frames)
+
+
 def scan_mocap(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None) -> MocapScan:
     """Read the mocap segments' packets once (close it, or use it as a context manager)."""
     directory = Path(directory)
@@ -945,6 +963,10 @@ def _motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[st
             match[a : a + _CHUNK] = (ids == wire_ids).all(axis=1)
         mismatched = entries.size - int(np.count_nonzero(match))
         kept = e_frame[same[match]]
+        d = d if d is not None else _description(sid, models)
+        if d is None and models:
+            _phantom(directory, sid, int(kept.size))
+            continue
         name = d.name if d is not None else f"skeleton{sid}"
         if name in names:
             name = f"{name}#{sid}"
