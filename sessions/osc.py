@@ -55,7 +55,10 @@ from pythonosc import osc_packet, osc_server, udp_client
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_message_builder import OscMessageBuilder
 
-__all__ = ["COMMANDS", "CueSender", "OscError", "RemoteControl", "parse_osc_target"]
+__all__ = ["COMMANDS", "CueSender", "MAX_BUNDLES", "OscError", "RemoteControl", "parse_osc_target"]
+
+#: Bundles per datagram accepted by remote control (a tablet sends single messages or one bundle).
+MAX_BUNDLES = 16
 
 log = logging.getLogger(__name__)
 
@@ -294,8 +297,14 @@ class _Server(osc_server.BlockingOSCUDPServer):
         super().__init__(address, dispatcher)
 
     def verify_request(self, request: Any, client_address: Any) -> bool:
-        # Runs before decoding: a datagram from a sender not allowed is dropped unread.
-        return self._remote._verify(request, client_address, super().verify_request(request, client_address))
+        # Runs before decoding: a datagram from a sender not allowed is dropped unread. socketserver calls
+        # this outside its error handling: an exception here would end serve_forever, so none gets out.
+        try:
+            return self._remote._verify(request, client_address, super().verify_request(request, client_address))
+        except Exception:
+            self._remote.rejected += 1
+            log.exception("OSC remote control: error checking a datagram from %s", client_address)
+            return False
 
     def handle_error(self, request: Any, client_address: Any) -> None:
         # socketserver prints the traceback to stderr; library code logs instead.
@@ -467,10 +476,15 @@ class RemoteControl:
             if ip not in self.allowed_senders:
                 self._reject(client_address, "a datagram (sender not in allowed_senders)")
                 return False
+        if is_osc and request[0].count(b"#bundle\0") > MAX_BUNDLES:
+            # python-osc parses nested bundles by recursion: a datagram of bundles in bundles would end
+            # the server thread with a RecursionError, before any handler runs
+            self._reject(client_address, f"a datagram with more than {MAX_BUNDLES} bundles")
+            return False
         if is_osc:
             try:  # python-osc's dispatcher drops a packet it cannot parse silently; count it here
                 osc_packet.OscPacket(request[0])
-            except osc_packet.ParseError as e:
+            except (osc_packet.ParseError, RecursionError, ValueError, IndexError, TypeError) as e:
                 is_osc = False
                 log.debug("OSC remote control: cannot parse a datagram: %s", e)
         if not is_osc:

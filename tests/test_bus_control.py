@@ -67,6 +67,7 @@ def test_unknown_command_lists_known():
         (b'{"cmd": 7}', "cmd", "must be a string"),
         (b'{"cmd": "status", "x": NaN}', "body", "NaN"),
         (b'{"cmd": "nope"}', "cmd", "unknown command"),
+        (b'{"cmd": "status", "x": ' + b"[" * 200_000 + b"]" * 200_000 + b"}", "body", "nests 200001 levels deep"),
     ],
 )
 def test_malformed_requests_answered_and_server_keeps_serving(body, field, text):
@@ -89,6 +90,16 @@ def test_malformed_requests_answered_and_server_keeps_serving(body, field, text)
         finally:
             ctx.term()
         assert server.running
+
+
+def test_json_depth_counts_nesting_not_brackets_in_strings():
+    from rig.bus.messages import MAX_DEPTH, json_depth, parse_request
+
+    assert json_depth(b'{"a": [1, {"b": []}]}') == 4 and json_depth(b"7") == 0
+    assert json_depth(b'{"a": "[[[[\\"[[", "b": "}}}"}') == 1  # brackets (and escaped quotes) inside strings are text
+    assert parse_request(b'{"cmd": "status", "x": "' + b"[" * 1000 + b'"}') == ("status", {"x": "[" * 1000})
+    deep = b'{"cmd": "status", "x": ' + b"[" * (MAX_DEPTH - 1) + b"]" * (MAX_DEPTH - 1) + b"}"
+    assert parse_request(deep)[0] == "status"  # MAX_DEPTH levels, the object included, are fine
 
 
 def test_client_times_out_then_recovers_when_server_returns():

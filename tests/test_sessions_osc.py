@@ -321,6 +321,29 @@ def test_datagrams_that_are_not_osc_are_rejected():
     assert commands.calls == [] and remote.received == 0
 
 
+def _nested_bundle(depth: int) -> bytes:
+    """``depth`` bundles, each holding the next, the innermost holding /rig/next (OSC 1.0 bundle layout)."""
+    inner = b"/rig/next\x00\x00\x00,\x00\x00\x00"
+    for _ in range(depth):
+        inner = b"#bundle\x00" + (1).to_bytes(8, "big") + len(inner).to_bytes(4, "big") + inner
+    return inner
+
+
+def test_a_deeply_nested_bundle_is_rejected_and_the_server_keeps_serving():
+    commands = Commands()
+    deep = _nested_bundle(400)
+    assert len(deep) < 9000  # one datagram, as it came from the network
+    with RemoteControl(commands) as remote, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+        raw.sendto(deep, remote.address)
+        raw.sendto(_nested_bundle(2), remote.address)  # a bundle in a bundle is fine
+        assert wait_for(lambda: remote.rejected == 1 and len(commands.calls) == 1)
+        with client_for(remote) as client:
+            client.send_message("/rig/abort", [])  # still serving
+            assert wait_for(lambda: commands.calls[-1] == ("abort", ()))
+        assert remote.running
+    assert commands.calls == [("next", ()), ("abort", ())]
+
+
 def test_an_exception_in_on_command_is_logged_not_fatal(caplog):
     calls = []
 

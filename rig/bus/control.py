@@ -82,6 +82,7 @@ class ControlServer:
         self._bind_error: BaseException | None = None
         self._endpoint: str | None = None
         self.requests_served = 0
+        self.handler_errors = 0  # requests that failed past the handlers' own error replies
 
     @property
     def endpoint(self) -> str:
@@ -139,7 +140,13 @@ class ControlServer:
                     frames = sock.recv_multipart(zmq.NOBLOCK)
                 except zmq.Again:
                     continue
-                sock.send(self._reply(frames))
+                try:
+                    reply = self._reply(frames)
+                except Exception as exc:  # whatever a request does, the server answers and goes on
+                    self.handler_errors += 1
+                    log.error("control request on %s failed: %s: %s", self._endpoint, type(exc).__name__, exc, exc_info=True)
+                    reply = error_reply(f"the request failed: {type(exc).__name__}")
+                sock.send(reply)
                 self.requests_served += 1
         except Exception:
             log.exception("control server on %s failed", self._endpoint)

@@ -29,6 +29,8 @@ import re
 from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
+import numpy as np
+
 from .errors import BusMessageError
 
 __all__ = [
@@ -81,16 +83,36 @@ def _dumps(obj: Mapping[str, Any], field: str) -> bytes:
         raise BusMessageError(field, f"not JSON-serializable ({exc}); use None for a missing number") from None
 
 
+#: Messages nest a few levels (a status holds objects of lists): deeper is refused before parsing, since
+#: the JSON parser recurses once per level and a 400 KB message of brackets would exhaust the stack.
+MAX_DEPTH = 32
+_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
+
+
+def json_depth(data: bytes) -> int:
+    """How deep ``data`` (JSON text) nests arrays and objects, brackets inside strings aside."""
+    code = np.frombuffer(_STRING.sub(b'""', data), np.uint8)
+    steps = (code == ord("[")).astype(np.int32) + (code == ord("{")) - (code == ord("]")) - (code == ord("}"))
+    return int(np.cumsum(steps).max()) if steps.size else 0
+
+
 def _loads_object(data: bytes | str, what: str) -> dict[str, Any]:
-    if isinstance(data, bytes):
-        try:
-            data = data.decode("utf-8")
-        except UnicodeDecodeError:
-            raise BusMessageError("body", f"{what} is not UTF-8 text") from None
+    raw = data.encode("utf-8", "surrogatepass") if isinstance(data, str) else bytes(data)
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise BusMessageError("body", f"{what} of {len(raw)} bytes is over the {MAX_MESSAGE_BYTES}-byte limit")
+    depth = json_depth(raw)
+    if depth > MAX_DEPTH:
+        raise BusMessageError("body", f"{what} nests {depth} levels deep (at most {MAX_DEPTH})")
     try:
-        obj = json.loads(data, parse_constant=_reject_constant)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise BusMessageError("body", f"{what} is not UTF-8 text") from None
+    try:
+        obj = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
         raise BusMessageError("body", f"{what} is not JSON ({exc.msg} at character {exc.pos})") from None
+    except RecursionError:  # cannot happen below MAX_DEPTH; a parser error is never the server's end
+        raise BusMessageError("body", f"{what} nests too deep") from None
     if not isinstance(obj, dict):
         raise BusMessageError("body", f"{what} must be a JSON object, not {_json_type(obj)}")
     return obj
