@@ -21,7 +21,7 @@ from rig.sim.headsets import HeadsetSignal
 from rig.sim.inproc_audio import InProcessInputStream
 from rig.sim.rig import SimConfig, SimRig
 from rig.store import InvalidNameError, RecordReader, TakeExistsError
-from rig.take.lifecycle import EVENTS, MANIFEST, create_take, finalize, info, read_manifest, recover, verify
+from rig.take.lifecycle import EVENTS, MANIFEST, TakeError, create_take, finalize, info, read_manifest, recover, verify
 from rig.take.syncmap import SyncMap
 
 from natnet_server import free_udp_port
@@ -134,8 +134,11 @@ def test_truncated_packets_are_recovered(finalized, tmp_path):
     with open(path, "r+b") as f:
         f.truncate(cut)
     assert not verify(copy).ok
-    m = recover(copy)
+    with pytest.raises(TakeError, match="finished .ready.: recover is for takes that did not finish"):
+        recover(copy)  # a finished take: re-hashing it would make the cut look intact
+    m = recover(copy, force=True)
     assert m["state"] == "recovered" and m["recovery"]["previous_state"] == "ready"
+    assert any(w.startswith("re-finalized after it had finished; then: mocap/packets.rec: size") for w in m["warnings"]), m["warnings"]
     rec = m["recovery"]["records"]["mocap/packets.rec"]
     assert rec["records_kept"] == len(offsets) - 10 and rec["bytes_dropped"] == 17
     assert path.stat().st_size == offsets[-10]
@@ -181,9 +184,13 @@ def test_cli(finalized, tmp_path):
     (copy / "sync.json").write_text("{}\n")
     bad = rig_cli("verify", copy, "--json")
     assert bad.returncode == 1 and any("sync.json" in p for p in json.loads(bad.stdout)["problems"])
-    rec = rig_cli("recover", copy, "--json")
+    refused = rig_cli("recover", copy, "--json")
+    assert refused.returncode == 2 and "recover is for takes that did not finish" in refused.stderr
+    rec = rig_cli("recover", copy, "--force", "--json")
     assert rec.returncode == 0, rec.stderr
-    assert json.loads(rec.stdout)["state"] == "recovered" and rig_cli("verify", copy).returncode == 0
+    out = json.loads(rec.stdout)
+    assert out["state"] == "recovered" and rig_cli("verify", copy).returncode == 0
+    assert any("then: sync.json: size 3" in w for w in out["warnings"]), out["warnings"]  # never laundered
     nope = rig_cli("info", tmp_path)
     assert nope.returncode == 2 and "not a take" in nope.stderr
 

@@ -153,6 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
         cmd = take_commands.add_parser(name, help=text)
         cmd.add_argument("path", metavar="PATH", help="the take directory")
         cmd.add_argument("--json", action="store_true", help="print JSON")
+        if name == "recover":
+            cmd.add_argument("--force", action="store_true",
+                             help="re-finalize a take that finished, keeping every file that changed since as a warning")
         cmd.set_defaults(run=take_command)
     return parser
 

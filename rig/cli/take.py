@@ -22,7 +22,7 @@ def take_command(args: argparse.Namespace) -> int:
             out = {"path": args.path, "ok": report.ok, "checked": report.checked, "problems": report.problems}
             problems = report.problems
         else:
-            lifecycle.recover(args.path)
+            lifecycle.recover(args.path, force=getattr(args, "force", False))
             out = lifecycle.info(args.path)
             problems = []
     except lifecycle.TakeError as exc:

@@ -743,7 +743,7 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
     """
     take_dir = Path(take_dir)
     manifest = read_manifest(take_dir)
-    warnings: list[str] = []
+    warnings: list[str] = list(manifest.pop("recovery_warnings", None) or [])  # what recover --force found changed
     if manifest["state"] == "recording":
         warnings.append("finalized without a stop (state was 'recording')")
     mocap_dir = take_dir / "mocap"
@@ -960,14 +960,30 @@ def verify(take_dir: str | os.PathLike[str]) -> VerifyReport:
 # ---------------------------------------------------------------------------- recover
 
 
-def recover(take_dir: str | os.PathLike[str]) -> dict:
+#: States of a take that did not finish: recover is for these.
+UNFINISHED = ("recording", "stopped", "failed")
+
+
+def recover(take_dir: str | os.PathLike[str], *, force: bool = False) -> dict:
     """After ``kill -9`` or power loss: cut torn tails (keeping every complete record), check the audio, finalize.
 
     The take is marked "recovered" with what was dropped (manifest ``recovery`` and the journal).
     A record file corrupt in the middle is left as it is (finalize reads around the damage).
+
+    Only a take that did not finish (:data:`UNFINISHED`) is recovered: a finished one has its
+    files' hashes in the manifest, and finalizing it again would make whatever changed since
+    look intact. :class:`TakeError` says so; ``force=True`` re-finalizes it anyway and keeps
+    every mismatch against the old hashes (``recovery.mismatches`` and the take's warnings).
     """
     take_dir = Path(take_dir)
     manifest = read_manifest(take_dir)
+    mismatches: list[str] = []
+    if manifest["state"] not in UNFINISHED:
+        if not force:
+            raise TakeError(f"{take_dir}: the take finished ({manifest['state']}): recover is for takes that did not finish; "
+                            "`rig take verify` checks this one (recover --force re-finalizes it and reports every file that "
+                            "changed since)")  # fmt: skip
+        mismatches = verify(take_dir).problems
     records: dict[str, dict] = {}
     problems: list[str] = []
     for path in sorted(take_dir.rglob("*.rec")):
@@ -997,7 +1013,9 @@ def recover(take_dir: str | os.PathLike[str]) -> dict:
             problems.append(f"{rel}: {exc}")
     audio = audio_files.get(f"{AUDIO_DIR}/{AUDIO_FILE}")  # segment 0, as before segments existed
     manifest["recovery"] = {"at_utc": _utc(time.time_ns()), "previous_state": manifest["state"], "records": records,
-                            "audio": audio, "audio_files": audio_files, "problems": problems}  # fmt: skip
+                            "audio": audio, "audio_files": audio_files, "problems": problems, "mismatches": mismatches}  # fmt: skip
+    if mismatches:  # kept in the take's own warnings too: finalize re-hashes, this is what the old hashes said
+        manifest["recovery_warnings"] = [f"re-finalized after it had finished; then: {m}" for m in mismatches]
     manifest["state"] = "recovered"
     _write_json_atomic(take_dir / MANIFEST, manifest)
     dropped = {rel: r["bytes_dropped"] for rel, r in records.items() if r.get("bytes_dropped")}
