@@ -11,6 +11,8 @@ Motive's own joints.
 from __future__ import annotations
 
 import json
+import sys
+import subprocess
 import shutil
 import time
 from pathlib import Path
@@ -247,6 +249,24 @@ def test_a_take_that_is_not_ready_is_refused(takes, tmp_path):
     with pytest.raises(TakeNotReadyError, match="verification"):
         export_take(copy, tmp_path / "out")
     assert not (tmp_path / "out" / "T001").exists()
+
+
+@pytest.mark.parametrize(("field", "value"), [("take", "../../escaped"), ("session", "/etc"), ("cast", {"../P9": {"asset": "x"}}),
+                                             ("participants", ["P01", "a/b"])])  # fmt: skip
+def test_a_crafted_manifest_cannot_name_paths_outside_the_output(takes, tmp_path, field, value):
+    from rig.take.lifecycle import TakeError
+
+    copy = tmp_path / "S01" / "T001"
+    shutil.copytree(takes["audio"], copy)
+    manifest = json.loads((copy / "take.json").read_text())
+    (copy / "take.json").write_text(json.dumps({**manifest, field: value}))
+    out = tmp_path / "deep" / "out"
+    with pytest.raises(TakeError, match=field.rstrip("s") if field != "cast" else "cast key"):
+        export_take(copy, out)
+    for what in ("features", "export"):  # the CLI says what is wrong, exit 1, and writes nothing
+        done = subprocess.run([sys.executable, "-m", "rig", what, str(copy.parent), "--out", str(out)], capture_output=True, text=True, timeout=120)
+        assert done.returncode != 0 and field.rstrip("s") in done.stdout + done.stderr, (what, done.stdout, done.stderr)
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if "S01" not in p.parts) in ([], ["deep"], ["deep", "deep/out"])
 
 
 def test_a_take_without_audio_still_exports_its_motion(takes, tmp_path):

@@ -96,7 +96,7 @@ import rig
 from rig.natnet.decode import frame_number_of, frame_suffix_of
 from rig.natnet.errors import NatNetDecodeError
 from rig.natnet.version import Version
-from rig.store import RecordFileError, RecordReader, create_take_dir, validate_name
+from rig.store import InvalidNameError, RecordFileError, RecordReader, create_take_dir, validate_name
 from rig.store import recover as recover_records
 
 from .audio_files import AUDIO_DIR, AUDIO_FILE, AudioSegment, audio_segments, read_audio, read_column
@@ -164,7 +164,26 @@ def read_manifest(take_dir: str | os.PathLike[str]) -> dict:
         raise TakeError(f"{path}: unreadable manifest: {exc}") from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT or manifest.get("state") not in STATES:
         raise TakeError(f"{path}: not a take manifest (format {FORMAT}, state one of {', '.join(STATES)})")
+    _check_names(path, manifest)
     return manifest
+
+
+def _check_names(path: Path, manifest: dict) -> None:
+    """The names a manifest gives that become paths downstream (exports, features), by the rules they were made with."""
+    checks = [("session", "session", manifest.get("session")), ("take", "take", manifest.get("take"))]
+    participants = manifest.get("participants") or []
+    cast = manifest.get("cast") or {}
+    if not isinstance(participants, list) or not isinstance(cast, dict):
+        raise TakeError(f"{path}: participants must be a list and cast an object")
+    checks += [(f"participants[{i}]", "participant", p) for i, p in enumerate(participants)]
+    checks += [(f"cast key {k!r}", "participant", k) for k in cast]
+    for field_name, kind, value in checks:
+        if value is None and field_name in ("session", "take"):
+            continue
+        try:
+            validate_name(kind, value)
+        except InvalidNameError as exc:
+            raise TakeError(f"{path}: {field_name}: {exc}") from None
 
 
 def _append_event(take_dir: Path, kind: str, **fields: Any) -> None:
