@@ -95,6 +95,7 @@ from typing import Any
 
 from rig.coordinator.config import _HEADER, _KEY_LINE, _TOML_POSITION, ConfigError, _dotted, _toml_type
 from rig.store import InvalidNameError, validate_name
+from rig.store.textfile import read_text_file
 
 __all__ = [
     "ProtocolError",
@@ -673,6 +674,8 @@ def parse_protocol(text: str, *, source: str = "<string>", base_dir: str | os.Pa
     """
     try:
         data = tomllib.loads(text)
+    except RecursionError:  # tomllib recurses once per nesting level
+        raise ProtocolError("TOML nested too deep (arrays or tables within each other)", source) from None
     except tomllib.TOMLDecodeError as exc:
         raise _syntax_error(exc, text, source) from None
     ld = _Loader(text, source, Path(base_dir).expanduser().resolve() if base_dir is not None else Path.cwd())
@@ -698,9 +701,9 @@ def load_protocol(path: str | os.PathLike[str] | None = None, **overrides: Any) 
     source = os.fspath(path if path is not None else DEFAULT_PROTOCOL)
     file = Path(source).expanduser()
     try:
-        text = file.read_bytes().decode("utf-8")
+        text = read_text_file(file)
     except OSError as exc:
         raise ProtocolError(f"cannot read: {exc.strerror or exc}", source) from None
-    except UnicodeDecodeError as exc:
-        raise ProtocolError(f"not UTF-8 text (byte {exc.start})", source) from None
+    except ValueError as exc:
+        raise ProtocolError(f"cannot read: {exc}", source) from None
     return parse_protocol(text, source=source, base_dir=file.resolve().parent, **overrides)

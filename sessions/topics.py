@@ -26,10 +26,14 @@ import random
 from collections.abc import Sequence
 from pathlib import Path
 
+from rig.store.textfile import read_text_file
+
 from .protocol import ProtocolError
 
 __all__ = ["DEFAULT_TOPICS", "load_topics", "draw_topics", "topic_key"]
 
+#: A topic list is a few kB; a larger "list" is the wrong file.
+TOPICS_LIMIT = 256 * 1024
 #: The shipped casual-conversation list.
 DEFAULT_TOPICS = Path(__file__).resolve().parent / "data" / "topics.txt"
 
@@ -47,11 +51,11 @@ def load_topics(path: str | os.PathLike[str] | None = None) -> list[str]:
     """
     source = os.fspath(path if path is not None else DEFAULT_TOPICS)
     try:
-        text = Path(source).read_text(encoding="utf-8")
+        text = read_text_file(source, limit=TOPICS_LIMIT)
     except OSError as exc:
         raise ProtocolError(f"cannot read the topic list: {exc.strerror or exc}", source) from None
-    except UnicodeDecodeError as exc:
-        raise ProtocolError(f"not UTF-8 text (byte {exc.start})", source) from None
+    except ValueError as exc:
+        raise ProtocolError(f"cannot read the topic list: {exc}", source) from None
     topics: list[str] = []
     first_line: dict[str, int] = {}
     for n, line in enumerate(text.splitlines(), start=1):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import dataclasses
 from pathlib import Path
 
@@ -250,8 +252,17 @@ ERRORS = [
     ("bad endpoint", DEV + "[bus]\ncontrol = 'udp://127.0.0.1:5700'\n", 4, "bus.control", "transport 'udp'"),
     ("same endpoint twice", DEV + "[bus]\nstatus = 'tcp://127.0.0.1:5700'\n", 4, "bus.status", "also bus.control"),
     ("bad port", DEV + "[bus]\nrecorder_base_port = 70000\n", 4, "bus.recorder_base_port", "port number"),
-    ("bad rate", DEV + "[rates]\nfps = 0\n", 4, "rates.fps", "> 0"),
-    ("bad divider", DEV + "[rates]\npulse_divider = 0\n", 4, "rates.pulse_divider", ">= 1"),
+    ("bad rate", DEV + "[rates]\nfps = 0\n", 4, "rates.fps", "from 1 to 1000"),
+    ("huge rate", DEV + "[rates]\nfps = 1e308\n", 4, "rates.fps", "got 1e+308"),
+    ("tiny rate", DEV + "[rates]\nfps = 1e-300\n", 4, "rates.fps", "from 1 to 1000"),
+    ("huge sample rate", DEV + "[rates]\nsample_rate = 100000000000000000\n", 4, "rates.sample_rate", "8000 to 768000 Hz"),
+    ("bad divider", DEV + "[rates]\npulse_divider = 0\n", 4, "rates.pulse_divider", "from 1 to 1000"),
+    ("huge divider", DEV + "[rates]\npulse_divider = 9223372036854775807\n", 4, "rates.pulse_divider", "from 1 to 1000"),
+    ("NUL in root", DEV + "[storage]\nroot = 'a\\u0000b'\n".replace("'", '"'), 4, "storage.root", "NUL character"),
+    ("open bracket", "[devices]\nmocap = 'natnet://[::1'\n", 2, "devices.mocap", "Invalid IPv6 URL"),
+    ("no host", "[devices]\nmocap = 'natnet://?command_port=1510'\n", 2, "devices.mocap", "names no host"),
+    ("huge port", "[devices]\nmocap = 'natnet://127.0.0.1?command_port=999999'\n", 2, "devices.mocap", "not a UDP port"),
+    ("bus port", DEV + "[bus]\ncontrol = 'tcp://127.0.0.1:999999'\n", 4, "bus.control", "not a TCP port"),
     ("sim audio", DEV + "[sim]\naudio = 'pulseaudio'\n", 4, "sim.audio", "jack, inproc, none"),
     ("sim type", DEV + "[sim]\nseed = 1.5\n", 4, "sim.seed", "expected an integer, got float"),
     ("sim vs rates", DEV + "[rates]\nfps = 90\n[sim]\nfps = 120\n", 6, "sim.fps", "contradicts rates.fps"),
@@ -270,6 +281,22 @@ def test_every_error_names_file_line_and_key(tmp_path, text, line, key, fragment
     assert str(e).startswith(f"{where}{key}: "), str(e)
     assert fragment in str(e), str(e)
     assert isinstance(e, ValueError)
+
+
+def test_special_files_and_deep_nesting_are_clear_errors(tmp_path):
+    for special in ("/dev/zero", "/dev/null", str(tmp_path)):
+        with pytest.raises(ConfigError, match="cannot read"):
+            load_config(special)  # /dev/zero read without a limit never ends
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    with pytest.raises(ConfigError, match="not a regular file"):
+        load_config(fifo)  # opening a FIFO with no writer would block
+    big = write(tmp_path, "# " + "x" * (1 << 20) + "\n" + DEV)
+    with pytest.raises(ConfigError, match="larger than"):
+        load_config(big)
+    deep = write(tmp_path, DEV + "x = " + "[" * 5000 + "]" * 5000 + "\n")
+    with pytest.raises(ConfigError, match="nested too deep"):
+        load_config(deep)
 
 
 # ---------------------------------------------------------------------------- round trip
@@ -306,7 +333,7 @@ def rig_configs(draw) -> RigConfig:
     return RigConfig(
         devices=draw(st.dictionaries(NAME, DEVICE, min_size=1, max_size=4)),
         storage=StorageConfig(draw(ABS_PATH), draw(NAME)),
-        rates=Rates(draw(st.none() | st.floats(0.5, 1000.0)), draw(st.none() | st.integers(1, 10**6)), draw(st.integers(1, 64))),
+        rates=Rates(draw(st.none() | st.floats(1.0, 1000.0)), draw(st.none() | st.integers(8000, 768_000)), draw(st.integers(1, 64))),
         motive=MotiveConfig(draw(st.booleans()), draw(st.booleans()), draw(PREFIX)),
         bus=BusConfig(*(f"tcp://127.0.0.1:{p}" for p in ports), draw(st.none() | st.integers(1, 65535)), curve),
         sim=draw(SIM),

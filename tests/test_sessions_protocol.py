@@ -460,3 +460,17 @@ def test_explicit_topic_repeated_across_conversations(tmp_path):
     with pytest.raises(ProtocolError) as err:
         load_protocol(path)
     assert str(err.value) == f"{path}:35: subsessions[2].topics: topic 'LUNCH' is listed also in subsessions[0]"
+
+
+def test_special_files_and_deep_nesting_are_clear_errors(tmp_path):
+    from sessions.protocol import ProtocolError, load_protocol, parse_protocol
+
+    for special in ("/dev/zero", str(tmp_path)):
+        with pytest.raises(ProtocolError, match="cannot read"):
+            load_protocol(special)
+    with pytest.raises(ProtocolError, match="nested too deep"):
+        parse_protocol("x = " + "[" * 5000 + "]" * 5000 + "\n")
+    text = (ROOT / "sessions" / "data" / "default.toml").read_text()
+    for topics in ("/dev/zero", str(tmp_path)):  # a topic list that never ends, or is no file
+        with pytest.raises(ProtocolError, match="cannot read the topic list"):
+            parse_protocol(text.replace('[session]\n', f'[session]\ntopics = "{topics}"\n', 1), session="S01")

@@ -91,6 +91,7 @@ from rig.pulse.ltc import LTC_RATES
 from rig.pulse.serial_box import device_path
 from rig.recorders.process import parse_natnet_url
 from rig.store.names import InvalidNameError, validate_name
+from rig.store.textfile import read_text_file
 
 if TYPE_CHECKING:
     from rig.bus.curve import ClientCurve, ServerCurve
@@ -568,6 +569,8 @@ class _Loader:
         text = self.typed(key, value, str)
         if not text:
             raise self.error(key, "expected a path, got an empty string")
+        if "\0" in text:
+            raise self.error(key, f"{text!r} has a NUL character: no file system takes it in a path")
         p = Path(text).expanduser()
         return (p if p.is_absolute() else self.base_dir / p).resolve()
 
@@ -635,6 +638,12 @@ class _Loader:
         return out
 
     def device_kind(self, key: str, role: str, url: str, kind: str | None, rates: Rates) -> str:
+        try:
+            parts = urlsplit(url)  # a bracket left open raises here
+            if parts.scheme == "natnet":
+                parts.port  # noqa: B018 - and a port out of range here (an audio device's "hw:1,0" is no port)
+        except ValueError as exc:
+            raise self.error(key, f"device URL {url!r}: {exc}") from None
         scheme = urlsplit(url).scheme if "://" in url else ""
         if scheme not in _SCHEMES:
             raise self.error(key, f"device URL {url!r}: scheme {scheme + '://' if scheme else 'missing'} is not one of "
@@ -703,16 +712,16 @@ class _Loader:
         fps = None
         if "fps" in t:
             fps = self.typed("rates.fps", t["fps"], float)
-            if fps <= 0:
-                raise self.error("rates.fps", f"expected frames per second > 0, got {fps!r}")
+            if not 1.0 <= fps <= MAX_FPS:
+                raise self.error("rates.fps", f"expected frames per second from 1 to {MAX_FPS:g} (Motive's cameras), got {fps!r}")
         sample_rate = None
         if "sample_rate" in t:
             sample_rate = self.typed("rates.sample_rate", t["sample_rate"], int)
-            if sample_rate <= 0:
-                raise self.error("rates.sample_rate", f"expected a positive number of Hz, got {sample_rate}")
+            if not MIN_SAMPLE_RATE <= sample_rate <= MAX_SAMPLE_RATE:
+                raise self.error("rates.sample_rate", f"expected {MIN_SAMPLE_RATE} to {MAX_SAMPLE_RATE} Hz, got {sample_rate}")
         divider = self.typed("rates.pulse_divider", t.get("pulse_divider", 1), int)
-        if divider < 1:
-            raise self.error("rates.pulse_divider", f"expected an integer >= 1, got {divider}")
+        if not 1 <= divider <= MAX_PULSE_DIVIDER:
+            raise self.error("rates.pulse_divider", f"expected an integer from 1 to {MAX_PULSE_DIVIDER} (frames per pulse), got {divider}")
         delay = None
         if "audio_delay_ms" in t:
             delay = self.typed("rates.audio_delay_ms", t["audio_delay_ms"], float)
@@ -751,6 +760,9 @@ class _Loader:
                 is_loopback(url)
             except ValueError as exc:
                 raise self.error(f"bus.{name}", str(exc)) from None
+            port = url.rsplit(":", 1)[-1] if url.startswith("tcp://") else "*"
+            if port != "*" and not (port.isdigit() and 0 < int(port) < 65536):
+                raise self.error(f"bus.{name}", f"{url}: the port {port!r} is not a TCP port (1 to 65535, or * for any)")
             endpoints[name] = url
         seen: dict[str, str] = {}
         for name, url in endpoints.items():
@@ -839,6 +851,14 @@ class _Loader:
 _TOML_POSITION = re.compile(r"\(at line (\d+), column (\d+)\)")
 
 
+#: The ranges a rate may take: Motive's cameras run up to 1,000 fps (Prime 13: 240, Slim 3U 120; the
+#: highest any OptiTrack camera streams is near 1,000), audio interfaces 8 to 768 kHz, and one pulse per
+#: frame to one per thousand.
+MAX_FPS = 1000.0
+MIN_SAMPLE_RATE, MAX_SAMPLE_RATE = 8_000, 768_000
+MAX_PULSE_DIVIDER = 1000
+
+
 def parse_config(text: str, *, source: str = "<string>", base_dir: str | os.PathLike[str] | None = None) -> RigConfig:
     """Validate TOML ``text`` as a rig configuration; relative paths resolve against ``base_dir`` (default: cwd).
 
@@ -847,6 +867,8 @@ def parse_config(text: str, *, source: str = "<string>", base_dir: str | os.Path
     base = Path(base_dir).expanduser().resolve() if base_dir is not None else Path.cwd()
     try:
         data = tomllib.loads(text)
+    except RecursionError:  # tomllib recurses once per nesting level
+        raise ConfigError("TOML nested too deep (arrays or tables within each other)", source) from None
     except tomllib.TOMLDecodeError as exc:
         message = str(exc)
         m = _TOML_POSITION.search(message)
@@ -874,11 +896,11 @@ def load_config(path: str | os.PathLike[str] | None) -> RigConfig:
     source = os.fspath(path)
     file = Path(source).expanduser()
     try:
-        text = file.read_bytes().decode("utf-8")
+        text = read_text_file(file)
     except OSError as exc:
         raise ConfigError(f"cannot read: {exc.strerror or exc}", source) from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"not UTF-8 text (byte {exc.start})", source) from None
+    except ValueError as exc:
+        raise ConfigError(f"cannot read: {exc}", source) from None
     return parse_config(text, source=source, base_dir=file.resolve().parent)
 
 

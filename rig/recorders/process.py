@@ -94,11 +94,16 @@ def parse_natnet_url(url: str) -> dict[str, Any]:
     parts = urlsplit(url)
     if parts.scheme != "natnet":
         raise ValueError(f"{url!r} is not a natnet:// URL")
+    if not parts.hostname:
+        raise ValueError(f"{url!r} names no host: natnet://HOST (Motive's address, e.g. natnet://127.0.0.1)")
     query = {k: v[-1] for k, v in parse_qs(parts.query, keep_blank_values=True).items()}
-    out: dict[str, Any] = {"server": parts.hostname or "127.0.0.1"}
+    out: dict[str, Any] = {"server": parts.hostname}
     for key in ("command_port", "data_port"):
         if key in query:
-            out[key] = int(query.pop(key))
+            value = query.pop(key)
+            if not value.isdigit() or not 0 < int(value) < 65536:
+                raise ValueError(f"{key}={value!r} in {url!r} is not a UDP port (1 to 65535)")
+            out[key] = int(value)
     if parts.port is not None and "command_port" not in out:
         out["command_port"] = parts.port
     if "multicast" in query:
