@@ -62,3 +62,13 @@ def test_finalize_turns_the_journal_into_warnings(tmp_path):
     (tmp_path / "events.jsonl").write_text("\n".join(json.dumps(e) for e in lines) + '\n{"kind": "device_fa')  # torn tail
     warnings = device_fault_warnings(read_events(tmp_path))
     assert warnings == ["during the take: mocap: frames lost: 7", "during the take: pulse: pulse box disconnected"]
+
+
+def test_a_recorder_that_did_not_stop_is_a_warning_of_the_take():
+    from rig.take.journal import device_fault_warnings
+
+    events = [{"kind": "recorder_stop_failed", "name": "mocap", "error": "no reply to 'stop_take' within 3 s"},
+              {"kind": "recorder_stopped", "name": "audio"}]  # fmt: skip
+    (warning,) = device_fault_warnings(events)
+    assert "the mocap recorder did not stop the take when asked (no reply to 'stop_take' within 3 s)" in warning
+    assert device_fault_warnings(iter(events)) == [warning]  # any iterable, read once

@@ -133,6 +133,7 @@ class Supervisor:
         self.stop_summaries: dict[str, dict | None] = {}  # each recorder's stop_take summary of the last take
         self.take: Take | None = None
         self._lock = threading.RLock()
+        self._crash_lock = threading.Lock()  # one thread at a time ends and restarts a recorder
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -217,7 +218,7 @@ class Supervisor:
         elif rec.last_status_at is None and now - rec.started_at > STARTUP_GRACE:
             reason = f"no status within {STARTUP_GRACE:g} s of start"
         if reason is not None:
-            self._crashed(rec, reason)
+            self._crashed(rec, reason, pid=proc.pid if proc is not None else None)
         elif rec.resume_pending and rec.last_status_at is not None:
             self._resume(rec)
 
@@ -229,7 +230,14 @@ class Supervisor:
                 self.take.event(kind, **fields)
         return entry
 
-    def _crashed(self, rec: RecorderProcess, reason: str) -> None:
+    def _crashed(self, rec: RecorderProcess, reason: str, pid: int | None = None) -> None:
+        """``rec``'s process (``pid``, default the current one) is dead or stuck: end it, close its segment, restart."""
+        with self._crash_lock:
+            if pid is not None and rec.pid != pid:
+                return  # the other thread got there first: that process is gone, a new one runs
+            self._crashed_locked(rec, reason)
+
+    def _crashed_locked(self, rec: RecorderProcess, reason: str) -> None:
         at_ns = time.perf_counter_ns()
         pid = rec.pid
         log.error("recorder %r (pid %s) crashed: %s", rec.name, pid, reason)
@@ -352,13 +360,18 @@ class Supervisor:
                 raise RuntimeError("no take is open")
         self.stop_summaries = {}
         for name in self.recorders:
+            unanswered, pid = False, self.recorders[name].pid
             try:
                 reply = self.request(name, "stop_take")
             except BusError as exc:
-                reply = {"ok": False, "error": str(exc)}
+                reply, unanswered = {"ok": False, "error": str(exc)}, True
             if not reply.get("ok"):
                 log.error("recorder %r did not stop the take cleanly: %s", name, reply.get("error"))
                 self._event("recorder_stop_failed", name=name, at_ns=time.perf_counter_ns(), error=reply.get("error"))
+                if unanswered:
+                    # it may still be writing into the take: end it (its torn tails cut, as after a crash) before the
+                    # take is finalized and hashed; the watcher restarts it for the next take
+                    self._crashed(self.recorders[name], f"did not answer stop_take: {reply.get('error')}", pid=pid)
             else:  # its own account of the take (written, lost, errors) goes into the journal
                 self.stop_summaries[name] = reply.get("summary")
                 self._event("recorder_stopped", name=name, at_ns=time.perf_counter_ns(), summary=reply.get("summary"))

@@ -57,7 +57,8 @@ def read_events(take_dir: str | os.PathLike[str], name: str = "events.jsonl") ->
 
 
 def device_fault_warnings(events: Iterable[Mapping[str, Any]]) -> list[str]:
-    """One warning per recorder and fault that happened during the take."""
+    """One warning per recorder and fault that happened during the take (and per recorder that failed to stop)."""
+    events = list(events)
     counts: dict[tuple[str, str], int] = {}
     began: dict[tuple[str, str], int] = {}
     details: dict[tuple[str, str], str] = {}
@@ -73,6 +74,9 @@ def device_fault_warnings(events: Iterable[Mapping[str, Any]]) -> list[str]:
             began[key] = began.get(key, 0) + 1
             details.setdefault(key, str(e.get("detail") or key[1]))
     out = [f"during the take: {name}: {COUNTED_FAULTS[fault]}: {n}" for (name, fault), n in sorted(counts.items()) if n]
+    # a recorder that did not answer the stop was ended: its files hold what it wrote until then
+    out += [f"the {e.get('name')} recorder did not stop the take when asked ({e.get('error')}): it was ended, its files "
+            "keep every complete record it wrote" for e in events if e.get("kind") == "recorder_stop_failed"]  # fmt: skip
     out += [f"during the take: {name}: {details[(name, fault)]}" + (f" ({n} times)" if n > 1 else "")
             for (name, fault), n in sorted(began.items())]  # fmt: skip
     return out
