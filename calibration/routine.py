@@ -242,6 +242,13 @@ class CalibrationRoutine:
             return fit.result()
         except CalibrationFailed as exc:
             self._may_redo(exc, 1)
+        except Exception as exc:  # the analysis process died (killed, out of memory): fit here instead
+            log.error("the range-of-motion fit of %s failed in its process (%s: %s); fitting here", self.participant,
+                      type(exc).__name__, exc)  # fmt: skip
+            try:
+                return self._analyse_rom(self.takes[step.name], step)
+            except CalibrationFailed as failed:
+                self._may_redo(failed, 1)
         return self._run_step(step, first_attempt=2)
 
     def _may_redo(self, exc: CalibrationFailed, attempt: int) -> None:

@@ -10,7 +10,6 @@ import pytest
 
 from rig.cli import main
 
-from conftest import NATNET_FIXTURES
 from natnet_server import LoopbackServer
 
 
@@ -18,8 +17,8 @@ def run_rig(*args, timeout=60):
     return subprocess.run([sys.executable, "-m", "rig.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
-def test_decode_prints_one_json_object_per_file_and_takes_the_version_from_server_info():
-    files = [NATNET_FIXTURES / f"frame-motive-1.9.0-00{k}.bin" for k in range(3)]
+def test_decode_prints_one_json_object_per_file_and_takes_the_version_from_server_info(fixtures_dir):
+    files = [fixtures_dir / f"frame-motive-1.9.0-00{k}.bin" for k in range(3)]
     result = run_rig("natnet", "decode", *map(str, files))
     assert result.returncode == 0, result.stderr
     lines = [json.loads(line) for line in result.stdout.splitlines()]
@@ -30,8 +29,8 @@ def test_decode_prints_one_json_object_per_file_and_takes_the_version_from_serve
     assert (marker["model_id"], marker["marker_id"], marker["params"]) == (2, 1, 10)
 
 
-def test_decode_with_explicit_version(capsys):
-    assert main(["natnet", "decode", "--version", "3.0", str(NATNET_FIXTURES / "modeldef_packet_v3_2.bin")]) == 0
+def test_decode_with_explicit_version(capsys, fixtures_dir):
+    assert main(["natnet", "decode", "--version", "3.0", str(fixtures_dir / "modeldef_packet_v3_2.bin")]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["message"] == "model_definitions"
     cameras = [d for d in out["descriptions"] if d["type"] == "camera"]
@@ -39,8 +38,8 @@ def test_decode_with_explicit_version(capsys):
     assert {"type", "name", "id"} <= set(out["descriptions"][0])
 
 
-def test_decode_reports_bad_files_with_the_byte_offset_and_goes_on(tmp_path, capsys):
-    good = NATNET_FIXTURES / "mocapframe_packet_v2.bin"
+def test_decode_reports_bad_files_with_the_byte_offset_and_goes_on(tmp_path, capsys, fixtures_dir):
+    good = fixtures_dir / "mocapframe_packet_v2.bin"
     bad = tmp_path / "truncated.bin"
     data = good.read_bytes()
     bad.write_bytes(data[:2000])
@@ -51,8 +50,8 @@ def test_decode_reports_bad_files_with_the_byte_offset_and_goes_on(tmp_path, cap
     assert json.loads(captured.out)["frame_number"] == 109238
 
 
-def test_decode_without_a_version_says_what_is_missing(capsys):
-    assert main(["natnet", "decode", str(NATNET_FIXTURES / "mocapframe_packet_v2.bin")]) == 1
+def test_decode_without_a_version_says_what_is_missing(capsys, fixtures_dir):
+    assert main(["natnet", "decode", str(fixtures_dir / "mocapframe_packet_v2.bin")]) == 1
     assert "needs the stream's NatNet version" in capsys.readouterr().err
 
 

@@ -283,8 +283,9 @@ def test_torn_tails_in_segments_are_read_around_then_recovered(segmented, tmp_pa
         assert list(mz["segment_truncated_at"]) == [sizes["mocap/packets.rec"], sizes["mocap/segment-1/packets.rec"], -1]
     report = verify(copy)
     assert not report.ok and sum("torn tail" in p for p in report.problems) == len(torn), report.problems
-    r = recover(copy)
+    r = recover(copy, force=True)  # it was finalized above: recover refuses a finished take without --force
     assert r["state"] == "recovered" and r["sync"]["verdict"] == "locked"
+    assert all(any(m.startswith(rel) for m in r["recovery"]["mismatches"]) for rel in torn), r["recovery"]["mismatches"]
     for rel in torn:
         assert r["recovery"]["records"][rel]["bytes_dropped"] == 15 and (copy / rel).stat().st_size == sizes[rel]
     assert set(r["recovery"]["audio_files"]) == {"audio/input.rf64", "audio/segment-1/input.rf64"}
