@@ -95,6 +95,10 @@ def test_takes_over_zmq_control_with_status_and_marks(tmp_path):
             assert not client.request("start_take", take="T002")["ok"]  # one take at a time
             time.sleep(1.0)
             assert client.request("mark", label="laugh", who="P01")["ok"]
+            for bad in ({"label": "x" * 900_000}, {"label": "a", "nested": {"a": [1]}}, {"label": "a", "kind": "stop"},
+                        {"label": "a", **{f"f{i}": i for i in range(17)}}):  # fmt: skip
+                reply = client.request("mark", **bad)  # refused, said why; the journal is not filled
+                assert not reply["ok"] and "mark" in reply["error"], reply
             status = client.request("status")
             assert status["state"] == "recording" and status["take"] == str(path)
             assert status["recorders"]["mocap"]["state"] == "recording"

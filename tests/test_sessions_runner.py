@@ -237,6 +237,7 @@ def test_operator_commands_mark_redo_skip_abort_and_resume(tmp_path):
                 recording("conversation1-talk-pair")
                 time.sleep(1.0)
                 runner.command("mark", "nod")
+                runner.command("mark", "x" * 100_000)  # a label no journal should hold: refused, the take goes on
                 runner.command("redo")  # stopped and kept; the instructions again, then next records it again
                 runner.command("next")
                 recording("conversation1-talk-pair-2")
@@ -261,7 +262,8 @@ def test_operator_commands_mark_redo_skip_abort_and_resume(tmp_path):
     assert sorted(rows) == ["conversation1-talk-pair", "conversation1-talk-pair-2", "retelling1-retell-P01", "retelling1-tell-P02"]
     assert all(r.state == "ready" and r.verified for r in rows.values())
     events = (root / "S09" / "conversation1-talk-pair" / "events.jsonl").read_text()
-    assert '"label": "nod"' in events and "stopped by the operator: redo" in events
+    assert '"label": "nod"' in events and "stopped by the operator: redo" in events and "x" * 1000 not in events
+    assert any(line.startswith("mark refused: a mark's label is text of at most 500 characters") for line in said), said
     assert "\n".join(summary.lines()).count("good") >= 1
 
 

@@ -149,7 +149,10 @@ def _record_one(coordinator: Coordinator, take: str, *, session: str | None, par
             if coordinator.take is None:  # the coordinator stopped it: a write error, a full disk
                 break
             while pending and time.monotonic() - started >= pending[0][0]:
-                coordinator.mark(pending.pop(0)[1])
+                try:
+                    coordinator.mark(pending.pop(0)[1])
+                except CoordinatorError as exc:  # the take goes on without it
+                    print(f"rig record: mark refused: {exc}", file=sys.stderr)
             now = time.monotonic()
             if live and (tty and now - last_print >= 0.25 or now - last_print >= 1.0):
                 line = status_line(status)

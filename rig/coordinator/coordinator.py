@@ -79,6 +79,24 @@ MONITOR_INTERVAL = 0.1  # s
 PULSE_RATE_PPM = 200.0
 
 
+#: A mark's label and each of its text fields, at most (characters); and how many extra fields.
+MAX_MARK_TEXT = 500
+MAX_MARK_FIELDS = 16
+
+
+def _check_mark(label: Any, fields: dict) -> None:
+    if not isinstance(label, str) or len(label) > MAX_MARK_TEXT:
+        raise CoordinatorError(f"a mark's label is text of at most {MAX_MARK_TEXT} characters"
+                               + (f", not {len(label)}" if isinstance(label, str) else f", not {type(label).__name__}"))  # fmt: skip
+    if len(fields) > MAX_MARK_FIELDS:
+        raise CoordinatorError(f"a mark takes at most {MAX_MARK_FIELDS} fields besides its label, not {len(fields)}")
+    for key, value in fields.items():
+        if key in ("kind", "utc", "host_ns"):
+            raise CoordinatorError(f"a mark cannot set {key!r}: the journal writes it")
+        if not (value is None or isinstance(value, (bool, int, float)) or (isinstance(value, str) and len(value) <= MAX_MARK_TEXT)):
+            raise CoordinatorError(f"mark field {key!r}: a number, a boolean or text of at most {MAX_MARK_TEXT} characters")
+
+
 class CoordinatorError(RuntimeError):
     """A take cannot start or stop; the message says why and where."""
 
@@ -334,7 +352,12 @@ class Coordinator:
         return t
 
     def mark(self, label: str, **fields: Any) -> dict:
-        """An operator mark in the open take's journal (``kind: mark``)."""
+        """An operator mark in the open take's journal (``kind: mark``).
+
+        A label is a few words (at most :data:`MAX_MARK_TEXT` characters) and the extra fields a few
+        scalars: a mark from the network must not fill the journal (CoordinatorError otherwise).
+        """
+        _check_mark(label, fields)
         with self._lock:
             if self.take is None:
                 raise CoordinatorError("no take is recording: nothing to mark")
