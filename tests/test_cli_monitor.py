@@ -79,6 +79,12 @@ def test_recording_shows_the_take_elapsed_time_and_every_recorder():
     assert "disk" not in _block(text, "audio")  # the same file system as the root: the header says it
 
 
+def test_datagrams_from_other_senders_are_shown_in_capitals():
+    assert "FOREIGN" not in _block(render(_status(), _recorders(), now=100.0), "mocap")
+    text = render(_status(), _recorders(mocap={"foreign": 2000}), now=100.0)
+    assert "FOREIGN 2000" in _block(text, "mocap")
+
+
 def test_a_recorder_disk_is_shown_when_it_differs_from_the_roots():
     text = render(_status(), _recorders(audio={"disk_free_bytes": 3 * GIB}), now=100.0)
     assert "disk 3.0 GiB" in _block(text, "audio") and "disk" not in _block(text, "mocap")

@@ -183,6 +183,8 @@ def _recorder_lines(name: str, s: dict | None, status: dict, now: float, bar: in
     counts.update(((status.get("take_faults") or {}).get(name) or {}).get("counts") or {})
     if kind == "mocap":
         parts = [f"{s.get('fps') or 0.0:.1f} fps", f"dropped {counts.get('dropped', 0)}", f"malformed {counts.get('malformed', 0)}"]
+        if counts.get("foreign"):  # datagrams from someone other than Motive: dropped, but an operator should know
+            parts.append(f"FOREIGN {counts['foreign']}")
         latency = s.get("latency_ms")
         if latency is not None or s.get("server_latency_ms") is not None:
             text = f"latency {latency:.1f} ms" if latency is not None else "latency -"
