@@ -224,6 +224,8 @@ class SimMotive:
             self.data.bind((c.address, c.data_port))  # Motive sends frames from :1511, as in the capture
         except OSError:
             self.data.bind((c.address, 0))  # the data port is taken (a client on this host listens there)
+            log.warning("the data port %d is taken: frames leave from port %d instead, and clients that check the source "
+                        "(rig.natnet, NatNetLib in unicast) drop them", c.data_port, self.data.getsockname()[1])  # fmt: skip
         period = 1.0 / self.fps
         self._multicast_link = FaultyLink(self.data, self.faults, c.seed, period)
         # Unicast frames leave from the data socket too (source port 1511), as Motive's do: NatNetLib
