@@ -50,7 +50,7 @@ from typing import Any, Callable
 from calibration.profile import ProfileError, ProfileStore
 from calibration.routine import CUE_SETTLE_S, CalibrationFailed, CalibrationRoutine, calibration_steps
 from rig.coordinator import Coordinator, CoordinatorError
-from rig.coordinator.coordinator import MAX_MARK_TEXT
+from rig.coordinator.coordinator import check_mark
 from rig.store import validate_name
 from rig.take.lifecycle import TakeError, read_manifest, recover, verify
 from rig.take.verdict import format_bound
@@ -481,10 +481,9 @@ class SessionRunner:
 
     def _mark(self, take: str | None, unit: Unit, label: str) -> None:
         try:
+            check_mark(label)  # also when no take records: the session journal takes the label too
             if take is not None and self.coordinator.take is not None:
                 self.coordinator.mark(label, unit=unit.id)
-            elif len(label) > MAX_MARK_TEXT:
-                raise CoordinatorError(f"a mark's label is text of at most {MAX_MARK_TEXT} characters, not {len(label)}")
         except CoordinatorError as exc:  # a label too long (from a tablet, say): refused, the take goes on
             self.say(f"mark refused: {exc}")
             return

@@ -11,9 +11,9 @@ Motive's own joints.
 from __future__ import annotations
 
 import json
-import sys
-import subprocess
 import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -31,6 +31,7 @@ from rig.export.bvh import motive_offsets
 from rig.export.skeleton import JOINT_MAP, JOINT_NAMES
 from rig.take.aligned import TakeNotReadyError, open_aligned
 
+from bvh_fk import bvh_positions, read_bvh
 from rig_config import sim_rig_toml
 
 pytestmark = pytest.mark.network
@@ -71,28 +72,6 @@ def exported(takes, tmp_path_factory):
     return take, result, Path(result["directory"])
 
 
-def _bvh_values(path: Path):
-    mocap = bvhlib.Bvh(path.read_text())
-    names = mocap.get_joints_names()
-    parents = [names.index(mocap.joint_parent(n).name) if mocap.joint_parent(n) is not None else -1 for n in names]
-    values = np.array([[float(v) for v in f] for f in mocap.frames]).reshape(mocap.nframes, len(names), 6)
-    return mocap, names, parents, values
-
-
-def _fk(parents, values) -> np.ndarray:
-    """Standard BVH semantics: a joint's translation is its position channel."""
-    F, J, _ = values.shape
-    world, pos = [None] * J, np.zeros((F, J, 3))
-    for j in range(J):
-        rot = Rotation.from_euler("ZXY", values[:, j, 3:], degrees=True)
-        p = parents[j]
-        if p < 0:
-            world[j], pos[:, j] = rot, values[:, j, :3]
-        else:
-            pos[:, j], world[j] = pos[:, p] + world[p].apply(values[:, j, :3]), world[p] * rot
-    return pos
-
-
 def _motive_world(motion) -> np.ndarray:
     """Motive's joints in world (m), from the streamed data (root in world, the others local), computed here."""
     n, B = len(motion), len(motion.bone_names)
@@ -124,7 +103,7 @@ def test_the_files_are_there_under_twh_names(exported):
 def test_bvh_reads_back_in_the_twh_layout(exported):
     take, result, out = exported
     for p in ("P01", "P02"):
-        mocap, names, parents, values = _bvh_values(out / f"{p}.bvh")
+        mocap, names, parents, values = read_bvh(out / f"{p}.bvh")
         assert names == list(JOINT_NAMES)
         assert all(mocap.joint_channels(n) == ["Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"] for n in names)
         assert mocap.frame_time == pytest.approx(1 / 90, abs=1e-7)
@@ -134,8 +113,8 @@ def test_bvh_reads_back_in_the_twh_layout(exported):
 
 def test_forward_kinematics_of_the_bvh_reproduces_motives_joints(exported):
     take, result, out = exported
-    _, names, parents, values = _bvh_values(out / "P01.bvh")  # calibrated: the profile's offsets
-    pos = _fk(parents, values)
+    _, names, parents, values = read_bvh(out / "P01.bvh")  # calibrated: the profile's offsets
+    pos = bvh_positions(names, parents, values)
     motion = take.motion("P01")
     truth = _motive_world(motion) * 100.0
     bones = [b.split("_", 1)[1] for b in motion.bone_names]
@@ -144,8 +123,8 @@ def test_forward_kinematics_of_the_bvh_reproduces_motives_joints(exported):
         assert errors[twh] < 0.01, (twh, errors[twh])  # cm
     assert max(errors.values()) < 0.01
     # P02 has the template's proportions: only the pelvis is where Motive has it
-    _, names2, parents2, values2 = _bvh_values(out / "P02.bvh")
-    pos2 = _fk(parents2, values2)
+    _, names2, parents2, values2 = read_bvh(out / "P02.bvh")
+    pos2 = bvh_positions(names2, parents2, values2)
     m2 = take.motion("P02")
     assert np.abs(pos2[:, names2.index("b_root")] - _motive_world(m2)[:, 0] * 100).max() < 0.01
 

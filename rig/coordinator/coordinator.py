@@ -50,6 +50,7 @@ import shutil
 import socket
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -84,7 +85,9 @@ MAX_MARK_TEXT = 500
 MAX_MARK_FIELDS = 16
 
 
-def _check_mark(label: Any, fields: dict) -> None:
+def check_mark(label: Any, fields: Mapping[str, Any] | None = None) -> None:
+    """Raise :class:`CoordinatorError` for a mark the journal should not hold (see :meth:`Coordinator.mark`)."""
+    fields = fields or {}
     if not isinstance(label, str) or len(label) > MAX_MARK_TEXT:
         raise CoordinatorError(f"a mark's label is text of at most {MAX_MARK_TEXT} characters"
                                + (f", not {len(label)}" if isinstance(label, str) else f", not {type(label).__name__}"))  # fmt: skip
@@ -357,7 +360,7 @@ class Coordinator:
         A label is a few words (at most :data:`MAX_MARK_TEXT` characters) and the extra fields a few
         scalars: a mark from the network must not fill the journal (CoordinatorError otherwise).
         """
-        _check_mark(label, fields)
+        check_mark(label, fields)
         with self._lock:
             if self.take is None:
                 raise CoordinatorError("no take is recording: nothing to mark")
