@@ -28,13 +28,13 @@ The file (TOML)::
     [session]
     name = "S01"              # [A-Za-z0-9_-]{1,64}; optional when load_protocol(session=...) gives it
     seed = 7                  # optional: the topic draw's seed (default: zlib.crc32 of the session name)
-    topics = "topics.txt"     # optional, relative to this file; default: the shipped list
+    topics = "topics.txt"     # optional, a file under this file's folder; default: the shipped list
 
     [[participants]]          # exactly two, roles A and B
     id = "P01"                # [A-Za-z0-9_-]{1,64}
     role = "A"
-    asset = "Performer1"      # optional: the Motive skeleton asset (default Performer1 / Performer2)
-    channel = 1               # optional: 1-based headset input (default 1 for A, 2 for B)
+    asset = "Performer1"      # optional: the Motive skeleton asset, a name (default Performer1 / Performer2)
+    channel = 1               # optional: 1-based headset input, 1-256 (default 1 for A, 2 for B)
 
     [[participants]]
     id = "P02"
@@ -56,13 +56,14 @@ The file (TOML)::
     name = "retelling1"
     kind = "retelling"
     watcher = "A"             # a role, or a participant id as written in this file
-    video = "story-1"         # the cue sent to the playback machine
+    video = "story-1"         # the cue sent to the playback machine: a name, not a path
     watch_s = 300             # default 300
     tell_target_s = 240       # default 240
     retell_target_s = 240     # default 240
     # optional hard stops: watch_max_s, tell_max_s, retell_max_s (none by default)
 
-Every duration key ``X_s`` may be given as ``X_min`` instead (not both). A conversation has
+Every duration key ``X_s`` may be given as ``X_min`` instead (not both); a duration is finite, positive
+and at most :data:`MAX_DURATION_S` (4 hours), and a hard stop is not before its target. A conversation has
 one recorded phase, ``talk``; a retelling has ``watch`` (not recorded: no take), ``tell`` and
 ``retell``, always in that order. Explicit topics need not come from the list; drawn topics
 never repeat an explicit one or each other. The shipped default has the paper's five
@@ -74,6 +75,11 @@ sessions: ``session`` replaces ``session.name``, ``participants={"A": "P07", "B"
 replaces the ids by role (``watcher`` keeps referring to the same role), ``seed`` replaces
 the draw's seed. :class:`Participant` channels are 1-based (input 1 is the interface's first
 channel); :mod:`calibration` indexes signal columns from 0, so pass ``channel - 1`` there.
+
+Names (session, participant ids, subsessions, assets, video cues) follow :func:`rig.store.names.validate_name`.
+The topic list ``session.topics`` must resolve, after symlinks, under the protocol file's own folder
+(``base_dir`` for :func:`parse_protocol`), and is read as a regular file of at most
+:data:`sessions.topics.TOPICS_LIMIT` bytes when the protocol loads. Seeds are 0 to 2**63 - 1.
 
 Every mistake raises :class:`ProtocolError` naming the file, line and key, like
 ``S01.toml:31: subsessions[3].watcher: 'P09' is neither a role (A, B) nor a participant id
@@ -93,7 +99,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rig.coordinator.config import _HEADER, _KEY_LINE, _TOML_POSITION, ConfigError, _dotted, _toml_type
+from rig.coordinator.config import (
+    _HEADER,
+    _KEY_LINE,
+    _TOML_POSITION,
+    MAX_AUDIO_CHANNEL,
+    MAX_SEED,
+    ConfigError,
+    _dotted,  # fmt: skip
+    _toml_type,
+)
 from rig.store import InvalidNameError, validate_name
 from rig.store.textfile import read_text_file
 
@@ -135,6 +150,8 @@ _CONVERSATION_TARGET_S = 600.0
 _WATCH_S = 300.0
 _TELL_TARGET_S = 240.0
 _RETELL_TARGET_S = 240.0
+#: The longest phase a protocol may give: the whole session is about an hour, so hours mean a typo.
+MAX_DURATION_S = 4 * 3600.0
 
 Key = tuple[str | int, ...]
 
@@ -403,7 +420,11 @@ class _Loader:
         value = self.typed((*key, given[0]), t[given[0]], float, "a number")
         if value <= 0:
             raise self.error((*key, given[0]), f"expected a duration > 0, got {t[given[0]]!r}")
-        return value * (60 if given[0].endswith("_min") else 1), given[0]
+        seconds = value * (60 if given[0].endswith("_min") else 1)
+        if seconds > MAX_DURATION_S:
+            raise self.error((*key, given[0]), f"{t[given[0]]!r} is {seconds / 3600:.3g} hours: a phase lasts at most "
+                                               f"{MAX_DURATION_S / 3600:g} hours ({MAX_DURATION_S:g} s)")  # fmt: skip
+        return seconds, given[0]
 
     def limits(self, key: Key, t: dict[str, Any], target: str, most: str, default: float) -> tuple[float, float | None]:
         target_s, _ = self.duration(key, t, target, default)
@@ -427,24 +448,35 @@ class _Loader:
 
     def seed(self, value: Any, session: str, override: int | None) -> int:
         if override is not None:
-            if isinstance(override, bool) or not isinstance(override, int) or override < 0:
-                raise ProtocolError(f"override: expected an integer >= 0, got {override!r}", key="session.seed")
+            if isinstance(override, bool) or not isinstance(override, int) or not 0 <= override <= MAX_SEED:
+                raise ProtocolError(f"override: expected an integer >= 0 and <= {MAX_SEED}, got {override!r}", key="session.seed")
             return override
         if "seed" not in value:
             return zlib.crc32(session.encode("utf-8"))
         seed = self.typed(("session", "seed"), value["seed"], int, "an integer")
-        if seed < 0:
-            raise self.error(("session", "seed"), f"expected an integer >= 0, got {seed}")
+        if not 0 <= seed <= MAX_SEED:
+            raise self.error(("session", "seed"), f"expected an integer >= 0 and <= {MAX_SEED}, got {seed}")
         return seed
 
     def topics_path(self, value: Any) -> Path | None:
         if "topics" not in value:
             return None
-        text = self.typed(("session", "topics"), value["topics"], str, "a path")
+        key: Key = ("session", "topics")
+        text = self.typed(key, value["topics"], str, "a path")
         if not text:
-            raise self.error(("session", "topics"), "expected a path, got an empty string")
+            raise self.error(key, "expected a path, got an empty string")
+        if "\0" in text:
+            raise self.error(key, f"{text!r} has a NUL character: no file system takes it in a path")
+        # A protocol names files of its own folder: after symlinks, nothing outside it (/etc/shadow, ../..).
         path = Path(text).expanduser()
-        return path if path.is_absolute() else self.base_dir / path
+        try:
+            real = (path if path.is_absolute() else self.base_dir / path).resolve()
+        except (OSError, RuntimeError) as exc:  # a symlink loop
+            raise self.error(key, f"{text!r}: cannot resolve: {exc}") from None
+        if not real.is_relative_to(self.base_dir):
+            resolved = "" if str(real) == text else f" (that is {real})"
+            raise self.error(key, f"{text!r}{resolved}: a topic list must lie under {self.base_dir}, the protocol's folder")
+        return real
 
     def participant(self, i: int, value: Any) -> Participant:
         key: Key = ("participants", i)
@@ -456,12 +488,11 @@ class _Loader:
         role = self.typed((*key, "role"), t["role"], str, "a string")
         if role not in ROLES:
             raise self.error((*key, "role"), f"unknown role {role!r} (accepted: {', '.join(ROLES)})")
-        asset = self.typed((*key, "asset"), t.get("asset", _DEFAULT_ASSET[role]), str, "a string")
-        if not asset.strip():
-            raise self.error((*key, "asset"), "expected a Motive skeleton asset name, got an empty string")
+        # The asset names a skeleton in Motive's stream and becomes part of exported file names: a name.
+        asset = self.name((*key, "asset"), "Motive skeleton asset", t.get("asset", _DEFAULT_ASSET[role]))
         channel = self.typed((*key, "channel"), t.get("channel", _DEFAULT_CHANNEL[role]), int, "an integer")
-        if channel < 1:
-            raise self.error((*key, "channel"), f"expected a 1-based input channel >= 1, got {channel}")
+        if not 1 <= channel <= MAX_AUDIO_CHANNEL:
+            raise self.error((*key, "channel"), f"expected a 1-based input channel from 1 to {MAX_AUDIO_CHANNEL}, got {channel}")
         return Participant(pid, role, asset, channel)
 
     def participants(self, value: Any, overrides: Mapping[str, str] | None) -> tuple[tuple[Participant, ...], dict[str, str]]:
@@ -497,6 +528,9 @@ class _Loader:
         for i, (p, other) in enumerate(((first, second), (second, first))):
             if p.id == other.role:  # Protocol.participant(key) takes an id or a role
                 raise self.error(("participants", i, "id"), f"id {p.id!r} is the other participant's role{replaced}")
+        if first.asset == second.asset:
+            raise self.error(("participants", 1, "asset"), f"asset {second.asset!r} is also the other participant's "
+                                                           "skeleton: each needs its own")  # fmt: skip
         if first.channel == second.channel:
             raise self.error(("participants", 1, "channel"), f"channel {second.channel} is also the other participant's "
                                                              "headset: each needs its own input")  # fmt: skip
@@ -581,9 +615,8 @@ def _read_subsession(ld: _Loader, i: int, value: Any, lookup: dict[str, str]) ->
     if watcher not in lookup:
         ids = ", ".join(k for k in lookup if k not in ROLES)
         raise ld.error((*key, "watcher"), f"{watcher!r} is neither a role ({', '.join(ROLES)}) nor a participant id ({ids})")
-    video = ld.typed((*key, "video"), t["video"], str, "a string")
-    if not video.strip():
-        raise ld.error((*key, "video"), "expected the playback cue name, got an empty string")
+    # A cue name the playback machine maps to its clip, never a path here: a name, like the take's.
+    video = ld.name((*key, "video"), "video cue", t["video"])
     times = {"watch": ld.limits(key, t, "watch", "watch_max", _WATCH_S),
              "tell": ld.limits(key, t, "tell_target", "tell_max", _TELL_TARGET_S),
              "retell": ld.limits(key, t, "retell_target", "retell_max", _RETELL_TARGET_S)}  # fmt: skip
@@ -620,10 +653,10 @@ def _draw(ld: _Loader, drafts: list[_Draft], topics_path: Path | None, seed: int
                 first[topic_key(topic)] = d.index
             chosen[d.index] = d.topics
     to_draw = [d for d in drafts if isinstance(d.topics, int)]
-    if not to_draw:
+    if not to_draw and topics_path is None:
         return chosen
     where: Key = ("session", "topics") if topics_path is not None else ("subsessions",)
-    try:
+    try:  # a list the file names is read (a regular file, size-limited) even when nothing is drawn from it
         pool = [t for t in load_topics(topics_path) if topic_key(t) not in first]
         drawn = draw_topics(pool, [int(d.topics) for d in to_draw], seed)
     except ProtocolError as exc:
@@ -678,7 +711,7 @@ def parse_protocol(text: str, *, source: str = "<string>", base_dir: str | os.Pa
         raise ProtocolError("TOML nested too deep (arrays or tables within each other)", source) from None
     except tomllib.TOMLDecodeError as exc:
         raise _syntax_error(exc, text, source) from None
-    ld = _Loader(text, source, Path(base_dir).expanduser().resolve() if base_dir is not None else Path.cwd())
+    ld = _Loader(text, source, Path(base_dir if base_dir is not None else Path.cwd()).expanduser().resolve())
     ld.table((), data, _SECTIONS, "section")
     head = ld.table(("session",), data.get("session", {}), ("name", "seed", "topics"))
     name = ld.session(head, session)

@@ -8,13 +8,20 @@ import dataclasses
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from rig.coordinator.config import (
     DEFAULT_SOURCE,
     DEFAULT_TOML,
+    MAX_AUDIO_CHANNEL,
+    MAX_SEED,
+    SIM_FAULTS,
     SIM_KEYS,
+    SIM_MAX_FPS,
+    SIM_MIN_FPS,
+    SIM_NATNET_VERSIONS,
+    SIM_SAMPLE_RATES,
     BusConfig,
     ConfigError,
     CurveConfig,
@@ -267,6 +274,59 @@ ERRORS = [
     ("sim type", DEV + "[sim]\nseed = 1.5\n", 4, "sim.seed", "expected an integer, got float"),
     ("sim vs rates", DEV + "[rates]\nfps = 90\n[sim]\nfps = 120\n", 6, "sim.fps", "contradicts rates.fps"),
     ("sim version", DEV + "[sim]\nnatnet_version = 'four'\n", 4, "sim.natnet_version", "NatNet version"),
+    # audio channels: 1-based, at most MAX_AUDIO_CHANNEL (checked before a range like 1-99999999999 is expanded)
+    ("channel huge", "[devices]\naudio = 'sounddevice://x?channels=99999999999'\n", 2, "devices.audio",
+     ("'sounddevice://x?channels=99999999999': channels: channel 99999999999 is out of range: device inputs are "
+      "numbered from 1 to at most 256")),
+    ("channel range huge", "[devices]\naudio = 'sounddevice://x?channels=1-99999999999'\n", 2, "devices.audio",
+     "channels: channel 99999999999 is out of range"),
+    ("channel 257", "[devices]\naudio = 'sounddevice://x?channels=1,257'\n", 2, "devices.audio", "channel 257 is out of range"),
+    ("sync channel huge", "[devices]\naudio = 'sounddevice://x?channels=1&sync=1000'\n", 2, "devices.audio",
+     "sync: channel 1000 is out of range"),
+    ("ltc channel huge", "[devices]\naudio = 'sounddevice://x?channels=1&ltc=999'\n", 2, "devices.audio",
+     "ltc: channel 999 is out of range"),
+    ("audio rate", "[devices]\naudio = 'sounddevice://x?rate=1'\n", 2, "devices.audio", "rate=1 is not 8000 to 768000 Hz"),
+    ("audio blocksize", "[devices]\naudio = 'sounddevice://x?blocksize=9999999'\n", 2, "devices.audio",
+     "blocksize=9999999 is more than 65536 frames"),
+    ("audio latency", "[devices]\naudio = 'sounddevice://x?latency=1e308'\n", 2, "devices.audio", "latency=1e+308 is more than 10 s"),
+    ("baudrate", "[devices]\npulse = 'serial:///dev/ttyACM0?baudrate=99999999999'\n", 2, "devices.pulse",
+     "baudrate=99999999999 is not 50 to 4000000 baud"),
+    # [sim]: as the simulator judges it, at load time
+    ("sim address", DEV + "[sim]\naddress = '0.0.0.0'\n", 4, "sim.address",
+     "'0.0.0.0' is not a loopback address: the simulator binds it unauthenticated"),
+    ("sim address name", DEV + "[sim]\naddress = 'motive-pc'\n", 4, "sim.address", "not a loopback address"),
+    ("sim version unstreamed", DEV + "[sim]\nnatnet_version = '99.99'\n", 4, "sim.natnet_version",
+     "NatNet '99.99' is not a version the simulated Motive streams: one of 3.0, 3.1, 4.0, 4.1, 4.2"),
+    ("sim version too old", DEV + "[sim]\nnatnet_version = '2.10'\n", 4, "sim.natnet_version", "not a version the simulated"),
+    ("sim faults", DEV + "[sim]\nfaults = 'loss=0.1, evil=1'\n", 4, "sim.faults",
+     "fault 'evil=1': unknown fault 'evil' (known: loss=P, burst=P:N,"),
+    ("sim faults at", DEV + "[sim]\nfaults = 'evil@3'\n", 4, "sim.faults", "unknown fault 'evil' (known: "),
+    ("sim faults form", DEV + "[sim]\nfaults = 'loss'\n", 4, "sim.faults",
+     "fault 'loss': 'loss' is not KEY=VALUE, KEY@TIME or a flag (known: "),
+    ("sim faults flag with value", DEV + "[sim]\nfaults = 'swap-mics=1'\n", 4, "sim.faults", "unknown fault 'swap-mics'"),
+    ("sim seed", DEV + "[sim]\nseed = -1\n", 4, "sim.seed", "expected a seed from 0 to 9223372036854775807, got -1"),
+    ("sim fps", DEV + "[sim]\nfps = 1000\n", 4, "sim.fps", "from 30 to 360, got 1000.0"),
+    ("sim sample rate", DEV + "[sim]\nsample_rate = 96000\n", 4, "sim.sample_rate", "44100 or 48000 Hz, not 96000"),
+    ("sim divider", DEV + "[sim]\npulse_divider = 0\n", 4, "sim.pulse_divider", "frames per pulse from 1 to 1000, got 0"),
+    ("sim jack period", DEV + "[sim]\njack_period = 99999999\n", 4, "sim.jack_period", "from 16 to 8192"),
+    ("sim jack server", DEV + "[sim]\njack_server = '../x y'\n", 4, "sim.jack_server", "is not a JACK server name"),
+    ("sim multicast group", DEV + "[sim]\nmulticast_group = '10.0.0.1'\n", 4, "sim.multicast_group",
+     "'10.0.0.1' is not an IPv4 multicast group"),
+    ("sim port", DEV + "[sim]\ncommand_port = 65536\n", 4, "sim.command_port", "port number 0-65535"),
+    ("sim same ports", DEV + "[sim]\ncommand_port = 5000\ndata_port = 5000\n", 5, "sim.data_port", "both 5000"),
+    ("sim ltc on the pulse", DEV + "[sim]\nltc = '30'\nltc_channel = 3\n", 5, "sim.ltc_channel", "set sync_channel = false"),
+    ("sim follows rates fps", DEV + "[rates]\nfps = 1000\n", 4, "rates.fps",
+     "from 30 to 360, got 1000.0 (the sim:// devices follow [rates])"),
+    ("sim follows rates sample rate", DEV + "[rates]\nsample_rate = 96000\n", 4, "rates.sample_rate",
+     "not 96000 (the sim:// devices follow [rates])"),
+    # counts, ports and addresses elsewhere
+    ("recorder ports past 65535", DEV + "[bus]\nrecorder_base_port = 65535\n", 4, "bus.recorder_base_port",
+     "1 recorder take ports 65535 to 65536, beyond 65535: start at 65534 or lower"),
+    ("recorder ports on the bus", DEV + "[bus]\nrecorder_base_port = 5699\n", 4, "bus.recorder_base_port",
+     "the recorders' ports 5699 to 5700 include bus.control's (tcp://127.0.0.1:5700)"),
+    ("osc sender", DEV + "[osc]\nallowed_senders = ['tablet']\n", 4, "osc.allowed_senders", "'tablet' is not an IP address"),
+    ("osc cue port 0", DEV + "[osc]\ncues = ['127.0.0.1:0']\n", 4, "osc.cues", "port 0 is no destination"),
+    ("osc too many", DEV + "[osc]\ncues = [" + "'127.0.0.1:9000', " * 65 + "]\n", 4, "osc.cues", "65 entries: at most 64"),
 ]
 
 
@@ -318,10 +378,11 @@ SEGMENT = st.text(PATH_CHAR, min_size=1, max_size=12).filter(lambda s: s not in 
 ABS_PATH = st.lists(SEGMENT, min_size=1, max_size=3).map(lambda parts: Path("/nonexistent-rig", *parts))
 TOML_SCALAR = st.one_of(st.booleans(), st.integers(-(2**63), 2**63 - 1), st.floats(allow_nan=False), st.text(max_size=20))
 EXTRA = st.dictionaries(st.text(max_size=8), st.one_of(TOML_SCALAR, st.lists(st.integers(-5, 5), max_size=3)), max_size=3)
+FAULTS = st.sampled_from(["", "loss=0.05", "restart@60,swap-mics", " dup=0.1 , mic-dead=2 ", "overflow@3:2,drift=20ppm@5"])
 SIM = st.fixed_dictionaries({}, optional={
     "natnet_version": st.sampled_from(["3.1", "4.0", "4.1"]), "multicast": st.booleans(),
-    "audio": st.sampled_from(["jack", "inproc", "none"]), "seed": st.integers(-(2**63), 2**63 - 1),
-    "faults": st.text(max_size=40), "command_port": st.integers(0, 65535), "jack_server": st.text(max_size=10),
+    "audio": st.sampled_from(["jack", "inproc", "none"]), "seed": st.integers(0, MAX_SEED),
+    "faults": FAULTS, "command_port": st.integers(0, 65535), "jack_server": st.from_regex(r"[A-Za-z0-9_.-]{1,10}", fullmatch=True),
     "pulse_box": st.booleans(), "truth": ABS_PATH.map(str), "extra": EXTRA,
 })  # fmt: skip
 
@@ -330,12 +391,19 @@ SIM = st.fixed_dictionaries({}, optional={
 def rig_configs(draw) -> RigConfig:
     ports = draw(st.lists(st.integers(1, 65535), min_size=3, max_size=3, unique=True))
     curve = draw(st.none() | st.builds(CurveConfig, ABS_PATH, ABS_PATH, st.none() | ABS_PATH))
+    devices = draw(st.dictionaries(NAME, DEVICE, min_size=1, max_size=4))
+    base = draw(st.none() | st.integers(1, 65536 - 2 * len(devices)))  # recorder i: base + 2i, base + 2i + 1
+    assume(base is None or not any(base <= p < base + 2 * len(devices) for p in ports))
+    if any(d.is_sim for d in devices.values()):  # the simulator streams at [rates]: rates it has
+        fps, sample_rate = st.floats(SIM_MIN_FPS, SIM_MAX_FPS), st.sampled_from(SIM_SAMPLE_RATES)
+    else:
+        fps, sample_rate = st.floats(1.0, 1000.0), st.integers(8000, 768_000)
     return RigConfig(
-        devices=draw(st.dictionaries(NAME, DEVICE, min_size=1, max_size=4)),
+        devices=devices,
         storage=StorageConfig(draw(ABS_PATH), draw(NAME)),
-        rates=Rates(draw(st.none() | st.floats(1.0, 1000.0)), draw(st.none() | st.integers(8000, 768_000)), draw(st.integers(1, 64))),
+        rates=Rates(draw(st.none() | fps), draw(st.none() | sample_rate), draw(st.integers(1, 64))),
         motive=MotiveConfig(draw(st.booleans()), draw(st.booleans()), draw(PREFIX)),
-        bus=BusConfig(*(f"tcp://127.0.0.1:{p}" for p in ports), draw(st.none() | st.integers(1, 65535)), curve),
+        bus=BusConfig(*(f"tcp://127.0.0.1:{p}" for p in ports), base, curve),
         sim=draw(SIM),
         source="<test>",
     )
@@ -364,3 +432,88 @@ def test_an_external_simulator_takes_cues_when_the_config_says_so():
     assert default_config().cues_simulator  # sim:// devices always do
     with pytest.raises(ConfigError, match="motive.simulator"):
         parse_config(real + '[motive]\nsimulator = "yes"\n')
+
+
+# ---------------------------------------------------------------------------- the simulator's own rules, mirrored
+
+
+def test_the_sim_mirrors_are_the_simulators_values():
+    from rig.sim.faults import ACCEPTED
+    from rig.sim.motive import STREAMABLE
+
+    assert SIM_FAULTS == ACCEPTED
+    assert SIM_NATNET_VERSIONS == tuple(str(v) for v in STREAMABLE)
+
+
+def test_the_sim_ranges_are_what_the_simulator_accepts():
+    from rig.sim.motive import MotiveConfig
+    from rig.sim.rig import SimConfig
+
+    for fps in (SIM_MIN_FPS, SIM_MAX_FPS):
+        MotiveConfig(fps=fps)
+    for fps in (SIM_MIN_FPS - 1, SIM_MAX_FPS + 1):
+        with pytest.raises(ValueError):
+            MotiveConfig(fps=fps)
+    for rate in SIM_SAMPLE_RATES:
+        SimConfig(sample_rate=rate)
+    with pytest.raises(ValueError):
+        SimConfig(sample_rate=96_000)
+    for version in SIM_NATNET_VERSIONS:
+        SimConfig(natnet_version=version)
+    for bad in ("99.99", "2.10"):
+        with pytest.raises(ValueError):
+            SimConfig(natnet_version=bad)
+
+
+@pytest.mark.parametrize("spec", ["", "loss=0.05", "restart@60,restart@120", "swap-mics", "overflow@3:2", "drift=20ppm@5",
+                                  "mic-dead=Performer2", "hand-missing=1:L", "jack-restart@4:2", "evil=1", "evil@3", "loss",
+                                  "swap-mics=1", "restart=5", "loss@5", "jitter=2ms,bogus"])  # fmt: skip
+def test_fault_names_agree_with_the_simulators_parser(spec):
+    from rig.sim.faults import FaultPlan, FaultSpecError
+
+    try:
+        FaultPlan.parse(spec)
+        simulator_ok = True
+    except FaultSpecError:
+        simulator_ok = False
+    try:
+        parse_config(f'{DEV}[sim]\nfaults = "{spec}"\n')
+        loader_ok = True
+    except ConfigError:
+        loader_ok = False
+    assert loader_ok == simulator_ok, spec
+
+
+def test_every_sim_key_is_checked_at_load():
+    from rig.coordinator.config import _SIM_CHECKS, _SIM_PATHS
+
+    typed_only = {name for name, kind in SIM_KEYS.items() if kind is bool} | {"extra"}
+    ports = {"command_port", "data_port"}
+    assert set(SIM_KEYS) == set(_SIM_CHECKS) | set(_SIM_PATHS) | ports | typed_only
+
+
+def test_a_loopback_sim_address_loads():
+    for address in ("127.0.0.1", "127.0.0.2", "localhost"):
+        assert parse_config(f'{DEV}[sim]\naddress = "{address}"\n').sim["address"] == address
+
+
+def test_bad_values_through_parse_config_name_the_source_line_and_key():
+    cases = [
+        ('[devices]\n\naudio = "sounddevice://x?channels=1,2&sync=99999999999"\n', ("rig.toml:3: devices.audio: "
+         "'sounddevice://x?channels=1,2&sync=99999999999': sync: channel 99999999999 is out of range: device inputs are "
+         "numbered from 1 to at most 256")),
+        (DEV + '[sim]\nseed = 1\naddress = "0.0.0.0"\n', ("rig.toml:5: sim.address: '0.0.0.0' is not a loopback address: "
+         "the simulator binds it unauthenticated and sim:// devices reach it on this host; use 127.0.0.1 (or another "
+         "127.x.y.z, or localhost)")),
+        (DEV + '[sim]\nnatnet_version = "99.99"\n', ("rig.toml:4: sim.natnet_version: NatNet '99.99' is not a version "
+         "the simulated Motive streams: one of 3.0, 3.1, 4.0, 4.1, 4.2")),
+        (DEV + '[sim]\nfaults = "evil=1"\n', "rig.toml:4: sim.faults: fault 'evil=1': unknown fault 'evil' (known: "
+         + ", ".join(SIM_FAULTS) + ")"),
+    ]  # fmt: skip
+    for text, message in cases:
+        with pytest.raises(ConfigError) as err:
+            parse_config(text, source="rig.toml")
+        assert str(err.value) == message
+    assert MAX_AUDIO_CHANNEL == 256
+    cfg = parse_config(f'[devices]\naudio = "sounddevice://x?channels=1-{MAX_AUDIO_CHANNEL}&sync={MAX_AUDIO_CHANNEL}"\n')
+    assert cfg.devices["audio"].url.endswith("sync=256")  # the highest channel itself is fine

@@ -260,6 +260,7 @@ def test_watcher_by_file_id_follows_the_role_through_overrides():
     ({"participants": {"C": "P07"}}, "participants", "unknown role 'C'"),
     ({"participants": {"A": "P/7"}}, "participants", "invalid participant name"),
     ({"seed": -1}, "session.seed", "expected an integer >= 0"),
+    ({"seed": 2**64}, "session.seed", "<= 9223372036854775807"),
 ])  # fmt: skip
 def test_bad_overrides(overrides, key, fragment):
     with pytest.raises(ProtocolError) as err:
@@ -326,6 +327,24 @@ ERRORS = [
     ("channel-twice", 'role = "B"', 'role = "B"\nchannel = 1  # <-', "participants[1].channel", "channel 1 is also"),
     ("channel-twice-by-default", 'role = "A"', 'role = "A"\nchannel = 2', "participants[1].channel", "channel 2 is also"),
     ("channel-zero", 'role = "A"', 'role = "A"\nchannel = 0  # <-', "participants[0].channel", "1-based"),
+    ("channel-huge", 'role = "A"', 'role = "A"\nchannel = 99999999999  # <-', "participants[0].channel",
+     "expected a 1-based input channel from 1 to 256, got 99999999999"),
+    ("channel-257", 'role = "B"', 'role = "B"\nchannel = 257  # <-', "participants[1].channel", "from 1 to 256"),
+    ("asset-path", 'role = "A"', 'role = "A"\nasset = "../../x"  # <-', "participants[0].asset",
+     "invalid Motive skeleton asset name '../../x': it contains '.', '/'"),
+    ("asset-empty", 'role = "A"', 'role = "A"\nasset = ""  # <-', "participants[0].asset", "it is empty"),
+    ("asset-type", 'role = "A"', 'role = "A"\nasset = 1  # <-', "participants[0].asset", "expected a string"),
+    ("asset-twice", 'role = "B"', 'role = "B"\nasset = "Performer1"  # <-', "participants[1].asset",
+     "'Performer1' is also the other participant's skeleton"),
+    ("session-seed-huge", 'seed = 7', 'seed = 99999999999999999999  # <-', "session.seed", "<= 9223372036854775807"),
+    ("video-path", 'video = "story-1"', 'video = "../../../etc/passwd"  # <-', "subsessions[1].video",
+     "invalid video cue name '../../../etc/passwd': it contains '.', '/'"),
+    ("video-type", 'video = "story-1"', 'video = 1  # <-', "subsessions[1].video", "expected a string"),
+    ("duration-huge", "target_min = 10", "target_s = 1e308  # <-", "subsessions[0].target_s",
+     "1e+308 is 2.78e+304 hours: a phase lasts at most 4 hours (14400 s)"),
+    ("duration-inf", "target_min = 10", "target_s = inf  # <-", "subsessions[0].target_s", "expected a number, got float inf"),
+    ("duration-hours-in-min", "watch_s = 300", "watch_min = 241  # <-", "subsessions[1].watch_min", "at most 4 hours"),
+    ("max-huge", "max_min = 20", "max_s = 1e300  # <-", "subsessions[0].max_s", "at most 4 hours"),
     ("calibration-step", '["rom", "audio", "claps"]', '["rom", "audio", "clap"]  # <-', "calibration.steps", "unknown step 'clap'"),
     ("calibration-order", '["rom", "audio", "claps"]', '["claps", "audio"]  # <-', "calibration.steps", "in the order"),
     ("calibration-reuse", 'reuse_profiles = true', 'reuse_profiles = "yes"  # <-', "calibration.reuse_profiles", "boolean"),
@@ -471,6 +490,85 @@ def test_special_files_and_deep_nesting_are_clear_errors(tmp_path):
     with pytest.raises(ProtocolError, match="nested too deep"):
         parse_protocol("x = " + "[" * 5000 + "]" * 5000 + "\n")
     text = (ROOT / "sessions" / "data" / "default.toml").read_text()
-    for topics in ("/dev/zero", str(tmp_path)):  # a topic list that never ends, or is no file
+    import os
+
+    os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "lists").mkdir()
+    (tmp_path / "zero").symlink_to("/dev/zero")  # under the folder by name, /dev/zero after the symlink
+    for topics in ("fifo", "lists"):  # a topic list that never ends, or is no file
         with pytest.raises(ProtocolError, match="cannot read the topic list"):
-            parse_protocol(text.replace('[session]\n', f'[session]\ntopics = "{topics}"\n', 1), session="S01")
+            parse_protocol(text.replace('[session]\n', f'[session]\ntopics = "{topics}"\n', 1), session="S01", base_dir=tmp_path)
+    for topics in ("/dev/zero", "zero", "."):
+        with pytest.raises(ProtocolError, match="must lie under|cannot read the topic list"):
+            parse_protocol(text.replace('[session]\n', f'[session]\ntopics = "{topics}"\n', 1), session="S01", base_dir=tmp_path)
+
+
+# ---------------------------------------------------------------------------- files a protocol names
+
+
+def _with_topics(tmp_path: Path, topics: str) -> Path:
+    folder = tmp_path / "protocols"
+    folder.mkdir(exist_ok=True)
+    path = folder / "s.toml"
+    path.write_text(BASE.replace("seed = 7\n", f'seed = 7\ntopics = "{topics}"\n'))
+    return path
+
+
+@pytest.mark.parametrize("topics", ["/etc/passwd", "/etc/shadow", "../outside.txt", "~/topics.txt"])
+def test_topic_list_outside_the_protocols_folder_is_refused(tmp_path, monkeypatch, topics):
+    monkeypatch.setenv("HOME", str(tmp_path))
+    (tmp_path / "outside.txt").write_text("lunch\nweekends\ntravel\n")
+    (tmp_path / "topics.txt").write_text("lunch\nweekends\ntravel\n")
+    path = _with_topics(tmp_path, topics)
+    folder = path.parent.resolve()
+    real = Path(topics).expanduser() if topics[0] in "/~" else (folder / topics).resolve()
+    resolved = "" if str(real) == topics else f" (that is {real})"
+    with pytest.raises(ProtocolError) as err:
+        load_protocol(path)
+    assert str(err.value) == (f"{path}:4: session.topics: {topics!r}{resolved}: a topic list must lie under {folder}, "
+                              "the protocol's folder")  # fmt: skip
+
+
+def test_a_symlink_out_of_the_folder_is_refused_and_one_within_it_is_fine(tmp_path):
+    (tmp_path / "elsewhere.txt").write_text("lunch\nweekends\ntravel\n")
+    path = _with_topics(tmp_path, "escape.txt")
+    folder = path.parent.resolve()
+    (folder / "escape.txt").symlink_to(tmp_path / "elsewhere.txt")
+    with pytest.raises(ProtocolError) as err:
+        load_protocol(path)
+    assert str(err.value) == (f"{path}:4: session.topics: 'escape.txt' (that is {(tmp_path / 'elsewhere.txt').resolve()}): "
+                              f"a topic list must lie under {folder}, the protocol's folder")  # fmt: skip
+    (folder / "escape.txt").unlink()
+    (folder / "escape.txt").symlink_to("/etc/passwd")
+    with pytest.raises(ProtocolError, match=r"s\.toml:4: session\.topics: 'escape\.txt' \(that is /etc/passwd\): a topic list must lie under"):
+        load_protocol(path)
+    (folder / "escape.txt").unlink()
+    (folder / "lists").mkdir()
+    (folder / "lists" / "real.txt").write_text("lunch\nweekends\ntravel\n")
+    (folder / "escape.txt").symlink_to(folder / "lists" / "real.txt")
+    assert sorted(load_protocol(path).subsessions[0].topics) == ["lunch", "travel", "weekends"]
+
+
+def test_parse_protocol_keeps_topic_lists_under_base_dir(tmp_path):
+    text = BASE.replace("seed = 7\n", 'seed = 7\ntopics = "/etc/passwd"\n')
+    with pytest.raises(ProtocolError) as err:
+        parse_protocol(text, source="s.toml", base_dir=tmp_path)
+    assert str(err.value) == f"s.toml:4: session.topics: '/etc/passwd': a topic list must lie under {tmp_path.resolve()}, the protocol's folder"
+
+
+def test_a_named_topic_list_is_read_with_its_limit_even_when_nothing_is_drawn(tmp_path):
+    from sessions.topics import TOPICS_LIMIT
+
+    path = _with_topics(tmp_path, "big.txt")
+    path.write_text(path.read_text().replace("topics = 3", 'topics = ["lunch"]'))  # every topic explicit
+    (path.parent / "big.txt").write_text("x" * (TOPICS_LIMIT + 1))
+    with pytest.raises(ProtocolError) as err:
+        load_protocol(path)
+    assert str(err.value).startswith(f"{path}:4: session.topics: {path.parent.resolve() / 'big.txt'}: cannot read the topic list: "
+                                     f"it is larger than {TOPICS_LIMIT} bytes")  # fmt: skip
+
+
+def test_every_shipped_protocol_loads():
+    for path in sorted((ROOT / "sessions" / "data").glob("*.toml")):
+        assert load_protocol(path).subsessions, path
+    assert load_protocol(DEMO_PROTOCOL, session="demo-20240101-120000").session == "demo-20240101-120000"  # as `rig demo` loads it

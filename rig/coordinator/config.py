@@ -9,7 +9,7 @@
     >>> cfg.devices["mocap"]
     DeviceConfig(kind='mocap', url='sim://')
     >>> cfg.rates
-    Rates(fps=90.0, sample_rate=48000, pulse_divider=1)
+    Rates(fps=90.0, sample_rate=48000, pulse_divider=1, audio_delay_ms=None, box_delay_ms=None)
     >>> cfg = load_config("rig.toml")          # doctest: +SKIP
     >>> text = cfg.to_toml()                   # reads back (parse_config) to an equal config
 
@@ -71,22 +71,33 @@ Every mistake raises :class:`ConfigError`, which names the file, the line (best 
 key: ``rig.toml:12: devices.audio: bad audio device URL ... (accepted keys: ...)``. Unknown
 sections and keys are errors listing the accepted ones, so a typo in a lab's file is never
 silently ignored.
+
+Every value is range-checked when the file loads, not when a device opens: rates (fps 1–1000,
+sample rate 8–768 kHz, pulse divider 1–1000, delays within ±100 ms), ports, audio channels
+(1–:data:`MAX_AUDIO_CHANNEL`), block size, latency and serial baud rate, recorder ports (they must fit
+below 65536 and miss the bus's), [osc] senders (IP addresses), and every ``[sim]`` key as the
+simulator would judge it (:data:`SIM_NATNET_VERSIONS`, 30–360 fps, 44.1 or 48 kHz, the fault names of
+:data:`SIM_FAULTS`, a loopback ``address``: the simulator has no authentication and ``[sim]`` no
+opt-in for remote use). With ``sim://`` devices, ``[rates]`` must be rates the simulator has.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import logging
 import math
 import os
 import re
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qsl, urlsplit
 
-from rig.audio.url import AudioURLError, parse_audio_url
+from rig.audio.url import _JACK_NAME, AudioURLError, parse_audio_url
 from rig.bus.endpoints import DEFAULT_CONTROL, DEFAULT_HANDOFF, DEFAULT_STATUS, is_loopback
+from rig.natnet.version import Version
 from rig.pulse.ltc import LTC_RATES
 from rig.pulse.serial_box import device_path
 from rig.recorders.process import parse_natnet_url
@@ -110,6 +121,10 @@ __all__ = [
     "KINDS",
     "SCHEME_KINDS",
     "SIM_KEYS",
+    "SIM_FAULTS",
+    "SIM_NATNET_VERSIONS",
+    "MAX_AUDIO_CHANNEL",
+    "MAX_SEED",
     "load_config",
     "parse_config",
     "default_config",
@@ -155,7 +170,42 @@ SIM_KEYS: dict[str, type] = {
     "extra": dict,
 }
 _SIM_AUDIO = ("jack", "inproc", "none")  # rig.sim.rig.AUDIO_BACKENDS
+#: The ranges a rate may take: Motive's cameras run up to 1,000 fps (Prime 13: 240, Slim 3U 120; the
+#: highest any OptiTrack camera streams is near 1,000), audio interfaces 8 to 768 kHz, and one pulse per
+#: frame to one per thousand.
+MAX_FPS = 1000.0
+MIN_SAMPLE_RATE, MAX_SAMPLE_RATE = 8_000, 768_000
+MAX_PULSE_DIVIDER = 1000
 _SIM_PATHS = ("truth", "pulse_link")  # resolved against the file's directory, like storage.root
+# What the simulator accepts, mirrored here (rig.coordinator must not import rig.sim); tests keep
+# each equal to its source, so a change there fails a test instead of passing the loader unchecked.
+#: rig.sim.motive.STREAMABLE: the NatNet versions the simulated Motive streams (major.minor).
+SIM_NATNET_VERSIONS = ("3.0", "3.1", "4.0", "4.1", "4.2")
+#: rig.sim.motive.MotiveConfig: the frame rates the simulated Motive streams at.
+SIM_MIN_FPS, SIM_MAX_FPS = 30.0, 360.0
+#: rig.sim.rig.SimConfig: the sample rates of the simulated audio interface.
+SIM_SAMPLE_RATES = (44_100, 48_000)
+#: rig.sim.faults.ACCEPTED: the forms of the fault spec's items (``KEY=VALUE``, ``KEY@TIME``, a flag).
+SIM_FAULTS = (
+    "loss=P", "burst=P:N", "reorder=P", "dup=P", "jitter=Xms", "truncate=P", "restart@T", "models@T",
+    "overflow@T[:N]", "xrun@T", "jack-restart@T:D", "drift=Xppm@T", "pulse-miss=P", "pulse-extra=P", "serial-noise=P",
+    "stuck@T:D", "disconnect@T:D", "mic-dead=P", "hand-missing=P:L|R", "swap-mics",
+)  # fmt: skip
+#: JACK periods (frames per callback) a jackd takes: 16 is the smallest any driver runs, 8192 the largest.
+SIM_JACK_PERIODS = (16, 8192)
+
+#: Audio interfaces have at most a few hundred inputs (MADI: 64 per link, Dante cards 256); channels are 1-based.
+MAX_AUDIO_CHANNEL = 256
+#: PortAudio block sizes beyond this are minutes of latency at 8 kHz, not a setting anyone means.
+MAX_AUDIO_BLOCKSIZE = 65_536
+#: A suggested input latency of more than this many seconds is a typo (JACK's longest periods are ~0.2 s).
+MAX_AUDIO_LATENCY_S = 10.0
+#: Serial line rates: 50 baud (the lowest POSIX rate) to 4 Mbaud (the fastest USB-serial bridges).
+MIN_BAUDRATE, MAX_BAUDRATE = 50, 4_000_000
+#: Seeds are non-negative (numpy's generators refuse others) and fit the 64-bit integers TOML promises.
+MAX_SEED = 2**63 - 1
+#: [osc] lists: a few playback machines and tablets, not a subnet's worth.
+MAX_OSC_ENTRIES = 64
 
 DEFAULT_TOML = """\
 # talking-hands-rig configuration
@@ -504,6 +554,97 @@ def _index_lines(text: str) -> dict[tuple[str, ...], int]:
     return found
 
 
+# ---------------------------------------------------------------------------- the [sim] values
+
+
+def _fault_key(item: str) -> tuple[str, str]:
+    """``(key, form)`` of one fault item, split as rig.sim.faults.FaultPlan splits it: ``@``, ``=`` or a flag."""
+    if "@" in item and "=" not in item.split("@")[0]:
+        return item.partition("@")[0], "@"
+    if "=" in item:
+        return item.partition("=")[0], "="
+    return item, ""
+
+
+_KNOWN_FAULTS = {_fault_key(form) for form in SIM_FAULTS}
+
+
+def _sim_faults(spec: str) -> str | None:
+    # Each item's key and form, at load time; the values (probabilities, times) are the simulator's
+    # own parser's to judge when it starts: rig.coordinator must not import rig.sim.
+    for raw in spec.split(","):
+        item = raw.strip()
+        if item and _fault_key(item) not in _KNOWN_FAULTS:
+            key, form = _fault_key(item)
+            what = f"unknown fault {key!r}" if form or "@" in item else f"{item!r} is not KEY=VALUE, KEY@TIME or a flag"
+            return f"fault {item!r}: {what} (known: {', '.join(SIM_FAULTS)})"
+    return None
+
+
+def _sim_natnet_version(text: str) -> str | None:
+    try:
+        version = Version.parse(text)  # as rig.sim.rig.SimConfig parses it
+    except ValueError as exc:
+        return f"{exc}; the simulated Motive streams {', '.join(SIM_NATNET_VERSIONS)}"
+    if f"{version.major}.{version.minor}" not in SIM_NATNET_VERSIONS:
+        return f"NatNet {text!r} is not a version the simulated Motive streams: one of {', '.join(SIM_NATNET_VERSIONS)}"
+    return None
+
+
+def _sim_address(host: str) -> str | None:
+    # The simulated Motive answers commands from anyone who reaches it, and [sim] has no opt-in for
+    # remote use (the bus needs CURVE keys for that): it stays on loopback, where sim:// devices find it.
+    try:
+        loopback = host == "localhost" or ipaddress.IPv4Address(host).is_loopback
+    except ValueError:
+        loopback = False
+    if loopback:
+        return None
+    return (f"{host!r} is not a loopback address: the simulator binds it unauthenticated and sim:// devices reach it "
+            "on this host; use 127.0.0.1 (or another 127.x.y.z, or localhost)")  # fmt: skip
+
+
+def _sim_multicast_group(group: str) -> str | None:
+    try:
+        if ipaddress.IPv4Address(group).is_multicast:
+            return None
+    except ValueError:
+        pass
+    return f"{group!r} is not an IPv4 multicast group (224.0.0.0 to 239.255.255.255, e.g. 239.255.42.99)"
+
+
+def _in_range(low: float, high: float, what: str) -> Callable[[float], str | None]:
+    def check(value: float) -> str | None:
+        return None if low <= value <= high else f"expected {what} from {_number(low)} to {_number(high)}, got {value!r}"
+
+    return check
+
+
+def _number(x: float) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+#: Per [sim] key: the problem with a value of the right type, or ``None``. Keys without an entry are
+#: booleans, paths (``_SIM_PATHS``), ports (checked as ports) and ``extra`` (free-form, unused by the loader).
+_SIM_CHECKS: dict[str, Callable[[Any], str | None]] = {
+    "natnet_version": _sim_natnet_version,
+    "fps": _in_range(SIM_MIN_FPS, SIM_MAX_FPS, "frames per second the simulated Motive streams"),
+    "audio": lambda v: None if v in _SIM_AUDIO else f"{v!r} is not one of {', '.join(_SIM_AUDIO)}",
+    "sample_rate": lambda v: None if v in SIM_SAMPLE_RATES else
+    f"the simulated audio interface runs at {' or '.join(map(str, SIM_SAMPLE_RATES))} Hz, not {v}",
+    "seed": _in_range(0, MAX_SEED, "a seed"),
+    "faults": _sim_faults,
+    "address": _sim_address,
+    "multicast_group": _sim_multicast_group,
+    "jack_server": lambda v: None if _JACK_NAME.fullmatch(v) else
+    f"{v!r} is not a JACK server name (1 to 64 letters, digits, _ . -)",
+    "jack_period": _in_range(*SIM_JACK_PERIODS, "a JACK period in frames"),
+    "pulse_divider": _in_range(1, MAX_PULSE_DIVIDER, "frames per pulse"),
+    "ltc": lambda v: None if v in LTC_RATES else f"{v!r} is not an LTC rate: one of {', '.join(repr(r) for r in LTC_RATES)}",
+    "ltc_channel": lambda v: None if v in (3, 4) else f"{v!r}: the LTC goes on audio input 3 (instead of the pulse) or 4",
+}  # fmt: skip
+
+
 # ---------------------------------------------------------------------------- the loader
 
 _TOML_TYPES = {str: "a string", int: "an integer", float: "a number", bool: "a boolean (true or false)",
@@ -585,13 +726,14 @@ class _Loader:
     def load(self, data: dict[str, Any]) -> RigConfig:
         self.table("", data, _SECTIONS, "section")
         rates = self.rates(data.get("rates", {}))
+        devices = self.devices(data.get("devices"), rates)
         return RigConfig(
-            devices=self.devices(data.get("devices"), rates),
+            devices=devices,
             storage=self.storage(data.get("storage", {})),
             rates=rates,
             motive=self.motive(data.get("motive", {})),
-            bus=self.bus(data.get("bus", {})),
-            sim=self.sim(data.get("sim", {}), rates),
+            bus=self.bus(data.get("bus", {}), len(devices)),
+            sim=self.sim(data.get("sim", {}), rates, any(d.is_sim for d in devices.values())),
             osc=self.osc(data.get("osc", {})),
             source=self.source,
         )
@@ -681,15 +823,38 @@ class _Loader:
                 raise self.error(key, f"bad NatNet URL {url!r}: {port}={opts[port]} is not a port number 1-65535")
 
     def check_audio(self, key: str, url: str, rates: Rates) -> None:
+        self.check_audio_channels(key, url)
         try:
             spec = parse_audio_url(url)
         except AudioURLError as exc:
             raise self.error(key, str(exc)) from None
         given_rate = any(k == "rate" for k, _ in parse_qsl(urlsplit(url).query))
+        if given_rate and not MIN_SAMPLE_RATE <= spec.sample_rate <= MAX_SAMPLE_RATE:
+            raise self.error(key, f"{url!r}: rate={spec.sample_rate} is not {MIN_SAMPLE_RATE} to {MAX_SAMPLE_RATE} Hz")
+        if spec.blocksize > MAX_AUDIO_BLOCKSIZE:
+            raise self.error(key, f"{url!r}: blocksize={spec.blocksize} is more than {MAX_AUDIO_BLOCKSIZE} frames "
+                                  "(0 lets PortAudio choose)")  # fmt: skip
+        if not isinstance(spec.latency, str) and not spec.latency <= MAX_AUDIO_LATENCY_S:
+            raise self.error(key, f"{url!r}: latency={spec.latency!r} is more than {MAX_AUDIO_LATENCY_S:g} s "
+                                  "(or not a number; 'high' and 'low' are PortAudio's defaults)")  # fmt: skip
         # The genlock ratio is built from rates.sample_rate: a device opened at another rate breaks it.
         if given_rate and rates.sample_rate is not None and spec.sample_rate != rates.sample_rate:
             raise self.error(key, f"{url!r} opens the device at {spec.sample_rate} Hz but rates.sample_rate is "
                                   f"{rates.sample_rate}")  # fmt: skip
+
+    def check_audio_channels(self, key: str, url: str) -> None:
+        # Before parse_audio_url: it expands a range like channels=1-99999999999 into a list, one int per channel.
+        try:
+            query = parse_qsl(urlsplit(url).query, keep_blank_values=True)
+        except ValueError:
+            return  # parse_audio_url says what is wrong with the query
+        for name, value in query:
+            if name not in ("channels", "sync", "ltc"):
+                continue
+            for number in re.findall(r"\d+", value):
+                if len(number) > 3 or not 1 <= int(number) <= MAX_AUDIO_CHANNEL:
+                    raise self.error(key, f"{url!r}: {name}: channel {number} is out of range: device inputs are "
+                                          f"numbered from 1 to at most {MAX_AUDIO_CHANNEL}")  # fmt: skip
 
     def check_serial(self, key: str, url: str) -> None:
         try:
@@ -706,6 +871,8 @@ class _Loader:
                 raise self.error(key, f"bad serial URL {url!r}: unknown option {name!r} (accepted keys: {accepted})")
             if not value.isdigit() or int(value) <= 0:
                 raise self.error(key, f"bad serial URL {url!r}: baudrate={value!r} is not a positive integer")
+            if len(value) > 8 or not MIN_BAUDRATE <= int(value) <= MAX_BAUDRATE:
+                raise self.error(key, f"bad serial URL {url!r}: baudrate={value} is not {MIN_BAUDRATE} to {MAX_BAUDRATE} baud")
 
     def rates(self, value: Any) -> Rates:
         t = self.table("rates", value, ("fps", "sample_rate", "pulse_divider", "audio_delay_ms", "box_delay_ms"))
@@ -751,7 +918,7 @@ class _Loader:
             simulator=self.typed("motive.simulator", t.get("simulator", False), bool),
         )
 
-    def bus(self, value: Any) -> BusConfig:
+    def bus(self, value: Any, recorders: int) -> BusConfig:
         t = self.table("bus", value, ("control", "status", "handoff", "recorder_base_port", "curve"))
         endpoints = {}
         for name, default in (("control", DEFAULT_CONTROL), ("status", DEFAULT_STATUS), ("handoff", DEFAULT_HANDOFF)):
@@ -771,7 +938,7 @@ class _Loader:
             seen[url] = name
         base = None
         if "recorder_base_port" in t:
-            base = self.port("bus.recorder_base_port", t["recorder_base_port"])
+            base = self.recorder_ports(t["recorder_base_port"], recorders, endpoints)
         curve = self.curve(t["curve"]) if "curve" in t else None
         for name, url in endpoints.items():
             if is_loopback(url):
@@ -783,6 +950,20 @@ class _Loader:
                 raise self.error("bus.curve", f"bus.{name} = {url} binds beyond loopback: authorized_keys_dir must list "
                                               "the clients it accepts")  # fmt: skip
         return BusConfig(curve=curve, recorder_base_port=base, **endpoints)
+
+    def recorder_ports(self, value: Any, recorders: int, endpoints: dict[str, str]) -> int:
+        """``recorder_base_port``: recorder ``i`` takes ports ``base+2i`` and ``base+2i+1`` (the Supervisor's plan)."""
+        key = "bus.recorder_base_port"
+        base = self.port(key, value)
+        last = base + 2 * recorders - 1
+        if last > 65535:
+            raise self.error(key, f"{recorders} recorder{'s' if recorders != 1 else ''} take ports {base} to {last}, beyond 65535: start at "
+                                  f"{65536 - 2 * recorders} or lower")  # fmt: skip
+        for name, url in endpoints.items():
+            port = url.rsplit(":", 1)[-1]
+            if url.startswith("tcp://") and port.isdigit() and base <= int(port) <= last:
+                raise self.error(key, f"the recorders' ports {base} to {last} include bus.{name}'s ({url})")
+        return base
 
     def curve(self, value: Any) -> CurveConfig:
         t = self.table("bus.curve", value, ("secret_key_file", "authorized_keys_dir", "server_public_key_file"))
@@ -798,11 +979,19 @@ class _Loader:
         cues = self.typed("osc.cues", t.get("cues", []), list)
         senders = self.typed("osc.allowed_senders", t.get("allowed_senders", []), list)
         for key, items in (("osc.cues", cues), ("osc.allowed_senders", senders)):
+            if len(items) > MAX_OSC_ENTRIES:
+                raise self.error(key, f"{len(items)} entries: at most {MAX_OSC_ENTRIES}")
             for item in items:
                 if not isinstance(item, str) or not item:
                     raise self.error(key, f"{item!r} is not a non-empty string")
         for target in cues:
-            self.host_port("osc.cues", target)
+            if self.host_port("osc.cues", target)[1] == 0:
+                raise self.error("osc.cues", f"{target!r}: port 0 is no destination (1 to 65535)")
+        for sender in senders:  # RemoteControl compares them with datagrams' source addresses
+            try:
+                ipaddress.ip_address(sender)
+            except ValueError:
+                raise self.error("osc.allowed_senders", f"{sender!r} is not an IP address (e.g. 10.0.0.42)") from None
         control = self.typed("osc.control", t.get("control", ""), str)
         allow_remote = self.typed("osc.allow_remote", t.get("allow_remote", False), bool)
         if control:
@@ -818,7 +1007,7 @@ class _Loader:
             raise self.error(key, f"{text!r} is not host:port (e.g. 127.0.0.1:9000)")
         return host, int(port)
 
-    def sim(self, value: Any, rates: Rates) -> dict[str, Any]:
+    def sim(self, value: Any, rates: Rates, uses_sim: bool) -> dict[str, Any]:
         t = self.table("sim", value, tuple(SIM_KEYS))
         out: dict[str, Any] = {}
         for name, raw in t.items():
@@ -826,18 +1015,11 @@ class _Loader:
             v = self.typed(key, raw, SIM_KEYS[name])
             if name in _SIM_PATHS:
                 v = str(self.path(key, v))
-            elif name == "audio" and v not in _SIM_AUDIO:
-                raise self.error(key, f"{v!r} is not one of {', '.join(_SIM_AUDIO)}")
-            elif name == "ltc" and v not in LTC_RATES:
-                raise self.error(key, f"{v!r} is not an LTC rate: one of {', '.join(repr(r) for r in LTC_RATES)}")
-            elif name == "ltc_channel" and v not in (3, 4):
-                raise self.error(key, f"{v!r}: the LTC goes on audio input 3 (instead of the pulse) or 4")
-            elif name == "natnet_version" and not re.fullmatch(r"\d+(\.\d+){1,3}", v):
-                raise self.error(key, f"{v!r} is not a NatNet version like \"4.1\"")
             elif name in ("command_port", "data_port"):
                 self.port(key, v, low=0)  # 0: any free port (tests)
-            elif name in ("fps", "jack_period", "pulse_divider", "sample_rate") and v <= 0:
-                raise self.error(key, f"expected a value > 0, got {v!r}")
+            problem = _SIM_CHECKS[name](v) if name in _SIM_CHECKS else None
+            if problem:
+                raise self.error(key, problem)
             out[name] = v
         # One rig, one set of rates: the simulated Motive must not stream at another rate than [rates] says.
         for name in ("fps", "sample_rate", "pulse_divider"):
@@ -845,18 +1027,33 @@ class _Loader:
             if name in out and rig_value is not None and out[name] != rig_value:
                 raise self.error(f"sim.{name}", f"{out[name]!r} contradicts rates.{name} = {rig_value!r}; "
                                                 f"leave it out (the simulator follows [rates])")  # fmt: skip
+        self.sim_combinations(out)
+        if uses_sim:
+            self.sim_rates(rates)
         return out
+
+    def sim_combinations(self, out: dict[str, Any]) -> None:
+        """What rig.sim.rig.SimConfig refuses of two [sim] keys together."""
+        ports = [out.get(name, default) for name, default in (("command_port", 1510), ("data_port", 1511))]
+        if ports[0] == ports[1] != 0:
+            key = "sim.data_port" if "data_port" in out else "sim.command_port"
+            raise self.error(key, f"sim.command_port and sim.data_port are both {ports[0]}: the simulated Motive "
+                                  "binds one UDP socket to each")  # fmt: skip
+        if out.get("ltc") is not None and out.get("ltc_channel", 4) == 3 and out.get("sync_channel", True):
+            raise self.error("sim.ltc_channel", "input 3 carries the genlock pulse: set sync_channel = false to put "
+                                                "the LTC there, or ltc_channel = 4")  # fmt: skip
+
+    def sim_rates(self, rates: Rates) -> None:
+        """sim:// devices stream at [rates] (:meth:`RigConfig.sim_options`): rates the simulator has."""
+        for name in ("fps", "sample_rate"):
+            value = getattr(rates, name)
+            problem = None if value is None else _SIM_CHECKS[name](value)
+            if problem:
+                raise self.error(f"rates.{name}", f"{problem} (the sim:// devices follow [rates])")
 
 
 _TOML_POSITION = re.compile(r"\(at line (\d+), column (\d+)\)")
 
-
-#: The ranges a rate may take: Motive's cameras run up to 1,000 fps (Prime 13: 240, Slim 3U 120; the
-#: highest any OptiTrack camera streams is near 1,000), audio interfaces 8 to 768 kHz, and one pulse per
-#: frame to one per thousand.
-MAX_FPS = 1000.0
-MIN_SAMPLE_RATE, MAX_SAMPLE_RATE = 8_000, 768_000
-MAX_PULSE_DIVIDER = 1000
 
 
 def parse_config(text: str, *, source: str = "<string>", base_dir: str | os.PathLike[str] | None = None) -> RigConfig:
