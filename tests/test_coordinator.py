@@ -105,6 +105,11 @@ def test_kill_9_mocap_recorder_mid_take(tmp_path):
     assert _records(mocap / "packets.rec") > 30
     assert _records(mocap / "segment-1" / "packets.rec") > 30
     assert "mocap/segment-1/packets.rec" in manifest["files"]
+    # The new process recorded from its start (--take-directory), before its first status told
+    # the supervisor it was up: nothing waited for a start_take round trip.
+    resumed = events[kinds.index("recorder_resumed")]
+    with RecordReader(mocap / "segment-1" / "packets.rec") as reader:
+        assert next(iter(reader)).recv_ns < resumed["at_ns"]
 
     # The pulse recorder kept recording across the crash: no gap in the pulse indices.
     pulses = read_pulse_log(take.path / "pulse" / "events.rec")

@@ -19,10 +19,13 @@ restarts so subscribers and clients reconnect by themselves. A watch thread poll
 :data:`SILENCE_TIMEOUT` s (after it first did, or after :data:`STARTUP_GRACE` s), is
 *crashed*: it is reported (:attr:`Supervisor.events` and the log), killed if still there,
 and restarted. If a take is open, the take's ``events.jsonl`` gets ``recorder_crashed``
-and ``recorder_restarted`` (``name``, ``at_ns`` = ``time.perf_counter_ns()``), and once the new
-process publishes status it is sent ``start_take`` again, into a fresh segment
-subdirectory ``<role dir>/segment-N/`` (the writers create their files exclusively, so
-the restarted recorder cannot reuse ``packets.rec``), recorded as ``recorder_resumed``.
+and ``recorder_restarted`` (``name``, ``at_ns`` = ``time.perf_counter_ns()``), and the new
+process is started with ``--take-directory`` naming a fresh segment subdirectory
+``<role dir>/segment-N/`` (the writers create their files exclusively, so the restarted
+recorder cannot reuse ``packets.rec``): it records there as soon as its device is open,
+before it first publishes status (which is when ``recorder_resumed`` is journaled; a
+process that could not start the take is sent ``start_take`` once more). Recording resumes
+within a second of a ``kill -9`` (``bench/kill_resume.py`` measures it).
 Finalize reads the segments in order as one stream per role.
 
 A recorder that crashes again and again (a device that is gone) is restarted after a
@@ -41,6 +44,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from rig.bus import BusError, ControlClient, StatusSubscriber
@@ -52,7 +56,7 @@ __all__ = ["Supervisor", "RecorderProcess", "POLL_INTERVAL", "SILENCE_TIMEOUT", 
 
 log = logging.getLogger(__name__)
 
-POLL_INTERVAL = 0.2  # s
+POLL_INTERVAL = 0.05  # s: a dead recorder is noticed within this (resume within 1 s of a kill -9)
 SILENCE_TIMEOUT = 1.0  # s without status after the first one = crashed
 STARTUP_GRACE = 10.0  # s a fresh process may take before its first status
 CONTROL_TIMEOUT = 3.0  # s
@@ -148,9 +152,11 @@ class Supervisor:
         self._thread.start()
         return self
 
-    def _spawn(self, rec: RecorderProcess) -> None:
+    def _spawn(self, rec: RecorderProcess, take_directory: Path | None = None) -> None:
         cmd = [self.python, "-m", "rig.recorders.process", "--kind", rec.kind, "--device", rec.url,
                "--control", rec.control, "--status", rec.status, "--log-level", self.log_level]  # fmt: skip
+        if take_directory is not None:
+            cmd += ["--take-directory", str(take_directory)]
         rec.proc = subprocess.Popen(cmd)
         rec.started_at = time.monotonic()
         rec.last_status_at = None
@@ -269,9 +275,9 @@ class Supervisor:
         """
         with self._lock:
             take = self.take
-        if take is None:
-            return
-        directory = take.path / rec.name if rec.segment == 0 else take.path / rec.name / f"segment-{rec.segment}"
+            if take is None:
+                return
+            directory = self._segment_dir(rec)
         for path in sorted(directory.glob("*.rec")):
             try:
                 report = recover_records(path)
@@ -300,23 +306,37 @@ class Supervisor:
             self._new_ports(rec)
         with self._lock:
             rec.restarts += 1
-            rec.resume_pending = self.take is not None
-        self._spawn(rec)
+            directory = None
+            if self.take is not None:  # the new process records into the next segment from its start
+                rec.segment += 1
+                directory = self._segment_dir(rec)
+            rec.resume_pending = directory is not None
+            self._spawn(rec, directory)
         self._event("recorder_restarted", name=rec.name, at_ns=time.perf_counter_ns(), pid=rec.pid,
                     consecutive=rec.consecutive_crashes)  # fmt: skip
 
+    def _segment_dir(self, rec: RecorderProcess) -> Path:
+        assert self.take is not None
+        base = self.take.path / rec.name
+        return base if rec.segment == 0 else base / f"segment-{rec.segment}"
+
     def _resume(self, rec: RecorderProcess) -> None:
+        """The restarted process has published status: it records into its segment (it was started
+        with it), or, if it could not, it is told once more and a refusal is reported."""
         with self._lock:
             take = self.take
             rec.resume_pending = False
             if take is None:
                 return
-            rec.segment += 1
-            directory = take.path / rec.name / f"segment-{rec.segment}"
-        try:
-            reply = self.request(rec.name, "start_take", directory=str(directory))
-        except BusError as exc:
-            reply = {"ok": False, "error": str(exc)}
+            directory = self._segment_dir(rec)
+            recording = (rec.latest or {}).get("directory") == str(directory)
+        if recording:
+            reply = {"ok": True}
+        else:
+            try:
+                reply = self.request(rec.name, "start_take", directory=str(directory))
+            except BusError as exc:
+                reply = {"ok": False, "error": str(exc)}
         if reply.get("ok"):
             self._event("recorder_resumed", name=rec.name, at_ns=time.perf_counter_ns(), directory=str(directory.relative_to(take.path)))
         else:

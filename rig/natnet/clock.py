@@ -30,7 +30,6 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import theilslopes
 
 
 @dataclass(frozen=True)
@@ -96,6 +95,10 @@ class ServerClock:
         rate, offset_s, spread_s = 1.0, float(np.median(local_s - server_s)), 0.0
         span = server_s.max() - server_s.min() if len(good) else 0.0
         if len(good) >= 5 and span > 2.0:
+            # imported here, not at the top: scipy.stats takes most of a second to import, and a
+            # recorder restarted after a crash must be recording again within one
+            from scipy.stats import theilslopes
+
             rate, offset_s, *_ = theilslopes(local_s, server_s, method="joint")
         if len(good) >= 3:
             spread_s = float(np.median(np.abs(local_s - (offset_s + rate * server_s))))

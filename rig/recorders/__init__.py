@@ -16,6 +16,18 @@ readable up to the last complete record), never the streaming; ``status()["state
 with that ``error``.
 """
 
-from .mocap import MocapRecorder, MocapWriter, describe_write_error, finalize_motion
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __all__ = ["MocapRecorder", "MocapWriter", "describe_write_error", "finalize_motion"]
+
+
+def __getattr__(name: str) -> Any:
+    # Loaded when first used, not with the package: ``python -m rig.recorders.process`` imports
+    # this package first, and an audio or pulse recorder restarted after a crash should not
+    # spend its first tenth of a second loading the NatNet decoder it never uses.
+    if name in __all__:
+        return getattr(importlib.import_module(".mocap", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -239,12 +239,15 @@ def _disk_free(directory: str | None) -> int | None:
 
 
 def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpoint: str,
-                 *, stop: threading.Event | None = None, parent_pid: int | None = None) -> int:  # fmt: skip
+                 *, stop: threading.Event | None = None, parent_pid: int | None = None,
+                 take_directory: str | None = None) -> int:  # fmt: skip
     """The main of one recorder process; returns the exit code (0: clean shutdown).
 
     With ``parent_pid`` it also stops (cleanly, as on SIGTERM) once that process is gone,
     i.e. once this one has been re-parented: a coordinator killed with ``kill -9`` leaves no
-    recorder writing into a take nobody will stop.
+    recorder writing into a take nobody will stop. With ``take_directory`` it starts
+    recording there as soon as the device is open, before it serves control commands: a
+    recorder restarted into an open take loses no time waiting to be told.
     """
     if kind not in _DEVICES:
         raise ValueError(f"recorder kind {kind!r} is not one of {', '.join(KINDS)}")
@@ -296,6 +299,10 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
 
     handlers = {"status": status, "start_take": start_take, "stop_take": stop_take, "shutdown": shutdown}
     exit_code = 0
+    if take_directory is not None:
+        reply = start_take(take_directory)  # a refusal is logged; the status then shows no directory
+        if reply.get("ok", True) is False:
+            log.error("%s recorder: did not resume the take: %s", kind, reply["error"])
     handlers.update(getattr(device, "handlers", dict)())  # the kind's own commands (mocap: natnet_command)
     publisher = server = None
     try:
@@ -366,6 +373,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--log-level", default="INFO")
     p.add_argument("--nice", type=int, help="the nice value to run at (default: by kind, %s)" %
                    ", ".join(f"{k} {v}" for k, v in NICENESS.items()))  # fmt: skip
+    p.add_argument("--take-directory", metavar="DIR",
+                   help="start recording into DIR as soon as the device is open (a restart into an open take)")
     p.add_argument("--keep-running-orphaned", action="store_true",
                    help="keep recording when the parent process (the coordinator) dies; by default stop cleanly")
     args = p.parse_args(argv)
@@ -378,7 +387,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     parent = None if args.keep_running_orphaned else os.getppid()
-    code = run_recorder(args.kind, args.device, args.control, args.status, stop=stop, parent_pid=parent)
+    code = run_recorder(args.kind, args.device, args.control, args.status, stop=stop, parent_pid=parent,
+                        take_directory=args.take_directory)
     if _ABANDONED:
         logging.shutdown()
         os._exit(code)
