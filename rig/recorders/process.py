@@ -50,6 +50,10 @@ system that does not allow a lower nice value (an unprivileged user without ``ni
 ``/etc/security/limits.conf``; JACK's ``audio`` group usually has ``rtprio`` and ``memlock``
 only) is logged once and the recorder runs at its inherited priority.
 
+``--take-directory DIR`` starts recording into ``DIR`` as soon as the device is open, before
+the control server answers: the supervisor restarts a crashed recorder so, into the next
+segment of the open take, and recording resumes within a second of a ``kill -9``.
+
 Exit codes: 0 clean, 2 the device could not be opened (logged with the URL and, for audio,
 the PortAudio input devices there are).
 """
@@ -218,6 +222,22 @@ class _Audio:
             _ABANDONED.append(self)
 
 
+    def abandon(self) -> None:
+        """Leave the stream to the process's exit, once the take's files are closed (the parent is gone).
+
+        A coordinator that died may have taken the JACK server with it (the simulated rig's
+        does), and PortAudio's JACK teardown against a dead server aborts the process
+        (``pa_jack.c: CleanUpStream: Assertion 'err == 0'``). A live server notices the
+        client's exit by itself, so skipping the teardown costs nothing.
+        """
+        if self.recorder.recording:
+            try:
+                self.recorder.stop_take()
+            except Exception:
+                log.exception("audio recorder: could not stop the take")
+        _ABANDONED.append(self)
+
+
 _DEVICES = {"mocap": _Mocap, "pulse": _Pulse, "audio": _Audio}
 CLOSE_TIMEOUT_S = 5.0
 # Devices whose close hung; main() then skips the interpreter's exit handlers (sounddevice's
@@ -305,6 +325,7 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
             log.error("%s recorder: did not resume the take: %s", kind, reply["error"])
     handlers.update(getattr(device, "handlers", dict)())  # the kind's own commands (mocap: natnet_command)
     publisher = server = None
+    orphaned = False
     try:
         publisher = StatusPublisher(status_endpoint)
         server = ControlServer(control_endpoint, handlers).start()
@@ -325,6 +346,7 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
                     break
                 if parent_pid is not None and os.getppid() != parent_pid:
                     log.warning("%s recorder: parent process %d is gone; stopping (an open take is closed)", kind, parent_pid)
+                    orphaned = True
                     break
             stop.wait(0.02)
     finally:
@@ -337,7 +359,10 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
                 except Exception:
                     log.exception("%s recorder: could not stop the take on shutdown", kind)
                 state["directory"] = None
-        device.close()
+        if orphaned and hasattr(device, "abandon"):
+            device.abandon()
+        else:
+            device.close()
         if publisher is not None:
             publisher.close()
         log.info("%s recorder (pid %d) stopped", kind, os.getpid())
