@@ -44,6 +44,7 @@ from typing import Any
 
 import rig
 from rig.store import validate_name
+from rig.store.access import match_umask
 
 __all__ = ["PROFILE_FORMAT", "ParticipantProfile", "ProfileError", "ProfileStore"]
 
@@ -142,6 +143,7 @@ class ProfileStore:
             profile.supersedes = existing[-1] if existing else None
             target = self.path(profile.participant, version)
             fd, name = tempfile.mkstemp(prefix=f".v{version:04d}.", suffix=".tmp", dir=d)
+            match_umask(fd)  # mkstemp makes it 0600: the access policy (rig.store.access) decides
             tmp = Path(name)
             with open(fd, "w", encoding="utf-8") as f:
                 json.dump(profile.to_json(), f, indent=2, allow_nan=False)

@@ -37,6 +37,7 @@ import numpy as np
 
 import rig
 from rig.take.aligned import AlignedTake, open_aligned
+from rig.store.access import match_umask
 
 from .acoustic import AcousticFeatures, FeatureError, acoustic_features
 from .motion import MotionFeatures, motion_features
@@ -114,6 +115,7 @@ def _motion_arrays(mf: MotionFeatures) -> dict[str, np.ndarray]:
 
 def _save(path: Path, arrays: dict[str, np.ndarray]) -> str:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz.tmp", dir=path.parent)
+    match_umask(fd)  # mkstemp makes it 0600: the access policy (rig.store.access) decides
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez_compressed(f, **arrays)

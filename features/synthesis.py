@@ -88,6 +88,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from rig.store.access import match_umask
+
 from .motion import (
     FINGERS,
     MotionFeatures,
@@ -277,6 +279,7 @@ def write_synthesis(take: Any, who: str, path: str | os.PathLike[str], *, profil
         log.warning("%s", w)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=".npz.tmp", dir=target.parent)
+    match_umask(fd)  # mkstemp makes it 0600: the access policy (rig.store.access) decides
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez_compressed(f, **arrays)

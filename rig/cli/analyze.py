@@ -59,6 +59,10 @@ def analyze_command(args: argparse.Namespace) -> int:
     if not 0 < args.max_lag <= 30:
         print(f"rig analyze: --max-lag {args.max_lag:g}: give 0 < S <= 30 seconds", file=sys.stderr)
         return 2
+    from rig.cli.batch import session_takes
+    from rig.store.access import AccessPolicy
+
+    AccessPolicy.of_takes(session_takes(session_dir)).apply()  # the report is participants' data too
     try:
         out = Path(args.out) if args.out else _default_out(session_dir)
         report = analyze_session(session_dir, out, max_lag_s=args.max_lag, backend=args.backend)

@@ -28,6 +28,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any, Callable
 
+from rig.store.access import AccessPolicy
+
 __all__ = ["register", "session_takes", "features_command", "export_command"]
 
 log = logging.getLogger(__name__)
@@ -112,6 +114,7 @@ def _batch(args: argparse.Namespace, what: str, job_of: Callable[[Path, Path, di
         print(f"rig {what}: no takes in {session_dir} (a take is a folder with a take.json)", file=sys.stderr)
         return 2
     root = session_dir.parent
+    AccessPolicy.of_takes(takes).apply()  # outputs as readable as the takes they come from, no more
     out_base = Path(args.out).resolve() if args.out else root / what
     profiles = _profiles(root)
     results: dict[str, Any] = {}

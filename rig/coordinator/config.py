@@ -18,6 +18,8 @@ The file (and :data:`DEFAULT_TOML`, the embedded default)::
     [storage]
     root = "takes"        # relative to the file's directory; ~ is expanded
     session = "S01"       # default session name, [A-Za-z0-9_-]{1,64}
+    umask = "077"         # participants' data: "077" owner only (default), "027" owner and group
+    group = "mocap"       # optional, with "027": the group the root folder and all under it gets
 
     [devices]             # role = URL; the URL's scheme gives the device kind
     mocap = "natnet://10.0.0.5?command_port=1510&multicast=1&local=10.0.0.9"
@@ -101,6 +103,7 @@ from rig.natnet.version import Version
 from rig.pulse.ltc import LTC_RATES
 from rig.pulse.serial_box import device_path
 from rig.recorders.process import parse_natnet_url
+from rig.store.access import DEFAULT_UMASK, AccessPolicy
 from rig.store.names import InvalidNameError, validate_name
 from rig.store.textfile import read_text_file
 
@@ -277,6 +280,7 @@ class StorageConfig:
 
     root: Path
     session: str = DEFAULT_SESSION
+    access: AccessPolicy = field(default_factory=AccessPolicy)  # who may read participants' data (rig.store.access)
 
 
 @dataclass(frozen=True)
@@ -424,6 +428,9 @@ class RigConfig:
         out = ["# talking-hands-rig configuration", "[storage]"]
         out.append(f"root = {_toml_value(str(self.storage.root))}")
         out.append(f"session = {_toml_value(self.storage.session)}")
+        out.append(f"umask = {_toml_value(format(self.storage.access.umask, '03o'))}")
+        if self.storage.access.group is not None:
+            out.append(f"group = {_toml_value(self.storage.access.group)}")
         out += ["", "[devices]"]
         for role, dev in self.devices.items():
             if _implied_kind(role, dev.url) == dev.kind:
@@ -739,14 +746,32 @@ class _Loader:
         )
 
     def storage(self, value: Any) -> StorageConfig:
-        t = self.table("storage", value, ("root", "session"))
+        t = self.table("storage", value, ("root", "session", "umask", "group"))
         root = self.path("storage.root", t.get("root", DEFAULT_ROOT))
         session = self.typed("storage.session", t.get("session", DEFAULT_SESSION), str)
         try:
             validate_name("session", session)
         except InvalidNameError as exc:
             raise self.error("storage.session", str(exc)) from None
-        return StorageConfig(root=root, session=session)
+        return StorageConfig(root=root, session=session, access=self.access(t))
+
+    def access(self, t: dict[str, Any]) -> AccessPolicy:
+        """``umask`` and ``group``: one policy for participants' data (see :mod:`rig.store.access`)."""
+        umask = t.get("umask", format(DEFAULT_UMASK, "03o"))
+        if not isinstance(umask, str):  # an int would be read as decimal: 27 is not 027
+            raise self.error("storage.umask", f"write it as a string of three octal digits, e.g. umask = \"027\"; got {_toml_type(umask)} {umask!r}")
+        group = t.get("group")
+        if group is not None and not self.typed("storage.group", group, str):
+            raise self.error("storage.group", "empty: name the group that may read the data, or leave the key out")
+        try:
+            policy = AccessPolicy.parse(umask, group)
+        except ValueError as exc:
+            raise self.error("storage.umask", str(exc)) from None
+        try:
+            policy.gid()
+        except LookupError as exc:
+            raise self.error("storage.group", str(exc)) from None
+        return policy
 
     def devices(self, value: Any, rates: Rates) -> dict[str, DeviceConfig]:
         if value is None:

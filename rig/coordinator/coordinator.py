@@ -210,6 +210,16 @@ class Coordinator:
     # ------------------------------------------------------------------ lifecycle
 
     def start(self) -> "Coordinator":
+        # One access policy for participants' data: the umask is inherited by the recorder
+        # processes, the root's group and set-group-ID bit by every folder made under it.
+        access = getattr(self.config.storage, "access", None)
+        if access is not None:
+            access.apply()
+            try:
+                access.prepare_root(self.root)
+            except OSError as exc:
+                raise CoordinatorError(f"cannot give {self.root} the access policy ({access.describe()}): {exc}") from exc
+            log.info("participants' data under %s: %s", self.root, access.describe())
         self._root_lock.acquire()
         try:
             self.abandoned = abandoned_takes(self.root)
