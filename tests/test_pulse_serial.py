@@ -319,6 +319,219 @@ def test_reader_open_failure():
     assert reader.get(timeout=0.01) is None and list(reader) == []
 
 
+# --------------------------------------------------------------------------- out-of-sequence lines
+# A security review wrote garbage and forged (checksum-valid) lines onto the box's pty during a
+# take; each forged line used to make a box "restart". The streams below are written by the test,
+# so every count is exact: every real pulse once, in order, every forged line a "sequence" bad line.
+
+
+def _write_all(p: _Pty, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(p.master, view) :]
+
+
+class _Stream:
+    """A box stream written by hand: real lines, forged lines and garbage, with what the reader must make of it."""
+
+    def __init__(self, rng: random.Random):
+        self.rng = rng
+        self.chunks: list[bytes] = []
+        self.real: list[tuple[int, int, int]] = []  # (index, box_us, boot)
+        self.forged = 0
+        self.heartbeats = 0
+        self.lines = 0  # every line end written (the reader's stats.lines, once all is read)
+        self.boot = 0
+        self.index = -1
+        self.us = 0
+
+    def add(self, *lines: bytes, forged: bool = False) -> None:
+        self.chunks.extend(lines)
+        self.lines += sum(x.count(b"\n") for x in lines)
+        if forged:
+            self.forged += len(lines)
+
+    def power_up(self, us: int) -> None:
+        """$VER and the first heartbeat, as the box sends them; the next pulse is index 0 at about ``us``."""
+        self.add(_line(b"VER,SIMPULSE,1.0.0,1"), _hbt(us, 0))
+        self.heartbeats += 1
+        self.index, self.us = -1, us
+
+    def pulses(self, n: int, *, first_us: int | None = None, noise: bool = True) -> None:
+        """``n`` real pulses 90 Hz apart (a heartbeat each 90), with garbage and forged lines between them."""
+        rng = self.rng
+        for k in range(n):
+            self.index += 1
+            self.us = first_us if (k == 0 and first_us is not None) else self.us + 11111
+            self.real.append((self.index, self.us, self.boot))
+            if noise and rng.random() < 0.2:  # garbage before a real line: resynchronised on its '$'
+                self.add(rng.randbytes(rng.randint(1, 24)))  # its line ends end bad lines of their own
+            self.add(_pls(self.index, self.us))
+            if self.index % 90 == 89:
+                self.add(_hbt(self.us + 3000, self.index + 1))
+                self.heartbeats += 1
+            if noise and k < n - 1 and rng.random() < 0.12:  # never the last line: a real pulse must follow
+                self.forge()
+
+    def forge(self) -> None:
+        """A forged line, or a short forged group, each contradicting the sequence as it stands."""
+        rng, i, us = self.rng, self.index, self.us
+        kind = rng.choice(["index_back", "clock_back", "ver", "hbt_low", "hbt_clock_back", "power_up", "pair"])
+        if kind == "index_back":  # a small index; the clock anywhere
+            self.add(_pls(rng.randint(0, i), rng.choice([rng.randrange(us + 1), us + rng.randrange(1, 10**7)])), forged=True)
+        elif kind == "clock_back":  # index on, clock back
+            self.add(_pls(i + rng.randint(1, 3), rng.randrange(us)), forged=True)
+        elif kind == "ver":
+            self.add(_line(b"VER,SIMPULSE,9.9.9,1"), forged=True)
+        elif kind == "hbt_low":
+            self.add(_hbt(us + rng.randrange(1, 10**6), rng.randint(0, i)), forged=True)
+        elif kind == "hbt_clock_back":
+            self.add(_hbt(rng.randrange(us), i + 1), forged=True)
+        elif kind == "power_up":  # a whole fake power-up with its first pulse: still one pulse short
+            self.add(_line(b"VER,SIMPULSE,9.9.9,1"), _hbt(20, 0), _pls(0, 1000), forged=True)
+        else:  # two lines that agree with each other (a restart's first two pulses, one short)
+            self.add(_pls(0, 50), _pls(1, 11161), forged=True)
+
+    def big_garbage(self) -> None:
+        """Kilobytes without a line end (random bytes, '$' among them), then a real line."""
+        junk = self.rng.randbytes(5000).replace(b"\n", b"")
+        self.add(junk)
+
+    def data(self) -> bytes:
+        return b"".join(self.chunks)
+
+
+def _run_stream(p: _Pty, st: _Stream, **kw) -> PulseBoxReader:
+    kw.setdefault("max_bad_line_events", 100_000)
+    with PulseBoxReader(p.path, **kw) as reader:
+        assert reader.wait_connected(2.0)
+        data = st.data()
+        for k in range(0, len(data), 4096):
+            _write_all(p, data[k : k + 4096])
+        assert _wait(lambda: reader.stats.lines >= st.lines), (reader.stats.lines, st.lines)
+    return reader
+
+
+def _sequence_events(reader: PulseBoxReader) -> list[BoxEvent]:
+    return [e for e in reader.box_events if e.kind == "bad_line" and e.detail.startswith("sequence:")]
+
+
+def test_forged_lines_and_garbage_make_no_restart(pty_):
+    st = _Stream(random.Random(1))
+    st.power_up(4_990_000)
+    st.pulses(150, first_us=5_000_000)
+    st.big_garbage()
+    st.pulses(250)
+    assert st.forged >= 36  # a few dozen forged lines (seeded)
+    reader = _run_stream(pty_, st)
+    pulses = reader.drain()
+    assert [(p.index, p.box_us, p.boot) for p in pulses] == st.real, "every real pulse once, in order"
+    stats = reader.stats
+    assert stats.restarts == 0 and "restart" not in _kinds(reader.box_events)
+    assert stats.bad_by_reason["sequence"] == stats.out_of_sequence == st.forged
+    assert len(_sequence_events(reader)) == st.forged
+    assert stats.pulses == len(st.real) and stats.heartbeats == st.heartbeats and stats.versions == 1
+    assert stats.missing == 0 and "gap" not in _kinds(reader.box_events)
+    assert reader.version == VersionInfo("SIMPULSE", "1.0.0", 1), "a forged $VER changes nothing"
+    assert stats.bad_lines > stats.out_of_sequence  # the garbage, under its own reasons
+
+
+@pytest.mark.parametrize("announced", [True, False], ids=["with-VER", "without-VER"])
+def test_a_real_restart_among_forged_lines_is_one_restart(pty_, announced):
+    st = _Stream(random.Random(2))
+    st.power_up(4_990_000)
+    st.pulses(200, first_us=5_000_000)
+    # The box restarts: index and clock from 0, with forged lines inside its first pulses, none of
+    # them agreeing with the old sequence or the new one.
+    st.boot = 1
+    if announced:
+        st.power_up(20)
+    else:
+        st.index = -1
+    st.pulses(1, first_us=1000, noise=False)
+    st.add(_pls(0, 5), _line(b"VER,SIMPULSE,9.9.9,1"), forged=True)
+    st.pulses(1, noise=False)
+    st.add(_hbt(2_000_000, 1), _pls(150, 10), forged=True)
+    st.pulses(150)
+    reader = _run_stream(pty_, st)
+    pulses = reader.drain()
+    assert [(p.index, p.box_us, p.boot) for p in pulses] == st.real, "no real pulse lost, boot 1 from the restart"
+    stats = reader.stats
+    assert stats.restarts == 1 and stats.bad_by_reason["sequence"] == stats.out_of_sequence == st.forged
+    restarts = [e for e in reader.box_events if e.kind == "restart"]
+    assert len(restarts) == 1 and "(boot 1)" in restarts[0].detail
+    assert ("$VER" if announced else "went back from 199 to 0") in restarts[0].detail
+    assert "confirmed by the 2 pulses" in restarts[0].detail
+    versions = [e for e in reader.box_events if e.kind == "version"]
+    assert len(versions) == 1 + announced and all("9.9.9" not in e.detail for e in versions)
+    # The restart is stamped with the arrival of its first line, held pulses keep their own stamps.
+    first_new = next(p for p in pulses if p.boot == 1)
+    assert restarts[0].host_ns <= first_new.host_ns
+    assert [p.host_ns for p in pulses] == sorted(p.host_ns for p in pulses)
+
+
+@pytest.mark.parametrize("what", ["restart", "lone-line"])
+def test_what_is_pending_when_the_reader_stops(pty_, what):
+    st = _Stream(random.Random(3))
+    st.power_up(4_990_000)
+    st.pulses(60, first_us=5_000_000, noise=False)
+    if what == "restart":  # two agreeing pulses, one short of a confirmation: delivered at close
+        st.boot, st.index = 1, -1
+        st.pulses(2, first_us=1000, noise=False)
+    else:  # one forged line, nothing after it: not a restart
+        st.add(_pls(3, 5), forged=True)
+    reader = _run_stream(pty_, st)
+    assert [(p.index, p.box_us, p.boot) for p in reader.drain()] == st.real
+    stats = reader.stats
+    restarts = [e.detail for e in reader.box_events if e.kind == "restart"]
+    if what == "restart":
+        assert stats.restarts == 1 and len(restarts) == 1 and "reader stopped" in restarts[0]
+        assert stats.out_of_sequence == 0 and "sequence" not in stats.bad_by_reason
+    else:
+        assert stats.restarts == 0 and not restarts
+        assert stats.out_of_sequence == stats.bad_by_reason["sequence"] == 1
+
+
+def test_a_restart_followed_by_nothing_is_decided_by_the_timeout(pty_):
+    st = _Stream(random.Random(4))
+    st.pulses(30, first_us=5_000_000, noise=False)
+    st.boot, st.index = 1, -1
+    st.pulses(2, first_us=1000, noise=False)  # and then the box says nothing more
+    with PulseBoxReader(pty_.path, restart_timeout=0.2) as reader:
+        assert reader.wait_connected(2.0)
+        t0 = time.monotonic()
+        _write_all(pty_, st.data())
+        got = [reader.get(timeout=2.0) for _ in st.real]
+        waited = time.monotonic() - t0
+        assert reader.running, "delivered while reading, not only when the reader stops"
+    assert [(p.index, p.box_us, p.boot) for p in got] == st.real
+    assert 0.19 <= waited < 1.5
+    restarts = [e.detail for e in reader.box_events if e.kind == "restart"]
+    assert len(restarts) == 1 and "nothing contradicted it for 0.2 s" in restarts[0]
+
+
+def test_long_garbage_stays_cheap_and_a_line_begun_after_it_is_kept(pty_):
+    rng = random.Random(5)
+    with PulseBoxReader(pty_.path, max_bad_line_events=10) as reader:
+        assert reader.wait_connected(2.0)
+        noise = rng.randbytes(1 << 20) + b"\n"  # 1 MiB of noise, '$' and line ends among it
+        t0 = time.monotonic()
+        _write_all(pty_, noise)
+        line = _pls(0, 5_000_000)
+        _write_all(pty_, b"\xaa" * 5000 + line[:8])  # a line begun after 5 kB without a line end...
+        time.sleep(0.1)
+        _write_all(pty_, line[8:])  # ...and finished in a later read
+        ev = reader.get(timeout=5.0)
+        elapsed = time.monotonic() - t0
+    assert ev is not None and (ev.index, ev.box_us) == (0, 5_000_000)
+    assert elapsed < 3.0, f"1 MiB of garbage took {elapsed:.1f} s"
+    st = reader.stats
+    assert st.pulses == 1 and st.restarts == 0 and st.bad_lines > 1000 and st.bad_by_reason["framing"] >= 1
+    assert sum(1 for e in reader.box_events if e.kind == "bad_line") == 11  # 10, then "counting only"
+    with pytest.raises(PulseLineError, match="more than 1024 bytes after the '\\$'"):
+        parse_line(b"$PLS," + b"1" * 100_000 + b",2*00\r\n")  # refused before its checksum is walked
+
+
 # --------------------------------------------------------------------------- the reader on the simulated box
 
 

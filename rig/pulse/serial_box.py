@@ -43,7 +43,8 @@ as a :class:`BoxEvent` (and logged), so that the take can record it:
 ``connected``         the port was opened (first time)
 ``version``           a ``$VER`` line: device, firmware, protocol (a protocol ≠ 1 is said so)
 ``restart``           the box restarted: ``$VER`` after other traffic, or its pulse index,
-                      pulse count or clock went back; :attr:`PulseEvent.boot` counts restarts
+                      pulse count or clock went back, *and what followed agreed* (below);
+                      :attr:`PulseEvent.boot` counts restarts
 ``gap``               pulse lines missing: the index jumped (lines lost, or the box counted
                       while the link was down)
 ``stuck``             heartbeats say ``STUCK``, or heartbeats with an ``OK`` status come while
@@ -53,7 +54,9 @@ as a :class:`BoxEvent` (and logged), so that the take can record it:
 ``silent``            nothing at all arrived for ``silence_timeout`` seconds (firmware hung?)
 ``resumed``           data again after ``silent``
 ``bad_line``          a line that does not parse (checksum, shape, field, framing…), with the
-                      reason; counted always, recorded as an event up to ``max_bad_line_events``
+                      reason; counted always, recorded as an event up to ``max_bad_line_events``;
+                      reason ``sequence``: a valid line that contradicted the box's sequence and
+                      was not followed by a new one (an out-of-sequence line, below)
 ``disconnect``        the device went away (``SerialException``/``OSError``/EOF)
 ``reconnect``         the same path opened again (``reconnect=True``, with backoff)
 ``open_failed``       the first open failed (and ``reconnect`` is off: the reader stops)
@@ -62,6 +65,40 @@ as a :class:`BoxEvent` (and logged), so that the take can record it:
 Whether an extra (spurious) edge or a missed edge happened cannot be told from the
 index: only the box clock, off the pulse grid or a period too far, shows it; run
 :func:`rig.pulse.edges.check_pulse_train` on the ``box_us`` values for that.
+
+Restarts are confirmed by what follows
+======================================
+
+One line never makes a restart: a stray or forged line (checksum-valid lines written onto the
+port by something else, a line from another device) would otherwise start a new segment.
+A pulse, heartbeat or ``$VER`` that contradicts the established sequence (index or clock back,
+a heartbeat count not above the last index, ``$VER`` after other traffic) is *held* as a
+candidate restart, with the lines that continue it (a pulse a few indices on, its clock about
+that many periods on; a heartbeat whose count and clock follow). Then, whichever comes first:
+
+* a pulse or heartbeat that continues the **old** sequence: the box never restarted; the
+  candidate and its lines are out-of-sequence lines (``bad_line``, reason ``sequence``, counted
+  in :attr:`ReaderStats.out_of_sequence` too) and are otherwise ignored: no pulse, no state change;
+* ``restart_confirm`` (2) more **pulses** continue the candidate: a ``restart`` (``version``
+  first if it began with ``$VER``), then the held lines as the new boot, in order, with the
+  host stamps of their arrival. A power-up (``$VER``, ``$HBT``, ``$PLS,0``, ``$PLS,1``) is
+  confirmed at ``$PLS,1``; a restart without ``$VER``, at the third pulse;
+* ``restart_timeout`` (1.5 s, more than the 1 s heartbeat period: a live old sequence would
+  have said so), silence (``silent``), or the reader stopping: a candidate of at least two
+  agreeing lines is taken as a restart (its pulses are not lost); a lone line is out of
+  sequence. (So a real restart's first pulse is lost if the box says nothing after it, and a
+  forged pair of agreeing lines just before the reader stops becomes a restart: there is no
+  evidence either way left to wait for.)
+
+A line that contradicts both the old sequence and every pending candidate starts a candidate of
+its own (up to 4; then the weakest, fewest lines, is dropped). A line that fits several goes to
+the one with the most pulses. The first candidate confirmed wins; the others are out of sequence.
+
+Not covered: forward jumps are not held (a gap is accepted at once, as the box's own gaps after
+lost lines, a stuck input or a link drop must be), so a forged pulse *ahead* of the sequence
+(index and clock both forward) is taken as a gap, and the real pulses after it then contradict
+it and, agreeing with each other, make one false restart. Nor is a forger who writes a whole
+consistent sequence (three agreeing pulses) before the box's next pulse told from a restart.
 """
 
 from __future__ import annotations
@@ -70,9 +107,11 @@ import logging
 import math
 import queue
 import re
+import statistics
 import threading
 import time
 import urllib.parse
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -105,6 +144,7 @@ _TYPE = re.compile(rb"[A-Za-z]{3}\Z")
 _STATUS = re.compile(rb"[A-Za-z0-9_]+\Z")
 _DEVICE = re.compile(rb"[A-Za-z0-9_-]+\Z")
 _FIRMWARE = re.compile(rb"[0-9.]+\Z")
+_PRINTABLE = re.compile(rb"[\x20-\x7e]*\Z")
 
 
 # --------------------------------------------------------------------------- messages
@@ -216,6 +256,8 @@ def _parse(line: bytes) -> tuple[Message, int]:
     if start < 0:
         raise PulseLineError("framing", "no '$' in the line", line)
     msg = raw[start + 1 :]
+    if len(msg) > _MAX_LINE:  # before anything that walks the body byte by byte (the checksum)
+        raise PulseLineError("framing", f"more than {_MAX_LINE} bytes after the '$'", line)
     star = msg.find(b"*")
     if star < 0:
         raise PulseLineError("framing", "no '*' before the checksum", line)
@@ -224,7 +266,7 @@ def _parse(line: bytes) -> tuple[Message, int]:
             raise PulseLineError("framing", "more than one '*'", line)
         raise PulseLineError("framing", "the line does not end in '*' and two hex digits", line)
     body = msg[:star]
-    if any(b < 0x20 or b > 0x7E for b in body):
+    if not _PRINTABLE.match(body):
         raise PulseLineError("encoding", "a byte in the body is not printable ASCII", line)
     sent = int(msg[star + 1 :], 16)
     got = _checksum(body)
@@ -293,14 +335,15 @@ class ReaderStats:
     """Counters of a :class:`PulseBoxReader` (a snapshot; see :attr:`PulseBoxReader.stats`)."""
 
     lines: int = 0
-    pulses: int = 0
-    heartbeats: int = 0
+    pulses: int = 0  # pulses, heartbeats, versions: lines taken into the box's sequence
+    heartbeats: int = 0  # (an out-of-sequence line is counted in bad_lines instead)
     versions: int = 0
     unknown: int = 0
     bad_lines: int = 0
     bad_by_reason: dict[str, int] = field(default_factory=dict)
     resynced: int = 0  # good lines that came after noise bytes
     missing: int = 0  # pulse lines missing (index gaps)
+    out_of_sequence: int = 0  # valid lines that contradicted the sequence, unconfirmed (also in bad_lines)
     restarts: int = 0
     stuck: int = 0
     disconnects: int = 0
@@ -340,7 +383,9 @@ class PulseBoxReader:
     every pulse line written before the port is open again is lost, so the cap is short. ``silence_timeout``: seconds without a byte that make a
     ``silent`` event (default: 2.5 heartbeat periods of 1 s). ``read_timeout``: how long one
     read waits (bounds the latency of :meth:`close`). ``max_bad_line_events``: bad lines recorded
-    as events (all are counted).
+    as events (all are counted). ``restart_confirm``: pulses that must follow a line contradicting
+    the sequence, agreeing with it, before it is a restart; ``restart_timeout``: seconds after
+    which a candidate restart nothing contradicted is decided anyway (module docstring).
 
     :meth:`start` opens the port and starts the thread (done by ``with``); :meth:`get`,
     iteration and :meth:`drain` take the :class:`PulseEvent` s; :attr:`box_events` lists the
@@ -357,6 +402,8 @@ class PulseBoxReader:
         read_timeout: float = 0.05,
         backoff: tuple[float, float] = (0.05, 0.25),
         max_bad_line_events: int = 200,
+        restart_confirm: int = 2,
+        restart_timeout: float = 1.5,
     ):
         self.url = url_or_port
         self.path = device_path(url_or_port)
@@ -372,6 +419,10 @@ class PulseBoxReader:
             raise ValueError(f"baudrate must be positive, got {baudrate!r}")
         if not (silence_timeout > 0 and read_timeout > 0):
             raise ValueError("silence_timeout and read_timeout must be positive")
+        if restart_confirm < 1 or not restart_timeout > 0:
+            raise ValueError(
+                f"restart_confirm must be >= 1 and restart_timeout > 0, got {restart_confirm!r}, {restart_timeout!r}"
+            )
         if not (0 < backoff[0] <= backoff[1]):
             raise ValueError(f"backoff must be (first, max) with 0 < first <= max, got {backoff!r}")
         self.baudrate = int(baudrate)
@@ -380,6 +431,8 @@ class PulseBoxReader:
         self.read_timeout = float(read_timeout)
         self.backoff = (float(backoff[0]), float(backoff[1]))
         self.max_bad_line_events = int(max_bad_line_events)
+        self.restart_confirm = int(restart_confirm)
+        self.restart_timeout = float(restart_timeout)
         self.version: VersionInfo | None = None
         self.last_heartbeat: Heartbeat | None = None
         self.error: BaseException | None = None  # an unexpected failure of the thread (logged)
@@ -394,9 +447,9 @@ class PulseBoxReader:
         # Box state, touched by the thread only.
         self._boot = 0
         self._seen_traffic = False
-        self._last_index: int | None = None
-        self._last_box_us: int | None = None
-        self._prev_hbt: Heartbeat | None = None
+        self._seq = _Seq()  # the established sequence: this boot's last pulse and heartbeat
+        self._candidates: list[_Candidate] = []  # possible restarts, oldest first (module docstring)
+        self._steps: deque[int] = deque(maxlen=_PERIOD_WINDOW)  # box µs between consecutive indices
         self._pulses_since_hbt = 0
         self._pulses_this_boot = 0
         self._stuck = False
@@ -505,6 +558,9 @@ class PulseBoxReader:
     def _run(self) -> None:
         try:
             self._loop()
+            # A candidate restart left pending has no more evidence coming: decide it now, so
+            # that a restart just before the end still delivers its pulses.
+            self._resolve(time.perf_counter_ns(), force=True, how="the reader stopped before more came")
         except BaseException as e:  # never silent: kept and logged
             self.error = e
             log.exception("pulse box reader %s failed", self.path)
@@ -575,7 +631,11 @@ class PulseBoxReader:
             if not data:
                 if not self._silent and host_ns - last_data > self.silence_timeout * 1e9:
                     self._silent = True
+                    # Nothing more is coming for a while, from the old sequence either: decide now.
+                    self._resolve(host_ns, force=True, how="nothing came after it (silence)")
                     self._event("silent", f"nothing received for {(host_ns - last_data) / 1e9:.1f} s (box hung?)", host_ns)
+                elif self._candidates:
+                    self._resolve(host_ns, force=False, how=f"nothing contradicted it for {self.restart_timeout:g} s")
                 continue
             if self._silent:
                 self._silent = False
@@ -583,16 +643,22 @@ class PulseBoxReader:
             last_data = host_ns
             self._count("bytes", len(data))
             buf += data
-            while True:
-                nl = buf.find(b"\n")
-                if nl < 0:
-                    break
-                line = bytes(buf[: nl + 1])
-                del buf[: nl + 1]
-                self._line(line, host_ns, wall_ns)
+            start = 0
+            while (nl := buf.find(b"\n", start)) >= 0:  # one pass; the buffer is cut once per read
+                self._line(bytes(buf[start : nl + 1]), host_ns, wall_ns)
+                start = nl + 1
+            if start:
+                del buf[:start]
             if len(buf) > _MAX_LINE:
-                self._bad(bytes(buf), "framing", f"more than {_MAX_LINE} bytes without a line end", host_ns)
-                buf.clear()
+                # Bytes before the last '$' are noise whatever follows (the parser resynchronises
+                # there), so a line that has just begun after a long run of garbage is kept.
+                cut = buf.rfind(b"$")
+                keep = 0 < cut and len(buf) - cut <= _MAX_LINE
+                self._bad(bytes(buf[: min(cut if keep else len(buf), 81)]), "framing",
+                          f"more than {_MAX_LINE} bytes without a line end", host_ns)  # fmt: skip
+                del buf[: cut if keep else len(buf)]
+            if self._candidates:
+                self._resolve(host_ns, force=False, how=f"nothing contradicted it for {self.restart_timeout:g} s")
 
     def _bad(self, line: bytes, reason: str, message: str, host_ns: int) -> None:
         with self._lock:
@@ -614,38 +680,129 @@ class PulseBoxReader:
             return
         if skipped:
             self._count("resynced")
-        if isinstance(msg, Pulse):
-            self._pulse(msg, host_ns, wall_ns)
-        elif isinstance(msg, Heartbeat):
-            self._heartbeat(msg, host_ns)
-        elif isinstance(msg, VersionInfo):
-            self._version(msg, host_ns)
-        else:
+        if isinstance(msg, Unknown):
             self._count("unknown")
             log.debug("pulse box %s: message of unknown type %s ignored", self.path, msg.type)
+        else:
+            self._message(_Held(msg, line, host_ns, wall_ns))
+
+    # ------------------------------------------------------------------ the sequence
+
+    def _period(self) -> float | None:
+        """The pulse period by the box clock (the median step between consecutive indices), if known."""
+        return statistics.median_low(self._steps) if self._steps else None
+
+    def _message(self, h: _Held) -> None:
+        """Accept a message that continues the sequence; hold one that contradicts it (module docstring)."""
+        msg = h.msg
+        if isinstance(msg, VersionInfo):
+            if not self._seen_traffic:
+                self._accept(h)
+            else:  # a $VER says "power-up": a new sequence that nothing before it constrains
+                self._hold(_Candidate("the box announced itself again ($VER): it powered up anew"), h)
+            return
+        conflict = self._seq.conflict(msg, None, strict=False)
+        if conflict is None:
+            if self._candidates:  # the old sequence goes on: whatever contradicted it was not the box
+                for c in self._candidates:
+                    self._drop(c, f"the old sequence went on ({_describe(msg)})")
+                self._candidates.clear()
+            self._accept(h)
+            return
+        period = self._period()
+        fits = [c for c in self._candidates if len(c.held) < _MAX_HELD and c.seq.conflict(msg, period, strict=True) is None]
+        if not fits:
+            self._hold(_Candidate(conflict), h)
+            return
+        # To the candidate with the most pulses (then the newest): a pulse continuing pulses is better
+        # evidence than a bare $VER, which any small index fits (a forged $VER inside a real restart's
+        # first pulses must not take them over).
+        c = max(fits, key=lambda x: (x.pulses, x.host_ns))
+        c.add(h)
+        if c.followers >= self.restart_confirm:
+            self._confirm(c, f"confirmed by the {c.followers} pulses that followed")
+
+    def _hold(self, c: _Candidate, h: _Held) -> None:
+        c.add(h)
+        if len(self._candidates) >= _MAX_CANDIDATES:
+            # The weakest goes (fewest pulses and lines, then the oldest): lone forged lines landing
+            # inside a real restart's first pulses must not push the restart out.
+            weakest = min(self._candidates, key=lambda x: (x.pulses, len(x.held), x.host_ns))
+            self._candidates.remove(weakest)
+            self._drop(weakest, "too many lines out of sequence at once")
+        self._candidates.append(c)
+        log.debug("pulse box %s: held as a possible restart (%s): %r", self.path, c.why, h.line)
+
+    def _drop(self, c: _Candidate, why: str) -> None:
+        """The candidate was not a restart: its lines are out-of-sequence lines (the caller unlists it)."""
+        self._count("out_of_sequence", len(c.held))
+        log.debug("pulse box %s: %d line(s) out of sequence (%s): %s", self.path, len(c.held), c.why, why)
+        for i, h in enumerate(c.held):
+            first = c.why if i == 0 else "it followed a line out of sequence"
+            self._bad(h.line, "sequence", f"{first}; not a restart: {why}", h.host_ns)
+
+    def _confirm(self, c: _Candidate, how: str) -> None:
+        """The box restarted at ``c``'s first line: drop the other candidates, then replay ``c`` as the new boot."""
+        for other in self._candidates:
+            if other is not c:
+                self._drop(other, "another restart was confirmed")
+        self._candidates.clear()
+        held = c.held
+        if isinstance(held[0].msg, VersionInfo):  # announced: "version", then "restart", as the box sent them
+            self._accept(held[0])
+            held = held[1:]
+        self._restart(f"{c.why}; {how}", c.host_ns)
+        for h in held:
+            self._accept(h)
+
+    def _resolve(self, now_ns: int, *, force: bool, how: str) -> None:
+        """Decide the candidates pending for ``restart_timeout`` (all of them if ``force``).
+
+        A candidate of two or more agreeing lines becomes a restart (the one with the most pulses
+        if several); lone lines are out of sequence. A live old sequence would have contradicted
+        it by now (a heartbeat a second at least); waiting longer only delays the new boot's pulses.
+        """
+        due = [c for c in self._candidates if force or now_ns - c.host_ns >= self.restart_timeout * 1e9]
+        if not due:
+            return
+        viable = [c for c in due if len(c.held) >= 2]
+        if viable:
+            self._confirm(max(viable, key=lambda c: (c.pulses, len(c.held), c.host_ns)), how)
+            return
+        for c in due:
+            self._candidates.remove(c)
+            self._drop(c, f"{how}, and nothing agreed with it")
 
     def _restart(self, why: str, host_ns: int) -> None:
         self._boot += 1
         self._count("restarts")
-        self._last_index = self._last_box_us = None
-        self._prev_hbt = None
+        self._seq = _Seq()
         self._pulses_since_hbt = self._pulses_this_boot = 0
         self._event("restart", f"{why} (boot {self._boot})", host_ns)
 
+    def _accept(self, h: _Held) -> None:
+        """Take a message into the established sequence, with its events (it fits: checked before)."""
+        msg = h.msg
+        if isinstance(msg, Pulse):
+            self._pulse(msg, h.host_ns, h.wall_ns)
+        elif isinstance(msg, Heartbeat):
+            self._heartbeat(msg, h.host_ns)
+        else:
+            self._version(msg, h.host_ns)
+        self._seen_traffic = True
+
     def _pulse(self, msg: Pulse, host_ns: int, wall_ns: int) -> None:
         self._count("pulses")
-        if self._last_index is not None:
-            if msg.index <= self._last_index:
-                self._restart(f"the pulse index went back from {self._last_index} to {msg.index}", host_ns)
-            elif self._last_box_us is not None and msg.box_us <= self._last_box_us:
-                self._restart(f"the box clock went back from {self._last_box_us} to {msg.box_us} µs", host_ns)
-            elif msg.index > self._last_index + 1:
-                n = msg.index - self._last_index - 1
+        last = self._seq.index
+        if last is not None:
+            if msg.index == last + 1:
+                self._steps.append(msg.box_us - self._seq.us)
+            elif msg.index > last + 1:
+                n = msg.index - last - 1
                 self._count("missing", n)
-                span = f"{self._last_index + 1}" if n == 1 else f"{self._last_index + 1}..{msg.index - 1}"
+                span = f"{last + 1}" if n == 1 else f"{last + 1}..{msg.index - 1}"
                 self._event("gap", f"{n} pulse line{'s' if n > 1 else ''} missing (index {span})", host_ns)
-        self._seen_traffic = True
-        self._last_index, self._last_box_us = msg.index, msg.box_us
+        self._seq.advance(msg)
         self._pulses_since_hbt += 1
         self._pulses_this_boot += 1
         if self._stuck:
@@ -655,15 +812,7 @@ class PulseBoxReader:
 
     def _heartbeat(self, msg: Heartbeat, host_ns: int) -> None:
         self._count("heartbeats")
-        prev = self._prev_hbt
-        if prev is not None and (msg.count < prev.count or msg.box_us <= prev.box_us):
-            what = "pulse count" if msg.count < prev.count else "clock"
-            self._restart(f"the heartbeat's {what} went back", host_ns)
-            prev = None
-        elif self._last_index is not None and msg.count <= self._last_index:
-            self._restart(f"the heartbeat's count {msg.count} is below the last pulse index {self._last_index}", host_ns)
-            prev = None
-        self._seen_traffic = True
+        prev = self._seq.hbt
         if msg.status != self._status and msg.status not in ("OK", "STUCK"):
             self._event("status", f"unknown heartbeat status {msg.status!r}", host_ns)
         self._status = msg.status
@@ -685,7 +834,7 @@ class PulseBoxReader:
         elif self._stuck and prev is not None and msg.count > prev.count:
             self._stuck = False
             self._event("unstuck", f"the box counts again (count {msg.count})", host_ns, logging.INFO)
-        self._prev_hbt = msg
+        self._seq.advance(msg)
         self.last_heartbeat = msg
         self._pulses_since_hbt = 0
 
@@ -699,6 +848,122 @@ class PulseBoxReader:
             host_ns,
             logging.INFO if not note else logging.WARNING,
         )
-        if self._seen_traffic:
-            self._restart("the box announced itself again ($VER): it powered up anew", host_ns)
-        self._seen_traffic = True
+
+
+# --------------------------------------------------------------------------- sequence tracking
+
+_MAX_STEP = 4  # a candidate restart's next pulse: at most this many indices on (3 lines lost)
+_MAX_CANDIDATES = 4  # candidate restarts pending at once
+_MAX_HELD = 64  # lines held per candidate (a flood of agreeing lines cannot grow it without bound)
+_PERIOD_WINDOW = 16  # steps between consecutive indices the period is the median of
+
+
+def _describe(msg: Message) -> str:
+    if isinstance(msg, Pulse):
+        return f"pulse {msg.index} at {msg.box_us} µs"
+    if isinstance(msg, Heartbeat):
+        return f"heartbeat count {msg.count} at {msg.box_us} µs"
+    return type(msg).__name__
+
+
+@dataclass(slots=True)
+class _Held:
+    """A valid line as it arrived, kept until it is known to belong to the box's sequence."""
+
+    msg: Pulse | Heartbeat | VersionInfo
+    line: bytes
+    host_ns: int
+    wall_ns: int
+
+
+class _Seq:
+    """Where one boot's messages stand: its last pulse, its last heartbeat, which came last."""
+
+    __slots__ = ("hbt", "hbt_last", "index", "us")
+
+    def __init__(self) -> None:
+        self.index: int | None = None  # the last pulse
+        self.us: int = 0
+        self.hbt: Heartbeat | None = None
+        self.hbt_last = False  # the heartbeat came after the last pulse
+
+    def advance(self, msg: Pulse | Heartbeat | VersionInfo) -> None:
+        if isinstance(msg, Pulse):
+            self.index, self.us, self.hbt_last = msg.index, msg.box_us, False
+        elif isinstance(msg, Heartbeat):
+            self.hbt, self.hbt_last = msg, True
+        # a $VER starts a sequence: nothing to remember
+
+    def conflict(self, msg: Pulse | Heartbeat, period: float | None, *, strict: bool) -> str | None:
+        """Why ``msg`` cannot come next in this sequence (``None``: it can).
+
+        Loose (the established sequence): index and clock forward, any jump allowed, since the
+        box's own gaps (lost lines, a link drop while it counts on, a stuck input) jump too.
+        A pulse is checked against the last pulse only, not the heartbeat, and a heartbeat
+        against whichever came last, so that one forged line ahead cannot make every real line
+        after it look out of sequence for long. Strict (a candidate restart's next line):
+        also close: a pulse at most ``_MAX_STEP`` indices on and its clock no more than two
+        periods beyond those steps (extra and missed edges), a heartbeat count likewise.
+        """
+        h = self.hbt if (self.hbt_last or self.index is None) else None
+        if isinstance(msg, Pulse):
+            if self.index is not None:
+                if msg.index <= self.index:
+                    return f"the pulse index went back from {self.index} to {msg.index}"
+                if msg.box_us <= self.us:
+                    return f"the box clock went back from {self.us} to {msg.box_us} µs"
+            if not strict:
+                return None
+            if h is not None:
+                if msg.index < h.count or msg.box_us < h.box_us:
+                    return "the pulse does not follow the heartbeat"
+                step, ref_us = msg.index - h.count + 1, h.box_us
+            elif self.index is not None:
+                step, ref_us = msg.index - self.index, self.us
+            else:  # only a $VER so far: a box just powered up numbers its pulses from 0
+                return None if msg.index < _MAX_STEP else f"pulse {msg.index} right after a power-up"
+            if step > _MAX_STEP:
+                return f"the pulse index jumped by {step}"
+            if period is not None and msg.box_us - ref_us > (step + 2) * period:
+                return f"the box clock jumped by {msg.box_us - ref_us} µs"
+            return None
+        if self.index is not None:
+            if msg.count <= self.index:
+                return f"the heartbeat's count {msg.count} is not above the last pulse index {self.index}"
+            if msg.box_us < self.us:
+                return f"the heartbeat's clock went back from {self.us} to {msg.box_us} µs"
+        if h is not None:
+            if msg.count < h.count:
+                return f"the heartbeat's pulse count went back from {h.count} to {msg.count}"
+            if msg.box_us <= h.box_us:
+                return f"the heartbeat's clock went back from {h.box_us} to {msg.box_us} µs"
+        if strict:
+            expected = h.count if h is not None else (self.index + 1 if self.index is not None else 0)
+            if msg.count - expected > _MAX_STEP:
+                return f"the heartbeat's count jumped to {msg.count}"
+        return None
+
+
+@dataclass(slots=True)
+class _Candidate:
+    """A possible restart: the line that contradicted the sequence, and the lines that continued it."""
+
+    why: str
+    seq: _Seq = field(default_factory=_Seq)
+    held: list[_Held] = field(default_factory=list)
+    pulses: int = 0
+
+    def add(self, h: _Held) -> None:
+        self.held.append(h)
+        self.seq.advance(h.msg)
+        if isinstance(h.msg, Pulse):
+            self.pulses += 1
+
+    @property
+    def host_ns(self) -> int:
+        return self.held[0].host_ns
+
+    @property
+    def followers(self) -> int:
+        """Pulses that came after the first line (the evidence a restart needs)."""
+        return self.pulses - isinstance(self.held[0].msg, Pulse)
