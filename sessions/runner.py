@@ -552,10 +552,12 @@ def take_facts(path: Path, manifest: dict | None = None) -> dict[str, Any]:
     duration = None
     if m.get("stopped_host_ns") and m.get("started_host_ns"):
         duration = round((m["stopped_host_ns"] - m["started_host_ns"]) / 1e9, 3)
-    verified = verify(path).ok if m.get("state") in ("ready", "recovered") else None
+    report = verify(path) if m.get("state") in ("ready", "recovered") else None
+    verified = None if report is None else report.usable  # damaged whole records: usable, and said in the warnings
     error = (manifest or {}).get("error")
     sync = m.get("sync") or {}
     warnings = list(m.get("warnings") or []) + [f"sync: {w}" for w in sync.get("warnings") or []]
+    warnings += [f"damaged: {line}" for line in (report.damage_lines() if report is not None else [])]
     return {"state": m.get("state"), "duration_s": duration, "verdict": sync.get("verdict"), "bound_s": sync.get("bound_s"),
             "verified": verified, "warnings": warnings, "error": error}  # fmt: skip
 

@@ -22,6 +22,8 @@ from rig.store.records import (
     RecordWriter,
     read_index,
     recover,
+    scan_damage,
+    scan_records,
 )
 
 
@@ -252,3 +254,30 @@ def test_close_during_iteration(tmp_path: Path) -> None:
     for _rec in r:
         break
     r.close()
+
+
+def test_scan_damage_locates_bad_records_and_counts_them(tmp_path: Path) -> None:
+    path = tmp_path / "packets.rec"
+    payloads = [bytes([i]) * 100 for i in range(50)]
+    offsets = _write(path, payloads)
+    assert scan_damage(path).intact and scan_damage(path).valid_records == 50
+    data = bytearray(path.read_bytes())
+    data[offsets[10] + RECORD_HEADER_SIZE + 7] ^= 0x01  # a payload bit: the header still says where the next record is
+    data[offsets[30] + 5] ^= 0x01  # a length bit: it does not
+    data[offsets[31] + RECORD_HEADER_SIZE] ^= 0x01  # and the record after it: one region of two records
+    data[offsets[49] + RECORD_HEADER_SIZE + 99] ^= 0x01  # the last record: what a reader calls a torn tail
+    path.write_bytes(bytes(data))
+    scan = scan_damage(path)
+    assert scan.valid_records == 46 and len(scan.regions) == 3
+    a, b, c = scan.regions
+    assert (a.offset, a.length, a.valid_before, a.records, a.record_offsets, a.at_end) == (
+        offsets[10], offsets[11] - offsets[10], 10, 1, (offsets[10],), False)
+    assert (b.offset, b.length, b.valid_before, b.records, b.at_end) == (offsets[30], offsets[32] - offsets[30], 29, None, False)
+    assert (c.offset, c.valid_before, c.records, c.at_end) == (offsets[49], 46, 1, True)
+    with scan_records(path, resync=True) as records:  # the same from a scan already made
+        assert records.damage() == scan
+    idx = read_index(path, verify_crc=True, resync=True)  # every valid record, none of the bad ones
+    assert list(idx.offset) == [o for i, o in enumerate(offsets) if i not in (10, 30, 31, 49)]
+    with pytest.raises(RecordFileError):
+        read_index(path, verify_crc=True)
+

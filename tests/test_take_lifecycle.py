@@ -105,6 +105,7 @@ def test_finalize_writes_motion_sync_and_checksums(finalized):
                 "audio/blocks.rec", "sync.npz", "sync.json", EVENTS):
         assert rel in listed and len(m["files"][rel]["sha256"]) == 64
     assert MANIFEST not in listed
+    assert m["files"]["mocap/packets.rec"]["records"] == m["mocap"]["datagrams"]  # what verify localizes damage with
     assert m["audio_summary"]["sync_edges"] > 100 and m["mocap"]["fps"] == 120.0
     report = verify(take_dir)
     assert report.ok, report.problems

@@ -53,7 +53,8 @@ def read_block_log(path: str | os.PathLike[str]) -> np.ndarray:
     """All complete records of a block log as a :data:`BLOCK_DTYPE` structured array.
 
     Works on a log still being written or left by ``kill -9`` (a torn tail is ignored, as
-    :func:`rig.store.read_index` does). Raises :class:`BlockLogError` if the file is not an
+    :func:`rig.store.read_index` does; every record's CRC is checked and a corrupt one skipped,
+    logged). Raises :class:`BlockLogError` if the file is not an
     ``audio-blocks`` record file or a payload is not :data:`BLOCK_STRUCT`-sized.
     """
     path = Path(path)
@@ -61,7 +62,7 @@ def read_block_log(path: str | os.PathLike[str]) -> np.ndarray:
         kind = reader.kind
     if kind != BLOCK_LOG_KIND:
         raise BlockLogError(f"{path}: record kind is {kind!r}, not {BLOCK_LOG_KIND!r}")
-    idx = read_index(path)
+    idx = read_index(path, verify_crc=True, resync=True)  # a bad record (flipped bit) costs itself, never a wrong value
     n = len(idx.offset)
     out = np.zeros(n, BLOCK_DTYPE)
     if n == 0:

@@ -148,7 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     take = rooms.add_parser("take", help="a take on disk: info, verify, recover")
     take_commands = take.add_subparsers(dest="command", required=True)
-    for name, text in (("info", "print a summary of a take"), ("verify", "check every file against the manifest"),
+    for name, text in (("info", "print a summary of a take"),
+                       ("verify", "check take.json and every file against it; exit 0: ok, or usable with damaged records "
+                                  "(listed); 1: failed; 2: not a take"),
                        ("recover", "after a crash: keep every complete record, mark recovered, finalize")):
         cmd = take_commands.add_parser(name, help=text)
         cmd.add_argument("path", metavar="PATH", help="the take directory")

@@ -8,7 +8,14 @@ import sys
 
 
 def take_command(args: argparse.Namespace) -> int:
-    """``rig take info|verify|recover PATH [--json]``: a readable summary, or JSON; exit 1 on problems."""
+    """``rig take info|verify|recover PATH [--json]``: a readable summary, or JSON.
+
+    ``verify`` prints ``status``: ``ok`` (every file as finalized), ``damaged`` (usable: only
+    whole records of record files are bad, listed under ``damaged`` with their byte offsets;
+    the consumers open it with a warning) or ``failed`` (``problems``). Exit status: 0 for ok
+    and for damaged (the take is usable; the output says what it lost), 1 for failed (or any
+    problem), 2 when the path is not a take or recover refuses it.
+    """
     from rig.take import lifecycle
 
     try:
@@ -19,7 +26,9 @@ def take_command(args: argparse.Namespace) -> int:
             report = lifecycle.verify(args.path)
             if not report.ok and report.problems and "is not a take" in report.problems[0]:
                 raise lifecycle.TakeError(report.problems[0])
-            out = {"path": args.path, "ok": report.ok, "checked": report.checked, "problems": report.problems}
+            out = {"path": args.path, "status": report.status, "summary": report.summary(), "ok": report.ok,
+                   "usable": report.usable, "checked": report.checked, "damaged_records": report.damaged_records,
+                   "damaged": report.damage_lines() if not args.json else report.damaged, "problems": report.problems}  # fmt: skip
             problems = report.problems
         else:
             lifecycle.recover(args.path, force=getattr(args, "force", False))
@@ -36,6 +45,10 @@ def take_command(args: argparse.Namespace) -> int:
                 print(f"{key}:" + ("" if value else " none"))
                 for item in value:
                     print(f"  - {item}")
+            elif isinstance(value, dict):
+                print(f"{key}:" + ("" if value else " none"))
+                for k, v in value.items():
+                    print(f"  {k}: {v}")
             else:
                 print(f"{key}: {value}")
     return 1 if problems else 0

@@ -43,10 +43,10 @@ def encode_pulse(index: int, box_us: int, boot: int = 0) -> bytes:
 
 
 def read_pulse_log(path: str | Path) -> np.ndarray:
-    """Every complete pulse record as a :data:`PULSE_DTYPE` array (a torn tail is left out)."""
+    """Every complete pulse record as a :data:`PULSE_DTYPE` array (a torn tail is left out, a corrupt record skipped)."""
     path = Path(path)
     rows = []
-    with RecordReader(path) as reader:
+    with RecordReader(path, resync=True) as reader:  # a corrupt record (flipped bit) costs itself, logged
         if reader.kind != KIND:
             raise PulseLogError(f"{path}: record kind {reader.kind!r}, expected {KIND!r}")
         for record in reader:

@@ -17,6 +17,7 @@ Use::
             ...
         r.truncated_at, r.complete_records
     idx = read_index(path)              # numpy arrays: idx.offset, idx.length, idx.recv_ns, idx.wall_ns
+    damage = scan_damage(path)          # which bytes are not valid records, how many records they held
     with scan_records(path) as scan:    # every record located, CRCs checked, the file kept mapped
         scan.offset, scan.length, scan.recv_ns, scan.buffer
 
@@ -80,8 +81,11 @@ __all__ = [
     "RecordWriter",
     "RecoveryReport",
     "RecordScan",
+    "DamageScan",
+    "DamagedRegion",
     "read_index",
     "recover",
+    "scan_damage",
     "scan_records",
 ]
 
@@ -507,7 +511,7 @@ def _chained_prefix(
     return cand[:k], lengths[:k], heads["recv_ns"][:k].astype(np.int64), heads["wall_ns"][:k].astype(np.int64), resume
 
 
-def read_index(path: str | os.PathLike[str], *, verify_crc: bool = False) -> RecordIndex:
+def read_index(path: str | os.PathLike[str], *, verify_crc: bool = False, resync: bool = False) -> RecordIndex:
     """Offsets, payload lengths and times of all complete records, as int64 numpy arrays.
 
     Fast path: numpy finds every sync word in the memory-mapped file and gathers the headers;
@@ -519,9 +523,11 @@ def read_index(path: str | os.PathLike[str], *, verify_crc: bool = False) -> Rec
     structure only; ``verify_crc=True`` walks the whole file with the reader's loop instead,
     checking every CRC. Measured for 1 M records of 200 B (228 MB, page cache warm): fast path
     0.41 s, ``verify_crc=True`` 0.97 s, full ``RecordReader`` iteration with payloads 1.6 s.
+    ``resync=True``: corruption is skipped (and logged) as :class:`RecordReader` does, so with
+    ``verify_crc=True`` a bad record costs only itself (the index holds every valid record).
     """
     path = Path(path)
-    with RecordReader(path) as reader:
+    with RecordReader(path, resync=resync) as reader:
         mm, size, start = reader._mm, reader.size, reader._start
         empty = np.zeros(0, np.int64)
         offsets, lengths, recv, wall, resume = empty, empty, empty, empty, start
@@ -565,6 +571,13 @@ class RecordScan:
 
     def __len__(self) -> int:
         return len(self.offset)
+
+    def damage(self) -> "DamageScan":
+        """What :func:`scan_damage` says of this file (from this scan: its records are not read again)."""
+        spans = list(self.skipped_regions)
+        if self.truncated_at is not None:
+            spans.append((self.truncated_at, self.size - self.truncated_at))
+        return _damage_scan(self.path, self.kind, self.size, self.offset, spans, self._reader._mm)
 
     def payload(self, i: int) -> bytes:
         """Record ``i``'s payload (a copy)."""
@@ -642,3 +655,81 @@ def scan_records(path: str | os.PathLike[str], *, resync: bool = False) -> Recor
     except BaseException:
         reader.close()
         raise
+
+
+@dataclass(frozen=True)
+class DamagedRegion:
+    """Bytes of a record file that do not read as valid records (see :func:`scan_damage`).
+
+    ``offset``/``length``: the region, from the first byte of the first bad record to the
+    next valid record (or the end of the file: ``at_end``). ``valid_before``: valid records
+    before it. ``records``: how many records the region held, when their headers still chain
+    from ``offset`` to exactly its end (a flipped payload or CRC bit: the header is intact);
+    ``None`` when they do not (a flipped sync word or length field), and ``record_offsets``
+    their header offsets when known.
+    """
+
+    offset: int
+    length: int
+    valid_before: int
+    records: int | None
+    record_offsets: tuple[int, ...]
+    at_end: bool
+
+
+@dataclass(frozen=True)
+class DamageScan:
+    """Every record of a file CRC-checked, with the regions that are not valid records."""
+
+    path: Path
+    kind: str
+    size: int
+    valid_records: int
+    regions: tuple[DamagedRegion, ...]
+
+    @property
+    def intact(self) -> bool:
+        return not self.regions
+
+
+def _chained_records(mm: mmap.mmap, off: int, end: int, limit: int = 1 << 20) -> tuple[int, ...] | None:
+    """Offsets of the record headers that chain from ``off`` to exactly ``end`` (structure only), or None."""
+    out = []
+    while off < end and len(out) < limit:
+        if off + RECORD_HEADER_SIZE > end:
+            return None
+        sync, n, _recv, _wall, _crc = _RECORD_HEADER.unpack_from(mm, off)
+        if sync != SYNC or n > MAX_PAYLOAD or off + RECORD_HEADER_SIZE + n > end:
+            return None
+        out.append(off)
+        off += RECORD_HEADER_SIZE + n
+    return tuple(out) if off == end and out else None
+
+
+def scan_damage(path: str | os.PathLike[str]) -> DamageScan:
+    """Read a record file with ``resync=True`` and say which regions are not valid records.
+
+    Every valid record's CRC is checked (the reader's loop); the skipped regions and a defect
+    running to the end of the file (what the reader calls a torn tail) become
+    :class:`DamagedRegion` entries, each with the number of records it held when that can be
+    told from the headers. Whether a region at the end is a torn tail (a writer that died) or
+    damage to complete records is for the caller to decide, from what it knew of the file
+    (e.g. the record count a take's manifest kept). Raises :class:`RecordFileError` when the
+    file header is unreadable (nothing in the file can be trusted then).
+    """
+    path = Path(path)
+    with RecordReader(path, resync=True) as reader:
+        offsets = [r[0] for r in reader._iter_from(reader._start, with_payload=False)]
+        spans = list(reader.skipped_regions)
+        if reader.truncated_at is not None:
+            spans.append((reader.truncated_at, reader.size - reader.truncated_at))
+        return _damage_scan(path, reader.kind, reader.size, np.asarray(offsets, np.int64), spans, reader._mm)
+
+
+def _damage_scan(path: Path, kind: str, size: int, valid: np.ndarray, spans: list[tuple[int, int]], mm: mmap.mmap) -> DamageScan:
+    regions = []
+    for off, length in spans:
+        chain = _chained_records(mm, off, off + length)
+        regions.append(DamagedRegion(off, length, int(np.searchsorted(valid, off)), None if chain is None else len(chain),
+                                     chain or (), off + length == size))  # fmt: skip
+    return DamageScan(path, kind, size, int(len(valid)), tuple(regions))

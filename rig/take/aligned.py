@@ -32,8 +32,12 @@ a Motive restart, placed by its receive times on the frame grid), with
 ``method="host_clock"``, ``verdict="unlocked"``, no audio positions, and
 :data:`NO_SYNC_WARNING` in the warnings.
 
-Only ``ready`` and ``recovered`` takes open, and (unless ``verify_files=False``) only when every
-file still matches its checksum: :class:`TakeNotReadyError` says why not.
+Only ``ready`` and ``recovered`` takes open, and (unless ``verify_files=False``) only when
+:func:`rig.take.lifecycle.verify` finds it usable: every file still matches its checksum, or the
+only damage is to whole records of record files (a bad record costs that record; e.g. a flipped
+bit in ``packets.rec`` after finalize). Such a take opens with a logged warning that counts the
+damaged records, in :attr:`AlignedTake.warnings` too, and :attr:`AlignedTake.damaged` says which.
+Anything else is :class:`TakeNotReadyError`, which says why.
 """
 
 from __future__ import annotations
@@ -102,6 +106,7 @@ class AlignedTake:
     performers: dict[str, PerformerMotion]
     cast: dict[str, dict[str, Any]]
     warnings: list[str] = field(default_factory=list)
+    damaged: dict[str, list[dict]] = field(default_factory=dict)  # verify's damaged records: {file: [regions]}
 
     @property
     def fps(self) -> float:
@@ -176,12 +181,20 @@ def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True)
     if state not in READY_STATES:
         raise TakeNotReadyError(f"{path}: the take is {state!r}, not ready: "
                                 + ("`rig take recover` finalizes it" if state in ("recording", "stopped") else "it cannot be used"))  # fmt: skip
+    warnings: list[str] = []
+    damaged: dict[str, list[dict]] = {}
     if verify_files:
         report = verify(path)
-        if not report.ok:
+        if not report.usable:
             raise TakeNotReadyError(f"{path}: the take failed verification: {'; '.join(report.problems[:3])}")
+        if report.damaged:  # whole records lost: the rest of the take is sound, so it is used, and says so
+            damaged = report.damaged
+            lines = report.damage_lines()
+            text = (f"{report.damaged_records} damaged record(s) in {', '.join(damaged)} (the take is used without them): "
+                    + "; ".join(lines[:3]) + (f"; and {len(lines) - 3} more" if len(lines) > 3 else ""))  # fmt: skip
+            warnings.append(text)
+            log.warning("%s: %s", path, text)
     motion_file = path / "mocap" / "motion.npz"
-    warnings: list[str] = []
     if (path / "sync.json").exists() or not motion_file.exists():
         sync = SyncMap.load(path)
     else:
@@ -201,7 +214,7 @@ def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True)
                 performers[asset] = _performer(npz, asset, owner.get(asset), sync, keys)
     else:
         warnings.append("the take has no motion (mocap/motion.npz)")
-    return AlignedTake(path, manifest, sync, performers, cast, warnings)
+    return AlignedTake(path, manifest, sync, performers, cast, warnings, damaged)
 
 
 def _counted_sync(motion_file: Path, manifest: dict) -> SyncMap:

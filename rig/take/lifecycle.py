@@ -12,6 +12,7 @@
     take.stop()                                  # state "stopped", stop times
     manifest = finalize(take.path)               # motion.npz, sync.npz/json, checksums → "ready"
     verify(take.path).ok                         # every listed file as finalize saw it
+    verify(take.path).status                     # "ok" | "damaged" (bad records cost only themselves) | "failed"
     recover(path)                                # after kill -9 / power loss → "recovered", finalized
     read_audio(take.path, a, b)                  # audio positions a..b (sync map's audio_sample), any segment
 
@@ -33,7 +34,11 @@
     software            {"name": "talking-hands-rig", "version": rig.__version__}
     --- written by finalize:
     finalized_utc
-    files               {relative path: {"size": bytes, "sha256": hex}} of every file but take.json
+    files               {relative path: {"size": bytes, "sha256": hex}} of every file but take.json; a record file
+                        (``*.rec``) also has ``"records"``: its valid records, and ``"bad_regions"``:
+                        [[offset, length, records or null], ...] if some of it did not read back (finalize
+                        read around it):
+                        what :func:`verify` localizes later damage with
     motion              {"frames": {performer: n}, "performers": [...], "malformed": n} or null
     mocap               {"datagrams": n, "frames": n, "fps": f, "fps_source": ...} or null
     audio_summary       {"sample_rate", "channels", "frames", "seconds", "blocks", "overflows", "sync_edges", "ltc_frames",
@@ -50,6 +55,15 @@
 ``events.jsonl`` is an append-only journal: one JSON object a line, ``{"utc", "host_ns",
 "kind", ...}``, flushed per line. It is checksummed as of finalize; :func:`verify` accepts
 later appended lines (the listed prefix must still match), any other file must match exactly.
+
+Damage (a flipped bit on a disk, a bad copy): every record of a record file has its own CRC,
+so a bad record costs that record. :func:`verify` scans a record file whose checksum no
+longer matches and, when the damage is confined to whole records (the count finalize kept
+is accounted for), reports it as ``damaged`` (which records, at which byte offsets) instead of
+failing; the take stays usable with a warning (:func:`rig.take.aligned.open_aligned`).
+Readers skip bad records (``resync``). A lost or unreadable ``mocap/stream.json`` is
+re-derived from the datagrams at finalize (:func:`rig.take.motion.read_stream_info`), with a
+warning saying what.
 
 Recorder segments: a recorder that crashes during a take is restarted by the supervisor
 into ``<role>/segment-1/``, ``segment-2/`` ... (segment 0 is ``<role>/`` itself; order by the
@@ -95,13 +109,14 @@ import numpy as np
 import rig
 from rig.natnet.decode import frame_number_of, frame_suffix_of
 from rig.natnet.errors import NatNetDecodeError
-from rig.natnet.version import Version
 from rig.store import InvalidNameError, RecordFileError, RecordReader, create_take_dir, validate_name
 from rig.store import recover as recover_records
+from rig.store.records import DamageScan, scan_damage
 
 from .audio_files import AUDIO_DIR, AUDIO_FILE, AudioSegment, audio_segments, read_audio, read_column
 from .audio_files import _scan as _scan_audio
-from .motion import MOTION, PACKETS, SEGMENT_PREFIX, STREAM, MocapScan, finalize_motion, scan_mocap, segment_dirs, start_finalize_motion
+from .motion import (MOTION, PACKETS, SEGMENT_PREFIX, MocapScan, finalize_motion, read_stream_info, scan_mocap, segment_dirs,
+                     start_finalize_motion)
 from .journal import device_fault_warnings, read_events
 from .sync import AudioLog, MocapLog, PulseLog, SyncInputs, compute_sync_map
 
@@ -371,10 +386,10 @@ def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str], s
     if scan is not None and [Path(s.path) for s in scan.segments] == [Path(p) for p in segment_paths]:
         frame_log = scan.frame_log()
     for s_i, segment in enumerate(segment_paths):
-        stream = json.loads((segment / STREAM).read_text(encoding="utf-8")) if (segment / STREAM).exists() else {}
-        base = Version.parse(stream["natnet_version"]) if stream.get("natnet_version") else None
-        changes = sorted((int(i), Version.parse(v)) for i, v in stream.get("version_changes", []))  # this segment's indices
-        clock = clock or stream.get("clock_frequency")
+        stream = read_stream_info(segment)  # re-derived from the datagrams when stream.json is unreadable
+        base = stream.natnet_version
+        changes = stream.version_changes  # this segment's indices
+        clock = clock or stream.clock_frequency
         if frame_log is not None:
             entry = frame_log[s_i]
             if entry["open_error"] is not None:
@@ -635,7 +650,21 @@ def _audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_job=No
             name = AUDIO_FILE if directory == audio else f"{rel}/{AUDIO_FILE}"
             warnings.append(f"{name} holds {file.frames} frames, the block log {int(blocks['frames'].sum())}")
         # The file's frame i is stream sample first_recorded_sample + i; each process's stream counts from its own origin.
-        first = blocks["first_sample"].astype(np.int64) - int(blocks["first_sample"][0])
+        origin = int(blocks["first_sample"][0])
+        damage = _block_log_damage(directory / BLOCK_LOG)
+        if any(not r.at_end for r in damage):  # a torn tail alone is recover's (and verify's) to report
+            lost_head = any(r.valid_before == 0 for r in damage)
+            lost_tail = any(r.at_end for r in damage)
+            note = f"{rel}/{BLOCK_LOG}: {len(damage)} damaged region(s) skipped (their blocks' timing is lost, not their samples)"
+            if lost_head and file is not None and not lost_tail:
+                # The first record is gone: counting from the next one would shift every position by the lost
+                # blocks' frames. The file ends where the last block ends, so count back from there.
+                origin = int(blocks["first_sample"][-1]) + int(blocks["frames"][-1]) - file.frames
+                note += "; the first block's record is among them: positions counted back from the last block"
+            elif lost_head:
+                note += "; the first block's record is among them and the file's end cannot place it: positions may be off"
+            warnings.append(f"audio: {note}")
+        first = blocks["first_sample"].astype(np.int64) - origin
         if file is not None:
             first += file.first_position
         if parts_first:
@@ -687,6 +716,14 @@ def _audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_job=No
     a = AudioLog(int(sample_rate), np.concatenate(parts_first), np.concatenate(parts_frames), np.concatenate(parts_host),
                  np.concatenate(parts_overflow), edges, ltc=ltc, block_delay_ns=np.concatenate(parts_delay))  # fmt: skip
     return a, summary
+
+
+def _block_log_damage(path: Path) -> list:
+    """The regions of an audio block log that do not read back (:func:`rig.store.records.scan_damage`)."""
+    try:
+        return list(scan_damage(path).regions)
+    except (RecordFileError, OSError):
+        return []  # read_block_log says what is wrong with it
 
 
 def sample_rate_hint(manifest: dict) -> int:
@@ -777,6 +814,10 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
                 if not (d / main).exists():
                     warnings.append(f"{role}: {d.relative_to(take_dir).as_posix()} has no {main}")
     found = {"mocap": _segments_of(take_dir, "mocap", PACKETS), "pulse": _segments_of(take_dir, "pulse", PULSE_EVENTS)}
+    for segment in found["mocap"]:  # a lost stream.json: the motion decodes all the same, the take says from what
+        note = read_stream_info(segment).note
+        if note is not None:
+            warnings.append(f"mocap: {_rel(segment)}/{note}")
 
     # The other core: checksums of the recorders' files and the sync channel's edges, while the
     # motion decodes here (hashlib and numpy release the GIL). Each result is used only if it
@@ -800,6 +841,15 @@ def finalize(take_dir: str | os.PathLike[str]) -> dict:
         if scan is not None:
             scan.close()
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _scanned_damage(take_dir: Path, rel: str, scan: MocapScan | None) -> DamageScan:
+    """:func:`rig.store.records.scan_damage` of a take's record file; a packets.rec the mocap scan read is not read again."""
+    path = take_dir / rel
+    for seg in scan.segments if scan is not None else ():
+        if seg.path / PACKETS == path and seg.scan is not None and seg.packets_stat == _stat_key(path):
+            return seg.scan.damage()
+    return scan_damage(path)
 
 
 def _inputs(manifest: dict, mocap_log: MocapLog, audio_log: AudioLog, pulses: PulseLog | None) -> SyncInputs:
@@ -904,6 +954,11 @@ def _finalize(take_dir: Path, manifest: dict, warnings: list[str], segments: dic
     for rel in rels:
         path = take_dir / rel
         files[rel] = {"size": path.stat().st_size, "sha256": _checksum(path, hashes.get(rel))}
+        if rel.endswith(".rec"):  # what verify localizes later damage with (each record has its own CRC)
+            try:
+                files[rel].update(_record_entry(_scanned_damage(take_dir, rel, scan), (manifest.get("files") or {}).get(rel)))
+            except (RecordFileError, OSError) as exc:  # an unreadable header: verify says so, nothing to count
+                log.warning("%s: %s: %s", take_dir, rel, exc)
     manifest.update(
         state="recovered" if manifest["state"] == "recovered" else "ready", finalized_utc=_utc(time.time_ns()),
         files=files, motion=motion, mocap=mocap_summary, audio_summary=audio_summary, sync=sync, warnings=warnings,
@@ -918,16 +973,212 @@ def _finalize(take_dir: Path, manifest: dict, warnings: list[str], segments: dic
 
 @dataclass
 class VerifyReport:
+    """What :func:`verify` found: ``status`` is ``"ok"``, ``"damaged"`` or ``"failed"``.
+
+    * ``ok``: every listed file is as finalize saw it and every record reads back;
+    * ``usable`` (``status == "damaged"`` when not ``ok``): no problem but ``damaged``
+      records: bad records in record files that cost those records only (each record has
+      its own CRC; the rest of the file checks out and the count the manifest kept at
+      finalize is accounted for). The take is used as it is, with a warning;
+    * otherwise ``problems`` says what failed: a missing or resized file, a checksum the
+      record CRCs cannot explain (audio samples, motion.npz, sync files, JSON), a torn tail,
+      an unreadable file header, a malformed take.json.
+
+    ``damaged``: ``{file: [{"offset", "bytes", "records", "first_record", "record_offsets", "since"}, ...]}``,
+    one entry a damaged region: its byte offset and length, how many records it held
+    (``None``: at least one, the headers no longer say), the 0-based number of the first
+    (``None`` when an earlier region's count is not known), their byte offsets when known,
+    and ``since``: ``"at finalize"`` (finalize already read around it) or ``"after finalize"``.
+    """
+
     ok: bool
     problems: list[str] = field(default_factory=list)
     checked: int = 0  # files checked against the manifest
+    damaged: dict[str, list[dict]] = field(default_factory=dict)
 
     def __bool__(self) -> bool:
         return self.ok
 
+    @property
+    def usable(self) -> bool:
+        """No problem: intact, or damaged in whole records only."""
+        return not self.problems
+
+    @property
+    def status(self) -> str:
+        return "ok" if self.ok else "damaged" if self.usable else "failed"
+
+    @property
+    def damaged_records(self) -> int:
+        """Records lost to damage (a region whose count is unknown counts as one: at least that many)."""
+        return sum(r["records"] or 1 for regions in self.damaged.values() for r in regions)
+
+    def damage_lines(self) -> list[str]:
+        """One line a damaged region: ``"mocap/packets.rec: record 93 at byte 991234 (10748 bytes) damaged after finalize"``."""
+        out = []
+        for rel, regions in self.damaged.items():
+            for r in regions:
+                n = r["records"]
+                what = (f"record {r['first_record']}" if n == 1 and r["first_record"] is not None else
+                        f"records {r['first_record']}-{r['first_record'] + n - 1}" if n and r["first_record"] is not None else
+                        f"{n} records" if n else "at least 1 record")  # fmt: skip
+                out.append(f"{rel}: {what} at byte {r['offset']} ({r['bytes']} bytes) damaged {r['since']}")
+        return out
+
+    def summary(self) -> str:
+        """``"ok"``, ``"usable: 1 damaged record in 1 file (mocap/packets.rec)"`` or ``"failed: N problem(s)"``."""
+        if self.ok:
+            return f"ok: {self.checked} files as finalized"
+        if self.usable:
+            n = self.damaged_records
+            return f"usable: {n} damaged record{'s' if n != 1 else ''} in {len(self.damaged)} file(s) ({', '.join(self.damaged)})"
+        return f"failed: {len(self.problems)} problem(s)"
+
+    def __str__(self) -> str:
+        return "\n".join([self.summary()] + [f"  damaged: {line}" for line in self.damage_lines()]
+                         + [f"  problem: {p}" for p in self.problems])  # fmt: skip
+
+
+_SHA256_HEX = frozenset("0123456789abcdef")
+
+
+def _is_count(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _entry_problem(take_dir: Path, rel: Any, entry: Any) -> str | None:
+    """What is wrong with one ``files`` entry of a manifest (a crafted one must not reach outside the take), or None."""
+    where = f"{MANIFEST}: files[{rel!r}]"
+    if not isinstance(rel, str) or not rel or "\\" in rel or "\0" in rel:
+        return f"{where}: not a relative path"
+    parts = rel.split("/")
+    if rel.startswith("/") or (len(rel) > 1 and rel[1] == ":") or any(p in ("", ".", "..") for p in parts):
+        return f"{where}: not a path inside the take (absolute, or with '', '.' or '..' parts)"
+    if rel == MANIFEST:
+        return f"{where}: the manifest cannot list itself"
+    if not isinstance(entry, dict):
+        return f"{where}: not an object"
+    if not _is_count(entry.get("size")):
+        return f"{where}: size {entry.get('size')!r} is not a byte count"
+    sha = entry.get("sha256")
+    if not isinstance(sha, str) or len(sha) != 64 or not set(sha) <= _SHA256_HEX:
+        return f"{where}: sha256 {sha!r} is not 64 lowercase hex digits"
+    if "records" in entry and not _is_count(entry["records"]):
+        return f"{where}: records {entry['records']!r} is not a count"
+    regions = entry.get("bad_regions", [])
+    if not isinstance(regions, list) or not all(isinstance(r, list) and len(r) in (2, 3) and _is_count(r[0]) and _is_count(r[1])
+                                                and (len(r) == 2 or r[2] is None or _is_count(r[2])) for r in regions):  # fmt: skip
+        return f"{where}: bad_regions {regions!r} is not a list of [offset, length, records or null]"
+    try:  # a symlink (or a crafted path) that leads out of the take
+        (take_dir / rel).resolve().relative_to(take_dir.resolve())
+    except ValueError:
+        return f"{where}: leads outside the take directory"
+    except OSError as exc:
+        return f"{where}: {exc}"
+    return None
+
+
+def _known_regions(entry: Any) -> dict[tuple[int, int], int | None]:
+    """A manifest entry's ``bad_regions`` as ``{(offset, length): records}`` (0: a torn tail; None: not known)."""
+    regions = entry.get("bad_regions") if isinstance(entry, dict) else None
+    return {(r[0], r[1]): (r[2] if len(r) > 2 else None) for r in regions or [] if isinstance(r, list) and len(r) >= 2}
+
+
+def _record_entry(scan: DamageScan, before: Any = None) -> dict:
+    """The manifest's extra fields for a record file at finalize: what verify localizes damage with later.
+
+    ``records``: the valid records; ``bad_regions``: ``[[offset, length, records], ...]`` of
+    what did not read back (finalize read around it), ``records`` being how many records a
+    region held (``null``: not known) and ``0`` for a torn tail (a region at the end, which at a
+    first finalize is what a writer that died leaves). ``before``: the file's entry in the
+    manifest a re-finalize replaces: at the same size its count tells that a region at the end
+    held complete records (damage, not a torn tail), and how many a region with unreadable
+    headers held, when it is the only such region new since then.
+    """
+    out: dict[str, Any] = {"records": scan.valid_records}
+    if not scan.regions:
+        return out
+    old = before if isinstance(before, dict) and _is_count(before.get("records")) and before.get("size") == scan.size else None
+    known = _known_regions(old)
+    counts = {r.offset: known.get((r.offset, r.length), r.records) for r in scan.regions}
+    new = [r for r in scan.regions if (r.offset, r.length) not in known]
+    if old is None:
+        for r in new:
+            if r.at_end:
+                counts[r.offset] = 0
+    else:
+        untold = [r for r in new if r.records is None]
+        rest = old["records"] - scan.valid_records - sum(r.records for r in new if r.records is not None)
+        if len(untold) == 1 and rest >= 1:
+            counts[untold[0].offset] = rest
+    out["bad_regions"] = [[r.offset, r.length, counts[r.offset]] for r in scan.regions]
+    return out
+
+
+def _regions_as_damage(regions: list, counts: dict[int, int | None], since: dict[int, str]) -> list[dict]:
+    """Damage entries for ``regions`` (by offset: how many records each held, since when), numbered in order."""
+    out: list[dict] = []
+    lost_before: int | None = 0
+    for r in regions:
+        n = counts.get(r.offset, r.records)
+        out.append({"offset": r.offset, "bytes": r.length, "records": n,
+                    "first_record": None if lost_before is None else r.valid_before + lost_before,
+                    "record_offsets": list(r.record_offsets) if n is not None and n == r.records else [],
+                    "since": since[r.offset]})  # fmt: skip
+        lost_before = None if lost_before is None or n is None else lost_before + n
+    return out
+
+
+def _check_records(take_dir: Path, rel: str, entry: dict, same_bytes: bool) -> tuple[list[dict], list[str]]:
+    """A listed record file with a record count: (its damage, its problems).
+
+    ``same_bytes``: its sha256 matches the manifest, so it is as finalize saw it (any bad region
+    was there then). Otherwise, at an unchanged size, the damage is confined to whole records
+    when every other record checks out and the regions that no longer read back account for
+    exactly the records lost since finalize (count from the manifest); a region whose headers
+    no longer say how many records it held takes up the difference, if it is the only one.
+    A torn tail finalize saw stays a problem (recover is for it).
+    """
+    path = take_dir / rel
+    try:
+        scan = scan_damage(path)
+    except (RecordFileError, OSError) as exc:
+        return [], [f"{rel}: unreadable: {exc}"]
+    known = _known_regions(entry)
+    expected = entry["records"]
+    problems: list[str] = []
+    torn = [r for r in scan.regions if r.at_end and known.get((r.offset, r.length), -1) == 0]
+    for r in torn:  # a writer that died before finalize: what recover is for
+        problems.append(f"{rel}: torn tail at byte {r.offset} (run recover)")
+    regions = [r for r in scan.regions if r not in torn]
+    since = {r.offset: "at finalize" if (r.offset, r.length) in known else "after finalize" for r in regions}
+    new = [r for r in regions if (r.offset, r.length) not in known]
+    counts = {r.offset: known.get((r.offset, r.length), r.records) for r in regions}
+    if same_bytes:
+        if new or scan.valid_records != expected:
+            problems.append(f"{rel}: {scan.valid_records} records read back, {MANIFEST} says {expected}")
+    else:
+        lost = expected - scan.valid_records
+        told = sum(r.records for r in new if r.records is not None)
+        untold = [r for r in new if r.records is None]
+        confined = bool(new) and lost > 0 and (told == lost if not untold else lost - told >= len(untold))
+        if not confined:
+            why = f"{scan.valid_records} of {expected} records check out, {len(new)} new bad region(s)"
+            return [], [*problems, f"{rel}: sha256 mismatch not confined to whole records ({why})"]
+        if len(untold) == 1:
+            counts[untold[0].offset] = lost - told
+    return _regions_as_damage(regions, counts, since), problems
+
 
 def verify(take_dir: str | os.PathLike[str]) -> VerifyReport:
-    """Check a finalized take: every listed file with its size and sha256, record files readable to the end."""
+    """Check a finalized take: take.json itself, every listed file with its size and sha256, record files readable.
+
+    A record file whose checksum no longer matches at its finalized size is scanned record by
+    record: damage confined to whole records is reported in ``damaged`` (the take stays
+    usable), anything else is a problem; see :class:`VerifyReport`. Manifests written before
+    finalize kept record counts are checked as before (any difference is a problem). Never
+    raises for what is on disk: a missing or malformed take.json is a problem too.
+    """
     take_dir = Path(take_dir)
     problems: list[str] = []
     try:
@@ -935,9 +1186,17 @@ def verify(take_dir: str | os.PathLike[str]) -> VerifyReport:
     except TakeError as exc:
         return VerifyReport(False, [str(exc)])
     files = manifest.get("files")
-    if not isinstance(files, dict):
+    if files is None:
         return VerifyReport(False, [f"{MANIFEST}: no file list (state {manifest['state']!r}: not finalized)"])
+    if not isinstance(files, dict):
+        return VerifyReport(False, [f"{MANIFEST}: files is a JSON {type(files).__name__}, not an object"])
+    damaged: dict[str, list[dict]] = {}
+    counted: set[str] = set()  # record files checked with the counts finalize kept
     for rel, entry in files.items():
+        bad = _entry_problem(take_dir, rel, entry)
+        if bad is not None:
+            problems.append(bad)
+            continue
         path = take_dir / rel
         if not path.is_file():
             problems.append(f"{rel}: missing")
@@ -949,13 +1208,23 @@ def verify(take_dir: str | os.PathLike[str]) -> VerifyReport:
             continue
         if size != entry["size"]:
             problems.append(f"{rel}: size {size}, manifest says {entry['size']}")
-        elif _sha256(path) != entry["sha256"]:
+            continue
+        same = _sha256(path) == entry["sha256"]
+        if rel.endswith(".rec") and "records" in entry:
+            counted.add(rel)
+            regions, found = _check_records(take_dir, rel, entry, same)
+            problems += found
+            if regions:
+                damaged[rel] = regions
+        elif not same:
             problems.append(f"{rel}: sha256 mismatch")
     for rel in _data_files(take_dir):
         if rel not in files:
             problems.append(f"{rel}: not in the manifest")
     for path in sorted(take_dir.rglob("*.rec")):
         rel = path.relative_to(take_dir).as_posix()
+        if rel in counted:
+            continue
         try:
             with RecordReader(path) as reader:
                 for _ in reader:
@@ -973,7 +1242,10 @@ def verify(take_dir: str | os.PathLike[str]) -> VerifyReport:
                 sf.info(rf64)
             except Exception as exc:
                 problems.append(f"{rf64.relative_to(take_dir).as_posix()}: unreadable: {exc}")
-    return VerifyReport(not problems, problems, len(files))
+    for rel, regions in damaged.items():
+        for line in VerifyReport(False, damaged={rel: regions}).damage_lines():
+            log.warning("%s: %s", take_dir, line)
+    return VerifyReport(not problems and not damaged, problems, len(files), damaged)
 
 
 # ---------------------------------------------------------------------------- recover
@@ -987,7 +1259,9 @@ def recover(take_dir: str | os.PathLike[str], *, force: bool = False) -> dict:
     """After ``kill -9`` or power loss: cut torn tails (keeping every complete record), check the audio, finalize.
 
     The take is marked "recovered" with what was dropped (manifest ``recovery`` and the journal).
-    A record file corrupt in the middle is left as it is (finalize reads around the damage).
+    A record file corrupt in the middle is left as it is (finalize reads around the damage), and
+    so is one of a finished take that finalize counted whole at its present size: a bad region
+    at its end is then damage to complete records, not a torn tail.
 
     Only a take that did not finish (:data:`UNFINISHED`) is recovered: a finished one has its
     files' hashes in the manifest, and finalizing it again would make whatever changed since
@@ -1002,12 +1276,22 @@ def recover(take_dir: str | os.PathLike[str], *, force: bool = False) -> dict:
             raise TakeError(f"{take_dir}: the take finished ({manifest['state']}): recover is for takes that did not finish; "
                             "`rig take verify` checks this one (recover --force re-finalizes it and reports every file that "
                             "changed since)")  # fmt: skip
-        mismatches = verify(take_dir).problems
+        report = verify(take_dir)
+        mismatches = report.problems + [f"damaged: {line}" for line in report.damage_lines()]
     records: dict[str, dict] = {}
     problems: list[str] = []
+    finished = manifest["state"] not in UNFINISHED
+    listed = manifest.get("files") if finished and isinstance(manifest.get("files"), dict) else {}
     for path in sorted(take_dir.rglob("*.rec")):
         rel = path.relative_to(take_dir).as_posix()
+        entry = listed.get(rel)
         try:
+            if _finalized_whole(path, entry):
+                # Finalize saw this file whole at this size: a bad region at its end is damage to complete records
+                # (kept, like any other bad record), not a torn tail to cut.
+                scanned = scan_damage(path)
+                records[rel] = {"records_kept": scanned.valid_records, "bytes_dropped": 0, "original_size": scanned.size}
+                continue
             report = recover_records(path)
             records[rel] = {"records_kept": report.complete_records, "bytes_dropped": report.bytes_dropped,
                             "original_size": report.original_size}  # fmt: skip
@@ -1042,6 +1326,13 @@ def recover(take_dir: str | os.PathLike[str], *, force: bool = False) -> dict:
     return finalize(take_dir)
 
 
+def _finalized_whole(path: Path, entry: Any) -> bool:
+    """Whether a manifest entry says finalize counted this record file's records at its present size, with no torn tail."""
+    if not isinstance(entry, dict) or not _is_count(entry.get("records")) or entry.get("size") != path.stat().st_size:
+        return False
+    return not any(count == 0 for count in _known_regions(entry).values())
+
+
 # ---------------------------------------------------------------------------- info
 
 
@@ -1055,7 +1346,7 @@ def info(take_dir: str | os.PathLike[str]) -> dict:
     audio = m.get("audio_summary") or {}
     mocap = m.get("mocap") or {}
     sync = m.get("sync") or {}
-    files = m.get("files") or {}
+    files = m.get("files") if isinstance(m.get("files"), dict) else {}
     return {
         "path": str(take_dir), "session": m.get("session"), "take": m.get("take"), "state": m["state"],
         "participants": m.get("participants", []), "protocol_step": m.get("protocol_step"),
@@ -1063,8 +1354,36 @@ def info(take_dir: str | os.PathLike[str]) -> dict:
         "frames": mocap.get("frames"), "fps": mocap.get("fps"), "audio_seconds": audio.get("seconds"),
         "sync_method": sync.get("method"), "verdict": sync.get("verdict"), "bound_s": sync.get("bound_s"),
         "mapped_frames": sync.get("mapped_frames"), "audio_gaps": sync.get("audio_gaps"), "samples_lost": sync.get("samples_lost"),
-        "files": len(files), "bytes": sum(f["size"] for f in files.values()),
-        "warnings": list(m.get("warnings", [])) + [f"sync: {w}" for w in sync.get("warnings") or []],
+        "files": len(files), "bytes": sum(f["size"] for f in files.values() if isinstance(f, dict) and _is_count(f.get("size"))),
+        "damaged_records": _damaged_records(take_dir, files),
+        "warnings": list(m.get("warnings") or []) + [f"sync: {w}" for w in sync.get("warnings") or []],
         "recovered": m.get("recovery") is not None,
         "recorder_restarts": {role: len(dirs) - 1 for role, dirs in (m.get("segments") or {}).items() if dirs},
     }  # fmt: skip
+
+
+def _damaged_records(take_dir: Path, files: dict) -> dict[str, int]:
+    """``{record file: records that do not read back}`` (a CRC pass over the record files, no sha256: that is verify).
+
+    Counted against the manifest's record count where finalize kept one (a region whose
+    headers are unreadable counts as the records it costs); otherwise the bad regions found.
+    """
+    out: dict[str, int] = {}
+    for path in sorted(take_dir.rglob("*.rec")):
+        rel = path.relative_to(take_dir).as_posix()
+        entry = files.get(rel) if isinstance(files.get(rel), dict) else {}
+        try:
+            scan = scan_damage(path)
+        except (RecordFileError, OSError):
+            continue  # unreadable: verify says so
+        expected = entry.get("records")
+        mid = [r for r in scan.regions if not r.at_end]  # a region at the end without a count to hold it to: a torn tail
+        if _is_count(expected):  # lost since finalize, and what finalize already read around (but a torn tail)
+            known = _known_regions(entry)
+            n = max(0, expected - scan.valid_records) + sum(known[k] or r.records or 1 for r in scan.regions
+                                                            if known.get(k := (r.offset, r.length), 0) != 0)  # fmt: skip
+        else:
+            n = sum(r.records or 1 for r in mid)
+        if n:
+            out[rel] = n
+    return out
