@@ -218,7 +218,8 @@ class Coordinator:
             try:
                 access.prepare_root(self.root)
             except OSError as exc:
-                raise CoordinatorError(f"cannot give {self.root} the access policy ({access.describe()}): {exc}") from exc
+                raise CoordinatorError(f"storage root {str(self.root)!r} is not usable: cannot give it the access "
+                                       f"policy ({access.describe()}): {exc.strerror or exc}") from exc  # fmt: skip
             log.info("participants' data under %s: %s", self.root, access.describe())
         self._root_lock.acquire()
         try:
