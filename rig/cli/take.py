@@ -31,6 +31,9 @@ def take_command(args: argparse.Namespace) -> int:
                    "damaged": report.damage_lines() if not args.json else report.damaged, "problems": report.problems}  # fmt: skip
             problems = report.problems
         else:
+            from rig.store.access import AccessPolicy
+
+            AccessPolicy.of_take(args.path).apply()  # what finalize writes is as readable as the take, no more
             lifecycle.recover(args.path, force=getattr(args, "force", False))
             out = lifecycle.info(args.path)
             problems = []
