@@ -115,10 +115,13 @@ def test_rig_demo_runs_the_session_with_osc_cues_and_a_tablet_mark(tmp_path):
     cfg = sim_rig_toml(tmp_path, root, "demo", extra=f'[osc]\ncues = ["127.0.0.1:{catcher.port}"]\ncontrol = "127.0.0.1:{control_port}"\n')
     session_dir = root / "demo1"
 
-    def tablet() -> None:  # the operator marks a moment of the conversation from a tablet
-        _wait_for(lambda: any(e.get("unit") == "conversation1/talk" and e["kind"] == "step_started" for e in _journal(session_dir)),
-                  240, "the conversation take")  # fmt: skip
-        time.sleep(2.0)
+    def recording(take: str) -> bool:
+        events = session_dir / take / "events.jsonl"
+        return events.exists() and '"kind": "create"' in events.read_text()  # text: a half-written line is no error
+
+    def tablet() -> None:  # the operator marks a moment of the conversation from a tablet, once it records
+        _wait_for(lambda: recording("conversation1-talk-pair"), 240, "the conversation take")
+        time.sleep(1.0)
         SimpleUDPClient("127.0.0.1", control_port).send_message("/rig/mark", "laugh")
 
     threading.Thread(target=tablet, daemon=True).start()
