@@ -24,7 +24,13 @@ process is started with ``--take-directory`` naming a fresh segment subdirectory
 ``<role dir>/segment-N/`` (the writers create their files exclusively, so the restarted
 recorder cannot reuse ``packets.rec``): it records there as soon as its device is open,
 before it first publishes status (which is when ``recorder_resumed`` is journaled; a
-process that could not start the take is sent ``start_take`` once more). Recording resumes
+process that could not start the take is sent ``start_take`` once more). Each recorder's
+exit is awaited by a thread of its own, so a death is handled at once, and the torn tail of
+the dead segment is cut after the restart, not before. Beside each recorder waits a
+**standby** (``--standby``, started :data:`STANDBY_DELAY` s after its recorder came up): an
+interpreter with the kind's modules loaded and nothing opened, which takes over on one line
+of orders on its stdin (the endpoints and the segment) and so skips most of what a restart
+costs; it exits when its stdin closes (the supervisor shut down or died). Recording resumes
 within a second of a ``kill -9`` (``bench/kill_resume.py`` measures it).
 Finalize reads the segments in order as one stream per role.
 
@@ -35,6 +41,8 @@ first restart loses as little as possible and a dead device does not spin.
 
 from __future__ import annotations
 
+import contextlib
+import json
 import logging
 import os
 import signal
@@ -67,6 +75,11 @@ BACKOFF_FIRST = 0.0  # s: the first restart is immediate (the take is losing dat
 BACKOFF_BASE = 0.5  # s
 BACKOFF_MAX = 10.0  # s
 STABLE_AFTER = 10.0  # s
+# A standby (``--standby``: interpreter started, modules loaded, nothing opened) waits beside each
+# recorder and takes over when it dies: a restart then costs the device's opening only. It is
+# started this long after its recorder came up, so that it never competes with a start for the CPU.
+STANDBY_DELAY = 2.0  # s
+STANDBY_RETRY = 10.0  # s before another standby when one died while waiting
 
 
 def restart_delay(consecutive: int) -> float:
@@ -103,6 +116,8 @@ class RecorderProcess:
     resume_pending: bool = False
     subscriber: StatusSubscriber | None = field(default=None, repr=False)
     client: ControlClient | None = field(default=None, repr=False)
+    standby: subprocess.Popen | None = field(default=None, repr=False)  # a warm process waiting to take over
+    standby_at: float | None = None  # monotonic time to start the next standby
 
     @property
     def pid(self) -> int | None:
@@ -118,13 +133,15 @@ class Supervisor:
     """
 
     def __init__(self, recorders: dict[str, tuple[str, str]], *, base_port: int | None = None,
-                 python: str = sys.executable, log_level: str = "INFO", restart: bool = True) -> None:  # fmt: skip
+                 python: str = sys.executable, log_level: str = "INFO", restart: bool = True,
+                 standby: bool = True) -> None:  # fmt: skip
         if not recorders:
             raise ValueError("no recorders to supervise")
         self.python = python
         self.base_port = base_port
         self.log_level = log_level
         self.restart = restart
+        self.use_standby = standby and restart
         self.recorders: dict[str, RecorderProcess] = {}
         for i, (name, (kind, url)) in enumerate(recorders.items()):
             if base_port is None:
@@ -153,15 +170,79 @@ class Supervisor:
         return self
 
     def _spawn(self, rec: RecorderProcess, take_directory: Path | None = None) -> None:
-        cmd = [self.python, "-m", "rig.recorders.process", "--kind", rec.kind, "--device", rec.url,
-               "--control", rec.control, "--status", rec.status, "--log-level", self.log_level]  # fmt: skip
-        if take_directory is not None:
-            cmd += ["--take-directory", str(take_directory)]
-        rec.proc = subprocess.Popen(cmd)
+        if not self._promote_standby(rec, take_directory):
+            cmd = [self.python, "-m", "rig.recorders.process", "--kind", rec.kind, "--device", rec.url,
+                   "--control", rec.control, "--status", rec.status, "--log-level", self.log_level]  # fmt: skip
+            if take_directory is not None:
+                cmd += ["--take-directory", str(take_directory)]
+            rec.proc = subprocess.Popen(cmd)
+            log.info("started %s recorder %r (pid %d) on %s", rec.kind, rec.name, rec.proc.pid, rec.url)
         rec.started_at = time.monotonic()
         rec.last_status_at = None
         rec.last_seq = None
-        log.info("started %s recorder %r (pid %d) on %s", rec.kind, rec.name, rec.proc.pid, rec.url)
+        rec.standby_at = rec.started_at + STANDBY_DELAY if self.use_standby else None
+        threading.Thread(target=self._await_exit, args=(rec, rec.proc), name=f"rig.supervisor.wait-{rec.name}",
+                         daemon=True).start()  # fmt: skip
+
+    def _await_exit(self, rec: RecorderProcess, proc: subprocess.Popen) -> None:
+        """Block on ``proc``'s exit and handle it at once (the poll would notice it up to a poll later)."""
+        code = proc.wait()
+        if self._stop.is_set():
+            return
+        try:
+            self._crashed(rec, f"exited with {code}", pid=proc.pid)  # a no-op if that process was already handled
+        except Exception:
+            log.exception("handling the exit of recorder %r failed", rec.name)
+
+    def _promote_standby(self, rec: RecorderProcess, take_directory: Path | None) -> bool:
+        """Hand ``rec``'s endpoints (and the take's segment) to its waiting standby; False if there is none."""
+        standby, rec.standby = rec.standby, None
+        if standby is None or standby.poll() is not None or standby.stdin is None:
+            return False
+        orders = {"control": rec.control, "status": rec.status,
+                  "take_directory": None if take_directory is None else str(take_directory)}  # fmt: skip
+        try:
+            standby.stdin.write((json.dumps(orders) + "\n").encode())
+            standby.stdin.close()
+        except OSError as exc:  # it died just now
+            log.warning("standby of recorder %r (pid %d) could not take over: %s", rec.name, standby.pid, exc)
+            standby.kill()
+            standby.wait(2.0)
+            return False
+        rec.proc = standby
+        log.info("standby %s recorder %r (pid %d) took over on %s", rec.kind, rec.name, standby.pid, rec.url)
+        return True
+
+    def _keep_standby(self, rec: RecorderProcess, now: float) -> None:
+        """Start ``rec``'s standby when it is due (its recorder is up), and notice one that died waiting."""
+        if rec.standby is not None:
+            if rec.standby.poll() is not None:
+                log.warning("standby of recorder %r (pid %d) exited with %s while waiting", rec.name, rec.standby.pid,
+                            rec.standby.returncode)  # fmt: skip
+                rec.standby = None
+                rec.standby_at = now + STANDBY_RETRY
+            return
+        if rec.standby_at is None or now < rec.standby_at or rec.last_status_at is None:
+            return
+        rec.standby_at = None
+        cmd = [self.python, "-m", "rig.recorders.process", "--kind", rec.kind, "--device", rec.url,
+               "--log-level", self.log_level, "--standby"]  # fmt: skip
+        rec.standby = subprocess.Popen(cmd, stdin=subprocess.PIPE)
+        log.debug("standby for recorder %r: pid %d", rec.name, rec.standby.pid)
+
+    def _dismiss_standby(self, rec: RecorderProcess) -> None:
+        standby, rec.standby = rec.standby, None
+        rec.standby_at = None
+        if standby is None:
+            return
+        if standby.stdin is not None:
+            with contextlib.suppress(OSError):
+                standby.stdin.close()  # end of its orders: it exits
+        try:
+            standby.wait(2.0)
+        except subprocess.TimeoutExpired:
+            standby.kill()
+            standby.wait(2.0)
 
     def wait_ready(self, timeout: float = 10.0) -> bool:
         """Wait until every recorder has published status (True) or ``timeout`` passes."""
@@ -181,7 +262,8 @@ class Supervisor:
                 s = dict(r.latest) if r.latest is not None else None
                 if s is not None:
                     s["supervisor"] = {"alive": r.proc is not None and r.proc.poll() is None, "pid": r.pid,
-                                       "restarts": r.restarts, "segment": r.segment}  # fmt: skip
+                                       "restarts": r.restarts, "segment": r.segment,
+                                       "standby": r.standby.pid if r.standby is not None else None}  # fmt: skip
                 out[name] = s
             return out
 
@@ -207,6 +289,8 @@ class Supervisor:
             if now >= rec.restart_at and not self._stop.is_set():
                 self._restart(rec)
             return
+        if self.use_standby and not self._stop.is_set():
+            self._keep_standby(rec, now)
         while (msg := rec.subscriber.receive(timeout=0)) is not None:
             _, payload = msg
             if rec.proc is not None and payload.get("pid") != rec.proc.pid:
@@ -239,8 +323,8 @@ class Supervisor:
     def _crashed(self, rec: RecorderProcess, reason: str, pid: int | None = None) -> None:
         """``rec``'s process (``pid``, default the current one) is dead or stuck: end it, close its segment, restart."""
         with self._crash_lock:
-            if pid is not None and rec.pid != pid:
-                return  # the other thread got there first: that process is gone, a new one runs
+            if pid is not None and (rec.pid != pid or rec.restart_at is not None):
+                return  # another thread got there first: that process is handled (a new one runs, or will)
             self._crashed_locked(rec, reason)
 
     def _crashed_locked(self, rec: RecorderProcess, reason: str) -> None:
@@ -251,7 +335,17 @@ class Supervisor:
         if rec.proc is not None and rec.proc.poll() is None:  # silent but alive: it is stuck; end it
             rec.proc.kill()
             rec.proc.wait(2.0)
-        self._close_segment(rec)
+        with self._lock:
+            dead_segment = (self.take, self._segment_dir(rec)) if self.take is not None else None
+        try:
+            self._schedule_restart(rec)
+        finally:
+            # after the restart, not before: cutting a torn tail reads the segment's files (gigabytes
+            # after an hour), and the new process writes into a segment of its own meanwhile
+            if dead_segment is not None:
+                self._close_segment(rec, *dead_segment)
+
+    def _schedule_restart(self, rec: RecorderProcess) -> None:
         if not self.restart:
             rec.proc = None
             return
@@ -267,17 +361,12 @@ class Supervisor:
         if delay == 0:
             self._restart(rec)
 
-    def _close_segment(self, rec: RecorderProcess) -> None:
-        """Cut the torn tails the dead process left in its segment, so the take stays verifiable.
+    def _close_segment(self, rec: RecorderProcess, take: Take, directory: Path) -> None:
+        """Cut the torn tails the dead process left in its segment ``directory``, so the take stays verifiable.
 
         Only complete records are kept (what ``rig take recover`` would keep); nothing
         writes there any more, the next process writes into a new segment.
         """
-        with self._lock:
-            take = self.take
-            if take is None:
-                return
-            directory = self._segment_dir(rec)
         for path in sorted(directory.glob("*.rec")):
             try:
                 report = recover_records(path)
@@ -432,6 +521,7 @@ class Supervisor:
                 rec.proc.kill()
                 rec.proc.wait(2.0)
         for rec in self.recorders.values():
+            self._dismiss_standby(rec)
             if rec.client is not None:
                 rec.client.close()
             if rec.subscriber is not None:

@@ -389,12 +389,48 @@ def raise_priority(nice: int) -> int:
     return os.getpriority(os.PRIO_PROCESS, 0)
 
 
+#: What a standby imports while it waits, per kind: everything its start needs that is safe to load
+#: before the device is opened. Not sounddevice: importing it starts PortAudio, which enumerates the
+#: audio devices, and a device the running recorder holds would be missing from that list.
+PREWARM = {
+    "mocap": ("rig.bus", "rig.natnet.client", "rig.recorders.mocap"),
+    "pulse": ("rig.bus", "serial", "rig.pulse.serial_box", "rig.recorders.pulse"),
+    "audio": ("rig.bus", "rig.audio", "rig.store.audio_file", "rig.store.records", "soundfile"),
+}
+
+
+def wait_as_standby(kind: str, stream: Any = None) -> dict[str, Any] | None:
+    """A standby: load :data:`PREWARM` for ``kind``, then wait for one line of orders on ``stream`` (stdin).
+
+    The orders are a JSON object: ``control`` and ``status`` (the endpoints to bind) and,
+    optionally, ``take_directory``. ``None`` when the stream ends first (the supervisor is
+    gone, or it dismissed the standby): the process then exits without opening anything. A
+    recorder restarted from a standby skips the interpreter's start and these imports, most of
+    the time a restart takes.
+    """
+    import importlib
+    import json
+
+    for module in PREWARM[kind]:
+        importlib.import_module(module)
+    gc.collect()
+    line = (stream if stream is not None else sys.stdin).readline()
+    if not line.strip():
+        return None
+    orders = json.loads(line)
+    if not isinstance(orders, dict) or not isinstance(orders.get("control"), str) or not isinstance(orders.get("status"), str):
+        raise ValueError(f"standby orders must name the control and status endpoints, got {line.strip()[:200]!r}")
+    return orders
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m rig.recorders.process", description="Run one recorder process.")
     p.add_argument("--kind", required=True, choices=KINDS)
     p.add_argument("--device", required=True, help="device URL (natnet://…, serial://…, sounddevice://…)")
-    p.add_argument("--control", required=True, help="control endpoint to bind (tcp://127.0.0.1:P)")
-    p.add_argument("--status", required=True, help="status endpoint to bind (tcp://127.0.0.1:Q)")
+    p.add_argument("--control", help="control endpoint to bind (tcp://127.0.0.1:P)")
+    p.add_argument("--status", help="status endpoint to bind (tcp://127.0.0.1:Q)")
+    p.add_argument("--standby", action="store_true",
+                   help="load the modules, then wait for a JSON line on stdin with control, status and take_directory")
     p.add_argument("--log-level", default="INFO")
     p.add_argument("--nice", type=int, help="the nice value to run at (default: by kind, %s)" %
                    ", ".join(f"{k} {v}" for k, v in NICENESS.items()))  # fmt: skip
@@ -403,11 +439,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keep-running-orphaned", action="store_true",
                    help="keep recording when the parent process (the coordinator) dies; by default stop cleanly")
     args = p.parse_args(argv)
+    if not args.standby and (args.control is None or args.status is None):
+        p.error("--control and --status are required (or --standby)")
     logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s {args.kind}[%(process)d] %(levelname)s %(name)s: %(message)s")
     nice = raise_priority(NICENESS[args.kind] if args.nice is None else args.nice)
     if args.kind == "audio":
         sys.setswitchinterval(AUDIO_SWITCH_INTERVAL_S)
     log.debug("%s recorder runs at nice %d", args.kind, nice)
+    if args.standby:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)  # an operator's Ctrl-C ends a waiting standby quietly
+        orders = wait_as_standby(args.kind)
+        if orders is None:
+            log.debug("%s standby dismissed", args.kind)
+            return 0
+        args.control, args.status = orders["control"], orders["status"]
+        args.take_directory = orders.get("take_directory") or args.take_directory
+        log.info("%s standby (pid %d) takes over", args.kind, os.getpid())
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
