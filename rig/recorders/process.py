@@ -86,6 +86,8 @@ DEVICE_LOST_EXIT = 3
 
 #: The nice value each recorder kind asks for (see the module docstring).
 NICENESS = {"audio": -15, "mocap": -10, "pulse": -5}
+#: The nice value a standby waits at (``--standby``): below everything that records.
+STANDBY_NICE = 10
 #: The audio recorder's ``sys.setswitchinterval`` (CPython's default is 5 ms).
 AUDIO_SWITCH_INTERVAL_S = 0.001
 
@@ -442,11 +444,10 @@ def main(argv: list[str] | None = None) -> int:
     if not args.standby and (args.control is None or args.status is None):
         p.error("--control and --status are required (or --standby)")
     logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s {args.kind}[%(process)d] %(levelname)s %(name)s: %(message)s")
-    nice = raise_priority(NICENESS[args.kind] if args.nice is None else args.nice)
-    if args.kind == "audio":
-        sys.setswitchinterval(AUDIO_SWITCH_INTERVAL_S)
-    log.debug("%s recorder runs at nice %d", args.kind, nice)
     if args.standby:
+        # Waiting and loading modules it competes with nobody: the recorders it stands beside run first.
+        # Its priority is raised when it takes over (what the nice limit allows the recorders, it allows this).
+        os.setpriority(os.PRIO_PROCESS, 0, max(os.getpriority(os.PRIO_PROCESS, 0), STANDBY_NICE))
         signal.signal(signal.SIGINT, signal.SIG_DFL)  # an operator's Ctrl-C ends a waiting standby quietly
         orders = wait_as_standby(args.kind)
         if orders is None:
@@ -455,6 +456,10 @@ def main(argv: list[str] | None = None) -> int:
         args.control, args.status = orders["control"], orders["status"]
         args.take_directory = orders.get("take_directory") or args.take_directory
         log.info("%s standby (pid %d) takes over", args.kind, os.getpid())
+    nice = raise_priority(NICENESS[args.kind] if args.nice is None else args.nice)
+    if args.kind == "audio":
+        sys.setswitchinterval(AUDIO_SWITCH_INTERVAL_S)
+    log.debug("%s recorder runs at nice %d", args.kind, nice)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
