@@ -23,18 +23,9 @@ from rig.coordinator.config import load_config
 from rig.take.lifecycle import read_manifest, verify
 
 from natnet_server import free_udp_port
+from waiting import wait_until
 
 pytestmark = pytest.mark.network
-
-
-def _wait(predicate, timeout: float, step: float = 0.05):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(step)
-    return predicate()
 
 
 def write_config(path: Path, root: Path, *, fps: int = 120, motive_record: bool = False, audio: bool = False) -> Path:
@@ -102,7 +93,7 @@ def test_takes_over_zmq_control_with_status_and_marks(tmp_path):
             status = client.request("status")
             assert status["state"] == "recording" and status["take"] == str(path)
             assert status["recorders"]["mocap"]["state"] == "recording"
-            seen = _wait(lambda: (m := sub.receive(timeout=0.5)) and m[1]["state"] == "recording" and m[1], 3.0)
+            seen = wait_until(lambda: (m := sub.receive(timeout=0.5)) and m[1]["state"] == "recording" and m[1], 3.0)
             assert seen and seen["elapsed_s"] > 0
             time.sleep(0.5)
             reply = client.request("stop_take")  # returns at once; finalize runs in the background
@@ -175,7 +166,7 @@ def test_motive_records_with_every_take(tmp_path):
         assert not sim.motive.recording
         take = coordinator.start_take("T001")
         assert sim.motive.recording and sim.motive.take_name == "S01_T001"
-        assert _wait(lambda: (coordinator.status()["recorders"]["mocap"] or {}).get("motive_recording") is True, 3.0)
+        assert wait_until(lambda: (coordinator.status()["recorders"]["mocap"] or {}).get("motive_recording") is True, 3.0)
         time.sleep(2.5)  # past the grace period: the flag check runs
         coordinator.stop_take()
         assert not sim.motive.recording
@@ -220,7 +211,7 @@ def test_a_full_disk_stops_the_take_cleanly_and_spares_earlier_takes(tmp_path, s
         assert first["state"] == "ready"
         before = {p: p.read_bytes() for p in (small_disk / "S01" / "T001").rglob("*") if p.is_file() and p.name != "events.jsonl"}
         coordinator.start_take("T002")
-        stopped = _wait(lambda: coordinator.take is None, 30.0, 0.2)  # 360 fps × 2 performers fills 3 MB in seconds
+        stopped = wait_until(lambda: coordinator.take is None, 30.0, 0.2)  # 360 fps × 2 performers fills 3 MB in seconds
         assert stopped, coordinator.status()
         last = coordinator.wait_finalized(30.0)
         assert last["path"].endswith("T002")

@@ -35,22 +35,13 @@ from rig.store.records import RecordReader
 from rig.take.lifecycle import read_manifest, recover, verify
 
 from natnet_server import free_udp_port
+from waiting import wait_until
 
 pytestmark = pytest.mark.network
 
 TRIALS = 12
 SEED = 20261214
 LOSS_LIMIT_NS = 1_000_000_000  # at most 1 s of data lost before a kill
-
-
-def _wait(predicate, timeout: float, step: float = 0.05):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(step)
-    return predicate()
 
 
 def _config_text(root: Path, devices: dict[str, tuple[str, str]]) -> str:
@@ -137,7 +128,7 @@ def test_kill_9_recorders_under_a_live_coordinator(rig):
             seen = len(coordinator.supervisor.events)
             kill_ns = time.perf_counter_ns()
             os.kill(rec.pid, signal.SIGKILL)
-            assert _wait(lambda: any(e["kind"] == "recorder_resumed" and e["name"] == victim
+            assert wait_until(lambda: any(e["kind"] == "recorder_resumed" and e["name"] == victim
                                      for e in coordinator.supervisor.events[seen:]), 15.0), coordinator.supervisor.events[seen:]  # fmt: skip
             time.sleep(1.0)
             manifest = coordinator.stop_take()
@@ -168,7 +159,7 @@ def test_kill_9_the_coordinator_then_recover(rig):
         path = root / "S01" / name
         try:
             # recording once every recorder wrote something
-            assert _wait(lambda: (path / "mocap" / "packets.rec").exists() and (path / "audio" / "blocks.rec").exists()
+            assert wait_until(lambda: (path / "mocap" / "packets.rec").exists() and (path / "audio" / "blocks.rec").exists()
                          and (path / "pulse" / "events.rec").exists(), 30.0), proc.stderr.read() if proc.poll() is not None else "not yet"  # fmt: skip
             time.sleep(at)
             children = _children(proc.pid)
@@ -179,7 +170,7 @@ def test_kill_9_the_coordinator_then_recover(rig):
             if proc.poll() is None:
                 proc.kill()
         # its recorders notice and stop (their files closed cleanly), the lock is free
-        assert _wait(lambda: not any(_alive(pid) for pid in children), 5.0), [p for p in children if _alive(p)]
+        assert wait_until(lambda: not any(_alive(pid) for pid in children), 5.0), [p for p in children if _alive(p)]
         RootLock(root).acquire().release()
         assert read_manifest(path)["state"] == "recording"
         manifest = recover(path)

@@ -37,19 +37,10 @@ from rig.natnet import MessageId
 from rig.store.records import RecordReader, recover
 
 from natnet_server import free_udp_port
+from waiting import wait_until
 
 ENOSPC_TEXT = f"[Errno {errno.ENOSPC}] {os.strerror(errno.ENOSPC)}"
 NOT_A_DIRECTORY = "/proc/version/x"  # a path under a file: even root cannot create it
-
-
-def _wait(predicate, timeout: float, step: float = 0.05):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(step)
-    return predicate()
 
 
 @contextmanager
@@ -259,7 +250,7 @@ def pulse_recorder():
         assert reader.wait_connected(2.0)
         recorder = PulseRecorder(reader).start()
         try:
-            assert _wait(lambda: recorder.pulses_seen > 10, 3.0)
+            assert wait_until(lambda: recorder.pulses_seen > 10, 3.0)
             yield recorder
         finally:
             recorder.close()
@@ -273,11 +264,11 @@ def test_pulse_disk_full_fails_the_take_not_the_recorder(pulse_recorder, tmp_pat
         fill(mount, leave=16 * 1024)  # ~3 s of pulses
         take = mount / "T001" / "pulse"
         recorder.start_take(take)
-        status = _wait(lambda: (s := recorder.status())["state"] == "failed" and s, 15.0)
+        status = wait_until(lambda: (s := recorder.status())["state"] == "failed" and s, 15.0)
         assert status, recorder.status()
         assert status["error"] == f"{take / 'events.rec'}: {ENOSPC_TEXT}", status["error"]
         seen = recorder.pulses_seen
-        assert _wait(lambda: recorder.pulses_seen > seen + 20, 2.0)  # still counting
+        assert wait_until(lambda: recorder.pulses_seen > seen + 20, 2.0)  # still counting
         summary = recorder.stop_take()
         assert summary["error"] == status["error"] and recorder.status()["state"] == "idle"
         assert recorder.status()["error"] is None
@@ -304,7 +295,7 @@ def test_pulse_start_take_where_nothing_can_be_written(pulse_recorder, tmp_path)
         recorder.start_take(Path(NOT_A_DIRECTORY) / "pulse")
     assert recorder.status()["state"] == "idle" and not recorder.recording
     seen = recorder.pulses_seen
-    assert _wait(lambda: recorder.pulses_seen > seen + 10, 2.0)
+    assert wait_until(lambda: recorder.pulses_seen > seen + 10, 2.0)
     recorder.start_take(tmp_path / "good" / "pulse")
     time.sleep(0.3)
     assert recorder.stop_take()["error"] is None
@@ -329,7 +320,7 @@ def audio_recorder():
     sig.prepare(30 * FS)  # generate the script ahead: the stream thread only renders
     factory = functools.partial(InProcessInputStream, signal=sig, clock=HostClock(FS))
     with AudioRecorder(AudioCapture(parse_audio_url(AUDIO_URL), stream_factory=factory)) as recorder:
-        assert _wait(lambda: recorder.status()["blocks"] > 20, 3.0)
+        assert wait_until(lambda: recorder.status()["blocks"] > 20, 3.0)
         yield recorder
 
 
@@ -340,11 +331,11 @@ def test_audio_disk_full_fails_the_take_not_the_stream(audio_recorder, tmp_path)
     with tmpfs(tmp_path / "full", "256k") as mount:  # ~0.6 s of 3 x PCM_24 at 48 kHz
         take = mount / "T001" / "audio"
         recorder.start_take(take)
-        status = _wait(lambda: (s := recorder.status())["state"] == "failed" and s, 5.0)
+        status = wait_until(lambda: (s := recorder.status())["state"] == "failed" and s, 5.0)
         assert status, recorder.status()
         assert status["error"] == f"{take / 'input.rf64'}: {ENOSPC_TEXT}", status["error"]
         blocks = status["blocks"]
-        assert _wait(lambda: recorder.status()["blocks"] > blocks + 20, 2.0)  # the stream goes on
+        assert wait_until(lambda: recorder.status()["blocks"] > blocks + 20, 2.0)  # the stream goes on
         live = recorder.status()
         assert live["state"] == "failed" and live["peak_dbfs"][2] == pytest.approx(20 * np.log10(0.5), abs=0.3)
         summary = recorder.stop_take()
@@ -375,7 +366,7 @@ def test_audio_start_take_where_nothing_can_be_written(audio_recorder, tmp_path)
         recorder.start_take(Path(NOT_A_DIRECTORY) / "audio")
     status = recorder.status()
     assert status["state"] == "idle" and status["error"] is None and not recorder.recording
-    assert _wait(lambda: recorder.status()["blocks"] > status["blocks"] + 10, 2.0)
+    assert wait_until(lambda: recorder.status()["blocks"] > status["blocks"] + 10, 2.0)
     recorder.start_take(tmp_path / "good" / "audio")
     time.sleep(0.3)
     assert recorder.stop_take()["error"] is None

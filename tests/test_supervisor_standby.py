@@ -20,18 +20,9 @@ from rig.sim.rig import SimConfig, SimRig
 from rig.store.records import RecordReader
 
 from natnet_server import free_udp_port
+from waiting import wait_until
 
 pytestmark = pytest.mark.network
-
-
-def _wait(predicate, timeout: float, step: float = 0.05):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(step)
-    return predicate()
 
 
 def test_standby_orders_are_one_json_line_and_end_of_input_dismisses():
@@ -64,7 +55,7 @@ def test_the_standby_takes_over_a_killed_recorder_and_a_new_one_waits(tmp_path, 
             "pulse": ("pulse", f"serial://{link}"),
         }).start()  # fmt: skip
         assert sup.wait_ready(10.0), sup.status()
-        standby = _wait(lambda: (sup.status()["mocap"] or {}).get("supervisor", {}).get("standby"), 10.0)
+        standby = wait_until(lambda: (sup.status()["mocap"] or {}).get("supervisor", {}).get("standby"), 10.0)
         assert standby and standby != sup.recorders["mocap"].pid
         (tmp_path / "data").mkdir()
         take = sup.start_take(tmp_path / "data", "S01", "T001")
@@ -72,11 +63,11 @@ def test_the_standby_takes_over_a_killed_recorder_and_a_new_one_waits(tmp_path, 
         first = sup.recorders["mocap"].pid
         pids += [first, standby, sup.recorders["pulse"].pid]
         os.kill(first, signal.SIGKILL)
-        assert _wait(lambda: sup.recorders["mocap"].pid == standby, 5.0), (standby, sup.recorders["mocap"].pid, sup.events)
+        assert wait_until(lambda: sup.recorders["mocap"].pid == standby, 5.0), (standby, sup.recorders["mocap"].pid, sup.events)
         packets = take.path / "mocap" / "segment-1" / "packets.rec"
-        assert _wait(lambda: packets.exists() and packets.stat().st_size > 4096, 5.0)
+        assert wait_until(lambda: packets.exists() and packets.stat().st_size > 4096, 5.0)
         # the next standby waits beside the new recorder
-        second = _wait(lambda: (sup.status()["mocap"] or {}).get("supervisor", {}).get("standby"), 10.0)
+        second = wait_until(lambda: (sup.status()["mocap"] or {}).get("supervisor", {}).get("standby"), 10.0)
         assert second and second not in (first, standby)
         pids.append(second)
         manifest = sup.stop_take()
@@ -90,7 +81,7 @@ def test_the_standby_takes_over_a_killed_recorder_and_a_new_one_waits(tmp_path, 
     kinds = [e["kind"] for e in sup.events]
     assert kinds.count("recorder_crashed") == 1 and kinds.count("recorder_resumed") == 1, sup.events
     # nothing is left behind: recorders and standbys exit with the supervisor
-    assert _wait(lambda: not any(_alive(p) for p in pids), 5.0), [p for p in pids if _alive(p)]
+    assert wait_until(lambda: not any(_alive(p) for p in pids), 5.0), [p for p in pids if _alive(p)]
 
 
 def test_without_restarts_there_is_no_standby(tmp_path):
