@@ -17,7 +17,8 @@ them. One take is opened; per trial, one recorder process is killed with SIGKILL
   of the new process, which already records by then).
 
 The victims take turns (mocap, audio, pulse, mocap …) with ``--gap`` seconds between kills,
-so that each recorder was up for ``3 * gap`` s before it is killed again. The supervisor
+so that each recorder was up for ``3 * gap`` s before it is killed again: long enough for its
+standby (started ``STANDBY_DELAY``, 5 s, after it came up) to be waiting. The supervisor
 treats a crash within ``STABLE_AFTER`` (10 s) of a start as a crash "in a row" and backs off
 (0.5 s, 1 s, …): that policy is not what is measured here, so the bench lowers
 ``STABLE_AFTER`` to ``2 * gap`` and every kill counts as a first crash, as one kill -9 on a
@@ -166,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trials", type=int, default=10, help="kills per recorder (default 10)")
     parser.add_argument("--fps", type=float, default=120.0)
     parser.add_argument("--kinds", default="mocap,audio,pulse")
-    parser.add_argument("--gap", type=float, default=1.5, help="seconds between kills (default 1.5)")
+    parser.add_argument("--gap", type=float, default=3.0, help="seconds between kills (default 3)")
     parser.add_argument("--root", type=Path, help="where the take is written (default: a temporary folder)")
     parser.add_argument("--json", type=Path, help="write every trial and the figures here")
     args = parser.parse_args(argv)

@@ -84,7 +84,8 @@ def test_the_standby_takes_over_a_killed_recorder_and_a_new_one_waits(tmp_path, 
     assert wait_until(lambda: not any(_alive(p) for p in pids), 5.0), [p for p in pids if _alive(p)]
 
 
-def test_without_restarts_there_is_no_standby(tmp_path):
+def test_without_restarts_there_is_no_standby(tmp_path, monkeypatch):
+    monkeypatch.setattr(supervisor_module, "STANDBY_DELAY", 0.5)
     link = tmp_path / "pulsebox"
     sim = SimRig(SimConfig(audio="none", pulse_box=True, command_port=0, data_port=free_udp_port(), pulse_link=str(link))).start()
     try:

@@ -77,8 +77,9 @@ BACKOFF_MAX = 10.0  # s
 STABLE_AFTER = 10.0  # s
 # A standby (``--standby``: interpreter started, modules loaded, nothing opened) waits beside each
 # recorder and takes over when it dies: a restart then costs the device's opening only. It is
-# started this long after its recorder came up, so that it never competes with a start for the CPU.
-STANDBY_DELAY = 2.0  # s
+# started this long after its recorder came up, so that it never competes for the CPU with the
+# rig's start or a restart (a recorder dying again within this is restarted from scratch).
+STANDBY_DELAY = 5.0  # s
 STANDBY_RETRY = 10.0  # s before another standby when one died while waiting
 
 
