@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import ipaddress
 import logging
+import math
 import re
 import socket
 import threading
@@ -61,6 +62,8 @@ __all__ = ["COMMANDS", "CueSender", "MAX_BUNDLES", "OscError", "RemoteControl", 
 MAX_BUNDLES = 16
 
 log = logging.getLogger(__name__)
+
+_BUNDLE = b"#bundle\0"
 
 COMMANDS = ("next", "mark", "stop", "skip", "redo", "abort")
 """The remote-control commands, as the last part of the address (``/rig/next`` ...)."""
@@ -482,8 +485,17 @@ class RemoteControl:
             self._reject(client_address, f"a datagram with more than {MAX_BUNDLES} bundles")
             return False
         if is_osc:
+            problem = _bundle_problem(request[0])
+            if problem is not None:
+                self._reject(client_address, f"a datagram that is not a well-formed OSC bundle: {problem}")
+                return False
             try:  # python-osc's dispatcher drops a packet it cannot parse silently; count it here
-                osc_packet.OscPacket(request[0])
+                packet = osc_packet.OscPacket(request[0])
+                for timed in packet.messages:  # python-osc skips type tags it does not know, and their values
+                    tags = _unknown_type_tags(timed.message.dgram)
+                    if tags:
+                        self._reject(client_address, f"an OSC message with unknown type tags {tags!r}")
+                        return False
             except (osc_packet.ParseError, RecursionError, ValueError, IndexError, TypeError) as e:
                 is_osc = False
                 log.debug("OSC remote control: cannot parse a datagram: %s", e)
@@ -508,7 +520,7 @@ class RemoteControl:
                 return
         elif args:
             value = args[0]
-            if len(args) != 1 or isinstance(value, str) or not isinstance(value, (int, float)):
+            if len(args) != 1 or isinstance(value, (str, bool)) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 self._reject(client_address, f"{address} {args!r} ({command} takes no argument, or a button value)")
                 return
             if value == 0:  # a tablet button's release; the press already sent the command
@@ -522,6 +534,48 @@ class RemoteControl:
             self.on_command(command, tuple(args))
         except Exception:
             log.exception("OSC remote control: on_command(%r, %r) failed", command, args)
+
+
+# OSC 1.0 and 1.1 type tags, and the ones python-osc reads (it drops any other without a word).
+_TYPE_TAGS = frozenset("ifsbhdtcrmTFNIS[]")
+
+
+def _unknown_type_tags(dgram: bytes) -> str:
+    """The type tags of one OSC message that are not OSC's, in order ("" when all are known)."""
+    end = dgram.find(b"\0")
+    start = end + 4 - end % 4 if end >= 0 else len(dgram)
+    if dgram[start : start + 1] != b",":
+        return ""
+    tags = dgram[start + 1 : dgram.find(b"\0", start) if dgram.find(b"\0", start) >= 0 else len(dgram)]
+    return "".join(t for t in tags.decode("latin-1") if t not in _TYPE_TAGS)
+
+
+def _bundle_problem(dgram: bytes) -> str | None:
+    """Why a bundle's element sizes do not frame its bytes, or ``None`` (a plain message: ``None``).
+
+    python-osc walks a bundle by its int32 element sizes without checking them: a negative size
+    steps back onto itself, so one 20-byte datagram would hold the server thread in a loop for
+    ever; a size beyond the datagram is cut short silently. Each element must hold 4 to the bytes
+    that are left, a multiple of 4 (OSC 1.0), and so must the elements of the bundles inside.
+    """
+    stack = [dgram] if dgram.startswith(_BUNDLE) else []
+    while stack:
+        bundle = stack.pop()
+        if len(bundle) < 16:
+            return f"a bundle of {len(bundle)} bytes (its header and time tag need 16)"
+        index = 16
+        while index < len(bundle):
+            if len(bundle) - index < 4:
+                return f"{len(bundle) - index} stray bytes at byte {index} of a bundle"
+            size = int.from_bytes(bundle[index : index + 4], "big", signed=True)
+            left = len(bundle) - index - 4
+            if not 4 <= size <= left or size % 4:
+                return f"a bundle element of {size} bytes at byte {index} ({left} bytes left; sizes are multiples of 4)"
+            element = bundle[index + 4 : index + 4 + size]
+            if element.startswith(_BUNDLE):
+                stack.append(element)
+            index += 4 + size
+    return None
 
 
 def _dispatcher() -> Dispatcher:

@@ -578,6 +578,12 @@ class _Loader:
         topics = tuple(" ".join(x.split()) for x in raw)
         if not 1 <= len(topics) <= 3 or not all(topics):
             raise self.error(key, f"expected 1 to 3 non-empty topics, got {list(raw)!r}")
+        from .topics import MAX_TOPIC_CHARS  # sessions.topics imports this module
+
+        for n, topic in enumerate(topics):
+            if len(topic) > MAX_TOPIC_CHARS:
+                raise self.error(key, f"topic {n + 1} has {len(topic)} characters: at most {MAX_TOPIC_CHARS} "
+                                      f"(what the operator reads out)")  # fmt: skip
         return topics
 
 

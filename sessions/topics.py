@@ -30,10 +30,12 @@ from rig.store.textfile import read_text_file
 
 from .protocol import ProtocolError
 
-__all__ = ["DEFAULT_TOPICS", "load_topics", "draw_topics", "topic_key"]
+__all__ = ["DEFAULT_TOPICS", "MAX_TOPIC_CHARS", "load_topics", "draw_topics", "topic_key"]
 
 #: A topic list is a few kB; a larger "list" is the wrong file.
 TOPICS_LIMIT = 256 * 1024
+#: A topic is a line the operator reads out (the shipped ones are under 90 characters).
+MAX_TOPIC_CHARS = 200
 #: The shipped casual-conversation list.
 DEFAULT_TOPICS = Path(__file__).resolve().parent / "data" / "topics.txt"
 
@@ -62,6 +64,8 @@ def load_topics(path: str | os.PathLike[str] | None = None) -> list[str]:
         topic = " ".join(line.split())
         if not topic or topic.startswith("#"):
             continue
+        if len(topic) > MAX_TOPIC_CHARS:
+            raise ProtocolError(f"a topic of {len(topic)} characters: at most {MAX_TOPIC_CHARS}, one topic a line", source, n)
         key = topic_key(topic)
         if key in first_line:
             raise ProtocolError(f"duplicate topic {topic!r} (first on line {first_line[key]})", source, n)

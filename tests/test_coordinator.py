@@ -140,3 +140,24 @@ def test_a_recorder_whose_port_was_taken_comes_up_on_new_ports(tmp_path):
         if sup is not None:
             sup.shutdown()
         sim.stop()
+
+
+@pytest.mark.parametrize(
+    ("participants", "step", "fragment"),
+    [
+        ("P01", None, "a list of participant names, not str 'P01'"),  # used to become participants P, 0 and 1
+        ([f"P{i}" for i in range(17)], None, "at most 16 in one take, not 17"),
+        ([{"a": 1}], None, "participants[0]: a participant name, not dict"),
+        (["P01"], {"a": [1]}, "protocol_step: text of at most 4000 characters, not dict"),
+        (["P01"], "s" * 500_000, "not 500000 characters"),
+    ],
+)
+def test_start_take_arguments_from_the_network_are_checked(participants, step, fragment):
+    # The hostile campaign (bench/hostile_campaign.py) sent these to the coordinator's control endpoint.
+    from rig.coordinator.coordinator import CoordinatorError, check_take_args
+
+    with pytest.raises(CoordinatorError) as err:
+        check_take_args(participants, step)
+    assert fragment in str(err.value)
+    check_take_args(("P01", "P02"), "conversation: conversation1 talk (topics: a; b)")  # what the runner sends
+    check_take_args([], None)

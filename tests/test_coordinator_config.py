@@ -221,7 +221,7 @@ DEV = '[devices]\nmocap = "sim://"\n'
 ERRORS = [
     # (id, text, line, key, fragment of the message)
     ("unknown section", DEV + "\n[stroage]\nroot = 'x'\n", 4, "stroage", "accepted: storage, devices, rates, motive, bus, sim"),
-    ("unknown key", DEV + "[storage]\nsesion = 'S01'\n", 4, "storage.sesion", "unknown key (accepted: root, session)"),
+    ("unknown key", DEV + "[storage]\nsesion = 'S01'\n", 4, "storage.sesion", "unknown key (accepted: root, session, umask, group)"),
     ("unknown sim key", DEV + "[sim]\nseeed = 1\n", 4, "sim.seeed", "accepted: natnet_version, fps"),
     ("unknown table key", "[devices.left]\nurl = 'sim://'\nkinds = 'audio'\n", 3, "devices.left.kinds", "accepted: url, kind"),
     ("top-level key", "root = 'x'\n" + DEV, 1, "root", "unknown section"),
@@ -327,6 +327,14 @@ ERRORS = [
     ("osc sender", DEV + "[osc]\nallowed_senders = ['tablet']\n", 4, "osc.allowed_senders", "'tablet' is not an IP address"),
     ("osc cue port 0", DEV + "[osc]\ncues = ['127.0.0.1:0']\n", 4, "osc.cues", "port 0 is no destination"),
     ("osc too many", DEV + "[osc]\ncues = [" + "'127.0.0.1:9000', " * 65 + "]\n", 4, "osc.cues", "65 entries: at most 64"),
+    # the hostile campaign's (bench/hostile_campaign.py) values that used to load
+    ("natnet local not an IP", "[devices]\nmocap = 'natnet://127.0.0.1?local=999.1.1.1'\n", 2, "devices.mocap",
+     "local='999.1.1.1' is not an IP address"),
+    ("natnet host too long", "[devices]\nmocap = 'natnet://" + "h" * 300 + "'\n", 2, "devices.mocap", "is not a host name"),
+    ("serial path NUL", '[devices]\npulse = "serial:///dev/tty\\u0000x"\n', 2, "devices.pulse", "a NUL character"),
+    ("bus endpoint NUL", DEV + '[bus]\ncontrol = "ipc:///tmp/x\\u0000y"\n', 4, "bus.control", "has a NUL character"),
+    ("root too long", DEV + "[storage]\nroot = '" + "r" * 5000 + "'\n", 4, "storage.root", "Linux takes at most 4095 bytes"),
+    ("root name too long", DEV + "[storage]\nroot = '/tmp/" + "r" * 300 + "'\n", 4, "storage.root", "with a name of 300"),
 ]
 
 

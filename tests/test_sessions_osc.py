@@ -344,6 +344,23 @@ def test_a_deeply_nested_bundle_is_rejected_and_the_server_keeps_serving():
     assert commands.calls == [("next", ()), ("abort", ())]
 
 
+@pytest.mark.parametrize("size", [-4, 0, 2**31 - 1, 6])
+def test_a_bundle_element_size_that_does_not_frame_its_bytes_is_rejected(size):
+    # python-osc steps by the element sizes unchecked: -4 stepped back onto itself and held the server
+    # thread in a loop for ever (the hostile campaign's "bundle element size negative").
+    message = b"/rig/next\x00\x00\x00,\x00\x00\x00"
+    bad = b"#bundle\x00" + (1).to_bytes(8, "big") + size.to_bytes(4, "big", signed=True) + message
+    commands = Commands()
+    with RemoteControl(commands) as remote, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+        raw.sendto(bad, remote.address)
+        raw.sendto(_nested_bundle(1), remote.address)
+        assert wait_for(lambda: remote.rejected == 1 and len(commands.calls) == 1)
+        raw.sendto(b"#bundle\x00" + (1).to_bytes(8, "big"), remote.address)  # an empty bundle is well-formed
+        raw.sendto(_nested_bundle(3), remote.address)
+        assert wait_for(lambda: len(commands.calls) == 2) and remote.running and remote.rejected == 1
+    assert commands.calls == [("next", ()), ("next", ())]
+
+
 def test_an_exception_in_on_command_is_logged_not_fatal(caplog):
     calls = []
 
@@ -434,3 +451,18 @@ def test_close_from_inside_on_command():
         client.send_message("/rig/abort", [])
         assert wait_for(lambda: not remote._thread.is_alive())
     assert remote.received == 1
+
+
+def test_unknown_type_tags_and_non_finite_button_values_are_rejected():
+    # python-osc drops type tags it does not know (",Z" read as no argument: /rig/next fired), and a NaN
+    # or infinite "button value" is not the press of a button (the hostile campaign's findings).
+    import struct
+
+    commands = Commands()
+    with RemoteControl(commands) as remote, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+        raw.sendto(b"/rig/next\x00\x00\x00,Z\x00\x00\x00\x00\x00\x00", remote.address)
+        raw.sendto(b"/rig/next\x00\x00\x00,f\x00\x00" + struct.pack(">f", float("nan")), remote.address)
+        raw.sendto(b"/rig/next\x00\x00\x00,f\x00\x00" + struct.pack(">f", float("inf")), remote.address)
+        raw.sendto(b"/rig/next\x00\x00\x00,f\x00\x00" + struct.pack(">f", 1.0), remote.address)
+        assert wait_for(lambda: remote.rejected == 3 and len(commands.calls) == 1)
+    assert commands.calls == [("next", ())]

@@ -223,6 +223,14 @@ def test_topics_file_duplicate_names_its_line(tmp_path):
     assert str(err.value) == f"{path}:5: duplicate topic 'Food' (first on line 2)"
 
 
+def test_topics_file_line_too_long_names_its_line(tmp_path):
+    path = tmp_path / "t.txt"
+    path.write_text("food\n" + "x" * 201 + "\n")
+    with pytest.raises(ProtocolError) as err:
+        load_topics(path)
+    assert str(err.value) == f"{path}:2: a topic of 201 characters: at most 200, one topic a line"
+
+
 def test_topics_file_without_topics(tmp_path):
     path = tmp_path / "t.txt"
     path.write_text("# nothing yet\n\n   \n")
@@ -386,6 +394,9 @@ ERRORS = [
      "".join(f'[[subsessions]]\nname = "c{i}"\nkind = "conversation"\n' for i in range(8)).replace(
          "[[subsessions]]", "[[subsessions]]  # <-", 1) + "[[subsessions]]\nname = \"conversation1\"",
      "subsessions", "expected 1 to 8 subsessions, got 10"),
+    # the hostile campaign (bench/hostile_campaign.py): a 1 MB "topic" went into every take's protocol step
+    ("topic-too-long", "topics = 3", 'topics = ["' + "t" * 201 + '"]  # <-', "subsessions[0].topics",
+     "topic 1 has 201 characters: at most 200"),
 ]  # fmt: skip
 
 

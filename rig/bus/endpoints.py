@@ -38,6 +38,8 @@ _TRANSPORTS = ("tcp", "ipc", "inproc")
 def _split(url: str) -> tuple[str, str]:
     if not isinstance(url, str) or "://" not in url:
         raise ValueError(f"endpoint {url!r} is not a URL like tcp://127.0.0.1:5700 or ipc:///path")
+    if "\0" in url:
+        raise ValueError(f"endpoint {url!r} has a NUL character: no socket address or path takes it")
     transport, _, address = url.partition("://")
     if transport not in _TRANSPORTS:
         raise ValueError(f"endpoint {url!r}: transport {transport!r} is not one of {', '.join(_TRANSPORTS)}")

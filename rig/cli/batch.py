@@ -29,10 +29,15 @@ from pathlib import Path
 from typing import Any, Callable
 
 from rig.store.access import AccessPolicy
+from rig.store.textfile import read_text_file
 
 __all__ = ["register", "session_takes", "features_command", "export_command"]
 
 log = logging.getLogger(__name__)
+
+
+#: A take's manifest is tens of kB; this bounds what listing a session reads of one that is not.
+MANIFEST_LIMIT = 64 << 20
 
 
 def register(rooms: argparse._SubParsersAction) -> None:
@@ -55,10 +60,12 @@ def session_takes(session_dir: Path, *, include_calibration: bool = False) -> li
     """The take folders of a session (every folder with a ``take.json``), calibration takes left out unless asked."""
     takes = []
     for manifest in sorted(session_dir.glob("*/take.json")):
-        try:
-            step = json.loads(manifest.read_text(encoding="utf-8")).get("protocol_step") or ""
-        except (OSError, ValueError):
-            step = ""  # unreadable: the job refuses it with the reason
+        try:  # a regular file only (a FIFO or /dev/zero in its place would block this loop for ever)
+            data = json.loads(read_text_file(manifest, limit=MANIFEST_LIMIT))
+        except (OSError, ValueError, RecursionError):
+            data = None  # unreadable: the job refuses it with the reason
+        step = data.get("protocol_step") if isinstance(data, dict) else None
+        step = step if isinstance(step, str) else ""  # not a manifest (a list, a number): the job refuses it
         if include_calibration or not step.startswith("calibration"):
             takes.append(manifest.parent)
     return takes

@@ -720,6 +720,10 @@ class _Loader:
         if "\0" in text:
             raise self.error(key, f"{text!r} has a NUL character: no file system takes it in a path")
         p = Path(text).expanduser()
+        long_part = max(p.parts, key=len, default="")
+        if len(os.fsencode(text)) >= 4096 or len(os.fsencode(long_part)) > 255:
+            raise self.error(key, f"a path of {len(text)} characters{' with a name of ' + str(len(long_part)) if len(long_part) > 255 else ''}: "
+                                  "Linux takes at most 4095 bytes, 255 a name")  # fmt: skip
         return (p if p.is_absolute() else self.base_dir / p).resolve()
 
     def port(self, key: str, value: Any, low: int = 1) -> int:
@@ -846,6 +850,17 @@ class _Loader:
         for port in ("command_port", "data_port"):
             if port in opts and not 1 <= opts[port] <= 65535:
                 raise self.error(key, f"bad NatNet URL {url!r}: {port}={opts[port]} is not a port number 1-65535")
+        local = opts.get("local")
+        if local is not None:
+            try:
+                ipaddress.ip_address(local)
+            except ValueError:
+                raise self.error(key, f"bad NatNet URL {url!r}: local={local!r} is not an IP address "
+                                      "(the address of this host's interface toward Motive)") from None  # fmt: skip
+        server = str(opts.get("server") or "")
+        if len(server) > 253 or any(len(label) > 63 for label in server.split(".")) or "\0" in server:
+            raise self.error(key, f"bad NatNet URL: host {server[:80]!r}{'...' if len(server) > 80 else ''} is not a host name "
+                                  "(at most 253 characters, 63 a label) or an IP address")  # fmt: skip
 
     def check_audio(self, key: str, url: str, rates: Rates) -> None:
         self.check_audio_channels(key, url)
@@ -882,6 +897,8 @@ class _Loader:
                                           f"numbered from 1 to at most {MAX_AUDIO_CHANNEL}")  # fmt: skip
 
     def check_serial(self, key: str, url: str) -> None:
+        if "\0" in url:
+            raise self.error(key, f"bad serial URL {url!r}: a NUL character (no device path takes it)")
         try:
             device_path(url)
         except ValueError as exc:

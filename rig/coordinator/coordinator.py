@@ -100,6 +100,32 @@ def check_mark(label: Any, fields: Mapping[str, Any] | None = None) -> None:
             raise CoordinatorError(f"mark field {key!r}: a number, a boolean or text of at most {MAX_MARK_TEXT} characters")
 
 
+#: Participants of one take, at most (a pair records; a calibration take has one).
+MAX_PARTICIPANTS = 16
+#: A take's protocol step (the runner's "conversation: conversation1 talk (topics: ...)"), at most (characters).
+MAX_PROTOCOL_STEP = 4000
+
+
+def check_take_args(participants: Any, protocol_step: Any) -> None:
+    """Raise :class:`CoordinatorError` for ``start_take`` arguments a take's manifest should not hold.
+
+    ``participants`` is a list of names (not one string, which would become one participant per
+    letter), at most :data:`MAX_PARTICIPANTS`; ``protocol_step`` is ``None`` or text of at most
+    :data:`MAX_PROTOCOL_STEP` characters. The names themselves are checked where the take is created.
+    """
+    if isinstance(participants, (str, bytes)) or not isinstance(participants, (list, tuple)):
+        raise CoordinatorError(f"participants: a list of participant names, not {type(participants).__name__}"
+                               + (f" {participants!r}" if isinstance(participants, str) and len(participants) <= 64 else ""))  # fmt: skip
+    if len(participants) > MAX_PARTICIPANTS:
+        raise CoordinatorError(f"participants: at most {MAX_PARTICIPANTS} in one take, not {len(participants)}")
+    for i, p in enumerate(participants):
+        if not isinstance(p, str):
+            raise CoordinatorError(f"participants[{i}]: a participant name, not {type(p).__name__}")
+    if protocol_step is not None and not (isinstance(protocol_step, str) and len(protocol_step) <= MAX_PROTOCOL_STEP):
+        raise CoordinatorError(f"protocol_step: text of at most {MAX_PROTOCOL_STEP} characters, not "
+                               + (f"{len(protocol_step)} characters" if isinstance(protocol_step, str) else type(protocol_step).__name__))  # fmt: skip
+
+
 class CoordinatorError(RuntimeError):
     """A take cannot start or stop; the message says why and where."""
 
@@ -332,6 +358,7 @@ class Coordinator:
         :class:`rig.store.TakeExistsError` for names. A take that cannot start on every
         recorder is stopped again, so nothing half-started stays open.
         """
+        check_take_args(participants, protocol_step)
         session = validate_name("session", session or self.session)
         validate_name("take", take)
         with self._lock:
@@ -582,6 +609,7 @@ class Coordinator:
     def _handlers(self) -> dict:
         def start_take(take: str, session: str | None = None, participants=(), protocol_step: str | None = None,
                        cast: dict | None = None) -> dict:
+            check_take_args(participants if participants is not None else (), protocol_step)
             t = self.start_take(take, session=session, participants=tuple(participants or ()), protocol_step=protocol_step, cast=cast)
             return {"path": str(t.path)}
 
