@@ -161,3 +161,25 @@ def test_start_take_arguments_from_the_network_are_checked(participants, step, f
     assert fragment in str(err.value)
     check_take_args(("P01", "P02"), "conversation: conversation1 talk (topics: a; b)")  # what the runner sends
     check_take_args([], None)
+
+
+def test_recorders_record_only_under_the_storage_root(tmp_path):
+    """Anyone on the host can reach a recorder's loopback control port: its start_take names no other place."""
+    link = tmp_path / "pulsebox"
+    root = tmp_path / "data"
+    root.mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    (root / "escape").symlink_to(tmp_path / "elsewhere")
+    sim = SimRig(SimConfig(audio="none", pulse_box=True, command_port=0, data_port=free_udp_port(), pulse_link=str(link))).start()
+    try:
+        with Supervisor({"pulse": ("pulse", f"serial://{link}")}, root=root) as sup:
+            assert sup.wait_ready(10.0)
+            for bad in ("", str(tmp_path / "elsewhere" / "T1"), str(root / ".." / "T1"), str(root / "escape" / "T1"), str(root)):
+                reply = sup.request("pulse", "start_take", directory=bad)
+                assert reply["ok"] is False and ("not under the storage root" in reply["error"] or "must be a path" in reply["error"]), (bad, reply)
+            assert not any((tmp_path / "elsewhere").iterdir()) and not (tmp_path / "T1").exists()
+            reply = sup.request("pulse", "start_take", directory=str(root / "S01" / "T1" / "pulse"))
+            assert reply.get("ok", True) is not False, reply
+            assert sup.request("pulse", "stop_take")["summary"]["directory"] == str(root / "S01" / "T1" / "pulse")
+    finally:
+        sim.stop()

@@ -213,7 +213,8 @@ class Coordinator:
         self.server_curve = server_curve
         self.min_free_bytes = int(min_free_bytes)
         self.stop_free_bytes = int(stop_free_bytes)
-        self.supervisor = Supervisor(self.devices, base_port=config.bus.recorder_base_port, log_level=recorder_log_level)
+        self.supervisor = Supervisor(self.devices, base_port=config.bus.recorder_base_port, log_level=recorder_log_level,
+                                     root=self.root)  # fmt: skip
         self._lock = threading.RLock()
         self._root_lock = RootLock(self.root)
         self._server: ControlServer | None = None

@@ -135,7 +135,7 @@ class Supervisor:
 
     def __init__(self, recorders: dict[str, tuple[str, str]], *, base_port: int | None = None,
                  python: str = sys.executable, log_level: str = "INFO", restart: bool = True,
-                 standby: bool = True) -> None:  # fmt: skip
+                 standby: bool = True, root: str | os.PathLike[str] | None = None) -> None:  # fmt: skip
         if not recorders:
             raise ValueError("no recorders to supervise")
         self.python = python
@@ -143,6 +143,7 @@ class Supervisor:
         self.log_level = log_level
         self.restart = restart
         self.use_standby = standby and restart
+        self.root = None if root is None else str(root)  # the recorders refuse takes outside it
         self.recorders: dict[str, RecorderProcess] = {}
         for i, (name, (kind, url)) in enumerate(recorders.items()):
             if base_port is None:
@@ -173,7 +174,7 @@ class Supervisor:
     def _spawn(self, rec: RecorderProcess, take_directory: Path | None = None) -> None:
         if not self._promote_standby(rec, take_directory):
             cmd = [self.python, "-m", "rig.recorders.process", "--kind", rec.kind, "--device", rec.url,
-                   "--control", rec.control, "--status", rec.status, "--log-level", self.log_level]  # fmt: skip
+                   "--control", rec.control, "--status", rec.status, "--log-level", self.log_level, *self._root_args()]  # fmt: skip
             if take_directory is not None:
                 cmd += ["--take-directory", str(take_directory)]
             rec.proc = subprocess.Popen(cmd)
@@ -194,6 +195,9 @@ class Supervisor:
             self._crashed(rec, f"exited with {code}", pid=proc.pid)  # a no-op if that process was already handled
         except Exception:
             log.exception("handling the exit of recorder %r failed", rec.name)
+
+    def _root_args(self) -> list[str]:
+        return [] if self.root is None else ["--root", self.root]
 
     def _promote_standby(self, rec: RecorderProcess, take_directory: Path | None) -> bool:
         """Hand ``rec``'s endpoints (and the take's segment) to its waiting standby; False if there is none."""
@@ -227,7 +231,7 @@ class Supervisor:
             return
         rec.standby_at = None
         cmd = [self.python, "-m", "rig.recorders.process", "--kind", rec.kind, "--device", rec.url,
-               "--log-level", self.log_level, "--standby"]  # fmt: skip
+               "--log-level", self.log_level, "--standby", *self._root_args()]  # fmt: skip
         rec.standby = subprocess.Popen(cmd, stdin=subprocess.PIPE)
         log.debug("standby for recorder %r: pid %d", rec.name, rec.standby.pid)
 

@@ -260,16 +260,30 @@ def _disk_free(directory: str | None) -> int | None:
         return None
 
 
+def _outside_root(directory: Any, root: str | None) -> str | None:
+    """Why ``directory`` is no place for a take of this recorder (None if it is one)."""
+    if not isinstance(directory, str) or not directory.strip() or "\0" in directory:
+        return f"the take directory must be a path, got {directory!r}"
+    if root is None:
+        return None
+    path, top = os.path.realpath(directory), os.path.realpath(root)
+    if os.path.commonpath([path, top]) != top or path == top:
+        return f"{directory!r} is not under the storage root {root}: takes are recorded only there"
+    return None
+
+
 def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpoint: str,
                  *, stop: threading.Event | None = None, parent_pid: int | None = None,
-                 take_directory: str | None = None) -> int:  # fmt: skip
+                 take_directory: str | None = None, root: str | None = None) -> int:  # fmt: skip
     """The main of one recorder process; returns the exit code (0: clean shutdown).
 
     With ``parent_pid`` it also stops (cleanly, as on SIGTERM) once that process is gone,
     i.e. once this one has been re-parented: a coordinator killed with ``kill -9`` leaves no
     recorder writing into a take nobody will stop. With ``take_directory`` it starts
     recording there as soon as the device is open, before it serves control commands: a
-    recorder restarted into an open take loses no time waiting to be told.
+    recorder restarted into an open take loses no time waiting to be told. With ``root`` it
+    records only into folders under ``root`` (the storage root): a ``start_take`` naming any
+    other place is refused.
     """
     if kind not in _DEVICES:
         raise ValueError(f"recorder kind {kind!r} is not one of {', '.join(KINDS)}")
@@ -296,6 +310,10 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
         return out
 
     def start_take(directory: str) -> dict:
+        refused = _outside_root(directory, root)
+        if refused is not None:  # anyone on this host can reach the control port: never write elsewhere
+            log.error("%s recorder: refused a take in %r: %s", kind, directory, refused)
+            return {"ok": False, "error": f"{kind} recorder: {refused}", "directory": str(directory)}
         with lock:
             try:
                 recorder.start_take(directory)
@@ -436,6 +454,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--log-level", default="INFO")
     p.add_argument("--nice", type=int, help="the nice value to run at (default: by kind, %s)" %
                    ", ".join(f"{k} {v}" for k, v in NICENESS.items()))  # fmt: skip
+    p.add_argument("--root", metavar="DIR", help="the storage root: start_take outside it is refused")
     p.add_argument("--take-directory", metavar="DIR",
                    help="start recording into DIR as soon as the device is open (a restart into an open take)")
     p.add_argument("--keep-running-orphaned", action="store_true",
@@ -465,7 +484,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     parent = None if args.keep_running_orphaned else os.getppid()
     code = run_recorder(args.kind, args.device, args.control, args.status, stop=stop, parent_pid=parent,
-                        take_directory=args.take_directory)
+                        take_directory=args.take_directory, root=args.root)
     if _ABANDONED:
         logging.shutdown()
         os._exit(code)
