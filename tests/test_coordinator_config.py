@@ -475,7 +475,14 @@ def test_the_sim_ranges_are_what_the_simulator_accepts():
 
 @pytest.mark.parametrize("spec", ["", "loss=0.05", "restart@60,restart@120", "swap-mics", "overflow@3:2", "drift=20ppm@5",
                                   "mic-dead=Performer2", "hand-missing=1:L", "jack-restart@4:2", "evil=1", "evil@3", "loss",
-                                  "swap-mics=1", "restart=5", "loss@5", "jitter=2ms,bogus"])  # fmt: skip
+                                  "swap-mics=1", "restart=5", "loss@5", "jitter=2ms,bogus",
+                                  # values out of range (the hostile campaign's), and their edges
+                                  "restart@-1", "restart@nan", "restart@0", "restart@86400", "restart@86401",
+                                  "jitter=1e308ms", "jitter=1000ms", "jitter=-1ms", "overflow@1:1000000000",
+                                  "overflow@1:100000", "overflow@1:0", "overflow@1:2.5", "overflow@2", "burst=0.1:3",
+                                  "burst=0.1:2.5", "burst=0.1", "burst=1.5:3", "stuck@1:0", "stuck@1:0.5", "stuck@1",
+                                  "disconnect@1:1e9", "drift=2000ppm", "drift=-1000ppm@5", "drift=20ppm@-5",
+                                  "loss=nan", "loss=2", "hand-missing=2:R", "mic-dead=1"])  # fmt: skip
 def test_fault_names_agree_with_the_simulators_parser(spec):
     from rig.sim.faults import FaultPlan, FaultSpecError
 

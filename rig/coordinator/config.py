@@ -576,15 +576,75 @@ def _fault_key(item: str) -> tuple[str, str]:
 _KNOWN_FAULTS = {_fault_key(form) for form in SIM_FAULTS}
 
 
+#: The limits of a fault's values, as rig.sim.faults checks them (a test keeps both equal; rig.coordinator
+#: must not import rig.sim): times and durations within a day, counts up to 100,000, jitter up to 1 s,
+#: drift up to 1000 ppm either way.
+SIM_FAULT_MAX_TIME_S = 86_400.0
+SIM_FAULT_MAX_COUNT = 100_000
+SIM_FAULT_MAX_JITTER_MS = 1_000.0
+SIM_FAULT_MAX_DRIFT_PPM = 1_000.0
+_PERFORMER_FAULTS = ("mic-dead", "hand-missing")  # their P is a performer (1, 2 or a name), not a probability
+
+
+def _fault_number(text: str, what: str, low: float, high: float, unit: str = "", whole: bool = False) -> str | None:
+    text = text.strip().removesuffix(unit) if unit else text.strip()
+    try:
+        value = float(text)
+    except ValueError:
+        return f"{what} {text!r} is not a number"
+    if not low <= value <= high:
+        return f"{what} {text}{unit} is not within {low:g}..{high:g}{unit}"
+    if whole and value != int(value):
+        return f"{what} {text} is not a whole number"
+    return None
+
+
+def _fault_values(key: str, form: str, item: str) -> str | None:
+    """What is wrong with the values of one known fault item (None: nothing), by its form in SIM_FAULTS."""
+    if not form:
+        return None  # a flag
+    value = item.partition(form)[2]
+    time_ = ("time", 0.0, SIM_FAULT_MAX_TIME_S)
+    if form == "@":
+        start, sep, rest = value.partition(":")
+        problems = [_fault_number(start, *time_)]
+        if key == "overflow" and sep:
+            problems.append(_fault_number(rest, "block count", 1, SIM_FAULT_MAX_COUNT, whole=True))
+        elif key in ("stuck", "disconnect", "jack-restart"):
+            if not sep:
+                return "needs a duration: KEY@T:D"
+            problems.append(_fault_number(rest, "duration", 0.0, SIM_FAULT_MAX_TIME_S)
+                            or (None if float(rest) > 0 else f"duration {rest.strip()} is not above 0"))  # fmt: skip
+        return next((p for p in problems if p), None)
+    if form != "=" or key in _PERFORMER_FAULTS:
+        return None  # a flag, or a performer the simulator resolves by name
+    if key == "jitter":
+        return _fault_number(value, "jitter", 0.0, SIM_FAULT_MAX_JITTER_MS, "ms")
+    if key == "drift":
+        rate, sep, onset = value.partition("@")
+        return _fault_number(rate, "drift", -SIM_FAULT_MAX_DRIFT_PPM, SIM_FAULT_MAX_DRIFT_PPM, "ppm") or (
+            _fault_number(onset, *time_) if sep else None)
+    p, sep, length = value.partition(":")
+    if key == "burst" and not sep:
+        return "needs a length: burst=P:N"
+    return _fault_number(p, "probability", 0.0, 1.0) or (
+        _fault_number(length, "length", 1, SIM_FAULT_MAX_COUNT, whole=True) if key == "burst" else None)
+
+
 def _sim_faults(spec: str) -> str | None:
-    # Each item's key and form, at load time; the values (probabilities, times) are the simulator's
-    # own parser's to judge when it starts: rig.coordinator must not import rig.sim.
+    # Each item's key, form and values at load time, with the simulator's own rules: rig.coordinator
+    # must not import rig.sim, so SIM_FAULTS and the SIM_FAULT_* limits restate them (tested equal).
     for raw in spec.split(","):
         item = raw.strip()
-        if item and _fault_key(item) not in _KNOWN_FAULTS:
-            key, form = _fault_key(item)
+        if not item:
+            continue
+        key, form = _fault_key(item)
+        if (key, form) not in _KNOWN_FAULTS:
             what = f"unknown fault {key!r}" if form or "@" in item else f"{item!r} is not KEY=VALUE, KEY@TIME or a flag"
             return f"fault {item!r}: {what} (known: {', '.join(SIM_FAULTS)})"
+        problem = _fault_values(key, form, item)
+        if problem:
+            return f"fault {item!r}: {problem}"
     return None
 
 

@@ -52,6 +52,7 @@ or its asset name (``Performer1``); names are checked when the rig starts::
 from __future__ import annotations
 
 import heapq
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -63,6 +64,15 @@ ACCEPTED = (
     "overflow@T[:N]", "xrun@T", "jack-restart@T:D", "drift=Xppm@T", "pulse-miss=P", "pulse-extra=P", "serial-noise=P", "stuck@T:D", "disconnect@T:D",
     "mic-dead=P", "hand-missing=P:L|R", "swap-mics",
 )  # fmt: skip
+
+
+#: Limits of a fault's values (rig.coordinator.config checks the same at load time; a test keeps them equal):
+#: times and durations within a day of simulated time, counts (burst length, overflowed blocks) up to
+#: 100,000, network jitter up to 1 s, word-clock drift up to 1000 ppm either way.
+FAULT_MAX_TIME_S = 86_400.0
+FAULT_MAX_COUNT = 100_000
+FAULT_MAX_JITTER_MS = 1_000.0
+FAULT_MAX_DRIFT_PPM = 1_000.0
 
 
 class FaultSpecError(ValueError):
@@ -126,14 +136,32 @@ class FaultPlan:
         return plan
 
     def _apply(self, spec: str, item: str) -> None:
-        def number(text: str, what: str, unit: str = "") -> float:
+        def number(text: str, what: str, unit: str = "", low: float = -math.inf, high: float = math.inf) -> float:
             text = text.strip()
             if unit and text.endswith(unit):
                 text = text[: -len(unit)]
             try:
-                return float(text)
+                value = float(text)
             except ValueError:
                 raise FaultSpecError(spec, item, f"{what} {text!r} is not a number") from None
+            if not low <= value <= high:  # also NaN
+                raise FaultSpecError(spec, item, f"{what} {text}{unit} is not within {low:g}..{high:g}{unit}")
+            return value
+
+        def when(text: str) -> float:
+            return number(text, "time", low=0.0, high=FAULT_MAX_TIME_S)
+
+        def duration(text: str) -> float:
+            d = number(text, "duration", low=0.0, high=FAULT_MAX_TIME_S)
+            if d <= 0:
+                raise FaultSpecError(spec, item, f"duration {text} is not above 0")
+            return d
+
+        def count(text: str, what: str) -> int:
+            value = number(text, what, low=1, high=FAULT_MAX_COUNT)
+            if value != int(value):
+                raise FaultSpecError(spec, item, f"{what} {text} is not a whole number")
+            return int(value)
 
         def probability(text: str) -> float:
             p = number(text, "probability")
@@ -155,23 +183,21 @@ class FaultPlan:
             self.swap_mics = True
             return
         if "@" in item and "=" not in item.split("@")[0]:
-            key, _, when = item.partition("@")
+            key, _, at = item.partition("@")
             if key == "overflow":
-                start, sep, count = when.partition(":")
-                blocks = int(number(count, "block count")) if sep else 1
-                if blocks < 1:
-                    raise FaultSpecError(spec, item, f"block count {blocks} is not at least 1")
-                self.overflow_at.append(number(start, "time"))
+                start, sep, n_blocks = at.partition(":")
+                blocks = count(n_blocks, "block count") if sep else 1
+                self.overflow_at.append(when(start))
                 self.overflow_blocks.append(blocks)
                 return
             if key in ("restart", "models", "xrun"):
-                getattr(self, f"{key}_at").append(number(when, "time"))
+                getattr(self, f"{key}_at").append(when(at))
                 return
             if key in ("stuck", "disconnect", "jack-restart"):
-                start, sep, duration = when.partition(":")
+                start, sep, length = at.partition(":")
                 if not sep:
                     raise FaultSpecError(spec, item, "needs a duration: KEY@T:D")
-                getattr(self, key.replace("-", "_")).append((number(start, "time"), number(duration, "duration")))
+                getattr(self, key.replace("-", "_")).append((when(start), duration(length)))
                 return
             raise FaultSpecError(spec, item, f"unknown fault {key!r}")
         key, sep, value = item.partition("=")
@@ -184,19 +210,19 @@ class FaultPlan:
             p, sep, length = value.partition(":")
             if not sep:
                 raise FaultSpecError(spec, item, "needs a length: burst=P:N")
-            n.burst_probability, n.burst_length = probability(p), int(number(length, "length"))
+            n.burst_probability, n.burst_length = probability(p), count(length, "length")
         elif key == "reorder":
             n.reorder = probability(value)
         elif key == "dup":
             n.duplicate = probability(value)
         elif key == "jitter":
-            n.jitter_s = number(value, "jitter", "ms") / 1000.0
+            n.jitter_s = number(value, "jitter", "ms", 0.0, FAULT_MAX_JITTER_MS) / 1000.0
         elif key == "truncate":
             n.truncate = probability(value)
         elif key == "drift":
-            rate, sep, when = value.partition("@")
-            self.drift_ppm = number(rate, "drift", "ppm")
-            self.drift_onset = number(when, "time") if sep else 0.0
+            rate, sep, onset = value.partition("@")
+            self.drift_ppm = number(rate, "drift", "ppm", -FAULT_MAX_DRIFT_PPM, FAULT_MAX_DRIFT_PPM)
+            self.drift_onset = when(onset) if sep else 0.0
         elif key == "pulse-miss":
             self.pulse_miss = probability(value)
         elif key == "pulse-extra":
