@@ -168,8 +168,14 @@ class ControlServer:
             return error_reply(str(exc), **extra)
         try:
             result = self.handlers[cmd](**args)
+        except _REFUSALS as exc:
+            # a command refused for what it asked (a bad argument, no take open, a full disk): the reply
+            # says why; the traceback is for debugging only, not for every operator's mistyped request
+            log.warning("control command %r refused: %s: %s", cmd, type(exc).__name__, exc)
+            log.debug("control command %r refused", cmd, exc_info=True)
+            return error_reply(f"{cmd}: {type(exc).__name__}: {exc}")
         except Exception as exc:
-            log.warning("control command %r failed: %s: %s", cmd, type(exc).__name__, exc, exc_info=True)
+            log.error("control command %r failed: %s: %s", cmd, type(exc).__name__, exc, exc_info=True)
             return error_reply(f"{cmd}: {type(exc).__name__}: {exc}")
         if result is None:
             result = {}
@@ -183,6 +189,10 @@ class ControlServer:
         except BusMessageError as exc:
             log.error("handler for %r returned an invalid reply: %s", cmd, exc)
             return error_reply(f"{cmd}: handler returned an invalid reply ({exc})")
+
+
+#: Exceptions a handler raises to refuse a request (logged without a traceback); anything else is a bug.
+_REFUSALS = (ValueError, TypeError, LookupError, RuntimeError, OSError)
 
 
 class ControlClient:
