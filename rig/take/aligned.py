@@ -37,7 +37,9 @@ Only ``ready`` and ``recovered`` takes open, and (unless ``verify_files=False``)
 only damage is to whole records of record files (a bad record costs that record; e.g. a flipped
 bit in ``packets.rec`` after finalize). Such a take opens with a logged warning that counts the
 damaged records, in :attr:`AlignedTake.warnings` too, and :attr:`AlignedTake.damaged` says which.
-Anything else is :class:`TakeNotReadyError`, which says why.
+Anything else is :class:`TakeNotReadyError`, which says why; so is a ``take.json`` whose values
+break the rules they are made with (:func:`rig.take.lifecycle.read_manifest`: names, the cast's
+assets and channels, rates, paths inside the take, ...), named by key path.
 """
 
 from __future__ import annotations
@@ -176,7 +178,14 @@ class AlignedTake:
 def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True) -> AlignedTake:
     """Open a finished take (see the module docstring); :class:`TakeNotReadyError` if it is not one."""
     path = Path(take_dir)
-    manifest = read_manifest(path)
+    try:  # every value of take.json held to the rules it was made with: the cast below is used as it is
+        manifest = read_manifest(path)
+    except TakeNotReadyError:
+        raise
+    except TakeError as exc:
+        if not (path / "take.json").is_file():
+            raise  # not a take at all (no directory, no take.json): as before
+        raise TakeNotReadyError(str(exc)) from None  # a take.json that is not the rig's: not usable, with the reason
     state = manifest.get("state")
     if state not in READY_STATES:
         raise TakeNotReadyError(f"{path}: the take is {state!r}, not ready: "
