@@ -49,10 +49,8 @@ def _packets(version: Version, first: int, n: int, rng: random.Random) -> list[b
     out = []
     for i in range(n):
         number = first + i
-        if i == n // 2:
-            number = first - 1000  # a server restart: a new run
-        if i == n // 2 + 1:
-            number = first - 999
+        if i >= n // 2:
+            number = first - 1000 + i - n // 2  # a server restart (numbers start again and go on): a new run
         data = encode(_frame(number, version, markers=rng.randrange(0, 7), analog=(i % 9 == 4), bones_b=1 if i % 13 == 6 else 2), version)
         kind = i % 7
         if kind == 3:  # malformed: a count patched

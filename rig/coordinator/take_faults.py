@@ -33,7 +33,8 @@ __all__ = ["COUNTERS", "JOURNAL_INTERVAL_S", "TakeFaults"]
 #: Per recorder kind: status counter → the fault it counts (words for it: rig.take.journal.COUNTED_FAULTS).
 COUNTERS: dict[str, dict[str, str]] = {
     "mocap": {"dropped": "frames_lost", "restarts": "motive_restart", "malformed": "malformed_packets",
-              "foreign": "foreign_datagrams", "queue_overflows": "queue_overflows"},
+              "foreign": "foreign_datagrams", "queue_overflows": "queue_overflows",
+              "out_of_sequence": "out_of_sequence_frames"},
     "audio": {"overflows": "xrun"},
     "pulse": {"disconnects": "disconnect", "bad_lines": "bad_lines"},
 }  # fmt: skip

@@ -45,10 +45,10 @@ from dataclasses import dataclass, field
 from typing import Iterator
 
 from .clock import ServerClock
-from .decode import HEADER, decode, decode_header, frame_number_of, frame_params_of
+from .decode import HEADER, HEADER_SIZE, _tick_offsets, decode, decode_header, frame_number_of, frame_params_of
 from .encode import encode
 from .errors import NatNetDecodeError, NatNetError, NatNetTimeout
-from .layout import as_version
+from .layout import as_version, layout_for
 from .messages import (
     Connect,
     ConnectForm,
@@ -80,9 +80,17 @@ CLIENT_VERSION = Version(0, 1)
 CLIENT_NATNET_VERSION = Version(4, 2)
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
 _TIMESPEC = struct.Struct("@qq")
-# Frame numbers that go back by more than this mean the server started again;
-# fewer are late datagrams that the network reordered.
+# Frame numbers that go back by more than this contradict the stream (a server restart, or
+# a forged frame); fewer are late datagrams that the network reordered.
 REORDER_WINDOW = 16
+# A frame number that contradicts the stream (back by more than REORDER_WINDOW, or ahead by
+# more than MAX_FRAME_RATE frames a second could have made since the last frame, plus
+# JUMP_SLACK_S of them) is held: it starts a new sequence (a restart, a real jump) only once
+# CONFIRM_FRAMES more frames continue it; a frame that continues the old sequence first makes
+# it an out-of-sequence frame, counted and otherwise ignored.
+CONFIRM_FRAMES = 2
+MAX_FRAME_RATE = 1000.0  # Hz: faster than any Motive stream
+JUMP_SLACK_S = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,7 +135,8 @@ class ClientStats:
     malformed: int = 0
     foreign: int = 0  # datagrams from anyone but the server (another host, or another port of it): dropped
     queue_overflows: int = 0  # datagrams the lossless queue had to refuse
-    restarts: int = 0  # server restarts detected
+    restarts: int = 0  # server restarts detected (confirmed by the frames that followed)
+    out_of_sequence: int = 0  # frames whose number contradicted the stream and that nothing confirmed: ignored
     reconnects: int = 0  # connect requests re-sent after silence
     model_changes: int = 0
     first_frame_number: int | None = None
@@ -144,24 +153,152 @@ def _resolve(host: str) -> str:
         return host  # connect() then says it cannot reach it
 
 
+class FrameSequence:
+    """Which frame numbers continue the stream: lone outliers are held until later frames say.
+
+    ::
+
+        >>> seq = FrameSequence()
+        >>> [seq.step(n, 0) for n in (100, 101, -2**31, 102)] == [IN, IN, HELD, CONTINUES]
+        True
+        >>> seq.rejected                     # -2**31 was out of sequence
+        1
+        >>> [seq.step(n, 0) for n in (3, 4, 5)] == [HELD, HELD, CONFIRMED]   # a restart
+        True
+        >>> seq.confirmed
+        [3, 4, 5]
+
+    :meth:`step` takes a frame number and its receive time (ns, any monotonic clock) and
+    says :data:`IN` (it continues the stream), :data:`HELD` (it contradicts the stream:
+    the candidate start of a new sequence), :data:`CONTINUES` (in sequence, after held
+    frames it proved out of sequence) or :data:`CONFIRMED` (it is the
+    :data:`CONFIRM_FRAMES`-th frame continuing the held candidate: ``confirmed`` lists the
+    new sequence's frame numbers so far, the held ones first). ``rejected`` is how many
+    held frames the last non-IN step found out of sequence. The rule of
+    ``../shared/reference/natnet-protocol.md``'s frame numbers, shared by the client and
+    by finalize (:mod:`rig.take.motion`); the pulse box's reader does the same for its lines.
+    Held frames are always the most recent frames, consecutive in arrival order.
+    """
+
+    __slots__ = ("last", "last_ns", "held", "held_last", "held_ns", "held_steps", "rejected", "confirmed")
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.last: int | None = None  # the highest frame number of the stream
+        self.last_ns = 0  # when its newest in-sequence frame arrived
+        self.held: list[int] = []
+        self.held_last = 0
+        self.held_ns = 0
+        self.held_steps = 0  # frames that advanced the candidate sequence after its first
+        self.rejected = 0
+        self.confirmed: list[int] = []
+
+    @staticmethod
+    def _follows(ref: int, ref_ns: int, number: int, ns: int) -> bool:
+        d = number - ref
+        if d <= 0:
+            return d > -REORDER_WINDOW
+        return d <= 4 * REORDER_WINDOW or d <= MAX_FRAME_RATE * ((ns - ref_ns) * 1e-9 + JUMP_SLACK_S)
+
+    def step(self, number: int, ns: int) -> int:
+        last = self.last
+        if last is None:
+            self.last, self.last_ns = number, ns
+            return IN
+        d = number - last
+        if not self.held and -REORDER_WINDOW < d <= 4 * REORDER_WINDOW:  # the hot path
+            if d > 0:
+                self.last = number
+            self.last_ns = ns
+            return IN
+        return self._slow(number, ns)
+
+    def _slow(self, number: int, ns: int) -> int:
+        held = self.held
+        self.rejected = 0
+        if self._follows(self.last, self.last_ns, number, ns):
+            self.rejected = len(held)
+            held.clear()
+            if number > self.last:
+                self.last = number
+            self.last_ns = ns
+            return CONTINUES if self.rejected else IN
+        if held and self._follows(self.held_last, self.held_ns, number, ns):
+            held.append(number)  # a duplicate or late one of the candidate's is kept with it, confirms nothing
+            if number > self.held_last:
+                self.held_last, self.held_ns = number, ns
+                self.held_steps += 1
+            if self.held_steps < CONFIRM_FRAMES:
+                return HELD
+            self.confirmed = held
+            self.held = []
+            self.last, self.last_ns = self.held_last, ns
+            return CONFIRMED
+        self.rejected = len(held)
+        held.clear()
+        held.append(number)
+        self.held_last, self.held_ns, self.held_steps = number, ns, 0
+        return HELD
+
+
+IN, HELD, CONTINUES, CONFIRMED = 0, 1, 2, 3
+
+
 class _FrameTracker:
-    """Counts dropped, late and duplicate frames from frame numbers; spots resets."""
+    """Counts dropped, late, duplicate and out-of-sequence frames from frame numbers; spots restarts."""
 
     def __init__(self, stats: ClientStats):
         self.stats = stats
         self.missing: set[int] = set()  # recent gaps, to tell late frames from duplicates
+        self.sequence = FrameSequence()
+        self.restarted = False  # set by add(): the frames it accepted are a restarted server's
 
     def reset(self) -> None:
         self.stats.last_frame_number = None
         self.missing.clear()
+        self.sequence.reset()
 
-    def add(self, number: int) -> bool:
-        """Account for one frame; False when the number says the server restarted."""
+    def add(self, number: int, recv_ns: int) -> int:
+        """Account for one frame: how many frames it makes part of the stream.
+
+        1 for a frame in sequence; 0 for one held (its number contradicts the stream); more
+        when it confirms held frames as a new sequence (``restarted`` says whether the numbers
+        went back: the server restarted).
+        """
+        verdict = self.sequence.step(number, recv_ns)
+        if verdict == IN:
+            self._count(number)
+            return 1
+        seq, s = self.sequence, self.stats
+        if seq.rejected:
+            s.out_of_sequence += seq.rejected
+            log.debug("%d frame(s) out of sequence (the stream is at %s): ignored", seq.rejected, seq.last)
+        if verdict == HELD:
+            log.debug("frame %d contradicts the stream at %s: held until the next frames say", number, s.last_frame_number)
+            return 0
+        if verdict == CONTINUES:
+            self._count(number)
+            return 1
+        numbers = seq.confirmed
+        last = s.last_frame_number
+        if last is not None and numbers[0] < last:
+            self.restarted = True
+            s.last_frame_number = None
+            self.missing.clear()
+        elif last is not None:
+            log.warning("frame numbers jumped from %d to %d (confirmed by %d frames)", last, numbers[0], len(numbers) - 1)
+        for n in numbers:
+            self._count(n)
+        return len(numbers)
+
+    def _count(self, number: int) -> None:
         s = self.stats
         last = s.last_frame_number
         if last is None:
             s.first_frame_number = s.last_frame_number = number
-            return True
+            return
         if number > last:
             gap = number - last - 1
             if gap:
@@ -171,16 +308,13 @@ class _FrameTracker:
             s.last_frame_number = number
             if len(self.missing) > 8 * REORDER_WINDOW:
                 self.missing = {n for n in self.missing if n > number - REORDER_WINDOW}
-            return True
-        if number > last - REORDER_WINDOW:
-            if number in self.missing:
-                self.missing.discard(number)
-                s.dropped_frames -= 1
-                s.late_frames += 1
-            else:
-                s.duplicate_frames += 1
-            return True
-        return False
+            return
+        if number in self.missing:
+            self.missing.discard(number)
+            s.dropped_frames -= 1
+            s.late_frames += 1
+        else:
+            s.duplicate_frames += 1
 
 
 class NatNetClient:
@@ -252,6 +386,8 @@ class NatNetClient:
         self.clock: ServerClock | None = None
 
         self._tracker = _FrameTracker(self.stats)
+        self._tick_bytes: tuple[int, ...] = ()  # per version: see _set_version
+        self._tick_tail = 0
         self._selector = selectors.DefaultSelector()
         self._command = self._open_command_socket()
         self._data: socket.socket | None = None
@@ -518,6 +654,11 @@ class NatNetClient:
     def _set_version(self, version: Version) -> None:
         with self._state_lock:
             self.version = version
+        # Where the tick counters' top bytes are, counted back from the frame payload's end.
+        L = layout_for(version)
+        tail = L.suffix.size + 4  # the suffix, then EndOfData
+        self._tick_bytes = tuple(tail - off - 7 for off in _tick_offsets(L))
+        self._tick_tail = tail
 
     # ------------------------------------------------------------------ the receive thread
 
@@ -610,19 +751,30 @@ class NatNetClient:
             log.warning("malformed datagram #%d: %s", self.stats.malformed, message)
 
     def _on_frame(self, packet: Datagram) -> None:
-        decode_header(packet.data)  # a truncated datagram is malformed: its header announces more
+        data = packet.data
+        length = decode_header(data)[1]  # a truncated datagram is malformed: its header announces more
         number = packet.frame_number
         if number is None or len(packet.data) < 8 + 4:
             raise NatNetDecodeError("frame", "frame_number", 4, "frame datagram too short")
         if self.version is None:
             log.debug("frame %d before any server info: kept raw, not counted", number)
             return
+        if self._tick_bytes and length >= self._tick_tail:
+            end = HEADER_SIZE + length  # decode_header vouched that the datagram holds it
+            for at in self._tick_bytes:  # the top byte of each uint64 tick counter: >= 2**63 is forged
+                if data[end - at] & 0x80:
+                    raise NatNetDecodeError("frame", "ticks", end - at, "a tick counter is out of range (>= 2**63)")
+        tracker = self._tracker
+        accepted = tracker.add(number, packet.recv_ns)
+        if not accepted:
+            return  # held: the next frames say whether it starts a new sequence (FrameSequence)
+        if tracker.restarted:
+            tracker.restarted = False
+            log.warning("frame numbers started again at %d (confirmed by the next %d frames): the server restarted",
+                        tracker.sequence.confirmed[0], CONFIRM_FRAMES)  # fmt: skip
+            self._on_restart(reset_tracker=False)
         now = time.monotonic()
-        if not self._tracker.add(number):
-            log.warning("frame number fell from %s to %d: the server restarted", self.stats.last_frame_number, number)
-            self._on_restart()
-            self._tracker.add(number)
-        self.stats.frames += 1
+        self.stats.frames += accepted
         self._last_frame_at = now
         window = self._fps_window
         window.append(now)
@@ -673,9 +825,10 @@ class NatNetClient:
         self._model_answered_at = time.monotonic()
         self._model_event.set()
 
-    def _on_restart(self, ask_server_info: bool = True) -> None:
+    def _on_restart(self, ask_server_info: bool = True, reset_tracker: bool = True) -> None:
         self.stats.restarts += 1
-        self._tracker.reset()
+        if reset_tracker:
+            self._tracker.reset()
         if self.clock is not None:
             self.clock.reset()
         self._echo_outstanding.clear()

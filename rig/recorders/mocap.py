@@ -78,8 +78,9 @@ __all__ = ["MocapWriter", "MocapRecorder", "RecorderStats", "describe_write_erro
 RECORD_KIND = "natnet"
 FLUSH_INTERVAL = 0.5  # s: principle 4 allows at most 1 s of loss
 STATUS_INTERVAL = 0.25  # s: status at 4 Hz (the bus asks 2-5 Hz)
-# Frame numbers that fall by more than this start a new run (the server restarted);
-# smaller steps back are datagrams the network reordered. Same rule as the client's.
+# Frame numbers that fall by more than this contradict the stream (a restart once the next
+# frames confirm it: rig.natnet.client.FrameSequence); smaller steps back are datagrams the
+# network reordered. Same rule as the client's.
 REORDER_WINDOW = 16
 
 _FRAME = MessageId.FRAME_OF_DATA
@@ -351,7 +352,8 @@ class MocapRecorder:
                 raise
             s = client.stats
             self._client_at_start = {"datagrams": s.datagrams, "frames": s.frames, "dropped_frames": s.dropped_frames,
-                                     "malformed": s.malformed, "queue_overflows": s.queue_overflows, "foreign": s.foreign}  # fmt: skip
+                                     "malformed": s.malformed, "queue_overflows": s.queue_overflows, "foreign": s.foreign,
+                                     "out_of_sequence": s.out_of_sequence}  # fmt: skip
             self.stats.written = self.stats.written_frames = 0
             self.stats.takes += 1
             self._take_stop_ns = None
@@ -374,7 +376,9 @@ class MocapRecorder:
         Returns a summary: ``written`` (datagrams), ``frames``, ``model_defs`` and the
         client's counter deltas over the take (``client_frames``, ``client_dropped_frames``,
         ``client_malformed``, ``client_queue_overflows``: non-zero means the recorder lost data;
-        ``client_foreign``: datagrams from anyone but the server, dropped),
+        ``client_foreign``: datagrams from anyone but the server, dropped;
+        ``client_out_of_sequence``: frames whose numbers contradicted the stream and that
+        nothing confirmed, e.g. forged with Motive's own address: written raw, not counted),
         and ``error``: ``None``, or why writing stopped early (``"<file>: [Errno 28] ..."``;
         the files hold everything up to there). A write error is reported, never raised.
         """
@@ -413,6 +417,8 @@ class MocapRecorder:
             "client_malformed": s.malformed - a["malformed"],
             "client_foreign": s.foreign - a["foreign"],  # datagrams from anyone but the server: dropped, not written
             "client_queue_overflows": s.queue_overflows - a["queue_overflows"],
+            # frames from the server's address whose numbers contradicted the stream (forged): written, not counted
+            "client_out_of_sequence": s.out_of_sequence - a["out_of_sequence"],
             "start_recv_ns": self._take_start_ns,
             "stop_recv_ns": self._take_stop_ns,
             "error": self._failure,
@@ -530,6 +536,7 @@ class MocapRecorder:
             "dropped": c.dropped_frames,
             "malformed": c.malformed,
             "foreign": c.foreign,
+            "out_of_sequence": c.out_of_sequence,
             "queue_overflows": c.queue_overflows,
             "restarts": c.restarts,
             "datagrams": self.stats.datagrams,

@@ -30,6 +30,7 @@ log = logging.getLogger(__name__)
 COUNTED_FAULTS = {
     "frames_lost": "frames lost", "motive_restart": "Motive restarted", "malformed_packets": "malformed NatNet packets",
     "foreign_datagrams": "datagrams from other senders than Motive (dropped)",
+    "out_of_sequence_frames": "frames out of Motive's sequence (ignored)",
     "queue_overflows": "frames dropped by the client queue", "xrun": "audio overflows/xruns",
     "disconnect": "pulse box disconnects", "bad_lines": "garbled pulse-box lines",
 }  # fmt: skip

@@ -127,7 +127,7 @@ from rig.store.records import DamageScan, scan_damage
 
 from .audio_files import AUDIO_DIR, AUDIO_FILE, AudioSegment, audio_segments, read_audio, read_column
 from .audio_files import _scan as _scan_audio
-from .motion import (MOTION, PACKETS, SEGMENT_PREFIX, MocapScan, finalize_motion, read_stream_info, scan_mocap, segment_dirs,
+from .motion import (MOTION, PACKETS, SEGMENT_PREFIX, MocapScan, finalize_motion, frame_runs, read_stream_info, scan_mocap, segment_dirs,
                      start_finalize_motion)
 from .journal import device_fault_warnings, read_events
 from .sync import AudioLog, MocapLog, PulseLog, SyncInputs, compute_sync_map
@@ -729,6 +729,12 @@ def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str], s
     numbers, recv, mid, transmit, stamps = (join(numbers, np.int64), join(recv, np.int64), join(mid, np.int64),
                                             join(transmit, np.int64), join(stamps, np.float64))  # fmt: skip
     timecode, subframe = join(tcs, np.int64), join(subs, np.int64)
+    # Frames out of sequence (a forged frame number nothing continued) are left out, as finalize_motion does.
+    in_seq = frame_runs(numbers, recv)[1]
+    out_of_sequence = int(in_seq.size - np.count_nonzero(in_seq))
+    if out_of_sequence:
+        numbers, recv, mid, transmit, stamps = numbers[in_seq], recv[in_seq], mid[in_seq], transmit[in_seq], stamps[in_seq]
+        timecode, subframe = timecode[in_seq], subframe[in_seq]
     fn = np.asarray(numbers, np.int64)
     fps, source = (manifest.get("rates") or {}).get("fps"), "manifest"
     if not fps:
@@ -748,7 +754,8 @@ def _mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str], s
     m = MocapLog(fn, np.asarray(recv, np.int64), float(fps),
                  np.asarray(mid, np.int64) if has_ticks else None, np.asarray(transmit, np.int64) if has_ticks else None,
                  int(clock) if has_ticks else None, timecode if tc_rate else None, subframe if tc_rate else None, tc_rate)  # fmt: skip
-    return m, {"datagrams": datagrams, "frames": len(fn), "undecodable_frames": undecodable, "fps": float(fps), "fps_source": source}
+    return m, {"datagrams": datagrams, "frames": len(fn), "undecodable_frames": undecodable, "out_of_sequence_frames": out_of_sequence,
+                "fps": float(fps), "fps_source": source}  # fmt: skip
 
 
 def _timecode_rate(manifest: dict, fps: float, subframe: np.ndarray) -> Fraction | None:

@@ -376,15 +376,14 @@ def _finalize_motion_per_record(directory: str | os.PathLike[str], segments: Seq
     m_run: list[int] = []
     m_records: list[np.ndarray] = []
     segment_frames: list[int] = []
-    run = 0
-    run_max: int | None = None
+    decoded: list[tuple] = []  # (frame, model definitions in force, recv_ns, offset, file), in arrival order
     model_i = -1
     current: ModelDefinitions | None = None
     # One pass over the segments in order: the run state carries over a recorder restart (the
     # server kept numbering), so only a real server restart starts a new run.
     for seg in segs:
         where = seg.name + PACKETS
-        frames_before = len(m_fn)
+        frames_before = len(decoded)
         version = seg.base_version
         version_at = seg.version_at if seg.changes else None
         for index, rec in enumerate(seg.packets):
@@ -412,32 +411,41 @@ def _finalize_motion_per_record(directory: str | os.PathLike[str], segments: Seq
             while model_i + 1 < len(models) and models[model_i + 1][0] <= rec.recv_ns:
                 model_i += 1
                 current = models[model_i][1]
-            number = frame.frame_number
-            if run_max is not None and number < run_max - REORDER_WINDOW:
-                run += 1
-                run_max = None
-                log.info("%s: frame number fell to %d at byte %d of %s: run %d (server restart)", directory, number, rec.offset, where, run)
-            run_max = number if run_max is None else max(run_max, number)
-            for sk in frame.skeletons:
-                bones = sk.bones
-                p = performers.get(sk.id)
-                if p is None:
-                    p = performers[sk.id] = _Performer(sk.id, bones.bone_id.astype(np.int32))
-                    p.wire_ids = bones.id.copy()
-                if p.description is None and current is not None:
-                    p.description = next((d for d in current.skeletons if d.id == sk.id), None)
-                if len(bones) != len(p.wire_ids) or not np.array_equal(bones.id, p.wire_ids):
-                    p.mismatched += 1
-                    continue
-                p.frame_number.append(number)
-                p.recv_ns.append(rec.recv_ns)
-                p.run.append(run)
-                p.records.append(bones.records)  # a view: the columns are taken once, at the end
-            m_fn.append(number)
-            m_recv.append(rec.recv_ns)
-            m_run.append(run)
-            m_records.append(frame.labeled_markers.records)
-        segment_frames.append(len(m_fn) - frames_before)
+            decoded.append((frame, current, rec.recv_ns, rec.offset, where))
+        segment_frames.append(len(decoded) - frames_before)
+
+    # Runs, and the frames out of sequence: the rule of the fast path (frame_runs).
+    runs, in_seq, starts = frame_runs(np.array([f.frame_number for f, *_ in decoded], np.int64),
+                                      np.array([r for _, _, r, _, _ in decoded], np.int64))  # fmt: skip
+    for r, i in enumerate(starts, 1):
+        log.info("%s: frame number fell to %d at byte %d of %s: run %d (server restart)", directory,
+                 decoded[i][0].frame_number, decoded[i][3], decoded[i][4], r)  # fmt: skip
+    run = len(starts)
+    outliers = [i for i in range(len(decoded)) if not in_seq[i]]
+    for i, (frame, current, recv_ns, _offset, _where) in enumerate(decoded):
+        if not in_seq[i]:
+            continue
+        number, run = frame.frame_number, int(runs[i])
+        for sk in frame.skeletons:
+            bones = sk.bones
+            p = performers.get(sk.id)
+            if p is None:
+                p = performers[sk.id] = _Performer(sk.id, bones.bone_id.astype(np.int32))
+                p.wire_ids = bones.id.copy()
+            if p.description is None and current is not None:
+                p.description = next((d for d in current.skeletons if d.id == sk.id), None)
+            if len(bones) != len(p.wire_ids) or not np.array_equal(bones.id, p.wire_ids):
+                p.mismatched += 1
+                continue
+            p.frame_number.append(number)
+            p.recv_ns.append(recv_ns)
+            p.run.append(run)
+            p.records.append(bones.records)  # a view: the columns are taken once, at the end
+        m_fn.append(number)
+        m_recv.append(recv_ns)
+        m_run.append(run)
+        m_records.append(frame.labeled_markers.records)
+    run = len(starts)
 
     out: dict[str, np.ndarray] = {}
     names: list[str] = []
@@ -486,7 +494,10 @@ def _finalize_motion_per_record(directory: str | os.PathLike[str], segments: Seq
     out["malformed_offsets"] = np.asarray(malformed_offsets, np.int64)
     out["malformed_files"] = np.array(malformed_files, dtype=str)
     out["truncated_at"] = np.asarray(truncated[0], np.int64)
-    out["runs"] = np.asarray(run + 1 if m_fn else 0, np.int64)
+    out["runs"] = np.asarray(run + 1 if decoded else 0, np.int64)
+    out["out_of_sequence"] = np.asarray(len(outliers), np.int64)
+    out["out_of_sequence_offsets"] = np.array([decoded[i][3] for i in outliers], np.int64)
+    out["out_of_sequence_files"] = np.array([decoded[i][4] for i in outliers], dtype=str)
     out["segments"] = np.array([seg.name.rstrip("/") or "." for seg in segs], dtype=str)
     out["segment_natnet_version"] = np.array([str(seg.base_version) if seg.base_version else "" for seg in segs], dtype=str)
     out["segment_truncated_at"] = np.asarray(truncated, np.int64)
@@ -497,6 +508,55 @@ def _finalize_motion_per_record(directory: str | os.PathLike[str], segments: Seq
              path, sum(len(seg.packets) for seg in segs), len(segs), len(m_fn), len(names), len(malformed_offsets), run + 1,
              time.perf_counter() - t0)  # fmt: skip
     return path
+
+
+def frame_runs(frame_number: np.ndarray, recv_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """The client's rule (:class:`rig.natnet.client.FrameSequence`) over a take's frames in arrival order.
+
+    Returns ``(run, keep, starts)``: each frame's run (server restarts confirmed by the frames
+    that follow), whether it is in sequence (``False``: a frame whose number contradicted the
+    stream and that nothing confirmed, e.g. one forged with Motive's address; or held when
+    the take ended), and the index of each run's first frame after the first. Vectorised
+    when no frame contradicts the stream (the usual take), frame by frame otherwise.
+    """
+    from rig.natnet.client import CONFIRMED, HELD, JUMP_SLACK_S, MAX_FRAME_RATE, FrameSequence
+
+    fn = np.asarray(frame_number, np.int64)
+    n = fn.size
+    runs = np.zeros(n, np.int64)
+    keep = np.ones(n, bool)
+    if n < 2:
+        return runs, keep, []
+    top = np.maximum.accumulate(fn)[:-1]
+    d = fn[1:] - top
+    dt = np.diff(np.asarray(recv_ns, np.int64)) * 1e-9
+    # A superset of what the rule holds (it measures time from the last frame in sequence, never later).
+    odd = (d <= -REORDER_WINDOW) | ((d > 4 * REORDER_WINDOW) & (d > MAX_FRAME_RATE * (np.maximum(dt, 0.0) + JUMP_SLACK_S)))
+    if not odd.any():
+        return runs, keep, []
+    seq = FrameSequence()
+    run, starts, held, top = 0, [], [], None  # top: the highest frame number in sequence of this run
+    for i, (number, ns) in enumerate(zip(fn.tolist(), np.asarray(recv_ns, np.int64).tolist())):
+        verdict = seq.step(number, ns)
+        if verdict:
+            if seq.rejected:
+                keep[held[: seq.rejected]] = False
+                del held[: seq.rejected]
+            if verdict == HELD:
+                held.append(i)
+                continue
+            if verdict == CONFIRMED:
+                held.append(i)
+                if top is not None and fn[held[0]] < top:
+                    run += 1
+                    starts.append(held[0])
+                runs[held] = run
+                held, top = [], number
+                continue
+        runs[i] = run
+        top = number if top is None or number > top else top
+    keep[held] = False  # held when the take ended: nothing confirmed them
+    return runs, keep, starts
 
 
 def _join_records(parts: list[np.ndarray], dtype: np.dtype) -> np.ndarray:
@@ -1017,20 +1077,17 @@ def _motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[st
     offset_of = np.concatenate([segs[p["seg"][0]].offset[p["rec"]] for p in parts if p["rec"].size] or [np.zeros(0, np.int64)])
     nf = fn.size
 
-    # Runs: a frame number falling by more than the reorder window starts a new one (a server restart).
-    runs = np.zeros(nf, np.int64)
-    run, run_max = 0, None
-    fn_list = fn.tolist()
-    drops = np.flatnonzero(fn[1:] < np.maximum.accumulate(fn)[:-1] - REORDER_WINDOW) + 1 if nf > 1 else np.zeros(0, np.int64)
-    if drops.size:  # rare: walk the frames one by one
-        for i, number in enumerate(fn_list):
-            if run_max is not None and number < run_max - REORDER_WINDOW:
-                run += 1
-                run_max = None
-                log.info("%s: frame number fell to %d at byte %d of %s: run %d (server restart)", directory, number,
-                         int(offset_of[i]), segs[seg_of[i]].name + PACKETS, run)  # fmt: skip
-            run_max = number if run_max is None else max(run_max, number)
-            runs[i] = run
+    # Runs: frame numbers that start again, confirmed by the frames after them (a server restart); a lone
+    # frame whose number contradicts the stream is out of sequence (forged with Motive's address): left out.
+    runs, in_seq, starts = frame_runs(fn, recv)
+    run = len(starts)
+    for r, i in enumerate(starts, 1):
+        log.info("%s: frame number fell to %d at byte %d of %s: run %d (server restart)", directory, int(fn[i]),
+                 int(offset_of[i]), segs[seg_of[i]].name + PACKETS, r)  # fmt: skip
+    outliers = np.flatnonzero(~in_seq)
+    for i in outliers[:10].tolist():
+        log.warning("%s: frame %d at byte %d of %s is out of sequence (nothing continued it): left out", directory,
+                    int(fn[i]), int(offset_of[i]), segs[seg_of[i]].name + PACKETS)  # fmt: skip
     # Model definitions in force at each frame (the newest received at or before it; never going back).
     model_recv = np.array([r for r, _ in models], np.int64)
     model_at = np.maximum.accumulate(np.searchsorted(model_recv, recv, side="right") - 1) if nf else np.zeros(0, np.int64)
@@ -1059,6 +1116,7 @@ def _motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[st
     cat = (lambda a: np.concatenate(a).astype(np.int64) if a else np.zeros(0, np.int64))
     e_frame, e_slot, e_sid, e_at, e_n = cat(e_frame), cat(e_slot), cat(e_sid), cat(e_at), cat(e_n)
     eo = np.lexsort((e_slot, e_frame))
+    eo = eo[in_seq[e_frame[eo]]]  # the skeletons of frames out of sequence are left out with them
     e_frame, e_sid, e_at, e_n = e_frame[eo], e_sid[eo], e_at[eo], e_n[eo]
 
     def bone_rows(entries: np.ndarray, B: int) -> np.ndarray:
@@ -1101,7 +1159,8 @@ def _motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[st
             ids = bone_rows(same[a : a + _CHUNK], B)["id"].reshape(-1, B)
             match[a : a + _CHUNK] = (ids == wire_ids).all(axis=1)
         mismatched = entries.size - int(np.count_nonzero(match))
-        kept = e_frame[same[match]]
+        sel = same[match]
+        kept = e_frame[sel]
         d = d if d is not None else _description(sid, models)
         if d is None and models:
             _phantom(directory, sid, int(kept.size))
@@ -1115,7 +1174,7 @@ def _motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[st
         out[f"{name}/frame_number"] = fn[kept][order]
         out[f"{name}/recv_ns"] = recv[kept][order]
         out[f"{name}/run"] = runs[kept][order]
-        pick = same[match][order]
+        pick = sel[order]
         positions = out[f"{name}/positions"] = np.empty((pick.size, B, 3), np.float32)
         orientations = out[f"{name}/orientations"] = np.empty((pick.size, B, 4), np.float32)
         valid = out[f"{name}/valid"] = np.empty((pick.size, B), bool)
@@ -1132,7 +1191,8 @@ def _motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[st
             log.warning("%s: %s: %d frames with a different bone list skipped", directory, name, mismatched)
         emit(out)
 
-    order = _unique_order(runs, fn)
+    order = np.flatnonzero(in_seq)
+    order = order[_unique_order(runs[order], fn[order])]
     counts = col("marker_count")[order]
     m_at = col("markers_at")[order]
     item = LABELED_MARKER_DTYPE.itemsize
@@ -1176,10 +1236,13 @@ def _motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[st
     out["malformed_files"] = np.array(malformed_files, dtype=str)
     out["truncated_at"] = np.asarray(truncated[0], np.int64)
     out["runs"] = np.asarray(run + 1 if nf else 0, np.int64)
+    out["out_of_sequence"] = np.asarray(outliers.size, np.int64)
+    out["out_of_sequence_offsets"] = offset_of[outliers].astype(np.int64)
+    out["out_of_sequence_files"] = np.array([segs[k].name + PACKETS for k in seg_of[outliers].tolist()], dtype=str)
     out["segments"] = np.array([seg.name.rstrip("/") or "." for seg in segs], dtype=str)
     out["segment_natnet_version"] = np.array([str(seg.base_version) if seg.base_version else "" for seg in segs], dtype=str)
     out["segment_truncated_at"] = np.asarray(truncated, np.int64)
     out["segment_frames"] = np.asarray(segment_frames, np.int64)
     note = (f"{sum(len(seg) for seg in segs)} datagrams in {len(segs)} segment(s), {nf} frames, {len(names)} performers, "
-            f"{len(malformed_offsets)} malformed, {run + 1} runs")  # fmt: skip
+            f"{len(malformed_offsets)} malformed, {outliers.size} out of sequence, {run + 1} runs")  # fmt: skip
     return out, note
