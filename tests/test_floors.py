@@ -9,14 +9,14 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FLOOR = {
-    "rig.natnet": 1, "rig.timebase": 1, "rig.store": 1,
+    "rig.natnet": 1, "rig.timebase": 1, "rig.store": 1, "rig.devices": 1,
     "rig.audio": 2, "rig.pulse": 2, "rig.take": 2, "rig.bus": 2, "rig.export": 2,
     "rig.recorders": 3, "rig.handoff": 3,
     "rig.coordinator": 4,
     "calibration": 5, "sessions": 5, "features": 5,
     "rig.cli": 6,
 }  # fmt: skip
-SIM_MAY_USE = {"rig.natnet", "rig.sim"}
+SIM_MAY_USE = {"rig.natnet", "rig.devices", "rig.sim"}
 
 
 def room_of(module: str) -> str | None:
@@ -65,7 +65,7 @@ def test_imports_respect_the_floors(path, module, package):
             continue
         if mine == "rig.sim":
             if theirs not in SIM_MAY_USE:
-                bad.append(f"{path.name}:{line} imports {imported} (rig.sim uses rig.natnet only)")
+                bad.append(f"{path.name}:{line} imports {imported} (rig.sim uses rig.natnet and rig.devices only)")
         elif theirs == "rig.sim":
             if mine != "rig.cli":
                 bad.append(f"{path.name}:{line} imports {imported} (only the CLI may start the sim)")
