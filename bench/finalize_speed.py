@@ -67,9 +67,15 @@ def main() -> int:
 
     import numpy as np
 
-    from rig.take import lifecycle as L
-    from rig.take import motion as M
-    from rig.take.audio_files import _scan as scan_audio
+    from rig.store.atomic import sha256_file
+    from rig.store.layout import MOCAP_DIR, PACKETS, TakeLayout, data_files
+    from rig.take import Manifest, finalize, scan_mocap
+    from rig.take.audio_files import scan_audio
+    from rig.take.logs import CHUNK_S, all_sync_edges, read_mocap_log
+    from rig.take.motion import motion_arrays, write_motion
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from motion_oracle import finalize_motion_per_record  # the per-record reference decoder, kept with the tests
 
     own = args.scratch is None
     scratch = Path(args.scratch or tempfile.mkdtemp(prefix="finalize-speed-"))
@@ -77,23 +83,23 @@ def main() -> int:
         take = scratch_copy(Path(args.take), scratch)
         new: dict[str, float] = {}
         old: dict[str, float] = {}
-        manifest = timed(new, "finalize (total)", L.finalize, take)
-        segs = L._segments_of(take, "mocap", M.PACKETS)
+        manifest = timed(new, "finalize (total)", finalize, take)
+        segs = TakeLayout(take).segments(MOCAP_DIR, PACKETS)
         mocap = take / "mocap"
-        scan = timed(new, "mocap read (scan_mocap: index + CRC)", M.scan_mocap, mocap, segs)
-        out, _ = timed(new, "motion arrays (bulk walk + copy)", M._motion_arrays, mocap, scan)
-        timed(new, "motion.npz write (+ sha256 on the way)", M._write_motion, mocap, out)
+        scan = timed(new, "mocap read (scan_mocap: index + CRC)", scan_mocap, mocap, segs)
+        out, _ = timed(new, "motion arrays (bulk walk + copy)", motion_arrays, mocap, scan)
+        timed(new, "motion.npz write (+ sha256 on the way)", write_motion, mocap, out)
         del out
-        timed(new, "mocap log (from the scan)", L._mocap_log, segs, manifest, [], scan=scan)
+        timed(new, "mocap log (from the scan)", read_mocap_log, segs, manifest, [], scan=scan)
         scan.close()
         files, _ = scan_audio(take)
-        column = L._sync_column(manifest)
-        timed(new, "sync edges (sync column only)", L._all_sync_edges, files, column)
-        rels = L._data_files(take)
-        timed(new, "checksums (serial)", lambda: [L._sha256(take / r) for r in rels])
+        column = Manifest(manifest).sync_column
+        timed(new, "sync edges (sync column only)", all_sync_edges, files, column)
+        rels = data_files(take)
+        timed(new, "checksums (serial)", lambda: [sha256_file(take / r) for r in rels])
         if not args.skip_old:
-            timed(old, "finalize_motion (per record: RecordReader + decode)", M._finalize_motion_per_record, mocap, segs)
-            timed(old, "mocap log (reads packets.rec again)", L._mocap_log, segs, manifest, [])
+            timed(old, "finalize_motion (per record: RecordReader + decode)", finalize_motion_per_record, mocap, segs)
+            timed(old, "mocap log (reads packets.rec again)", read_mocap_log, segs, manifest, [])
 
             def old_edges():
                 import soundfile as sf
@@ -102,7 +108,7 @@ def main() -> int:
 
                 found = []
                 for f in files:
-                    det, pos, step = EdgeDetector(f.sample_rate), f.first_position, int(L.CHUNK_S * f.sample_rate)
+                    det, pos, step = EdgeDetector(f.sample_rate), f.first_position, int(CHUNK_S * f.sample_rate)
                     with sf.SoundFile(f.path) as sfile:
                         while True:
                             chunk = sfile.read(step, dtype="float32", always_2d=True)

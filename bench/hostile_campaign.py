@@ -876,7 +876,7 @@ def zmq_one(label: str, endpoint: str, req: RawReq, name: str, frames: list[byte
 
 def zmq_marks_in_a_take(coordinator, deaths: ThreadDeaths, root: Path) -> None:
     """Hostile marks while a real take records; the take must then be ready and verify, its journal whole."""
-    from rig.take.lifecycle import read_manifest, verify
+    from rig.take import read_manifest, verify
 
     req = RawReq(coordinator.control)
     reply = json.loads(req.ask(_req("start_take", take="Tmarks", participants=["P01", "P02"])) or b"{}")
@@ -1220,7 +1220,7 @@ def judge_natnet_take(lab, result: dict, sent_truth: set[int]) -> None:
     """Per input: the sim still answers, its frames are not in the take, and the faults it caused (by time)."""
     import numpy as np
 
-    from rig.take.lifecycle import read_manifest, verify
+    from rig.take import read_manifest, verify
 
     cls, take = "natnet", result["take"]
     problems: list[str] = []

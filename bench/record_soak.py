@@ -259,7 +259,8 @@ def cpu_seconds_of(stat_path: str) -> float:
 
 def audio_flags(take: Path) -> list[dict]:
     """The take's audio blocks with a PortAudio or ring flag: host time, stream sample, flags."""
-    from rig.audio.blocklog import BLOCK_LOG_NAME, BLOCK_STRUCT, INPUT_OVERFLOW
+    from rig.audio.blocklog import BLOCK_STRUCT, INPUT_OVERFLOW
+    from rig.store.layout import BLOCK_LOG as BLOCK_LOG_NAME
     from rig.audio.ring import RING_OVERRUN
     from rig.store import RecordReader
 
@@ -622,7 +623,8 @@ def _gen_audio(job) -> np.ndarray:
 
 def build_finalize_take(cache: Path, minutes: float, seed: int = 0) -> Path:
     """A realistic ``minutes``-long 90 fps take under ``cache`` (built once; reused when complete)."""
-    from rig.audio.capture import AUDIO_FILE_NAME, BLOCK_LOG_KIND, BLOCK_LOG_NAME, BLOCK_STRUCT
+    from rig.audio.capture import BLOCK_LOG_KIND, BLOCK_STRUCT
+    from rig.store.layout import AUDIO_FILE as AUDIO_FILE_NAME, BLOCK_LOG as BLOCK_LOG_NAME
     from rig.cli.simdevices import SIM_AUDIO_URL
     from rig.natnet import Version
     from rig.natnet.encode import encode
@@ -630,7 +632,7 @@ def build_finalize_take(cache: Path, minutes: float, seed: int = 0) -> Path:
     from rig.recorders.mocap import MocapWriter
     from rig.sim.synthetic import SyntheticSpec, synthesize
     from rig.store import AudioFileWriter, RecordWriter
-    from rig.take.lifecycle import create_take
+    from rig.take import create_take
 
     fps, fs = 90.0, 48_000
     name = f"F{int(round(minutes * 60))}s-seed{seed}-v{GEN_VERSION}"
@@ -744,13 +746,15 @@ def judge_take(truth: Path, take_dir: Path, sync: dict) -> dict | None:
 
 def time_finalize(take_dir: Path) -> dict:
     """Wall time of ``finalize(take)``, then of its parts called one by one (same order, same inputs)."""
-    from rig.take import lifecycle as L
-    from rig.take.motion import PACKETS
+    from rig.store.atomic import sha256_file
+    from rig.store.layout import MOCAP_DIR, PACKETS, PULSE_DIR, PULSE_LOG, TakeLayout, data_files
+    from rig.take import Manifest, finalize, finalize_motion, read_manifest
+    from rig.take.logs import read_audio_log, read_mocap_log, read_pulse_log, sync_edges
     from rig.take.sync import SyncInputs, compute_sync_map
 
     out: dict = {"bytes": sum(p.stat().st_size for p in take_dir.rglob("*") if p.is_file())}
     t0 = time.perf_counter()
-    manifest = L.finalize(take_dir)
+    manifest = finalize(take_dir)
     out["finalize_s"] = time.perf_counter() - t0
     out["state"] = manifest.get("state")
     out["frames"] = (manifest.get("mocap") or {}).get("frames")
@@ -761,9 +765,9 @@ def time_finalize(take_dir: Path) -> dict:
     out["warnings"] = manifest.get("warnings")
 
     parts: dict[str, float] = {}
-    m = L.read_manifest(take_dir)
+    m = read_manifest(take_dir)
     warnings: list[str] = []
-    segs = L._segments_of(take_dir, "mocap", PACKETS)
+    segs = TakeLayout(take_dir).segments(MOCAP_DIR, PACKETS)
 
     def timed(name, fn, *a, **kw):
         s = time.perf_counter()
@@ -771,19 +775,19 @@ def time_finalize(take_dir: Path) -> dict:
         parts[name] = time.perf_counter() - s
         return r
 
-    timed("motion (finalize_motion)", L.finalize_motion, take_dir / "mocap", segments=segs)
-    mocap_log, _ = timed("mocap log (_mocap_log)", L._mocap_log, segs, m, warnings)
-    column = L._sync_column(m)
-    from rig.take.audio_files import _scan as scan_audio
+    timed("motion (finalize_motion)", finalize_motion, take_dir / "mocap", segments=segs)
+    mocap_log, _ = timed("mocap log (read_mocap_log)", read_mocap_log, segs, m, warnings)
+    column = Manifest(m).sync_column
+    from rig.take.audio_files import scan_audio
 
     files, _ = scan_audio(take_dir)
     timed("  of audio: sync edges (_sync_edges)",
-          lambda: [L._sync_edges(f.path, column, f.sample_rate, f.first_position) for f in files])
-    audio_log, _ = timed("audio log (_audio_log, incl. edges)", L._audio_log, take_dir, m, warnings)
-    pulses = timed("pulse log (_pulse_log)", L._pulse_log, L._segments_of(take_dir, "pulse", L.PULSE_EVENTS), warnings)
+          lambda: [sync_edges(f.path, column, f.sample_rate, f.first_position) for f in files])
+    audio_log, _ = timed("audio log (read_audio_log, incl. edges)", read_audio_log, take_dir, m, warnings)
+    pulses = timed("pulse log (read_pulse_log)", read_pulse_log, TakeLayout(take_dir).segments(PULSE_DIR, PULSE_LOG), warnings)
     sm = timed("sync map (compute_sync_map)", compute_sync_map, SyncInputs(mocap_log, audio_log, pulses, pulse_divider=1))
     timed("sync map save", sm.save, take_dir)
-    timed("checksums (sha256 of every file)", lambda: {r: L._sha256(take_dir / r) for r in L._data_files(take_dir)})
+    timed("checksums (sha256 of every file)", lambda: {r: sha256_file(take_dir / r) for r in data_files(take_dir)})
     out["parts_s"] = parts
     return out
 

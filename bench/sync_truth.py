@@ -49,7 +49,7 @@ sys.path.insert(0, str(HERE.parent))
 
 from rig.sim.judge import Judge  # noqa: E402
 from rig.sim.lab import fault_times, record_lab_take  # noqa: E402
-from rig.take.lifecycle import read_manifest, sync_inputs  # noqa: E402
+from rig.take import read_manifest, sync_inputs  # noqa: E402
 from rig.take.sync import compute_sync_map  # noqa: E402
 from rig.take.verdict import format_bound  # noqa: E402
 

@@ -514,8 +514,8 @@ def clap_check(
     listening with the headset on ``channel``. ``expected_claps``: how many were cued (None:
     as many as the motion shows); ``sync_tolerance_s`` defaults to a quarter frame.
     """
-    from rig.take.audio_files import audio_segments, read_audio
-    from rig.take.lifecycle import TakeError, read_manifest
+    from rig.take import audio_segments, read_audio
+    from rig.take import TakeError, read_manifest
     from rig.take.syncmap import SyncMap
 
     take_dir = Path(take_dir)

@@ -264,7 +264,7 @@ class CalibrationRoutine:
         return analyse_rom(take, self.asset, Path(self.coordinator.root))
 
     def _analyse_audio(self, take: Path, step: Step) -> tuple[dict, list[str]]:
-        from rig.take.audio_files import audio_segments, read_audio
+        from rig.take import audio_segments, read_audio
 
         from .audio import AudioCalibrationError, audio_levels, bleed, check_channels
 

@@ -68,8 +68,9 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from rig.store.layout import take_dirs
 from rig.take.aligned import READY_STATES, open_aligned
-from rig.take.lifecycle import TakeError, read_manifest
+from rig.take import TakeError, read_manifest
 
 from .motion import FINGERS, MotionFeatures, linear_velocity, motion_features
 
@@ -284,8 +285,7 @@ def session_takes(session_dir: str | os.PathLike[str]) -> tuple[list[dict], list
     """``(takes, skipped)``: the takes to analyse (``{"take", "path", "kind", "step"}``) and the others with the reason."""
     session_dir = Path(session_dir)
     takes, skipped = [], []
-    for manifest_path in sorted(session_dir.glob("*/take.json")):
-        path = manifest_path.parent
+    for path in take_dirs(session_dir):
         try:
             manifest = read_manifest(path)
         except TakeError as exc:

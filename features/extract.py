@@ -38,6 +38,7 @@ import numpy as np
 import rig
 from rig.take.aligned import AlignedTake, open_aligned
 from rig.store.access import match_umask
+from rig.store.layout import MANIFEST
 
 from .acoustic import AcousticFeatures, FeatureError, acoustic_features
 from .motion import MotionFeatures, motion_features
@@ -80,7 +81,7 @@ def extract_take(take_dir: str | os.PathLike[str], out_dir: str | os.PathLike[st
     if not take.cast:
         warnings.append(f"{take.path}: the take has no participants: nothing to extract")
     report = {
-        "take": str(take.path), "session": take.manifest.get("session"), "manifest_sha256": _sha256(take.path / "take.json"),
+        "take": str(take.path), "session": take.manifest.get("session"), "manifest_sha256": _sha256(take.path / MANIFEST),
         "software": {"name": "talking-hands-rig", "version": rig.__version__}, "backend": backend,
         "participants": list(take.cast), "files": [Path(f).name for f in files], "warnings": warnings,
     }  # fmt: skip

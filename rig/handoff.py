@@ -64,7 +64,7 @@ from rig.bus.errors import BusError
 from rig.bus.handoff import HandoffSubscriber, SpoolError, validate_name
 from rig.bus.messages import TAKE_READY
 from rig.take.aligned import AlignedTake, TakeNotReadyError, open_aligned
-from rig.take.lifecycle import TakeError
+from rig.take import TakeError
 
 __all__ = ["TakeConsumer"]
 

@@ -52,7 +52,8 @@ from calibration.routine import CUE_SETTLE_S, CalibrationFailed, CalibrationRout
 from rig.coordinator import Coordinator, CoordinatorError
 from rig.coordinator.coordinator import check_mark
 from rig.store import validate_name
-from rig.take.lifecycle import TakeError, read_manifest, recover, verify
+from rig.store.layout import MANIFEST, take_dirs
+from rig.take import TakeError, read_manifest, recover, verify
 from rig.take.verdict import format_bound
 
 from .journal import JOURNAL_FILE, JournalState, SessionJournal, read_entries
@@ -274,8 +275,7 @@ class SessionRunner:
         unit = interrupted.get("unit") if interrupted else None
         self._log("resumed", interrupted=unit)
         self.cues.session_event("resumed", self.protocol.session)
-        for path in sorted(self.session_dir.glob("*/take.json")):
-            take = path.parent
+        for take in take_dirs(self.session_dir):
             state = read_manifest(take)["state"]
             if state not in ("recording", "stopped"):
                 continue
@@ -363,7 +363,7 @@ class SessionRunner:
 
     def _journal_calibration_takes(self, unit: Unit, routine: CalibrationRoutine) -> None:
         for path in sorted(self.session_dir.glob(f"{routine.participant}-*")):
-            if path.name not in self.state.takes and (path / "take.json").exists():
+            if path.name not in self.state.takes and (path / MANIFEST).exists():
                 self._log("take_stopped", unit=unit.id, take=path.name, **self._take_facts(path))
 
     def _calibration_failed(self, unit: Unit, exc: CalibrationFailed) -> None:

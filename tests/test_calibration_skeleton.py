@@ -19,7 +19,7 @@ from rig.natnet.messages import ServerInfo
 from rig.natnet.version import Version
 from rig.recorders.mocap import MocapWriter
 from rig.sim import skeleton as sim
-from rig.take.motion import finalize_motion
+from rig.take import finalize_motion
 from rom_motion import drop_markers, rom_take
 
 

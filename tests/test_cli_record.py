@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from rig.take.lifecycle import read_manifest, verify
+from rig.take import read_manifest, verify
 
 from rig_config import sim_rig_toml
 

@@ -20,7 +20,7 @@ from rig.bus import ControlClient, StatusSubscriber
 from rig.cli.simdevices import start_simulated_devices
 from rig.coordinator import Coordinator, CoordinatorError, RootLockedError
 from rig.coordinator.config import load_config
-from rig.take.lifecycle import read_manifest, verify
+from rig.take import read_manifest, verify
 
 from natnet_server import free_udp_port
 from waiting import wait_until

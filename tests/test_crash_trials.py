@@ -32,7 +32,7 @@ from rig.coordinator import Coordinator, RootLock
 from rig.coordinator.config import load_config
 from rig.pulse.log import read_pulse_log
 from rig.store.records import RecordReader
-from rig.take.lifecycle import read_manifest, recover, verify
+from rig.take import read_manifest, recover, verify
 
 from natnet_server import free_udp_port
 from waiting import wait_until

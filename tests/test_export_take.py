@@ -233,7 +233,7 @@ def test_a_take_that_is_not_ready_is_refused(takes, tmp_path):
 @pytest.mark.parametrize(("field", "value"), [("take", "../../escaped"), ("session", "/etc"), ("cast", {"../P9": {"asset": "x"}}),
                                              ("participants", ["P01", "a/b"])])  # fmt: skip
 def test_a_crafted_manifest_cannot_name_paths_outside_the_output(takes, tmp_path, field, value):
-    from rig.take.lifecycle import TakeError
+    from rig.take import TakeError
 
     copy = tmp_path / "S01" / "T001"
     shutil.copytree(takes["audio"], copy)

@@ -21,7 +21,7 @@ import pytest
 from calibration.profile import ProfileStore
 from calibration.skeleton import UNOBSERVABLE
 from rig.sim.lab import Lab
-from rig.take.lifecycle import read_manifest, verify
+from rig.take import read_manifest, verify
 
 pytestmark = pytest.mark.network
 

@@ -21,7 +21,7 @@ from rig.sim.conversation import Conversation
 from rig.sim.headsets import HeadsetSignal
 from rig.sim.timeline import Timeline
 from rig.take.aligned import AlignedTake, open_aligned
-from rig.take.lifecycle import create_take
+from rig.take import create_take
 from rig.take.syncmap import SyncMap
 
 from rig_config import sim_rig_toml

@@ -16,7 +16,7 @@ FLOOR = {
     "calibration": 5, "sessions": 5, "features": 5,
     "rig.cli": 6,
 }  # fmt: skip
-SIM_MAY_USE = {"rig.natnet", "rig.devices", "rig.sim"}
+SIM_MAY_USE = {"rig.natnet", "rig.devices", "rig.store", "rig.sim"}
 
 
 def room_of(module: str) -> str | None:
@@ -65,7 +65,7 @@ def test_imports_respect_the_floors(path, module, package):
             continue
         if mine == "rig.sim":
             if theirs not in SIM_MAY_USE:
-                bad.append(f"{path.name}:{line} imports {imported} (rig.sim uses rig.natnet and rig.devices only)")
+                bad.append(f"{path.name}:{line} imports {imported} (rig.sim uses floor 1 only: rig.natnet, rig.devices, rig.store)")
         elif theirs == "rig.sim":
             if mine != "rig.cli":
                 bad.append(f"{path.name}:{line} imports {imported} (only the CLI may start the sim)")

@@ -14,7 +14,7 @@ import pytest
 from rig.bus import HandoffPublisher, Spool
 from rig.handoff import TakeConsumer
 from rig.take.aligned import TakeNotReadyError
-from rig.take.lifecycle import create_take
+from rig.take import create_take
 
 pytestmark = pytest.mark.network
 

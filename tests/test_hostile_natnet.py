@@ -23,7 +23,7 @@ import pytest
 
 from rig.natnet import FrameOfData, RigidBodies, SkeletonData, encode
 from rig.sim.lab import Lab
-from rig.take.lifecycle import read_manifest, verify
+from rig.take import read_manifest, verify
 
 pytestmark = pytest.mark.network
 

@@ -328,8 +328,8 @@ def test_finalize_decodes_the_ltc_column(tmp_path):
     from rig.natnet.client import NatNetClient
     from rig.recorders.mocap import MocapRecorder
     from rig.sim.rig import SimConfig, SimRig
-    from rig.take import lifecycle
-    from rig.take.lifecycle import create_take, finalize, read_manifest
+    from rig.take.logs import read_audio_log
+    from rig.take import create_take, finalize, read_manifest
 
     from natnet_server import free_udp_port
 
@@ -360,7 +360,7 @@ def test_finalize_decodes_the_ltc_column(tmp_path):
     manifest = finalize(take.path)
     assert 30 <= manifest["audio_summary"]["ltc_frames"] <= 40, manifest["audio_summary"]
     assert not [w for w in manifest["warnings"] if "LTC" in w], manifest["warnings"]
-    audio_log, summary = lifecycle._audio_log(take.path, manifest, [])
+    audio_log, summary = read_audio_log(take.path, manifest, [])
     frames = audio_log.ltc
     assert isinstance(frames, LtcFrames) and len(frames) == summary["ltc_frames"] and frames.rate == 30
     assert frames.jumps == 0 and frames.labels()[0].startswith("10:00:")

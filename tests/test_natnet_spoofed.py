@@ -18,7 +18,7 @@ import pytest
 from rig.natnet import MessageId, encode
 from rig.natnet.client import NatNetClient
 from rig.recorders.mocap import MocapRecorder
-from rig.take.motion import finalize_motion, frame_runs
+from rig.take import finalize_motion, frame_runs
 
 from natnet_server import LoopbackServer
 

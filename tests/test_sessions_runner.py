@@ -27,7 +27,7 @@ from calibration.profile import ParticipantProfile, ProfileStore
 from rig.cli.simdevices import start_simulated_devices
 from rig.coordinator import Coordinator
 from rig.coordinator.config import load_config
-from rig.take.lifecycle import read_manifest, verify
+from rig.take import read_manifest, verify
 from sessions.journal import JOURNAL_FILE, read_entries
 from sessions.protocol import parse_protocol
 from sessions.runner import SessionRunner

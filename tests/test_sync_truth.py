@@ -22,7 +22,7 @@ from sync_truth import judge_cells  # noqa: E402
 
 from rig.sim.judge import Judge  # noqa: E402
 from rig.sim.lab import record_lab_take  # noqa: E402
-from rig.take.lifecycle import info  # noqa: E402
+from rig.take import info  # noqa: E402
 
 pytestmark = pytest.mark.timeout(240) if hasattr(pytest.mark, "timeout") else []
 

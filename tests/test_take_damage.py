@@ -30,7 +30,8 @@ from rig.coordinator.config import load_config
 from rig.natnet.decode import frame_number_of
 from rig.store.records import RECORD_HEADER_SIZE, RecordReader
 from rig.take.aligned import TakeNotReadyError, open_aligned
-from rig.take.lifecycle import MANIFEST, info, read_manifest, recover, verify
+from rig.take import info, read_manifest, recover, verify
+from rig.store.layout import MANIFEST
 from rig.take.syncmap import SyncMap
 
 pytestmark = pytest.mark.network

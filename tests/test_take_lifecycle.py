@@ -21,7 +21,8 @@ from rig.sim.headsets import HeadsetSignal
 from rig.sim.inproc_audio import InProcessInputStream
 from rig.sim.rig import SimConfig, SimRig
 from rig.store import InvalidNameError, RecordReader, TakeExistsError
-from rig.take.lifecycle import EVENTS, MANIFEST, TakeError, create_take, finalize, info, read_manifest, recover, verify
+from rig.take import TakeError, create_take, finalize, info, read_manifest, recover, verify
+from rig.store.layout import JOURNAL as EVENTS, MANIFEST
 from rig.take.syncmap import SyncMap
 
 from natnet_server import free_udp_port
@@ -198,7 +199,7 @@ def test_cli(finalized, tmp_path):
 
 def test_open_aligned_puts_motion_and_audio_on_the_sync_map(finalized, tmp_path):
     from rig.take.aligned import TakeNotReadyError, open_aligned
-    from rig.take.audio_files import read_audio
+    from rig.take import read_audio
 
     take_dir, manifest = finalized
     take = open_aligned(take_dir)

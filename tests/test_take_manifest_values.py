@@ -19,7 +19,8 @@ from test_take_segments import write_audio, write_mocap, write_pulses
 
 from rig.sim.synthetic import SyntheticSpec, synthesize
 from rig.take.aligned import TakeNotReadyError, open_aligned
-from rig.take.lifecycle import MANIFEST, TakeError, create_take, finalize, read_manifest, verify
+from rig.take import TakeError, create_take, finalize, read_manifest, verify
+from rig.store.layout import MANIFEST
 from rig.natnet.version import Version
 
 CAST = {"P01": {"asset": "Alice", "channel": 2}, "P02": {"asset": "Bob", "channel": 1}}

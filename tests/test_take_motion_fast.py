@@ -22,8 +22,12 @@ from rig.natnet import Version
 from rig.natnet.encode import encode
 from rig.natnet.messages import LABELED_MARKER_DTYPE, LabeledMarkers, MessageId
 from rig.store.records import RecordReader, RecordWriter, scan_records
-from rig.take import lifecycle as L
-from rig.take import motion as M
+from motion_oracle import finalize_motion_per_record
+from rig.store.atomic import sha256_file
+from rig.store.layout import JOURNAL, MANIFEST, MOCAP_DIR, MODELDEF, MOTION, PACKETS, STREAM, TakeLayout
+from rig.store.npz import StreamingNpzWriter
+from rig.take import finalize, finalize_motion, scan_mocap, verify
+from rig.take.logs import read_mocap_log
 
 V41, V30 = Version(4, 1), Version(3, 0)
 
@@ -71,15 +75,15 @@ def _packets(version: Version, first: int, n: int, rng: random.Random) -> list[b
 
 def _segment(d, packets, version, *, changes=(), modeldef=True, recv0=10_000):
     d.mkdir(parents=True, exist_ok=True)
-    with RecordWriter(d / M.PACKETS, "natnet") as w:
+    with RecordWriter(d / PACKETS, "natnet") as w:
         for i, p in enumerate(packets):
             w.append(p, recv0 + 1000 * i, recv0 + 1000 * i)
-    with RecordWriter(d / M.MODELDEF, "natnet") as w:
+    with RecordWriter(d / MODELDEF, "natnet") as w:
         if modeldef:
             w.append(encode(model_definitions(version), version), recv0 - 1, recv0 - 1)
     stream = {"format": 1, "natnet_version": str(version), "clock_frequency": 10_000_000,
               "version_changes": [[i, str(v)] for i, v in changes]}  # fmt: skip
-    (d / M.STREAM).write_text(json.dumps(stream))
+    (d / STREAM).write_text(json.dumps(stream))
 
 
 def _corrupt(path, where: float, nbytes=5):
@@ -97,16 +101,16 @@ def messy(tmp_path_factory):
     p0 = _packets(V41, 100, 60, rng)
     p0 += [encode(_frame(200 + i, V30, markers=i % 4), V30) for i in range(8)]  # after a version change
     _segment(mocap, p0, V41, changes=[(len(p0) - 8, V30)])
-    _corrupt(mocap / M.PACKETS, 0.4)
-    with open(mocap / M.PACKETS, "ab") as f:  # a torn tail
+    _corrupt(mocap / PACKETS, 0.4)
+    with open(mocap / PACKETS, "ab") as f:  # a torn tail
         f.write(b"\xa5RK\x5a\x10\x00\x00")
     _segment(mocap / "segment-1", _packets(V41, 300, 40, rng), V41, recv0=10**9)
     _segment(mocap / "segment-2", _packets(V30, 400, 30, rng), V30, recv0=2 * 10**9, modeldef=False)
     bad = mocap / "segment-3"
     _segment(bad, _packets(V41, 500, 5, rng), V41, recv0=3 * 10**9)
-    raw = bytearray((bad / M.PACKETS).read_bytes())
+    raw = bytearray((bad / PACKETS).read_bytes())
     raw[0:4] = b"XXXX"  # an unreadable header
-    (bad / M.PACKETS).write_bytes(bytes(raw))
+    (bad / PACKETS).write_bytes(bytes(raw))
     return take
 
 
@@ -126,7 +130,7 @@ def test_scan_records_is_the_reader(messy):
             assert [x.wall_ns for x in recs] == s.wall_ns.tolist()
             assert [x.payload for x in recs] == [s.payload(i) for i in range(len(s))]
             assert (s.truncated_at, s.skipped_bytes, s.skipped_regions, s.complete_records) == want
-    path = messy / "mocap" / M.PACKETS
+    path = messy / "mocap" / PACKETS
     with pytest.raises(Exception) as slow, RecordReader(path) as r:
         list(r)
     with pytest.raises(type(slow.value)) as fast:
@@ -135,25 +139,25 @@ def test_scan_records_is_the_reader(messy):
 
 
 def test_motion_equals_the_per_record_path(messy, tmp_path):
-    segs = L._segments_of(messy, "mocap", M.PACKETS)
-    ref = _arrays(M._finalize_motion_per_record(messy / "mocap", segments=segs))
+    segs = TakeLayout(messy).segments(MOCAP_DIR, PACKETS)
+    ref = _arrays(finalize_motion_per_record(messy / "mocap", segments=segs))
     assert ref["malformed"] > 10 and ref["runs"] == 4 and (ref["segment_frames"] > 0).sum() == 3
-    got = _arrays(M.finalize_motion(messy / "mocap", segments=segs))
+    got = _arrays(finalize_motion(messy / "mocap", segments=segs))
     assert list(got) == list(ref)
     for k in ref:
         assert got[k].dtype == ref[k].dtype and got[k].shape == ref[k].shape and got[k].tobytes() == ref[k].tobytes(), k
-    bytes_fast = (messy / "mocap" / M.MOTION).read_bytes()
-    M._finalize_motion_per_record(messy / "mocap", segments=segs)
-    assert (messy / "mocap" / M.MOTION).read_bytes() == bytes_fast
+    bytes_fast = (messy / "mocap" / MOTION).read_bytes()
+    finalize_motion_per_record(messy / "mocap", segments=segs)
+    assert (messy / "mocap" / MOTION).read_bytes() == bytes_fast
 
 
 def test_mocap_log_equals_the_per_record_path(messy):
-    segs = L._segments_of(messy, "mocap", M.PACKETS)
+    segs = TakeLayout(messy).segments(MOCAP_DIR, PACKETS)
     for manifest in ({"rates": {"fps": 90}}, {"rates": {}}):
         w_slow, w_fast = [], []
-        slow, s_sum = L._mocap_log(segs, manifest, w_slow)
-        with M.scan_mocap(messy / "mocap", segs) as scan:
-            fast, f_sum = L._mocap_log(segs, manifest, w_fast, scan=scan)
+        slow, s_sum = read_mocap_log(segs, manifest, w_slow)
+        with scan_mocap(messy / "mocap", segs) as scan:
+            fast, f_sum = read_mocap_log(segs, manifest, w_fast, scan=scan)
         assert s_sum == f_sum and w_slow == w_fast and len(w_fast) == 1
         for name in ("frame_number", "recv_ns", "mid_exposure_ticks", "transmit_ticks", "clock_frequency", "fps"):
             a, b = getattr(slow, name, None), getattr(fast, name, None)
@@ -163,9 +167,9 @@ def test_mocap_log_equals_the_per_record_path(messy):
 def test_unreadable_only_segment_raises_the_same(messy, tmp_path):
     bad = [messy / "mocap" / "segment-3"]
     with pytest.raises(Exception) as slow:
-        L._mocap_log(bad, {}, [])
-    with M.scan_mocap(messy / "mocap", bad) as scan, pytest.raises(type(slow.value)) as fast:
-        L._mocap_log(bad, {}, [], scan=scan)
+        read_mocap_log(bad, {}, [])
+    with scan_mocap(messy / "mocap", bad) as scan, pytest.raises(type(slow.value)) as fast:
+        read_mocap_log(bad, {}, [], scan=scan)
     assert str(fast.value) == str(slow.value)
 
 
@@ -173,7 +177,7 @@ def test_npz_writer_gives_savez_bytes(tmp_path):
     arrays = {"a/b": np.arange(10.0), "s": np.array(["x", "yy"]), "z": np.zeros((0, 3), np.float32),
               "m": np.frombuffer(bytes(range(52)), LABELED_MARKER_DTYPE), "n": np.asarray(3, np.int64)}  # fmt: skip
     np.savez(tmp_path / "ref.npz", **arrays)
-    with M._NpzWriter(tmp_path / "got.npz") as w:
+    with StreamingNpzWriter(tmp_path / "got.npz") as w:
         for k, v in arrays.items():
             w.add(k, v)
     data = (tmp_path / "got.npz").read_bytes()
@@ -190,14 +194,14 @@ def test_finalize_with_messy_mocap_matches_serial_parts(messy, tmp_path):
 
     take = tmp_path / "S" / "T"
     shutil.copytree(messy, take)
-    (take / L.MANIFEST).write_text(json.dumps({"format": 1, "state": "stopped", "rates": {"fps": 90}, "devices": {}}))
-    m = L.finalize(take)
-    assert m["motion"]["malformed"] == int(np.load(take / "mocap" / M.MOTION)["malformed"])
+    (take / MANIFEST).write_text(json.dumps({"format": 1, "state": "stopped", "rates": {"fps": 90}, "devices": {}}))
+    m = finalize(take)
+    assert m["motion"]["malformed"] == int(np.load(take / "mocap" / MOTION)["malformed"])
     assert any(w.startswith("mocap log: mocap/segment-3/packets.rec is unreadable") for w in m["warnings"])
     for rel, entry in m["files"].items():
-        if rel != L.EVENTS:
-            assert entry["sha256"] == L._sha256(take / rel), rel
-    assert L.verify(take).checked == len(m["files"])
+        if rel != JOURNAL:
+            assert entry["sha256"] == sha256_file(take / rel), rel
+    assert verify(take).checked == len(m["files"])
 
 
 def test_forged_frames_add_no_performer_and_no_frame(tmp_path):
@@ -214,12 +218,12 @@ def test_forged_frames_add_no_performer_and_no_frame(tmp_path):
     _segment(take / "mocap", good + [encode(phantom, V41), encode(ticks, V41)] + [encode(_frame(122, V41, markers=2), V41)], V41)
     described = {s.id for s in model_definitions(V41).skeletons}
     assert 77 not in described
-    for finalize in (M.finalize_motion, M._finalize_motion_per_record):
-        z = _arrays(finalize(take / "mocap"))
+    for decode_motion in (finalize_motion, finalize_motion_per_record):
+        z = _arrays(decode_motion(take / "mocap"))
         ids = {int(z[k]) for k in z if k.endswith("/skeleton_id")}
         assert ids <= described, ids
         for k in (k for k in z if k.endswith("/frame_number")):
             assert 121 not in z[k].tolist()  # the frame with impossible ticks is malformed, not a frame
         assert int(z["malformed"]) == 1
-    log = L._mocap_log([take / "mocap"], {"rates": {"fps": 90}}, [])[0]
+    log = read_mocap_log([take / "mocap"], {"rates": {"fps": 90}}, [])[0]
     assert 121 not in log.frame_number.tolist() and log.frame_number.max() == 122

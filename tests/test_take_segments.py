@@ -18,15 +18,17 @@ from rig.natnet import FrameOfData, LabeledMarkers, ModelDefinitions, RigidBodie
 from rig.natnet.encode import encode
 from rig.natnet.messages import ServerInfo
 from rig.natnet.version import Version
-from rig.pulse.log import EVENTS as PULSE_EVENTS
+from rig.store.layout import PULSE_LOG as PULSE_EVENTS
 from rig.pulse.log import KIND as PULSE_KIND
 from rig.pulse.log import encode_pulse
 from rig.recorders.mocap import MocapWriter
 from rig.sim.synthetic import RecorderRestart, SyntheticSpec, synthesize
 from rig.store import AudioFileWriter, RecordWriter
-from rig.take.audio_files import audio_segments, read_audio
-from rig.take.lifecycle import MANIFEST, create_take, finalize, info, read_manifest, recover, verify
-from rig.take.motion import finalize_motion, segment_dirs
+from rig.take import audio_segments, read_audio
+from rig.take import create_take, finalize, info, read_manifest, recover, verify
+from rig.store.layout import MANIFEST
+from rig.take import finalize_motion
+from rig.store.layout import segment_dirs
 from rig.take.syncmap import SyncMap
 
 FPS, RATE, BONES = 90.0, 48_000, 3

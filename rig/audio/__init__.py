@@ -18,10 +18,8 @@ coordinator) never starts PortAudio.
 """
 
 from rig.audio.blocklog import (
-    AUDIO_FILE_NAME,
     BLOCK_DTYPE,
     BLOCK_LOG_KIND,
-    BLOCK_LOG_NAME,
     BLOCK_STRUCT,
     INPUT_OVERFLOW,
     BlockLogError,
@@ -31,10 +29,8 @@ from rig.audio.url import ACCEPTED_KEYS, AudioDeviceSpec, AudioURLError, parse_a
 
 __all__ = [
     "ACCEPTED_KEYS",
-    "AUDIO_FILE_NAME",
     "BLOCK_DTYPE",
     "BLOCK_LOG_KIND",
-    "BLOCK_LOG_NAME",
     "BLOCK_STRUCT",
     "INPUT_OVERFLOW",
     "AudioCapture",

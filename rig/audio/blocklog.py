@@ -27,11 +27,9 @@ import numpy as np
 from rig.store import RecordReader, read_index
 from rig.store.records import RECORD_HEADER_SIZE
 
-__all__ = ["AUDIO_FILE_NAME", "BLOCK_DTYPE", "BLOCK_LOG_KIND", "BLOCK_LOG_NAME", "BLOCK_STRUCT", "INPUT_OVERFLOW",
+__all__ = ["BLOCK_DTYPE", "BLOCK_LOG_KIND", "BLOCK_STRUCT", "INPUT_OVERFLOW",
            "INPUT_UNDERFLOW", "BlockLogError", "read_block_log"]  # fmt: skip
 
-AUDIO_FILE_NAME = "input.rf64"
-BLOCK_LOG_NAME = "blocks.rec"
 BLOCK_LOG_KIND = "audio-blocks"
 INPUT_UNDERFLOW = 0x1
 INPUT_OVERFLOW = 0x2

@@ -74,10 +74,8 @@ import sounddevice as sd
 import soundfile as sf
 
 from rig.audio.blocklog import (
-    AUDIO_FILE_NAME,
     BLOCK_DTYPE,
     BLOCK_LOG_KIND,
-    BLOCK_LOG_NAME,
     BLOCK_STRUCT,
     INPUT_OVERFLOW,
     INPUT_UNDERFLOW,
@@ -86,16 +84,14 @@ from rig.audio.blocklog import (
 )
 from rig.audio.ring import RING_OVERRUN, BlockRing, CallbackTimes
 from rig.audio.url import AudioDeviceSpec
-from rig.store import AudioFileWriter, RecordReader, RecordWriter, read_index
-from rig.store.records import RECORD_HEADER_SIZE
+from rig.store import AudioFileWriter, RecordWriter
+from rig.store.layout import AUDIO_FILE, BLOCK_LOG
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "AUDIO_FILE_NAME",
     "BLOCK_DTYPE",
     "BLOCK_LOG_KIND",
-    "BLOCK_LOG_NAME",
     "BLOCK_STRUCT",
     "INPUT_OVERFLOW",
     "INPUT_UNDERFLOW",
@@ -295,7 +291,7 @@ class _Recording:
         self.overflows = 0
         self.first_sample: int | None = None
         self.last_log_flush = time.monotonic()
-        audio_path, log_path = directory / AUDIO_FILE_NAME, directory / BLOCK_LOG_NAME
+        audio_path, log_path = directory / AUDIO_FILE, directory / BLOCK_LOG
         for p in (audio_path, log_path):  # refuse before creating either, so nothing is left half-made
             if p.exists():
                 raise FileExistsError(f"{p} exists; a recording never overwrites")

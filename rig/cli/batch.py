@@ -110,7 +110,7 @@ def export_command(args: argparse.Namespace) -> int:
 
 
 def _batch(args: argparse.Namespace, what: str, job_of: Callable[[Path, Path, dict], tuple]) -> int:
-    from rig.take.lifecycle import TakeError
+    from rig.take import TakeError
 
     session_dir = Path(args.session_dir).resolve()
     if not session_dir.is_dir():

@@ -59,7 +59,8 @@ import zmq
 from rig.bus import BusError, ControlServer, RateLimiter, StatusPublisher
 from rig.bus.handoff import HandoffPublisher, Spool
 from rig.store import validate_name
-from rig.take.lifecycle import Take, finalize, read_manifest, TakeError
+from rig.store.layout import take_dirs
+from rig.take import Take, finalize, read_manifest, TakeError
 
 from .take_faults import TakeFaults
 
@@ -178,10 +179,10 @@ class RootLock:
 def abandoned_takes(root: Path) -> list[str]:
     """Takes under ``root`` still in state ``recording`` (their coordinator died)."""
     out = []
-    for manifest in sorted(root.glob("*/*/take.json")):
+    for take_dir in take_dirs(root, depth=2):
         try:
-            if read_manifest(manifest.parent)["state"] == "recording":
-                out.append(str(manifest.parent))
+            if read_manifest(take_dir)["state"] == "recording":
+                out.append(str(take_dir))
         except TakeError:
             continue
     return out

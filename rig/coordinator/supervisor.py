@@ -58,7 +58,7 @@ from typing import Any
 from rig.bus import BusError, ControlClient, StatusSubscriber
 from rig.store import RecordFileError
 from rig.store import recover as recover_records
-from rig.take.lifecycle import Take, create_take, finalize
+from rig.take import Take, create_take, finalize
 
 __all__ = ["Supervisor", "RecorderProcess", "POLL_INTERVAL", "SILENCE_TIMEOUT", "STARTUP_GRACE"]
 

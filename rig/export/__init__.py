@@ -67,7 +67,9 @@ from .skeleton import MOTIVE_FINGER_BONES, offsets_from_profile
 from rig.take.aligned import open_aligned as open_take
 from .timeline import HostClock
 from .wav import WavInfo, write_wav
-from .xdf import read_events, write_xdf
+from rig.take.journal import read_events
+
+from .xdf import write_xdf
 
 __all__ = ["export_take", "bvh_name", "TakeNotReadyError", "write_bvh", "write_wav", "write_xdf", "read_bvh_header",
            "offsets_from_profile", "BvhInfo", "WavInfo", "FORMATS"]  # fmt: skip

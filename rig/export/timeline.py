@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rig.store.layout import TakeLayout
 from rig.timebase.robust import lower_envelope_fit
 
 __all__ = ["AudioTimeline", "HostClock", "pulse_times"]
@@ -127,7 +128,7 @@ class HostClock:
     @classmethod
     def of(cls, take) -> "HostClock":
         xs, ys = [], []
-        npz_path = take.path / "mocap" / "motion.npz"
+        npz_path = TakeLayout(take.path).motion
         if npz_path.exists():
             with np.load(npz_path) as npz:
                 for asset, motion in take.performers.items():

@@ -62,7 +62,9 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
+from rig.store.layout import PULSE_DIR, PULSE_LOG, TakeLayout
 from rig.store.records import RecordReader
+from rig.take.journal import read_events
 
 from .bvh import motive_bone_names, world_pose
 from .timeline import AudioTimeline, HostClock, pulse_times
@@ -296,10 +298,8 @@ def _write_audio(w: XdfWriter, take, who: str, timeline: AudioTimeline, chunk_s:
 
 def _pulse_records(take_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     index, box, host = [], [], []
-    base = take_dir / "pulse"
-    dirs = [base] + sorted((d for d in base.glob("segment-*") if d.is_dir() and d.name[8:].isdigit()), key=lambda d: int(d.name[8:]))
-    for d in dirs:
-        path = d / "events.rec"
+    for d in TakeLayout(take_dir).segments(PULSE_DIR):
+        path = d / PULSE_LOG
         if not path.exists():
             continue
         try:
@@ -345,22 +345,6 @@ def _label(event: dict) -> str:
         return str(event.get("label", "mark"))
     extra = event.get("label") or event.get("name") or event.get("reason")
     return f"{kind} {extra}" if extra else kind
-
-
-def read_events(take_dir: Path) -> list[dict]:
-    """The entries of a take's ``events.jsonl`` (a torn last line is left out)."""
-    path = Path(take_dir) / "events.jsonl"
-    out = []
-    if not path.exists():
-        return out
-    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
-        try:
-            entry = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(entry, dict):
-            out.append(entry)
-    return out
 
 
 def _write_markers(w: XdfWriter, take, clock: HostClock, warnings: list[str]) -> dict[str, Any] | None:

@@ -28,8 +28,6 @@ import numpy as np
 from rig.store.records import RecordReader
 
 KIND = "pulse-events"
-EVENTS = "events.rec"
-BOX_EVENTS = "box_events.jsonl"
 PULSE_STRUCT = struct.Struct("<qqi")
 PULSE_DTYPE = np.dtype([("index", "<i8"), ("box_us", "<i8"), ("boot", "<i4"), ("host_ns", "<i8"), ("wall_ns", "<i8")])
 

@@ -68,7 +68,8 @@ from rig.natnet.errors import NatNetDecodeError
 from rig.natnet.messages import FrameOfData, MessageId, ServerInfo
 from rig.natnet.version import Version
 from rig.store.records import RecordWriter
-from rig.take.motion import MODELDEF, MOTION, PACKETS, STREAM, finalize_motion
+from rig.take import finalize_motion
+from rig.store.layout import MODELDEF, MOTION, PACKETS, STREAM
 
 log = logging.getLogger(__name__)
 

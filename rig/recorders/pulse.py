@@ -35,7 +35,8 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from rig.pulse.log import BOX_EVENTS, EVENTS, KIND, encode_pulse
+from rig.pulse.log import KIND, encode_pulse
+from rig.store.layout import BOX_EVENTS, PULSE_LOG
 from rig.pulse.serial_box import PulseBoxReader
 from rig.store.records import RecordWriter
 
@@ -109,7 +110,7 @@ class PulseRecorder:
             if self._writer is not None:
                 raise RuntimeError(f"the pulse recorder is already recording a take into {self._writer.path.parent}")
             directory.mkdir(parents=True, exist_ok=True)
-            writer = RecordWriter(directory / EVENTS, KIND, flush_interval=self.flush_interval)
+            writer = RecordWriter(directory / PULSE_LOG, KIND, flush_interval=self.flush_interval)
             events_path = directory / BOX_EVENTS
             try:
                 events_file = open(events_path, "x", encoding="utf-8")

@@ -28,12 +28,13 @@ from __future__ import annotations
 import csv
 import json
 import logging
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import soundfile as sf
+
+from rig.store.layout import AUDIO_DIR, AUDIO_FILE, TakeLayout
 
 __all__ = ["Check", "Judge", "Piece", "locate_blocks"]
 
@@ -41,7 +42,6 @@ log = logging.getLogger(__name__)
 
 #: Recorded samples match the played ones within this (24-bit files: 1 LSB = 1.2e-7, plus PortAudio's conversions).
 MATCH_TOLERANCE = 4e-7
-_SEGMENT = re.compile(r"segment-([1-9][0-9]*)")
 
 
 @dataclass(frozen=True)
@@ -163,11 +163,7 @@ def _merge(pieces: list[Piece]) -> list[Piece]:
 
 
 def _audio_files(take_dir: Path) -> list[Path]:
-    audio = take_dir / "audio"
-    files = [audio / "input.rf64"] if (audio / "input.rf64").exists() else []
-    numbered = sorted((int(m.group(1)), d) for d in audio.iterdir() if d.is_dir() and (m := _SEGMENT.fullmatch(d.name)))
-    files += [d / "input.rf64" for _, d in numbered if (d / "input.rf64").exists()]
-    return files
+    return [d / AUDIO_FILE for d in TakeLayout(take_dir).segments(AUDIO_DIR, AUDIO_FILE)]
 
 
 class Judge:
@@ -190,7 +186,7 @@ class Judge:
             data, rate = sf.read(path, dtype="float64", always_2d=True)
             pieces += locate_blocks(data[:, column], played, position)
             position += len(data)
-        manifest = json.loads((take_dir / "take.json").read_text())
+        manifest = json.loads(TakeLayout(take_dir).manifest.read_text())
         meta = json.loads((truth_dir / "meta.json").read_text())
         frames = _take_runs(truth_dir, manifest)
         return cls(pieces, frames, int(meta["sample_rate"]))

@@ -35,13 +35,14 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 
+from rig.store.layout import MANIFEST
+
 __all__ = ["AccessPolicy", "DEFAULT_UMASK", "current_umask", "match_umask"]
 
 log = logging.getLogger(__name__)
 
 DEFAULT_UMASK = 0o077
 _OCTAL = re.compile(r"(?:0o)?0?([0-7]{3})\Z")
-_TAKE_MANIFEST = "take.json"  # the file whose mode tells the policy a take was recorded under
 
 
 def current_umask() -> int:
@@ -154,7 +155,7 @@ class AccessPolicy:
         itself follows from the folders (set-group-ID), so it is not named here.
         """
         try:
-            mode = (Path(take_dir) / _TAKE_MANIFEST).stat().st_mode
+            mode = (Path(take_dir) / MANIFEST).stat().st_mode
         except OSError:
             return cls()
         return cls(0o027 if mode & stat.S_IRGRP else 0o077)

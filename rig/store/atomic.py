@@ -34,6 +34,7 @@ __all__ = [
     "atomic_file",
     "fsync_dir",
     "sha256_file",
+    "stat_key",
     "write_bytes_atomic",
     "write_json_atomic",
     "write_text_atomic",
@@ -110,3 +111,15 @@ def sha256_file(path: str | os.PathLike[str], limit: int | None = None) -> str:
             if left is not None:
                 left -= len(chunk)
     return digest.hexdigest()
+
+
+def stat_key(path: str | os.PathLike[str]) -> tuple[int, int, int] | None:
+    """What identifies a file's present content cheaply (inode, size, mtime in ns); None if it is gone.
+
+    A result computed from a file (a checksum, decoded edges) is still valid while its key is unchanged.
+    """
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_ino, st.st_size, st.st_mtime_ns)

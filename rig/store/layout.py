@@ -57,8 +57,11 @@ __all__ = [
     "SYNC_ARRAYS",
     "SYNC_MODEL",
     "TakeLayout",
+    "data_files",
     "is_segment_name",
     "segment_dirs",
+    "segment_label",
+    "take_dirs",
     "segment_name",
 ]
 
@@ -121,6 +124,28 @@ def segment_dirs(role_dir: str | os.PathLike[str]) -> list[Path]:
         if match and child.is_dir():
             numbered.append((int(match.group(1)), child))
     return [role_dir] + [path for _, path in sorted(numbered)]
+
+
+def segment_label(segment: str | os.PathLike[str]) -> str:
+    """A segment folder as the manifest and the warnings name it: ``mocap`` or ``mocap/segment-1``."""
+    segment = Path(segment)
+    return f"{segment.parent.name}/{segment.name}" if is_segment_name(segment.name) else segment.name
+
+
+def data_files(take_dir: str | os.PathLike[str]) -> list[str]:
+    """Every file of the take but the manifest (and leftover temporaries), as sorted relative paths."""
+    take_dir = Path(take_dir)
+    out = []
+    for path in take_dir.rglob("*"):
+        if path.is_file() and path.name != MANIFEST and not path.name.endswith(".tmp"):
+            out.append(path.relative_to(take_dir).as_posix())
+    return sorted(out)
+
+
+def take_dirs(folder: str | os.PathLike[str], *, depth: int = 1) -> list[Path]:
+    """The take folders in ``folder`` (those with a manifest), sorted: a session's (depth 1) or a storage root's (2)."""
+    pattern = "/".join(["*"] * depth + [MANIFEST])
+    return [manifest.parent for manifest in sorted(Path(folder).glob(pattern))]
 
 
 @dataclass(frozen=True)

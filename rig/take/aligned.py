@@ -53,7 +53,11 @@ from typing import Any
 import numpy as np
 
 from .audio_files import audio_segments, read_audio
-from .lifecycle import TakeError, read_manifest, verify
+from rig.store.layout import MANIFEST, MOCAP_DIR, MOTION, TakeLayout
+
+from .errors import TakeError
+from .lifecycle import verify
+from .manifest import read_manifest
 from .syncmap import SyncMap
 
 __all__ = ["AlignedTake", "PerformerMotion", "TakeNotReadyError", "open_aligned", "READY_STATES", "NO_SYNC_WARNING"]
@@ -183,7 +187,7 @@ def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True)
     except TakeNotReadyError:
         raise
     except TakeError as exc:
-        if not (path / "take.json").is_file():
+        if not (path / MANIFEST).is_file():
             raise  # not a take at all (no directory, no take.json): as before
         raise TakeNotReadyError(str(exc)) from None  # a take.json that is not the rig's: not usable, with the reason
     state = manifest.get("state")
@@ -203,8 +207,8 @@ def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True)
                     + "; ".join(lines[:3]) + (f"; and {len(lines) - 3} more" if len(lines) > 3 else ""))  # fmt: skip
             warnings.append(text)
             log.warning("%s: %s", path, text)
-    motion_file = path / "mocap" / "motion.npz"
-    if (path / "sync.json").exists() or not motion_file.exists():
+    motion_file = TakeLayout(path).motion
+    if TakeLayout(path).sync_model.exists() or not motion_file.exists():
         sync = SyncMap.load(path)
     else:
         sync = _counted_sync(motion_file, manifest)
@@ -222,7 +226,7 @@ def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True)
             for asset in assets:
                 performers[asset] = _performer(npz, asset, owner.get(asset), sync, keys)
     else:
-        warnings.append("the take has no motion (mocap/motion.npz)")
+        warnings.append(f"the take has no motion ({MOCAP_DIR}/{MOTION})")
     return AlignedTake(path, manifest, sync, performers, cast, warnings, damaged)
 
 

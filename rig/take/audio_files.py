@@ -30,14 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .motion import segment_dirs
+from rig.store.layout import AUDIO_DIR, AUDIO_FILE, segment_dirs
 
 log = logging.getLogger(__name__)
 
-__all__ = ["AUDIO_FILE", "AudioSegment", "audio_segments", "read_audio"]
-
-AUDIO_FILE = "input.rf64"
-AUDIO_DIR = "audio"
+__all__ = ["AudioSegment", "audio_segments", "read_audio", "read_column", "scan_audio"]
 
 
 @dataclass(frozen=True)
@@ -57,7 +54,7 @@ class AudioSegment:
         return self.first_position + self.frames
 
 
-def _scan(take_dir: Path) -> tuple[list[AudioSegment], list[str]]:
+def scan_audio(take_dir: Path) -> tuple[list[AudioSegment], list[str]]:
     """The concatenation, and why files were left out of it (for finalize's warnings)."""
     import soundfile as sf
 
@@ -89,7 +86,7 @@ def audio_segments(take_dir: str | os.PathLike[str]) -> list[AudioSegment]:
     ``[]`` if the take has no readable audio file. Files left out (unreadable, another sample
     rate or channel count) are logged as warnings.
     """
-    segments, problems = _scan(Path(take_dir))
+    segments, problems = scan_audio(Path(take_dir))
     for problem in problems:
         log.warning("%s: %s", take_dir, problem)
     return segments

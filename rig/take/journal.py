@@ -15,14 +15,18 @@ coordinator while a take records (:mod:`rig.coordinator.take_faults`): a counter
 
 from __future__ import annotations
 
+import datetime as _dt
 import json
 import logging
 import os
+import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["COUNTED_FAULTS", "device_fault_warnings", "read_events"]
+from rig.store.layout import JOURNAL
+
+__all__ = ["COUNTED_FAULTS", "append_event", "device_fault_warnings", "event_line", "read_events", "utc_text"]
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +40,25 @@ COUNTED_FAULTS = {
 }  # fmt: skip
 
 
-def read_events(take_dir: str | os.PathLike[str], name: str = "events.jsonl") -> list[dict]:
+def utc_text(ns: int) -> str:
+    """A UTC time in ns since the epoch as ISO 8601 text, as the manifest and the journal write times."""
+    return _dt.datetime.fromtimestamp(ns / 1e9, _dt.timezone.utc).isoformat()
+
+
+def event_line(kind: str, **fields: Any) -> str:
+    """One journal line: ``{"utc", "host_ns", "kind", **fields}`` as JSON (values JSON cannot hold as text)."""
+    entry = {"utc": utc_text(time.time_ns()), "host_ns": time.perf_counter_ns(), "kind": str(kind), **fields}
+    return json.dumps(entry, default=str)
+
+
+def append_event(take_dir: str | os.PathLike[str], kind: str, **fields: Any) -> None:
+    """Append one event to a take's journal, flushed (for a take no :class:`rig.take.lifecycle.Take` holds open)."""
+    with open(Path(take_dir) / JOURNAL, "a", encoding="utf-8") as f:
+        f.write(event_line(kind, **fields) + "\n")
+        f.flush()
+
+
+def read_events(take_dir: str | os.PathLike[str], name: str = JOURNAL) -> list[dict]:
     """Every readable event of the journal, in order (a torn or garbled line is logged and skipped)."""
     path = Path(take_dir) / name
     out: list[dict] = []

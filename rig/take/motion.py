@@ -39,7 +39,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import re
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -51,46 +50,27 @@ from rig.natnet.decode import HEADER, decode
 from rig.natnet.errors import NatNetDecodeError
 from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, FrameOfData, _split_id, MessageId, ModelDefinitions, RigidBodyParams
 from rig.natnet.version import SUPPORTED, Version
+from rig.store.layout import MODELDEF, MOTION, PACKETS, STREAM, segment_dirs
+from rig.store.npz import StreamingNpzWriter
 from rig.store.records import RecordFileError, RecordReader
 
 log = logging.getLogger(__name__)
 
-PACKETS = "packets.rec"
-MODELDEF = "modeldef.rec"
-STREAM = "stream.json"
-MOTION = "motion.npz"
 REORDER_WINDOW = 16  # frame numbers falling by more than this start a new run (a server restart)
-SEGMENT_PREFIX = "segment-"
-_SEGMENT_RE = re.compile(r"segment-([1-9][0-9]*)")  # segment 0 is the role directory itself, never named
 _FRAME = MessageId.FRAME_OF_DATA
 _MODEL_DEF = MessageId.MODEL_DEF
 
-__all__ = ["finalize_motion", "start_finalize_motion", "scan_mocap", "MocapScan", "segment_dirs", "read_stream_info", "StreamInfo",
-           "PACKETS", "MODELDEF", "STREAM", "MOTION", "SEGMENT_PREFIX"]  # fmt: skip
-
-
-def segment_dirs(role_dir: str | os.PathLike[str]) -> list[Path]:
-    """A recorder's segment directories in take order: ``role_dir`` itself, then ``segment-N`` by N.
-
-    ::
-
-        >>> segment_dirs(take / "audio")                       # doctest: +SKIP
-        [PosixPath('.../audio'), PosixPath('.../audio/segment-1'), PosixPath('.../audio/segment-2')]
-
-    Only directories named ``segment-<N>`` with N a positive integer without leading zeros
-    count; anything else in ``role_dir`` is not a segment. The role directory is listed even
-    if it holds no files (the caller checks for the file it needs); a missing ``role_dir``
-    gives ``[]``.
-    """
-    role_dir = Path(role_dir)
-    if not role_dir.is_dir():
-        return []
-    numbered = []
-    for child in role_dir.iterdir():
-        match = _SEGMENT_RE.fullmatch(child.name)
-        if match and child.is_dir():
-            numbered.append((int(match.group(1)), child))
-    return [role_dir] + [path for _, path in sorted(numbered)]
+__all__ = [
+    "MocapScan",
+    "StreamInfo",
+    "finalize_motion",
+    "frame_runs",
+    "motion_arrays",
+    "read_stream_info",
+    "scan_mocap",
+    "start_finalize_motion",
+    "write_motion",
+]
 
 
 def _segment_name(directory: Path, segment: Path) -> str:
@@ -250,44 +230,6 @@ def _derive_stream(segment: Path, problem: str) -> StreamInfo:
     return StreamInfo(version, [], clock, {}, note)
 
 
-def _version_at(base: Version | None, changes: list[tuple[int, Version]], index: int) -> Version | None:
-    v = base
-    for first, changed in changes:
-        if first <= index:
-            v = changed
-    return v
-
-
-class _Segment:
-    """One recorder segment's files, read."""
-
-    def __init__(self, directory: Path, segment: Path):
-        self.path = segment
-        self.name = _segment_name(directory, segment)  # prefix of its files in log lines and malformed_files
-        stream = read_stream_info(segment)
-        self.stream_info = stream
-        self.base_version = stream.natnet_version
-        self.changes = list(stream.version_changes)  # they index this segment's own packets.rec
-        self.packets, self.truncated_at = _read_records(segment / PACKETS)
-        self.defs_raw, _ = _read_records(segment / MODELDEF)
-
-    def version_at(self, index: int) -> Version | None:
-        return _version_at(self.base_version, self.changes, index) if self.changes else self.base_version
-
-
-class _Performer:
-    def __init__(self, skeleton_id: int, bone_ids: np.ndarray):
-        self.skeleton_id = skeleton_id
-        self.bone_ids = bone_ids.copy()
-        self.frame_number: list[int] = []
-        self.recv_ns: list[int] = []
-        self.run: list[int] = []
-        self.records: list[np.ndarray] = []  # per frame, the bones' wire records
-        self.wire_ids: np.ndarray | None = None
-        self.mismatched = 0
-        self.description = None  # the SkeletonDescription in force at the first frame
-
-
 def finalize_motion(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None, *,
                     scan: "MocapScan | None" = None) -> Path:
     """Decode ``packets.rec`` (of every recorder segment) into ``motion.npz`` (atomically) and return its path.
@@ -338,176 +280,6 @@ def finalize_motion(directory: str | os.PathLike[str], segments: Sequence[str | 
     dirs = segment_dirs(directory) if segments is None else [Path(d) for d in segments]
     with scan_mocap(directory, dirs or [directory]) as own:  # a missing directory reads as empty (logged)
         return _finalize_scanned(directory, own)
-
-
-def _finalize_motion_per_record(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None) -> Path:
-    """:func:`finalize_motion` as it was: every datagram through :func:`decode` (the reference of the fast path)."""
-    directory = Path(directory)
-    t0 = time.perf_counter()
-    dirs = segment_dirs(directory) if segments is None else [Path(d) for d in segments]
-    if not dirs:
-        dirs = [directory]  # a missing directory reads as empty (logged), as it always did
-    segs = [_Segment(directory, d) for d in dirs]
-
-    # Model definitions in order of arrival, from every file (the same datagram may be in both of a segment's).
-    seen: set[tuple[int, bytes]] = set()
-    model_events: list[tuple[int, bytes, Version | None]] = []
-    for seg in segs:
-        for rec in seg.defs_raw:
-            model_events.append((rec.recv_ns, rec.payload, seg.base_version))
-        for index, rec in enumerate(seg.packets):
-            if _message_id(rec.payload) == _MODEL_DEF:
-                model_events.append((rec.recv_ns, rec.payload, seg.version_at(index)))
-    models: list[tuple[int, ModelDefinitions]] = []
-    for recv_ns, payload, version in sorted(model_events, key=lambda e: e[0]):
-        if (recv_ns, payload) in seen:
-            continue
-        seen.add((recv_ns, payload))
-        try:
-            models.append((recv_ns, decode(payload, version)))
-        except NatNetDecodeError as exc:
-            log.warning("%s: model definitions received at %d do not decode: %s", directory, recv_ns, exc)
-
-    malformed_offsets: list[int] = []
-    malformed_files: list[str] = []
-    performers: dict[int, _Performer] = {}
-    m_fn: list[int] = []
-    m_recv: list[int] = []
-    m_run: list[int] = []
-    m_records: list[np.ndarray] = []
-    segment_frames: list[int] = []
-    decoded: list[tuple] = []  # (frame, model definitions in force, recv_ns, offset, file), in arrival order
-    model_i = -1
-    current: ModelDefinitions | None = None
-    # One pass over the segments in order: the run state carries over a recorder restart (the
-    # server kept numbering), so only a real server restart starts a new run.
-    for seg in segs:
-        where = seg.name + PACKETS
-        frames_before = len(decoded)
-        version = seg.base_version
-        version_at = seg.version_at if seg.changes else None
-        for index, rec in enumerate(seg.packets):
-            data = rec.payload
-            message_id = _message_id(data)
-            if version_at is not None:
-                version = version_at(index)
-            if message_id != _FRAME:
-                if message_id == _MODEL_DEF:
-                    continue  # handled above
-                try:
-                    decode(data, version)
-                except NatNetDecodeError as exc:
-                    malformed_offsets.append(rec.offset)
-                    malformed_files.append(where)
-                    log.warning("%s: malformed datagram at byte %d of %s: %s", directory, rec.offset, where, exc)
-                continue
-            try:
-                frame: FrameOfData = decode(data, version)
-            except NatNetDecodeError as exc:
-                malformed_offsets.append(rec.offset)
-                malformed_files.append(where)
-                log.warning("%s: malformed frame at byte %d of %s: %s", directory, rec.offset, where, exc)
-                continue
-            while model_i + 1 < len(models) and models[model_i + 1][0] <= rec.recv_ns:
-                model_i += 1
-                current = models[model_i][1]
-            decoded.append((frame, current, rec.recv_ns, rec.offset, where))
-        segment_frames.append(len(decoded) - frames_before)
-
-    # Runs, and the frames out of sequence: the rule of the fast path (frame_runs).
-    runs, in_seq, starts = frame_runs(np.array([f.frame_number for f, *_ in decoded], np.int64),
-                                      np.array([r for _, _, r, _, _ in decoded], np.int64))  # fmt: skip
-    for r, i in enumerate(starts, 1):
-        log.info("%s: frame number fell to %d at byte %d of %s: run %d (server restart)", directory,
-                 decoded[i][0].frame_number, decoded[i][3], decoded[i][4], r)  # fmt: skip
-    run = len(starts)
-    outliers = [i for i in range(len(decoded)) if not in_seq[i]]
-    for i, (frame, current, recv_ns, _offset, _where) in enumerate(decoded):
-        if not in_seq[i]:
-            continue
-        number, run = frame.frame_number, int(runs[i])
-        for sk in frame.skeletons:
-            bones = sk.bones
-            p = performers.get(sk.id)
-            if p is None:
-                p = performers[sk.id] = _Performer(sk.id, bones.bone_id.astype(np.int32))
-                p.wire_ids = bones.id.copy()
-            if p.description is None and current is not None:
-                p.description = next((d for d in current.skeletons if d.id == sk.id), None)
-            if len(bones) != len(p.wire_ids) or not np.array_equal(bones.id, p.wire_ids):
-                p.mismatched += 1
-                continue
-            p.frame_number.append(number)
-            p.recv_ns.append(recv_ns)
-            p.run.append(run)
-            p.records.append(bones.records)  # a view: the columns are taken once, at the end
-        m_fn.append(number)
-        m_recv.append(recv_ns)
-        m_run.append(run)
-        m_records.append(frame.labeled_markers.records)
-    run = len(starts)
-
-    out: dict[str, np.ndarray] = {}
-    names: list[str] = []
-    for sid, p in performers.items():
-        d = p.description if p.description is not None else _description(sid, models)
-        if d is None and models:
-            _phantom(directory, sid, len(p.frame_number))
-            continue
-        name = d.name if d is not None else f"skeleton{sid}"
-        if name in names:
-            name = f"{name}#{sid}"
-        names.append(name)
-        order = _unique_order(np.asarray(p.run, np.int64), np.asarray(p.frame_number, np.int64))
-        B = len(p.bone_ids)
-        by_id = {b.id: b for b in d.bones} if d is not None else {}
-        out[f"{name}/frame_number"] = np.asarray(p.frame_number, np.int64)[order]
-        out[f"{name}/recv_ns"] = np.asarray(p.recv_ns, np.int64)[order]
-        out[f"{name}/run"] = np.asarray(p.run, np.int64)[order]
-        bones = _join_records(p.records, RIGID_BODY_DTYPE).reshape(-1, B)[order]
-        out[f"{name}/positions"] = np.ascontiguousarray(bones["position"], np.float32)
-        out[f"{name}/orientations"] = np.ascontiguousarray(bones["orientation"], np.float32)
-        out[f"{name}/valid"] = (bones["params"] & RigidBodyParams.TRACKING_VALID) != 0
-        out[f"{name}/skeleton_id"] = np.asarray(sid, np.int32)
-        out[f"{name}/bone_ids"] = p.bone_ids.astype(np.int32)
-        out[f"{name}/parent_ids"] = np.array([by_id[b].parent_id if b in by_id else -1 for b in p.bone_ids.tolist()], np.int32)
-        out[f"{name}/bone_names"] = np.array([by_id[b].name if b in by_id else "" for b in p.bone_ids.tolist()], dtype=str)
-        if p.mismatched:
-            log.warning("%s: %s: %d frames with a different bone list skipped", directory, name, p.mismatched)
-
-    order = _unique_order(np.asarray(m_run, np.int64), np.asarray(m_fn, np.int64))
-    kept = [m_records[i] for i in order.tolist()]
-    counts = np.array([len(r) for r in kept], np.int64)
-    markers = _join_records(kept, LABELED_MARKER_DTYPE)
-    out["markers/frame_number"] = np.asarray(m_fn, np.int64)[order]
-    out["markers/recv_ns"] = np.asarray(m_recv, np.int64)[order]
-    out["markers/run"] = np.asarray(m_run, np.int64)[order]
-    out["markers/offsets"] = np.concatenate(([0], np.cumsum(counts))).astype(np.int64)
-    for column, dtype in (("id", np.int32), ("position", np.float32), ("size", np.float32), ("params", np.int16), ("residual", np.float32)):
-        values = markers[column] if column in (markers.dtype.names or ()) else np.zeros(len(markers), dtype)
-        out[f"markers/{column}"] = np.ascontiguousarray(values, dtype=dtype)
-
-    truncated = [-1 if seg.truncated_at is None else seg.truncated_at for seg in segs]
-    out["performers"] = np.array(names, dtype=str)
-    out["natnet_version"] = np.array(str(segs[0].base_version) if segs[0].base_version else "")
-    out["malformed"] = np.asarray(len(malformed_offsets), np.int64)
-    out["malformed_offsets"] = np.asarray(malformed_offsets, np.int64)
-    out["malformed_files"] = np.array(malformed_files, dtype=str)
-    out["truncated_at"] = np.asarray(truncated[0], np.int64)
-    out["runs"] = np.asarray(run + 1 if decoded else 0, np.int64)
-    out["out_of_sequence"] = np.asarray(len(outliers), np.int64)
-    out["out_of_sequence_offsets"] = np.array([decoded[i][3] for i in outliers], np.int64)
-    out["out_of_sequence_files"] = np.array([decoded[i][4] for i in outliers], dtype=str)
-    out["segments"] = np.array([seg.name.rstrip("/") or "." for seg in segs], dtype=str)
-    out["segment_natnet_version"] = np.array([str(seg.base_version) if seg.base_version else "" for seg in segs], dtype=str)
-    out["segment_truncated_at"] = np.asarray(truncated, np.int64)
-    out["segment_frames"] = np.asarray(segment_frames, np.int64)
-
-    path = _write_motion(directory, out)
-    log.info("%s: %d datagrams in %d segment(s), %d frames, %d performers, %d malformed, %d runs in %.2f s",
-             path, sum(len(seg.packets) for seg in segs), len(segs), len(m_fn), len(names), len(malformed_offsets), run + 1,
-             time.perf_counter() - t0)  # fmt: skip
-    return path
 
 
 def frame_runs(frame_number: np.ndarray, recv_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[int]]:
@@ -575,114 +347,11 @@ def _unique_order(run: np.ndarray, frame_number: np.ndarray) -> np.ndarray:
     return order[keep]
 
 
-def _write_motion(directory: Path, out: dict[str, np.ndarray]) -> Path:
-    with _NpzWriter(directory / MOTION) as w:
+def write_motion(directory: Path, out: dict[str, np.ndarray]) -> Path:
+    with StreamingNpzWriter(directory / MOTION) as w:
         for key, value in out.items():
             w.add(key, value)
     return w.path
-
-
-class _NpzWriter:
-    """``np.savez(path, **arrays)`` one array at a time, atomically, with the file's sha256 on the way.
-
-    The very bytes of ``np.savez`` (its loop: one stored zip64 member per array, written by
-    ``numpy.lib.format.write_array``), so that arrays can be written while the next are still
-    being made. Written to ``<path>.tmp``, fsync'ed, renamed into place at :meth:`close`. The
-    sha256 is of the bytes as they end up on disk: a member's bytes are final once it is closed
-    (zipfile patches its local header then), so they are hashed from the file behind the writing.
-    """
-
-    def __init__(self, path: Path):
-        import zipfile
-
-        self.path = Path(path)
-        self.tmp = self.path.with_name(self.path.name + ".tmp")
-        self.sha256: str | None = None
-        self.stat_key: tuple | None = None
-        self._f = open(self.tmp, "wb")
-        self._zip = zipfile.ZipFile(self._f, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True)
-        self._rf = open(self.tmp, "rb", buffering=0)
-        self._hash = __import__("hashlib").sha256()
-        self._hashed = 0
-        # The hashing follows the writing in its own thread (hashlib releases the GIL): the bytes
-        # up to the end of the last closed member are final, read back from the page cache.
-        import queue
-        import threading
-
-        self._ends: queue.SimpleQueue = queue.SimpleQueue()
-        self._hash_error: BaseException | None = None
-        self._hasher = threading.Thread(target=self._hash_loop, name="npz-sha256", daemon=True)
-        self._hasher.start()
-
-    def add(self, key: str, value) -> None:
-        with self._zip.open(key + ".npy", "w", force_zip64=True) as fid:
-            np.lib.format.write_array(fid, np.asanyarray(value), allow_pickle=True, pickle_kwargs=None)
-        self._f.flush()
-        self._ends.put(self._f.tell())
-
-    def _hash_loop(self) -> None:
-        while (end := self._ends.get()) is not None:
-            if self._hash_error is not None:
-                continue
-            try:
-                while self._hashed < end:  # pread: exactly these bytes, nothing read ahead and kept (it may change)
-                    chunk = os.pread(self._rf.fileno(), min(8 << 20, end - self._hashed), self._hashed)
-                    if not chunk:
-                        raise OSError(f"{self.tmp}: shorter than written ({self._hashed} of {end} bytes)")
-                    self._hash.update(chunk)
-                    self._hashed += len(chunk)
-            except BaseException as exc:
-                self._hash_error = exc
-
-    def _stop_hashing(self) -> None:
-        if self._hasher.is_alive():
-            self._ends.put(None)
-            self._hasher.join()
-
-    def close(self) -> Path:
-        try:
-            self._zip.close()
-            self._f.flush()
-            os.fsync(self._f.fileno())
-            self._ends.put(os.fstat(self._f.fileno()).st_size)
-            self._stop_hashing()
-            if self._hash_error is not None:
-                raise self._hash_error
-        finally:
-            self._stop_hashing()
-            self._f.close()
-            self._rf.close()
-        os.replace(self.tmp, self.path)
-        st = self.path.stat()
-        self.stat_key = (st.st_ino, st.st_size, st.st_mtime_ns)
-        self.sha256 = self._hash.hexdigest()
-        return self.path
-
-    def abort(self) -> None:
-        """Stop and remove the partial ``.tmp`` (the previous motion.npz, if any, stays)."""
-        self._stop_hashing()
-        try:
-            self._zip.close()  # else its __del__ would, on a closed file
-        except Exception:
-            self._zip.fp = None
-        for f in (self._f, self._rf):
-            try:
-                f.close()
-            except Exception:
-                pass
-        try:
-            self.tmp.unlink()
-        except OSError:
-            pass
-
-    def __enter__(self) -> "_NpzWriter":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
 
 # ---------------------------------------------------------------------------- the one-pass path
@@ -964,8 +633,8 @@ def _decode_segment(directory: Path, seg: _ScannedSegment, malformed: list) -> d
 def _finalize_scanned(directory: Path, scan: MocapScan) -> Path:
     """finalize_motion over a :class:`MocapScan`: the same motion.npz as the per-record path, in one pass."""
     t0 = time.perf_counter()
-    out, note = _motion_arrays(directory, scan)
-    path = _write_motion(directory, out)
+    out, note = motion_arrays(directory, scan)
+    path = write_motion(directory, out)
     log.info("%s: %s in %.2f s", path, note, time.perf_counter() - t0)
     return path
 
@@ -982,7 +651,7 @@ def start_finalize_motion(directory: str | os.PathLike[str], scan: MocapScan, ex
     state: dict = {}
 
     def open_writer() -> None:
-        state["w"] = _NpzWriter(directory / MOTION)
+        state["w"] = StreamingNpzWriter(directory / MOTION)
 
     def add(key: str, value) -> None:
         if "error" not in state:
@@ -1014,7 +683,7 @@ def start_finalize_motion(directory: str | os.PathLike[str], scan: MocapScan, ex
                 executor.submit(add, key, value)
 
     try:
-        out, note = _motion_arrays(directory, scan, emit)
+        out, note = motion_arrays(directory, scan, emit)
     except BaseException as exc:
         log.debug("%s: motion arrays failed (%s): writing aborted", directory, exc)
         executor.submit(lambda: state.get("w") and state["w"].abort())
@@ -1027,7 +696,7 @@ def start_finalize_motion(directory: str | os.PathLike[str], scan: MocapScan, ex
     return executor.submit(finish, note), summary
 
 
-def _motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[str, np.ndarray], str]:
+def motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[str, np.ndarray], str]:
     """The arrays of motion.npz from a scan, and a line for the log; ``emit(out)`` is called when more are complete."""
     emit = emit or (lambda out: None)
     segs = scan.segments

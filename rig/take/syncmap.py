@@ -45,6 +45,9 @@ from pathlib import Path
 
 import numpy as np
 
+from rig.store.atomic import atomic_file, write_json_atomic
+from rig.store.layout import SYNC_ARRAYS, SYNC_MODEL
+
 from .verdict import VERDICTS, bound_s as _bound_s
 
 METHODS = ("sync_channel", "ltc", "pulse_box", "host_clock")
@@ -156,13 +159,10 @@ class SyncMap:
     def save(self, directory: str | Path) -> tuple[Path, Path]:
         """Write ``sync.npz`` and ``sync.json`` into ``directory`` (replacing an older map: it is derived data)."""
         directory = Path(directory)
-        npz, js = directory / "sync.npz", directory / "sync.json"
-        tmp_npz, tmp_js = directory / "sync.npz.tmp", directory / "sync.json.tmp"
-        with open(tmp_npz, "wb") as f:
+        npz, js = directory / SYNC_ARRAYS, directory / SYNC_MODEL
+        with atomic_file(npz) as f:
             np.savez(f, **{name: getattr(self, name) for name in ARRAYS})
-        tmp_js.write_text(json.dumps(self._json(), indent=2, allow_nan=False) + "\n")
-        tmp_npz.replace(npz)
-        tmp_js.replace(js)
+        write_json_atomic(js, self._json())
         return npz, js
 
     def _json(self) -> dict:
@@ -187,8 +187,8 @@ class SyncMap:
     @classmethod
     def load(cls, directory: str | Path) -> "SyncMap":
         directory = Path(directory)
-        meta = json.loads((directory / "sync.json").read_text())
-        with np.load(directory / "sync.npz") as arrays:
+        meta = json.loads((directory / SYNC_MODEL).read_text())
+        with np.load(directory / SYNC_ARRAYS) as arrays:
             columns = {name: arrays[name] for name in ARRAYS}
         return cls(
             **columns, fps=meta["fps"], sample_rate=meta["sample_rate"], method=meta["method"], verdict=meta["verdict"],
