@@ -64,6 +64,7 @@ from rig.bus.errors import BusError
 from rig.bus.handoff import HandoffSubscriber, SpoolError, validate_name
 from rig.bus.messages import TAKE_READY
 from rig.take.aligned import AlignedTake, TakeNotReadyError, open_aligned
+from rig.store.atomic import write_json_atomic
 from rig.take import TakeError
 
 __all__ = ["TakeConsumer"]
@@ -266,18 +267,7 @@ def _read_entry(path: Path) -> Entry | None:
 
 
 def _write_atomic(path: Path, obj: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{time.monotonic_ns()}.tmp")
     try:
-        with open(tmp, "x", encoding="utf-8") as f:
-            json.dump(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        write_json_atomic(path, obj, indent=None)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         raise SpoolError(f"cannot write {path}: {exc}") from exc

@@ -22,7 +22,7 @@ from rig.natnet.version import Version
 from rig.store.layout import MODELDEF, MOTION, PACKETS, segment_dirs
 from rig.store.records import RecordFileError, RecordReader
 from rig.take import frame_runs
-from rig.take.motion import read_stream_info
+from rig.take.stream_info import read_stream_info
 
 log = logging.getLogger(__name__)
 

@@ -33,6 +33,8 @@ from pathlib import Path
 import zmq
 import zmq.auth
 import zmq.utils.z85
+
+from rig.store.atomic import write_text_atomic
 from zmq.auth.thread import ThreadAuthenticator
 
 from .errors import CurveKeyError
@@ -126,21 +128,7 @@ def generate_keypair() -> KeyPair:
 
 def _write_private(path: Path, text: str, mode: int) -> None:
     # Created with its final mode (never briefly world-readable) and swapped in atomically.
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
-    try:
-        os.fchmod(fd, mode)  # the umask may have cleared bits; never widens beyond ``mode``
-        with os.fdopen(fd, "w", encoding="ascii") as f:
-            fd = -1
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if fd >= 0:
-            os.close(fd)
-        tmp.unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, text, mode=mode)
 
 
 def _zpl(public: bytes, secret: bytes | None) -> str:

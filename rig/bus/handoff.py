@@ -33,6 +33,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from rig.store.atomic import write_bytes_atomic
+
 from .curve import ClientCurve, ServerCurve
 from .errors import BusError, BusMessageError
 from .messages import TAKE_READY
@@ -54,14 +56,6 @@ def validate_name(name: Any) -> str:
     if not isinstance(name, str) or not _NAME_RE.fullmatch(name):
         raise ValueError(f"name {name!r} must be 1-128 characters of A-Z, a-z, 0-9, '_' and '-'")
     return name
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 class Spool:
@@ -89,16 +83,9 @@ class Spool:
         except (TypeError, ValueError) as exc:
             raise BusMessageError("manifest", f"not JSON-serializable ({exc})") from None
         path = self._pending / f"{name}.json"
-        tmp = self._pending / f".{name}.{os.getpid()}.{time.monotonic_ns()}.tmp"
         try:
-            with open(tmp, "xb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-            _fsync_dir(self._pending)
+            write_bytes_atomic(path, data)
         except OSError as exc:
-            tmp.unlink(missing_ok=True)
             raise SpoolError(f"cannot write spool entry {name}: {exc}") from exc
         (self._acked / f"{name}.json").unlink(missing_ok=True)  # ready again: pending again
         log.info("spooled take %s", name)

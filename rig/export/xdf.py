@@ -65,6 +65,7 @@ import numpy as np
 from rig.store.layout import PULSE_DIR, PULSE_LOG, TakeLayout
 from rig.store.records import RecordReader
 from rig.take.journal import read_events
+from rig.take.manifest import Manifest
 
 from .bvh import motive_bone_names, world_pose
 from .timeline import AudioTimeline, HostClock, pulse_times
@@ -323,7 +324,7 @@ def _write_pulses(w: XdfWriter, take, clock: HostClock, warnings: list[str]) -> 
     index, box, host = _pulse_records(take.path)
     if not len(index):
         return None
-    divider = int((take.manifest.get("rates") or {}).get("pulse_divider") or 1)
+    divider = Manifest(take.manifest).rates.pulse_divider
     times, how = pulse_times(index, host, clock, divider / float(take.fps), box_us=box)
     ok = np.isfinite(times)
     if not ok.any():

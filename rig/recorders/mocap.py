@@ -53,7 +53,6 @@ returns the summary with that ``error``::
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import threading
@@ -67,6 +66,7 @@ from rig.natnet.encode import encode
 from rig.natnet.errors import NatNetDecodeError
 from rig.natnet.messages import FrameOfData, MessageId, ServerInfo
 from rig.natnet.version import Version
+from rig.store.atomic import write_json_atomic
 from rig.store.records import RecordWriter
 from rig.take import finalize_motion
 from rig.store.layout import MODELDEF, MOTION, PACKETS, STREAM
@@ -122,16 +122,6 @@ def describe_write_error(exc: BaseException) -> str:
     return str(exc) if isinstance(exc, OSError) else f"{type(exc).__name__}: {exc}"
 
 
-def _write_json_atomic(path: Path, obj: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(obj, f, indent=2)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 class MocapWriter:
     """The three raw files of a take's mocap directory; ``append`` every datagram.
 
@@ -170,7 +160,7 @@ class MocapWriter:
             self.packets.close()
             raise
         try:
-            _write_json_atomic(self.directory / STREAM, self._stream)
+            write_json_atomic(self.directory / STREAM, self._stream)
         except BaseException as exc:
             self._close_quietly()  # no flusher threads left behind by a take that never started
             if isinstance(exc, OSError):
@@ -189,7 +179,7 @@ class MocapWriter:
             if self._stream["natnet_version"] is None:
                 self._stream["natnet_version"] = str(version)
             try:
-                _write_json_atomic(self.directory / STREAM, self._stream)
+                write_json_atomic(self.directory / STREAM, self._stream)
             except OSError as exc:
                 raise _named(exc, self.directory / STREAM) from exc
         try:

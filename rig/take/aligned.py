@@ -57,7 +57,7 @@ from rig.store.layout import MANIFEST, MOCAP_DIR, MOTION, TakeLayout
 
 from .errors import TakeError
 from .lifecycle import verify
-from .manifest import read_manifest
+from .manifest import DEFAULT_SAMPLE_RATE, Manifest, read_manifest
 from .syncmap import SyncMap
 
 __all__ = ["AlignedTake", "PerformerMotion", "TakeNotReadyError", "open_aligned", "READY_STATES", "NO_SYNC_WARNING"]
@@ -233,7 +233,7 @@ def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True)
 def _counted_sync(motion_file: Path, manifest: dict) -> SyncMap:
     """A sync map from the frames alone, for a take without one (see the module docstring)."""
     fps = float((manifest.get("mocap") or {}).get("fps") or 90.0)
-    rate = int((manifest.get("audio_summary") or {}).get("sample_rate") or 48000)
+    rate = Manifest(manifest).sample_rate or DEFAULT_SAMPLE_RATE
     first_recv: dict[tuple[int, int], int] = {}
     with np.load(motion_file) as npz:
         for asset in (str(a) for a in npz["performers"]) if "performers" in npz.files else ():

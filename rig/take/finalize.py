@@ -63,7 +63,9 @@ from .damage import record_entry
 from .journal import append_event, device_fault_warnings, read_events, utc_text
 from .logs import prefetch_ltc, prefetch_sync_edges, read_audio_log, read_mocap_log, read_pulse_log, sync_inputs_of
 from .manifest import Manifest, read_manifest
-from .motion import MocapScan, finalize_motion, read_stream_info, scan_mocap, start_finalize_motion
+from .mocap_scan import MocapScan, scan_mocap
+from .motion import finalize_motion, start_finalize_motion
+from .stream_info import read_stream_info
 from .sync import AudioLog, MocapLog, PulseLog, compute_sync_map
 
 __all__ = [

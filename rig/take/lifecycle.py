@@ -78,7 +78,7 @@ warning saying what.
 
 Recorder segments: a recorder that crashes during a take is restarted by the supervisor
 into ``<role>/segment-1/``, ``segment-2/`` ... (segment 0 is ``<role>/`` itself; order by the
-numeric N: :func:`rig.take.motion.segment_dirs`). Finalize reads every segment of every role
+numeric N: :func:`rig.store.layout.segment_dirs`). Finalize reads every segment of every role
 in order: the mocap segments into one ``motion.npz`` and one frame log (Motive's frame
 numbers run on across a recorder restart: the restart is a gap of missing frames), the pulse
 segments concatenated (the box's index runs on), the audio segments as below. Each restart

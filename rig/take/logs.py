@@ -41,8 +41,10 @@ from rig.store.layout import (
 from rig.store.records import RecordFileError, RecordReader, scan_damage
 
 from .audio_files import AudioSegment, read_column, scan_audio
-from .manifest import Manifest, read_manifest
-from .motion import MocapScan, frame_runs, read_stream_info
+from .manifest import DEFAULT_SAMPLE_RATE, Manifest, read_manifest
+from .mocap_scan import MocapScan
+from .motion import frame_runs
+from .stream_info import read_stream_info
 from .sync import AudioLog, MocapLog, PulseLog, SyncInputs
 
 __all__ = [
@@ -156,7 +158,7 @@ def read_mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str
         numbers, recv, mid, transmit, stamps = numbers[in_seq], recv[in_seq], mid[in_seq], transmit[in_seq], stamps[in_seq]
         timecode, subframe = timecode[in_seq], subframe[in_seq]
     fn = np.asarray(numbers, np.int64)
-    fps, source = (manifest.get("rates") or {}).get("fps"), "manifest"
+    fps, source = Manifest(manifest).rates.fps, "manifest"
     if not fps:
         ts = np.asarray(stamps, np.float64)
         dn, dt = np.diff(fn), np.diff(ts)
@@ -230,7 +232,7 @@ def prefetch_sync_edges(pool: ThreadPoolExecutor, take_dir: Path, manifest: dict
     try:
         files, _ = scan_audio(take_dir)
         column = Manifest(manifest).sync_column
-    except Exception:  # _audio_log meets the same problem and reports it
+    except Exception:  # read_audio_log meets the same problem and reports it
         return None
     if not files or column is None or not 0 <= column < files[0].channels:
         return None
@@ -271,7 +273,7 @@ def prefetch_ltc(pool: ThreadPoolExecutor, take_dir: Path, manifest: dict):
     try:
         files, _ = scan_audio(take_dir)
         column, rate = Manifest(manifest).ltc_column, Manifest(manifest).ltc_rate
-    except Exception:  # _audio_log meets the same problem and reports it
+    except Exception:  # read_audio_log meets the same problem and reports it
         return None
     if not files or column is None or not 0 <= column < files[0].channels:
         return None
@@ -354,7 +356,7 @@ def read_audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_jo
     if not parts_first:
         raise ValueError("the audio block log is empty")
     summary: dict = {"blocks": n_blocks, "overflows": n_overflows, "block_frames": block_frames}
-    sample_rate = (manifest.get("rates") or {}).get("sample_rate")
+    sample_rate = Manifest(manifest).rates.sample_rate
     edges = None
     if files:
         sample_rate = files[0].sample_rate
@@ -402,7 +404,7 @@ def _block_log_damage(path: Path) -> list:
 
 
 def sample_rate_hint(manifest: dict) -> int:
-    return int((manifest.get("rates") or {}).get("sample_rate") or 48_000)
+    return Manifest(manifest).rates.sample_rate or DEFAULT_SAMPLE_RATE
 
 
 def _callback_delay_ns(blocks: np.ndarray, sample_rate: int) -> np.ndarray:
@@ -439,11 +441,16 @@ def read_pulse_log(segment_paths: list[Path], warnings: list[str]) -> PulseLog |
 
 
 def sync_inputs_of(manifest: dict, mocap_log: MocapLog, audio_log: AudioLog, pulses: PulseLog | None) -> SyncInputs:
-    rates = manifest.get("rates") or {}
-    delay, box = rates.get("audio_delay_ms"), rates.get("box_delay_ms")
-    return SyncInputs(mocap_log, audio_log, pulses, pulse_divider=int(rates.get("pulse_divider", 1)),
-                      audio_delay_s=None if delay is None else float(delay) / 1e3,
-                      box_delay_s=None if box is None else float(box) / 1e3)  # fmt: skip
+    rates = Manifest(manifest).rates
+    delay, box = rates.audio_delay_ms, rates.box_delay_ms
+    return SyncInputs(
+        mocap_log,
+        audio_log,
+        pulses,
+        pulse_divider=rates.pulse_divider,
+        audio_delay_s=None if delay is None else delay / 1e3,
+        box_delay_s=None if box is None else box / 1e3,
+    )
 
 
 def sync_inputs(take_dir: str | os.PathLike[str]) -> SyncInputs:

@@ -33,6 +33,7 @@ from rig.store.textfile import read_text_file
 from .errors import TakeError
 
 __all__ = [
+    "DEFAULT_SAMPLE_RATE",
     "FORMAT",
     "MANIFEST_KEYS",
     "Manifest",
@@ -48,6 +49,8 @@ __all__ = [
 
 #: The manifest format this code writes and reads.
 FORMAT = 1
+#: The audio's sample rate where a take does not say it (the rig's default, rig.toml ``[rates]``).
+DEFAULT_SAMPLE_RATE = 48_000
 #: A take's states, in lifecycle order (``failed``: finalize could not complete).
 STATES = ("recording", "stopped", "ready", "recovered", "failed")
 

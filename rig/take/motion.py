@@ -2,9 +2,8 @@
 
 ::
 
-    from rig.take.motion import finalize_motion, segment_dirs
-    finalize_motion(take / "mocap")         # -> take/mocap/motion.npz (re-runnable)
-    segment_dirs(take / "mocap")            # [take/mocap, take/mocap/segment-1, ...]
+    from rig.take.motion import finalize_motion
+    finalize_motion(take / "mocap")         # -> take/mocap/motion.npz (re-runnable), every segment
 
 A pure function of ``packets.rec``, ``modeldef.rec`` and ``stream.json`` (written by
 :mod:`rig.recorders.mocap`; their layout is described there and in ARCHITECTURE "The take
@@ -18,41 +17,40 @@ from the mapping into the arrays, a few thousand frames at a time; any datagram 
 does not vouch for goes through :func:`rig.natnet.decode.decode` as before, which alone says
 what is malformed and why. ``motion.npz`` has np.savez's very bytes; finalize streams it
 (:func:`start_finalize_motion`: written, and hashed, by another thread while the rest is made).
-The same scan gives the mocap timing log (:meth:`MocapScan.frame_log`). The datagram-by-
-datagram path is kept as ``_finalize_motion_per_record``: the tests hold the two equal.
+The same scan gives the mocap timing log (:meth:`rig.take.mocap_scan.MocapScan.frame_log`). The
+tests hold this path equal to a datagram-by-datagram reference decoder (``tests/motion_oracle.py``).
 
 ``stream.json`` (the NatNet version, its changes during the take, the server's clock
-frequency: :func:`read_stream_info`) is small and rewritten while recording; when it is
+frequency: :func:`rig.take.stream_info.read_stream_info`) is small and rewritten while recording; when it is
 missing or unreadable, what decoding needs is re-derived from the take's own datagrams
-(:class:`StreamInfo` ``note`` says what, and finalize puts it in the take's warnings).
+(:class:`rig.take.stream_info.StreamInfo` ``note`` says what, and finalize puts it in the take's warnings).
 
 Recorder segments: when a recorder process crashes during a take, the supervisor
 (:mod:`rig.coordinator.supervisor`) restarts it into ``<role>/segment-1/``, then
 ``segment-2/`` ...; the first process wrote into ``<role>/`` itself (segment 0). Each
-segment is a complete set of the recorder's files. :func:`segment_dirs` lists them in
+segment is a complete set of the recorder's files. :func:`rig.store.layout.segment_dirs` lists them in
 take order (by the numeric N, so ``segment-10`` follows ``segment-9``), and
 :func:`finalize_motion` decodes all of a mocap directory's segments into one ``motion.npz``.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from rig.natnet.decode import HEADER, decode
+from rig.natnet.decode import decode
 from rig.natnet.errors import NatNetDecodeError
 from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, FrameOfData, _split_id, MessageId, ModelDefinitions, RigidBodyParams
-from rig.natnet.version import SUPPORTED, Version
-from rig.store.layout import MODELDEF, MOTION, PACKETS, STREAM, segment_dirs
+from rig.natnet.version import Version
+from rig.store.layout import MOTION, PACKETS, segment_dirs
 from rig.store.npz import StreamingNpzWriter
-from rig.store.records import RecordFileError, RecordReader
+
+from .mocap_scan import CHUNK_FRAMES, MocapScan, ScannedSegment, rows_at, scan_mocap
 
 log = logging.getLogger(__name__)
 
@@ -60,174 +58,9 @@ REORDER_WINDOW = 16  # frame numbers falling by more than this start a new run (
 _FRAME = MessageId.FRAME_OF_DATA
 _MODEL_DEF = MessageId.MODEL_DEF
 
-__all__ = [
-    "MocapScan",
-    "StreamInfo",
-    "finalize_motion",
-    "frame_runs",
-    "motion_arrays",
-    "read_stream_info",
-    "scan_mocap",
-    "start_finalize_motion",
-    "write_motion",
-]
+__all__ = ["finalize_motion", "frame_runs", "motion_arrays", "start_finalize_motion", "write_motion"]
 
 
-def _segment_name(directory: Path, segment: Path) -> str:
-    """A segment's file prefix relative to ``directory``: ``""`` for itself, ``"segment-1/"``..."""
-    try:
-        rel = segment.relative_to(directory).as_posix()
-    except ValueError:
-        return segment.as_posix() + "/"
-    return "" if rel == "." else rel + "/"
-
-
-def _message_id(data: bytes) -> int:
-    return HEADER.unpack_from(data)[0] if len(data) >= 4 else -1
-
-
-def _read_records(path: Path) -> tuple[list, int | None]:
-    """All complete records of a record file (torn tail and corruption skipped, logged), and where its tail tore."""
-    if not path.exists():
-        log.warning("%s is missing", path)
-        return [], None
-    try:
-        with RecordReader(path, resync=True) as reader:
-            records = list(reader)
-            return records, reader.truncated_at
-    except RecordFileError as exc:  # an unreadable header: nothing in the file can be trusted
-        log.error("%s", exc)
-        return [], None
-
-
-@dataclass(frozen=True)
-class StreamInfo:
-    """What a mocap segment's ``stream.json`` says, or what was re-derived without it.
-
-    ``natnet_version``: the version the segment's datagrams decode with (until the first of
-    ``version_changes``, ``[(first record index, version)]``); ``clock_frequency``: the
-    server's tick rate (Hz) of the frames' mid-exposure/transmit counters; ``raw``: the JSON
-    object as written (empty when it was unreadable). ``note`` is ``None`` when stream.json
-    was read; else it says that it was missing or unreadable and what was re-derived
-    (``"stream.json is unreadable (...): re-derived from the datagrams: NatNet 4.1 ..."``).
-    """
-
-    natnet_version: Version | None
-    version_changes: list[tuple[int, Version]] = field(default_factory=list)
-    clock_frequency: int | None = None
-    raw: dict = field(default_factory=dict)
-    note: str | None = None
-
-
-# Re-deriving reads packets.rec: done once per segment and file state (finalize asks from several places).
-_DERIVED: dict[tuple, StreamInfo] = {}
-_SAMPLE_FRAMES = 64  # frames decoded per candidate version when re-deriving it
-_CLOCK_SNAP = (1_000_000, 3_579_545, 10_000_000, 14_318_180, 24_000_000, 100_000_000, 1_000_000_000)
-
-
-def read_stream_info(segment: str | os.PathLike[str]) -> StreamInfo:
-    """A mocap segment's stream facts: from its ``stream.json``, else re-derived from its datagrams.
-
-    A ``stream.json`` that is missing, not JSON, not an object, or names a version that does
-    not parse is "unreadable": then the NatNet version is the one under which the segment's
-    model definitions (``modeldef.rec`` and any in ``packets.rec``) and a sample of its frames
-    decode (the newest such, when several layouts read them alike), and the clock frequency is
-    the frames' mid-exposure ticks over their timestamps (snapped to a usual counter rate
-    within 200 ppm; it only scales the server's exposure-to-transmit latency). A version
-    change during the take cannot be re-derived: frames after one are counted malformed.
-    """
-    segment = Path(segment)
-    path = segment / STREAM
-    if path.exists():
-        try:
-            raw = json.loads(path.read_text(encoding="utf-8"))
-            if not isinstance(raw, dict):
-                raise ValueError(f"a JSON {type(raw).__name__}, not an object")
-            base = Version.parse(raw["natnet_version"]) if raw.get("natnet_version") else None
-            changes = sorted((int(i), Version.parse(v)) for i, v in raw.get("version_changes") or [])
-            clock = raw.get("clock_frequency")
-            if clock is not None and (not isinstance(clock, int) or isinstance(clock, bool) or clock <= 0):
-                raise ValueError(f"clock_frequency {clock!r} is not a positive integer")
-            return StreamInfo(base, changes, clock, raw)
-        except (OSError, UnicodeDecodeError, ValueError, TypeError, KeyError) as exc:  # JSONDecodeError is a ValueError
-            problem = f"is unreadable ({type(exc).__name__}: {exc})"
-    else:
-        problem = "is missing"
-    key = (str(segment), problem) + tuple(_stat(segment / name) for name in (STREAM, PACKETS, MODELDEF))
-    if key not in _DERIVED:
-        _DERIVED.clear()  # one take at a time: keep the cache small
-        _DERIVED[key] = _derive_stream(segment, problem)
-    return _DERIVED[key]
-
-
-def _stat(path: Path) -> tuple | None:
-    try:
-        st = path.stat()
-    except OSError:
-        return None
-    return st.st_ino, st.st_size, st.st_mtime_ns
-
-
-def _derive_stream(segment: Path, problem: str) -> StreamInfo:
-    """:func:`read_stream_info` without a readable stream.json: the version and clock from the datagrams."""
-    from rig.natnet.decode import frame_suffix_of
-
-    packets, _ = _read_records(segment / PACKETS) if (segment / PACKETS).exists() else ([], None)
-    defs_raw, _ = _read_records(segment / MODELDEF) if (segment / MODELDEF).exists() else ([], None)
-    defs = list(dict.fromkeys(r.payload for r in defs_raw + packets if _message_id(r.payload) == _MODEL_DEF))  # distinct
-    frames = [r for r in packets if _message_id(r.payload) == _FRAME]
-    step = max(1, len(frames) // _SAMPLE_FRAMES)
-    sample = frames[::step][:_SAMPLE_FRAMES]
-    where = STREAM  # the caller names the segment
-    if not defs and not sample:
-        log.warning("%s %s, and no datagram says the NatNet version", segment / STREAM, problem)
-        return StreamInfo(None, note=f"{where} {problem}: no model definition or frame to re-derive the NatNet version from")
-
-    def score(v: Version) -> tuple[int, int]:
-        good_defs = good_frames = 0
-        for d in defs:
-            try:
-                decode(d, v)
-                good_defs += 1
-            except NatNetDecodeError:
-                pass
-        for r in sample:
-            try:
-                decode(r.payload, v)
-                good_frames += 1
-            except NatNetDecodeError:
-                pass
-        return good_defs, good_frames
-
-    scores = {v: score(v) for v in SUPPORTED}
-    best = max(scores.values())
-    version = max(v for v, sc in scores.items() if sc == best)  # several alike: the newest (they decode the same)
-    if best == (0, 0):
-        log.warning("%s %s, and no NatNet version decodes its datagrams", segment / STREAM, problem)
-        return StreamInfo(None, note=f"{where} {problem}: no NatNet version decodes its datagrams")
-    clock = None
-    ticks, stamps = [], []
-    for r in frames[::max(1, len(frames) // 2000)]:
-        try:
-            suffix = frame_suffix_of(r.payload, version) or {}
-        except NatNetDecodeError:
-            continue
-        if suffix.get("mid_exposure_ticks") and suffix.get("timestamp") is not None:
-            ticks.append(suffix["mid_exposure_ticks"])
-            stamps.append(suffix["timestamp"])
-    if len(ticks) >= 3:
-        dt, dk = np.diff(np.asarray(stamps, np.float64)), np.diff(np.asarray(ticks, np.float64))
-        ok = (dt > 0) & (dk > 0)
-        if ok.sum() >= 2:
-            measured = float(np.median(dk[ok] / dt[ok]))
-            near = min(_CLOCK_SNAP, key=lambda f: abs(f - measured))
-            clock = near if abs(near - measured) <= 2e-4 * near else int(round(measured))
-    note = (f"{where} {problem}: re-derived from the datagrams: NatNet {version} (model definitions "
-            f"{best[0]}/{len(defs)} and frames {best[1]}/{len(sample)} decode with it), clock frequency "
-            + (f"{clock} Hz (mid-exposure ticks over frame timestamps)" if clock else "unknown (latency not corrected)")
-            + "; the server info and any version change during the take are lost")  # fmt: skip
-    log.warning("%s", note)
-    return StreamInfo(version, [], clock, {}, note)
 
 
 def finalize_motion(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None, *,
@@ -240,7 +73,7 @@ def finalize_motion(directory: str | os.PathLike[str], segments: Sequence[str | 
         finalize_motion(take / "mocap", segments=[take / "mocap"])        # segment 0 only
 
     ``segments``: the segment directories to decode, in take order; by default
-    :func:`segment_dirs` of ``directory`` (``directory`` itself, then ``segment-N`` by N).
+    :func:`rig.store.layout.segment_dirs` of ``directory`` (``directory`` itself, then ``segment-N`` by N).
     ``motion.npz`` is written into ``directory``. Frames of all segments are merged into one
     set of arrays: Motive's frame numbers continue across a recorder restart (the server did
     not restart), so a restart shows as missing frame numbers, like any loss.
@@ -362,168 +195,6 @@ def write_motion(directory: Path, out: dict[str, np.ndarray]) -> Path:
 # the bulk walk does not vouch for goes through decode() one by one, as before, so what is
 # malformed, and why, is decided by the decoder alone. The same scan gives the mocap timing log.
 
-_HEAD = 4  # NatNet datagram header
-_CHUNK = 4096  # frames copied from the file at a time (a few MB of scratch, reused)
-_REC = 28  # rig.store.records.RECORD_HEADER_SIZE
-_SUFFIX_CODES = {"I": "<u4", "d": "<f8", "Q": "<u8", "f": "<f4", "h": "<i2"}
-
-
-def _rows(buf: np.ndarray, at: np.ndarray, nbytes: int) -> np.ndarray:
-    """``buf[at[i] : at[i] + nbytes]`` for every i, as an (n, nbytes) uint8 array (one memcpy a row)."""
-    if nbytes == 0 or not at.size:
-        return np.zeros((at.size, nbytes), np.uint8)
-    view = np.ndarray((buf.size - nbytes + 1,), np.dtype((np.void, nbytes)), buffer=buf, offset=0, strides=(1,))
-    return view[at].view(np.uint8).reshape(at.size, nbytes)
-
-
-class _ScannedSegment:
-    """One recorder segment's files, its packets.rec scanned once (located, CRC-checked, mapped)."""
-
-    def __init__(self, directory: Path, segment: Path):
-        from rig.store.records import scan_records
-
-        self.path = segment
-        self.name = _segment_name(directory, segment)
-        stream = read_stream_info(segment)
-        self.stream_info = stream
-        self.stream = stream.raw
-        self.base_version = stream.natnet_version
-        self.changes = list(stream.version_changes)
-        self.scan = None
-        self.open_error: RecordFileError | None = None
-        self.missing = not (segment / PACKETS).exists()
-        self.packets_stat = _stat(segment / PACKETS)  # finalize reuses this scan's damage count only for the file as it was
-        if self.missing:
-            log.warning("%s is missing", segment / PACKETS)
-        else:
-            try:
-                self.scan = scan_records(segment / PACKETS, resync=True)
-            except RecordFileError as exc:  # an unreadable header: nothing in the file can be trusted
-                log.error("%s", exc)
-                self.open_error = exc
-        self.truncated_at = self.scan.truncated_at if self.scan is not None else None
-        self.defs_raw, _ = _read_records(segment / MODELDEF)
-        n = len(self.scan) if self.scan is not None else 0
-        empty = np.zeros(0, np.int64)
-        self.offset = self.scan.offset if n else empty
-        self.recv_ns = self.scan.recv_ns if n else empty
-        self.start = self.offset + _REC  # datagram start in the buffer
-        self.size = self.scan.length if n else empty  # datagram bytes
-        buf = self.scan.buffer if n else None
-        self.buffer = buf
-        # versions: 0 the base version, k >= 1 changes[k - 1] (the last change at or before the record)
-        self.versions = [self.base_version] + [v for _, v in self.changes]
-        firsts = np.array([i for i, _ in self.changes], np.int64)
-        self.version_index = np.searchsorted(firsts, np.arange(n), side="right") if self.changes else np.zeros(n, np.int64)
-        if n:
-            s = np.where(self.size >= 4, self.start, 0)
-            mid = buf[s].astype(np.int64) | (buf[s + 1].astype(np.int64) << 8)
-            self.message_id = np.where(self.size >= 4, mid, -1)
-        else:
-            self.message_id = empty
-
-    def __len__(self) -> int:
-        return len(self.offset)
-
-    def datagram(self, i: int) -> bytes:
-        return self.scan.payload(i)
-
-    def close(self) -> None:
-        self.buffer = None
-        if self.scan is not None:
-            self.scan.close()
-
-
-class MocapScan:
-    """The mocap segments of a take read once: for :func:`finalize_motion` and the timing log."""
-
-    def __init__(self, directory: Path, dirs: Sequence[Path]):
-        self.directory = Path(directory)
-        self.segments: list[_ScannedSegment] = []
-        try:
-            for d in dirs:
-                self.segments.append(_ScannedSegment(self.directory, Path(d)))
-        except BaseException:
-            self.close()
-            raise
-
-    def close(self) -> None:
-        for seg in self.segments:
-            seg.close()
-
-    def __enter__(self) -> "MocapScan":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def frame_log(self) -> list[dict] | None:
-        """Per segment, the timing of every frame datagram as the mocap log reads it; ``None``: read it the slow way.
-
-        Each entry: ``{"open_error", "datagrams", "undecodable", "frame_number", "recv_ns",
-        "mid_exposure_ticks", "transmit_ticks", "timestamp", "timecode", "timecode_subframe"}``: exactly what
-        ``frame_number_of`` and ``frame_suffix_of`` give datagram by datagram. ``None`` when that
-        is not reproducible here (a frame without a version; tick counts past int64).
-        """
-        from rig.natnet.layout import layout_for
-
-        out = []
-        for seg in self.segments:
-            if seg.missing:
-                return None
-            entry = {"open_error": seg.open_error, "datagrams": len(seg), "undecodable": 0}
-            n = len(seg)
-            buf = seg.buffer
-            numbered = np.zeros(n, bool)
-            length = np.zeros(n, np.int64)
-            if n:
-                s = np.where(seg.size >= 8, seg.start, 0)
-                numbered = (seg.size >= 8) & (buf[s] == _FRAME) & (buf[s + 1] == 0)
-                length = buf[s + 2].astype(np.int64) | (buf[s + 3].astype(np.int64) << 8)
-                numbered &= length >= 4
-            rows = np.flatnonzero(numbered)
-            fn = _i32_at(buf, seg.start[rows] + _HEAD) if rows.size else np.zeros(0, np.int64)
-            good = np.zeros(rows.size, bool)
-            mid = np.zeros(rows.size, np.int64)
-            transmit = np.zeros(rows.size, np.int64)
-            timecode = np.zeros(rows.size, np.int64)
-            subframe = np.zeros(rows.size, np.int64)
-            stamp = np.full(rows.size, np.nan)
-            vidx = seg.version_index[rows]
-            for k in np.unique(vidx).tolist():
-                version = seg.versions[k]
-                if version is None:
-                    return None
-                L = layout_for(version)
-                sel = np.flatnonzero(vidx == k)
-                r = rows[sel]
-                tail = L.suffix.size + 4
-                fits = (length[r] <= seg.size[r] - _HEAD) & (length[r] >= 4 + tail)
-                sel, r = sel[fits], r[fits]
-                good[sel] = True
-                names = L.suffix_fields
-                dtype = np.dtype([(nm, _SUFFIX_CODES[c]) for nm, c in zip(names, L.suffix.format.lstrip("<"))])
-                suf = _rows(buf, seg.start[r] + _HEAD + length[r] - tail, L.suffix.size).view(dtype).ravel()
-                for name in ("mid_exposure_ticks", "data_received_ticks", "transmit_ticks"):
-                    if name in names:  # a tick counter >= 2**63 is a forged or corrupted frame (rig.natnet.decode)
-                        bad = suf[name] >= np.uint64(1 << 63)
-                        good[sel[bad]] = False
-                for name, column in (("mid_exposure_ticks", mid), ("transmit_ticks", transmit)):
-                    if name in names:
-                        column[sel] = suf[name].astype(np.int64)  # wraps the bad rows, which are left out
-                if "timestamp" in names:
-                    stamp[sel] = suf["timestamp"].astype(np.float64)
-                for name, column in (("timecode", timecode), ("timecode_subframe", subframe)):
-                    if name in names:
-                        column[sel] = suf[name].astype(np.int64)
-            entry["undecodable"] = int(rows.size - np.count_nonzero(good))
-            keep = rows[good]
-            entry.update(frame_number=fn[good], recv_ns=seg.recv_ns[keep], mid_exposure_ticks=mid[good],
-                         transmit_ticks=transmit[good], timestamp=stamp[good], timecode=timecode[good],
-                         timecode_subframe=subframe[good])  # fmt: skip
-            out.append(entry)
-        return out
-
 
 def _description(sid: int, models) -> "SkeletonDescription | None":
     """The description of skeleton ``sid`` in any of the take's model definitions (``[(recv_ns, ModelDefinitions)]``)."""
@@ -540,17 +211,6 @@ def _phantom(directory, sid: int, frames: int) -> None:
     log.warning("%s: skeleton id %d is in %d frame(s) but in none of the take's model definitions: left out", directory, sid, frames)
 
 
-def scan_mocap(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None) -> MocapScan:
-    """Read the mocap segments' packets once (close it, or use it as a context manager)."""
-    directory = Path(directory)
-    dirs = segment_dirs(directory) if segments is None else [Path(d) for d in segments]
-    return MocapScan(directory, dirs or [directory])
-
-
-def _i32_at(buf: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    return _rows(buf, pos, 4).view("<i4").ravel().astype(np.int64)
-
-
 class _Decoded:
     """The frames of one segment that decode, in record order, and where their records are."""
 
@@ -561,7 +221,7 @@ class _Decoded:
         self.row: list[np.ndarray] = []  # fast: index into self.index[...]; else into self.frames
 
 
-def _decode_segment(directory: Path, seg: _ScannedSegment, malformed: list) -> dict:
+def _decode_segment(directory: Path, seg: ScannedSegment, malformed: list) -> dict:
     """Decode one segment's frame datagrams: fast (bulk walk) where it vouches, decode() for the rest."""
     from rig.natnet.decode import index_frames
 
@@ -696,12 +356,8 @@ def start_finalize_motion(directory: str | os.PathLike[str], scan: MocapScan, ex
     return executor.submit(finish, note), summary
 
 
-def motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[str, np.ndarray], str]:
-    """The arrays of motion.npz from a scan, and a line for the log; ``emit(out)`` is called when more are complete."""
-    emit = emit or (lambda out: None)
-    segs = scan.segments
-
-    # Model definitions in order of arrival, from every file (the same datagram may be in both of a segment's).
+def _models_in_order(directory: Path, segs: list[ScannedSegment]) -> list[tuple[int, ModelDefinitions]]:
+    """Model definitions in order of arrival, from every file (the same datagram may be in both of a segment's)."""
     seen: set[tuple[int, bytes]] = set()
     model_events: list[tuple[int, bytes, Version | None]] = []
     for seg in segs:
@@ -718,161 +374,196 @@ def motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[str
             models.append((recv_ns, decode(payload, version)))
         except NatNetDecodeError as exc:
             log.warning("%s: model definitions received at %d do not decode: %s", directory, recv_ns, exc)
+    return models
 
-    malformed_offsets: list[int] = []
-    malformed_files: list[str] = []
-    parts = []
-    for s_i, seg in enumerate(segs):
-        bad: list = []
-        part = _decode_segment(directory, seg, bad)
-        for _i, offset, where, what, exc in sorted(bad, key=lambda b: b[0]):
-            malformed_offsets.append(offset)
-            malformed_files.append(where)
-            log.warning("%s: malformed %s at byte %d of %s: %s", directory, what, offset, where, exc)
-        part["seg"] = np.full(part["rec"].size, s_i, np.int64)
-        parts.append(part)
-    segment_frames = [int(p["rec"].size) for p in parts]
-    K = max(p["skeleton_id"].shape[1] for p in parts) if parts else 0
 
-    def col(name: str) -> np.ndarray:
-        arrays = [p[name] for p in parts]
+class _Frames:
+    """Every decoded frame of the take, in arrival order: columns over the segments' parts."""
+
+    def __init__(self, directory: Path, segs: list[ScannedSegment], models: list[tuple[int, ModelDefinitions]]):
+        self.segs = segs
+        self.malformed_offsets: list[int] = []
+        self.malformed_files: list[str] = []
+        parts = []
+        for s_i, seg in enumerate(segs):
+            bad: list = []
+            part = _decode_segment(directory, seg, bad)
+            for _i, offset, where, what, exc in sorted(bad, key=lambda b: b[0]):
+                self.malformed_offsets.append(offset)
+                self.malformed_files.append(where)
+                log.warning("%s: malformed %s at byte %d of %s: %s", directory, what, offset, where, exc)
+            part["seg"] = np.full(part["rec"].size, s_i, np.int64)
+            parts.append(part)
+        self.parts = parts
+        self.segment_frames = [int(p["rec"].size) for p in parts]
+        self.slots = max(p["skeleton_id"].shape[1] for p in parts) if parts else 0
+        self.seg_of, self.fn = self.col("seg"), self.col("frame_number")
+        empty = [np.zeros(0, np.int64)]
+        self.recv = np.concatenate([segs[p["seg"][0]].recv_ns[p["rec"]] for p in parts if p["rec"].size] or empty)
+        self.offset_of = np.concatenate([segs[p["seg"][0]].offset[p["rec"]] for p in parts if p["rec"].size] or empty)
+        self.count = self.fn.size
+        self._runs(directory)
+        # Model definitions in force at each frame (the newest received at or before it; never going back).
+        model_recv = np.array([r for r, _ in models], np.int64)
+        newest = np.searchsorted(model_recv, self.recv, side="right") - 1
+        self.model_at = np.maximum.accumulate(newest) if self.count else np.zeros(0, np.int64)
+        # Frames the bulk walk left to decode(), by index into slow_frames (-1: read from the file).
+        self.slow_frames = [f for p in parts for f in p["slow_frames"]]
+        slow_of = self.col("slow")
+        slow_base = np.cumsum([0] + [len(p["slow_frames"]) for p in parts])
+        self.slow_global = np.where(slow_of >= 0, slow_of + slow_base[self.seg_of] if self.count else slow_of, -1)
+
+    def col(self, name: str) -> np.ndarray:
+        """One column of every part, concatenated (2-D columns padded to the most skeleton slots)."""
+        arrays = [p[name] for p in self.parts]
         if arrays and arrays[0].ndim == 2:
-            arrays = [np.pad(a, ((0, 0), (0, K - a.shape[1]))) for a in arrays]
-        return np.concatenate(arrays) if arrays else np.zeros((0, K) if name in ("skeleton_id", "bones_at", "bone_count") else 0, np.int64)
+            arrays = [np.pad(a, ((0, 0), (0, self.slots - a.shape[1]))) for a in arrays]
+        if arrays:
+            return np.concatenate(arrays)
+        return np.zeros((0, self.slots) if name in ("skeleton_id", "bones_at", "bone_count") else 0, np.int64)
 
-    seg_of, rec_of, fn = col("seg"), col("rec"), col("frame_number")
-    slow_of = col("slow")
-    recv = np.concatenate([segs[p["seg"][0]].recv_ns[p["rec"]] for p in parts if p["rec"].size] or [np.zeros(0, np.int64)])
-    offset_of = np.concatenate([segs[p["seg"][0]].offset[p["rec"]] for p in parts if p["rec"].size] or [np.zeros(0, np.int64)])
-    nf = fn.size
+    def where(self, i: int) -> str:
+        return self.segs[self.seg_of[i]].name + PACKETS
 
-    # Runs: frame numbers that start again, confirmed by the frames after them (a server restart); a lone
-    # frame whose number contradicts the stream is out of sequence (forged with Motive's address): left out.
-    runs, in_seq, starts = frame_runs(fn, recv)
-    run = len(starts)
-    for r, i in enumerate(starts, 1):
-        log.info("%s: frame number fell to %d at byte %d of %s: run %d (server restart)", directory, int(fn[i]),
-                 int(offset_of[i]), segs[seg_of[i]].name + PACKETS, r)  # fmt: skip
-    outliers = np.flatnonzero(~in_seq)
-    for i in outliers[:10].tolist():
-        log.warning("%s: frame %d at byte %d of %s is out of sequence (nothing continued it): left out", directory,
-                    int(fn[i]), int(offset_of[i]), segs[seg_of[i]].name + PACKETS)  # fmt: skip
-    # Model definitions in force at each frame (the newest received at or before it; never going back).
-    model_recv = np.array([r for r, _ in models], np.int64)
-    model_at = np.maximum.accumulate(np.searchsorted(model_recv, recv, side="right") - 1) if nf else np.zeros(0, np.int64)
+    def _runs(self, directory: Path) -> None:
+        # Runs: frame numbers that start again, confirmed by the frames after them (a server restart); a lone
+        # frame whose number contradicts the stream is out of sequence (forged with Motive's address): left out.
+        self.runs, self.in_seq, starts = frame_runs(self.fn, self.recv)
+        self.run = len(starts)
+        for r, i in enumerate(starts, 1):
+            log.info("%s: frame number fell to %d at byte %d of %s: run %d (server restart)", directory,
+                     int(self.fn[i]), int(self.offset_of[i]), self.where(i), r)  # fmt: skip
+        self.outliers = np.flatnonzero(~self.in_seq)
+        for i in self.outliers[:10].tolist():
+            log.warning("%s: frame %d at byte %d of %s is out of sequence (nothing continued it): left out",
+                        directory, int(self.fn[i]), int(self.offset_of[i]), self.where(i))  # fmt: skip
 
-    # Skeleton entries (frame, slot) in frame order, then slot order.
-    slow_frames = [f for p in parts for f in p["slow_frames"]]
-    slow_base = np.cumsum([0] + [len(p["slow_frames"]) for p in parts])
-    slow_global = np.where(slow_of >= 0, slow_of + slow_base[seg_of] if nf else slow_of, -1)
-    sk_count = col("skeleton_count")
-    sk_id, sk_at, sk_n = col("skeleton_id"), col("bones_at"), col("bone_count")
-    e_frame, e_slot = [], []
-    for k in range(K):
-        f = np.flatnonzero((sk_count > k) & (slow_global < 0))
-        e_frame.append(f)
-        e_slot.append(np.full(f.size, k, np.int64))
-    e_sid = [sk_id[e_frame[k], k] for k in range(K)]
-    e_at = [sk_at[e_frame[k], k] for k in range(K)]
-    e_n = [sk_n[e_frame[k], k] for k in range(K)]
-    slow_records: list[np.ndarray] = []
-    for f in np.flatnonzero(slow_global >= 0).tolist():
-        frame = slow_frames[slow_global[f]]
-        for k, sk in enumerate(frame.skeletons):
-            e_frame.append(np.array([f])), e_slot.append(np.array([k])), e_sid.append(np.array([sk.id]))
-            e_at.append(np.array([-1 - len(slow_records)])), e_n.append(np.array([len(sk.bones)]))
-            slow_records.append(sk.bones.records)
-    cat = (lambda a: np.concatenate(a).astype(np.int64) if a else np.zeros(0, np.int64))
-    e_frame, e_slot, e_sid, e_at, e_n = cat(e_frame), cat(e_slot), cat(e_sid), cat(e_at), cat(e_n)
-    eo = np.lexsort((e_slot, e_frame))
-    eo = eo[in_seq[e_frame[eo]]]  # the skeletons of frames out of sequence are left out with them
-    e_frame, e_sid, e_at, e_n = e_frame[eo], e_sid[eo], e_at[eo], e_n[eo]
 
-    def bone_rows(entries: np.ndarray, B: int) -> np.ndarray:
+class _SkeletonEntries:
+    """Skeleton entries (frame, slot) of the frames in sequence, in frame order, then slot order."""
+
+    def __init__(self, frames: _Frames):
+        self.frames = frames
+        sk_count = frames.col("skeleton_count")
+        sk_id, sk_at, sk_n = frames.col("skeleton_id"), frames.col("bones_at"), frames.col("bone_count")
+        e_frame, e_slot = [], []
+        for k in range(frames.slots):
+            f = np.flatnonzero((sk_count > k) & (frames.slow_global < 0))
+            e_frame.append(f)
+            e_slot.append(np.full(f.size, k, np.int64))
+        e_sid = [sk_id[e_frame[k], k] for k in range(frames.slots)]
+        e_at = [sk_at[e_frame[k], k] for k in range(frames.slots)]
+        e_n = [sk_n[e_frame[k], k] for k in range(frames.slots)]
+        self.slow_records: list[np.ndarray] = []
+        for f in np.flatnonzero(frames.slow_global >= 0).tolist():
+            frame = frames.slow_frames[frames.slow_global[f]]
+            for k, sk in enumerate(frame.skeletons):
+                e_frame.append(np.array([f])), e_slot.append(np.array([k])), e_sid.append(np.array([sk.id]))
+                e_at.append(np.array([-1 - len(self.slow_records)])), e_n.append(np.array([len(sk.bones)]))
+                self.slow_records.append(sk.bones.records)
+
+        def cat(a):
+            return np.concatenate(a).astype(np.int64) if a else np.zeros(0, np.int64)
+
+        e_frame, e_slot, e_sid, e_at, e_n = cat(e_frame), cat(e_slot), cat(e_sid), cat(e_at), cat(e_n)
+        eo = np.lexsort((e_slot, e_frame))
+        eo = eo[frames.in_seq[e_frame[eo]]]  # the skeletons of frames out of sequence are left out with them
+        self.frame, self.sid, self.at, self.bones = e_frame[eo], e_sid[eo], e_at[eo], e_n[eo]
+
+    def bone_rows(self, entries: np.ndarray, B: int) -> np.ndarray:
         """The B bone records of each entry, as one flat RIGID_BODY_DTYPE array (entry by entry)."""
         if B == 0:
             return np.zeros(0, RIGID_BODY_DTYPE)
         out = np.empty((entries.size, B * RIGID_BODY_DTYPE.itemsize), np.uint8)
-        at = e_at[entries]
+        at = self.at[entries]
         fast = at >= 0
-        segs_of = seg_of[e_frame[entries]]
+        segs_of = self.frames.seg_of[self.frame[entries]]
         for s_i in np.unique(segs_of[fast]).tolist():
             sel = np.flatnonzero(fast & (segs_of == s_i))
-            out[sel] = _rows(segs[s_i].buffer, at[sel], B * RIGID_BODY_DTYPE.itemsize)
+            out[sel] = rows_at(self.frames.segs[s_i].buffer, at[sel], B * RIGID_BODY_DTYPE.itemsize)
         for j in np.flatnonzero(~fast).tolist():
-            out[j] = np.frombuffer(slow_records[-1 - int(at[j])].tobytes(), np.uint8)
+            out[j] = np.frombuffer(self.slow_records[-1 - int(at[j])].tobytes(), np.uint8)
         return out.view(RIGID_BODY_DTYPE).reshape(-1)
 
-    out: dict[str, np.ndarray] = {}
-    names: list[str] = []
-    first_entry = {}
-    for j, sid in enumerate(e_sid.tolist()):
-        first_entry.setdefault(sid, j)
-    for sid, j0 in first_entry.items():
-        entries = np.flatnonzero(e_sid == sid)
-        first = bone_rows(np.array([j0]), int(e_n[j0]))
-        wire_ids = first["id"].copy()
-        bone_ids = _split_id(first["id"])[1].astype(np.int32)
-        B = len(wire_ids)
-        d = None
-        for m in np.unique(model_at[e_frame[entries]]).tolist():
-            if m >= 0:
-                d = next((x for x in models[m][1].skeletons if x.id == sid), None)
-                if d is not None:
-                    break
-        same = entries[e_n[entries] == B]
-        if B == 0:
-            np.zeros(0, RIGID_BODY_DTYPE).reshape(-1, B)  # raises, as the per-record path does
-        match = np.ones(same.size, bool)
-        for a in range(0, same.size, _CHUNK):  # the ids only, a chunk at a time
-            ids = bone_rows(same[a : a + _CHUNK], B)["id"].reshape(-1, B)
-            match[a : a + _CHUNK] = (ids == wire_ids).all(axis=1)
-        mismatched = entries.size - int(np.count_nonzero(match))
-        sel = same[match]
-        kept = e_frame[sel]
-        d = d if d is not None else _description(sid, models)
-        if d is None and models:
-            _phantom(directory, sid, int(kept.size))
-            continue
-        name = d.name if d is not None else f"skeleton{sid}"
-        if name in names:
-            name = f"{name}#{sid}"
-        names.append(name)
-        order = _unique_order(runs[kept], fn[kept])
-        by_id = {b.id: b for b in d.bones} if d is not None else {}
-        out[f"{name}/frame_number"] = fn[kept][order]
-        out[f"{name}/recv_ns"] = recv[kept][order]
-        out[f"{name}/run"] = runs[kept][order]
-        pick = sel[order]
-        positions = out[f"{name}/positions"] = np.empty((pick.size, B, 3), np.float32)
-        orientations = out[f"{name}/orientations"] = np.empty((pick.size, B, 4), np.float32)
-        valid = out[f"{name}/valid"] = np.empty((pick.size, B), bool)
-        for a in range(0, pick.size, _CHUNK):  # straight from the file into the arrays, through a small buffer
-            bones = bone_rows(pick[a : a + _CHUNK], B).reshape(-1, B)
-            positions[a : a + _CHUNK] = bones["position"]
-            orientations[a : a + _CHUNK] = bones["orientation"]
-            valid[a : a + _CHUNK] = (bones["params"] & RigidBodyParams.TRACKING_VALID) != 0
-        out[f"{name}/skeleton_id"] = np.asarray(sid, np.int32)
-        out[f"{name}/bone_ids"] = bone_ids.astype(np.int32)
-        out[f"{name}/parent_ids"] = np.array([by_id[b].parent_id if b in by_id else -1 for b in bone_ids.tolist()], np.int32)
-        out[f"{name}/bone_names"] = np.array([by_id[b].name if b in by_id else "" for b in bone_ids.tolist()], dtype=str)
-        if mismatched:
-            log.warning("%s: %s: %d frames with a different bone list skipped", directory, name, mismatched)
-        emit(out)
 
-    order = np.flatnonzero(in_seq)
-    order = order[_unique_order(runs[order], fn[order])]
-    counts = col("marker_count")[order]
-    m_at = col("markers_at")[order]
+def _description_in_force(frames: _Frames, entries: np.ndarray, sid: int, models) -> "SkeletonDescription | None":
+    """The description of skeleton ``sid`` in the first model definitions in force at one of its frames."""
+    for m in np.unique(frames.model_at[entries]).tolist():
+        if m >= 0:
+            d = next((x for x in models[m][1].skeletons if x.id == sid), None)
+            if d is not None:
+                return d
+    return None
+
+
+def _performer_arrays(directory: Path, sk: _SkeletonEntries, sid: int, models, names: list[str],
+                      out: dict[str, np.ndarray]) -> None:  # fmt: skip
+    """The arrays of one performer (skeleton ``sid``) into ``out``; a skeleton no definition names is left out."""
+    frames = sk.frames
+    entries = np.flatnonzero(sk.sid == sid)
+    j0 = int(entries[0])
+    first = sk.bone_rows(np.array([j0]), int(sk.bones[j0]))
+    wire_ids = first["id"].copy()
+    bone_ids = _split_id(first["id"])[1].astype(np.int32)
+    B = len(wire_ids)
+    d = _description_in_force(frames, sk.frame[entries], sid, models)
+    same = entries[sk.bones[entries] == B]
+    if B == 0:
+        np.zeros(0, RIGID_BODY_DTYPE).reshape(-1, B)  # raises, as the per-record path does
+    match = np.ones(same.size, bool)
+    for a in range(0, same.size, CHUNK_FRAMES):  # the ids only, a chunk at a time
+        ids = sk.bone_rows(same[a : a + CHUNK_FRAMES], B)["id"].reshape(-1, B)
+        match[a : a + CHUNK_FRAMES] = (ids == wire_ids).all(axis=1)
+    mismatched = entries.size - int(np.count_nonzero(match))
+    sel = same[match]
+    kept = sk.frame[sel]
+    d = d if d is not None else _description(sid, models)
+    if d is None and models:
+        _phantom(directory, sid, int(kept.size))
+        return
+    name = d.name if d is not None else f"skeleton{sid}"
+    if name in names:
+        name = f"{name}#{sid}"
+    names.append(name)
+    order = _unique_order(frames.runs[kept], frames.fn[kept])
+    by_id = {b.id: b for b in d.bones} if d is not None else {}
+    out[f"{name}/frame_number"] = frames.fn[kept][order]
+    out[f"{name}/recv_ns"] = frames.recv[kept][order]
+    out[f"{name}/run"] = frames.runs[kept][order]
+    pick = sel[order]
+    positions = out[f"{name}/positions"] = np.empty((pick.size, B, 3), np.float32)
+    orientations = out[f"{name}/orientations"] = np.empty((pick.size, B, 4), np.float32)
+    valid = out[f"{name}/valid"] = np.empty((pick.size, B), bool)
+    for a in range(0, pick.size, CHUNK_FRAMES):  # straight from the file into the arrays, through a small buffer
+        bones = sk.bone_rows(pick[a : a + CHUNK_FRAMES], B).reshape(-1, B)
+        positions[a : a + CHUNK_FRAMES] = bones["position"]
+        orientations[a : a + CHUNK_FRAMES] = bones["orientation"]
+        valid[a : a + CHUNK_FRAMES] = (bones["params"] & RigidBodyParams.TRACKING_VALID) != 0
+    out[f"{name}/skeleton_id"] = np.asarray(sid, np.int32)
+    out[f"{name}/bone_ids"] = bone_ids.astype(np.int32)
+    out[f"{name}/parent_ids"] = np.array([by_id[b].parent_id if b in by_id else -1 for b in bone_ids.tolist()], np.int32)
+    out[f"{name}/bone_names"] = np.array([by_id[b].name if b in by_id else "" for b in bone_ids.tolist()], dtype=str)
+    if mismatched:
+        log.warning("%s: %s: %d frames with a different bone list skipped", directory, name, mismatched)
+
+
+def _marker_arrays(frames: _Frames, out: dict[str, np.ndarray]) -> None:
+    """The labeled markers of every frame in sequence, ragged (``markers/offsets``), into ``out``."""
+    order = np.flatnonzero(frames.in_seq)
+    order = order[_unique_order(frames.runs[order], frames.fn[order])]
+    counts = frames.col("marker_count")[order]
+    m_at = frames.col("markers_at")[order]
     item = LABELED_MARKER_DTYPE.itemsize
     first = np.concatenate(([0], np.cumsum(counts))).astype(np.int64)
     total = int(first[-1])
-    columns = {c: np.empty((total,) + LABELED_MARKER_DTYPE[c].shape, LABELED_MARKER_DTYPE[c].base) for c in LABELED_MARKER_DTYPE.names}
-    views = [memoryview(seg.buffer) if seg.buffer is not None else None for seg in segs]
+    dtype = LABELED_MARKER_DTYPE
+    columns = {c: np.empty((total,) + dtype[c].shape, dtype[c].base) for c in dtype.names}
+    views = [memoryview(seg.buffer) if seg.buffer is not None else None for seg in frames.segs]
     order_l, at_l, nbytes_l = order.tolist(), m_at.tolist(), (counts * item).tolist()
+    seg_of, slow_frames, slow_global = frames.seg_of, frames.slow_frames, frames.slow_global
     try:
-        for a in range(0, order.size, _CHUNK):  # a chunk of frames' markers: copied together, then split into columns
-            b = min(a + _CHUNK, order.size)
+        for a in range(0, order.size, CHUNK_FRAMES):  # a chunk of frames' markers: copied together, then split into columns
+            b = min(a + CHUNK_FRAMES, order.size)
             raw = bytearray(int(first[b] - first[a]) * item)
             with memoryview(raw) as dst:
                 j = 0
@@ -890,28 +581,49 @@ def motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[str
         for v in views:
             if v is not None:
                 v.release()
-    out["markers/frame_number"] = fn[order]
-    out["markers/recv_ns"] = recv[order]
-    out["markers/run"] = runs[order]
+    out["markers/frame_number"] = frames.fn[order]
+    out["markers/recv_ns"] = frames.recv[order]
+    out["markers/run"] = frames.runs[order]
     out["markers/offsets"] = first
     for column, dtype in (("id", np.int32), ("position", np.float32), ("size", np.float32), ("params", np.int16), ("residual", np.float32)):
         out[f"markers/{column}"] = np.ascontiguousarray(columns[column], dtype=dtype)
 
+
+def _take_arrays(frames: _Frames, names: list[str], out: dict[str, np.ndarray]) -> None:
+    """The take-wide keys of motion.npz: performers, malformed and out-of-sequence datagrams, segments."""
+    segs, outliers = frames.segs, frames.outliers
     truncated = [-1 if seg.truncated_at is None else seg.truncated_at for seg in segs]
     out["performers"] = np.array(names, dtype=str)
     out["natnet_version"] = np.array(str(segs[0].base_version) if segs[0].base_version else "")
-    out["malformed"] = np.asarray(len(malformed_offsets), np.int64)
-    out["malformed_offsets"] = np.asarray(malformed_offsets, np.int64)
-    out["malformed_files"] = np.array(malformed_files, dtype=str)
+    out["malformed"] = np.asarray(len(frames.malformed_offsets), np.int64)
+    out["malformed_offsets"] = np.asarray(frames.malformed_offsets, np.int64)
+    out["malformed_files"] = np.array(frames.malformed_files, dtype=str)
     out["truncated_at"] = np.asarray(truncated[0], np.int64)
-    out["runs"] = np.asarray(run + 1 if nf else 0, np.int64)
+    out["runs"] = np.asarray(frames.run + 1 if frames.count else 0, np.int64)
     out["out_of_sequence"] = np.asarray(outliers.size, np.int64)
-    out["out_of_sequence_offsets"] = offset_of[outliers].astype(np.int64)
-    out["out_of_sequence_files"] = np.array([segs[k].name + PACKETS for k in seg_of[outliers].tolist()], dtype=str)
+    out["out_of_sequence_offsets"] = frames.offset_of[outliers].astype(np.int64)
+    out["out_of_sequence_files"] = np.array([segs[k].name + PACKETS for k in frames.seg_of[outliers].tolist()], dtype=str)
     out["segments"] = np.array([seg.name.rstrip("/") or "." for seg in segs], dtype=str)
     out["segment_natnet_version"] = np.array([str(seg.base_version) if seg.base_version else "" for seg in segs], dtype=str)
     out["segment_truncated_at"] = np.asarray(truncated, np.int64)
-    out["segment_frames"] = np.asarray(segment_frames, np.int64)
-    note = (f"{sum(len(seg) for seg in segs)} datagrams in {len(segs)} segment(s), {nf} frames, {len(names)} performers, "
-            f"{len(malformed_offsets)} malformed, {outliers.size} out of sequence, {run + 1} runs")  # fmt: skip
+    out["segment_frames"] = np.asarray(frames.segment_frames, np.int64)
+
+
+def motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[str, np.ndarray], str]:
+    """The arrays of motion.npz from a scan, and a line for the log; ``emit(out)`` is called when more are complete."""
+    emit = emit or (lambda out: None)
+    segs = scan.segments
+    models = _models_in_order(directory, segs)
+    frames = _Frames(directory, segs, models)
+    skeletons = _SkeletonEntries(frames)
+    out: dict[str, np.ndarray] = {}
+    names: list[str] = []
+    for sid in dict.fromkeys(skeletons.sid.tolist()):  # in order of first appearance
+        _performer_arrays(directory, skeletons, sid, models, names, out)
+        emit(out)
+    _marker_arrays(frames, out)
+    _take_arrays(frames, names, out)
+    note = (f"{sum(len(seg) for seg in segs)} datagrams in {len(segs)} segment(s), {frames.count} frames, "
+            f"{len(names)} performers, {len(frames.malformed_offsets)} malformed, {frames.outliers.size} out of sequence, "
+            f"{frames.run + 1} runs")  # fmt: skip
     return out, note
