@@ -15,7 +15,8 @@ from rig.natnet.client import NatNetClient
 from rig.natnet.decode import decode
 from rig.recorders.mocap import MODELDEF, PACKETS, STREAM, MocapRecorder, finalize_motion
 from rig.sim.rig import SimConfig, SimRig
-from rig.store.records import RecordReader, read_index
+from rig.store.records import RecordReader
+from rig.store.record_scan import read_index
 
 from natnet_server import free_udp_port
 

@@ -21,7 +21,8 @@ from test_natnet_fuzz import frame_30, frame_41, model_definitions
 from rig.natnet import Version
 from rig.natnet.encode import encode
 from rig.natnet.messages import LABELED_MARKER_DTYPE, LabeledMarkers, MessageId
-from rig.store.records import RecordReader, RecordWriter, scan_records
+from rig.store.records import RecordReader, RecordWriter
+from rig.store.record_scan import scan_records
 from motion_oracle import finalize_motion_per_record
 from rig.store.atomic import sha256_file
 from rig.store.layout import JOURNAL, MANIFEST, MOCAP_DIR, MODELDEF, MOTION, PACKETS, STREAM, TakeLayout

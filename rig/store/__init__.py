@@ -17,9 +17,9 @@ from rig.store.records import (
     RecordReader,
     RecordWriter,
     RecoveryReport,
-    read_index,
     recover,
 )
+from rig.store.record_scan import read_index
 
 __all__ = [
     "AudioFileError",

@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from rig.store.layout import MANIFEST
-from rig.store.records import DamageScan, RecordFileError, scan_damage
+from rig.store.records import RecordFileError
+from rig.store.record_scan import DamageScan, scan_damage
 
 from .manifest import is_count
 

@@ -57,7 +57,8 @@ from rig.store.layout import (
     data_files,
     segment_label,
 )
-from rig.store.records import DamageScan, RecordFileError, scan_damage
+from rig.store.records import RecordFileError
+from rig.store.record_scan import DamageScan, scan_damage
 
 from .damage import record_entry
 from .journal import append_event, device_fault_warnings, read_events, utc_text
@@ -340,7 +341,7 @@ def sync_summary(sm) -> dict:
 
 
 def _scanned_damage(take_dir: Path, rel: str, scan: MocapScan | None) -> DamageScan:
-    """:func:`rig.store.records.scan_damage` of a take's record file; a packets.rec the mocap scan read is not read again."""
+    """:func:`rig.store.record_scan.scan_damage` of a take's record file; a packets.rec the mocap scan read is not read again."""
     path = take_dir / rel
     for seg in scan.segments if scan is not None else ():
         if seg.path / PACKETS == path and seg.scan is not None and seg.packets_stat == stat_key(path):

@@ -115,7 +115,8 @@ from rig.store import RecordFileError, create_take_dir, validate_name
 from rig.store import recover as recover_records
 from rig.store.atomic import sha256_file, write_json_atomic
 from rig.store.layout import AUDIO_DIR, AUDIO_FILE, JOURNAL, MANIFEST, data_files, segment_dirs
-from rig.store.records import RecordReader, scan_damage
+from rig.store.records import RecordReader
+from rig.store.record_scan import scan_damage
 
 from .damage import check_records, known_regions
 from .errors import TakeError

@@ -38,7 +38,8 @@ from rig.store.layout import (
     segment_dirs,
     segment_label,
 )
-from rig.store.records import RecordFileError, RecordReader, scan_damage
+from rig.store.records import RecordFileError, RecordReader
+from rig.store.record_scan import scan_damage
 
 from .audio_files import AudioSegment, read_column, scan_audio
 from .manifest import DEFAULT_SAMPLE_RATE, Manifest, read_manifest
@@ -396,7 +397,7 @@ def read_audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_jo
 
 
 def _block_log_damage(path: Path) -> list:
-    """The regions of an audio block log that do not read back (:func:`rig.store.records.scan_damage`)."""
+    """The regions of an audio block log that do not read back (:func:`rig.store.record_scan.scan_damage`)."""
     try:
         return list(scan_damage(path).regions)
     except (RecordFileError, OSError):

@@ -1,6 +1,6 @@
 """A take's mocap segments read once: every record of ``packets.rec`` located, CRC-checked and mapped.
 
-finalize reads packets.rec once (:func:`rig.store.records.scan_records`: every record located
+finalize reads packets.rec once (:func:`rig.store.record_scan.scan_records`: every record located
 and CRC-checked without copying payloads) and keeps the file mapped; the decode
 (:mod:`rig.take.motion`) walks the frames in bulk and copies the bone and marker records
 straight from the mapping. The same scan gives the mocap timing log (:meth:`MocapScan.frame_log`)::
@@ -57,7 +57,7 @@ class ScannedSegment:
     """One recorder segment's files, its packets.rec scanned once (located, CRC-checked, mapped)."""
 
     def __init__(self, directory: Path, segment: Path):
-        from rig.store.records import scan_records
+        from rig.store.record_scan import scan_records
 
         self.path = segment
         self.name = segment_prefix(directory, segment)

@@ -10,7 +10,7 @@ A pure function of ``packets.rec``, ``modeldef.rec`` and ``stream.json`` (writte
 on disk"), so a decoder fix can re-decode any old take.
 
 Speed (a 20-minute two-performer take is 108,000 datagrams, 1.2 GB): ``packets.rec`` is read
-once (:func:`scan_mocap` → :func:`rig.store.records.scan_records`: records located and
+once (:func:`scan_mocap` → :func:`rig.store.record_scan.scan_records`: records located and
 CRC-checked in one loop, the file kept mapped, no payload copies); the frames are walked in
 bulk (:func:`rig.natnet.decode.index_frames`) and the bone and marker records copied straight
 from the mapping into the arrays, a few thousand frames at a time; any datagram the bulk walk
@@ -189,7 +189,7 @@ def write_motion(directory: Path, out: dict[str, np.ndarray]) -> Path:
 
 # ---------------------------------------------------------------------------- the one-pass path
 #
-# finalize reads packets.rec once (rig.store.records.scan_records: every record located and
+# finalize reads packets.rec once (rig.store.record_scan.scan_records: every record located and
 # CRC-checked without copying payloads), walks the frames in bulk (rig.natnet.decode.index_frames)
 # and copies the bone and marker records straight from the mapped file into the arrays. A datagram
 # the bulk walk does not vouch for goes through decode() one by one, as before, so what is
