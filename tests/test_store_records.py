@@ -20,11 +20,9 @@ from rig.store.records import (
     RecordFileError,
     RecordReader,
     RecordWriter,
-    read_index,
     recover,
-    scan_damage,
-    scan_records,
 )
+from rig.store.record_scan import read_index, scan_damage, scan_records
 
 
 def _payloads(n: int, seed: int = 0) -> list[bytes]:

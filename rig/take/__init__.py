@@ -12,7 +12,7 @@
     aligned = open_aligned(take.path)        # motion and audio on one timeline, for consumers
 
 The modules: :mod:`~rig.take.lifecycle` (create, stop, verify, recover, info),
-:mod:`~rig.take.finalize` (the finalize pipeline and its stages), :mod:`~rig.take.manifest`
+:mod:`~rig.take.pipeline` (:func:`finalize`: the pipeline and its stages), :mod:`~rig.take.manifest`
 (``take.json``, typed), :mod:`~rig.take.logs` (what the recorders logged, as the sync map reads
 it), :mod:`~rig.take.sync` and :mod:`~rig.take.syncmap` (the sync map), :mod:`~rig.take.motion`
 (decoding the mocap), :mod:`~rig.take.audio_files` (the audio across segments),
@@ -29,7 +29,7 @@ from typing import Any
 _HOMES = {
     "Take": "lifecycle", "create_take": "lifecycle", "open_take": "lifecycle", "verify": "lifecycle",
     "recover": "lifecycle", "info": "lifecycle", "VerifyReport": "lifecycle", "UNFINISHED": "lifecycle",
-    "finalize": "finalize", "FinalizeRun": "finalize", "STAGES": "finalize", "sync_summary": "finalize",
+    "finalize": "pipeline", "FinalizeRun": "pipeline", "STAGES": "pipeline", "sync_summary": "pipeline",
     "Manifest": "manifest", "Rates": "manifest", "read_manifest": "manifest", "check_manifest": "manifest",
     "FORMAT": "manifest", "STATES": "manifest",
     "TakeError": "errors",

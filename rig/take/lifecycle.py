@@ -120,7 +120,7 @@ from rig.store.record_scan import scan_damage
 
 from .damage import check_records, known_regions
 from .errors import TakeError
-from .finalize import finalize
+from .pipeline import finalize
 from .journal import append_event, utc_text
 from .manifest import (
     FORMAT,

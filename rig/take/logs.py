@@ -10,7 +10,7 @@
 :func:`read_audio_log` the block log of every audio segment with the sync channel's edges and
 the LTC (positions in the concatenation of the segments' audio files, :mod:`rig.take.audio_files`),
 :func:`read_pulse_log` the pulse box's events. Each appends to ``warnings`` what it had to leave
-out; finalize (:mod:`rig.take.finalize`) runs them on the take's segments.
+out; finalize (:mod:`rig.take.pipeline`) runs them on the take's segments.
 """
 
 from __future__ import annotations

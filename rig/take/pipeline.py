@@ -2,7 +2,7 @@
 
 ::
 
-    from rig.take.finalize import finalize
+    from rig.take import finalize
     manifest = finalize(take_dir)          # state "ready" (or stays "recovered"); warnings, never raises for a part
 
 A pure, re-runnable function of what is on disk. Every recorder segment of every role is read
