@@ -58,6 +58,7 @@ from typing import Any
 from rig.bus import BusError, ControlClient, StatusSubscriber
 from rig.store import RecordFileError
 from rig.store import recover as recover_records
+from rig.store.layout import segment_name
 from rig.take import Take, create_take, finalize
 
 __all__ = ["Supervisor", "RecorderProcess", "POLL_INTERVAL", "SILENCE_TIMEOUT", "STARTUP_GRACE"]
@@ -412,7 +413,7 @@ class Supervisor:
     def _segment_dir(self, rec: RecorderProcess) -> Path:
         assert self.take is not None
         base = self.take.path / rec.name
-        return base if rec.segment == 0 else base / f"segment-{rec.segment}"
+        return base if rec.segment == 0 else base / segment_name(rec.segment)
 
     def _resume(self, rec: RecorderProcess) -> None:
         """The restarted process has published status: it records into its segment (it was started
