@@ -9,6 +9,7 @@ Imports only numpy, soundfile and the standard library (ARCHITECTURE floors).
 """
 
 from rig.store.audio_file import AudioFileError, AudioFileWriter
+from rig.store.errors import StoreError
 from rig.store.names import InvalidNameError, TakeExistsError, create_take_dir, validate_name
 from rig.store.records import (
     Record,
@@ -31,6 +32,7 @@ __all__ = [
     "RecordReader",
     "RecordWriter",
     "RecoveryReport",
+    "StoreError",
     "TakeExistsError",
     "create_take_dir",
     "read_index",

@@ -35,6 +35,8 @@ from types import TracebackType
 import numpy as np
 import soundfile as sf
 
+from .errors import StoreError
+
 log = logging.getLogger(__name__)
 
 __all__ = ["SFC_SET_UPDATE_HEADER_AUTO", "SFC_UPDATE_HEADER_NOW", "AudioFileError", "AudioFileWriter"]
@@ -43,7 +45,7 @@ SFC_UPDATE_HEADER_NOW = 0x1060
 SFC_SET_UPDATE_HEADER_AUTO = 0x1061
 
 
-class AudioFileError(Exception):
+class AudioFileError(StoreError):
     """The audio file could not be opened or written as asked."""
 
 

@@ -19,6 +19,8 @@ import os
 import re
 from pathlib import Path
 
+from .errors import StoreError
+
 log = logging.getLogger(__name__)
 
 __all__ = ["NAME_PATTERN", "TAKE_SUBDIRS", "InvalidNameError", "TakeExistsError", "create_take_dir", "validate_name"]
@@ -28,7 +30,7 @@ TAKE_SUBDIRS = ("mocap", "audio", "pulse")
 _ALLOWED = "1 to 64 characters, each an ASCII letter, digit, '_' or '-'"
 
 
-class InvalidNameError(ValueError):
+class InvalidNameError(StoreError, ValueError):
     """A session, take or participant name outside ``[A-Za-z0-9_-]{1,64}``."""
 
     def __init__(self, kind: str, name: object, reason: str) -> None:
@@ -37,7 +39,7 @@ class InvalidNameError(ValueError):
         super().__init__(f"invalid {kind} name {name!r}: {reason}; allowed: {_ALLOWED}")
 
 
-class TakeExistsError(FileExistsError):
+class TakeExistsError(StoreError, FileExistsError):
     """The take directory already exists (takes are never overwritten or reused)."""
 
 

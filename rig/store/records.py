@@ -63,6 +63,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .errors import StoreError
+
 log = logging.getLogger(__name__)
 
 __all__ = [
@@ -99,7 +101,7 @@ assert RECORD_DTYPE.itemsize == RECORD_HEADER_SIZE
 SYNC_U32 = int.from_bytes(SYNC, "little")
 
 
-class RecordFileError(Exception):
+class RecordFileError(StoreError):
     """A record file is not readable as written: names the file, the byte offset and the defect."""
 
     def __init__(self, path: str | os.PathLike[str], offset: int, problem: str) -> None:
