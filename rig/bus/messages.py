@@ -53,7 +53,7 @@ __all__ = [
     "parse_topic_message",
 ]
 
-#: The coordinator's commands (issue 5); a :class:`~rig.bus.control.ControlServer` serves whichever it has handlers for.
+#: The coordinator's commands; a :class:`~rig.bus.control.ControlServer` serves whichever it has handlers for.
 CONTROL_COMMANDS = ("start_take", "stop_take", "mark", "status", "shutdown")
 
 STATUS_MOCAP = "status.mocap"

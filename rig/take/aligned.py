@@ -188,7 +188,7 @@ def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True)
         raise
     except TakeError as exc:
         if not (path / MANIFEST).is_file():
-            raise  # not a take at all (no directory, no take.json): as before
+            raise  # not a take at all (no directory, no take.json)
         raise TakeNotReadyError(str(exc)) from None  # a take.json that is not the rig's: not usable, with the reason
     state = manifest.get("state")
     if state not in READY_STATES:

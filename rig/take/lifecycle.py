@@ -476,7 +476,7 @@ def recover(take_dir: str | os.PathLike[str], *, force: bool = False) -> dict:
         except Exception as exc:
             audio_files[rel] = {"readable": False, "error": str(exc)}
             problems.append(f"{rel}: {exc}")
-    audio = audio_files.get(f"{AUDIO_DIR}/{AUDIO_FILE}")  # segment 0, as before segments existed
+    audio = audio_files.get(f"{AUDIO_DIR}/{AUDIO_FILE}")  # segment 0 (the first recorder process)
     manifest["recovery"] = {"at_utc": utc_text(time.time_ns()), "previous_state": manifest["state"], "records": records,
                             "audio": audio, "audio_files": audio_files, "problems": problems, "mismatches": mismatches}  # fmt: skip
     if mismatches:  # kept in the take's own warnings too: finalize re-hashes, this is what the old hashes said

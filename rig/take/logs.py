@@ -293,7 +293,7 @@ def read_audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_jo
     files, problems = scan_audio(take_dir)
     by_dir = {f.path.parent: f for f in files}
     with_blocks = [d for d in segment_dirs(audio) if (d / BLOCK_LOG).exists()]
-    only = len(with_blocks) == 1 and len(segment_dirs(audio)) == 1  # one recorder process: the single-file rules of old
+    only = len(with_blocks) == 1 and len(segment_dirs(audio)) == 1  # one recorder process: the single-file rules
     if only and problems:
         raise ValueError(problems[0])
     warnings.extend(f"audio: {p}" for p in problems)

@@ -14,7 +14,7 @@ once (:func:`scan_mocap` → :func:`rig.store.record_scan.scan_records`: records
 CRC-checked in one loop, the file kept mapped, no payload copies); the frames are walked in
 bulk (:func:`rig.natnet.decode.index_frames`) and the bone and marker records copied straight
 from the mapping into the arrays, a few thousand frames at a time; any datagram the bulk walk
-does not vouch for goes through :func:`rig.natnet.decode.decode` as before, which alone says
+does not vouch for goes through :func:`rig.natnet.decode.decode`, which alone says
 what is malformed and why. ``motion.npz`` has np.savez's very bytes; finalize streams it
 (:func:`start_finalize_motion`: written, and hashed, by another thread while the rest is made).
 The same scan gives the mocap timing log (:meth:`rig.take.mocap_scan.MocapScan.frame_log`). The
@@ -192,7 +192,7 @@ def write_motion(directory: Path, out: dict[str, np.ndarray]) -> Path:
 # finalize reads packets.rec once (rig.store.record_scan.scan_records: every record located and
 # CRC-checked without copying payloads), walks the frames in bulk (rig.natnet.decode.index_frames)
 # and copies the bone and marker records straight from the mapped file into the arrays. A datagram
-# the bulk walk does not vouch for goes through decode() one by one, as before, so what is
+# the bulk walk does not vouch for goes through decode() one by one, so what is
 # malformed, and why, is decided by the decoder alone. The same scan gives the mocap timing log.
 
 

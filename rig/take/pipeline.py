@@ -145,7 +145,7 @@ def start_prefetch(run: FinalizeRun) -> None:
     if run.found["mocap"]:
         try:
             run.scan = scan_mocap(run.layout.mocap, run.found["mocap"])
-        except Exception as exc:  # the per-part paths below report it as before
+        except Exception as exc:  # the per-part paths below read the files again and report it
             log.debug("%s: one-pass mocap read failed (%s); reading part by part", take_dir, exc)
 
 
