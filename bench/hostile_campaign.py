@@ -641,10 +641,22 @@ def attack_protocol(work: Path) -> None:
 
 
 class ThreadDeaths:
-    """Uncaught exceptions of threads in this process, and tracebacks logged at ERROR by last-resort handlers."""
+    """Uncaught exceptions of threads in this process, and tracebacks logged at ERROR by last-resort handlers.
 
-    def __init__(self) -> None:
+    With ``children=True`` this process's stderr (fd 2, which the recorder processes it starts
+    inherit) goes to a file while it runs, so that a traceback a recorder prints counts too; the
+    file is copied to the real stderr at :meth:`close`.
+    """
+
+    def __init__(self, children: bool = False) -> None:
         self.items: list[str] = []
+        self._stderr = None
+        if children:
+            sys.stderr.flush()
+            self._stderr = tempfile.TemporaryFile()
+            self._saved_fd = os.dup(2)
+            os.dup2(self._stderr.fileno(), 2)
+            self._read_to = 0
         self._old = threading.excepthook
         threading.excepthook = self._hook
         self.handler = logging.Handler(logging.ERROR)
@@ -659,13 +671,36 @@ class ThreadDeaths:
             self.items.append(f"logged traceback ({rec.name}): {rec.getMessage()[:200]} -> "
                               f"{rec.exc_info[0].__name__}: {str(rec.exc_info[1])[:200]}")  # fmt: skip
 
+    def _child_tracebacks(self) -> None:
+        if self._stderr is None:
+            return
+        sys.stderr.flush()
+        self._stderr.seek(self._read_to)
+        text = self._stderr.read().decode("utf-8", "replace")
+        self._read_to += len(text.encode("utf-8", "replace"))
+        lines = text.splitlines()
+        for i, line in enumerate(lines):
+            if line.startswith("Traceback (most recent call last)"):
+                last = next((x for x in lines[i + 1 :] if x and not x.startswith(" ")), "?")
+                before = lines[i - 1][:200] if i else ""
+                self.items.append(f"a recorder printed a traceback: {before} -> {last[:200]}")
+
     def take(self) -> list[str]:
+        self._child_tracebacks()
         out, self.items = self.items, []
         return out
 
     def close(self) -> None:
         threading.excepthook = self._old
         logging.getLogger().removeHandler(self.handler)
+        if self._stderr is not None:
+            sys.stderr.flush()
+            os.dup2(self._saved_fd, 2)
+            os.close(self._saved_fd)
+            self._stderr.seek(0)
+            sys.stderr.write(self._stderr.read().decode("utf-8", "replace"))
+            self._stderr.close()
+            self._stderr = None
 
 
 class RawReq:
@@ -754,7 +789,7 @@ jack_server = "rig-hostile-zmq-{os.getpid()}"
     (work / "outside" / "cwd").mkdir(parents=True, exist_ok=True)
     old_cwd = os.getcwd()
     os.chdir(work / "outside" / "cwd")
-    deaths = ThreadDeaths()
+    deaths = ThreadDeaths(children=True)
     sim, devices = start_simulated_devices(config, in_process=True, command_port=0, data_port=free_port(),
                                            multicast_group=f"239.255.91.{10 + os.getpid() % 240}")  # fmt: skip
     coordinator = None

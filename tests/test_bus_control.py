@@ -66,6 +66,7 @@ def test_unknown_command_lists_known():
         (b'{"name": "x"}', "cmd", "missing"),
         (b'{"cmd": 7}', "cmd", "must be a string"),
         (b'{"cmd": "status", "x": NaN}', "body", "NaN"),
+        (b'{"cmd": "status", "x": ' + b"9" * 5000 + b"}", "body", "not JSON the rig reads"),
         (b'{"cmd": "nope"}', "cmd", "unknown command"),
         (b'{"cmd": "status", "x": ' + b"[" * 200_000 + b"]" * 200_000 + b"}", "body", "nests 200001 levels deep"),
     ],

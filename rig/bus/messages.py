@@ -111,6 +111,8 @@ def _loads_object(data: bytes | str, what: str) -> dict[str, Any]:
         obj = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
         raise BusMessageError("body", f"{what} is not JSON ({exc.msg} at character {exc.pos})") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts (sys.get_int_max_str_digits)
+        raise BusMessageError("body", f"{what} is not JSON the rig reads ({exc})") from None
     except RecursionError:  # cannot happen below MAX_DEPTH; a parser error is never the server's end
         raise BusMessageError("body", f"{what} nests too deep") from None
     if not isinstance(obj, dict):
