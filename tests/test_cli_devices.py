@@ -12,11 +12,11 @@ import sys
 import time
 
 import pytest
+from natnet_server import LoopbackServer, free_udp_port
 
 from rig.cli import devices
 from rig.coordinator.config import SCHEME_KINDS, default_config
-
-from natnet_server import LoopbackServer, free_udp_port
+from rig.devices import url as device_url
 
 network = pytest.mark.network
 
@@ -35,8 +35,8 @@ def test_register_adds_the_command():
 
 def test_the_fallback_knows_the_embedded_default():
     # used when the configuration loader cannot import (no PortAudio): keep it equal to the loader's
-    assert devices._DEFAULT_DEVICES == {role: (d.kind, d.url) for role, d in default_config().devices.items()}
-    assert devices._SCHEME_KINDS == SCHEME_KINDS
+    assert devices.DEFAULT_DEVICES == {role: (d.kind, d.url) for role, d in default_config().devices.items()}
+    assert device_url.SCHEME_KINDS == SCHEME_KINDS
 
 
 @network

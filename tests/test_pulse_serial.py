@@ -1,7 +1,7 @@
-"""The pulse box's line protocol and the reader (rig.pulse.serial_box).
+"""The pulse box's line protocol (rig.devices.pulsebox) and the reader (rig.pulse.serial_box).
 
 The parser is checked line by line (every kind of error names its reason) and against the
-simulated box's encoder. The reader is checked on real pseudo-terminals: first one this
+encoder the simulated box writes with. The reader is checked on real pseudo-terminals: first one this
 test writes to (exact content, exact expectations), then the simulated pulse box
 (:class:`rig.sim.pulsebox.PulseBox`) with its faults, against the box's ground truth.
 """
@@ -19,22 +19,14 @@ import tty
 import numpy as np
 import pytest
 
+import rig.devices.pulsebox as pulsebox_codec
+import rig.pulse.box_sequence as box_sequence_module
 import rig.pulse.serial_box as serial_box_module
-from rig.pulse import (
-    BoxEvent,
-    Heartbeat,
-    Pulse,
-    PulseBoxReader,
-    PulseEvent,
-    PulseLineError,
-    Unknown,
-    VersionInfo,
-    check_pulse_train,
-    device_path,
-    parse_line,
-)
-from rig.sim.pulsebox import PulseBox, PulseBoxFaults, build_line
-from rig.sim.pulsebox import parse_line as sim_parse_line
+from rig.devices.pulsebox import Heartbeat, Pulse, PulseLineError, Unknown, VersionInfo, build_line, parse_line
+from rig.devices.url import device_path
+from rig.pulse.serial_box import BoxEvent, PulseBoxReader, PulseEvent
+from rig.pulse.train import check_pulse_train
+from rig.sim.pulsebox import PulseBox, PulseBoxFaults
 from rig.sim.timeline import HostClock, Timeline
 
 FPS = 90
@@ -66,7 +58,8 @@ def _kinds(events: list[BoxEvent], skip=("bad_line",)) -> list[str]:
 
 
 def test_docstrings_run():
-    assert doctest.testmod(serial_box_module, raise_on_error=False).failed == 0
+    for module in (pulsebox_codec, serial_box_module, box_sequence_module):
+        assert doctest.testmod(module, raise_on_error=False).failed == 0
 
 
 def test_valid_lines():
@@ -145,7 +138,7 @@ def test_checksum_error_message_gives_both_values():
         parse_line("$PLS,0,5011111*4B")  # text, not bytes
 
 
-def test_agrees_with_the_sims_encoder_and_reference_parser():
+def test_parses_what_the_encoder_builds():
     rng = random.Random(5)
     for _ in range(2000):
         kind = rng.choice(["PLS", "HBT", "VER", "QRS"])
@@ -158,15 +151,16 @@ def test_agrees_with_the_sims_encoder_and_reference_parser():
         else:
             fields = (rng.randrange(100), "a-b")
         line = build_line(kind, *fields)
-        ours, ref = parse_line(line), sim_parse_line(line)
+        ours = parse_line(line)
         if kind == "PLS":
-            assert (ours.index, ours.box_us) == (ref["index"], ref["box_us"])
+            assert ours == Pulse(*fields)
         elif kind == "HBT":
-            assert (ours.box_us, ours.count, ours.status) == (ref["box_us"], ref["count"], ref["status"])
+            assert ours == Heartbeat(*fields)
         elif kind == "VER":
-            assert (ours.device, ours.firmware, ours.protocol) == (ref["device"], ref["firmware"], ref["protocol"])
+            assert ours == VersionInfo(*fields)
         else:
-            assert ours == Unknown(ref["type"], tuple(ref["fields"]))
+            assert ours == Unknown(kind, tuple(map(str, fields)))
+        assert ours.as_dict()["type"] == kind
         # One flipped byte of the body (never a delimiter) always fails, as a checksum error.
         pos = rng.randrange(1, line.index(b"*"))
         if line[pos : pos + 1] in b",":

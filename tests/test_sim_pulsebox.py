@@ -3,8 +3,8 @@
 Each test powers a box on a fresh :class:`HostClock` (genlock T ≈ seconds since the
 clock was made), opens ``box.path`` (or the stable link) with ``serial.Serial`` before
 the box powers up, reads for about a second, and checks what a recorder would see
-against the box's ground truth. The lines are parsed here with the sim's reference
-parser; the production parser will live in ``rig.pulse``.
+against the box's ground truth. The lines are parsed with the protocol's codec
+(:mod:`rig.devices.pulsebox`), as dicts (``Message.as_dict``) for short assertions.
 """
 
 from __future__ import annotations
@@ -18,13 +18,9 @@ import time
 
 import pytest
 
-from rig.sim.pulsebox import (
-    PulseBox,
-    PulseBoxFaults,
-    PulseLineError,
-    build_line,
-    parse_line,
-)
+from rig.devices.pulsebox import PulseLineError, build_line
+from rig.devices.pulsebox import parse_line as parse_message
+from rig.sim.pulsebox import PulseBox, PulseBoxFaults
 from rig.sim.timeline import HostClock, Timeline
 
 serial = pytest.importorskip("serial")
@@ -32,6 +28,11 @@ serial = pytest.importorskip("serial")
 FPS = 90
 PERIOD_US = 1e6 / FPS  # 11111.1 µs between reference pulses
 BOOT_DELAY = 0.15  # the box powers up this long after start(): time to open the port
+
+
+def parse_line(line: bytes) -> dict:
+    """One line as a dict: ``{"type": "PLS", "index", "box_us"}`` and so on."""
+    return parse_message(line).as_dict()
 
 
 def _box(faults: PulseBoxFaults | None = None, **kw) -> PulseBox:

@@ -44,6 +44,8 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
+from rig.devices.url import SCHEME_KINDS, AudioDeviceSpec, DeviceURLError, NatNetSpec, device_path
+
 __all__ = ["register", "devices_command", "natnet_ping", "list_portaudio", "list_serial_ports", "PING_TIMEOUT", "main"]
 
 #: Seconds a NatNet server has to answer the ping.
@@ -53,9 +55,8 @@ SIM_JACK_SERVER = "rig-sim"
 PORTAUDIO_HINT = "install the PortAudio library: `apt-get install libportaudio2` (./setup.sh does it)"
 
 # For the fallback without the configuration loader (it imports the audio stack): the
-# embedded default's devices and the scheme kinds, kept equal to rig.coordinator.config's by a test.
-_DEFAULT_DEVICES = {"mocap": ("mocap", "sim://"), "audio": ("audio", "sim://"), "pulse": ("pulse", "sim://")}
-_SCHEME_KINDS = {"natnet": "mocap", "sounddevice": "audio", "serial": "pulse"}
+# embedded default's devices, kept equal to rig.coordinator.config's by a test.
+DEFAULT_DEVICES = {"mocap": ("mocap", "sim://"), "audio": ("audio", "sim://"), "pulse": ("pulse", "sim://")}
 
 
 # ---------------------------------------------------------------------------- probes
@@ -72,15 +73,15 @@ def natnet_ping(url: str, timeout: float = PING_TIMEOUT) -> dict[str, Any]:
     """
     from rig.natnet import Connect, ConnectForm, NatNetDecodeError, Request, ServerInfo, decode, encode
     from rig.natnet.client import CLIENT_NAME, COMMAND_PORT, MAX_DATAGRAM
-    from rig.recorders.process import parse_natnet_url
 
     try:
-        opts = parse_natnet_url(url)
-    except ValueError as exc:
+        spec = NatNetSpec.parse(url)
+    except DeviceURLError as exc:
         return {"server": None, "command_port": None, "answered": False, "error": str(exc)}
-    server, port = opts["server"], opts.get("command_port", COMMAND_PORT)
+    server = spec.server
+    port = spec.command_port if spec.command_port is not None else COMMAND_PORT
     out: dict[str, Any] = {"server": server, "command_port": port, "answered": False}
-    local = opts.get("local")
+    local = spec.local
     if local is None:  # the client's default is loopback; a remote server needs a routable source
         local = "127.0.0.1" if server.startswith("127.") or server == "localhost" else ""
     try:
@@ -172,13 +173,13 @@ def _audio_selection(url: str, portaudio: dict[str, Any]) -> dict[str, Any]:
     """The input device a ``sounddevice://`` URL opens: ``{"index", "name", "hostapi_name"}`` or ``{"error"}``."""
     if not portaudio["available"]:
         return {"error": portaudio["error"]}
-    from rig.audio import AudioCaptureError, AudioURLError, parse_audio_url, resolve_device
+    from rig.audio import AudioCaptureError, resolve_device
 
     try:
-        spec = parse_audio_url(url)
+        spec = AudioDeviceSpec.parse(url)
         devices, apis = portaudio["_raw"]
         index = resolve_device(spec, devices, apis)
-    except (AudioURLError, AudioCaptureError) as exc:
+    except (DeviceURLError, AudioCaptureError) as exc:
         return {"error": str(exc).split("\n", 1)[0]}
     if index is None:  # the URL names no device: PortAudio's default input
         index = portaudio["default_input_device"]
@@ -195,11 +196,9 @@ def _audio_selection(url: str, portaudio: dict[str, Any]) -> dict[str, Any]:
 
 
 def _serial_presence(url: str, ports: list[dict[str, Any]]) -> dict[str, Any]:
-    from rig.pulse.serial_box import device_path
-
     try:
         path = device_path(url)
-    except ValueError as exc:
+    except DeviceURLError as exc:
         return {"path": None, "exists": False, "listed": False, "error": str(exc)}
     real = os.path.realpath(path)
     listed = next((p for p in ports if os.path.realpath(p["device"]) == real), None)
@@ -229,7 +228,7 @@ def _load_devices(path: str | None) -> tuple[str, dict[str, tuple[str, str]], di
 
 def _raw_devices(path: str | None) -> tuple[str, dict[str, tuple[str, str]], dict[str, Any]]:
     if path is None:
-        return "<embedded default>", dict(_DEFAULT_DEVICES), {}
+        return "<embedded default>", dict(DEFAULT_DEVICES), {}
     try:
         data = tomllib.loads(Path(path).expanduser().read_text("utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
@@ -238,7 +237,7 @@ def _raw_devices(path: str | None) -> tuple[str, dict[str, tuple[str, str]], dic
     for role, entry in (data.get("devices") or {}).items():
         url = entry.get("url", "") if isinstance(entry, dict) else str(entry)
         scheme = urlsplit(url).scheme
-        kind = (entry.get("kind") if isinstance(entry, dict) else None) or _SCHEME_KINDS.get(scheme) or role
+        kind = (entry.get("kind") if isinstance(entry, dict) else None) or SCHEME_KINDS.get(scheme) or role
         devices[role] = (kind, url)
     sim = data.get("sim") if isinstance(data.get("sim"), dict) else {}
     return path, devices, sim
@@ -371,12 +370,10 @@ def devices_report(config_path: str | None) -> dict[str, Any]:
 
 def _url_jack_server(devices: dict[str, tuple[str, str]]) -> str | None:
     """The first ``jack_server=`` of the configured ``sounddevice://`` URLs."""
-    from rig.audio.url import parse_audio_url
-
     for _kind, url in devices.values():
         if url.startswith("sounddevice:"):
             try:
-                name = parse_audio_url(url).jack_server
+                name = AudioDeviceSpec.parse(url).jack_server
             except ValueError:
                 continue  # its entry says what is wrong with it
             if name:

@@ -5,7 +5,8 @@ never ``rig.sim``):
 
 * :mod:`rig.pulse.edges` — leading edges of the reference pulse on a spare audio channel,
   to ~0.01 sample, batch or streaming, robust to AC coupling, noise, gain and DC changes;
-  and :func:`check_pulse_train` for missing, extra and shifted edges, or no pulses at all::
+  and :mod:`rig.pulse.train`: :func:`check_pulse_train` for missing, extra and shifted edges,
+  or no pulses at all::
 
       >>> import numpy as np
       >>> from rig.pulse import find_edges, check_pulse_train
@@ -13,10 +14,11 @@ never ``rig.sim``):
       >>> find_edges(x, sample_rate=48_000)
       array([ 999.5, 1532.5])
 
-* :mod:`rig.pulse.serial_box` — the serial pulse box: :func:`parse_line` for its NMEA-style
-  lines and :class:`PulseBoxReader`, a thread that stamps every pulse line on arrival,
-  queues :class:`PulseEvent` s, and records gaps, noise, a stuck box, disconnects and box
-  restarts as :class:`BoxEvent` s::
+* :mod:`rig.pulse.serial_box` — the serial pulse box: :class:`PulseBoxReader`, a thread that
+  stamps every pulse line on arrival, queues :class:`PulseEvent` s, and records gaps, noise,
+  a stuck box, disconnects and box restarts as :class:`BoxEvent` s (:mod:`rig.pulse.box_sequence`
+  tells a restart from a stray line); its NMEA-style lines are parsed by :func:`parse_line`
+  of :mod:`rig.devices.pulsebox`, the protocol's home, shown here too::
 
       >>> from rig.pulse import parse_line
       >>> parse_line(b"$PLS,0,5011111*4B\\r\\n")
@@ -34,31 +36,20 @@ never ``rig.sim``):
   gives :class:`LtcFrames`, every frame's label as a count and its start to ~0.003 sample.
 """
 
-from rig.pulse.edges import (
-    EdgeDetector,
-    EdgeStats,
-    MissingEdges,
-    PhaseJump,
-    TrainReport,
-    check_pulse_train,
-    find_edges,
-)
-from rig.pulse.ltc import LTC_RATES, LtcDecoder, LtcFrames, LtcLibraryError, LtcStats, decode_ltc
-from rig.pulse.serial_box import (
+from rig.devices.pulsebox import (
     PROTOCOL_VERSION,
-    BoxEvent,
     Heartbeat,
     Message,
     Pulse,
-    PulseBoxReader,
-    PulseEvent,
     PulseLineError,
-    ReaderStats,
     Unknown,
     VersionInfo,
-    device_path,
     parse_line,
 )
+from rig.devices.url import device_path
+from rig.pulse.edges import EdgeDetector, EdgeStats, find_edges
+from rig.pulse.ltc import LTC_RATES, LtcDecoder, LtcFrames, LtcLibraryError, LtcStats, decode_ltc
+from rig.pulse.serial_box import BoxEvent, PulseBoxReader, PulseEvent, ReaderStats
 from rig.pulse.timecode import (
     Timecode,
     TimecodeError,
@@ -74,6 +65,7 @@ from rig.pulse.timecode import (
     unwrap_counter,
     validate_timecode,
 )
+from rig.pulse.train import MissingEdges, PhaseJump, TrainReport, check_pulse_train
 
 __all__ = [
     # edges

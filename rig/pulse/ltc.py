@@ -83,6 +83,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from rig.devices.url import LTC_RATES  # the rates this module decodes, and the URL key ltc_rate accepts
 from rig.pulse.timecode import Timecode, TimecodeError, frames_per_day, timecode_to_frames
 
 __all__ = ["LTC_RATES", "DEBIAN_PACKAGE", "LtcFrames", "LtcDecoder", "LtcStats", "LtcLibraryError", "ltc_rate",
@@ -90,8 +91,6 @@ __all__ = ["LTC_RATES", "DEBIAN_PACKAGE", "LtcFrames", "LtcDecoder", "LtcStats",
 
 log = logging.getLogger(__name__)
 
-#: The LTC rates this module decodes (and the URL key ``ltc_rate`` accepts).
-LTC_RATES = ("24", "25", "29.97df", "30")
 #: The Debian package with the shared library.
 DEBIAN_PACKAGE = "libltc11"
 FRAME_BITS = 80

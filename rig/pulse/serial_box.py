@@ -1,27 +1,11 @@
-"""The serial pulse box: its line protocol, and a reader that survives everything the box does.
+"""The serial pulse box's reader: a thread that survives everything the box does.
 
 The box counts the genlock reference pulses and, for each, sends its pulse counter and
-its own microsecond clock latched at the edge, one NMEA-style text line per message
-(protocol version 1)::
-
-    line      = "$" body "*" checksum CR LF
-    body      = type *( "," field )         ; printable ASCII, no "$" "*"
-    checksum  = 2HEXDIG                      ; XOR of the body's bytes
-    PLS line  = "$PLS," index "," box_us "*" checksum      ; one per counted edge
-    HBT line  = "$HBT," box_us "," count "," status "*" checksum   ; heartbeat, 1 s
-    VER line  = "$VER," device "," firmware "," protocol "*" checksum  ; at power-up
-    uint      = "0" / ( %x31-39 *DIGIT )     ; < 2**63
-
-Parsing one line::
+its own microsecond clock latched at the edge, one NMEA-style text line per message; the
+lines are built and parsed by :mod:`rig.devices.pulsebox` (the protocol's one home)::
 
     >>> parse_line(b"$PLS,0,5011111*4B\\r\\n")
     Pulse(index=0, box_us=5011111)
-    >>> parse_line(b"\\x8f\\x02$HBT,6000000,90,OK*49\\r\\n")     # noise before the last '$' is skipped
-    Heartbeat(box_us=6000000, count=90, status='OK')
-    >>> parse_line(b"$PLS,0,5011112*4B\\r\\n")
-    Traceback (most recent call last):
-    ...
-    rig.pulse.serial_box.PulseLineError: checksum: 48 computed, 4B sent: b'$PLS,0,5011112*4B\\r\\n'
 
 Reading a box (a device path, or a URL: ``serial:///dev/ttyACM0``, or any of pyserial's
 own, ``loop://``, ``socket://host:port``, ``rfc2217://…``)::
@@ -43,7 +27,7 @@ as a :class:`BoxEvent` (and logged), so that the take can record it:
 ``connected``         the port was opened (first time)
 ``version``           a ``$VER`` line: device, firmware, protocol (a protocol ≠ 1 is said so)
 ``restart``           the box restarted: ``$VER`` after other traffic, or its pulse index,
-                      pulse count or clock went back, *and what followed agreed* (below);
+                      pulse count or clock went back, *and what followed agreed* (last paragraph);
                       :attr:`PulseEvent.boot` counts restarts
 ``gap``               pulse lines missing: the index jumped (lines lost, or the box counted
                       while the link was down)
@@ -56,7 +40,7 @@ as a :class:`BoxEvent` (and logged), so that the take can record it:
 ``bad_line``          a line that does not parse (checksum, shape, field, framing…), with the
                       reason; counted always, recorded as an event up to ``max_bad_line_events``;
                       reason ``sequence``: a valid line that contradicted the box's sequence and
-                      was not followed by a new one (an out-of-sequence line, below)
+                      was not followed by a new one (an out-of-sequence line: last paragraph)
 ``disconnect``        the device went away (``SerialException``/``OSError``/EOF)
 ``reconnect``         the same path opened again (``reconnect=True``, with backoff)
 ``open_failed``       the first open failed (and ``reconnect`` is off: the reader stops)
@@ -64,41 +48,10 @@ as a :class:`BoxEvent` (and logged), so that the take can record it:
 
 Whether an extra (spurious) edge or a missed edge happened cannot be told from the
 index: only the box clock, off the pulse grid or a period too far, shows it; run
-:func:`rig.pulse.edges.check_pulse_train` on the ``box_us`` values for that.
+:func:`rig.pulse.train.check_pulse_train` on the ``box_us`` values for that.
 
-Restarts are confirmed by what follows
-======================================
-
-One line never makes a restart: a stray or forged line (checksum-valid lines written onto the
-port by something else, a line from another device) would otherwise start a new segment.
-A pulse, heartbeat or ``$VER`` that contradicts the established sequence (index or clock back,
-a heartbeat count not above the last index, ``$VER`` after other traffic) is *held* as a
-candidate restart, with the lines that continue it (a pulse a few indices on, its clock about
-that many periods on; a heartbeat whose count and clock follow). Then, whichever comes first:
-
-* a pulse or heartbeat that continues the **old** sequence: the box never restarted; the
-  candidate and its lines are out-of-sequence lines (``bad_line``, reason ``sequence``, counted
-  in :attr:`ReaderStats.out_of_sequence` too) and are otherwise ignored: no pulse, no state change;
-* ``restart_confirm`` (2) more **pulses** continue the candidate: a ``restart`` (``version``
-  first if it began with ``$VER``), then the held lines as the new boot, in order, with the
-  host stamps of their arrival. A power-up (``$VER``, ``$HBT``, ``$PLS,0``, ``$PLS,1``) is
-  confirmed at ``$PLS,1``; a restart without ``$VER``, at the third pulse;
-* ``restart_timeout`` (1.5 s, more than the 1 s heartbeat period: a live old sequence would
-  have said so), silence (``silent``), or the reader stopping: a candidate of at least two
-  agreeing lines is taken as a restart (its pulses are not lost); a lone line is out of
-  sequence. (So a real restart's first pulse is lost if the box says nothing after it, and a
-  forged pair of agreeing lines just before the reader stops becomes a restart: there is no
-  evidence either way left to wait for.)
-
-A line that contradicts both the old sequence and every pending candidate starts a candidate of
-its own (up to 4; then the weakest, fewest lines, is dropped). A line that fits several goes to
-the one with the most pulses. The first candidate confirmed wins; the others are out of sequence.
-
-Not covered: forward jumps are not held (a gap is accepted at once, as the box's own gaps after
-lost lines, a stuck input or a link drop must be), so a forged pulse *ahead* of the sequence
-(index and clock both forward) is taken as a gap, and the real pulses after it then contradict
-it and, agreeing with each other, make one false restart. Nor is a forger who writes a whole
-consistent sequence (three agreeing pulses) before the box's next pulse told from a restart.
+A line that contradicts the box's sequence is held as a candidate restart until what follows
+confirms or refutes it (:mod:`rig.pulse.box_sequence` says how); one line never makes a restart.
 """
 
 from __future__ import annotations
@@ -106,18 +59,44 @@ from __future__ import annotations
 import logging
 import math
 import queue
-import re
 import statistics
 import threading
 import time
-import urllib.parse
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import serial  # pyserial
 
+from rig.devices.pulsebox import (
+    MAX_LINE,
+    PROTOCOL_VERSION,
+    Heartbeat,
+    Message,
+    Pulse,
+    PulseLineError,
+    Unknown,
+    VersionInfo,
+    parse_framed,
+    parse_line,
+)
+from rig.devices.url import SerialSpec, device_path
+from rig.pulse.box_sequence import (
+    MAX_CANDIDATES,
+    MAX_HELD,
+    PERIOD_WINDOW,
+    BoxSequence,
+    HeldLine,
+    RestartCandidate,
+    describe,
+)
+
 __all__ = [
+    "PulseEvent",
+    "BoxEvent",
+    "ReaderStats",
+    "PulseBoxReader",
+    # the protocol and the URL, from their homes (rig.devices.pulsebox, rig.devices.url)
     "Pulse",
     "Heartbeat",
     "VersionInfo",
@@ -125,180 +104,11 @@ __all__ = [
     "Message",
     "PulseLineError",
     "parse_line",
-    "PulseEvent",
-    "BoxEvent",
-    "ReaderStats",
-    "PulseBoxReader",
     "device_path",
     "PROTOCOL_VERSION",
 ]
 
 log = logging.getLogger(__name__)
-
-PROTOCOL_VERSION = 1
-_MAX_LINE = 1024  # bytes without a LF before the buffer is dropped as one bad line
-_U63 = 1 << 63
-_UINT = re.compile(rb"(?:0|[1-9][0-9]*)\Z")
-_HEX2 = re.compile(rb"[0-9A-Fa-f]{2}\Z")
-_TYPE = re.compile(rb"[A-Za-z]{3}\Z")
-_STATUS = re.compile(rb"[A-Za-z0-9_]+\Z")
-_DEVICE = re.compile(rb"[A-Za-z0-9_-]+\Z")
-_FIRMWARE = re.compile(rb"[0-9.]+\Z")
-_PRINTABLE = re.compile(rb"[\x20-\x7e]*\Z")
-
-
-# --------------------------------------------------------------------------- messages
-
-
-@dataclass(frozen=True, slots=True)
-class Pulse:
-    """``$PLS``: the box counted edge number ``index`` (0 after power-up) at its clock ``box_us``."""
-
-    index: int
-    box_us: int
-
-
-@dataclass(frozen=True, slots=True)
-class Heartbeat:
-    """``$HBT``: the box clock now, the edges counted since power-up (the next pulse's index), a status."""
-
-    box_us: int
-    count: int
-    status: str
-
-    @property
-    def stuck(self) -> bool:
-        return self.status == "STUCK"
-
-
-@dataclass(frozen=True, slots=True)
-class VersionInfo:
-    """``$VER``: sent once at every power-up."""
-
-    device: str
-    firmware: str
-    protocol: int
-
-
-@dataclass(frozen=True, slots=True)
-class Unknown:
-    """A well-formed line of a type this protocol version does not define (reserved for later versions)."""
-
-    type: str
-    fields: tuple[str, ...]
-
-
-Message = Pulse | Heartbeat | VersionInfo | Unknown
-
-
-class PulseLineError(ValueError):
-    """A line that is not a valid pulse-box message.
-
-    ``reason`` says what was wrong: ``"framing"`` (no ``$``, no ``*HH`` at the end),
-    ``"checksum"``, ``"encoding"`` (a byte that is not printable ASCII in the body),
-    ``"shape"`` (bad type, wrong number of fields) or ``"field"`` (a field that does not
-    match its grammar); ``field`` names the field for ``"field"``; ``detail`` says more;
-    ``line`` is the line.
-    """
-
-    def __init__(self, reason: str, message: str, line: bytes, field: str | None = None):
-        self.reason = reason
-        self.detail = message
-        self.field = field
-        self.line = bytes(line)
-        shown = self.line if len(self.line) <= 80 else self.line[:77] + b"..."
-        super().__init__(f"{reason}: {message}: {shown!r}")
-
-
-def _checksum(body: bytes) -> int:
-    c = 0
-    for b in body:
-        c ^= b
-    return c
-
-
-def _uint(raw: bytes, name: str, line: bytes) -> int:
-    if not _UINT.match(raw):
-        raise PulseLineError("field", f"{name} is not an unsigned decimal ({raw!r})", line, name)
-    v = int(raw)
-    if v >= _U63:
-        raise PulseLineError("field", f"{name} is out of range (>= 2**63)", line, name)
-    return v
-
-
-def _token(raw: bytes, pattern: re.Pattern, name: str, line: bytes) -> str:
-    if not pattern.match(raw):
-        raise PulseLineError("field", f"{name} {raw!r} does not match its grammar", line, name)
-    return raw.decode("ascii")
-
-
-def parse_line(line: bytes) -> Message:
-    """Parse one line as read (with or without its CR LF) into a message; :class:`PulseLineError` if invalid.
-
-    Bytes before the last ``$`` are serial noise and are skipped (the protocol resynchronises
-    on ``$``). The checksum is the XOR of the bytes between ``$`` and ``*``, two hex digits
-    (either case accepted). A well-formed line of an unknown type gives :class:`Unknown`.
-    """
-    if not isinstance(line, bytes | bytearray | memoryview):
-        raise TypeError(f"parse_line takes bytes, got {type(line).__name__}")
-    line = bytes(line)
-    return _parse(line)[0]
-
-
-def _parse(line: bytes) -> tuple[Message, int]:
-    """(message, number of noise bytes skipped before the ``$``)."""
-    raw = line
-    if raw.endswith(b"\n"):
-        raw = raw[:-1]
-    if raw.endswith(b"\r"):
-        raw = raw[:-1]
-    start = raw.rfind(b"$")
-    if start < 0:
-        raise PulseLineError("framing", "no '$' in the line", line)
-    msg = raw[start + 1 :]
-    if len(msg) > _MAX_LINE:  # before anything that walks the body byte by byte (the checksum)
-        raise PulseLineError("framing", f"more than {_MAX_LINE} bytes after the '$'", line)
-    star = msg.find(b"*")
-    if star < 0:
-        raise PulseLineError("framing", "no '*' before the checksum", line)
-    if not _HEX2.match(msg[star + 1 :]):
-        if b"*" in msg[star + 1 :]:
-            raise PulseLineError("framing", "more than one '*'", line)
-        raise PulseLineError("framing", "the line does not end in '*' and two hex digits", line)
-    body = msg[:star]
-    if not _PRINTABLE.match(body):
-        raise PulseLineError("encoding", "a byte in the body is not printable ASCII", line)
-    sent = int(msg[star + 1 :], 16)
-    got = _checksum(body)
-    if got != sent:
-        raise PulseLineError("checksum", f"{got:02X} computed, {msg[star + 1 :].decode('ascii')} sent", line)
-    fields = body.split(b",")
-    kind, args = fields[0], fields[1:]
-    if not _TYPE.match(kind):
-        raise PulseLineError("shape", f"message type {kind!r} is not three letters", line)
-    if kind == b"PLS":
-        if len(args) != 2:
-            raise PulseLineError("shape", f"PLS takes 2 fields (index, box_us), got {len(args)}", line)
-        return Pulse(_uint(args[0], "index", line), _uint(args[1], "box_us", line)), start
-    if kind == b"HBT":
-        if len(args) != 3:
-            raise PulseLineError("shape", f"HBT takes 3 fields (box_us, count, status), got {len(args)}", line)
-        return (
-            Heartbeat(_uint(args[0], "box_us", line), _uint(args[1], "count", line), _token(args[2], _STATUS, "status", line)),
-            start,
-        )
-    if kind == b"VER":
-        if len(args) != 3:
-            raise PulseLineError("shape", f"VER takes 3 fields (device, firmware, protocol), got {len(args)}", line)
-        return (
-            VersionInfo(
-                _token(args[0], _DEVICE, "device", line),
-                _token(args[1], _FIRMWARE, "firmware", line),
-                _uint(args[2], "protocol", line),
-            ),
-            start,
-        )
-    return Unknown(kind.decode("ascii"), tuple(a.decode("ascii") for a in args)), start
 
 
 # --------------------------------------------------------------------------- the reader
@@ -351,28 +161,6 @@ class ReaderStats:
     bytes: int = 0
 
 
-def device_path(url: str) -> str:
-    """What to hand to ``serial.serial_for_url``: a ``serial://`` URL loses its scheme (and query).
-
-    >>> device_path("serial:///dev/pts/5"), device_path("/dev/ttyACM0"), device_path("loop://")
-    ('/dev/pts/5', '/dev/ttyACM0', 'loop://')
-    """
-    if not isinstance(url, str) or not url:
-        raise ValueError(f"a pulse box is named by a device path or URL, got {url!r}")
-    if url.lower().startswith("serial://"):
-        path = urllib.parse.urlsplit(url).path
-        if not path:
-            raise ValueError(f"no device path in {url!r} (expected serial:///dev/ttyACM0)")
-        return urllib.parse.unquote(path)
-    return url
-
-
-def _url_options(url: str) -> dict[str, str]:
-    if url.lower().startswith("serial://"):
-        return dict(urllib.parse.parse_qsl(urllib.parse.urlsplit(url).query))
-    return {}
-
-
 class PulseBoxReader:
     """Read a pulse box on a serial device in a thread; queue its pulses, record what went wrong.
 
@@ -380,12 +168,13 @@ class PulseBoxReader:
     sets the baud rate too). ``reconnect``: reopen the same path after a disconnect, waiting
     ``backoff[0]`` s and doubling up to ``backoff[1]`` s between attempts (with it off, a
     disconnect ends the reader); a failed open of a missing device costs microseconds, and
-    every pulse line written before the port is open again is lost, so the cap is short. ``silence_timeout``: seconds without a byte that make a
+    every pulse line written before the port is open again is lost, so the cap is short.
+    ``silence_timeout``: seconds without a byte that make a
     ``silent`` event (default: 2.5 heartbeat periods of 1 s). ``read_timeout``: how long one
     read waits (bounds the latency of :meth:`close`). ``max_bad_line_events``: bad lines recorded
     as events (all are counted). ``restart_confirm``: pulses that must follow a line contradicting
     the sequence, agreeing with it, before it is a restart; ``restart_timeout``: seconds after
-    which a candidate restart nothing contradicted is decided anyway (module docstring).
+    which a candidate restart nothing contradicted is decided anyway (:mod:`rig.pulse.box_sequence`).
 
     :meth:`start` opens the port and starts the thread (done by ``with``); :meth:`get`,
     iteration and :meth:`drain` take the :class:`PulseEvent` s; :attr:`box_events` lists the
@@ -406,15 +195,10 @@ class PulseBoxReader:
         restart_timeout: float = 1.5,
     ):
         self.url = url_or_port
-        self.path = device_path(url_or_port)
-        opts = _url_options(url_or_port)
-        if "baudrate" in opts:
-            try:
-                baudrate = int(opts.pop("baudrate"))
-            except ValueError:
-                raise ValueError(f"baudrate in {url_or_port!r} is not an integer") from None
-        if opts:
-            raise ValueError(f"unknown option(s) {', '.join(sorted(opts))} in {url_or_port!r}; accepted: baudrate")
+        spec = SerialSpec.parse(url_or_port)
+        self.path = spec.path
+        if spec.baudrate is not None:
+            baudrate = spec.baudrate
         if baudrate <= 0:
             raise ValueError(f"baudrate must be positive, got {baudrate!r}")
         if not (silence_timeout > 0 and read_timeout > 0):
@@ -447,9 +231,9 @@ class PulseBoxReader:
         # Box state, touched by the thread only.
         self._boot = 0
         self._seen_traffic = False
-        self._seq = _Seq()  # the established sequence: this boot's last pulse and heartbeat
-        self._candidates: list[_Candidate] = []  # possible restarts, oldest first (module docstring)
-        self._steps: deque[int] = deque(maxlen=_PERIOD_WINDOW)  # box µs between consecutive indices
+        self._seq = BoxSequence()  # the established sequence: this boot's last pulse and heartbeat
+        self._candidates: list[RestartCandidate] = []  # possible restarts, oldest first (rig.pulse.box_sequence)
+        self._steps: deque[int] = deque(maxlen=PERIOD_WINDOW)  # box µs between consecutive indices
         self._pulses_since_hbt = 0
         self._pulses_this_boot = 0
         self._stuck = False
@@ -633,13 +417,15 @@ class PulseBoxReader:
                     self._silent = True
                     # Nothing more is coming for a while, from the old sequence either: decide now.
                     self._resolve(host_ns, force=True, how="nothing came after it (silence)")
-                    self._event("silent", f"nothing received for {(host_ns - last_data) / 1e9:.1f} s (box hung?)", host_ns)
+                    quiet = (host_ns - last_data) / 1e9
+                    self._event("silent", f"nothing received for {quiet:.1f} s (box hung?)", host_ns)
                 elif self._candidates:
                     self._resolve(host_ns, force=False, how=f"nothing contradicted it for {self.restart_timeout:g} s")
                 continue
             if self._silent:
                 self._silent = False
-                self._event("resumed", f"data again after {(host_ns - last_data) / 1e9:.1f} s of silence", host_ns, logging.INFO)
+                quiet = (host_ns - last_data) / 1e9
+                self._event("resumed", f"data again after {quiet:.1f} s of silence", host_ns, logging.INFO)
             last_data = host_ns
             self._count("bytes", len(data))
             buf += data
@@ -649,13 +435,13 @@ class PulseBoxReader:
                 start = nl + 1
             if start:
                 del buf[:start]
-            if len(buf) > _MAX_LINE:
+            if len(buf) > MAX_LINE:
                 # Bytes before the last '$' are noise whatever follows (the parser resynchronises
                 # there), so a line that has just begun after a long run of garbage is kept.
                 cut = buf.rfind(b"$")
-                keep = 0 < cut and len(buf) - cut <= _MAX_LINE
-                self._bad(bytes(buf[: min(cut if keep else len(buf), 81)]), "framing",
-                          f"more than {_MAX_LINE} bytes without a line end", host_ns)  # fmt: skip
+                keep = 0 < cut and len(buf) - cut <= MAX_LINE
+                shown = bytes(buf[: min(cut if keep else len(buf), 81)])
+                self._bad(shown, "framing", f"more than {MAX_LINE} bytes without a line end", host_ns)
                 del buf[: cut if keep else len(buf)]
             if self._candidates:
                 self._resolve(host_ns, force=False, how=f"nothing contradicted it for {self.restart_timeout:g} s")
@@ -669,12 +455,13 @@ class PulseBoxReader:
             shown = line if len(line) <= 80 else line[:77] + b"..."
             self._event("bad_line", f"{reason}: {message}: {shown!r}", host_ns, logging.DEBUG)
         elif n == self.max_bad_line_events + 1:
-            self._event("bad_line", f"more than {self.max_bad_line_events} bad lines; counting them only from now on", host_ns)
+            limit = self.max_bad_line_events
+            self._event("bad_line", f"more than {limit} bad lines; counting them only from now on", host_ns)
 
     def _line(self, line: bytes, host_ns: int, wall_ns: int) -> None:
         self._count("lines")
         try:
-            msg, skipped = _parse(line)
+            msg, skipped = parse_framed(line)
         except PulseLineError as e:
             self._bad(line, e.reason, e.detail, host_ns)
             return
@@ -684,7 +471,7 @@ class PulseBoxReader:
             self._count("unknown")
             log.debug("pulse box %s: message of unknown type %s ignored", self.path, msg.type)
         else:
-            self._message(_Held(msg, line, host_ns, wall_ns))
+            self._message(HeldLine(msg, line, host_ns, wall_ns))
 
     # ------------------------------------------------------------------ the sequence
 
@@ -692,27 +479,28 @@ class PulseBoxReader:
         """The pulse period by the box clock (the median step between consecutive indices), if known."""
         return statistics.median_low(self._steps) if self._steps else None
 
-    def _message(self, h: _Held) -> None:
-        """Accept a message that continues the sequence; hold one that contradicts it (module docstring)."""
+    def _message(self, h: HeldLine) -> None:
+        """Accept a message that continues the sequence; hold one that contradicts it (rig.pulse.box_sequence)."""
         msg = h.msg
         if isinstance(msg, VersionInfo):
             if not self._seen_traffic:
                 self._accept(h)
             else:  # a $VER says "power-up": a new sequence that nothing before it constrains
-                self._hold(_Candidate("the box announced itself again ($VER): it powered up anew"), h)
+                self._hold(RestartCandidate("the box announced itself again ($VER): it powered up anew"), h)
             return
         conflict = self._seq.conflict(msg, None, strict=False)
         if conflict is None:
             if self._candidates:  # the old sequence goes on: whatever contradicted it was not the box
                 for c in self._candidates:
-                    self._drop(c, f"the old sequence went on ({_describe(msg)})")
+                    self._drop(c, f"the old sequence went on ({describe(msg)})")
                 self._candidates.clear()
             self._accept(h)
             return
         period = self._period()
-        fits = [c for c in self._candidates if len(c.held) < _MAX_HELD and c.seq.conflict(msg, period, strict=True) is None]
+        fits = [c for c in self._candidates
+                if len(c.held) < MAX_HELD and c.seq.conflict(msg, period, strict=True) is None]
         if not fits:
-            self._hold(_Candidate(conflict), h)
+            self._hold(RestartCandidate(conflict), h)
             return
         # To the candidate with the most pulses (then the newest): a pulse continuing pulses is better
         # evidence than a bare $VER, which any small index fits (a forged $VER inside a real restart's
@@ -722,9 +510,9 @@ class PulseBoxReader:
         if c.followers >= self.restart_confirm:
             self._confirm(c, f"confirmed by the {c.followers} pulses that followed")
 
-    def _hold(self, c: _Candidate, h: _Held) -> None:
+    def _hold(self, c: RestartCandidate, h: HeldLine) -> None:
         c.add(h)
-        if len(self._candidates) >= _MAX_CANDIDATES:
+        if len(self._candidates) >= MAX_CANDIDATES:
             # The weakest goes (fewest pulses and lines, then the oldest): lone forged lines landing
             # inside a real restart's first pulses must not push the restart out.
             weakest = min(self._candidates, key=lambda x: (x.pulses, len(x.held), x.host_ns))
@@ -733,7 +521,7 @@ class PulseBoxReader:
         self._candidates.append(c)
         log.debug("pulse box %s: held as a possible restart (%s): %r", self.path, c.why, h.line)
 
-    def _drop(self, c: _Candidate, why: str) -> None:
+    def _drop(self, c: RestartCandidate, why: str) -> None:
         """The candidate was not a restart: its lines are out-of-sequence lines (the caller unlists it)."""
         self._count("out_of_sequence", len(c.held))
         log.debug("pulse box %s: %d line(s) out of sequence (%s): %s", self.path, len(c.held), c.why, why)
@@ -741,7 +529,7 @@ class PulseBoxReader:
             first = c.why if i == 0 else "it followed a line out of sequence"
             self._bad(h.line, "sequence", f"{first}; not a restart: {why}", h.host_ns)
 
-    def _confirm(self, c: _Candidate, how: str) -> None:
+    def _confirm(self, c: RestartCandidate, how: str) -> None:
         """The box restarted at ``c``'s first line: drop the other candidates, then replay ``c`` as the new boot."""
         for other in self._candidates:
             if other is not c:
@@ -776,11 +564,11 @@ class PulseBoxReader:
     def _restart(self, why: str, host_ns: int) -> None:
         self._boot += 1
         self._count("restarts")
-        self._seq = _Seq()
+        self._seq = BoxSequence()
         self._pulses_since_hbt = self._pulses_this_boot = 0
         self._event("restart", f"{why} (boot {self._boot})", host_ns)
 
-    def _accept(self, h: _Held) -> None:
+    def _accept(self, h: HeldLine) -> None:
         """Take a message into the established sequence, with its events (it fits: checked before)."""
         msg = h.msg
         if isinstance(msg, Pulse):
@@ -848,122 +636,3 @@ class PulseBoxReader:
             host_ns,
             logging.INFO if not note else logging.WARNING,
         )
-
-
-# --------------------------------------------------------------------------- sequence tracking
-
-_MAX_STEP = 4  # a candidate restart's next pulse: at most this many indices on (3 lines lost)
-_MAX_CANDIDATES = 4  # candidate restarts pending at once
-_MAX_HELD = 64  # lines held per candidate (a flood of agreeing lines cannot grow it without bound)
-_PERIOD_WINDOW = 16  # steps between consecutive indices the period is the median of
-
-
-def _describe(msg: Message) -> str:
-    if isinstance(msg, Pulse):
-        return f"pulse {msg.index} at {msg.box_us} µs"
-    if isinstance(msg, Heartbeat):
-        return f"heartbeat count {msg.count} at {msg.box_us} µs"
-    return type(msg).__name__
-
-
-@dataclass(slots=True)
-class _Held:
-    """A valid line as it arrived, kept until it is known to belong to the box's sequence."""
-
-    msg: Pulse | Heartbeat | VersionInfo
-    line: bytes
-    host_ns: int
-    wall_ns: int
-
-
-class _Seq:
-    """Where one boot's messages stand: its last pulse, its last heartbeat, which came last."""
-
-    __slots__ = ("hbt", "hbt_last", "index", "us")
-
-    def __init__(self) -> None:
-        self.index: int | None = None  # the last pulse
-        self.us: int = 0
-        self.hbt: Heartbeat | None = None
-        self.hbt_last = False  # the heartbeat came after the last pulse
-
-    def advance(self, msg: Pulse | Heartbeat | VersionInfo) -> None:
-        if isinstance(msg, Pulse):
-            self.index, self.us, self.hbt_last = msg.index, msg.box_us, False
-        elif isinstance(msg, Heartbeat):
-            self.hbt, self.hbt_last = msg, True
-        # a $VER starts a sequence: nothing to remember
-
-    def conflict(self, msg: Pulse | Heartbeat, period: float | None, *, strict: bool) -> str | None:
-        """Why ``msg`` cannot come next in this sequence (``None``: it can).
-
-        Loose (the established sequence): index and clock forward, any jump allowed, since the
-        box's own gaps (lost lines, a link drop while it counts on, a stuck input) jump too.
-        A pulse is checked against the last pulse only, not the heartbeat, and a heartbeat
-        against whichever came last, so that one forged line ahead cannot make every real line
-        after it look out of sequence for long. Strict (a candidate restart's next line):
-        also close: a pulse at most ``_MAX_STEP`` indices on and its clock no more than two
-        periods beyond those steps (extra and missed edges), a heartbeat count likewise.
-        """
-        h = self.hbt if (self.hbt_last or self.index is None) else None
-        if isinstance(msg, Pulse):
-            if self.index is not None:
-                if msg.index <= self.index:
-                    return f"the pulse index went back from {self.index} to {msg.index}"
-                if msg.box_us <= self.us:
-                    return f"the box clock went back from {self.us} to {msg.box_us} µs"
-            if not strict:
-                return None
-            if h is not None:
-                if msg.index < h.count or msg.box_us < h.box_us:
-                    return "the pulse does not follow the heartbeat"
-                step, ref_us = msg.index - h.count + 1, h.box_us
-            elif self.index is not None:
-                step, ref_us = msg.index - self.index, self.us
-            else:  # only a $VER so far: a box just powered up numbers its pulses from 0
-                return None if msg.index < _MAX_STEP else f"pulse {msg.index} right after a power-up"
-            if step > _MAX_STEP:
-                return f"the pulse index jumped by {step}"
-            if period is not None and msg.box_us - ref_us > (step + 2) * period:
-                return f"the box clock jumped by {msg.box_us - ref_us} µs"
-            return None
-        if self.index is not None:
-            if msg.count <= self.index:
-                return f"the heartbeat's count {msg.count} is not above the last pulse index {self.index}"
-            if msg.box_us < self.us:
-                return f"the heartbeat's clock went back from {self.us} to {msg.box_us} µs"
-        if h is not None:
-            if msg.count < h.count:
-                return f"the heartbeat's pulse count went back from {h.count} to {msg.count}"
-            if msg.box_us <= h.box_us:
-                return f"the heartbeat's clock went back from {h.box_us} to {msg.box_us} µs"
-        if strict:
-            expected = h.count if h is not None else (self.index + 1 if self.index is not None else 0)
-            if msg.count - expected > _MAX_STEP:
-                return f"the heartbeat's count jumped to {msg.count}"
-        return None
-
-
-@dataclass(slots=True)
-class _Candidate:
-    """A possible restart: the line that contradicted the sequence, and the lines that continued it."""
-
-    why: str
-    seq: _Seq = field(default_factory=_Seq)
-    held: list[_Held] = field(default_factory=list)
-    pulses: int = 0
-
-    def add(self, h: _Held) -> None:
-        self.held.append(h)
-        self.seq.advance(h.msg)
-        if isinstance(h.msg, Pulse):
-            self.pulses += 1
-
-    @property
-    def host_ns(self) -> int:
-        return self.held[0].host_ns
-
-    @property
-    def followers(self) -> int:
-        """Pulses that came after the first line (the evidence a restart needs)."""
-        return self.pulses - isinstance(self.held[0].msg, Pulse)

@@ -70,9 +70,9 @@ import signal
 import sys
 import threading
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
 
 from rig.bus import ControlServer, RateLimiter, StatusPublisher
+from rig.devices.url import NatNetSpec
 
 __all__ = ["run_recorder", "parse_natnet_url", "KINDS", "main"]
 
@@ -91,38 +91,13 @@ STANDBY_NICE = 10
 #: The audio recorder's ``sys.setswitchinterval`` (CPython's default is 5 ms).
 AUDIO_SWITCH_INTERVAL_S = 0.001
 
-_TRUE = {"1", "true", "yes", "on"}
-_FALSE = {"0", "false", "no", "off"}
-
-
 def parse_natnet_url(url: str) -> dict[str, Any]:
-    """``natnet://HOST?command_port=N&multicast=0|1&local=IP&data_port=N`` → NatNetClient keywords (+ ``server``)."""
-    parts = urlsplit(url)
-    if parts.scheme != "natnet":
-        raise ValueError(f"{url!r} is not a natnet:// URL")
-    if not parts.hostname:
-        raise ValueError(f"{url!r} names no host: natnet://HOST (Motive's address, e.g. natnet://127.0.0.1)")
-    query = {k: v[-1] for k, v in parse_qs(parts.query, keep_blank_values=True).items()}
-    out: dict[str, Any] = {"server": parts.hostname}
-    for key in ("command_port", "data_port"):
-        if key in query:
-            value = query.pop(key)
-            if not value.isdigit() or not 0 < int(value) < 65536:
-                raise ValueError(f"{key}={value!r} in {url!r} is not a UDP port (1 to 65535)")
-            out[key] = int(value)
-    if parts.port is not None and "command_port" not in out:
-        out["command_port"] = parts.port
-    if "multicast" in query:
-        value = query.pop("multicast").lower()
-        if value not in _TRUE | _FALSE:
-            raise ValueError(f"multicast={value!r} in {url!r} is not 0 or 1")
-        out["multicast"] = value in _TRUE
-    for key in ("local", "iface"):
-        if key in query:
-            out["local"] = query.pop(key)
-    if query:
-        raise ValueError(f"unknown option(s) {', '.join(sorted(query))} in {url!r}; accepted: command_port, data_port, multicast, local")
-    return out
+    """``natnet://HOST?command_port=N&multicast=0|1&local=IP&data_port=N`` → NatNetClient keywords (+ ``server``).
+
+    The URL's rules live in :class:`rig.devices.url.NatNetSpec`; this is its keyword form.
+    """
+    spec = NatNetSpec.parse(url)
+    return {"server": spec.server, **spec.client_options()}
 
 
 class _Mocap:
@@ -130,9 +105,8 @@ class _Mocap:
         from rig.natnet.client import NatNetClient
         from rig.recorders.mocap import MocapRecorder
 
-        opts = parse_natnet_url(url)
-        server = opts.pop("server")
-        self.client = NatNetClient(server, **opts)
+        spec = NatNetSpec.parse(url)
+        self.client = NatNetClient(spec.server, **spec.client_options())
         self.client.connect()
         self.recorder = MocapRecorder(self.client).start()
 

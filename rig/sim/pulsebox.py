@@ -5,12 +5,13 @@ default, :meth:`Timeline.pulse_time`) and, for each one, writes a line with its
 own pulse counter and its own microsecond clock latched at the edge. The host
 opens it like any USB serial device, by path::
 
+    >>> from rig.devices.pulsebox import parse_line
     >>> from rig.sim.timeline import Timeline, HostClock
     >>> import serial                                        # pyserial
     >>> with PulseBox(Timeline(fps=90), HostClock(), power_up_delay=0.2) as box:
     ...     port = serial.Serial(box.path, 115200, timeout=0.5)
-    ...     parse_line(port.readline())["type"]
-    'VER'
+    ...     parse_line(port.readline())
+    VersionInfo(device='SIMPULSE', firmware='1.0.0', protocol=1)
 
 The lines it writes are timed by the simulation's :class:`~rig.sim.timeline.MasterClock`
 (whose position, in audio samples, is at ``Timeline.sample_at(T)`` at genlock time ``T``,
@@ -23,31 +24,10 @@ a real box.
 Line protocol (version 1)
 =========================
 
-ASCII, one message per line, every line terminated by CR LF, NMEA 0183 style::
-
-    line      = "$" body "*" checksum CR LF
-    body      = type *( "," field )            ; no "$", "*", CR or LF inside
-    type      = 3ALPHA                          ; "PLS", "HBT", "VER"
-    checksum  = 2HEXDIG                         ; XOR of every byte of body (the bytes
-                                                ; strictly between "$" and "*"), upper case
-    uint      = "0" / ( %x31-39 *DIGIT )        ; unsigned decimal, < 2**63
-
-    PLS line  = "$PLS," index "," box_us "*" checksum CR LF
-    HBT line  = "$HBT," box_us "," count "," status "*" checksum CR LF
-    VER line  = "$VER," device "," firmware "," protocol "*" checksum CR LF
-
-    index     = uint    ; the box's pulse counter: 0 for the first edge counted after
-                        ; power-up, +1 per counted edge (so a box restart resets it)
-    box_us    = uint    ; the box's free-running microsecond counter: latched at the edge
-                        ; (PLS) or read when the heartbeat is sent (HBT). 64 bits, never wraps.
-    count     = uint    ; edges counted since power-up (= the index the next PLS will carry)
-    status    = "OK" / "STUCK" / 1*(ALPHA / DIGIT / "_")   ; parsers must accept unknown tokens
-    device    = 1*(ALPHA / DIGIT / "_" / "-")     ; "SIMPULSE" here
-    firmware  = 1*(DIGIT / ".")                   ; e.g. "1.0.0"
-    protocol  = uint                              ; this document: 1
-
-Examples: ``$PLS,0,5011111*4B\\r\\n``, ``$HBT,6000000,90,OK*49\\r\\n``,
-``$VER,SIMPULSE,1.0.0,1*65\\r\\n`` (see :func:`build_line`).
+The lines are those of :mod:`rig.devices.pulsebox` (the grammar, :func:`build_line` and
+:func:`~rig.devices.pulsebox.parse_line`), which the reader in ``rig.pulse`` parses with; this
+box is ``device = "SIMPULSE"``, ``firmware = "1.0.0"``. Examples: ``$PLS,0,5011111*4B\\r\\n``,
+``$HBT,6000000,90,OK*49\\r\\n``, ``$VER,SIMPULSE,1.0.0,1*65\\r\\n``.
 
 * ``$VER`` is sent once at every power-up (first thing, before any ``$HBT``/``$PLS``).
   A host that opens the port later has missed it (pyserial flushes pending input
@@ -62,10 +42,6 @@ Examples: ``$PLS,0,5011111*4B\\r\\n``, ``$HBT,6000000,90,OK*49\\r\\n``,
   for genlock time ``T`` (seconds). At the first power-up ``epoch = 0`` and
   ``base_us = clock_offset_us`` (the box ran before the genlock origin, on its own
   crystal); after a reboot (see faults) ``epoch`` is the reboot time and ``base_us = 0``.
-
-:func:`parse_line` is a tiny reference parser for tests and as documentation of
-the grammar; production parsing belongs in ``rig.pulse``, which must not import
-``rig.sim``.
 
 Faults (:class:`PulseBoxFaults`, reproducible by ``seed``)
 ==========================================================
@@ -146,16 +122,13 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import functools
 import hashlib
 import heapq
 import json
 import logging
 import math
-import operator
 import os
 import random
-import re
 import select
 import threading
 import time
@@ -164,101 +137,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rig.devices.pulsebox import PROTOCOL_VERSION, build_line
 from rig.sim.records import Records
 from rig.sim.timeline import MasterClock, Timeline
 
 log = logging.getLogger(__name__)
 
-PROTOCOL_VERSION = 1
 FIRMWARE_VERSION = "1.0.0"
 DEVICE_NAME = "SIMPULSE"
 
-_FORBIDDEN = frozenset(b"$*,\r\n")
-_UINT = re.compile(r"0|[1-9][0-9]*\Z")
-_HEX2 = re.compile(rb"[0-9A-Fa-f]{2}\Z")
-_BODY = re.compile(r"[A-Za-z]{3}(,[\x20-\x23\x25-\x29\x2b-\x7e]*)*\Z")  # printable ASCII but $ * (and , between fields)
 # Replacement bytes for a corrupted line: printable, never a delimiter.
-_NOISE_CHARS = bytes(c for c in range(0x21, 0x7F) if c not in _FORBIDDEN)
-
-
-class PulseLineError(ValueError):
-    """A line that is not a valid pulse-box message (noise, bad checksum, bad shape)."""
-
-
-def checksum(body: bytes) -> int:
-    """The NMEA checksum: XOR of every byte of ``body`` (the bytes between ``$`` and ``*``)."""
-    return functools.reduce(operator.xor, body, 0)
-
-
-def build_line(kind: str, *fields: int | str) -> bytes:
-    """One protocol line, checksum and CR LF included.
-
-    >>> build_line("PLS", 0, 5011111)
-    b'$PLS,0,5011111*4B\\r\\n'
-    """
-    body = ",".join([kind, *map(str, fields)])
-    if not _BODY.match(body) or body.count(",") != len(fields):
-        raise ValueError(f"not a valid pulse-box message: {kind!r} {fields!r}")
-    raw = body.encode("ascii")
-    return b"$%s*%02X\r\n" % (raw, checksum(raw))
-
-
-def _uint(text: str, what: str) -> int:
-    if not _UINT.match(text):
-        raise PulseLineError(f"{what} is not an unsigned decimal: {text!r}")
-    v = int(text)
-    if v >= 1 << 63:
-        raise PulseLineError(f"{what} out of range: {text!r}")
-    return v
-
-
-def parse_line(line: bytes) -> dict[str, Any]:
-    """Reference parser (tests and documentation only; production parsing lives in ``rig.pulse``).
-
-    Takes one line as read (with or without its CR LF), resynchronises on the last
-    ``$``, checks the checksum and the shape, and returns
-    ``{"type": "PLS", "index", "box_us"}``, ``{"type": "HBT", "box_us", "count", "status"}``,
-    ``{"type": "VER", "device", "firmware", "protocol"}``, or ``{"type": <other>, "fields": [...]}``
-    for a well-formed line of an unknown type. Raises :class:`PulseLineError` otherwise.
-
-    >>> parse_line(b"$PLS,0,5011111*4B\\r\\n")
-    {'type': 'PLS', 'index': 0, 'box_us': 5011111}
-    """
-    if line.endswith(b"\n"):
-        line = line[:-1]
-    if line.endswith(b"\r"):
-        line = line[:-1]
-    start = line.rfind(b"$")
-    if start < 0:
-        raise PulseLineError("no '$' in line")
-    msg = line[start + 1 :]
-    star = msg.rfind(b"*")
-    if star < 0 or not _HEX2.match(msg[star + 1 :]):
-        raise PulseLineError("no '*HH' checksum at the end of the line")
-    body = msg[:star]
-    if checksum(body) != int(msg[star + 1 :], 16):
-        raise PulseLineError(f"checksum mismatch: {checksum(body):02X} computed, {msg[star + 1:].decode()} sent")
-    try:
-        fields = body.decode("ascii").split(",")
-    except UnicodeDecodeError:
-        raise PulseLineError("non-ASCII bytes in line") from None
-    kind, args = fields[0], fields[1:]
-    if len(kind) != 3 or not kind.isalpha():
-        raise PulseLineError(f"bad message type {kind!r}")
-    if kind == "PLS":
-        if len(args) != 2:
-            raise PulseLineError(f"PLS takes 2 fields, got {len(args)}")
-        return {"type": "PLS", "index": _uint(args[0], "index"), "box_us": _uint(args[1], "box_us")}
-    if kind == "HBT":
-        if len(args) != 3 or not args[2]:
-            raise PulseLineError(f"HBT takes 3 fields, got {len(args)}")
-        return {"type": "HBT", "box_us": _uint(args[0], "box_us"), "count": _uint(args[1], "count"), "status": args[2]}
-    if kind == "VER":
-        if len(args) != 3:
-            raise PulseLineError(f"VER takes 3 fields, got {len(args)}")
-        return {"type": "VER", "device": args[0], "firmware": args[1], "protocol": _uint(args[2], "protocol")}
-    return {"type": kind, "fields": args}
-
+_NOISE_CHARS = bytes(c for c in range(0x21, 0x7F) if c not in b"$*,\r\n")
 
 STUCK_MODES = ("flagged", "silent")
 NOISE_KINDS = ("flip", "garbage", "mixed")
@@ -334,7 +223,9 @@ class PulseBoxFaults:
         return any(t <= T and (d is None or T < t + d) for t, d in self.stuck)
 
 
-TRUTH_FIELDS = ("kind", "genlock_index", "genlock_time", "boot", "box_index", "box_us", "due_ns", "host_ns", "fault", "line")
+TRUTH_FIELDS = (
+    "kind", "genlock_index", "genlock_time", "boot", "box_index", "box_us", "due_ns", "host_ns", "fault", "line"
+)
 
 
 @dataclass(slots=True)
@@ -655,10 +546,8 @@ class PulseBox:
         self._event("stop", self._now_T())
 
     def _event(self, name: str, T: float, host_ns: int | None = None, **more: Any) -> None:
-        self.events.append(
-            {"event": name, "genlock_time": T, "host_ns": time.perf_counter_ns() if host_ns is None else host_ns,
-             "boot": self._boot, **more}
-        )  # fmt: skip
+        host_ns = time.perf_counter_ns() if host_ns is None else host_ns
+        self.events.append({"event": name, "genlock_time": T, "host_ns": host_ns, "boot": self._boot, **more})
 
     def _send(self, kind: str, *fields: int | str, key: object) -> tuple[str, str, int]:
         """Write one line, maybe with noise; (fault, line text without CR LF, host ns or -1)."""
@@ -695,7 +584,8 @@ class PulseBox:
         self._stuck = self.faults.stuck_mode == "flagged" and self.faults.is_stuck(T)
         line, host_ns = "", -1
         if not self._down:
-            _, line, host_ns = self._send("VER", DEVICE_NAME, FIRMWARE_VERSION, PROTOCOL_VERSION, key=("VER", self._boot))
+            version = (DEVICE_NAME, FIRMWARE_VERSION, PROTOCOL_VERSION)
+            _, line, host_ns = self._send("VER", *version, key=("VER", self._boot))
         self._event("boot", T, host_ns, line=line, box_us=self._box_us(T))
 
     def _transition(self, what: str, T: float) -> bool:
