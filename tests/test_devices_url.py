@@ -18,6 +18,7 @@ from rig.devices.url import (
     KINDS,
     SCHEME_KINDS,
     AudioDeviceSpec,
+    DeviceKindError,
     DeviceURLError,
     NatNetSpec,
     SerialSpec,
@@ -57,8 +58,11 @@ def test_natnet_spec():
         ("natnet://", "host", "'natnet://' names no host: natnet://HOST (Motive's address, e.g. natnet://127.0.0.1)"),
         ("natnet://h?command_port=0", "command_port", "command_port='0' in 'natnet://h?command_port=0' is not a UDP"),
         ("natnet://h?multicast=Maybe", "multicast", "multicast='maybe' in 'natnet://h?multicast=Maybe' is not 0 or 1"),
-        ("natnet://h?b=1&a=2", "a, b", "unknown option(s) a, b in 'natnet://h?b=1&a=2'; accepted: command_port, "
-                                       "data_port, multicast, local"),
+        (
+            "natnet://h?b=1&a=2",
+            "a, b",
+            "unknown option(s) a, b in 'natnet://h?b=1&a=2'; accepted: command_port, data_port, multicast, local",
+        ),
     ]
     for url, field, message in cases:
         with pytest.raises(DeviceURLError) as info:
@@ -75,8 +79,11 @@ def test_serial_spec():
         ("", "path", "a pulse box is named by a device path or URL, got ''"),
         ("serial://", "path", "no device path in 'serial://' (expected serial:///dev/ttyACM0)"),
         ("serial:///dev/x?baudrate=fast", "baudrate", "baudrate in 'serial:///dev/x?baudrate=fast' is not an integer"),
-        ("serial:///dev/x?parity=E", "parity",
-         "unknown option(s) parity in 'serial:///dev/x?parity=E'; accepted: baudrate"),
+        (
+            "serial:///dev/x?parity=E",
+            "parity",
+            "unknown option(s) parity in 'serial:///dev/x?parity=E'; accepted: baudrate",
+        ),
     ]:
         with pytest.raises(DeviceURLError) as info:
             SerialSpec.parse(url)
@@ -89,9 +96,9 @@ def test_sim_spec_and_kinds():
     assert implied_kind("mocap", "sim://") == "mocap" and implied_kind("left_mic", "sim://") is None
     assert implied_kind("x", "sounddevice://") == "audio" and implied_kind("x", "http://") is None
     assert device_kind("left_mic", "sim://", "audio") == "audio"
-    with pytest.raises(DeviceURLError) as info:
+    with pytest.raises(DeviceKindError) as info:
         device_kind("x", "natnet://h", "audio")
-    assert info.value.field == "kind"
+    assert info.value.field == "kind" and isinstance(info.value, DeviceURLError)
 
 
 def test_loopback_hosts():
@@ -157,6 +164,9 @@ URLS = [
     ("left_mic", "sim://", None),
     ("left_mic", "sim://", "audio"),
     ("x", "natnet://h", "audio"),
+    ("x", "natnet://h?kind=audio", None),
+    ("x", "sounddevice://?kind=audio", "audio"),
+    ("x", "serial:///dev/x?kind=pulse", None),
     ("x", "serial:///dev/x", "pulse"),
     ("x", "http://x", None),
     ("x", "nothing", None),
@@ -178,7 +188,7 @@ def _our_verdict(role: str, url: str, kind: str | None) -> tuple[str, str]:
     try:
         return "ok", device_kind(role, url, kind, sample_rate=48000)
     except DeviceURLError as exc:
-        return (f"devices.{role}.kind" if exc.field == "kind" else f"devices.{role}"), str(exc)
+        return (f"devices.{role}.kind" if isinstance(exc, DeviceKindError) else f"devices.{role}"), str(exc)
 
 
 @pytest.mark.parametrize("role, url, kind", URLS)

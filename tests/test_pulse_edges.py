@@ -18,7 +18,9 @@ import pytest
 from scipy.signal import lfilter
 
 import rig.pulse.edges as edges_module
-from rig.pulse import EdgeDetector, EdgeStats, check_pulse_train, find_edges
+import rig.pulse.train as train_module
+from rig.pulse.edges import EdgeDetector, EdgeStats, find_edges
+from rig.pulse.train import check_pulse_train
 from rig.sim.conversation import Conversation
 from rig.sim.headsets import HeadsetSignal
 from rig.sim.timeline import Timeline
@@ -87,7 +89,8 @@ def _stream(x: np.ndarray, sizes, first: int = 0, **kw) -> tuple[np.ndarray, Edg
 
 
 def test_docstrings_run():
-    assert doctest.testmod(edges_module, raise_on_error=False).failed == 0
+    for module in (edges_module, train_module):
+        assert doctest.testmod(module, raise_on_error=False).failed == 0
 
 
 def test_synthetic_positions_to_a_hundredth_of_a_sample():

@@ -88,6 +88,7 @@ from urllib.parse import parse_qs, parse_qsl, urlsplit
 
 __all__ = [
     "DeviceURLError",
+    "DeviceKindError",
     "AUDIO_KEYS",
     "LTC_RATES",
     "JACK_SERVER_NAME",
@@ -131,16 +132,21 @@ _FALSE = {"0", "false", "no", "off"}
 
 
 class DeviceURLError(ValueError):
-    """A device URL that cannot be used: ``url`` is the URL, ``field`` the part or key at fault, ``problem`` what.
+    """A device URL that cannot be used: ``url`` is the URL, ``field`` the part or key at fault.
 
-    The message (``str()``) says all three, in words for the operator.
+    The message (``str()``) names the URL and says what is wrong, in words for the operator;
+    ``problem`` is what is wrong with the field alone (the message, where no shorter form exists).
     """
 
-    def __init__(self, url: str, field: str, problem: str, message: str | None = None) -> None:
+    def __init__(self, url: str, field: str, message: str, problem: str | None = None) -> None:
         self.url = url
         self.field = field
-        self.problem = problem
-        super().__init__(message if message is not None else f"bad device URL {url!r}: {field}: {problem}")
+        self.problem = message if problem is None else problem
+        super().__init__(message)
+
+
+class DeviceKindError(DeviceURLError):
+    """A device kind, stated beside a URL, that the URL contradicts (``field`` is ``"kind"``)."""
 
 
 # --------------------------------------------------------------------------- sounddevice://
@@ -163,8 +169,8 @@ MAX_AUDIO_LATENCY_S = 10.0
 
 
 def _audio_error(url: str, field: str, problem: str) -> DeviceURLError:
-    return DeviceURLError(url, field, problem, f"bad audio device URL {url!r}: {field}: {problem} "
-                          f"(accepted keys: {', '.join(AUDIO_KEYS)})")
+    message = f"bad audio device URL {url!r}: {field}: {problem} (accepted keys: {', '.join(AUDIO_KEYS)})"
+    return DeviceURLError(url, field, message, problem)
 
 
 @dataclass(frozen=True)
@@ -200,11 +206,13 @@ class AudioDeviceSpec:
             raise _audio_error(url, "latency", f"seconds must be > 0, got {self.latency!r}")
         if self.jack_server is not None:
             if "jack" not in (self.hostapi or "").lower():
-                raise _audio_error(url, "jack_server",
-                                   "given without hostapi=JACK (only PortAudio's JACK host API has servers)")
+                raise _audio_error(
+                    url, "jack_server", "given without hostapi=JACK (only PortAudio's JACK host API has servers)"
+                )
             if not JACK_SERVER_NAME.fullmatch(self.jack_server):
-                raise _audio_error(url, "jack_server",
-                                   f"{self.jack_server!r} is not a JACK server name (letters, digits, _ . -)")
+                raise _audio_error(
+                    url, "jack_server", f"{self.jack_server!r} is not a JACK server name (letters, digits, _ . -)"
+                )
 
     def _check_channels(self, url: str) -> None:
         channels = list(self.channels)
@@ -282,19 +290,33 @@ class AudioDeviceSpec:
         spec = cls.parse(url)
         given_rate = any(k == "rate" for k, _ in parse_qsl(urlsplit(url).query))
         if given_rate and not MIN_SAMPLE_RATE <= spec.sample_rate <= MAX_SAMPLE_RATE:
-            raise DeviceURLError(url, "rate", "out of range",
-                                 f"{url!r}: rate={spec.sample_rate} is not {MIN_SAMPLE_RATE} to {MAX_SAMPLE_RATE} Hz")
+            raise DeviceURLError(
+                url,
+                "rate",
+                f"{url!r}: rate={spec.sample_rate} is not {MIN_SAMPLE_RATE} to {MAX_SAMPLE_RATE} Hz",
+            )
         if spec.blocksize > MAX_AUDIO_BLOCKSIZE:
-            raise DeviceURLError(url, "blocksize", "too large", f"{url!r}: blocksize={spec.blocksize} is more than "
-                                 f"{MAX_AUDIO_BLOCKSIZE} frames (0 lets PortAudio choose)")
+            raise DeviceURLError(
+                url,
+                "blocksize",
+                f"{url!r}: blocksize={spec.blocksize} is more than "
+                f"{MAX_AUDIO_BLOCKSIZE} frames (0 lets PortAudio choose)",
+            )
         if not isinstance(spec.latency, str) and not spec.latency <= MAX_AUDIO_LATENCY_S:
-            raise DeviceURLError(url, "latency", "too long", f"{url!r}: latency={spec.latency!r} is more than "
-                                 f"{MAX_AUDIO_LATENCY_S:g} s "
-                                 "(or not a number; 'high' and 'low' are PortAudio's defaults)")
+            raise DeviceURLError(
+                url,
+                "latency",
+                f"{url!r}: latency={spec.latency!r} is more than "
+                f"{MAX_AUDIO_LATENCY_S:g} s "
+                "(or not a number; 'high' and 'low' are PortAudio's defaults)",
+            )
         # The genlock ratio is built from the rig's sample rate: a device opened at another rate breaks it.
         if given_rate and sample_rate is not None and spec.sample_rate != sample_rate:
-            raise DeviceURLError(url, "rate", "not the rig's sample rate", f"{url!r} opens the device at "
-                                 f"{spec.sample_rate} Hz but rates.sample_rate is {sample_rate}")
+            raise DeviceURLError(
+                url,
+                "rate",
+                f"{url!r} opens the device at {spec.sample_rate} Hz but rates.sample_rate is {sample_rate}",
+            )
         return spec
 
 
@@ -362,8 +384,12 @@ def _check_channel_numbers(url: str) -> None:
             continue
         for number in re.findall(r"\d+", value):
             if len(number) > 3 or not 1 <= int(number) <= MAX_AUDIO_CHANNEL:
-                raise DeviceURLError(url, name, "out of range", f"{url!r}: {name}: channel {number} is out of range: "
-                                     f"device inputs are numbered from 1 to at most {MAX_AUDIO_CHANNEL}")
+                raise DeviceURLError(
+                    url,
+                    name,
+                    f"{url!r}: {name}: channel {number} is out of range: "
+                    f"device inputs are numbered from 1 to at most {MAX_AUDIO_CHANNEL}",
+                )
 
 
 # --------------------------------------------------------------------------- natnet://
@@ -373,14 +399,14 @@ def _split(url: str) -> urllib.parse.SplitResult:
     try:
         return urlsplit(url)
     except ValueError as exc:  # a bracket left open
-        raise DeviceURLError(url, "url", str(exc), str(exc)) from None
+        raise DeviceURLError(url, "url", str(exc)) from None
 
 
 def _port(url: str, parts: urllib.parse.SplitResult) -> int | None:
     try:
         return parts.port
     except ValueError as exc:  # a port that is no number, or out of range
-        raise DeviceURLError(url, "port", str(exc), str(exc)) from None
+        raise DeviceURLError(url, "port", str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -398,18 +424,20 @@ class NatNetSpec:
         """``natnet://HOST?command_port=N&multicast=0|1&local=IP&data_port=N`` (last value of a key wins)."""
         parts = _split(url)
         if parts.scheme != "natnet":
-            raise DeviceURLError(url, "scheme", "not natnet://", f"{url!r} is not a natnet:// URL")
+            raise DeviceURLError(url, "scheme", f"{url!r} is not a natnet:// URL")
         if not parts.hostname:
-            raise DeviceURLError(url, "host", "no host", f"{url!r} names no host: natnet://HOST "
-                                 "(Motive's address, e.g. natnet://127.0.0.1)")
+            raise DeviceURLError(
+                url,
+                "host",
+                f"{url!r} names no host: natnet://HOST (Motive's address, e.g. natnet://127.0.0.1)",
+            )
         query = {k: v[-1] for k, v in parse_qs(parts.query, keep_blank_values=True).items()}
         ports: dict[str, int] = {}
         for key in ("command_port", "data_port"):
             if key in query:
                 value = query.pop(key)
                 if not value.isdigit() or not 0 < int(value) < 65536:
-                    raise DeviceURLError(url, key, "not a UDP port",
-                                         f"{key}={value!r} in {url!r} is not a UDP port (1 to 65535)")
+                    raise DeviceURLError(url, key, f"{key}={value!r} in {url!r} is not a UDP port (1 to 65535)")
                 ports[key] = int(value)
         netloc_port = _port(url, parts)
         if netloc_port is not None and "command_port" not in ports:
@@ -418,7 +446,7 @@ class NatNetSpec:
         if "multicast" in query:
             value = query.pop("multicast").lower()
             if value not in _TRUE | _FALSE:
-                raise DeviceURLError(url, "multicast", "not 0 or 1", f"multicast={value!r} in {url!r} is not 0 or 1")
+                raise DeviceURLError(url, "multicast", f"multicast={value!r} in {url!r} is not 0 or 1")
             multicast = value in _TRUE
         local = None
         for key in ("local", "iface"):
@@ -426,8 +454,11 @@ class NatNetSpec:
                 local = query.pop(key)
         if query:
             unknown = ", ".join(sorted(query))
-            raise DeviceURLError(url, unknown, "unknown option", f"unknown option(s) {unknown} in {url!r}; "
-                                 f"accepted: {', '.join(NATNET_KEYS)}")
+            raise DeviceURLError(
+                url,
+                unknown,
+                f"unknown option(s) {unknown} in {url!r}; accepted: {', '.join(NATNET_KEYS)}",
+            )
         return cls(parts.hostname, ports.get("command_port"), ports.get("data_port"), multicast, local)
 
     @classmethod
@@ -439,30 +470,44 @@ class NatNetSpec:
             message = str(exc)
             if "accepted" not in message:
                 message += f" (accepted keys: {', '.join(NATNET_KEYS)})"
-            raise DeviceURLError(url, exc.field, exc.problem, f"bad NatNet URL: {message}") from None
+            raise DeviceURLError(url, exc.field, f"bad NatNet URL: {message}") from None
         for port in ("command_port", "data_port"):
             value = getattr(spec, port)
             if value is not None and not 1 <= value <= 65535:
-                raise DeviceURLError(url, port, "not a port number",
-                                     f"bad NatNet URL {url!r}: {port}={value} is not a port number 1-65535")
+                raise DeviceURLError(
+                    url,
+                    port,
+                    f"bad NatNet URL {url!r}: {port}={value} is not a port number 1-65535",
+                )
         if spec.local is not None:
             try:
                 ipaddress.ip_address(spec.local)
             except ValueError:
-                raise DeviceURLError(url, "local", "not an IP address",
-                                     f"bad NatNet URL {url!r}: local={spec.local!r} is not an IP address "
-                                     "(the address of this host's interface toward Motive)") from None
+                raise DeviceURLError(
+                    url,
+                    "local",
+                    f"bad NatNet URL {url!r}: local={spec.local!r} is not an IP address "
+                    "(the address of this host's interface toward Motive)",
+                ) from None
         server = spec.server
         if len(server) > 253 or any(len(label) > 63 for label in server.split(".")) or "\0" in server:
             shown = f"{server[:80]!r}{'...' if len(server) > 80 else ''}"
-            raise DeviceURLError(url, "host", "not a host name", f"bad NatNet URL: host {shown} is not a host name "
-                                 "(at most 253 characters, 63 a label) or an IP address")
+            raise DeviceURLError(
+                url,
+                "host",
+                f"bad NatNet URL: host {shown} is not a host name "
+                "(at most 253 characters, 63 a label) or an IP address",
+            )
         return spec
 
     def client_options(self) -> dict[str, Any]:
         """The :class:`rig.natnet.client.NatNetClient` keywords the URL gives (the others keep their defaults)."""
-        given = {"command_port": self.command_port, "data_port": self.data_port, "multicast": self.multicast,
-                 "local": self.local}
+        given = {
+            "command_port": self.command_port,
+            "data_port": self.data_port,
+            "multicast": self.multicast,
+            "local": self.local,
+        }
         return {key: value for key, value in given.items() if value is not None}
 
 
@@ -476,13 +521,11 @@ def device_path(url: str) -> str:
     ('/dev/pts/5', '/dev/ttyACM0', 'loop://')
     """
     if not isinstance(url, str) or not url:
-        raise DeviceURLError(str(url), "path", "no device",
-                             f"a pulse box is named by a device path or URL, got {url!r}")
+        raise DeviceURLError(str(url), "path", f"a pulse box is named by a device path or URL, got {url!r}")
     if url.lower().startswith("serial://"):
         path = urlsplit(url).path
         if not path:
-            raise DeviceURLError(url, "path", "no device path",
-                                 f"no device path in {url!r} (expected serial:///dev/ttyACM0)")
+            raise DeviceURLError(url, "path", f"no device path in {url!r} (expected serial:///dev/ttyACM0)")
         return urllib.parse.unquote(path)
     return url
 
@@ -504,40 +547,53 @@ class SerialSpec:
             try:
                 baudrate = int(opts.pop("baudrate"))
             except ValueError:
-                raise DeviceURLError(url, "baudrate", "not an integer",
-                                     f"baudrate in {url!r} is not an integer") from None
+                raise DeviceURLError(url, "baudrate", f"baudrate in {url!r} is not an integer") from None
         if opts:
             unknown = ", ".join(sorted(opts))
-            raise DeviceURLError(url, unknown, "unknown option",
-                                 f"unknown option(s) {unknown} in {url!r}; accepted: {', '.join(SERIAL_KEYS)}")
+            raise DeviceURLError(
+                url,
+                unknown,
+                f"unknown option(s) {unknown} in {url!r}; accepted: {', '.join(SERIAL_KEYS)}",
+            )
         return cls(path, baudrate)
 
     @classmethod
     def check(cls, url: str) -> SerialSpec:
         """:meth:`parse`, refusing a NUL character, a query that does not parse, a baud rate out of range."""
         if "\0" in url:
-            raise DeviceURLError(url, "path", "a NUL character",
-                                 f"bad serial URL {url!r}: a NUL character (no device path takes it)")
+            raise DeviceURLError(url, "path", f"bad serial URL {url!r}: a NUL character (no device path takes it)")
         try:
             device_path(url)
         except DeviceURLError as exc:
-            raise DeviceURLError(url, exc.field, exc.problem, f"bad serial URL: {exc}") from None
+            raise DeviceURLError(url, exc.field, f"bad serial URL: {exc}") from None
         query = urlsplit(url).query
         try:
             opts = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
         except ValueError:
-            raise DeviceURLError(url, "query", "does not parse", f"bad serial URL {url!r}: cannot parse its query "
-                                 f"(accepted keys: {', '.join(SERIAL_KEYS)})") from None
+            raise DeviceURLError(
+                url,
+                "query",
+                f"bad serial URL {url!r}: cannot parse its query (accepted keys: {', '.join(SERIAL_KEYS)})",
+            ) from None
         for name, value in opts:
             if name not in SERIAL_KEYS:
-                raise DeviceURLError(url, name, "unknown option", f"bad serial URL {url!r}: unknown option {name!r} "
-                                     f"(accepted keys: {', '.join(SERIAL_KEYS)})")
+                raise DeviceURLError(
+                    url,
+                    name,
+                    f"bad serial URL {url!r}: unknown option {name!r} (accepted keys: {', '.join(SERIAL_KEYS)})",
+                )
             if not value.isdigit() or int(value) <= 0:
-                raise DeviceURLError(url, name, "not a positive integer",
-                                     f"bad serial URL {url!r}: baudrate={value!r} is not a positive integer")
+                raise DeviceURLError(
+                    url,
+                    name,
+                    f"bad serial URL {url!r}: baudrate={value!r} is not a positive integer",
+                )
             if len(value) > 8 or not MIN_BAUDRATE <= int(value) <= MAX_BAUDRATE:
-                raise DeviceURLError(url, name, "out of range", f"bad serial URL {url!r}: baudrate={value} is not "
-                                     f"{MIN_BAUDRATE} to {MAX_BAUDRATE} baud")
+                raise DeviceURLError(
+                    url,
+                    name,
+                    f"bad serial URL {url!r}: baudrate={value} is not {MIN_BAUDRATE} to {MAX_BAUDRATE} baud",
+                )
         return cls.parse(url)
 
 
@@ -553,10 +609,9 @@ class SimSpec:
         """``sim://`` and nothing more."""
         parts = urlsplit(url)
         if parts.scheme != "sim":
-            raise DeviceURLError(url, "scheme", "not sim://", f"{url!r} is not a sim:// URL")
+            raise DeviceURLError(url, "scheme", f"{url!r} is not a sim:// URL")
         if parts.netloc or parts.path or parts.query or parts.fragment:
-            raise DeviceURLError(url, "host", "takes no host or options",
-                                 f"{url!r}: sim:// takes no host or options; set them in [sim]")
+            raise DeviceURLError(url, "host", f"{url!r}: sim:// takes no host or options; set them in [sim]")
         return cls()
 
     check = parse
@@ -577,12 +632,15 @@ def _scheme(url: str) -> str:
         if parts.scheme == "natnet":
             parts.port  # noqa: B018 - a port out of range raises here (an audio device's "hw:1,0" is no port)
     except ValueError as exc:
-        raise DeviceURLError(url, "url", str(exc), f"device URL {url!r}: {exc}") from None
+        raise DeviceURLError(url, "url", f"device URL {url!r}: {exc}") from None
     scheme = parts.scheme if "://" in url else ""
     if scheme not in SCHEMES:
         shown = scheme + "://" if scheme else "missing"
-        raise DeviceURLError(url, "scheme", "unknown scheme", f"device URL {url!r}: scheme {shown} is not one of "
-                             f"{', '.join(s + '://' for s in SCHEMES)}")
+        raise DeviceURLError(
+            url,
+            "scheme",
+            f"device URL {url!r}: scheme {shown} is not one of {', '.join(s + '://' for s in SCHEMES)}",
+        )
     return scheme
 
 
@@ -596,15 +654,20 @@ def device_kind(role: str, url: str, kind: str | None = None, *, sample_rate: in
 
     The URL is held to its scheme's ``check``; an audio device that sets ``rate=`` must open at
     ``sample_rate`` (the rig's, when it has one). A ``sim://`` device takes its kind from ``kind``
-    or from its role; another scheme implies its kind, which ``kind`` must not contradict.
+    or from its role; another scheme implies its kind, which ``kind`` must not contradict
+    (:class:`DeviceKindError`). Every other problem is a :class:`DeviceURLError` of the URL.
     """
     scheme = _scheme(url)
     if scheme == "sim":
         SimSpec.check(url)
         implied = kind or (role if role in KINDS else None)
         if implied is None:
-            raise DeviceURLError(url, "role", "no kind", f"a sim:// device takes its kind from its role "
-                                 f"({', '.join(KINDS)}) or from the table form {{ url = \"sim://\", kind = \"...\" }}")
+            raise DeviceURLError(
+                url,
+                "role",
+                f"a sim:// device takes its kind from its role "
+                f'({", ".join(KINDS)}) or from the table form {{ url = "sim://", kind = "..." }}',
+            )
         return implied
     if scheme == "sounddevice":
         AudioDeviceSpec.check(url, sample_rate=sample_rate)
@@ -612,8 +675,7 @@ def device_kind(role: str, url: str, kind: str | None = None, *, sample_rate: in
         _SPECS[scheme].check(url)
     implied = SCHEME_KINDS[scheme]
     if kind is not None and kind != implied:
-        raise DeviceURLError(url, "kind", "contradicts the URL",
-                             f"kind {kind!r} contradicts the URL: {scheme}:// is a {implied} device")
+        raise DeviceKindError(url, "kind", f"kind {kind!r} contradicts the URL: {scheme}:// is a {implied} device")
     return implied
 
 

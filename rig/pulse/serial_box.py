@@ -497,8 +497,9 @@ class PulseBoxReader:
             self._accept(h)
             return
         period = self._period()
-        fits = [c for c in self._candidates
-                if len(c.held) < MAX_HELD and c.seq.conflict(msg, period, strict=True) is None]
+        fits = [
+            c for c in self._candidates if len(c.held) < MAX_HELD and c.seq.conflict(msg, period, strict=True) is None
+        ]
         if not fits:
             self._hold(RestartCandidate(conflict), h)
             return
