@@ -152,9 +152,9 @@ def list_portaudio(*, rescan: bool = False) -> dict[str, Any]:
         if d.get("max_input_channels", 0) <= 0:
             continue
         index = int(d.get("index", i))
-        inputs.append({"index": index, "name": d["name"], "hostapi": d["hostapi"], "hostapi_name": apis[d["hostapi"]]["name"],
-                       "max_input_channels": d["max_input_channels"], "default_samplerate": d.get("default_samplerate"),
-                       "default_input": index == default_input, "selected_by": []})  # fmt: skip
+        entry = {"index": index, "name": d["name"], "hostapi": d["hostapi"], "hostapi_name": apis[d["hostapi"]]["name"]}
+        entry.update(max_input_channels=d["max_input_channels"], default_samplerate=d.get("default_samplerate"))
+        inputs.append({**entry, "default_input": index == default_input, "selected_by": []})
     return {"available": True, "error": None, "version": version, "hostapis": hostapis, "input_devices": inputs,
             "default_input_device": default_input, "_raw": (devices, apis)}  # fmt: skip
 
@@ -217,7 +217,8 @@ def _load_devices(path: str | None) -> tuple[str, dict[str, tuple[str, str]], di
     try:
         from rig.coordinator.config import ConfigError, load_config
     except OSError as exc:  # the loader imports rig.audio, which needs libportaudio: read the file plainly
-        return (*_raw_devices(path), f"not validated: the configuration loader needs the audio stack, which cannot load: {exc}")
+        note = f"not validated: the configuration loader needs the audio stack, which cannot load: {exc}"
+        return (*_raw_devices(path), note)
     try:
         config = load_config(path)
     except ConfigError as exc:
@@ -267,7 +268,8 @@ def _describe(role: str, kind: str, url: str, *, portaudio: dict, ports: list, s
         entry["natnet"] = ping
         if ping["answered"]:
             mode = {True: "multicast", False: "unicast"}.get(ping["multicast"], "mode not said")
-            entry["status"] = f"answers: {ping['app']}, NatNet {ping['natnet_version']}, {mode} ({ping['rtt_ms']:.1f} ms)"
+            server = f"{ping['app']}, NatNet {ping['natnet_version']}"
+            entry["status"] = f"answers: {server}, {mode} ({ping['rtt_ms']:.1f} ms)"
         else:
             entry["status"] = f"NO ANSWER: {ping['error']}"
     elif scheme == "sounddevice":
@@ -326,7 +328,8 @@ def _text(report: dict[str, Any]) -> str:
         out.append("  host APIs:")
         for a in pa["hostapis"]:
             default = f", default input [{a['default_input_device']}]" if a["default_input_device"] >= 0 else ""
-            out.append(f"    [{a['index']}] {a['name']} ({a['devices']} device{'s' if a['devices'] != 1 else ''}{default})")
+            noun = "device" if a["devices"] == 1 else "devices"
+            out.append(f"    [{a['index']}] {a['name']} ({a['devices']} {noun}{default})")
         out.append("  input devices:" + ("" if pa["input_devices"] else " none"))
         for d in pa["input_devices"]:
             marks = (["default"] if d["default_input"] else []) + [f"<- {r}" for r in d["selected_by"]]
@@ -335,7 +338,8 @@ def _text(report: dict[str, Any]) -> str:
                        + ("  " + "  ".join(marks) if marks else ""))  # fmt: skip
     out.append("serial ports:" + ("" if report["serial_ports"] else " none"))
     for p in report["serial_ports"]:
-        out.append(f"  {p['device']}  {p['description']}" + (f"  {p['hwid']}" if p.get("hwid") and p["hwid"] != "n/a" else ""))
+        hwid = f"  {p['hwid']}" if p.get("hwid") and p["hwid"] != "n/a" else ""
+        out.append(f"  {p['device']}  {p['description']}{hwid}")
     return "\n".join(out)
 
 
@@ -382,7 +386,10 @@ def _url_jack_server(devices: dict[str, tuple[str, str]]) -> str | None:
 
 
 def devices_command(args: argparse.Namespace) -> int:
-    """``rig devices``: see the module docstring. Exit 0 (every device usable), 1 (one is not), 2 (bad configuration)."""
+    """``rig devices``: see the module docstring.
+
+    Exit 0 (every device usable), 1 (one is not), 2 (bad configuration).
+    """
     try:
         report = devices_report(args.config)
     except ValueError as exc:

@@ -193,8 +193,9 @@ class _Audio:
         closer.start()
         closer.join(CLOSE_TIMEOUT_S)
         if closer.is_alive():
+            url = self.recorder.capture.spec.url
             log.error("audio recorder: the input stream %s did not stop within %.0f s (JACK server or device gone?); "
-                      "its files are closed, exiting without it", self.recorder.capture.spec.url, CLOSE_TIMEOUT_S)  # fmt: skip
+                      "its files are closed, exiting without it", url, CLOSE_TIMEOUT_S)  # fmt: skip
             _ABANDONED.append(self)
 
 
@@ -324,7 +325,8 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
         publisher = StatusPublisher(status_endpoint)
         server = ControlServer(control_endpoint, handlers).start()
         limiter = RateLimiter(STATUS_HZ)
-        log.info("%s recorder (pid %d) on %s: control %s, status %s", kind, os.getpid(), device_url, server.endpoint, publisher.endpoint)
+        endpoints = (server.endpoint, publisher.endpoint)
+        log.info("%s recorder (pid %d) on %s: control %s, status %s", kind, os.getpid(), device_url, *endpoints)
         while not stop.is_set():
             if limiter.ready():
                 try:
@@ -335,11 +337,13 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
                     current = {}
                 if current.get("device_lost"):
                     # the take's segment is closed below; the supervisor starts a fresh process into the next one
-                    log.error("%s recorder: %s: exiting so that a fresh process reopens the device", kind, current.get("device_error"))
+                    error = current.get("device_error")
+                    log.error("%s recorder: %s: exiting so that a fresh process reopens the device", kind, error)
                     exit_code = DEVICE_LOST_EXIT
                     break
                 if parent_pid is not None and os.getppid() != parent_pid:
-                    log.warning("%s recorder: parent process %d is gone; stopping (an open take is closed)", kind, parent_pid)
+                    gone = "%s recorder: parent process %d is gone; stopping (an open take is closed)"
+                    log.warning(gone, kind, parent_pid)
                     orphaned = True
                     break
             stop.wait(0.02)
@@ -412,7 +416,8 @@ def wait_as_standby(kind: str, stream: Any = None) -> dict[str, Any] | None:
     if not line.strip():
         return None
     orders = json.loads(line)
-    if not isinstance(orders, dict) or not isinstance(orders.get("control"), str) or not isinstance(orders.get("status"), str):
+    endpoints = (orders.get("control"), orders.get("status")) if isinstance(orders, dict) else (None, None)
+    if not all(isinstance(endpoint, str) for endpoint in endpoints):
         raise ValueError(f"standby orders must name the control and status endpoints, got {line.strip()[:200]!r}")
     return orders
 
@@ -436,7 +441,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if not args.standby and (args.control is None or args.status is None):
         p.error("--control and --status are required (or --standby)")
-    logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s {args.kind}[%(process)d] %(levelname)s %(name)s: %(message)s")
+    log_format = f"%(asctime)s {args.kind}[%(process)d] %(levelname)s %(name)s: %(message)s"
+    logging.basicConfig(level=args.log_level.upper(), format=log_format)
     if args.standby:
         # Waiting and loading modules it competes with nobody: the recorders it stands beside run first.
         # Its priority is raised when it takes over (what the nice limit allows the recorders, it allows this).

@@ -224,7 +224,16 @@ class PulseBoxFaults:
 
 
 TRUTH_FIELDS = (
-    "kind", "genlock_index", "genlock_time", "boot", "box_index", "box_us", "due_ns", "host_ns", "fault", "line"
+    "kind",
+    "genlock_index",
+    "genlock_time",
+    "boot",
+    "box_index",
+    "box_us",
+    "due_ns",
+    "host_ns",
+    "fault",
+    "line",
 )
 
 
