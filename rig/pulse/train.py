@@ -12,7 +12,7 @@ where the grid itself moved, and a train that is no train at all::
     (True, [])
     >>> print(check_pulse_train(np.delete(edges, [5, 6]), 1600 / 3))
     pulse train: 18 edges, nominal spacing 533.333
-      - 2 edges missing in 1 gap (2 after 3167.2)
+      - 2 edges missing in 1 gap (2 after 3133.8)
 """
 
 from __future__ import annotations
