@@ -290,33 +290,20 @@ class AudioDeviceSpec:
         spec = cls.parse(url)
         given_rate = any(k == "rate" for k, _ in parse_qsl(urlsplit(url).query))
         if given_rate and not MIN_SAMPLE_RATE <= spec.sample_rate <= MAX_SAMPLE_RATE:
-            raise DeviceURLError(
-                url,
-                "rate",
-                f"{url!r}: rate={spec.sample_rate} is not {MIN_SAMPLE_RATE} to {MAX_SAMPLE_RATE} Hz",
-            )
+            message = f"{url!r}: rate={spec.sample_rate} is not {MIN_SAMPLE_RATE} to {MAX_SAMPLE_RATE} Hz"
+            raise DeviceURLError(url, "rate", message)
         if spec.blocksize > MAX_AUDIO_BLOCKSIZE:
-            raise DeviceURLError(
-                url,
-                "blocksize",
-                f"{url!r}: blocksize={spec.blocksize} is more than "
-                f"{MAX_AUDIO_BLOCKSIZE} frames (0 lets PortAudio choose)",
-            )
+            message = f"{url!r}: blocksize={spec.blocksize} is more than {MAX_AUDIO_BLOCKSIZE} frames"
+            raise DeviceURLError(url, "blocksize", message + " (0 lets PortAudio choose)")
         if not isinstance(spec.latency, str) and not spec.latency <= MAX_AUDIO_LATENCY_S:
+            message = f"{url!r}: latency={spec.latency!r} is more than {MAX_AUDIO_LATENCY_S:g} s"
             raise DeviceURLError(
-                url,
-                "latency",
-                f"{url!r}: latency={spec.latency!r} is more than "
-                f"{MAX_AUDIO_LATENCY_S:g} s "
-                "(or not a number; 'high' and 'low' are PortAudio's defaults)",
+                url, "latency", message + " (or not a number; 'high' and 'low' are PortAudio's defaults)"
             )
         # The genlock ratio is built from the rig's sample rate: a device opened at another rate breaks it.
         if given_rate and sample_rate is not None and spec.sample_rate != sample_rate:
-            raise DeviceURLError(
-                url,
-                "rate",
-                f"{url!r} opens the device at {spec.sample_rate} Hz but rates.sample_rate is {sample_rate}",
-            )
+            message = f"{url!r} opens the device at {spec.sample_rate} Hz but rates.sample_rate is {sample_rate}"
+            raise DeviceURLError(url, "rate", message)
         return spec
 
 
