@@ -70,9 +70,9 @@ import signal
 import sys
 import threading
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
 
 from rig.bus import ControlServer, RateLimiter, StatusPublisher
+from rig.devices.url import NatNetSpec
 
 __all__ = ["run_recorder", "parse_natnet_url", "KINDS", "main"]
 
@@ -91,38 +91,13 @@ STANDBY_NICE = 10
 #: The audio recorder's ``sys.setswitchinterval`` (CPython's default is 5 ms).
 AUDIO_SWITCH_INTERVAL_S = 0.001
 
-_TRUE = {"1", "true", "yes", "on"}
-_FALSE = {"0", "false", "no", "off"}
-
-
 def parse_natnet_url(url: str) -> dict[str, Any]:
-    """``natnet://HOST?command_port=N&multicast=0|1&local=IP&data_port=N`` → NatNetClient keywords (+ ``server``)."""
-    parts = urlsplit(url)
-    if parts.scheme != "natnet":
-        raise ValueError(f"{url!r} is not a natnet:// URL")
-    if not parts.hostname:
-        raise ValueError(f"{url!r} names no host: natnet://HOST (Motive's address, e.g. natnet://127.0.0.1)")
-    query = {k: v[-1] for k, v in parse_qs(parts.query, keep_blank_values=True).items()}
-    out: dict[str, Any] = {"server": parts.hostname}
-    for key in ("command_port", "data_port"):
-        if key in query:
-            value = query.pop(key)
-            if not value.isdigit() or not 0 < int(value) < 65536:
-                raise ValueError(f"{key}={value!r} in {url!r} is not a UDP port (1 to 65535)")
-            out[key] = int(value)
-    if parts.port is not None and "command_port" not in out:
-        out["command_port"] = parts.port
-    if "multicast" in query:
-        value = query.pop("multicast").lower()
-        if value not in _TRUE | _FALSE:
-            raise ValueError(f"multicast={value!r} in {url!r} is not 0 or 1")
-        out["multicast"] = value in _TRUE
-    for key in ("local", "iface"):
-        if key in query:
-            out["local"] = query.pop(key)
-    if query:
-        raise ValueError(f"unknown option(s) {', '.join(sorted(query))} in {url!r}; accepted: command_port, data_port, multicast, local")
-    return out
+    """``natnet://HOST?command_port=N&multicast=0|1&local=IP&data_port=N`` → NatNetClient keywords (+ ``server``).
+
+    The URL's rules live in :class:`rig.devices.url.NatNetSpec`; this is its keyword form.
+    """
+    spec = NatNetSpec.parse(url)
+    return {"server": spec.server, **spec.client_options()}
 
 
 class _Mocap:
@@ -130,9 +105,8 @@ class _Mocap:
         from rig.natnet.client import NatNetClient
         from rig.recorders.mocap import MocapRecorder
 
-        opts = parse_natnet_url(url)
-        server = opts.pop("server")
-        self.client = NatNetClient(server, **opts)
+        spec = NatNetSpec.parse(url)
+        self.client = NatNetClient(spec.server, **spec.client_options())
         self.client.connect()
         self.recorder = MocapRecorder(self.client).start()
 
@@ -219,8 +193,9 @@ class _Audio:
         closer.start()
         closer.join(CLOSE_TIMEOUT_S)
         if closer.is_alive():
+            url = self.recorder.capture.spec.url
             log.error("audio recorder: the input stream %s did not stop within %.0f s (JACK server or device gone?); "
-                      "its files are closed, exiting without it", self.recorder.capture.spec.url, CLOSE_TIMEOUT_S)  # fmt: skip
+                      "its files are closed, exiting without it", url, CLOSE_TIMEOUT_S)  # fmt: skip
             _ABANDONED.append(self)
 
 
@@ -350,7 +325,8 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
         publisher = StatusPublisher(status_endpoint)
         server = ControlServer(control_endpoint, handlers).start()
         limiter = RateLimiter(STATUS_HZ)
-        log.info("%s recorder (pid %d) on %s: control %s, status %s", kind, os.getpid(), device_url, server.endpoint, publisher.endpoint)
+        endpoints = (server.endpoint, publisher.endpoint)
+        log.info("%s recorder (pid %d) on %s: control %s, status %s", kind, os.getpid(), device_url, *endpoints)
         while not stop.is_set():
             if limiter.ready():
                 try:
@@ -361,11 +337,13 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
                     current = {}
                 if current.get("device_lost"):
                     # the take's segment is closed below; the supervisor starts a fresh process into the next one
-                    log.error("%s recorder: %s: exiting so that a fresh process reopens the device", kind, current.get("device_error"))
+                    error = current.get("device_error")
+                    log.error("%s recorder: %s: exiting so that a fresh process reopens the device", kind, error)
                     exit_code = DEVICE_LOST_EXIT
                     break
                 if parent_pid is not None and os.getppid() != parent_pid:
-                    log.warning("%s recorder: parent process %d is gone; stopping (an open take is closed)", kind, parent_pid)
+                    gone = "%s recorder: parent process %d is gone; stopping (an open take is closed)"
+                    log.warning(gone, kind, parent_pid)
                     orphaned = True
                     break
             stop.wait(0.02)
@@ -438,7 +416,8 @@ def wait_as_standby(kind: str, stream: Any = None) -> dict[str, Any] | None:
     if not line.strip():
         return None
     orders = json.loads(line)
-    if not isinstance(orders, dict) or not isinstance(orders.get("control"), str) or not isinstance(orders.get("status"), str):
+    endpoints = (orders.get("control"), orders.get("status")) if isinstance(orders, dict) else (None, None)
+    if not all(isinstance(endpoint, str) for endpoint in endpoints):
         raise ValueError(f"standby orders must name the control and status endpoints, got {line.strip()[:200]!r}")
     return orders
 
@@ -462,7 +441,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if not args.standby and (args.control is None or args.status is None):
         p.error("--control and --status are required (or --standby)")
-    logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s {args.kind}[%(process)d] %(levelname)s %(name)s: %(message)s")
+    log_format = f"%(asctime)s {args.kind}[%(process)d] %(levelname)s %(name)s: %(message)s"
+    logging.basicConfig(level=args.log_level.upper(), format=log_format)
     if args.standby:
         # Waiting and loading modules it competes with nobody: the recorders it stands beside run first.
         # Its priority is raised when it takes over (what the nice limit allows the recorders, it allows this).
