@@ -36,7 +36,7 @@ import numpy as np
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from rig.natnet.messages import (
+from rig.natnet import (
     LABELED_MARKER_DTYPE,
     RIGID_BODY_DTYPE,
     AnalogData,

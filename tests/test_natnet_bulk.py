@@ -18,7 +18,7 @@ from natnet_strategies import frames
 from test_natnet_fuzz import COUNT_OFFSETS, FUZZ_SETTINGS, IGNORE_NAN_CAST, MUTATION, SEEDS, mutate
 
 from rig.natnet import SUPPORTED, NatNetDecodeError, Version, decode
-from rig.natnet.decode import index_frames
+from rig.natnet.frame_index import index_frames
 from rig.natnet.encode import encode
 from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE
 

@@ -7,7 +7,8 @@ import time
 import pytest
 
 from rig.natnet import FrameOfData, MessageId, Version
-from rig.natnet.client import NatNetClient, discover
+from rig.natnet.client import NatNetClient
+from rig.natnet.discovery import discover
 
 from natnet_server import LoopbackServer, skeleton_models
 

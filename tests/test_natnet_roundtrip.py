@@ -21,10 +21,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from natnet_strategies import connects, frames, messages, model_definitions, server_infos, small_messages
-from rig.natnet import SUPPORTED, NatNetEncodeError, Version, decode, decode_header, encode
-from rig.natnet.jsonview import to_jsonable
-from rig.natnet.layout import SUFFIX_FIELDS
-from rig.natnet.messages import (
+from rig.natnet import (
+    SUPPORTED,
+    NatNetEncodeError,
+    Version,
+    decode,
+    decode_header,
+    encode,
     AnalogData,
     AssetData,
     AssetDescription,
@@ -40,6 +43,8 @@ from rig.natnet.messages import (
     SkeletonData,
     UnknownDescription,
 )
+from rig.natnet.jsonview import to_jsonable
+from rig.natnet.layout import SUFFIX_FIELDS
 
 VERSIONS = pytest.mark.parametrize("v", SUPPORTED, ids=str)
 MAX_PAYLOAD = 0xFFFF

@@ -2,7 +2,7 @@
 
 Round trips run against the simulated Motive's own encoder (:func:`rig.sim.motive.smpte`
 and the frames it stamps), and against NatNet's string form
-(:func:`rig.natnet.messages.format_timecode`).
+(:func:`rig.natnet.frames.format_timecode`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import rig.pulse.timecode as timecode_module
-from rig.natnet.messages import format_timecode
+from rig.natnet.frames import format_timecode
 from rig.pulse import (
     Timecode,
     TimecodeError,

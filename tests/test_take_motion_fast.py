@@ -20,7 +20,7 @@ from test_natnet_fuzz import frame_30, frame_41, model_definitions
 
 from rig.natnet import Version
 from rig.natnet.encode import encode
-from rig.natnet.messages import LABELED_MARKER_DTYPE, LabeledMarkers, MessageId
+from rig.natnet import LABELED_MARKER_DTYPE, LabeledMarkers, MessageId
 from rig.store.records import RecordReader, RecordWriter, scan_records
 from rig.take import lifecycle as L
 from rig.take import motion as M
@@ -203,7 +203,7 @@ def test_finalize_with_messy_mocap_matches_serial_parts(messy, tmp_path):
 def test_forged_frames_add_no_performer_and_no_frame(tmp_path):
     """A frame with a skeleton no model definition describes, and one with its tick counters out of
     range, as a sender that got past the client's source check (or a corrupted record) leaves them."""
-    from rig.natnet.messages import SkeletonData
+    from rig.natnet import SkeletonData
 
     good = [encode(_frame(100 + i, V41, markers=2), V41) for i in range(20)]
     phantom = _frame(120, V41, markers=2)

@@ -1,4 +1,4 @@
-"""A NatNet client on real sockets: unicast or multicast, discovery, commands, clock sync.
+"""A NatNet client on real sockets: unicast or multicast, commands, clock sync.
 
 ::
 
@@ -28,6 +28,10 @@ restarts (its frame numbers start again, its server info changes, or in
 unicast it falls silent). Malformed datagrams are counted in :attr:`stats`,
 logged, queued like every other datagram (the recorder keeps them raw), and
 never stop the client.
+
+What it counts is :class:`~rig.natnet.stats.ClientStats`; which frame numbers continue
+the stream is :class:`~rig.natnet.sequence.FrameSequence`'s rule; finding servers is
+:func:`rig.natnet.discovery.discover`.
 """
 
 from __future__ import annotations
@@ -36,26 +40,23 @@ import logging
 import queue
 import selectors
 import socket
-import struct
-import sys
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
 from typing import Iterator
 
 from .clock import ServerClock
-from .decode import HEADER, HEADER_SIZE, _tick_offsets, decode, decode_header, frame_number_of, frame_params_of
+from .datagram import Datagram
+from .decode import HEADER_SIZE, decode, decode_header, frame_params_of
 from .encode import encode
 from .errors import NatNetDecodeError, NatNetError, NatNetTimeout
-from .layout import as_version, layout_for
+from .frames import FrameOfData
+from .layout import as_version, layout_for, tick_offsets
 from .messages import (
     Connect,
     ConnectForm,
-    Discovery,
     EchoRequest,
     EchoResponse,
-    FrameOfData,
     FrameParams,
     KeepAlive,
     MessageId,
@@ -66,6 +67,9 @@ from .messages import (
     ServerInfo,
     UnrecognizedRequest,
 )
+from .sequence import CONFIRM_FRAMES
+from .sockets import kernel_time_ns, multicast_socket, tune_socket
+from .stats import ClientStats, FrameTracker
 from .version import Version
 
 log = logging.getLogger(__name__)
@@ -73,76 +77,10 @@ log = logging.getLogger(__name__)
 COMMAND_PORT = 1510
 DATA_PORT = 1511
 MULTICAST_GROUP = "239.255.42.99"
-RECEIVE_BUFFER = 4 * 1024 * 1024  # several seconds of 360 fps two-performer frames
 MAX_DATAGRAM = 65_535 + 8
 CLIENT_NAME = "talking-hands-rig"
 CLIENT_VERSION = Version(0, 1)
 CLIENT_NATNET_VERSION = Version(4, 2)
-_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
-_TIMESPEC = struct.Struct("@qq")
-# Frame numbers that go back by more than this contradict the stream (a server restart, or
-# a forged frame); fewer are late datagrams that the network reordered.
-REORDER_WINDOW = 16
-# A frame number that contradicts the stream (back by more than REORDER_WINDOW, or ahead by
-# more than MAX_FRAME_RATE frames a second could have made since the last frame, plus
-# JUMP_SLACK_S of them) is held: it starts a new sequence (a restart, a real jump) only once
-# CONFIRM_FRAMES more frames continue it; a frame that continues the old sequence first makes
-# it an out-of-sequence frame, counted and otherwise ignored.
-CONFIRM_FRAMES = 2
-MAX_FRAME_RATE = 1000.0  # Hz: faster than any Motive stream
-JUMP_SLACK_S = 2.0
-
-
-@dataclass(frozen=True, slots=True)
-class Datagram:
-    """One received datagram, verbatim, with when and where it arrived.
-
-    ``recv_ns`` is the local monotonic clock (``time.perf_counter_ns``) when the
-    client read it; ``wall_ns`` is UTC: the kernel's arrival time where the OS
-    gives it (``SO_TIMESTAMPNS``), else the time it was read. ``version`` is the
-    stream's NatNet version at that moment, so the datagram can be decoded
-    later (:meth:`decode`).
-    """
-
-    data: bytes
-    recv_ns: int
-    wall_ns: int
-    source: tuple[str, int]
-    version: Version | None
-
-    @property
-    def message_id(self) -> int:
-        return HEADER.unpack_from(self.data)[0] if len(self.data) >= 4 else -1
-
-    @property
-    def frame_number(self) -> int | None:
-        return frame_number_of(self.data)
-
-    def decode(self):
-        """The message object (raises :class:`NatNetDecodeError`)."""
-        return decode(self.data, self.version)
-
-
-@dataclass
-class ClientStats:
-    """Counters of what the client received; read them any time."""
-
-    datagrams: int = 0
-    frames: int = 0
-    dropped_frames: int = 0  # frame numbers that never arrived
-    late_frames: int = 0  # arrived out of order (and so are not dropped)
-    duplicate_frames: int = 0
-    malformed: int = 0
-    foreign: int = 0  # datagrams from anyone but the server (another host, or another port of it): dropped
-    queue_overflows: int = 0  # datagrams the lossless queue had to refuse
-    restarts: int = 0  # server restarts detected (confirmed by the frames that followed)
-    out_of_sequence: int = 0  # frames whose number contradicted the stream and that nothing confirmed: ignored
-    reconnects: int = 0  # connect requests re-sent after silence
-    model_changes: int = 0
-    first_frame_number: int | None = None
-    last_frame_number: int | None = None
-    fps: float = 0.0
-    errors: list[str] = field(default_factory=list)  # the last few malformed-datagram messages
 
 
 def _resolve(host: str) -> str:
@@ -151,170 +89,6 @@ def _resolve(host: str) -> str:
         return socket.gethostbyname(host)
     except (OSError, UnicodeError):
         return host  # connect() then says it cannot reach it
-
-
-class FrameSequence:
-    """Which frame numbers continue the stream: lone outliers are held until later frames say.
-
-    ::
-
-        >>> seq = FrameSequence()
-        >>> [seq.step(n, 0) for n in (100, 101, -2**31, 102)] == [IN, IN, HELD, CONTINUES]
-        True
-        >>> seq.rejected                     # -2**31 was out of sequence
-        1
-        >>> [seq.step(n, 0) for n in (3, 4, 5)] == [HELD, HELD, CONFIRMED]   # a restart
-        True
-        >>> seq.confirmed
-        [3, 4, 5]
-
-    :meth:`step` takes a frame number and its receive time (ns, any monotonic clock) and
-    says :data:`IN` (it continues the stream), :data:`HELD` (it contradicts the stream:
-    the candidate start of a new sequence), :data:`CONTINUES` (in sequence, after held
-    frames it proved out of sequence) or :data:`CONFIRMED` (it is the
-    :data:`CONFIRM_FRAMES`-th frame continuing the held candidate: ``confirmed`` lists the
-    new sequence's frame numbers so far, the held ones first). ``rejected`` is how many
-    held frames the last non-IN step found out of sequence. The rule of
-    ``../shared/reference/natnet-protocol.md``'s frame numbers, shared by the client and
-    by finalize (:mod:`rig.take.motion`); the pulse box's reader does the same for its lines.
-    Held frames are always the most recent frames, consecutive in arrival order.
-    """
-
-    __slots__ = ("last", "last_ns", "held", "held_last", "held_ns", "held_steps", "rejected", "confirmed")
-
-    def __init__(self) -> None:
-        self.reset()
-
-    def reset(self) -> None:
-        self.last: int | None = None  # the highest frame number of the stream
-        self.last_ns = 0  # when its newest in-sequence frame arrived
-        self.held: list[int] = []
-        self.held_last = 0
-        self.held_ns = 0
-        self.held_steps = 0  # frames that advanced the candidate sequence after its first
-        self.rejected = 0
-        self.confirmed: list[int] = []
-
-    @staticmethod
-    def _follows(ref: int, ref_ns: int, number: int, ns: int) -> bool:
-        d = number - ref
-        if d <= 0:
-            return d > -REORDER_WINDOW
-        return d <= 4 * REORDER_WINDOW or d <= MAX_FRAME_RATE * ((ns - ref_ns) * 1e-9 + JUMP_SLACK_S)
-
-    def step(self, number: int, ns: int) -> int:
-        last = self.last
-        if last is None:
-            self.last, self.last_ns = number, ns
-            return IN
-        d = number - last
-        if not self.held and -REORDER_WINDOW < d <= 4 * REORDER_WINDOW:  # the hot path
-            if d > 0:
-                self.last = number
-            self.last_ns = ns
-            return IN
-        return self._slow(number, ns)
-
-    def _slow(self, number: int, ns: int) -> int:
-        held = self.held
-        self.rejected = 0
-        if self._follows(self.last, self.last_ns, number, ns):
-            self.rejected = len(held)
-            held.clear()
-            if number > self.last:
-                self.last = number
-            self.last_ns = ns
-            return CONTINUES if self.rejected else IN
-        if held and self._follows(self.held_last, self.held_ns, number, ns):
-            held.append(number)  # a duplicate or late one of the candidate's is kept with it, confirms nothing
-            if number > self.held_last:
-                self.held_last, self.held_ns = number, ns
-                self.held_steps += 1
-            if self.held_steps < CONFIRM_FRAMES:
-                return HELD
-            self.confirmed = held
-            self.held = []
-            self.last, self.last_ns = self.held_last, ns
-            return CONFIRMED
-        self.rejected = len(held)
-        held.clear()
-        held.append(number)
-        self.held_last, self.held_ns, self.held_steps = number, ns, 0
-        return HELD
-
-
-IN, HELD, CONTINUES, CONFIRMED = 0, 1, 2, 3
-
-
-class _FrameTracker:
-    """Counts dropped, late, duplicate and out-of-sequence frames from frame numbers; spots restarts."""
-
-    def __init__(self, stats: ClientStats):
-        self.stats = stats
-        self.missing: set[int] = set()  # recent gaps, to tell late frames from duplicates
-        self.sequence = FrameSequence()
-        self.restarted = False  # set by add(): the frames it accepted are a restarted server's
-
-    def reset(self) -> None:
-        self.stats.last_frame_number = None
-        self.missing.clear()
-        self.sequence.reset()
-
-    def add(self, number: int, recv_ns: int) -> int:
-        """Account for one frame: how many frames it makes part of the stream.
-
-        1 for a frame in sequence; 0 for one held (its number contradicts the stream); more
-        when it confirms held frames as a new sequence (``restarted`` says whether the numbers
-        went back: the server restarted).
-        """
-        verdict = self.sequence.step(number, recv_ns)
-        if verdict == IN:
-            self._count(number)
-            return 1
-        seq, s = self.sequence, self.stats
-        if seq.rejected:
-            s.out_of_sequence += seq.rejected
-            log.debug("%d frame(s) out of sequence (the stream is at %s): ignored", seq.rejected, seq.last)
-        if verdict == HELD:
-            log.debug("frame %d contradicts the stream at %s: held until the next frames say", number, s.last_frame_number)
-            return 0
-        if verdict == CONTINUES:
-            self._count(number)
-            return 1
-        numbers = seq.confirmed
-        last = s.last_frame_number
-        if last is not None and numbers[0] < last:
-            self.restarted = True
-            s.last_frame_number = None
-            self.missing.clear()
-        elif last is not None:
-            log.warning("frame numbers jumped from %d to %d (confirmed by %d frames)", last, numbers[0], len(numbers) - 1)
-        for n in numbers:
-            self._count(n)
-        return len(numbers)
-
-    def _count(self, number: int) -> None:
-        s = self.stats
-        last = s.last_frame_number
-        if last is None:
-            s.first_frame_number = s.last_frame_number = number
-            return
-        if number > last:
-            gap = number - last - 1
-            if gap:
-                s.dropped_frames += gap
-                if gap <= 4 * REORDER_WINDOW:
-                    self.missing.update(range(last + 1, number))
-            s.last_frame_number = number
-            if len(self.missing) > 8 * REORDER_WINDOW:
-                self.missing = {n for n in self.missing if n > number - REORDER_WINDOW}
-            return
-        if number in self.missing:
-            self.missing.discard(number)
-            s.dropped_frames -= 1
-            s.late_frames += 1
-        else:
-            s.duplicate_frames += 1
 
 
 class NatNetClient:
@@ -385,7 +159,7 @@ class NatNetClient:
         self.multicast: bool | None = None
         self.clock: ServerClock | None = None
 
-        self._tracker = _FrameTracker(self.stats)
+        self._tracker = FrameTracker(self.stats)
         self._tick_bytes: tuple[int, ...] = ()  # per version: see _set_version
         self._tick_tail = 0
         self._selector = selectors.DefaultSelector()
@@ -602,23 +376,11 @@ class NatNetClient:
     def _open_command_socket(self) -> socket.socket:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
-        self._tune(sock)
+        tune_socket(sock)
         sock.bind((self.local, 0))
         sock.setblocking(False)
         self._selector.register(sock, selectors.EVENT_READ)
         return sock
-
-    @staticmethod
-    def _tune(sock: socket.socket) -> None:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
-        got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
-        if got < RECEIVE_BUFFER:
-            log.info("receive buffer is %d bytes (asked %d); raise net.core.rmem_max for bursts", got, RECEIVE_BUFFER)
-        if _SO_TIMESTAMPNS is not None:
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-            except OSError:
-                pass
 
     def _open_data_path(self, info: ServerInfo) -> None:
         """Open (or reopen) the data sockets the server's mode needs."""
@@ -629,12 +391,12 @@ class NatNetClient:
         group = self._group or info.multicast_group or MULTICAST_GROUP
         self.multicast = multicast
         if multicast and self._data is None:
-            self._data = _multicast_socket(group, port, self.local)
+            self._data = multicast_socket(group, port, self.local)
             self._selector.register(self._data, selectors.EVENT_READ)
             log.info("joined %s:%d on %s", group, port, self.local)
         if not multicast and self._unicast_data_port is not None and self._extra_data is None:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self._tune(sock)
+            tune_socket(sock)
             sock.bind((self.local, self._unicast_data_port))
             sock.setblocking(False)
             self._selector.register(sock, selectors.EVENT_READ)
@@ -657,7 +419,7 @@ class NatNetClient:
         # Where the tick counters' top bytes are, counted back from the frame payload's end.
         L = layout_for(version)
         tail = L.suffix.size + 4  # the suffix, then EndOfData
-        self._tick_bytes = tuple(tail - off - 7 for off in _tick_offsets(L))
+        self._tick_bytes = tuple(tail - off - 7 for off in tick_offsets(L))
         self._tick_tail = tail
 
     # ------------------------------------------------------------------ the receive thread
@@ -685,7 +447,7 @@ class NatNetClient:
                     log.warning("receive error: %s", exc)
                 return
             recv_ns = time.perf_counter_ns()
-            wall_ns = _kernel_time(ancillary) or time.time_ns()
+            wall_ns = kernel_time_ns(ancillary) or time.time_ns()
             self._handle(Datagram(data, recv_ns, wall_ns, source, self.version))
 
     def _is_foreign(self, packet: Datagram) -> bool:
@@ -859,66 +621,3 @@ class NatNetClient:
             self._send_connect()
         window = self._fps_window
         self.stats.fps = 0.0 if len(window) < 2 or now - window[-1] > 1.0 else (len(window) - 1) / max(window[-1] - window[0], 1e-9)
-
-
-def _multicast_socket(group: str, port: int, interface: str) -> socket.socket:
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    if hasattr(socket, "SO_REUSEPORT"):
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-    NatNetClient._tune(sock)
-    # On Linux binding to the group address filters out other groups on the same port.
-    sock.bind((group if sys.platform.startswith("linux") else "", port))
-    membership = socket.inet_aton(group) + socket.inet_aton(interface)
-    try:
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
-    except OSError as exc:
-        sock.close()
-        raise NatNetError(f"cannot join multicast group {group} on interface {interface}: {exc}") from exc
-    sock.setblocking(False)
-    return sock
-
-
-def _kernel_time(ancillary) -> int | None:
-    for level, kind, payload in ancillary:
-        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
-            seconds, nanoseconds = _TIMESPEC.unpack_from(payload)
-            return seconds * 1_000_000_000 + nanoseconds
-    return None
-
-
-def discover(
-    timeout: float = 1.0,
-    *,
-    broadcast: str = "255.255.255.255",
-    port: int = COMMAND_PORT,
-    local: str = "",
-) -> list[tuple[str, ServerInfo]]:
-    """Find NatNet servers by a NAT_DISCOVERY broadcast: ``[(server address, server info)]``.
-
-    On loopback use ``broadcast="127.255.255.255"``. Waits the whole
-    ``timeout`` so that every server on the network can answer.
-    """
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
-    sock.bind((local, 0))
-    found: dict[str, ServerInfo] = {}
-    try:
-        sock.sendto(encode(Discovery(CLIENT_NAME, CLIENT_VERSION, CLIENT_NATNET_VERSION, ConnectForm.SENDER_OPTIONS)), (broadcast, port))
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            sock.settimeout(left)
-            try:
-                data, (address, _port) = sock.recvfrom(MAX_DATAGRAM)
-            except TimeoutError:
-                break
-            try:
-                message = decode(data)
-            except NatNetDecodeError as exc:
-                log.warning("malformed discovery reply from %s: %s", address, exc)
-                continue
-            if isinstance(message, ServerInfo):
-                found[address] = message
-    finally:
-        sock.close()
-    return sorted(found.items())

@@ -18,7 +18,7 @@ most its own length in work. Anything that does not parse raises
 For speed, the fixed-size records of a frame (rigid bodies, bones, labeled
 markers, marker positions) become numpy views over the datagram's bytes:
 decoding copies nothing but names. For many frames at once (finalize),
-:func:`index_frames` walks all of them in lockstep with numpy and says where
+:func:`rig.natnet.frame_index.index_frames` walks all of them in lockstep with numpy and says where
 their skeletons and labeled markers are, leaving anything unusual to
 :func:`decode`.
 """
@@ -26,17 +26,24 @@ their skeletons and labeled markers are, leaving anything unusual to
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import NatNetDecodeError
-from .layout import Layout, as_version, layout_for
+from .frames import (
+    AnalogData,
+    AssetData,
+    FrameOfData,
+    LabeledMarkers,
+    MarkerSetData,
+    RigidBodies,
+    RigidBodyMarkers,
+    SkeletonData,
+)
+from .layout import TICK_FIELDS, TICK_LIMIT, Layout, as_version, layout_for
 from .messages import (
     LABELED_MARKER_DTYPE,
     RIGID_BODY_DTYPE,
-    AnalogData,
-    AssetData,
     AssetDescription,
     CameraDescription,
     Connect,
@@ -49,11 +56,8 @@ from .messages import (
     EchoRequest,
     EchoResponse,
     ForcePlateDescription,
-    FrameOfData,
     KeepAlive,
-    LabeledMarkers,
     MarkerDescription,
-    MarkerSetData,
     MarkerSetDescription,
     MessageId,
     MessageString,
@@ -62,11 +66,8 @@ from .messages import (
     RequestFrame,
     RequestModelDef,
     Response,
-    RigidBodies,
     RigidBodyDescription,
-    RigidBodyMarkers,
     ServerInfo,
-    SkeletonData,
     SkeletonDescription,
     UnknownDescription,
     UnrecognizedRequest,
@@ -88,6 +89,26 @@ _F32_DTYPE = np.dtype("<f4")
 _I32_DTYPE = np.dtype("<i4")
 _VEC3_DTYPE = np.dtype(("<f4", (3,)))
 _RB_HEAD = np.dtype([("id", "<i4"), ("position", "<f4", (3,)), ("orientation", "<f4", (4,))])
+
+#: Every message a datagram decodes to (:func:`decode`'s result).
+Message = (
+    Connect
+    | Discovery
+    | ServerInfo
+    | Request
+    | Response
+    | RequestModelDef
+    | ModelDefinitions
+    | RequestFrame
+    | FrameOfData
+    | MessageString
+    | Disconnect
+    | KeepAlive
+    | DisconnectByTimeout
+    | EchoRequest
+    | EchoResponse
+    | UnrecognizedRequest
+)
 
 # Names of the messages in errors and in the CLI's JSON (``message`` key).
 MESSAGE_NAMES = {
@@ -407,18 +428,11 @@ def decode_frame(buf: bytes, version: Version) -> FrameOfData:
     return frame
 
 
-#: Motive's tick counters (uint64 on the wire) are QueryPerformanceCounter values: far below 2**63
-#: on any real host. A larger value is a forged or corrupted frame; it would overflow every
-#: signed 64-bit clock computation downstream, so the frame is malformed.
-_TICK_FIELDS = ("mid_exposure_ticks", "data_received_ticks", "transmit_ticks")
-_TICK_LIMIT = 1 << 63
-
-
 def _checked_suffix(L, values: tuple, offset: int) -> list[tuple[str, object]]:
     """The suffix's ``(field, value)`` pairs; :class:`NatNetDecodeError` for a value out of range."""
     pairs = list(zip(L.suffix_fields, values))
     for name, value in pairs:
-        if name in _TICK_FIELDS and value >= _TICK_LIMIT:
+        if name in TICK_FIELDS and value >= TICK_LIMIT:
             raise NatNetDecodeError("frame", name, offset, f"{value} is out of range for a tick counter (>= 2**63)")
     return pairs
 
@@ -429,190 +443,6 @@ def _widen_markers(raw: np.ndarray) -> np.ndarray:
     for name in raw.dtype.names:
         records[name] = raw[name]
     return records
-
-
-# --------------------------------------------------------------------------- many frames at once
-
-_BULK_MAX_ITEMS = 64  # items of a section walked in lockstep; a frame with more is left to decode_frame
-_BULK_MAX_NAME = 256  # bytes searched for a marker set name's NUL; a longer name is left to decode_frame
-_AR4 = np.arange(4)
-
-
-@dataclass(eq=False)
-class FrameIndex:
-    """Where the skeletons and labeled markers of many frame datagrams are: :func:`index_frames`.
-
-    Per datagram (n,): ``ok`` (located; the others need :func:`decode`), ``frame_number``,
-    ``skeleton_count``, ``markers_at`` and ``marker_count`` (``LABELED_MARKER_DTYPE``
-    records); per datagram and skeleton slot (n, K): ``skeleton_id``, ``bones_at`` and
-    ``bone_count`` (``RIGID_BODY_DTYPE`` records). Positions are offsets into the buffer
-    given; values of datagrams that are not ``ok`` mean nothing.
-    """
-
-    ok: np.ndarray
-    frame_number: np.ndarray
-    skeleton_count: np.ndarray
-    skeleton_id: np.ndarray
-    bones_at: np.ndarray
-    bone_count: np.ndarray
-    markers_at: np.ndarray
-    marker_count: np.ndarray
-
-
-def index_frames(buf: np.ndarray, starts: np.ndarray, stops: np.ndarray, version: "Version | str") -> FrameIndex:
-    """Locate the skeletons and labeled markers of many NAT_FRAMEOFDATA datagrams at once (numpy).
-
-    ::
-
-        idx = index_frames(np.frombuffer(mm, np.uint8), starts, stops, "4.1")
-        bones = np.frombuffer(mm, RIGID_BODY_DTYPE, idx.bone_count[i, 0], idx.bones_at[i, 0])  # if idx.ok[i]
-
-    ``buf`` is a uint8 array holding the datagrams (header included) at ``[starts, stops)``.
-    The walk is :func:`decode_frame`'s, section by section, for all datagrams in lockstep, with
-    the same checks, so that for a datagram marked ``ok`` :func:`decode` would succeed and give
-    these frame numbers, skeleton ids and the records at these places. A datagram is not ``ok``
-    when any check fails *or* when it holds what this walk does not follow (a version before
-    3.0, force plate or device data, more than 64 items in a section, a marker set name over
-    256 bytes): decode those one by one, which says which are malformed and why.
-    """
-    L = layout_for(as_version(version))
-    starts = np.asarray(starts, np.int64)
-    stops = np.asarray(stops, np.int64)
-    n = starts.size
-    K = 0
-    zeros = np.zeros(n, np.int64)
-
-    def i32(pos: np.ndarray, ok: np.ndarray) -> np.ndarray:
-        p = np.where(ok, pos, 0)  # every read of an ok datagram is inside it; others read the buffer's start
-        return buf[p[:, None] + _AR4].view("<i4").ravel().astype(np.int64) if n else zeros
-
-    ok = np.ones(n, bool) if not L.rigid_body_markers else np.zeros(n, bool)
-    ok &= stops - starts >= HEADER_SIZE + 4
-    s = np.where(ok, starts, 0)
-    ok &= (buf[s] == MessageId.FRAME_OF_DATA) & (buf[s + 1] == 0)
-    length = buf[s + 2].astype(np.int64) | (buf[s + 3].astype(np.int64) << 8)
-    ok &= (length >= 4) & (length <= stops - starts - HEADER_SIZE)
-    end = starts + HEADER_SIZE + length
-    frame_number = i32(starts + HEADER_SIZE, ok)
-    pos = starts + HEADER_SIZE + 4
-    sizes = L.section_sizes
-
-    def head(pos: np.ndarray, item: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        nonlocal ok
-        if sizes:
-            ok &= end - pos >= 8
-            count, size = i32(pos, ok), i32(pos + 4, ok)
-            ok &= (size >= 0) & (size <= end - pos - 8)
-            items, section_end = pos + 8, pos + 8 + size
-        else:
-            ok &= end - pos >= 4
-            count = i32(pos, ok)
-            items, section_end = pos + 4, end
-        ok &= (count >= 0) & (count * item <= section_end - items)
-        return count, items, section_end
-
-    def records_in(p: np.ndarray, section_end: np.ndarray, act: np.ndarray, itemsize: int) -> tuple[np.ndarray, np.ndarray]:
-        """_records_in for the active datagrams: (count, items position); failures clear ``ok``."""
-        nonlocal ok
-        ok &= ~act | (section_end - p >= 4)
-        act = act & ok
-        m = i32(p, act)
-        ok &= ~act | ((m >= 0) & (m * itemsize <= section_end - p - 4))
-        return m, p + 4
-
-    def lockstep(count: np.ndarray) -> int:
-        nonlocal ok
-        ok &= count <= _BULK_MAX_ITEMS
-        return int(count[ok].max()) if ok.any() else 0
-
-    # marker sets: a name, then positions
-    count, p, section_end = head(pos, 5)
-    for k in range(lockstep(count)):
-        act = ok & (count > k)
-        nul = _find_nul(buf, p, section_end, act)
-        ok &= ~act | (nul >= 0)
-        act &= ok
-        m, items = records_in(nul + 1, section_end, act, 12)
-        p = np.where(act & ok, items + 12 * m, p)
-    pos = section_end if sizes else p
-    # legacy (unlabeled) markers, then rigid bodies (3.0+: fixed-size records)
-    for item in (12, 38):
-        count, items, section_end = head(pos, item)
-        pos = section_end if sizes else items + item * count
-    skeleton_count = zeros
-    skeleton_id = bones_at = bone_count = np.zeros((n, 0), np.int64)
-    if L.skeletons:
-        skeleton_count, p, section_end = head(pos, 8)
-        K = lockstep(skeleton_count)
-        skeleton_id, bones_at, bone_count = (np.zeros((n, K), np.int64) for _ in range(3))
-        for k in range(K):
-            act = ok & (skeleton_count > k)
-            ok &= ~act | (section_end - p >= 4)
-            act &= ok
-            skeleton_id[:, k] = i32(p, act)
-            m, items = records_in(p + 4, section_end, act, 38)
-            act &= ok
-            bones_at[:, k], bone_count[:, k] = items, m
-            p = np.where(act, items + 38 * m, p)
-        pos = section_end if sizes else p
-    if L.assets:
-        count, p, section_end = head(pos, 12)
-        for k in range(lockstep(count)):
-            act = ok & (count > k)
-            ok &= ~act | (section_end - p >= 4)
-            act &= ok
-            m, items = records_in(p + 4, section_end, act, 38)
-            act &= ok
-            p = np.where(act, items + 38 * m, p)
-            m, items = records_in(p, section_end, act, LABELED_MARKER_DTYPE.itemsize)
-            act &= ok
-            p = np.where(act, items + LABELED_MARKER_DTYPE.itemsize * m, p)
-        pos = section_end
-    marker_count, markers_at = zeros, zeros
-    if L.labeled_markers:
-        item = L.labeled_marker_dtype.itemsize
-        marker_count, markers_at, section_end = head(pos, item)
-        pos = section_end if sizes else markers_at + item * marker_count
-    for present in (L.force_plates, L.devices):
-        if present:
-            count, items, section_end = head(pos, 8)
-            ok &= count == 0  # analog data: left to decode_frame
-            pos = section_end if sizes else items
-    tail = L.suffix.size + 4
-    left = end - pos
-    ok &= (left == tail) | (sizes & (left > tail))
-    for offset in _tick_offsets(L):  # the tick counters' high bytes: >= 2**63 is malformed, as decode_frame says
-        at = np.where(ok, end - tail + offset + 7, 0)
-        ok &= buf[at] < 0x80
-    return FrameIndex(ok, frame_number, skeleton_count, skeleton_id, bones_at, bone_count, markers_at, marker_count)
-
-
-def _tick_offsets(L) -> list[int]:
-    """Byte offsets of the tick counters in the version's frame suffix."""
-    out, at = [], 0
-    for name, code in zip(L.suffix_fields, L.suffix.format.lstrip("<")):
-        if name in _TICK_FIELDS:
-            out.append(at)
-        at += struct.calcsize("<" + code)
-    return out
-
-
-def _find_nul(buf: np.ndarray, pos: np.ndarray, stop: np.ndarray, act: np.ndarray) -> np.ndarray:
-    """Per active datagram, the first NUL in ``buf[pos:stop]`` within _BULK_MAX_NAME bytes, else -1."""
-    out = np.full(pos.size, -1, np.int64)
-    idx = np.flatnonzero(act)
-    cur, lim = pos[idx], stop[idx]
-    for _ in range(_BULK_MAX_NAME):
-        inside = cur < lim
-        if not inside.all():
-            idx, cur, lim = idx[inside], cur[inside], lim[inside]
-        if not idx.size:
-            break
-        zero = buf[cur] == 0
-        out[idx[zero]] = cur[zero]
-        more = ~zero
-        idx, cur, lim = idx[more], cur[more] + 1, lim[more]
-    return out
 
 
 # --------------------------------------------------------------------------- model definitions
@@ -786,7 +616,7 @@ _VERSIONED = {
 }
 
 
-def decode(data: bytes, version: "Version | str | None" = None):
+def decode(data: bytes, version: "Version | str | None" = None) -> Message:
     """Decode one datagram (header + payload) into its message object.
 
     ``version`` is the stream's NatNet version; frames and model definitions

@@ -26,11 +26,15 @@ import struct
 import numpy as np
 
 from .errors import NatNetEncodeError
+from .frames import (
+    AnalogData,
+    FrameOfData,
+    RigidBodies,
+)
 from .layout import Layout, as_version, layout_for
 from .messages import (
     LABELED_MARKER_DTYPE,
     RIGID_BODY_DTYPE,
-    AnalogData,
     AssetDescription,
     CameraDescription,
     Connect,
@@ -38,20 +42,18 @@ from .messages import (
     DeviceDescription,
     EchoRequest,
     EchoResponse,
+    EmptyMessage,
     ForcePlateDescription,
-    FrameOfData,
     MarkerSetDescription,
     MessageString,
     ModelDefinitions,
     Request,
     Response,
-    RigidBodies,
     RigidBodyDescription,
     ServerInfo,
     SkeletonDescription,
     UnknownDescription,
     UnrecognizedRequest,
-    _Empty,
 )
 from .version import Version
 
@@ -346,7 +348,7 @@ def encode_payload(message, version: "Version | str | None" = None) -> bytes:
         return struct.pack("<Q", message.timestamp)
     if isinstance(message, EchoResponse):
         return struct.pack("<QQ", message.request_timestamp, message.received_ticks)
-    if isinstance(message, _Empty):
+    if isinstance(message, EmptyMessage):
         return bytes(message.padding)
     raise NatNetEncodeError(f"not a NatNet message: {type(message).__name__}")
 

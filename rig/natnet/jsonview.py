@@ -20,6 +20,11 @@ from typing import Any
 import numpy as np
 
 from .decode import MESSAGE_NAMES
+from .frames import (
+    FrameOfData,
+    LabeledMarkers,
+    RigidBodies,
+)
 from .messages import (
     AssetDescription,
     CameraDescription,
@@ -29,14 +34,11 @@ from .messages import (
     EchoRequest,
     EchoResponse,
     ForcePlateDescription,
-    FrameOfData,
-    LabeledMarkers,
     MarkerSetDescription,
     MessageString,
     ModelDefinitions,
     Request,
     Response,
-    RigidBodies,
     RigidBodyDescription,
     ServerInfo,
     SkeletonDescription,

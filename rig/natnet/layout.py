@@ -120,3 +120,20 @@ def as_version(version: "Version | str | tuple[int, ...]") -> Version:
     if isinstance(version, str):
         return Version.parse(version)
     return Version(*version)
+
+
+#: Motive's tick counters (uint64 on the wire) are QueryPerformanceCounter values: far below 2**63
+#: on any real host. A larger value is a forged or corrupted frame; it would overflow every
+#: signed 64-bit clock computation downstream, so the frame is malformed.
+TICK_FIELDS = ("mid_exposure_ticks", "data_received_ticks", "transmit_ticks")
+TICK_LIMIT = 1 << 63
+
+
+def tick_offsets(L: Layout) -> list[int]:
+    """Byte offsets of the tick counters in the version's frame suffix."""
+    out, at = [], 0
+    for name, code in zip(L.suffix_fields, L.suffix.format.lstrip("<")):
+        if name in TICK_FIELDS:
+            out.append(at)
+        at += struct.calcsize("<" + code)
+    return out

@@ -65,7 +65,8 @@ from typing import Any, Callable
 from rig.natnet.decode import HEADER
 from rig.natnet.encode import encode
 from rig.natnet.errors import NatNetDecodeError
-from rig.natnet.messages import FrameOfData, MessageId, ServerInfo
+from rig.natnet.frames import FrameOfData
+from rig.natnet.messages import MessageId, ServerInfo
 from rig.natnet.version import Version
 from rig.store.records import RecordWriter
 from rig.take.motion import MODELDEF, MOTION, PACKETS, STREAM, finalize_motion
@@ -79,7 +80,7 @@ RECORD_KIND = "natnet"
 FLUSH_INTERVAL = 0.5  # s: principle 4 allows at most 1 s of loss
 STATUS_INTERVAL = 0.25  # s: status at 4 Hz (the bus asks 2-5 Hz)
 # Frame numbers that fall by more than this contradict the stream (a restart once the next
-# frames confirm it: rig.natnet.client.FrameSequence); smaller steps back are datagrams the
+# frames confirm it: rig.natnet.sequence.FrameSequence); smaller steps back are datagrams the
 # network reordered. Same rule as the client's.
 REORDER_WINDOW = 16
 
@@ -524,7 +525,7 @@ class MocapRecorder:
 
         ``state`` is ``idle``, ``recording`` or ``failed`` (a take is open but writing stopped
         on ``error``); ``motive_recording`` is the newest frame's "Motive is recording" flag
-        (:attr:`rig.natnet.messages.FrameOfData.recording`), ``None`` before the first frame and
+        (:attr:`rig.natnet.frames.FrameOfData.recording`), ``None`` before the first frame and
         for streams without the suffix ``params`` field (NatNet < 2.6).
         """
         c = self.client.stats

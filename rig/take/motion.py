@@ -13,7 +13,7 @@ on disk"), so a decoder fix can re-decode any old take.
 Speed (a 20-minute two-performer take is 108,000 datagrams, 1.2 GB): ``packets.rec`` is read
 once (:func:`scan_mocap` → :func:`rig.store.records.scan_records`: records located and
 CRC-checked in one loop, the file kept mapped, no payload copies); the frames are walked in
-bulk (:func:`rig.natnet.decode.index_frames`) and the bone and marker records copied straight
+bulk (:func:`rig.natnet.frame_index.index_frames`) and the bone and marker records copied straight
 from the mapping into the arrays, a few thousand frames at a time; any datagram the bulk walk
 does not vouch for goes through :func:`rig.natnet.decode.decode` as before, which alone says
 what is malformed and why. ``motion.npz`` has np.savez's very bytes; finalize streams it
@@ -49,7 +49,8 @@ import numpy as np
 
 from rig.natnet.decode import HEADER, decode
 from rig.natnet.errors import NatNetDecodeError
-from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, FrameOfData, _split_id, MessageId, ModelDefinitions, RigidBodyParams
+from rig.natnet.frames import FrameOfData
+from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, MessageId, ModelDefinitions, RigidBodyParams, split_id
 from rig.natnet.version import SUPPORTED, Version
 from rig.store.records import RecordFileError, RecordReader
 
@@ -511,7 +512,7 @@ def _finalize_motion_per_record(directory: str | os.PathLike[str], segments: Seq
 
 
 def frame_runs(frame_number: np.ndarray, recv_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """The client's rule (:class:`rig.natnet.client.FrameSequence`) over a take's frames in arrival order.
+    """The client's rule (:class:`rig.natnet.sequence.FrameSequence`) over a take's frames in arrival order.
 
     Returns ``(run, keep, starts)``: each frame's run (server restarts confirmed by the frames
     that follow), whether it is in sequence (``False``: a frame whose number contradicted the
@@ -519,7 +520,7 @@ def frame_runs(frame_number: np.ndarray, recv_ns: np.ndarray) -> tuple[np.ndarra
     the take ended), and the index of each run's first frame after the first. Vectorised
     when no frame contradicts the stream (the usual take), frame by frame otherwise.
     """
-    from rig.natnet.client import CONFIRMED, HELD, JUMP_SLACK_S, MAX_FRAME_RATE, FrameSequence
+    from rig.natnet.sequence import CONFIRMED, HELD, JUMP_SLACK_S, MAX_FRAME_RATE, FrameSequence
 
     fn = np.asarray(frame_number, np.int64)
     n = fn.size
@@ -688,7 +689,7 @@ class _NpzWriter:
 # ---------------------------------------------------------------------------- the one-pass path
 #
 # finalize reads packets.rec once (rig.store.records.scan_records: every record located and
-# CRC-checked without copying payloads), walks the frames in bulk (rig.natnet.decode.index_frames)
+# CRC-checked without copying payloads), walks the frames in bulk (rig.natnet.frame_index.index_frames)
 # and copies the bone and marker records straight from the mapped file into the arrays. A datagram
 # the bulk walk does not vouch for goes through decode() one by one, as before, so what is
 # malformed, and why, is decided by the decoder alone. The same scan gives the mocap timing log.
@@ -894,7 +895,7 @@ class _Decoded:
 
 def _decode_segment(directory: Path, seg: _ScannedSegment, malformed: list) -> dict:
     """Decode one segment's frame datagrams: fast (bulk walk) where it vouches, decode() for the rest."""
-    from rig.natnet.decode import index_frames
+    from rig.natnet.frame_index import index_frames
 
     n = len(seg)
     where = seg.name + PACKETS
@@ -1143,7 +1144,7 @@ def _motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[st
         entries = np.flatnonzero(e_sid == sid)
         first = bone_rows(np.array([j0]), int(e_n[j0]))
         wire_ids = first["id"].copy()
-        bone_ids = _split_id(first["id"])[1].astype(np.int32)
+        bone_ids = split_id(first["id"])[1].astype(np.int32)
         B = len(wire_ids)
         d = None
         for m in np.unique(model_at[e_frame[entries]]).tolist():
