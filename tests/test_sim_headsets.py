@@ -12,7 +12,8 @@ import pytest
 from jack_helpers import jack_system_device, portaudio_on
 
 from rig.sim.conversation import Conversation
-from rig.sim.headsets import BlockTruth, DropPolicy, HeadsetSignal
+from rig.sim.audio_blocks import BlockTruth, DropPolicy
+from rig.sim.headsets import HeadsetSignal
 from rig.sim.inproc_audio import InProcessInputStream
 from rig.sim.timeline import HostClock, Timeline
 

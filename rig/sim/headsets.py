@@ -81,27 +81,26 @@ position whatever the request).
 The backends that play this signal live next door:
 :class:`rig.sim.inproc_audio.InProcessInputStream` (sounddevice's callback
 contract, in-process) and :class:`rig.sim.jack_backend.JackHeadsets` (a real
-JACK client). Both record a :class:`BlockTruth` per block and share the
-dropped-block fault of :class:`DropPolicy`.
+JACK client). Both record a :class:`~rig.sim.audio_blocks.BlockTruth` per block and share
+the dropped-block fault of :class:`~rig.sim.audio_blocks.DropPolicy`.
 """
 
 from __future__ import annotations
 
-import collections
 import math
 import threading
 import zlib
-from collections.abc import Collection, Iterable
-from dataclasses import dataclass
+from collections.abc import Collection
 
 import numpy as np
 
 from rig.sim.activities import Activities, ClapEvent, Monologue
 from rig.sim.conversation import Conversation
+from rig.sim.counter_random import gaussian, stream_key, uniform
 from rig.sim.ltc import LtcSignal, default_rate
 from rig.sim.timeline import Timeline
 
-__all__ = ["HeadsetSignal", "BlockTruth", "DropPolicy", "CHANNEL_KINDS", "SPEED_OF_SOUND"]
+__all__ = ["HeadsetSignal", "CHANNEL_KINDS", "SPEED_OF_SOUND"]
 
 CHANNEL_KINDS = ("headset1", "headset2", "sync", "ltc", "silence")
 SPEED_OF_SOUND = 343.0  # m/s
@@ -128,116 +127,6 @@ _VOWELS = np.array(
 _BANDWIDTHS = np.array([80.0, 100.0, 150.0, 250.0])
 CLAP_DECAY_S = 0.0007  # a clap's noise burst decays with this time constant
 CLAP_LENGTH_S = 0.005  # and is cut after this long (e^-7)
-
-
-# ---------------------------------------------------------------------- counter-based randomness
-
-
-def _mix64(x: np.ndarray) -> np.ndarray:
-    """splitmix64's finaliser: a bijective avalanche of uint64 values (wraps mod 2**64)."""
-    x = x + np.uint64(0x9E3779B97F4A7C15)
-    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return x ^ (x >> np.uint64(31))
-
-
-def _key(*parts: int) -> np.uint64:
-    k = np.zeros(1, np.uint64)
-    for p in parts:
-        k = _mix64(k ^ np.array([p & 0xFFFFFFFFFFFFFFFF], np.uint64))
-    return k[0]
-
-
-def _uniform(key: np.uint64, counter: np.ndarray) -> np.ndarray:
-    """Uniform (0, 1) values, a pure function of (key, counter)."""
-    x = _mix64(counter.astype(np.int64).view(np.uint64) ^ key)
-    return ((x >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / 9007199254740992.0)
-
-
-def _gaussian(key: np.uint64, counter: np.ndarray) -> np.ndarray:
-    """Standard normal values, a pure function of (key, counter) (Box–Muller)."""
-    u1 = _uniform(key, counter)
-    u2 = _uniform(key ^ np.uint64(0x5851F42D4C957F2D), counter)
-    return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
-
-
-# ---------------------------------------------------------------------- faults and ground truth
-
-
-@dataclass(frozen=True, slots=True)
-class BlockTruth:
-    """What really happened to one block of the audio timeline (ground truth).
-
-    ``block`` counts blocks of the timeline from the stream's start; ``first_sample``
-    is the signal's (ADC's) sample index of the block's first sample and
-    ``genlock_time`` its genlock time; ``dropped`` blocks never reached the
-    recorder. ``device_frame`` is the device's own frame counter where the block
-    was (or would have been) delivered (JACK's frame time; ``None`` in-process) and
-    ``host_ns`` the master clock's host time (``time.perf_counter_ns`` domain) of
-    the first sample. ``fingerprint`` is the first :data:`FINGERPRINT_SAMPLES` samples of
-    the first channel as played (``None`` for a dropped block): a judge finds every block
-    in a recording by its content, without the recorder's own logs.
-    """
-
-    block: int
-    first_sample: int
-    frames: int
-    genlock_time: float
-    dropped: bool
-    host_ns: int | None = None
-    device_frame: int | None = None
-    fingerprint: tuple[float, ...] | None = None
-
-
-#: How many samples of a played block its :class:`BlockTruth` keeps to be found again by content.
-FINGERPRINT_SAMPLES = 16
-
-
-def fingerprint(data: np.ndarray) -> tuple[float, ...]:
-    """The fingerprint of a played block ``(frames, channels)``: its first samples of channel 0."""
-    return tuple(float(v) for v in data[:FINGERPRINT_SAMPLES, 0])
-
-
-class DropPolicy:
-    """Which blocks an emulated overflow loses: block indices, a probability, or the blocks holding given samples.
-
-    ``DropPolicy({3, 10})`` drops blocks 3 and 10; ``DropPolicy(0.01, seed=5)`` drops each
-    block with probability 1 %, decided by a hash of (seed, block) so the choice does not
-    depend on timing or on the order of questions; ``at_samples`` drops the block that
-    holds each of those (signal) sample indices — what ``drop_at`` (genlock seconds)
-    of the backends becomes. ``add(b)`` schedules one more block.
-    """
-
-    def __init__(self, drop_blocks: Collection[int] | float | None = None, seed: int = 0, at_samples: Iterable[float] = ()):
-        self._blocks: set[int] = set()
-        self._p = 0.0
-        if drop_blocks is None:
-            pass
-        elif isinstance(drop_blocks, float | int) and not isinstance(drop_blocks, bool):
-            if not 0.0 <= float(drop_blocks) <= 1.0:
-                raise ValueError(f"a drop probability must be in [0, 1], got {drop_blocks!r}")
-            self._p = float(drop_blocks)
-        else:
-            self._blocks = {int(b) for b in drop_blocks}
-        self._at = collections.deque(sorted(int(math.floor(s)) for s in at_samples))
-        self._key = _key(0xD40B, seed)
-
-    def add(self, block: int) -> None:
-        self._blocks.add(int(block))
-
-    def __call__(self, block: int, first_sample: int | None = None, frames: int = 0) -> bool:
-        """Whether ``block`` (holding samples ``first_sample …`` + ``frames``) is lost. Call once per block, in order."""
-        hit = block in self._blocks
-        if self._at and first_sample is not None:
-            end = first_sample + frames
-            while self._at and self._at[0] < end:  # times already past when the stream started are skipped
-                hit |= self._at.popleft() >= first_sample
-        if hit or self._p <= 0.0:
-            return hit
-        return bool(_uniform(self._key, np.array([block]))[0] < self._p)
-
-    def __repr__(self) -> str:
-        return f"DropPolicy(blocks={sorted(self._blocks)}, p={self._p}, at_samples={list(self._at)})"
 
 
 # ---------------------------------------------------------------------- the signal
@@ -321,7 +210,7 @@ class HeadsetSignal:
         # the caller may render at once.
         self._lock = threading.Lock()
         self._segments: dict[int, tuple[int, tuple[np.ndarray, ...]]] = {}
-        self._breath_keys = (_key(self.seed, 0xB4, 0), _key(self.seed, 0xB4, 1))
+        self._breath_keys = (stream_key(self.seed, 0xB4, 0), stream_key(self.seed, 0xB4, 1))
         self._noise_keys: dict[str, np.uint64] = {}
         self.activities = activities
         self.dead_mics = frozenset(int(m) for m in dead_mics)
@@ -461,9 +350,9 @@ class HeadsetSignal:
         f0b = np.array([v.f0_end for v in segs], float)
         # Per-segment colour keyed by the segment's start time, so it never depends on indexing.
         tag = np.round(start * 1e6).astype(np.int64)
-        phase0 = 2.0 * np.pi * _uniform(_key(self.seed, 0xF0, slot), tag)
-        vowel = np.minimum((_uniform(_key(self.seed, 0xA0, slot), tag) * len(_VOWELS)).astype(np.int64), len(_VOWELS) - 1)
-        jitter = 1.0 + 0.08 * (_uniform(_key(self.seed, 0xB0, slot), tag) - 0.5)
+        phase0 = 2.0 * np.pi * uniform(stream_key(self.seed, 0xF0, slot), tag)
+        vowel = np.minimum((uniform(stream_key(self.seed, 0xA0, slot), tag) * len(_VOWELS)).astype(np.int64), len(_VOWELS) - 1)
+        jitter = 1.0 + 0.08 * (uniform(stream_key(self.seed, 0xB0, slot), tag) - 0.5)
         formants = _VOWELS[vowel] * (self._formant_scale[speaker] * jitter)[:, None]
         arrays = (start, end, f0a, f0b, phase0, formants)
         self._segments[slot] = (len(conv.voiced), arrays)
@@ -503,7 +392,7 @@ class HeadsetSignal:
         if not len(tiles):
             return out
         # Breath noise: a first-difference (tilted) Gaussian noise; the filter needs one sample before.
-        noise = _gaussian(breath_key, np.arange(a - 1, b, dtype=np.int64))
+        noise = gaussian(breath_key, np.arange(a - 1, b, dtype=np.int64))
         breath = noise[1:] - 0.9 * noise[:-1]
         per_chunk = _CHUNK // _GRID
         out2 = out.reshape(-1, _GRID)
@@ -563,8 +452,8 @@ class HeadsetSignal:
     def _noise_grid(self, name: str, a: int, b: int, rms: float | None = None) -> np.ndarray:
         key = self._noise_keys.get(name)
         if key is None:
-            key = self._noise_keys[name] = _key(self.seed, 0x4E, zlib.crc32(name.encode()))
-        return (self._noise_rms if rms is None else rms) * _gaussian(key, np.arange(a, b, dtype=np.int64))
+            key = self._noise_keys[name] = stream_key(self.seed, 0x4E, zlib.crc32(name.encode()))
+        return (self._noise_rms if rms is None else rms) * gaussian(key, np.arange(a, b, dtype=np.int64))
 
     # ------------------------------------------------------------------ claps
 
@@ -596,9 +485,9 @@ class HeadsetSignal:
         arrival = self.clap_arrival_sample(clap, mic)
         n0 = math.ceil(arrival)
         n = np.arange(n0, n0 + int(math.ceil(CLAP_LENGTH_S * rate)), dtype=np.int64)
-        key = _key(self.seed, 0xC1A9, clap.performer, int(round(clap.T * 1e6)), mic)
-        sign = np.where(_uniform(key, n) < 0.5, -1.0, 1.0)
-        magnitude = 0.5 + 0.5 * _uniform(key ^ np.uint64(0x3C6EF372FE94F82B), n)
+        key = stream_key(self.seed, 0xC1A9, clap.performer, int(round(clap.T * 1e6)), mic)
+        sign = np.where(uniform(key, n) < 0.5, -1.0, 1.0)
+        magnitude = 0.5 + 0.5 * uniform(key ^ np.uint64(0x3C6EF372FE94F82B), n)
         peak = 10.0 ** (self.clap_dbfs_at_1m / 20.0) / max(clap.mic_distance[mic], 0.05)
         burst = peak * np.exp(-(n - arrival) / (CLAP_DECAY_S * rate)) * sign * magnitude
         if len(self._bursts) > 256:
@@ -651,16 +540,3 @@ def _floor_grid(n: int) -> int:
 
 def _ceil_grid(n: int) -> int:
     return -((-n) // _GRID) * _GRID
-
-
-def __getattr__(name: str):
-    # The backends import this module; re-export them lazily for `from rig.sim.headsets import ...`.
-    if name == "InProcessInputStream":
-        from rig.sim.inproc_audio import InProcessInputStream
-
-        return InProcessInputStream
-    if name in ("JackServer", "JackHeadsets", "JackClock"):
-        from rig.sim import jack_backend
-
-        return getattr(jack_backend, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

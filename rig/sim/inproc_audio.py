@@ -27,11 +27,11 @@ JACK host APIs use on Linux is CLOCK_MONOTONIC too, but treat the origin as
 unspecified, as PortAudio's docs say. ``outputBufferDacTime`` is 0 (input only).
 
 Faults: ``drop_blocks`` (a set of block indices or a probability, with ``seed``)
-and ``drop_at`` (genlock times; see :class:`~rig.sim.headsets.DropPolicy`) lose whole blocks as an overflow
+and ``drop_at`` (genlock times; see :class:`~rig.sim.audio_blocks.DropPolicy`) lose whole blocks as an overflow
 does: the block is never delivered and the next callback's ``status`` has
 ``input_overflow`` set. A callback that falls more than ``max_lag`` seconds
 behind the clock overflows for real in the same way. Every block — delivered or
-not — is recorded in :attr:`truth` (:class:`~rig.sim.headsets.BlockTruth`).
+not — is recorded in :attr:`truth` (:class:`~rig.sim.audio_blocks.BlockTruth`).
 """
 
 from __future__ import annotations
@@ -45,8 +45,9 @@ from dataclasses import dataclass
 import numpy as np
 import sounddevice as sd
 
+from rig.sim.audio_blocks import BlockTruth, DropPolicy
 from rig.sim.conversation import Conversation
-from rig.sim.headsets import BlockTruth, DropPolicy, HeadsetSignal
+from rig.sim.headsets import HeadsetSignal
 from rig.sim.records import Records
 from rig.sim.timeline import HostClock, MasterClock, Timeline
 

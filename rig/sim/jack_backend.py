@@ -9,10 +9,9 @@ only the device is different::
     ...         # sounddevice.InputStream(device=<'system' on the JACK host API>, channels=3, ...)
     ...         headsets.wait_connected(timeout=5)
 
-:class:`JackServer` runs ``jackd -n NAME -d dummy -r RATE -p PERIOD -C 8 -P 2``:
-no audio hardware, the period paced by the host's clock. The dummy driver's
-capture ports ``system:capture_1..C`` carry silence; PortAudio's JACK host API
-shows them as one device ``system`` with ``C`` input channels.
+:class:`~rig.sim.jack_server.JackServer` (:mod:`rig.sim.jack_server`) runs ``jackd`` with the
+dummy driver: no audio hardware, the period paced by the host's clock; PortAudio's JACK
+host API shows its capture ports as one device ``system``.
 
 :class:`JackHeadsets` is a JACK client ``rig-sim-headsets`` with one output
 port per signal channel (``rig-sim-headsets:headset1``, ``:headset2``,
@@ -53,7 +52,7 @@ reaches the callback as ``input_overflow | output_underflow``.
 
 Faults. ``drop_blocks`` (indices of period-sized blocks of the timeline from the
 first cycle, or a probability) and ``drop_at`` (genlock seconds; see
-:class:`~rig.sim.headsets.DropPolicy`)
+:class:`~rig.sim.audio_blocks.DropPolicy`)
 emulates an input overflow by skipping a block of the timeline: the ports carry
 block ``b + 1`` where block ``b`` should be, so the recorder loses ``period``
 samples. PortAudio cannot know this and reports **no** ``input_overflow`` flag:
@@ -67,14 +66,10 @@ import bisect
 import ctypes
 import ctypes.util
 import fnmatch
-import itertools
 import logging
 import os
 import queue
 import re
-import shutil
-import subprocess
-import tempfile
 import threading
 import time
 from collections.abc import Callable, Collection, Sequence
@@ -82,167 +77,19 @@ from collections.abc import Callable, Collection, Sequence
 import jack
 import numpy as np
 
-from rig.sim.headsets import BlockTruth, DropPolicy, HeadsetSignal, fingerprint
+from rig.sim.audio_blocks import BlockTruth, DropPolicy, fingerprint
+from rig.sim.headsets import HeadsetSignal
+from rig.sim.jack_server import JackServer, JackServerError, quiet_jack_errors
 from rig.sim.records import Records
 
+# The server and the client that plays into it go together: both are importable from here.
 __all__ = ["JackServer", "JackHeadsets", "JackClock", "JackServerError"]
 
 log = logging.getLogger(__name__)
 
-_names = itertools.count()
 PREFETCH_INTERVAL_S = 0.5  # how often the helper thread generates the script ahead
 PREFETCH_AHEAD_S = 30.0  # and how far
 RENDER_AHEAD_BLOCKS = 3  # blocks the render thread keeps ready, so the process callback only copies
-
-
-class JackServerError(RuntimeError):
-    """jackd could not be started (the message carries its output) or the server is not there."""
-
-
-def _quiet_jack_errors():
-    """Route libjack's stderr chatter (e.g. "Cannot connect to server socket" while polling) to the log."""
-    jack.set_error_function(lambda msg: log.debug("libjack: %s", msg))
-    jack.set_info_function(lambda msg: log.debug("libjack: %s", msg))
-
-
-def _client_or_none(server: str, name: str = "rig-probe") -> jack.Client | None:
-    try:
-        return jack.Client(name, servername=server, no_start_server=True)
-    except jack.JackOpenError:
-        return None
-
-
-class JackServer:
-    """A JACK server with the dummy driver, started (and stopped) by the sim; a context manager.
-
-    ``name`` defaults to a fresh ``rig-sim-<pid>-<n>``. ``realtime=None`` tries
-    ``jackd -R`` first and falls back to ``--no-realtime`` if that server does not
-    come up; ``True``/``False`` forces one. ``capture_channels`` is how many inputs
-    the PortAudio device ``system`` will offer. :meth:`attach` uses a server that is
-    already running (and never stops it).
-    """
-
-    def __init__(
-        self,
-        name: str | None = None,
-        sample_rate: int = 48_000,
-        period: int = 256,
-        *,
-        capture_channels: int = 8,
-        playback_channels: int = 2,
-        realtime: bool | None = None,
-        jackd: str = "jackd",
-        start_timeout: float = 10.0,
-    ):
-        self.name = name or f"rig-sim-{os.getpid()}-{next(_names)}"
-        self.sample_rate = int(sample_rate)
-        self.period = int(period)
-        self.capture_channels = int(capture_channels)
-        self.playback_channels = int(playback_channels)
-        self.realtime = realtime
-        self.jackd = jackd
-        self.start_timeout = float(start_timeout)
-        self.owned = True
-        self.command: list[str] | None = None
-        self.output = ""  # what jackd printed (after stop, or after a failed start)
-        self._proc: subprocess.Popen | None = None
-        self._log = None
-
-    @classmethod
-    def attach(cls, name: str, timeout: float = 5.0) -> JackServer:
-        """A handle on the running server ``name``; :meth:`stop` leaves it running."""
-        server = cls(name)
-        server.owned = False
-        _quiet_jack_errors()
-        deadline = time.monotonic() + timeout
-        while (client := _client_or_none(name)) is None:
-            if time.monotonic() > deadline:
-                raise JackServerError(f"no JACK server named {name!r} is running")
-            time.sleep(0.05)
-        server.sample_rate, server.period = client.samplerate, client.blocksize
-        server.capture_channels = len(client.get_ports(is_physical=True, is_output=True, is_audio=True))
-        server.playback_channels = len(client.get_ports(is_physical=True, is_input=True, is_audio=True))
-        client.close()
-        return server
-
-    @property
-    def pid(self) -> int | None:
-        return self._proc.pid if self._proc is not None else None
-
-    @property
-    def running(self) -> bool:
-        if not self.owned:
-            return True
-        return self._proc is not None and self._proc.poll() is None
-
-    def start(self) -> JackServer:
-        if not self.owned or self.running:
-            return self
-        if shutil.which(self.jackd) is None:
-            raise JackServerError(f"{self.jackd!r} is not installed (apt-get install jackd2)")
-        attempts = [True, False] if self.realtime is None else [bool(self.realtime)]
-        outputs = []
-        for rt in attempts:
-            if self._launch(rt):
-                return self
-            outputs.append(self.output)
-        raise JackServerError(f"jackd -n {self.name} did not start:\n" + "\n---\n".join(outputs))
-
-    def _launch(self, realtime: bool) -> bool:
-        self.command = [self.jackd, "-n", self.name, "-R" if realtime else "-r", "-d", "dummy",
-                        "-r", str(self.sample_rate), "-p", str(self.period),
-                        "-C", str(self.capture_channels), "-P", str(self.playback_channels)]  # fmt: skip
-        self._log = tempfile.TemporaryFile("w+")
-        env = dict(os.environ, JACK_NO_AUDIO_RESERVATION="1")
-        self._proc = subprocess.Popen(self.command, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
-        _quiet_jack_errors()
-        deadline = time.monotonic() + self.start_timeout
-        while time.monotonic() < deadline:
-            if self._proc.poll() is not None:
-                break
-            client = _client_or_none(self.name)
-            if client is not None:
-                client.close()
-                log.info("JACK server %r up (pid %d): %s", self.name, self._proc.pid, " ".join(self.command))
-                return True
-            time.sleep(0.02)
-        self._terminate()
-        return False
-
-    def output_so_far(self) -> str:
-        """What jackd has printed up to now (its xrun reports name the client that was late)."""
-        if self._log is None:
-            return self.output
-        return os.pread(self._log.fileno(), 1 << 24, 0).decode("utf-8", "replace")
-
-    def stop(self, timeout: float = 5.0) -> None:
-        if self.owned:
-            self._terminate(timeout)
-
-    def _terminate(self, timeout: float = 5.0) -> None:
-        proc, self._proc = self._proc, None
-        if proc is not None and proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                log.warning("jackd %r ignored SIGTERM; killing it", self.name)
-                proc.kill()
-                proc.wait()
-        if self._log is not None:
-            self._log.seek(0)
-            self.output = self._log.read()
-            self._log.close()
-            self._log = None
-
-    def __enter__(self) -> JackServer:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-    def __repr__(self) -> str:
-        return f"JackServer(name={self.name!r}, sample_rate={self.sample_rate}, period={self.period}, running={self.running})"
 
 
 # ---------------------------------------------------------------------- libjack calls JACK-Client lacks
@@ -405,7 +252,7 @@ class JackHeadsets:
         self._stalls = sorted(signal.timeline.sample_at(float(t)) for t in stall_at)
         self._libjack = _LibJack()
         self._ptr = 0
-        _quiet_jack_errors()
+        quiet_jack_errors()
         try:
             self.client = jack.Client(client_name, servername=server_name, no_start_server=True)
         except jack.JackOpenError as exc:

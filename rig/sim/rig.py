@@ -284,14 +284,14 @@ class SimRig:
                                ltc=ltc)  # fmt: skip
         self.signal = signal
         if c.audio == "inproc":
-            from .headsets import InProcessInputStream
+            from .inproc_audio import InProcessInputStream
 
             clock = HostClock(c.sample_rate)
             self.audio_stream_factory = lambda **kw: InProcessInputStream(
                 signal=signal, clock=clock, drop_at=drop_times(self.plan, c.jack_period / c.sample_rate), seed=c.seed, **kw
             )
             return clock
-        from .headsets import JackHeadsets, JackServer
+        from .jack_backend import JackHeadsets, JackServer
 
         self.jack_server = JackServer(name=c.jack_server, sample_rate=c.sample_rate, period=c.jack_period,
                                       capture_channels=max(8, len(c.audio_channels))).start()
@@ -308,7 +308,7 @@ class SimRig:
 
     def _restart_jack(self, clock, signal) -> None:
         """The jack-restart fault: the server goes away at T and is back D seconds later; the genlock runs on."""
-        from .headsets import JackHeadsets, JackServer
+        from .jack_backend import JackHeadsets, JackServer
 
         c = self.config
         for T, D in sorted(self.plan.jack_restart):
