@@ -411,7 +411,13 @@ class NatNetClient:
     def _send_connect(self) -> None:
         self._last_connect_at = time.monotonic()
         bitstream = self._bitstream or Version(0)
-        self._send(encode(Connect(CLIENT_NAME, CLIENT_VERSION, CLIENT_NATNET_VERSION, ConnectForm.SENDER_OPTIONS, False, bitstream)))
+        self._send(
+            encode(
+                Connect(
+                    CLIENT_NAME, CLIENT_VERSION, CLIENT_NATNET_VERSION, ConnectForm.SENDER_OPTIONS, False, bitstream
+                )
+            )
+        )
 
     def _set_version(self, version: Version) -> None:
         with self._state_lock:
@@ -466,9 +472,16 @@ class NatNetClient:
     def _foreign(self, packet: Datagram) -> None:
         self.stats.foreign += 1
         if self.stats.foreign <= 10 or self.stats.foreign % 1000 == 0:
-            log.warning("datagram #%d of %d bytes from %s:%d, not from the server %s (commands :%d, frames :%s): dropped",
-                        self.stats.foreign, len(packet.data), packet.source[0], packet.source[1], self.server, self.command_port,
-                        self._frame_source_port or "any")  # fmt: skip
+            log.warning(
+                "datagram #%d of %d bytes from %s:%d, not from the server %s (commands :%d, frames :%s): dropped",
+                self.stats.foreign,
+                len(packet.data),
+                packet.source[0],
+                packet.source[1],
+                self.server,
+                self.command_port,
+                self._frame_source_port or "any",
+            )
 
     def _handle(self, packet: Datagram) -> None:
         if self.check_source and self._is_foreign(packet):
@@ -532,8 +545,11 @@ class NatNetClient:
             return  # held: the next frames say whether it starts a new sequence (FrameSequence)
         if tracker.restarted:
             tracker.restarted = False
-            log.warning("frame numbers started again at %d (confirmed by the next %d frames): the server restarted",
-                        tracker.sequence.confirmed[0], CONFIRM_FRAMES)  # fmt: skip
+            log.warning(
+                "frame numbers started again at %d (confirmed by the next %d frames): the server restarted",
+                tracker.sequence.confirmed[0],
+                CONFIRM_FRAMES,
+            )
             self._on_restart(reset_tracker=False)
         now = time.monotonic()
         self.stats.frames += accepted
@@ -569,8 +585,13 @@ class NatNetClient:
     def _on_server_info(self, info: ServerInfo) -> None:
         previous = self.server_info
         if previous is not None and not previous.same_server(info):
-            log.warning("server info changed (%s %s → %s %s): the server restarted",
-                        previous.app_name, previous.natnet_version, info.app_name, info.natnet_version)
+            log.warning(
+                "server info changed (%s %s → %s %s): the server restarted",
+                previous.app_name,
+                previous.natnet_version,
+                info.app_name,
+                info.natnet_version,
+            )
             self._on_restart(ask_server_info=False)
         self.server_info = info
         self._frame_source_port = info.data_port  # None before NatNet 3.0: any port of the server
@@ -620,4 +641,6 @@ class NatNetClient:
             log.info("no frames from %s for %.1f s; sending connect again", self.server, silent)
             self._send_connect()
         window = self._fps_window
-        self.stats.fps = 0.0 if len(window) < 2 or now - window[-1] > 1.0 else (len(window) - 1) / max(window[-1] - window[0], 1e-9)
+        self.stats.fps = (
+            0.0 if len(window) < 2 or now - window[-1] > 1.0 else (len(window) - 1) / max(window[-1] - window[0], 1e-9)
+        )

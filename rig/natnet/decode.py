@@ -193,7 +193,9 @@ class _Reader:
 def decode_header(data: bytes) -> tuple[int, int]:
     """``(message_id, payload_length)`` of a datagram, checked against its length."""
     if len(data) < HEADER_SIZE:
-        raise NatNetDecodeError("header", "header", 0, f"datagram of {len(data)} bytes is shorter than the 4-byte header")
+        raise NatNetDecodeError(
+            "header", "header", 0, f"datagram of {len(data)} bytes is shorter than the 4-byte header"
+        )
     message_id, length = HEADER.unpack_from(data)
     if length > len(data) - HEADER_SIZE:
         raise NatNetDecodeError(
@@ -243,7 +245,12 @@ def frame_suffix_of(data: bytes, version: "Version | str") -> dict | None:
     L = layout_for(as_version(version))
     tail = L.suffix.size + 4
     if length < 4 + tail:
-        raise NatNetDecodeError("frame", "suffix", HEADER_SIZE, f"{length} payload bytes cannot hold the {tail}-byte NatNet {L.version} suffix")
+        raise NatNetDecodeError(
+            "frame",
+            "suffix",
+            HEADER_SIZE,
+            f"{length} payload bytes cannot hold the {tail}-byte NatNet {L.version} suffix",
+        )
     at = HEADER_SIZE + length - tail
     return dict(_checked_suffix(L, L.suffix.unpack_from(data, at), at))
 
@@ -272,7 +279,9 @@ def _section_head(buf: bytes, pos: int, end: int, sizes: bool, item_size: int, f
         items, section_end = pos + 4, end
     if n < 0 or n * item_size > section_end - items:
         raise _frame_error(
-            field + ".count", pos, f"{n} items of at least {item_size} bytes do not fit in the {section_end - items} bytes left"
+            field + ".count",
+            pos,
+            f"{n} items of at least {item_size} bytes do not fit in the {section_end - items} bytes left",
         )
     return n, items, section_end
 
@@ -284,7 +293,9 @@ def _records_in(buf: bytes, pos: int, end: int, dtype: np.dtype, field: str) -> 
     n = _I32.unpack_from(buf, pos)[0]
     pos += 4
     if n < 0 or n * dtype.itemsize > end - pos:
-        raise _frame_error(field + ".count", pos - 4, f"{n} items of {dtype.itemsize} bytes do not fit in the {end - pos} bytes left")
+        raise _frame_error(
+            field + ".count", pos - 4, f"{n} items of {dtype.itemsize} bytes do not fit in the {end - pos} bytes left"
+        )
     return np.frombuffer(buf, dtype, n, pos), pos + n * dtype.itemsize
 
 
@@ -352,7 +363,9 @@ def decode_frame(buf: bytes, version: Version) -> FrameOfData:
     for i in range(n):
         nul = buf.find(b"\0", pos, section_end)
         if nul < 0:
-            raise _frame_error(f"marker_sets[{i}].name", pos, "string has no terminating NUL before the end of its section")
+            raise _frame_error(
+                f"marker_sets[{i}].name", pos, "string has no terminating NUL before the end of its section"
+            )
         name = buf[pos:nul].decode("utf-8", "surrogateescape")
         positions, pos = _records_in(buf, nul + 1, section_end, _VEC3_DTYPE, f"marker_sets[{i}].markers")
         marker_sets.append(MarkerSetData(name, positions))
@@ -420,9 +433,13 @@ def decode_frame(buf: bytes, version: Version) -> FrameOfData:
         if left < tail:
             raise _frame_error("suffix", pos, f"the frame suffix of NatNet {L.version} needs {tail} bytes, {left} left")
         if not sizes:
-            raise _frame_error("suffix", pos, f"{left - tail} bytes more than the NatNet {L.version} suffix; wrong version?")
+            raise _frame_error(
+                "suffix", pos, f"{left - tail} bytes more than the NatNet {L.version} suffix; wrong version?"
+            )
         pos = end - tail  # a newer server's sections that this version does not know: the suffix is at the end
-    frame = FrameOfData(frame_number, marker_sets, legacy_markers, rigid_bodies, skeletons, assets, labeled_markers, *analog)
+    frame = FrameOfData(
+        frame_number, marker_sets, legacy_markers, rigid_bodies, skeletons, assets, labeled_markers, *analog
+    )
     for name, value in _checked_suffix(L, suffix.unpack_from(buf, pos), pos + HEADER_SIZE):
         setattr(frame, name, value)
     return frame
@@ -477,7 +494,9 @@ def _description(r: _Reader, L: Layout, kind: int, field: str):
         name = r.cstr(field + ".name")
         skeleton_id = r.i32(field + ".id")
         n = r.count(field + ".bone_count", 21)
-        return SkeletonDescription(name, skeleton_id, [_rigid_body_description(r, L, f"{field}.bones[{k}]") for k in range(n)])
+        return SkeletonDescription(
+            name, skeleton_id, [_rigid_body_description(r, L, f"{field}.bones[{k}]") for k in range(n)]
+        )
     if kind == DescriptionType.FORCE_PLATE:
         plate_id = r.i32(field + ".id")
         serial = r.cstr(field + ".serial")
@@ -485,9 +504,17 @@ def _description(r: _Reader, L: Layout, kind: int, field: str):
         plate_type, data_type = r.unpack(_I32x2, field + ".plate_type")
         names = _names(r, r.count(field + ".channel_count", 1), field + ".channel_names")
         return ForcePlateDescription(
-            plate_id, serial, fixed[0], fixed[1], fixed[2:5].copy(),
-            fixed[5:149].copy(), fixed[149:161].copy(), plate_type, data_type, names,
-        )  # fmt: skip
+            plate_id,
+            serial,
+            fixed[0],
+            fixed[1],
+            fixed[2:5].copy(),
+            fixed[5:149].copy(),
+            fixed[149:161].copy(),
+            plate_type,
+            data_type,
+            names,
+        )
     if kind == DescriptionType.DEVICE:
         device_id = r.i32(field + ".id")
         name = r.cstr(field + ".name")
@@ -508,7 +535,11 @@ def _description(r: _Reader, L: Layout, kind: int, field: str):
         for k in range(r.count(field + ".marker_count", 23)):
             marker_name = r.cstr(f"{field}.markers[{k}].name")
             tail = r.array(_MARKER_DESC_DTYPE, 1, f"{field}.markers[{k}]")[0]  # numpy keeps float32 bits
-            markers.append(MarkerDescription(marker_name, int(tail["id"]), tail["position"].copy(), tail["size"], int(tail["params"])))
+            markers.append(
+                MarkerDescription(
+                    marker_name, int(tail["id"]), tail["position"].copy(), tail["size"], int(tail["params"])
+                )
+            )
         return AssetDescription(name, asset_type, asset_id, bodies, markers)
     raise r.fail(field + ".type", f"unknown description type {kind}; NatNet {L.version} gives no size to skip it")
 
@@ -634,6 +665,9 @@ def decode(data: bytes, version: "Version | str | None" = None) -> Message:
         raise NatNetDecodeError("header", "header.message_id", 0, f"unknown message id {message_id}")
     if version is None:
         raise NatNetDecodeError(
-            MESSAGE_NAMES[message_id], "version", 0, "decoding this message needs the stream's NatNet version (server info or --version)"
+            MESSAGE_NAMES[message_id],
+            "version",
+            0,
+            "decoding this message needs the stream's NatNet version (server info or --version)",
         )
     return versioned(payload, as_version(version))

@@ -34,7 +34,10 @@ def discover(
     sock.bind((local, 0))
     found: dict[str, ServerInfo] = {}
     try:
-        sock.sendto(encode(Discovery(CLIENT_NAME, CLIENT_VERSION, CLIENT_NATNET_VERSION, ConnectForm.SENDER_OPTIONS)), (broadcast, port))
+        sock.sendto(
+            encode(Discovery(CLIENT_NAME, CLIENT_VERSION, CLIENT_NATNET_VERSION, ConnectForm.SENDER_OPTIONS)),
+            (broadcast, port),
+        )
         deadline = time.monotonic() + timeout
         while (left := deadline - time.monotonic()) > 0:
             sock.settimeout(left)

@@ -92,7 +92,9 @@ def _pack_fields(fmt: struct.Struct, names: tuple[str, ...], values: list, what:
             try:
                 struct.pack("<" + code, value)
             except struct.error as exc:
-                raise NatNetEncodeError(f"{what}: {name}={value!r} does not fit its wire type {code!r}: {exc}") from None
+                raise NatNetEncodeError(
+                    f"{what}: {name}={value!r} does not fit its wire type {code!r}: {exc}"
+                ) from None
         raise
 
 
@@ -116,7 +118,9 @@ def _rigid_bodies(bodies: RigidBodies, L: Layout, what: str) -> bytes:
         raise NatNetEncodeError(f"{what}: records have dtype {records.dtype}, need RIGID_BODY_DTYPE")
     if not L.rigid_body_markers:
         if bodies.markers is not None and any(len(m.positions) for m in bodies.markers):
-            raise NatNetEncodeError(f"{what}: NatNet {L.version} frames carry no rigid-body markers (they are in the model definitions)")
+            raise NatNetEncodeError(
+                f"{what}: NatNet {L.version} frames carry no rigid-body markers (they are in the model definitions)"
+            )
         return records.tobytes()
     parts = []
     # Through numpy, not Python floats, so that every float32 keeps its bits (NaN payloads included).
@@ -195,7 +199,10 @@ def encode_frame(frame: FrameOfData, version: Version) -> bytes:
         parts.append(_section(len(frame.labeled_markers), _labeled_markers(frame.labeled_markers.records, L), L))
     else:
         _require_empty(frame.labeled_markers, "labeled markers", L)
-    for present, items, what in ((L.force_plates, frame.force_plates, "force plates"), (L.devices, frame.devices, "devices")):
+    for present, items, what in (
+        (L.force_plates, frame.force_plates, "force plates"),
+        (L.devices, frame.devices, "devices"),
+    ):
         if present:
             parts.append(_section(len(items), _analog(items), L))
         else:
@@ -254,14 +261,20 @@ def _description_body(d, L: Layout) -> bytes:
                 [np.array([d.width, d.length], "<f4"), d.origin, np.ravel(d.calibration_matrix), np.ravel(d.corners)]
             ).astype("<f4")
         return (
-            _I32.pack(d.id) + _cstr(d.serial, "force plate serial") + fixed.tobytes()
-            + _I32x2.pack(d.plate_type, d.channel_data_type) + _names(d.channel_names)
-        )  # fmt: skip
+            _I32.pack(d.id)
+            + _cstr(d.serial, "force plate serial")
+            + fixed.tobytes()
+            + _I32x2.pack(d.plate_type, d.channel_data_type)
+            + _names(d.channel_names)
+        )
     if isinstance(d, DeviceDescription):
         return (
-            _I32.pack(d.id) + _cstr(d.name, "device name") + _cstr(d.serial, "device serial")
-            + _I32x2.pack(d.device_type, d.channel_data_type) + _names(d.channel_names)
-        )  # fmt: skip
+            _I32.pack(d.id)
+            + _cstr(d.name, "device name")
+            + _cstr(d.serial, "device serial")
+            + _I32x2.pack(d.device_type, d.channel_data_type)
+            + _names(d.channel_names)
+        )
     if isinstance(d, CameraDescription):
         return _cstr(d.name, "camera name") + _f32(d.position) + _f32(d.orientation)
     if isinstance(d, AssetDescription):
@@ -270,9 +283,13 @@ def _description_body(d, L: Layout) -> bytes:
         bodies = b"".join(_rigid_body_description(b, L) for b in d.rigid_bodies)
         markers = b"".join(_cstr(m.name, "marker name") + _marker_description_tail(m) for m in d.markers)
         return (
-            _cstr(d.name, "asset name") + _I32x2.pack(d.asset_type, d.id) + _I32.pack(len(d.rigid_bodies)) + bodies
-            + _I32.pack(len(d.markers)) + markers
-        )  # fmt: skip
+            _cstr(d.name, "asset name")
+            + _I32x2.pack(d.asset_type, d.id)
+            + _I32.pack(len(d.rigid_bodies))
+            + bodies
+            + _I32.pack(len(d.markers))
+            + markers
+        )
     if isinstance(d, UnknownDescription):
         if not L.description_sizes:
             raise NatNetEncodeError(f"an unknown description (type {d.type}) needs the sizes of NatNet >= 4.1")
@@ -325,7 +342,9 @@ def _server_info(m: ServerInfo) -> bytes:
     group = [int(b) for b in (m.multicast_group or "239.255.42.99").split(".")]
     if len(group) != 4 or not all(0 <= b <= 255 for b in group):
         raise NatNetEncodeError(f"multicast group {m.multicast_group!r} is not an IPv4 address")
-    return sender + _SERVER_TAIL.pack(m.clock_frequency or 0, 1511 if m.data_port is None else m.data_port, bool(m.multicast), *group)
+    return sender + _SERVER_TAIL.pack(
+        m.clock_frequency or 0, 1511 if m.data_port is None else m.data_port, bool(m.multicast), *group
+    )
 
 
 def encode_payload(message, version: "Version | str | None" = None) -> bytes:
@@ -371,5 +390,7 @@ def encode(message, version: "Version | str | None" = None) -> bytes:
     except struct.error as exc:
         raise NatNetEncodeError(f"{type(message).__name__}: a value does not fit its wire field: {exc}") from exc
     if len(payload) > MAX_PAYLOAD:
-        raise NatNetEncodeError(f"{type(message).__name__} payload of {len(payload)} bytes exceeds the 65535 a NatNet header can announce")
+        raise NatNetEncodeError(
+            f"{type(message).__name__} payload of {len(payload)} bytes exceeds the 65535 a NatNet header can announce"
+        )
     return HEADER.pack(int(message.message_id), len(payload)) + payload

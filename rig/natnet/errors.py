@@ -12,9 +12,10 @@ class NatNetDecodeError(NatNetError, ValueError):
 
     ``message`` names the message type (``"frame"``, ``"model_definitions"`` …),
     ``field`` the field being read and ``offset`` its byte offset in the
-    datagram (header included), so a bad packet can be found with a hex dump::
+    datagram (header included), so a bad packet can be found with a hex dump (one line)::
 
-        NatNetDecodeError: frame: labeled_markers.count at byte 2917: 4000 items of at least 26 bytes do not fit in the 140 bytes left
+        NatNetDecodeError: frame: labeled_markers.count at byte 2917: 4000 items of at least 26 bytes
+            do not fit in the 140 bytes left
     """
 
     def __init__(self, message: str, field: str, offset: int, reason: str):

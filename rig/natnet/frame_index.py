@@ -95,8 +95,8 @@ def index_frames(buf: np.ndarray, starts: np.ndarray, stops: np.ndarray, version
         ok &= (count >= 0) & (count * item <= section_end - items)
         return count, items, section_end
 
-    def records_in(p: np.ndarray, section_end: np.ndarray, act: np.ndarray, itemsize: int) -> tuple[np.ndarray, np.ndarray]:
-        """_records_in for the active datagrams: (count, items position); failures clear ``ok``."""
+    def records_in(p: np.ndarray, section_end: np.ndarray, act: np.ndarray, itemsize: int):
+        """decode_frame's count then records, per active datagram: (count, items position); a failure clears ok."""
         nonlocal ok
         ok &= ~act | (section_end - p >= 4)
         act = act & ok

@@ -3,7 +3,8 @@
 ::
 
     >>> from rig.natnet import ServerInfo, Version
-    >>> to_jsonable(ServerInfo("Motive", Version(3, 1), Version(4, 1), 10_000_000, 1511, True, "239.255.42.99"))["natnet_version"]
+    >>> info = ServerInfo("Motive", Version(3, 1), Version(4, 1), 10_000_000, 1511, True, "239.255.42.99")
+    >>> to_jsonable(info)["natnet_version"]
     '4.1'
 
 Every object has a ``message`` key naming its type (the names of
@@ -65,7 +66,11 @@ def rigid_bodies(bodies: RigidBodies) -> list[dict[str, Any]]:
     ]
     if bodies.markers is not None:
         for item, markers in zip(out, bodies.markers):
-            item["markers"] = {"positions": markers.positions.tolist(), "ids": _list(markers.ids), "sizes": _list(markers.sizes)}
+            item["markers"] = {
+                "positions": markers.positions.tolist(),
+                "ids": _list(markers.ids),
+                "sizes": _list(markers.sizes),
+            }
     return out
 
 
@@ -93,7 +98,8 @@ def frame(f: FrameOfData) -> dict[str, Any]:
         "rigid_bodies": rigid_bodies(f.rigid_bodies),
         "skeletons": [{"id": s.id, "bones": rigid_bodies(s.bones)} for s in f.skeletons],
         "assets": [
-            {"id": a.id, "rigid_bodies": rigid_bodies(a.rigid_bodies), "markers": labeled_markers(a.markers)} for a in f.assets
+            {"id": a.id, "rigid_bodies": rigid_bodies(a.rigid_bodies), "markers": labeled_markers(a.markers)}
+            for a in f.assets
         ],
         "labeled_markers": labeled_markers(f.labeled_markers),
         "force_plates": [{"id": p.id, "channels": [c.tolist() for c in p.channels]} for p in f.force_plates],
@@ -139,25 +145,49 @@ def description(d) -> dict[str, Any]:
         return {"type": "skeleton", "name": d.name, "id": d.id, "bones": [_rigid_body_description(b) for b in d.bones]}
     if isinstance(d, ForcePlateDescription):
         return {
-            "type": "force_plate", "name": d.serial, "id": d.id, "serial": d.serial, "width": float(d.width), "length": float(d.length),
-            "origin": d.origin.tolist(), "calibration_matrix": d.calibration_matrix.tolist(), "corners": d.corners.tolist(),
-            "plate_type": d.plate_type, "channel_data_type": d.channel_data_type, "channel_names": list(d.channel_names),
-        }  # fmt: skip
+            "type": "force_plate",
+            "name": d.serial,
+            "id": d.id,
+            "serial": d.serial,
+            "width": float(d.width),
+            "length": float(d.length),
+            "origin": d.origin.tolist(),
+            "calibration_matrix": d.calibration_matrix.tolist(),
+            "corners": d.corners.tolist(),
+            "plate_type": d.plate_type,
+            "channel_data_type": d.channel_data_type,
+            "channel_names": list(d.channel_names),
+        }
     if isinstance(d, DeviceDescription):
         return {
-            "type": "device", "name": d.name, "id": d.id, "serial": d.serial, "device_type": d.device_type,
-            "channel_data_type": d.channel_data_type, "channel_names": list(d.channel_names),
-        }  # fmt: skip
+            "type": "device",
+            "name": d.name,
+            "id": d.id,
+            "serial": d.serial,
+            "device_type": d.device_type,
+            "channel_data_type": d.channel_data_type,
+            "channel_names": list(d.channel_names),
+        }
     if isinstance(d, CameraDescription):
-        return {"type": "camera", "name": d.name, "id": None, "position": d.position.tolist(), "orientation": d.orientation.tolist()}
+        return {
+            "type": "camera",
+            "name": d.name,
+            "id": None,
+            "position": d.position.tolist(),
+            "orientation": d.orientation.tolist(),
+        }
     if isinstance(d, AssetDescription):
         return {
-            "type": "asset", "name": d.name, "id": d.id, "asset_type": d.asset_type,
+            "type": "asset",
+            "name": d.name,
+            "id": d.id,
+            "asset_type": d.asset_type,
             "rigid_bodies": [_rigid_body_description(b) for b in d.rigid_bodies],
             "markers": [
-                {"name": m.name, "id": m.id, "position": m.position.tolist(), "size": float(m.size), "params": m.params} for m in d.markers
+                {"name": m.name, "id": m.id, "position": m.position.tolist(), "size": float(m.size), "params": m.params}
+                for m in d.markers
             ],
-        }  # fmt: skip
+        }
     if isinstance(d, UnknownDescription):
         return {"type": "unknown", "type_id": d.type, "name": None, "id": None, "data": d.data.hex()}
     raise TypeError(f"not a data description: {type(d).__name__}")

@@ -29,7 +29,15 @@ _SUFFIXES = (
     (
         (4, 1),
         "<IIdQQQh",
-        ("timecode", "timecode_subframe", "timestamp", "mid_exposure_ticks", "data_received_ticks", "transmit_ticks", "params"),
+        (
+            "timecode",
+            "timecode_subframe",
+            "timestamp",
+            "mid_exposure_ticks",
+            "data_received_ticks",
+            "transmit_ticks",
+            "params",
+        ),
     ),
     (
         None,

@@ -31,14 +31,41 @@ import numpy as np
 from .version import Version
 
 __all__ = [
-    "MessageId", "FrameParams", "MarkerParams", "RigidBodyParams", "DescriptionType",
-    "RIGID_BODY_DTYPE", "LABELED_MARKER_DTYPE", "LABELED_MARKER_DTYPE_26", "LABELED_MARKER_DTYPE_23",
-    "MarkerSetDescription", "RigidBodyDescription", "SkeletonDescription", "ForcePlateDescription",
-    "DeviceDescription", "CameraDescription", "MarkerDescription", "AssetDescription", "UnknownDescription",
-    "Description", "ModelDefinitions",
-    "ConnectForm", "Connect", "Discovery", "ServerInfo", "Request", "Response", "UnrecognizedRequest",
-    "MessageString", "EchoRequest", "EchoResponse", "RequestModelDef", "RequestFrame", "Disconnect",
-    "KeepAlive", "DisconnectByTimeout",
+    "MessageId",
+    "FrameParams",
+    "MarkerParams",
+    "RigidBodyParams",
+    "DescriptionType",
+    "RIGID_BODY_DTYPE",
+    "LABELED_MARKER_DTYPE",
+    "LABELED_MARKER_DTYPE_26",
+    "LABELED_MARKER_DTYPE_23",
+    "MarkerSetDescription",
+    "RigidBodyDescription",
+    "SkeletonDescription",
+    "ForcePlateDescription",
+    "DeviceDescription",
+    "CameraDescription",
+    "MarkerDescription",
+    "AssetDescription",
+    "UnknownDescription",
+    "Description",
+    "ModelDefinitions",
+    "ConnectForm",
+    "Connect",
+    "Discovery",
+    "ServerInfo",
+    "Request",
+    "Response",
+    "UnrecognizedRequest",
+    "MessageString",
+    "EchoRequest",
+    "EchoResponse",
+    "RequestModelDef",
+    "RequestFrame",
+    "Disconnect",
+    "KeepAlive",
+    "DisconnectByTimeout",
 ]
 
 # --------------------------------------------------------------------------- ids and flags
@@ -373,7 +400,15 @@ class ServerInfo:
 
     def same_server(self, other: "ServerInfo") -> bool:
         """True when ``other`` describes the same server run (ignoring name padding)."""
-        fields = ("app_name", "app_version", "natnet_version", "clock_frequency", "data_port", "multicast", "multicast_group")
+        fields = (
+            "app_name",
+            "app_version",
+            "natnet_version",
+            "clock_frequency",
+            "data_port",
+            "multicast",
+            "multicast_group",
+        )
         return all(getattr(self, f) == getattr(other, f) for f in fields)
 
 

@@ -10,8 +10,17 @@ rule, so a take says what the live stream said.
 
 from __future__ import annotations
 
-__all__ = ["FrameSequence", "IN", "HELD", "CONTINUES", "CONFIRMED", "REORDER_WINDOW", "CONFIRM_FRAMES",
-           "MAX_FRAME_RATE", "JUMP_SLACK_S"]
+__all__ = [
+    "FrameSequence",
+    "IN",
+    "HELD",
+    "CONTINUES",
+    "CONFIRMED",
+    "REORDER_WINDOW",
+    "CONFIRM_FRAMES",
+    "MAX_FRAME_RATE",
+    "JUMP_SLACK_S",
+]
 
 # Frame numbers that go back by more than this contradict the stream (a server restart, or
 # a forged frame); fewer are late datagrams that the network reordered.

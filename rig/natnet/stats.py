@@ -64,7 +64,9 @@ class FrameTracker:
             s.out_of_sequence += seq.rejected
             log.debug("%d frame(s) out of sequence (the stream is at %s): ignored", seq.rejected, seq.last)
         if verdict == HELD:
-            log.debug("frame %d contradicts the stream at %s: held until the next frames say", number, s.last_frame_number)
+            log.debug(
+                "frame %d contradicts the stream at %s: held until the next frames say", number, s.last_frame_number
+            )
             return 0
         if verdict == CONTINUES:
             self._count(number)
@@ -76,7 +78,9 @@ class FrameTracker:
             s.last_frame_number = None
             self.missing.clear()
         elif last is not None:
-            log.warning("frame numbers jumped from %d to %d (confirmed by %d frames)", last, numbers[0], len(numbers) - 1)
+            log.warning(
+                "frame numbers jumped from %d to %d (confirmed by %d frames)", last, numbers[0], len(numbers) - 1
+            )
         for n in numbers:
             self._count(n)
         return len(numbers)

@@ -81,9 +81,22 @@ import numpy as np
 from .conversation import Conversation, Turn, Voiced
 
 __all__ = [
-    "ACTIVITIES", "BLEND_S", "COMMAND_LEAD_S", "ROM_DURATION_S", "ROM_QUICK_PACE", "ROM_QUICK_DURATION_S", "ROM_SEGMENTS", "CLAP_COUNT", "FIRST_CLAP_S",
-    "Activities", "ActivityChange", "ClapEvent", "Monologue", "rom_terms", "clap_profile",
-]  # fmt: skip
+    "ACTIVITIES",
+    "BLEND_S",
+    "COMMAND_LEAD_S",
+    "ROM_DURATION_S",
+    "ROM_QUICK_PACE",
+    "ROM_QUICK_DURATION_S",
+    "ROM_SEGMENTS",
+    "CLAP_COUNT",
+    "FIRST_CLAP_S",
+    "Activities",
+    "ActivityChange",
+    "ClapEvent",
+    "Monologue",
+    "rom_terms",
+    "clap_profile",
+]
 
 ACTIVITIES = ("conversation", "tpose", "rom", "rom-quick", "claps", "silent", "speak", "absent")
 #: Pose and voice cross-fade between two activities (s).
@@ -309,8 +322,14 @@ class Activities:
         distance = np.linalg.norm(np.asarray(mics) - np.asarray(point)[None, :], axis=1)
         from .headsets import SPEED_OF_SOUND
 
-        event = ClapEvent(performer, index, T, tuple(float(x) for x in point), tuple(float(d) for d in distance),
-                          tuple(float(d / SPEED_OF_SOUND) for d in distance))  # fmt: skip
+        event = ClapEvent(
+            performer,
+            index,
+            T,
+            tuple(float(x) for x in point),
+            tuple(float(d) for d in distance),
+            tuple(float(d / SPEED_OF_SOUND) for d in distance),
+        )
         with self._lock:
             self._clap_cache[key] = event
         return event
@@ -337,7 +356,9 @@ def clap_profile(t_rel: np.ndarray, offsets: tuple[float, ...]) -> tuple[np.ndar
     """
     t_rel = np.asarray(t_rel, dtype=float)
     last = offsets[-1]
-    e = smootherstep((t_rel - _RAISE[0]) / (_RAISE[1] - _RAISE[0])) - smootherstep((t_rel - last - _LOWER_S[0]) / (_LOWER_S[1] - _LOWER_S[0]))
+    e = smootherstep((t_rel - _RAISE[0]) / (_RAISE[1] - _RAISE[0])) - smootherstep(
+        (t_rel - last - _LOWER_S[0]) / (_LOWER_S[1] - _LOWER_S[0])
+    )
     c = np.ones(t_rel.shape)
     for offset in offsets:
         u = t_rel - offset
@@ -363,45 +384,80 @@ ROM_SEGMENTS: tuple = (
     # parts each at their own pace; the head nods, tilts and turns while the neck tucks and juts
     # the chin: every spine joint's motion is its own (frequencies and phases differ), so the
     # calibration can tell where each of the four joints is
-    ("spine and neck", 0.5, 11.0, (
-        ("ab.yaw", "swing", 0.30, 2.0, 0.0, 0.0), ("chest.yaw", "swing", 0.40, 3.0, 1.2, 0.0),
-        ("ab.pitch", "swing", 0.30, 1.5, 0.0, 0.0), ("chest.pitch", "swing", 0.35, 2.5, 2.0, 0.0),
-        ("ab.roll", "swing", 0.25, 2.5, 1.0, 0.0), ("chest.roll", "swing", 0.30, 3.5, 0.3, 0.0),
-        ("neck.yaw", "swing", 0.50, 3.0, 0.5, 0.0), ("head.yaw", "swing", 0.60, 4.5, 2.5, 0.0),
-        ("neck.pitch", "swing", 0.40, 3.5, 0.0, 0.0), ("head.pitch", "swing", 0.45, 5.0, 1.8, 0.0),
-        ("neck.roll", "swing", 0.35, 2.0, 2.0, 0.0), ("head.roll", "swing", 0.35, 4.0, 0.4, 0.0),
-    )),
-    ("shoulders", 11.5, 10.0, (
-        ("uarm.down", "swing", 0.70, 2.0, 0.0, 0.9), ("uarm.flex", "swing", 0.90, 2.5, 0.7, 0.0),
-        ("uarm.lat", "swing", 0.80, 1.5, 1.5, -0.4), ("uarm.twist", "swing", 1.00, 3.5, 0.3, 0.0),
-        ("clav.elev", "swing", 0.40, 3.0, 0.0, 0.0), ("clav.prot", "swing", 0.35, 2.0, 1.0, 0.0),
-        ("elbow.flex", "flex", 0.80, 2.0, 0.0, 0.0),
-    )),
-    ("elbows, forearms and wrists", 21.5, 9.0, (
-        ("uarm.down", "hold", 0.90, 0.0, 0.0, 0.0), ("uarm.lat", "hold", -0.50, 0.0, 0.0, 0.0),
-        ("uarm.twist", "swing", 0.40, 2.0, 0.0, 0.0),
-        ("elbow.flex", "flex", 2.10, 3.0, 0.0, 0.0), ("elbow.pron", "swing", 1.10, 3.5, 0.0, 0.0),
-        ("wrist.flex", "swing", 0.85, 4.5, 0.0, 0.0), ("wrist.dev", "swing", 0.40, 3.0, 1.0, 0.1),
-    )),
-    ("fingers", 30.5, 16.0, (
-        ("uarm.down", "hold", 0.60, 0.0, 0.0, 0.0), ("uarm.lat", "hold", -0.80, 0.0, 0.0, 0.0),
-        ("elbow.flex", "hold", 0.60, 0.0, 0.0, 0.0),
-        ("Index1.spread", "swing", 0.30, 3.5, 0.0, 0.0), ("Middle1.spread", "swing", 0.15, 3.5, 0.0, 0.0),
-        ("Ring1.spread", "swing", -0.25, 3.5, 0.0, 0.0), ("Pinky1.spread", "swing", -0.35, 3.5, 0.0, 0.0),
-        ("Thumb1.spread", "swing", 0.45, 3.5, 1.0, 0.0),
-    )),
+    (
+        "spine and neck",
+        0.5,
+        11.0,
+        (
+            ("ab.yaw", "swing", 0.30, 2.0, 0.0, 0.0),
+            ("chest.yaw", "swing", 0.40, 3.0, 1.2, 0.0),
+            ("ab.pitch", "swing", 0.30, 1.5, 0.0, 0.0),
+            ("chest.pitch", "swing", 0.35, 2.5, 2.0, 0.0),
+            ("ab.roll", "swing", 0.25, 2.5, 1.0, 0.0),
+            ("chest.roll", "swing", 0.30, 3.5, 0.3, 0.0),
+            ("neck.yaw", "swing", 0.50, 3.0, 0.5, 0.0),
+            ("head.yaw", "swing", 0.60, 4.5, 2.5, 0.0),
+            ("neck.pitch", "swing", 0.40, 3.5, 0.0, 0.0),
+            ("head.pitch", "swing", 0.45, 5.0, 1.8, 0.0),
+            ("neck.roll", "swing", 0.35, 2.0, 2.0, 0.0),
+            ("head.roll", "swing", 0.35, 4.0, 0.4, 0.0),
+        ),
+    ),
+    (
+        "shoulders",
+        11.5,
+        10.0,
+        (
+            ("uarm.down", "swing", 0.70, 2.0, 0.0, 0.9),
+            ("uarm.flex", "swing", 0.90, 2.5, 0.7, 0.0),
+            ("uarm.lat", "swing", 0.80, 1.5, 1.5, -0.4),
+            ("uarm.twist", "swing", 1.00, 3.5, 0.3, 0.0),
+            ("clav.elev", "swing", 0.40, 3.0, 0.0, 0.0),
+            ("clav.prot", "swing", 0.35, 2.0, 1.0, 0.0),
+            ("elbow.flex", "flex", 0.80, 2.0, 0.0, 0.0),
+        ),
+    ),
+    (
+        "elbows, forearms and wrists",
+        21.5,
+        9.0,
+        (
+            ("uarm.down", "hold", 0.90, 0.0, 0.0, 0.0),
+            ("uarm.lat", "hold", -0.50, 0.0, 0.0, 0.0),
+            ("uarm.twist", "swing", 0.40, 2.0, 0.0, 0.0),
+            ("elbow.flex", "flex", 2.10, 3.0, 0.0, 0.0),
+            ("elbow.pron", "swing", 1.10, 3.5, 0.0, 0.0),
+            ("wrist.flex", "swing", 0.85, 4.5, 0.0, 0.0),
+            ("wrist.dev", "swing", 0.40, 3.0, 1.0, 0.1),
+        ),
+    ),
+    (
+        "fingers",
+        30.5,
+        16.0,
+        (
+            ("uarm.down", "hold", 0.60, 0.0, 0.0, 0.0),
+            ("uarm.lat", "hold", -0.80, 0.0, 0.0, 0.0),
+            ("elbow.flex", "hold", 0.60, 0.0, 0.0, 0.0),
+            ("Index1.spread", "swing", 0.30, 3.5, 0.0, 0.0),
+            ("Middle1.spread", "swing", 0.15, 3.5, 0.0, 0.0),
+            ("Ring1.spread", "swing", -0.25, 3.5, 0.0, 0.0),
+            ("Pinky1.spread", "swing", -0.35, 3.5, 0.0, 0.0),
+            ("Thumb1.spread", "swing", 0.45, 3.5, 1.0, 0.0),
+        ),
+    ),
     ("hips, knees and ankles", 46.5, 12.0, ()),
-)  # fmt: skip
+)
 ROM_DURATION_S = 59.0
 #: ``rom-quick``: the routine this many times faster (about 20 s).
 ROM_QUICK_PACE = 3.0
 ROM_QUICK_DURATION_S = ROM_DURATION_S / ROM_QUICK_PACE
 
 _THUMB_FLEX = (1.25, 1.25, 1.30)
-#: The long fingers' exercises, in order: ``(what, start s after the segment's, duration s, cycles, (MCP, PIP, DIP) flexion
-#: rad, (MCP, PIP, DIP) lag s)``. The knuckles alone (a "tabletop"), the two finger joints alone (a hook: the end joint
-#: follows the middle one by about 2/3, a little behind it, as tendons couple them), then fists, the fingers one
-#: after the other (a wave, the knuckles last).
+#: The long fingers' exercises, in order: ``(what, start s after the segment's, duration s, cycles,
+#: (MCP, PIP, DIP) flexion rad, (MCP, PIP, DIP) lag s)``. The knuckles alone (a "tabletop"), the two
+#: finger joints alone (a hook: the end joint follows the middle one by about 2/3, a little behind it,
+#: as tendons couple them), then fists, the fingers one after the other (a wave, the knuckles last).
 _FINGER_EXERCISES = (
     ("tabletop", 0.3, 3.4, 2.0, (1.40, 0.0, 0.0), (0.0, 0.0, 0.0)),
     ("hook", 3.9, 3.8, 2.0, (0.0, 1.55, 1.10), (0.0, 0.0, 0.40)),
@@ -428,7 +484,18 @@ def rom_terms() -> list[tuple[str, str, float, float, float, float, float, float
                 for f, finger in enumerate(("Index", "Middle", "Ring", "Pinky")):
                     for j, (amp, lag) in enumerate(zip(amps, lags), start=1):
                         if amp:
-                            terms.append((f"{finger}{j}.flex", "flex", start + t0 + 0.12 * f + lag, length - 0.6, amp, cycles, 0.0, 0.0))
+                            terms.append(
+                                (
+                                    f"{finger}{j}.flex",
+                                    "flex",
+                                    start + t0 + 0.12 * f + lag,
+                                    length - 0.6,
+                                    amp,
+                                    cycles,
+                                    0.0,
+                                    0.0,
+                                )
+                            )
         if name == "hips, knees and ankles":
             half = duration / 2
             for k, side in enumerate("LR"):
@@ -440,7 +507,7 @@ def rom_terms() -> list[tuple[str, str, float, float, float, float, float, float
                     (f"{side}hipj.rot", "swing", s, half, 0.45, 2.5, 1.0, 0.0),
                     (f"{side}ankle.dorsi", "swing", s, half, 0.45, 3.0, 0.0, 0.0),
                     (f"{side}ankle.inv", "swing", s, half, 0.35, 2.0, 0.5, 0.0),
-                ]  # fmt: skip
+                ]
     return terms
 
 
@@ -459,7 +526,9 @@ class RomTimeline:
         """(n, terms) values of every term."""
         tt = np.asarray(t_rel, dtype=float)[:, None]
         u = np.clip((tt - self.start) / self.duration, 0.0, 1.0)
-        window = smootherstep((tt - self.start) / self.ramp) - smootherstep((tt - self.start - self.duration + self.ramp) / self.ramp)
+        window = smootherstep((tt - self.start) / self.ramp) - smootherstep(
+            (tt - self.start - self.duration + self.ramp) / self.ramp
+        )
         swing = window * (self.offset + np.sin(2 * np.pi * self.cycles * u + self.phase))
         flex = 0.5 * (1.0 - np.cos(2 * np.pi * self.cycles * u))
         value = np.where(self.kind == 0, window, np.where(self.kind == 1, swing, flex))

@@ -68,7 +68,9 @@ class DropPolicy:
     of the backends becomes. ``add(b)`` schedules one more block.
     """
 
-    def __init__(self, drop_blocks: Collection[int] | float | None = None, seed: int = 0, at_samples: Iterable[float] = ()):
+    def __init__(
+        self, drop_blocks: Collection[int] | float | None = None, seed: int = 0, at_samples: Iterable[float] = ()
+    ):
         self._blocks: set[int] = set()
         self._p = 0.0
         if drop_blocks is None:
@@ -86,7 +88,10 @@ class DropPolicy:
         self._blocks.add(int(block))
 
     def __call__(self, block: int, first_sample: int | None = None, frames: int = 0) -> bool:
-        """Whether ``block`` (holding samples ``first_sample …`` + ``frames``) is lost. Call once per block, in order."""
+        """Whether ``block`` (holding samples ``first_sample …`` + ``frames``) is lost.
+
+        Call once per block, in order.
+        """
         hit = block in self._blocks
         if self._at and first_sample is not None:
             end = first_sample + frames

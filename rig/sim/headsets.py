@@ -343,7 +343,9 @@ class HeadsetSignal:
         cached = self._segments.get(slot)
         if cached is not None and cached[0] == len(conv.voiced):
             return cached[1]
-        segs = sorted((v for v in conv.voiced if v.speaker == (speaker if reader is None else 0)), key=lambda v: v.start)
+        segs = sorted(
+            (v for v in conv.voiced if v.speaker == (speaker if reader is None else 0)), key=lambda v: v.start
+        )
         start = np.array([v.start for v in segs], float)
         end = np.array([v.end for v in segs], float)
         f0a = np.array([v.f0_start for v in segs], float)
@@ -351,7 +353,9 @@ class HeadsetSignal:
         # Per-segment colour keyed by the segment's start time, so it never depends on indexing.
         tag = np.round(start * 1e6).astype(np.int64)
         phase0 = 2.0 * np.pi * uniform(stream_key(self.seed, 0xF0, slot), tag)
-        vowel = np.minimum((uniform(stream_key(self.seed, 0xA0, slot), tag) * len(_VOWELS)).astype(np.int64), len(_VOWELS) - 1)
+        vowel = np.minimum(
+            (uniform(stream_key(self.seed, 0xA0, slot), tag) * len(_VOWELS)).astype(np.int64), len(_VOWELS) - 1
+        )
         jitter = 1.0 + 0.08 * (uniform(stream_key(self.seed, 0xB0, slot), tag) - 0.5)
         formants = _VOWELS[vowel] * (self._formant_scale[speaker] * jitter)[:, None]
         arrays = (start, end, f0a, f0b, phase0, formants)
@@ -361,7 +365,9 @@ class HeadsetSignal:
     def _reader(self, speaker: int) -> Monologue:
         reader = self._readers.get(speaker)
         if reader is None:
-            reader = self._readers[speaker] = Monologue(seed=self.seed * 2 + speaker + 0x5EAD, f0=self.conversation.mean_f0[speaker])
+            reader = self._readers[speaker] = Monologue(
+                seed=self.seed * 2 + speaker + 0x5EAD, f0=self.conversation.mean_f0[speaker]
+            )
         return reader
 
     def _voice_grid(self, speaker: int, a: int, b: int) -> np.ndarray:
@@ -381,7 +387,9 @@ class HeadsetSignal:
                 reader = self._reader(speaker)
                 energy = reader.energy(0, t) * gates[1]
                 segments = self._segment_arrays(speaker, reader)
-            out = out + self._voice_tiles(np.zeros(b - a), speaker, a, b, t, energy, segments, self._breath_keys[speaker] ^ np.uint64(0x5EAD))
+            out = out + self._voice_tiles(
+                np.zeros(b - a), speaker, a, b, t, energy, segments, self._breath_keys[speaker] ^ np.uint64(0x5EAD)
+            )
         return out
 
     def _voice_tiles(self, out, speaker, a, b, t, energy, segments, breath_key) -> np.ndarray:
@@ -417,7 +425,9 @@ class HeadsetSignal:
         # < 0.1 % in a tile, and where a tile holds two segments the loudness is nearly zero.
         seg = i[np.arange(len(i)), np.argmax(energy, axis=1)]
         tl = self.timeline
-        t_ends = np.asarray(tl.time_at_sample(np.concatenate([tile_start, tile_start + _GRID]).astype(np.float64)), dtype=np.float64)
+        t_ends = np.asarray(
+            tl.time_at_sample(np.concatenate([tile_start, tile_start + _GRID]).astype(np.float64)), dtype=np.float64
+        )
         seg2 = np.concatenate([seg, seg])
         d2 = np.maximum(end[seg2] - start[seg2], 1e-9)
         f0_ends = f0a[seg2] + (f0b[seg2] - f0a[seg2]) / d2 * np.clip(t_ends - start[seg2], 0.0, d2)
@@ -437,7 +447,11 @@ class HeadsetSignal:
         """Complex harmonic amplitudes (rows × K) for pitches ``f0``, normalised to unit rms."""
         k = np.arange(1, self._harmonics[speaker] + 1, dtype=np.float64)
         f = f0[:, None] * k
-        taper = np.where(f < 0.8 * _F_MAX, 1.0, np.where(f < _F_MAX, 0.5 + 0.5 * np.cos(np.pi * (f - 0.8 * _F_MAX) / (0.2 * _F_MAX)), 0.0))
+        taper = np.where(
+            f < 0.8 * _F_MAX,
+            1.0,
+            np.where(f < _F_MAX, 0.5 + 0.5 * np.cos(np.pi * (f - 0.8 * _F_MAX) / (0.2 * _F_MAX)), 0.0),
+        )
         # The formant cascade 1/D(f), D = Π (1 − (f/Fm)² + i·f·Bm/Fm²), at every harmonic.
         d = np.ones(f.shape, np.complex128)
         for m in range(formants.shape[1]):

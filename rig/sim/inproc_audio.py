@@ -80,9 +80,9 @@ class InProcessInputStream:
     Sim keywords: ``signal`` (default: a :class:`HeadsetSignal` of
     ``Conversation(seed)`` on ``Timeline(sample_rate=samplerate)``), ``clock`` (default:
     a :class:`HostClock` started at construction), ``drop_blocks``, ``drop_at`` (genlock
-    seconds: the block holding each is lost) and ``seed`` (the overflow fault), ``start_sample`` (the signal sample of the first block; default:
-    the clock's position at :meth:`start`), ``max_lag`` (seconds a slow callback may
-    fall behind before blocks are lost).
+    seconds: the block holding each is lost) and ``seed`` (the overflow fault), ``start_sample``
+    (the signal sample of the first block; default: the clock's position at :meth:`start`),
+    ``max_lag`` (seconds a slow callback may fall behind before blocks are lost).
     """
 
     def __init__(
@@ -116,7 +116,8 @@ class InProcessInputStream:
             signal = HeadsetSignal(Conversation(seed=seed), Timeline(sample_rate=rate), seed=seed)
         if samplerate is not None and float(samplerate) != float(signal.sample_rate):
             raise sd.PortAudioError(
-                f"Error opening InProcessInputStream: Invalid sample rate {samplerate} (the signal runs at {signal.sample_rate})",
+                f"Error opening InProcessInputStream: Invalid sample rate {samplerate} "
+                f"(the signal runs at {signal.sample_rate})",
                 -9997,  # paInvalidSampleRate
             )
         dtype = "float32" if dtype is None else str(np.dtype(dtype))

@@ -109,8 +109,13 @@ class _LibJack:
         lib.jack_frames_to_time.restype = ctypes.c_uint64
         lib.jack_frames_to_time.argtypes = [ctypes.c_void_p, ctypes.c_uint32]
         lib.jack_get_cycle_times.restype = ctypes.c_int
-        lib.jack_get_cycle_times.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint32), ctypes.POINTER(ctypes.c_uint64),
-                                             ctypes.POINTER(ctypes.c_uint64), ctypes.POINTER(ctypes.c_float)]  # fmt: skip
+        lib.jack_get_cycle_times.argtypes = [
+            ctypes.c_void_p,
+            ctypes.POINTER(ctypes.c_uint32),
+            ctypes.POINTER(ctypes.c_uint64),
+            ctypes.POINTER(ctypes.c_uint64),
+            ctypes.POINTER(ctypes.c_float),
+        ]
         self.lib = lib
 
     @staticmethod
@@ -160,7 +165,10 @@ class JackClock:
             return "raw"
         if abs(jack_ns - mono) < 1_000_000:
             return "monotonic"
-        log.warning("libjack's clock is neither CLOCK_MONOTONIC_RAW nor CLOCK_MONOTONIC; host times are measured per call (±1 µs)")
+        log.warning(
+            "libjack's clock is neither CLOCK_MONOTONIC_RAW nor CLOCK_MONOTONIC; "
+            "host times are measured per call (±1 µs)"
+        )
         return "other"
 
     def _jack_to_perf_offset_ns(self) -> int:
@@ -177,7 +185,10 @@ class JackClock:
         """JACK's frame counter now (unwrapped, fractional)."""
         lib = self._libjack.lib
         cf, cu, nu, pu = ctypes.c_uint32(), ctypes.c_uint64(), ctypes.c_uint64(), ctypes.c_float()
-        if lib.jack_get_cycle_times(self._ptr, ctypes.byref(cf), ctypes.byref(cu), ctypes.byref(nu), ctypes.byref(pu)) != 0:
+        if (
+            lib.jack_get_cycle_times(self._ptr, ctypes.byref(cf), ctypes.byref(cu), ctypes.byref(nu), ctypes.byref(pu))
+            != 0
+        ):
             raise RuntimeError("JACK cycle times are not available (is the client active?)")
         now = lib.jack_get_time()
         span = max(nu.value - cu.value, 1)
@@ -218,8 +229,8 @@ class JackHeadsets:
     ``drop_blocks``/``drop_at`` (genlock seconds)/``seed``: the overflow fault; ``stall_at`` (genlock
     seconds): the xrun fault (the callback sleeps 1.5 periods, so JACK reports an xrun).
     ``start_sample``/``first_block``: a client on a server started again mid-run continues the
-    signal where the genlock is (``start_sample()`` at its first cycle) and the block count. ``origin`` is the JACK frame that
-    is signal sample 0 (default: the first cycle's first frame).
+    signal where the genlock is (``start_sample()`` at its first cycle) and the block count.
+    ``origin`` is the JACK frame that is signal sample 0 (default: the first cycle's first frame).
 
     A context manager: ``start()`` on entry (activates, connects, waits for the
     first cycle), ``close()`` on exit.
@@ -256,7 +267,9 @@ class JackHeadsets:
         try:
             self.client = jack.Client(client_name, servername=server_name, no_start_server=True)
         except jack.JackOpenError as exc:
-            raise JackServerError(f"cannot connect to JACK server {server_name or os.environ.get('JACK_DEFAULT_SERVER', 'default')!r}") from exc
+            raise JackServerError(
+                f"cannot connect to JACK server {server_name or os.environ.get('JACK_DEFAULT_SERVER', 'default')!r}"
+            ) from exc
         if self.client.samplerate != signal.sample_rate:
             rate = self.client.samplerate
             self.client.close()
@@ -387,7 +400,9 @@ class JackHeadsets:
                     self._origin = raw
             jf = self._unwrap(raw)
             self._last = (jf, raw)
-            host_ns = self._libjack.lib.jack_frames_to_time(self._ptr, raw) * 1000 + self.clock._jack_to_perf_offset_ns()
+            host_ns = (
+                self._libjack.lib.jack_frames_to_time(self._ptr, raw) * 1000 + self.clock._jack_to_perf_offset_ns()
+            )
             if not self._seg_signal:
                 first = jf - self._origin if self._start_sample is None else int(round(self._start_sample())) - frames
                 self._add_segment(first, jf)
@@ -402,7 +417,11 @@ class JackHeadsets:
                 time.sleep(1.5 * frames / self.signal.sample_rate)  # late for the graph: JACK reports an xrun
             for k, port in enumerate(self.ports):
                 port.get_array()[:] = data[:, k]
-            self.truth.append(BlockTruth(self._block, position, frames, self._genlock(position), False, host_ns, jf, fingerprint(data)))
+            self.truth.append(
+                BlockTruth(
+                    self._block, position, frames, self._genlock(position), False, host_ns, jf, fingerprint(data)
+                )
+            )
             self._block += 1
             self._next_position = self._plan(position, jf, frames, host_ns)
             self._advanced.set()
@@ -608,6 +627,8 @@ class JackHeadsets:
                     if fed:
                         return fed
             if time.monotonic() > deadline:
-                raise TimeoutError(f"no client matching {client or '|'.join(self._patterns)!r} got connected within {timeout} s")
+                raise TimeoutError(
+                    f"no client matching {client or '|'.join(self._patterns)!r} got connected within {timeout} s"
+                )
             self._events.put("scan")
             time.sleep(0.02)

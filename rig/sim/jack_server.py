@@ -126,12 +126,27 @@ class JackServer:
         raise JackServerError(f"jackd -n {self.name} did not start:\n" + "\n---\n".join(outputs))
 
     def _launch(self, realtime: bool) -> bool:
-        self.command = [self.jackd, "-n", self.name, "-R" if realtime else "-r", "-d", "dummy",
-                        "-r", str(self.sample_rate), "-p", str(self.period),
-                        "-C", str(self.capture_channels), "-P", str(self.playback_channels)]  # fmt: skip
+        self.command = [
+            self.jackd,
+            "-n",
+            self.name,
+            "-R" if realtime else "-r",
+            "-d",
+            "dummy",
+            "-r",
+            str(self.sample_rate),
+            "-p",
+            str(self.period),
+            "-C",
+            str(self.capture_channels),
+            "-P",
+            str(self.playback_channels),
+        ]
         self._log = tempfile.TemporaryFile("w+")
         env = dict(os.environ, JACK_NO_AUDIO_RESERVATION="1")
-        self._proc = subprocess.Popen(self.command, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        self._proc = subprocess.Popen(
+            self.command, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env
+        )
         quiet_jack_errors()
         deadline = time.monotonic() + self.start_timeout
         while time.monotonic() < deadline:
@@ -179,4 +194,7 @@ class JackServer:
         self.stop()
 
     def __repr__(self) -> str:
-        return f"JackServer(name={self.name!r}, sample_rate={self.sample_rate}, period={self.period}, running={self.running})"
+        return (
+            f"JackServer(name={self.name!r}, sample_rate={self.sample_rate}, period={self.period}, "
+            f"running={self.running})"
+        )
