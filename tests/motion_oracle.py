@@ -17,7 +17,8 @@ import numpy as np
 
 from rig.natnet.decode import HEADER, decode
 from rig.natnet.errors import NatNetDecodeError
-from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, FrameOfData, MessageId, ModelDefinitions, RigidBodyParams
+from rig.natnet.frames import FrameOfData
+from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, MessageId, ModelDefinitions, RigidBodyParams
 from rig.natnet.version import Version
 from rig.store.layout import MODELDEF, MOTION, PACKETS, segment_dirs
 from rig.store.records import RecordFileError, RecordReader

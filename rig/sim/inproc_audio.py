@@ -27,11 +27,11 @@ JACK host APIs use on Linux is CLOCK_MONOTONIC too, but treat the origin as
 unspecified, as PortAudio's docs say. ``outputBufferDacTime`` is 0 (input only).
 
 Faults: ``drop_blocks`` (a set of block indices or a probability, with ``seed``)
-and ``drop_at`` (genlock times; see :class:`~rig.sim.headsets.DropPolicy`) lose whole blocks as an overflow
+and ``drop_at`` (genlock times; see :class:`~rig.sim.audio_blocks.DropPolicy`) lose whole blocks as an overflow
 does: the block is never delivered and the next callback's ``status`` has
 ``input_overflow`` set. A callback that falls more than ``max_lag`` seconds
 behind the clock overflows for real in the same way. Every block — delivered or
-not — is recorded in :attr:`truth` (:class:`~rig.sim.headsets.BlockTruth`).
+not — is recorded in :attr:`truth` (:class:`~rig.sim.audio_blocks.BlockTruth`).
 """
 
 from __future__ import annotations
@@ -45,8 +45,9 @@ from dataclasses import dataclass
 import numpy as np
 import sounddevice as sd
 
+from rig.sim.audio_blocks import BlockTruth, DropPolicy
 from rig.sim.conversation import Conversation
-from rig.sim.headsets import BlockTruth, DropPolicy, HeadsetSignal
+from rig.sim.headsets import HeadsetSignal
 from rig.sim.records import Records
 from rig.sim.timeline import HostClock, MasterClock, Timeline
 
@@ -79,9 +80,9 @@ class InProcessInputStream:
     Sim keywords: ``signal`` (default: a :class:`HeadsetSignal` of
     ``Conversation(seed)`` on ``Timeline(sample_rate=samplerate)``), ``clock`` (default:
     a :class:`HostClock` started at construction), ``drop_blocks``, ``drop_at`` (genlock
-    seconds: the block holding each is lost) and ``seed`` (the overflow fault), ``start_sample`` (the signal sample of the first block; default:
-    the clock's position at :meth:`start`), ``max_lag`` (seconds a slow callback may
-    fall behind before blocks are lost).
+    seconds: the block holding each is lost) and ``seed`` (the overflow fault), ``start_sample``
+    (the signal sample of the first block; default: the clock's position at :meth:`start`),
+    ``max_lag`` (seconds a slow callback may fall behind before blocks are lost).
     """
 
     def __init__(
@@ -115,7 +116,8 @@ class InProcessInputStream:
             signal = HeadsetSignal(Conversation(seed=seed), Timeline(sample_rate=rate), seed=seed)
         if samplerate is not None and float(samplerate) != float(signal.sample_rate):
             raise sd.PortAudioError(
-                f"Error opening InProcessInputStream: Invalid sample rate {samplerate} (the signal runs at {signal.sample_rate})",
+                f"Error opening InProcessInputStream: Invalid sample rate {samplerate} "
+                f"(the signal runs at {signal.sample_rate})",
                 -9997,  # paInvalidSampleRate
             )
         dtype = "float32" if dtype is None else str(np.dtype(dtype))

@@ -12,7 +12,7 @@ on disk"), so a decoder fix can re-decode any old take.
 Speed (a 20-minute two-performer take is 108,000 datagrams, 1.2 GB): ``packets.rec`` is read
 once (:func:`scan_mocap` → :func:`rig.store.record_scan.scan_records`: records located and
 CRC-checked in one loop, the file kept mapped, no payload copies); the frames are walked in
-bulk (:func:`rig.natnet.decode.index_frames`) and the bone and marker records copied straight
+bulk (:func:`rig.natnet.frame_index.index_frames`) and the bone and marker records copied straight
 from the mapping into the arrays, a few thousand frames at a time; any datagram the bulk walk
 does not vouch for goes through :func:`rig.natnet.decode.decode`, which alone says
 what is malformed and why. ``motion.npz`` has np.savez's very bytes; finalize streams it
@@ -45,7 +45,8 @@ import numpy as np
 
 from rig.natnet.decode import decode
 from rig.natnet.errors import NatNetDecodeError
-from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, FrameOfData, _split_id, MessageId, ModelDefinitions, RigidBodyParams
+from rig.natnet.frames import FrameOfData
+from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, MessageId, ModelDefinitions, RigidBodyParams, split_id
 from rig.natnet.version import Version
 from rig.store.layout import MOTION, PACKETS, segment_dirs
 from rig.store.npz import StreamingNpzWriter
@@ -116,7 +117,7 @@ def finalize_motion(directory: str | os.PathLike[str], segments: Sequence[str | 
 
 
 def frame_runs(frame_number: np.ndarray, recv_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """The client's rule (:class:`rig.natnet.client.FrameSequence`) over a take's frames in arrival order.
+    """The client's rule (:class:`rig.natnet.sequence.FrameSequence`) over a take's frames in arrival order.
 
     Returns ``(run, keep, starts)``: each frame's run (server restarts confirmed by the frames
     that follow), whether it is in sequence (``False``: a frame whose number contradicted the
@@ -124,7 +125,7 @@ def frame_runs(frame_number: np.ndarray, recv_ns: np.ndarray) -> tuple[np.ndarra
     the take ended), and the index of each run's first frame after the first. Vectorised
     when no frame contradicts the stream (the usual take), frame by frame otherwise.
     """
-    from rig.natnet.client import CONFIRMED, HELD, JUMP_SLACK_S, MAX_FRAME_RATE, FrameSequence
+    from rig.natnet.sequence import CONFIRMED, HELD, JUMP_SLACK_S, MAX_FRAME_RATE, FrameSequence
 
     fn = np.asarray(frame_number, np.int64)
     n = fn.size
@@ -189,8 +190,13 @@ def write_motion(directory: Path, out: dict[str, np.ndarray]) -> Path:
 
 # ---------------------------------------------------------------------------- the one-pass path
 #
-# finalize reads packets.rec once (rig.store.record_scan.scan_records: every record located and
-# CRC-checked without copying payloads), walks the frames in bulk (rig.natnet.decode.index_frames)
+from rig.natnet.frames import FrameOfData
+from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, MessageId, ModelDefinitions, RigidBodyParams, split_id
+from rig.natnet.version import Version
+from rig.store.layout import MOTION, PACKETS, segment_dirs
+from rig.store.npz import StreamingNpzWriter
+
+from .mocap_scan import CHUNK_FRAMES, MocapScan, ScannedSegment, rows_at, scan_mocap
 # and copies the bone and marker records straight from the mapped file into the arrays. A datagram
 # the bulk walk does not vouch for goes through decode() one by one, so what is
 # malformed, and why, is decided by the decoder alone. The same scan gives the mocap timing log.
@@ -223,7 +229,7 @@ class _Decoded:
 
 def _decode_segment(directory: Path, seg: ScannedSegment, malformed: list) -> dict:
     """Decode one segment's frame datagrams: fast (bulk walk) where it vouches, decode() for the rest."""
-    from rig.natnet.decode import index_frames
+    from rig.natnet.frame_index import index_frames
 
     n = len(seg)
     where = seg.name + PACKETS
@@ -485,6 +491,13 @@ class _SkeletonEntries:
             out[j] = np.frombuffer(self.slow_records[-1 - int(at[j])].tobytes(), np.uint8)
         return out.view(RIGID_BODY_DTYPE).reshape(-1)
 
+from rig.natnet.frames import FrameOfData
+from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, MessageId, ModelDefinitions, RigidBodyParams, split_id
+from rig.natnet.version import Version
+from rig.store.layout import MOTION, PACKETS, segment_dirs
+from rig.store.npz import StreamingNpzWriter
+
+from .mocap_scan import CHUNK_FRAMES, MocapScan, ScannedSegment, rows_at, scan_mocap
 
 def _description_in_force(frames: _Frames, entries: np.ndarray, sid: int, models) -> "SkeletonDescription | None":
     """The description of skeleton ``sid`` in the first model definitions in force at one of its frames."""
@@ -504,7 +517,7 @@ def _performer_arrays(directory: Path, sk: _SkeletonEntries, sid: int, models, n
     j0 = int(entries[0])
     first = sk.bone_rows(np.array([j0]), int(sk.bones[j0]))
     wire_ids = first["id"].copy()
-    bone_ids = _split_id(first["id"])[1].astype(np.int32)
+    bone_ids = split_id(first["id"])[1].astype(np.int32)
     B = len(wire_ids)
     d = _description_in_force(frames, sk.frame[entries], sid, models)
     same = entries[sk.bones[entries] == B]
