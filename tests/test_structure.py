@@ -29,13 +29,7 @@ MAX_LINES = 700
 OVERSIZED = {
     "calibration.skeleton": 1215,
     "rig.coordinator.config": 1226,
-    "rig.pulse.edges": 816,
-    "rig.pulse.serial_box": 969,
     "rig.sim.performers": 1200,
-    "rig.sim.pulsebox": 759,
-    "rig.store.records": 735,
-    "rig.take.lifecycle": 1674,
-    "rig.take.motion": 1249,
     "rig.take.sync": 1465,
     "sessions.protocol": 748,
 }
@@ -58,7 +52,6 @@ PRIVATE_IMPORTS = {
     ("rig.cli.session", "rig.cli.record", "_wait_ready"),
     ("rig.coordinator.config", "rig.audio.url", "_JACK_NAME"),
     ("rig.sim.performers", "rig.sim.skeleton", "_THUMB_DIR"),
-    ("rig.take.lifecycle", "rig.take.audio_files", "_scan"),
     ("sessions.protocol", "rig.coordinator.config", "_HEADER"),
     ("sessions.protocol", "rig.coordinator.config", "_KEY_LINE"),
     ("sessions.protocol", "rig.coordinator.config", "_TOML_POSITION"),
