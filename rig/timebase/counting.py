@@ -65,7 +65,7 @@ __all__ = [
     "fit_phase",
     "nominal_ratio",
     "resolve_offset",
-]  # fmt: skip
+]
 
 log = logging.getLogger(__name__)
 
@@ -187,8 +187,14 @@ class IndexAssignment:
         return int(self.indices[-1] - self.indices[0] + 1 - len(self.indices)) if len(self.indices) else 0
 
 
-def assign_indices(positions: ArrayLike, spacing: Fraction | float, *, tolerance: float | None = None,
-                   clock: ArrayLike | None = None, min_run: int = 4) -> IndexAssignment:  # fmt: skip
+def assign_indices(
+    positions: ArrayLike,
+    spacing: Fraction | float,
+    *,
+    tolerance: float | None = None,
+    clock: ArrayLike | None = None,
+    min_run: int = 4,
+) -> IndexAssignment:
     """Integer pulse indices for edge positions on a train of nominal ``spacing``.
 
     ``positions`` are the edges in increasing order (samples, or any unit
@@ -228,7 +234,67 @@ def assign_indices(positions: ArrayLike, spacing: Fraction | float, *, tolerance
     if n == 0:
         empty = np.zeros(0, np.int64)
         return IndexAssignment(empty, np.zeros(0), np.zeros(0, bool), (), (), float(tolerance or 0.0), float("nan"))
+    m, res, noise, tol = _step_tolerance(p, s, tolerance)
+    regular = (m >= 1) & (np.abs(res) <= tol)
+    grid = _Grid.of(p, s, tol, regular, m)
+    runs = _main_runs(grid, min_run)
+    index = np.full(n, _UNSET, dtype=np.int64)
+    slips = _place_main_runs(grid, c, runs, index)
+    accepted = _place_short_runs(grid, runs, index)
+    return _assignment(grid, c, noise, index, accepted, slips)
 
+
+_UNSET = np.iinfo(np.int64).min  # the index of an edge no run has placed (yet)
+
+
+@dataclass(frozen=True, eq=False)
+class _Grid:
+    """The edges and their runs: maximal stretches of consecutive edges joined by regular steps."""
+
+    p: np.ndarray  # edge positions
+    s: float  # spacing
+    tol: float  # how far from the grid an edge may be
+    starts: np.ndarray  # first edge of every run
+    stops: np.ndarray  # one past its last edge
+    local: np.ndarray  # local[i] − local[start] is edge i's index offset within its run
+
+    @classmethod
+    def of(cls, p: np.ndarray, s: float, tol: float, regular: np.ndarray, m: np.ndarray) -> _Grid:
+        breaks = np.flatnonzero(~regular) + 1
+        step = np.r_[0, np.where(regular, m, 0)].astype(np.int64)
+        return cls(p, s, tol, np.r_[0, breaks], np.r_[breaks, len(p)], np.cumsum(step))
+
+    def run_slope(self, r0: int, r1: int, at_end: bool) -> tuple[float, float]:
+        """Per-pulse drift of the grid near one end of a run (positions − s·index against index), and its weight."""
+        lo, hi = (max(r0, r1 - 64), r1) if at_end else (r0, min(r1, r0 + 64))
+        if hi - lo < 3:
+            return 0.0, 0.0
+        k = (self.local[lo:hi] - self.local[lo]).astype(np.float64)
+        rr = self.p[lo:hi] - self.s * k
+        kc = k - k.mean()
+        den = float(np.sum(kc * kc))
+        return (float(np.sum(kc * (rr - rr.mean())) / den), den) if den > 0 else (0.0, 0.0)
+
+    def deviation(self, e: int, nb: int, v: float) -> float:
+        """How far edge ``e`` is off the grid through its neighbour ``nb`` with a drift of ``v`` per pulse."""
+        return abs(self.p[e] - self.p[nb] - (self.s + v) * float(self.local[e] - self.local[nb]))
+
+
+@dataclass(eq=False)
+class _MainRuns:
+    """The runs long enough to set the grid, as they are placed: their bounds (trimmed where two meet) and the
+    drift of the grid at each end with its weight (Σ(k − k̄)², ∝ 1/variance)."""
+
+    start: np.ndarray
+    stop: np.ndarray
+    v_first: np.ndarray
+    v_last: np.ndarray
+    w_first: np.ndarray
+    w_last: np.ndarray
+
+
+def _step_tolerance(p: np.ndarray, s: float, tolerance: float | None) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Whole spacings between consecutive edges, their residuals, the robust σ of the residuals, and the tolerance."""
     d = np.diff(p)
     m = np.rint(d / s)
     res = d - m * s
@@ -244,102 +310,95 @@ def assign_indices(positions: ArrayLike, spacing: Fraction | float, *, tolerance
             log.warning("edge jitter (%.3g) is large for a spacing of %.6g: indices may be unreliable", noise, s)
     else:
         tol = float(tolerance)
-    regular = (m >= 1) & (np.abs(res) <= tol)
+    return m, res, noise, tol
 
-    # runs: maximal stretches joined by regular steps
-    breaks = np.flatnonzero(~regular) + 1
-    starts = np.r_[0, breaks]
-    stops = np.r_[breaks, n]
-    lengths = stops - starts
-    step = np.r_[0, np.where(regular, m, 0)].astype(np.int64)
-    local = np.cumsum(step)  # within a run, local[i] - local[start] is the index offset
 
+def _main_runs(grid: _Grid, min_run: int) -> _MainRuns:
+    """The runs of at least ``min_run`` edges (the longest run when there is none)."""
+    lengths = grid.stops - grid.starts
     main = np.flatnonzero(lengths >= min_run)
     if len(main) == 0:
         main = np.array([int(np.argmax(lengths))])
-        log.warning("no run of %d edges on the grid among %d edges: using the longest (%d)", min_run, n, lengths[main[0]])
+        n = len(grid.p)
+        log.warning(
+            "no run of %d edges on the grid among %d edges: using the longest (%d)", min_run, n, lengths[main[0]]
+        )
+    zeros = [np.zeros(len(main)) for _ in range(4)]
+    return _MainRuns(grid.starts[main].copy(), grid.stops[main].copy(), *zeros)
 
-    index = np.full(n, np.iinfo(np.int64).min, dtype=np.int64)
-    slips: list[tuple[int, int, float, bool]] = []  # (input edge, index, step, by_clock)
 
-    def run_slope(r0: int, r1: int, at_end: bool) -> tuple[float, float]:
-        """Per-pulse drift of the grid near one end of a run (positions − s·index against index), and its weight."""
-        lo, hi = (max(r0, r1 - 64), r1) if at_end else (r0, min(r1, r0 + 64))
-        if hi - lo < 3:
-            return 0.0, 0.0
-        k = (local[lo:hi] - local[lo]).astype(np.float64)
-        rr = p[lo:hi] - s * k
-        kc = k - k.mean()
-        den = float(np.sum(kc * kc))
-        return (float(np.sum(kc * (rr - rr.mean())) / den), den) if den > 0 else (0.0, 0.0)
-
-    # place the main runs, resolving near-duplicate edges where two runs meet
-    r_start = starts[main].copy()
-    r_stop = stops[main].copy()
-    v_first = np.zeros(len(main))  # per-pulse drift of each main run's grid at its start and at its end
-    v_last = np.zeros(len(main))
-    w_first = np.zeros(len(main))  # and the weights of those estimates (Σ(k − k̄)², ∝ 1/variance)
-    w_last = np.zeros(len(main))
-    unset = np.iinfo(np.int64).min
+def _place_main_runs(grid: _Grid, c: np.ndarray | None, runs: _MainRuns, index: np.ndarray) -> list[tuple]:
+    """Index the main runs' edges, each run counted on from the one before; returns the slips
+    ``(edge, index, step, by_clock)``."""
+    slips: list[tuple[int, int, float, bool]] = []
     base = 0
-
-    def deviation(e: int, nb: int, v: float) -> float:
-        return abs(p[e] - p[nb] - (s + v) * float(local[e] - local[nb]))
-
-    for i in range(len(main)):
-        v_first[i], w_first[i] = run_slope(int(r_start[i]), int(r_stop[i]), at_end=False)
-        v_last[i], w_last[i] = run_slope(int(r_start[i]), int(r_stop[i]), at_end=True)
+    for i in range(len(runs.start)):
+        runs.v_first[i], runs.w_first[i] = grid.run_slope(int(runs.start[i]), int(runs.stop[i]), at_end=False)
+        runs.v_last[i], runs.w_last[i] = grid.run_slope(int(runs.start[i]), int(runs.stop[i]), at_end=True)
         if i:
-            while True:
-                a, r0 = int(r_stop[i - 1]) - 1, int(r_start[i])
-                if p[r0] - p[a] >= s / 2 or r_stop[i - 1] - r_start[i - 1] < 2 or r_stop[i] - r0 < 2:
-                    break
-                # two edges for one pulse: drop the one further off its own run's grid
-                if deviation(a, a - 1, v_last[i - 1]) <= deviation(r0 + 1, r0, v_first[i]):
-                    r_start[i] += 1
-                else:
-                    index[a] = unset
-                    r_stop[i - 1] -= 1
-            r0, r1 = int(r_start[i]), int(r_stop[i])
-            a = int(r_stop[i - 1]) - 1
-            ka = int(index[a])
-            w = w_last[i - 1] + w_first[i]
-            v = (v_last[i - 1] * w_last[i - 1] + v_first[i] * w_first[i]) / w if w > 0 else 0.0
-            dist = p[r0] - p[a]
-            link_tol = 2 * tol + 1e-6 * dist
-            rule = max(math.ceil((dist - link_tol) / (s + v)), 1)
-            if c is not None:
-                dk = max(int(np.rint((c[r0] - c[a]) / s)), 1)
-                if dk != rule:
-                    log.info("pulse count across edges %d..%d from the clock: %d (the grid alone says %d)", a, r0, dk, rule)
-            else:
-                dk = rule
-            jump = float(dist - (s + v) * dk)
-            base = ka + dk - int(local[r0])
-            if abs(jump) > link_tol:
-                slips.append((r0, base + int(local[r0]), jump, c is not None))
-        r0, r1 = int(r_start[i]), int(r_stop[i])
-        index[r0:r1] = base + local[r0:r1]
+            _drop_double_edges(grid, runs, i, index)
+            base, slip = _link_runs(grid, c, runs, i, index)
+            if slip is not None:
+                slips.append(slip)
+        r0, r1 = int(runs.start[i]), int(runs.stop[i])
+        index[r0:r1] = base + grid.local[r0:r1]
+    return slips
 
-    # the edges of short runs: kept when on a neighbouring main run's grid, in order, indices strictly increasing
-    placed = index != unset
-    first_of_main = r_start
+
+def _drop_double_edges(grid: _Grid, runs: _MainRuns, i: int, index: np.ndarray) -> None:
+    """Where main runs ``i − 1`` and ``i`` meet on one pulse, the edge further off its own run's grid is dropped."""
+    p, s = grid.p, grid.s
+    while True:
+        a, r0 = int(runs.stop[i - 1]) - 1, int(runs.start[i])
+        if p[r0] - p[a] >= s / 2 or runs.stop[i - 1] - runs.start[i - 1] < 2 or runs.stop[i] - r0 < 2:
+            break
+        if grid.deviation(a, a - 1, runs.v_last[i - 1]) <= grid.deviation(r0 + 1, r0, runs.v_first[i]):
+            runs.start[i] += 1
+        else:
+            index[a] = _UNSET
+            runs.stop[i - 1] -= 1
+
+
+def _link_runs(
+    grid: _Grid, c: np.ndarray | None, runs: _MainRuns, i: int, index: np.ndarray
+) -> tuple[int, tuple | None]:
+    """The index base of main run ``i``: the pulse count across the break from run ``i − 1``, and the slip there.
+
+    The count comes from the two runs' grids, extrapolated with their weighted drift (or from the clock when
+    given); a jump of the grid beyond the link's tolerance is a slip ``(edge, index, step, by_clock)``, else None.
+    """
+    p, s, tol, local = grid.p, grid.s, grid.tol, grid.local
+    r0 = int(runs.start[i])
+    a = int(runs.stop[i - 1]) - 1
+    ka = int(index[a])
+    w = runs.w_last[i - 1] + runs.w_first[i]
+    v = (runs.v_last[i - 1] * runs.w_last[i - 1] + runs.v_first[i] * runs.w_first[i]) / w if w > 0 else 0.0
+    dist = p[r0] - p[a]
+    link_tol = 2 * tol + 1e-6 * dist
+    rule = max(math.ceil((dist - link_tol) / (s + v)), 1)
+    if c is not None:
+        dk = max(int(np.rint((c[r0] - c[a]) / s)), 1)
+        if dk != rule:
+            log.info("pulse count across edges %d..%d from the clock: %d (the grid alone says %d)", a, r0, dk, rule)
+    else:
+        dk = rule
+    jump = float(dist - (s + v) * dk)
+    base = ka + dk - int(local[r0])
+    slip = (r0, base + int(local[r0]), jump, c is not None) if abs(jump) > link_tol else None
+    return base, slip
+
+
+def _place_short_runs(grid: _Grid, runs: _MainRuns, index: np.ndarray) -> np.ndarray:
+    """Which edges are placed: the main runs', and those of short runs on a neighbouring main run's grid (in order,
+    indices strictly increasing)."""
+    placed = index != _UNSET
     last_short: tuple[int, int, float] | None = None  # (edge, index, |jump|) of the last short-run edge kept
     for e in np.flatnonzero(~placed):
         e = int(e)
-        after = int(np.searchsorted(first_of_main, e))  # main runs before e: main[:after]
-        prev_main_k = int(index[r_stop[after - 1] - 1]) if after > 0 else None
-        next_main_k = int(index[r_start[after]]) if after < len(main) else None
-        best = None
-        for which in (after - 1, after):
-            if not 0 <= which < len(main):
-                continue
-            ref = int(r_stop[which]) - 1 if which == after - 1 else int(r_start[which])
-            v = v_last[which] if which == after - 1 else v_first[which]
-            dk = int(np.rint((p[e] - p[ref]) / (s + v)))
-            jump = float(p[e] - p[ref] - (s + v) * dk)
-            if abs(jump) <= 2 * tol + 1e-6 * abs(p[e] - p[ref]) and (best is None or abs(jump) < abs(best[1])):
-                best = (int(index[ref]) + dk, jump)
+        after = int(np.searchsorted(runs.start, e))  # main runs before e: main[:after]
+        prev_main_k = int(index[runs.stop[after - 1] - 1]) if after > 0 else None
+        next_main_k = int(index[runs.start[after]]) if after < len(runs.start) else None
+        best = _nearest_main_grid(grid, runs, index, e, after)
         if best is None:
             continue
         k, jump = best
@@ -349,7 +408,7 @@ def assign_indices(positions: ArrayLike, spacing: Fraction | float, *, tolerance
         if last_short is not None and (floor_k is None or last_short[1] > floor_k):
             if k == last_short[1] and abs(jump) < last_short[2]:  # a better edge for the same pulse
                 placed[last_short[0]] = False
-                index[last_short[0]] = unset
+                index[last_short[0]] = _UNSET
                 index[e], placed[e] = k, True
                 last_short = (e, k, abs(jump))
                 continue
@@ -358,8 +417,30 @@ def assign_indices(positions: ArrayLike, spacing: Fraction | float, *, tolerance
             continue
         index[e], placed[e] = k, True
         last_short = (e, k, abs(jump))
+    return placed
 
-    accepted = placed
+
+def _nearest_main_grid(grid: _Grid, runs: _MainRuns, index: np.ndarray, e: int, after: int) -> tuple[int, float] | None:
+    """``(index, jump)`` of edge ``e`` on the grid of the main run before or after it that it fits best, or None."""
+    p, s, tol = grid.p, grid.s, grid.tol
+    best = None
+    for which in (after - 1, after):
+        if not 0 <= which < len(runs.start):
+            continue
+        ref = int(runs.stop[which]) - 1 if which == after - 1 else int(runs.start[which])
+        v = runs.v_last[which] if which == after - 1 else runs.v_first[which]
+        dk = int(np.rint((p[e] - p[ref]) / (s + v)))
+        jump = float(p[e] - p[ref] - (s + v) * dk)
+        if abs(jump) <= 2 * tol + 1e-6 * abs(p[e] - p[ref]) and (best is None or abs(jump) < abs(best[1])):
+            best = (int(index[ref]) + dk, jump)
+    return best
+
+
+def _assignment(
+    grid: _Grid, c: np.ndarray | None, noise: float, index: np.ndarray, accepted: np.ndarray, slips: list[tuple]
+) -> IndexAssignment:
+    """The accepted edges' indices from 0, the slips (recounted by the clock when given), the rejected edges."""
+    p, s, n = grid.p, grid.s, len(grid.p)
     idx = index[accepted]
     if len(idx) and np.any(np.diff(idx) <= 0):  # cannot happen by construction; refuse rather than mislead
         raise RuntimeError("pulse indices not strictly increasing")
@@ -377,10 +458,12 @@ def assign_indices(positions: ArrayLike, spacing: Fraction | float, *, tolerance
         log.info("%d of %d edges off the pulse grid rejected", len(rejected), n)
     for sl in slip_list:
         log.info("pulse grid jumped by %.3f at pulse %d (edge %d)", sl.step, sl.index, sl.edge)
-    return IndexAssignment(idx, p[accepted], accepted, rejected, slip_list, tol, noise)
+    return IndexAssignment(idx, p[accepted], accepted, rejected, slip_list, grid.tol, noise)
 
 
-def _recount_by_clock(idx: np.ndarray, pos: np.ndarray, clock: np.ndarray, s: float, w: int = 8) -> tuple[np.ndarray, list]:
+def _recount_by_clock(
+    idx: np.ndarray, pos: np.ndarray, clock: np.ndarray, s: float, w: int = 8
+) -> tuple[np.ndarray, list]:
     """Correct pulse counts the grid cannot see (a loss of a whole number of spacings) with the gap-free clock.
 
     ``clock / s − index`` is a slowly varying level; it steps by a whole number
@@ -401,7 +484,9 @@ def _recount_by_clock(idx: np.ndarray, pos: np.ndarray, clock: np.ndarray, s: fl
         trial = out.copy()
         trial[i + 1 :] += step
         if trial[i + 1] <= trial[i]:
-            log.warning("the clock says %+d pulses at edge %d, which the edges cannot allow; kept the grid's count", step, i + 1)
+            log.warning(
+                "the clock says %+d pulses at edge %d, which the edges cannot allow; kept the grid's count", step, i + 1
+            )
             continue
         out = trial
         u[i + 1 :] -= step
@@ -480,8 +565,9 @@ def fit_phase(indices: ArrayLike, positions: ArrayLike, spacing: Fraction | int)
     free = siegel_fit(k, pos)
     s = float(sp)
     slope_ppm = float((free.slope - s) / s * 1e6)
-    return PhaseFit(sp, phase, res, float(np.sqrt(np.mean(res**2))), mad, float(np.max(np.abs(res))), len(k),
-                    float(1.2533 * sigma / math.sqrt(len(k))), free, slope_ppm, float(free.slope_se / s * 1e6))  # fmt: skip
+    rms, max_abs = float(np.sqrt(np.mean(res**2))), float(np.max(np.abs(res)))
+    phase_se, slope_ppm_se = float(1.2533 * sigma / math.sqrt(len(k))), float(free.slope_se / s * 1e6)
+    return PhaseFit(sp, phase, res, rms, mad, max_abs, len(k), phase_se, free, slope_ppm, slope_ppm_se)
 
 
 # ---------------------------------------------------------------------------- pairing two counters
@@ -516,9 +602,17 @@ class AmbiguityError(ValueError):
         self.resolution = resolution
 
 
-def resolve_offset(a_times_ns: ArrayLike, b_times_ns: ArrayLike, period_ns: float, *, a_counter: ArrayLike | None = None,
-                   b_counter: ArrayLike | None = None, min_margin: float = 0.1, min_agreement: float = 0.5,
-                   z: float = 4.0) -> OffsetResolution:  # fmt: skip
+def resolve_offset(
+    a_times_ns: ArrayLike,
+    b_times_ns: ArrayLike,
+    period_ns: float,
+    *,
+    a_counter: ArrayLike | None = None,
+    b_counter: ArrayLike | None = None,
+    min_margin: float = 0.1,
+    min_agreement: float = 0.5,
+    z: float = 4.0,
+) -> OffsetResolution:
     """The integer offset between two counters that tick once per ``period_ns``, from host times of each.
 
     ``a_times_ns[i]`` is the (approximate) host time of counter A's value
@@ -575,12 +669,21 @@ def resolve_offset(a_times_ns: ArrayLike, b_times_ns: ArrayLike, period_ns: floa
     n = int(inside.sum())
     sem = 1.2533 * spread / math.sqrt(n)
     agreement = float(np.mean(np.rint(rel) == offset_rel))
-    result = OffsetResolution(offset, float(fraction), float(margin), float(margin * period_ns), spread, float(sem), agreement, n)
+    result = OffsetResolution(
+        offset, float(fraction), float(margin), float(margin * period_ns), spread, float(sem), agreement, n
+    )
     if margin < max(min_margin, z * sem):
         raise AmbiguityError(
-            f"offset {offset} is {margin:.3f} of a period from the rounding boundary (needs {max(min_margin, z * sem):.3f}); "
-            f"spread {spread:.3f} periods over {n} events", result)  # fmt: skip
+            f"offset {offset} is {margin:.3f} of a period from the rounding boundary "
+            f"(needs {max(min_margin, z * sem):.3f}); "
+            f"spread {spread:.3f} periods over {n} events",
+            result,
+        )
     if agreement < min_agreement:
-        raise AmbiguityError(f"only {agreement:.0%} of {n} events agree on offset {offset} (spread {spread:.3f} periods)", result)
-    log.debug("resolve_offset: %d (fraction %+.3f, margin %.3f, spread %.3f, n %d)", offset, fraction, margin, spread, n)
+        raise AmbiguityError(
+            f"only {agreement:.0%} of {n} events agree on offset {offset} (spread {spread:.3f} periods)", result
+        )
+    log.debug(
+        "resolve_offset: %d (fraction %+.3f, margin %.3f, spread %.3f, n %d)", offset, fraction, margin, spread, n
+    )
     return result
