@@ -62,6 +62,13 @@ pulse cannot be decided keeps no genlock time and no audio position.
 free slope with the nominal one; where the word clock let go, positions follow the
 measured edges, smoothed by a sliding line over ±``UNLOCKED_HALF_WINDOW`` edges (a free
 crystal is a straight line over a second; the edge noise averages down).
+
+The modules: :mod:`~rig.take.sync.inputs` (what the recorders logged, the assumed latencies),
+:mod:`~rig.take.sync.mocap` (runs of frame numbers), :mod:`~rig.take.sync.parts` (the audio
+between flags), :mod:`~rig.take.sync.stretches` (sync-channel and LTC stretches),
+:mod:`~rig.take.sync.clues` (the clues and the offset graph), :mod:`~rig.take.sync.box` (the
+pulse-box method), :mod:`~rig.take.sync.compute` (:func:`compute_sync_map` and the other
+methods), :mod:`~rig.take.sync.notes` (what the computation finds on the way).
 """
 
 from .box import BOX_DRIFT_MIN_S, BOX_MIN_PIECE_S, BOX_SMOOTH_S, BOX_STEP_S, BOX_STEP_WINDOW_S
@@ -81,7 +88,8 @@ from .inputs import (
     PulseLog,
     SyncInputs,
 )
-from .stretches import FLOOR_WINDOW_S, UNLOCKED_HALF_WINDOW
+from .parts import FLOOR_WINDOW_S
+from .stretches import UNLOCKED_HALF_WINDOW
 
 __all__ = [
     "AUDIO_DELAY_S",

@@ -20,7 +20,7 @@ from .clues import pair_by_host_time
 from .inputs import BOX_UNLOCKED_PPM, BOX_UNLOCKED_S, MIN_EDGES, MOTIVE_PIPELINE_S, NETWORK_S, REORDER_WINDOW, PulseLog
 from .mocap import MocapRun
 from .notes import SyncNotes
-from .stretches import AudioPart
+from .parts import AudioPart
 
 BOX_SMOOTH_S = 2.0  # the running median through the pulse box's positions where the word clock is not locked
 # through the pulse box, a phase step smaller than this (samples lost unflagged) is not told from host jitter

@@ -18,11 +18,12 @@ from .clues import Clue, OffsetGraph, host_clues, ltc_clues, pairing_clues, solv
 from .inputs import MIN_EDGES, SyncInputs
 from .mocap import MocapRun, mocap_runs
 from .notes import SyncNotes
-from .stretches import AudioPart, Stretch, audio_parts, ltc_stretches, sync_channel_stretches
+from .parts import AudioPart, audio_parts
+from .stretches import Stretch, ltc_stretches, sync_channel_stretches
 
 
 def compute_sync_map(inputs: SyncInputs) -> SyncMap:
-    """The sync map of a take (see the module docstring for the methods and their order)."""
+    """The sync map of a take (see :mod:`rig.take.sync` for the methods and their order)."""
     m, a = inputs.mocap, inputs.audio
     fs, fps = int(a.sample_rate), float(m.fps)
     divider = int(inputs.pulse_divider)
