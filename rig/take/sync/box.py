@@ -19,7 +19,7 @@ from ..syncmap import Segment
 from .clues import pair_by_host_time
 from .inputs import BOX_UNLOCKED_PPM, BOX_UNLOCKED_S, MIN_EDGES, MOTIVE_PIPELINE_S, NETWORK_S, REORDER_WINDOW, PulseLog
 from .mocap import MocapRun
-from .notes import SyncNotes
+from .notes import MapColumns, SyncNotes
 from .parts import AudioPart
 
 BOX_SMOOTH_S = 2.0  # the running median through the pulse box's positions where the word clock is not locked
@@ -55,7 +55,7 @@ def map_by_pulse_box(
     origin_ns: int,
     box_delay_s: float,
     notes: SyncNotes,
-    columns,
+    columns: MapColumns,
 ) -> None:
     """Box pulses → host time (under the serial arrivals) → audio samples (through the block log, less the box
     delay)."""

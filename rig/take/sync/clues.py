@@ -305,7 +305,7 @@ def pairing_clues(
 
 
 def ltc_clues(
-    ltc, stretches: list[Stretch], fps: float, sample_rate: int, divider: int, notes: SyncNotes
+    ltc: object | None, stretches: list[Stretch], fps: float, sample_rate: int, divider: int, notes: SyncNotes
 ) -> list[Clue]:
     """Each stretch's LTC labels → its frame-grid index (fractional phase common to the take)."""
     if ltc is None or not len(getattr(ltc, "start", ())):

@@ -17,7 +17,7 @@ from .box import box_runs, map_by_pulse_box
 from .clues import Clue, OffsetGraph, host_clues, ltc_clues, pairing_clues, solve_offsets, tick_clues, timecode_clues
 from .inputs import MIN_EDGES, SyncInputs
 from .mocap import MocapRun, mocap_runs
-from .notes import SyncNotes
+from .notes import MapColumns, SyncNotes
 from .parts import AudioPart, audio_parts
 from .stretches import Stretch, ltc_stretches, sync_channel_stretches
 
@@ -107,7 +107,7 @@ def _map_by_stretches(
     frame_ns: float,
     origin_ns: int,
     notes: SyncNotes,
-    columns,
+    columns: MapColumns,
     ltc_only: bool = False,
 ) -> None:
     """Place every stretch on the frame grid from the clues, then every frame in its stretch."""
@@ -245,7 +245,7 @@ def _map_runs(
     graph: OffsetGraph,
     main: str,
     notes: SyncNotes,
-    columns,
+    columns: MapColumns,
 ) -> float:
     """Every frame of the runs joined to the reference, placed in its stretch; returns the genlock origin (frame grid).
 
@@ -387,7 +387,7 @@ def _record_gaps(stretches: list[Stretch], fs: int, fps: float, notes: SyncNotes
 
 
 def _map_by_host_clock(
-    runs: list[MocapRun], parts: list[AudioPart], fs: int, audio_delay_s: float, notes: SyncNotes, columns
+    runs: list[MocapRun], parts: list[AudioPart], fs: int, audio_delay_s: float, notes: SyncNotes, columns: MapColumns
 ) -> float | None:
     genlock, audio_sample, audio_segment = columns
     h0 = None

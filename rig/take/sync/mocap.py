@@ -16,7 +16,7 @@ from .inputs import MOTIVE_PIPELINE_S, NETWORK_S, REORDER_WINDOW, MocapLog
 from .notes import SyncNotes
 
 
-def frames_late_s(run, audio_delay_s: float) -> float:
+def frames_late_s(run: MocapRun, audio_delay_s: float) -> float:
     """How much later than the audio (or the box) a run's frame stamps are expected to see the same pulse (s)."""
     return NETWORK_S + (0.0 if run.latency_known else MOTIVE_PIPELINE_S) - audio_delay_s
 

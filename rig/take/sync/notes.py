@@ -1,10 +1,17 @@
-"""What the sync-map computation finds on the way: warnings, gaps, segments, statistics, frames left unmapped."""
+"""What the sync-map computation finds on the way (warnings, gaps, segments, statistics, frames left unmapped),
+and the columns its methods fill in."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ..syncmap import Segment
+
+# Per mocap frame (a row of the map), what the methods fill in: genlock time, audio sample position, audio part or
+# stretch number.
+MapColumns = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 @dataclass
