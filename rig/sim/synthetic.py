@@ -137,7 +137,9 @@ class SyntheticTake:
     block_true_first: np.ndarray | None = None  # per block, true sample of its first frame
     pulse_segment: np.ndarray | None = None  # per pulse
 
-    def alignment_error_us(self, frame_number, mocap_segment, audio_sample) -> np.ndarray:
+    def alignment_error_us(
+        self, frame_number: np.ndarray, mocap_segment: np.ndarray, audio_sample: np.ndarray
+    ) -> np.ndarray:
         """Computed − true audio position (µs) of every row of a sync map that has one.
 
         Rows are (run, frame number) pairs; runs are numbered in take order, as a
