@@ -30,7 +30,6 @@ OVERSIZED = {
     "calibration.skeleton": 1215,
     "rig.coordinator.config": 1226,
     "rig.sim.performers": 1200,
-    "rig.take.sync": 1465,
     "sessions.protocol": 748,
 }
 
