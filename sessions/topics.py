@@ -28,7 +28,7 @@ from pathlib import Path
 
 from rig.store.textfile import read_text_file
 
-from .protocol import ProtocolError
+from .protocol_model import ProtocolError
 
 __all__ = ["DEFAULT_TOPICS", "MAX_TOPIC_CHARS", "load_topics", "draw_topics", "topic_key"]
 

@@ -8,7 +8,8 @@ One spec string configures every device, as ``rig sim --faults`` takes it::
     >>> plan.restart_at, plan.drift_ppm, plan.drift_onset
     ([600.0], 20.0, 600.0)
 
-Keys (times are genlock seconds from the start of the simulation):
+Keys (times are genlock seconds from the start of the simulation; the forms and the limits of
+their values are :mod:`rig.devices.simconfig`'s, which the configuration loader checks too):
 
 =====================  ==========================================================
 ``loss=P``             each frame datagram lost with probability P
@@ -59,27 +60,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-ACCEPTED = (
-    "loss=P", "burst=P:N", "reorder=P", "dup=P", "jitter=Xms", "truncate=P", "restart@T", "models@T",
-    "overflow@T[:N]", "xrun@T", "jack-restart@T:D", "drift=Xppm@T", "pulse-miss=P", "pulse-extra=P", "serial-noise=P", "stuck@T:D", "disconnect@T:D",
-    "mic-dead=P", "hand-missing=P:L|R", "swap-mics",
-)  # fmt: skip
+from rig.devices.simconfig import (
+    SIM_FAULT_MAX_COUNT,
+    SIM_FAULT_MAX_DRIFT_PPM,
+    SIM_FAULT_MAX_JITTER_MS,
+    SIM_FAULT_MAX_TIME_S,
+    SIM_FAULTS,
+    fault_key,
+)
 
-
-#: Limits of a fault's values (rig.coordinator.config checks the same at load time; a test keeps them equal):
-#: times and durations within a day of simulated time, counts (burst length, overflowed blocks) up to
-#: 100,000, network jitter up to 1 s, word-clock drift up to 1000 ppm either way.
-FAULT_MAX_TIME_S = 86_400.0
-FAULT_MAX_COUNT = 100_000
-FAULT_MAX_JITTER_MS = 1_000.0
-FAULT_MAX_DRIFT_PPM = 1_000.0
+__all__ = ["FaultSpecError", "NetworkFaults", "FaultPlan", "FaultyLink", "drop_times"]
 
 
 class FaultSpecError(ValueError):
     """A fault spec that cannot be understood; the message lists what is accepted."""
 
     def __init__(self, spec: str, item: str, reason: str):
-        super().__init__(f"fault spec {spec!r}: {item!r}: {reason}. Accepted: {', '.join(ACCEPTED)}")
+        super().__init__(f"fault spec {spec!r}: {item!r}: {reason}. Accepted: {', '.join(SIM_FAULTS)}")
 
 
 @dataclass
@@ -149,16 +146,16 @@ class FaultPlan:
             return value
 
         def when(text: str) -> float:
-            return number(text, "time", low=0.0, high=FAULT_MAX_TIME_S)
+            return number(text, "time", low=0.0, high=SIM_FAULT_MAX_TIME_S)
 
         def duration(text: str) -> float:
-            d = number(text, "duration", low=0.0, high=FAULT_MAX_TIME_S)
+            d = number(text, "duration", low=0.0, high=SIM_FAULT_MAX_TIME_S)
             if d <= 0:
                 raise FaultSpecError(spec, item, f"duration {text} is not above 0")
             return d
 
         def count(text: str, what: str) -> int:
-            value = number(text, what, low=1, high=FAULT_MAX_COUNT)
+            value = number(text, what, low=1, high=SIM_FAULT_MAX_COUNT)
             if value != int(value):
                 raise FaultSpecError(spec, item, f"{what} {text} is not a whole number")
             return int(value)
@@ -182,8 +179,9 @@ class FaultPlan:
         if item == "swap-mics":
             self.swap_mics = True
             return
-        if "@" in item and "=" not in item.split("@")[0]:
-            key, _, at = item.partition("@")
+        key, form = fault_key(item)
+        if form == "@":
+            at = item.partition("@")[2]
             if key == "overflow":
                 start, sep, n_blocks = at.partition(":")
                 blocks = count(n_blocks, "block count") if sep else 1
@@ -200,9 +198,9 @@ class FaultPlan:
                 getattr(self, key.replace("-", "_")).append((when(start), duration(length)))
                 return
             raise FaultSpecError(spec, item, f"unknown fault {key!r}")
-        key, sep, value = item.partition("=")
-        if not sep:
+        if form != "=":
             raise FaultSpecError(spec, item, "expected KEY=VALUE or KEY@TIME")
+        value = item.partition("=")[2]
         n = self.network
         if key == "loss":
             n.loss = probability(value)
@@ -216,12 +214,12 @@ class FaultPlan:
         elif key == "dup":
             n.duplicate = probability(value)
         elif key == "jitter":
-            n.jitter_s = number(value, "jitter", "ms", 0.0, FAULT_MAX_JITTER_MS) / 1000.0
+            n.jitter_s = number(value, "jitter", "ms", 0.0, SIM_FAULT_MAX_JITTER_MS) / 1000.0
         elif key == "truncate":
             n.truncate = probability(value)
         elif key == "drift":
             rate, sep, onset = value.partition("@")
-            self.drift_ppm = number(rate, "drift", "ppm", -FAULT_MAX_DRIFT_PPM, FAULT_MAX_DRIFT_PPM)
+            self.drift_ppm = number(rate, "drift", "ppm", -SIM_FAULT_MAX_DRIFT_PPM, SIM_FAULT_MAX_DRIFT_PPM)
             self.drift_onset = when(onset) if sep else 0.0
         elif key == "pulse-miss":
             self.pulse_miss = probability(value)

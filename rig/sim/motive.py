@@ -60,6 +60,7 @@ from typing import Protocol
 
 import numpy as np
 
+from rig.devices.simconfig import SIM_MAX_FPS, SIM_MIN_FPS, SIM_NATNET_VERSIONS
 from rig.natnet import (
     LATEST,
     Connect,
@@ -93,7 +94,7 @@ from .timeline import MasterClock, Timeline
 
 log = logging.getLogger(__name__)
 
-STREAMABLE = tuple(Version(*v) for v in ((3, 0), (3, 1), (4, 0), (4, 1), (4, 2)))
+STREAMABLE = tuple(Version.parse(v) for v in SIM_NATNET_VERSIONS)
 MOTIVE_FOR_NATNET = {(3, 0): Version(2, 0), (3, 1): Version(2, 1), (4, 0): Version(3, 0), (4, 1): Version(3, 1), (4, 2): Version(3, 2)}
 CURRENT_MODE_LIVE, CURRENT_MODE_RECORDING, CURRENT_MODE_EDIT = 0, 1, 2
 
@@ -134,8 +135,8 @@ class MotiveConfig:
             raise ValueError(f"NatNet version {version} is not one the simulated Motive streams; choose one of "
                              + ", ".join(str(v) for v in STREAMABLE))
         self.natnet_version = version
-        if not 30 <= self.fps <= 360:
-            raise ValueError(f"frame rate {self.fps} is outside Motive's 30..360 fps")
+        if not SIM_MIN_FPS <= self.fps <= SIM_MAX_FPS:
+            raise ValueError(f"frame rate {self.fps} is outside Motive's {SIM_MIN_FPS:g}..{SIM_MAX_FPS:g} fps")
         if self.ltc_rate is not None:
             LtcRate.parse(self.ltc_rate).count_of(self.timecode_start)  # a rate and a start label that exist
 
@@ -430,7 +431,7 @@ class SimMotive:
                     fps = float(value)
                 except ValueError:
                     return error
-                if not 30 <= fps <= 360:
+                if not SIM_MIN_FPS <= fps <= SIM_MAX_FPS:
                     return error
                 self.fps = fps
                 self._event("frame_rate", fps=fps)

@@ -39,6 +39,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from rig.devices.simconfig import SIM_AUDIO_BACKENDS, SIM_SAMPLE_RATES
 from rig.natnet import Version
 
 from .conversation import Conversation
@@ -49,7 +50,6 @@ from .truth import TruthWriter
 
 log = logging.getLogger(__name__)
 
-AUDIO_BACKENDS = ("jack", "inproc", "none")
 LTC_START = "10:00:00:00"  # the label of the LTC frame at genlock 0, and the start of Motive's timecode
 
 
@@ -94,8 +94,8 @@ class SimConfig:
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.audio not in AUDIO_BACKENDS:
-            raise ValueError(f"audio backend {self.audio!r} is not one of {', '.join(AUDIO_BACKENDS)}")
+        if self.audio not in SIM_AUDIO_BACKENDS:
+            raise ValueError(f"audio backend {self.audio!r} is not one of {', '.join(SIM_AUDIO_BACKENDS)}")
         from .motive import STREAMABLE
 
         try:
@@ -104,8 +104,8 @@ class SimConfig:
             raise ValueError(f"{exc}; the simulated Motive streams {', '.join(map(str, STREAMABLE))}") from None
         if version[:2] not in [v[:2] for v in STREAMABLE]:
             raise ValueError(f"NatNet {version} is not streamed by the simulated Motive; choose {', '.join(map(str, STREAMABLE))}")
-        if self.sample_rate not in (44_100, 48_000):
-            raise ValueError(f"sample rate {self.sample_rate} is not 44100 or 48000")
+        if self.sample_rate not in SIM_SAMPLE_RATES:
+            raise ValueError(f"sample rate {self.sample_rate} is not {' or '.join(map(str, SIM_SAMPLE_RATES))}")
         if self.ltc is not None:
             from .ltc import LtcRate
 
