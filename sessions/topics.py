@@ -65,7 +65,8 @@ def load_topics(path: str | os.PathLike[str] | None = None) -> list[str]:
         if not topic or topic.startswith("#"):
             continue
         if len(topic) > MAX_TOPIC_CHARS:
-            raise ProtocolError(f"a topic of {len(topic)} characters: at most {MAX_TOPIC_CHARS}, one topic a line", source, n)
+            too_long = f"a topic of {len(topic)} characters: at most {MAX_TOPIC_CHARS}, one topic a line"
+            raise ProtocolError(too_long, source, n)
         key = topic_key(topic)
         if key in first_line:
             raise ProtocolError(f"duplicate topic {topic!r} (first on line {first_line[key]})", source, n)

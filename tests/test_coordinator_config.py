@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import os
-
-import dataclasses
 from pathlib import Path
 
 import pytest
@@ -16,12 +14,6 @@ from rig.coordinator.config import (
     DEFAULT_TOML,
     MAX_AUDIO_CHANNEL,
     MAX_SEED,
-    SIM_FAULTS,
-    SIM_KEYS,
-    SIM_MAX_FPS,
-    SIM_MIN_FPS,
-    SIM_NATNET_VERSIONS,
-    SIM_SAMPLE_RATES,
     BusConfig,
     ConfigError,
     CurveConfig,
@@ -34,6 +26,8 @@ from rig.coordinator.config import (
     load_config,
     parse_config,
 )
+from rig.coordinator.config_sim import SIM_CHECKS, SIM_PATHS
+from rig.devices.simconfig import SIM_FAULTS, SIM_KEYS, SIM_MAX_FPS, SIM_MIN_FPS, SIM_SAMPLE_RATES
 
 REAL = """\
 # the lab's rig
@@ -101,16 +95,6 @@ def test_default_sim_options_make_a_sim_config():
     assert options["fps"] == 90.0 and options["sample_rate"] == 48000 and options["pulse_divider"] == 1
     sim = SimConfig(**options)
     assert (sim.natnet_version, sim.audio, sim.fps) == ("4.1", "jack", 90.0)
-
-
-def test_sim_keys_are_exactly_the_sim_config_fields():
-    from rig.sim.rig import SimConfig
-
-    fields = {f.name: f.type for f in dataclasses.fields(SimConfig)}
-    assert set(SIM_KEYS) == set(fields)
-    for name, want in SIM_KEYS.items():
-        annotation = fields[name] if isinstance(fields[name], str) else fields[name].__name__
-        assert want.__name__ in annotation, (name, annotation)
 
 
 def test_default_round_trips_and_is_the_module_text(tmp_path, monkeypatch):
@@ -442,35 +426,7 @@ def test_an_external_simulator_takes_cues_when_the_config_says_so():
         parse_config(real + '[motive]\nsimulator = "yes"\n')
 
 
-# ---------------------------------------------------------------------------- the simulator's own rules, mirrored
-
-
-def test_the_sim_mirrors_are_the_simulators_values():
-    from rig.sim.faults import ACCEPTED
-    from rig.sim.motive import STREAMABLE
-
-    assert SIM_FAULTS == ACCEPTED
-    assert SIM_NATNET_VERSIONS == tuple(str(v) for v in STREAMABLE)
-
-
-def test_the_sim_ranges_are_what_the_simulator_accepts():
-    from rig.sim.motive import MotiveConfig
-    from rig.sim.rig import SimConfig
-
-    for fps in (SIM_MIN_FPS, SIM_MAX_FPS):
-        MotiveConfig(fps=fps)
-    for fps in (SIM_MIN_FPS - 1, SIM_MAX_FPS + 1):
-        with pytest.raises(ValueError):
-            MotiveConfig(fps=fps)
-    for rate in SIM_SAMPLE_RATES:
-        SimConfig(sample_rate=rate)
-    with pytest.raises(ValueError):
-        SimConfig(sample_rate=96_000)
-    for version in SIM_NATNET_VERSIONS:
-        SimConfig(natnet_version=version)
-    for bad in ("99.99", "2.10"):
-        with pytest.raises(ValueError):
-            SimConfig(natnet_version=bad)
+# ---------------------------------------------------------------------------- the simulator's own rules
 
 
 @pytest.mark.parametrize("spec", ["", "loss=0.05", "restart@60,restart@120", "swap-mics", "overflow@3:2", "drift=20ppm@5",
@@ -500,11 +456,9 @@ def test_fault_names_agree_with_the_simulators_parser(spec):
 
 
 def test_every_sim_key_is_checked_at_load():
-    from rig.coordinator.config import _SIM_CHECKS, _SIM_PATHS
-
     typed_only = {name for name, kind in SIM_KEYS.items() if kind is bool} | {"extra"}
     ports = {"command_port", "data_port"}
-    assert set(SIM_KEYS) == set(_SIM_CHECKS) | set(_SIM_PATHS) | ports | typed_only
+    assert set(SIM_KEYS) == set(SIM_CHECKS) | set(SIM_PATHS) | ports | typed_only
 
 
 def test_a_loopback_sim_address_loads():

@@ -57,16 +57,18 @@ class DeviceUrlChecks:
             raise self.error(key, f"device URL {url!r}: {exc}") from None
         scheme = urlsplit(url).scheme if "://" in url else ""
         if scheme not in _SCHEMES:
-            raise self.error(key, f"device URL {url!r}: scheme {scheme + '://' if scheme else 'missing'} is not one of "
-                                  f"{', '.join(s + '://' for s in _SCHEMES)}")  # fmt: skip
+            given = scheme + "://" if scheme else "missing"
+            accepted = ", ".join(s + "://" for s in _SCHEMES)
+            raise self.error(key, f"device URL {url!r}: scheme {given} is not one of {accepted}")
         if scheme == "sim":
             parts = urlsplit(url)
             if parts.netloc or parts.path or parts.query or parts.fragment:
                 raise self.error(key, f"{url!r}: sim:// takes no host or options; set them in [sim]")
             implied = kind or (role if role in KINDS else None)
             if implied is None:
+                table_form = '{ url = "sim://", kind = "..." }'
                 raise self.error(key, f"a sim:// device takes its kind from its role ({', '.join(KINDS)}) or from the "
-                                      f'table form {{ url = "sim://", kind = "..." }}')  # fmt: skip
+                                      f"table form {table_form}")
             return implied
         if scheme == "natnet":
             self.check_natnet(key, url)
@@ -95,12 +97,13 @@ class DeviceUrlChecks:
             try:
                 ipaddress.ip_address(local)
             except ValueError:
-                raise self.error(key, f"bad NatNet URL {url!r}: local={local!r} is not an IP address "
-                                      "(the address of this host's interface toward Motive)") from None  # fmt: skip
+                what = "is not an IP address (the address of this host's interface toward Motive)"
+                raise self.error(key, f"bad NatNet URL {url!r}: local={local!r} {what}") from None
         server = str(opts.get("server") or "")
         if len(server) > 253 or any(len(label) > 63 for label in server.split(".")) or "\0" in server:
-            raise self.error(key, f"bad NatNet URL: host {server[:80]!r}{'...' if len(server) > 80 else ''} is not a host name "
-                                  "(at most 253 characters, 63 a label) or an IP address")  # fmt: skip
+            host = f"{server[:80]!r}{'...' if len(server) > 80 else ''}"
+            what = "a host name (at most 253 characters, 63 a label) or an IP address"
+            raise self.error(key, f"bad NatNet URL: host {host} is not {what}")
 
     def check_audio(self, key: str, url: str, rates: Rates) -> None:
         self.check_audio_channels(key, url)
@@ -112,15 +115,15 @@ class DeviceUrlChecks:
         if given_rate and not MIN_SAMPLE_RATE <= spec.sample_rate <= MAX_SAMPLE_RATE:
             raise self.error(key, f"{url!r}: rate={spec.sample_rate} is not {MIN_SAMPLE_RATE} to {MAX_SAMPLE_RATE} Hz")
         if spec.blocksize > MAX_AUDIO_BLOCKSIZE:
-            raise self.error(key, f"{url!r}: blocksize={spec.blocksize} is more than {MAX_AUDIO_BLOCKSIZE} frames "
-                                  "(0 lets PortAudio choose)")  # fmt: skip
+            too_many = f"blocksize={spec.blocksize} is more than {MAX_AUDIO_BLOCKSIZE} frames"
+            raise self.error(key, f"{url!r}: {too_many} (0 lets PortAudio choose)")
         if not isinstance(spec.latency, str) and not spec.latency <= MAX_AUDIO_LATENCY_S:
-            raise self.error(key, f"{url!r}: latency={spec.latency!r} is more than {MAX_AUDIO_LATENCY_S:g} s "
-                                  "(or not a number; 'high' and 'low' are PortAudio's defaults)")  # fmt: skip
+            too_long = f"latency={spec.latency!r} is more than {MAX_AUDIO_LATENCY_S:g} s"
+            raise self.error(key, f"{url!r}: {too_long} (or not a number; 'high' and 'low' are PortAudio's defaults)")
         # The genlock ratio is built from rates.sample_rate: a device opened at another rate breaks it.
         if given_rate and rates.sample_rate is not None and spec.sample_rate != rates.sample_rate:
-            raise self.error(key, f"{url!r} opens the device at {spec.sample_rate} Hz but rates.sample_rate is "
-                                  f"{rates.sample_rate}")  # fmt: skip
+            opens = f"{url!r} opens the device at {spec.sample_rate} Hz"
+            raise self.error(key, f"{opens} but rates.sample_rate is {rates.sample_rate}")
 
     def check_audio_channels(self, key: str, url: str) -> None:
         # Before parse_audio_url: it expands a range like channels=1-99999999999 into a list, one int per channel.
@@ -133,8 +136,8 @@ class DeviceUrlChecks:
                 continue
             for number in re.findall(r"\d+", value):
                 if len(number) > 3 or not 1 <= int(number) <= MAX_AUDIO_CHANNEL:
-                    raise self.error(key, f"{url!r}: {name}: channel {number} is out of range: device inputs are "
-                                          f"numbered from 1 to at most {MAX_AUDIO_CHANNEL}")  # fmt: skip
+                    inputs = f"device inputs are numbered from 1 to at most {MAX_AUDIO_CHANNEL}"
+                    raise self.error(key, f"{url!r}: {name}: channel {number} is out of range: {inputs}")
 
     def check_serial(self, key: str, url: str) -> None:
         if "\0" in url:
@@ -154,7 +157,8 @@ class DeviceUrlChecks:
             if not value.isdigit() or int(value) <= 0:
                 raise self.error(key, f"bad serial URL {url!r}: baudrate={value!r} is not a positive integer")
             if len(value) > 8 or not MIN_BAUDRATE <= int(value) <= MAX_BAUDRATE:
-                raise self.error(key, f"bad serial URL {url!r}: baudrate={value} is not {MIN_BAUDRATE} to {MAX_BAUDRATE} baud")
+                baud = f"{MIN_BAUDRATE} to {MAX_BAUDRATE} baud"
+                raise self.error(key, f"bad serial URL {url!r}: baudrate={value} is not {baud}")
 
 
 def is_loopback_host(host: str) -> bool:
