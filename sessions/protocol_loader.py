@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rig.coordinator.config import MAX_AUDIO_CHANNEL, MAX_SEED
+from rig.coordinator.config import MAX_SEED
+from rig.devices.limits import MAX_AUDIO_CHANNEL
 from rig.store import InvalidNameError, validate_name
 from rig.store.tomlfile import Key, TomlDocument, key_text, toml_type
 

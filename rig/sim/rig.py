@@ -69,6 +69,8 @@ def _log_long_collections(phase: str, info: dict) -> None:
 
 @dataclass
 class SimConfig:
+    """The simulated rig's options: the ``[sim]`` keys of ``rig.toml`` (:data:`rig.devices.simconfig.SIM_KEYS`)."""
+
     natnet_version: str = "4.1"
     fps: float = 90.0
     multicast: bool = True
