@@ -104,7 +104,7 @@ def test_read_toml_refuses_what_is_no_small_text_file(tmp_path):
     assert doc.data == {"a": 1} and doc.source == os.fspath(good)
     with pytest.raises(TomlFileError, match=r"missing\.toml: cannot read: No such file or directory"):
         read_toml(tmp_path / "missing.toml")
-    with pytest.raises(TomlFileError, match="cannot read: it is a directory"):
+    with pytest.raises(TomlFileError, match="cannot read: (Is a directory|it is a directory)"):
         read_toml(tmp_path)
     (tmp_path / "latin1.toml").write_bytes(b"a = '\xe9'\n")
     with pytest.raises(TomlFileError, match=r"cannot read: not UTF-8 text \(byte 5\)"):
