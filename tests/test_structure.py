@@ -28,15 +28,12 @@ MAX_LINES = 700
 #: Modules still longer than MAX_LINES, with their line count: each may shrink, none may grow.
 OVERSIZED = {
     "calibration.skeleton": 1215,
-    "rig.coordinator.config": 1226,
     "rig.sim.performers": 1200,
-    "sessions.protocol": 748,
 }
 
 #: Import edges that still close a cycle (importer, imported), each with what removes it.
 CYCLE_EDGES = {
     ("rig.sim.activities", "rig.sim.headsets"): "SPEED_OF_SOUND, imported from its floor-1 home rig.devices.acoustics",
-    ("sessions.protocol", "sessions.topics"): "the names protocol and topics share, moved to one module both import",
 }
 
 #: Private names a module still imports from another: (importer, home, name).
@@ -49,13 +46,7 @@ PRIVATE_IMPORTS = {
     ("rig.cli.session", "rig.cli.record", "_load"),
     ("rig.cli.session", "rig.cli.record", "_stop_on_sigterm"),
     ("rig.cli.session", "rig.cli.record", "_wait_ready"),
-    ("rig.coordinator.config", "rig.audio.url", "_JACK_NAME"),
     ("rig.sim.performers", "rig.sim.skeleton", "_THUMB_DIR"),
-    ("sessions.protocol", "rig.coordinator.config", "_HEADER"),
-    ("sessions.protocol", "rig.coordinator.config", "_KEY_LINE"),
-    ("sessions.protocol", "rig.coordinator.config", "_TOML_POSITION"),
-    ("sessions.protocol", "rig.coordinator.config", "_dotted"),
-    ("sessions.protocol", "rig.coordinator.config", "_toml_type"),
 }
 
 
