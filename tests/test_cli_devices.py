@@ -15,8 +15,7 @@ import pytest
 from natnet_server import LoopbackServer, free_udp_port
 
 from rig.cli import devices
-from rig.coordinator.config import SCHEME_KINDS, default_config
-from rig.devices import url as device_url
+from rig.coordinator.config import default_config
 
 network = pytest.mark.network
 
@@ -36,7 +35,6 @@ def test_register_adds_the_command():
 def test_the_fallback_knows_the_embedded_default():
     # used when the configuration loader cannot import (no PortAudio): keep it equal to the loader's
     assert devices.DEFAULT_DEVICES == {role: (d.kind, d.url) for role, d in default_config().devices.items()}
-    assert device_url.SCHEME_KINDS == SCHEME_KINDS
 
 
 @network

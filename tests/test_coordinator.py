@@ -16,8 +16,8 @@ import pytest
 
 from rig.coordinator import Supervisor
 from rig.coordinator import supervisor as supervisor_module
+from rig.devices.url import NatNetSpec
 from rig.pulse.log import read_pulse_log
-from rig.recorders.process import parse_natnet_url
 from rig.sim.rig import SimConfig, SimRig
 from rig.store.records import RecordReader
 
@@ -26,11 +26,12 @@ from natnet_server import free_udp_port
 pytestmark = pytest.mark.network
 
 
-def test_parse_natnet_url():
-    assert parse_natnet_url("natnet://10.0.0.5?command_port=1510&multicast=0&local=10.0.0.9") == {
-        "server": "10.0.0.5", "command_port": 1510, "multicast": False, "local": "10.0.0.9"}  # fmt: skip
+def test_natnet_url_gives_the_client_options():
+    spec = NatNetSpec.parse("natnet://10.0.0.5?command_port=1510&multicast=0&local=10.0.0.9")
+    assert spec.server == "10.0.0.5"
+    assert spec.client_options() == {"command_port": 1510, "multicast": False, "local": "10.0.0.9"}
     with pytest.raises(ValueError, match="unknown option"):
-        parse_natnet_url("natnet://10.0.0.5?bogus=1")
+        NatNetSpec.parse("natnet://10.0.0.5?bogus=1")
 
 
 def _wait(predicate, timeout: float, step: float = 0.05):

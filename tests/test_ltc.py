@@ -23,12 +23,13 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
+from rig.devices.url import LTC_RATES
 from rig.pulse import ltc as pulse_ltc
 from rig.pulse.ltc import LtcDecoder, LtcFrames, LtcLibraryError, decode_ltc, ltc_rate
 from rig.pulse.timecode import frames_per_day, frames_to_timecode, timecode_to_frames, unwrap_counter
 from rig.sim.conversation import Conversation
 from rig.sim.headsets import HeadsetSignal
-from rig.sim.ltc import LTC_RATES, LtcRate, LtcSignal, natnet_timecode
+from rig.sim.ltc import LtcRate, LtcSignal, natnet_timecode
 from rig.sim.motive import MotiveConfig, SimMotive
 from rig.sim.timeline import HostClock, Timeline
 
@@ -95,7 +96,6 @@ def test_labels_are_rig_pulse_timecodes():
             assert (tc.hours, tc.minutes, tc.seconds, tc.frames) == (hh[i], mm[i], ss[i], ff[i])
             assert r.count_of(tc.format(r.drop_frame)) == timecode_to_frames(tc, r.nominal, r.drop_frame) == counts[i]
     assert LtcRate.parse("29.97df").fps == Fraction(30_000, 1001) == ltc_rate("29.97df")[2]
-    assert LTC_RATES == pulse_ltc.LTC_RATES  # the simulator's copy (it may not import rig.pulse) and production's
     with pytest.raises(ValueError, match="29.97df"):
         LtcRate.parse("29.97")
     with pytest.raises(ValueError, match="does not exist in drop-frame"):

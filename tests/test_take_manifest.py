@@ -7,9 +7,10 @@ import os
 
 import pytest
 
+from rig.devices.limits import DEFAULT_SAMPLE_RATE
 from rig.store.layout import MANIFEST
 from rig.take import Manifest, TakeError, create_take, read_manifest
-from rig.take.manifest import DEFAULT_SAMPLE_RATE, Rates
+from rig.take.manifest import Rates
 
 
 def test_rates_have_their_defaults_in_one_place():

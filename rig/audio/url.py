@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import logging
 
-from rig.devices.url import AUDIO_KEYS, JACK_SERVER_NAME, AudioDeviceSpec, DeviceURLError
+from rig.devices.url import AUDIO_KEYS, AudioDeviceSpec, DeviceURLError
 
 log = logging.getLogger(__name__)
 
@@ -67,8 +67,6 @@ SCHEME = "sounddevice"
 ACCEPTED_KEYS = AUDIO_KEYS
 #: An audio device URL that cannot be used (the one device-URL error class).
 AudioURLError = DeviceURLError
-# rig.coordinator.config still imports this name; JACK_SERVER_NAME in rig.devices.url is its home.
-_JACK_NAME = JACK_SERVER_NAME
 
 
 def parse_audio_url(url: str) -> AudioDeviceSpec:

@@ -60,10 +60,9 @@ The file (and :data:`DEFAULT_TOML`, the embedded default)::
     ltc = "30"                     # optional: SMPTE LTC ("24", "25", "29.97df", "30") on audio input 4
     ltc_channel = 4                # (3: instead of the pulse, with sync_channel = false)
 
-Device kinds by scheme: ``natnet://`` → mocap (checked with
-:func:`rig.recorders.process.parse_natnet_url`), ``sounddevice://`` → audio (checked with
-:func:`rig.audio.url.parse_audio_url`), ``serial://`` → pulse (must name a device path;
-``?baudrate=N`` is the one option). ``sim://`` takes its kind from the role name
+Device kinds by scheme (:data:`SCHEME_KINDS`): ``natnet://`` → mocap, ``sounddevice://`` → audio,
+``serial://`` → pulse (a device path; ``?baudrate=N`` is the one option), each URL checked by
+:func:`rig.devices.url.device_kind` (one spec class per scheme). ``sim://`` takes its kind from the role name
 (``mocap``, ``audio``, ``pulse``) or from an explicit ``kind``; the CLI starts
 ``rig.sim.rig.SimRig(SimConfig(**cfg.sim_options()))`` and substitutes the simulated devices'
 real URLs. This module never imports :mod:`rig.sim` (floor rule): the ``[sim]`` keys, their
@@ -85,8 +84,8 @@ opt-in for remote use). With ``sim://`` devices, ``[rates]`` must be rates the s
 
 The pieces: :mod:`~rig.coordinator.config_model` (the dataclasses and :class:`ConfigError`; the
 TOML text of :meth:`RigConfig.to_toml`), :mod:`~rig.coordinator.config_loader` (the sections),
-:mod:`~rig.coordinator.config_urls` (the device URLs), :mod:`~rig.coordinator.config_sim` (the
-``[sim]`` values). This module is their face: it reads the file (:mod:`rig.store.tomlfile`).
+:mod:`~rig.coordinator.config_sim` (the ``[sim]`` values); the device URLs are :mod:`rig.devices.url`'s.
+This module is their face: it reads the file (:mod:`rig.store.tomlfile`).
 """
 
 from __future__ import annotations
@@ -97,14 +96,13 @@ from pathlib import Path
 
 from rig.devices.limits import MAX_AUDIO_CHANNEL
 from rig.devices.simconfig import SIM_FAULTS, SIM_KEYS, SIM_NATNET_VERSIONS
+from rig.devices.url import KINDS, SCHEME_KINDS
 from rig.store.tomlfile import TomlDocument, parse_toml, read_toml
 
 from .config_loader import ConfigLoader
 from .config_model import (
     DEFAULT_SOURCE,
-    KINDS,
     MAX_SEED,
-    SCHEME_KINDS,
     BusConfig,
     ConfigError,
     CurveConfig,

@@ -4,8 +4,7 @@ naming the file, the line and the key (``rig.toml:12: devices.audio: ...``).
 :func:`rig.coordinator.config.parse_config` parses the text (:func:`rig.store.tomlfile.parse_toml`)
 and hands it to :class:`ConfigLoader`, which builds the :class:`~rig.coordinator.config_model.RigConfig`.
 Unknown sections and keys are errors listing the accepted ones. The device URLs are checked by
-:class:`~rig.coordinator.config_urls.DeviceUrlChecks`, the ``[sim]`` values by
-:data:`~rig.coordinator.config_sim.SIM_CHECKS`.
+:func:`rig.devices.url.device_kind`, the ``[sim]`` values by :data:`~rig.coordinator.config_sim.SIM_CHECKS`.
 """
 
 from __future__ import annotations
@@ -19,6 +18,7 @@ from typing import Any
 from rig.bus.endpoints import DEFAULT_CONTROL, DEFAULT_HANDOFF, DEFAULT_STATUS, is_loopback
 from rig.devices.limits import MAX_FPS, MAX_PULSE_DIVIDER, MAX_SAMPLE_RATE, MIN_SAMPLE_RATE
 from rig.devices.simconfig import SIM_KEYS
+from rig.devices.url import KINDS, DeviceKindError, DeviceURLError, device_kind, is_loopback_host
 from rig.store.access import DEFAULT_UMASK, AccessPolicy
 from rig.store.names import InvalidNameError, validate_name
 from rig.store.tomlfile import TomlDocument, toml_type
@@ -26,7 +26,6 @@ from rig.store.tomlfile import TomlDocument, toml_type
 from .config_model import (
     DEFAULT_ROOT,
     DEFAULT_SESSION,
-    KINDS,
     MAX_OSC_ENTRIES,
     BusConfig,
     ConfigError,
@@ -39,7 +38,6 @@ from .config_model import (
     StorageConfig,
 )
 from .config_sim import SIM_CHECKS, SIM_PATHS
-from .config_urls import DeviceUrlChecks, is_loopback_host
 
 __all__ = ["ConfigLoader", "SECTIONS"]
 
@@ -55,7 +53,7 @@ _TOML_TYPES = {
 }
 
 
-class ConfigLoader(DeviceUrlChecks):
+class ConfigLoader:
     """Reads one parsed ``rig.toml`` (relative paths against ``base_dir``); :meth:`load` gives the config."""
 
     def __init__(self, doc: TomlDocument, base_dir: Path) -> None:
@@ -190,6 +188,15 @@ class ConfigLoader(DeviceUrlChecks):
                 raise self.error(key, f"expected a device URL string or a table {{url, kind}}, got {got}")
             out[role] = DeviceConfig(kind=self.device_kind(key, role, url, kind, rates), url=url)
         return out
+
+    def device_kind(self, key: str, role: str, url: str, kind: str | None, rates: Rates) -> str:
+        """The kind of device ``key`` (``role = url``), its URL held to :func:`rig.devices.url.device_kind`'s rules."""
+        try:
+            return device_kind(role, url, kind, sample_rate=rates.sample_rate)
+        except DeviceKindError as exc:
+            raise self.error(f"{key}.kind", str(exc)) from None
+        except DeviceURLError as exc:
+            raise self.error(key, str(exc)) from None
 
     def rates(self, value: Any) -> Rates:
         t = self.table("rates", value, ("fps", "sample_rate", "pulse_divider", "audio_delay_ms", "box_delay_ms"))

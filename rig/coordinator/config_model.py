@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 from urllib.parse import urlsplit
 
 from rig.bus.endpoints import DEFAULT_CONTROL, DEFAULT_HANDOFF, DEFAULT_STATUS, is_loopback
+from rig.devices.url import implied_kind
 from rig.store.access import AccessPolicy
 from rig.store.tomlfile import TomlFileError
 from rig.store.tomlwriter import toml_key, toml_value
@@ -33,11 +34,8 @@ __all__ = [
     "DEFAULT_SOURCE",
     "DEFAULT_SESSION",
     "DEFAULT_ROOT",
-    "KINDS",
-    "SCHEME_KINDS",
     "MAX_SEED",
     "MAX_OSC_ENTRIES",
-    "implied_kind",
 ]
 
 #: ``source`` of the embedded default.
@@ -45,9 +43,6 @@ DEFAULT_SOURCE = "<embedded default>"
 DEFAULT_SESSION = "S01"
 DEFAULT_ROOT = "takes"
 
-KINDS = ("mocap", "audio", "pulse")
-#: Device URL scheme -> device kind (``sim`` takes the kind from the role or ``kind``).
-SCHEME_KINDS = {"natnet": "mocap", "sounddevice": "audio", "serial": "pulse"}
 #: Seeds are non-negative (numpy's generators refuse others) and fit the 64-bit integers TOML promises.
 MAX_SEED = 2**63 - 1
 #: [osc] lists: a few playback machines and tablets, not a subnet's worth.
@@ -59,14 +54,6 @@ class ConfigError(TomlFileError):
 
     ``str()`` reads ``rig.toml:12: devices.audio: <message>``; parts that are unknown are left out.
     """
-
-
-def implied_kind(role: str, url: str) -> str | None:
-    """The device kind a URL's scheme gives (``sim://``: the role's, when it names a kind), else ``None``."""
-    scheme = urlsplit(url).scheme
-    if scheme == "sim":
-        return role if role in KINDS else None
-    return SCHEME_KINDS.get(scheme)
 
 
 # ---------------------------------------------------------------------------- the schema

@@ -17,7 +17,6 @@ from typing import Any
 
 from rig.devices.limits import MAX_PULSE_DIVIDER
 from rig.devices.simconfig import (
-    JACK_SERVER_NAME,
     SIM_AUDIO_BACKENDS,
     SIM_JACK_PERIODS,
     SIM_MAX_FPS,
@@ -26,8 +25,8 @@ from rig.devices.simconfig import (
     SIM_SAMPLE_RATES,
     fault_spec_problem,
 )
+from rig.devices.url import JACK_SERVER_NAME, LTC_RATES
 from rig.natnet.version import Version
-from rig.pulse.ltc import LTC_RATES
 
 from .config_model import MAX_SEED
 

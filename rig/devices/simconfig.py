@@ -19,8 +19,6 @@ use, and its values must lie within the ``SIM_FAULT_MAX_*`` limits.
 
 from __future__ import annotations
 
-import re
-
 __all__ = [
     "SIM_KEYS",
     "SIM_NATNET_VERSIONS",
@@ -29,7 +27,6 @@ __all__ = [
     "SIM_SAMPLE_RATES",
     "SIM_AUDIO_BACKENDS",
     "SIM_JACK_PERIODS",
-    "JACK_SERVER_NAME",
     "SIM_FAULTS",
     "SIM_FAULT_MAX_TIME_S",
     "SIM_FAULT_MAX_COUNT",
@@ -75,8 +72,6 @@ SIM_SAMPLE_RATES = (44_100, 48_000)
 SIM_AUDIO_BACKENDS = ("jack", "inproc", "none")
 #: JACK periods (frames per callback) a jackd takes: 16 is the smallest any driver runs, 8192 the largest.
 SIM_JACK_PERIODS = (16, 8192)
-#: The names a JACK server takes (``[sim] jack_server``, a ``sounddevice://`` URL's ``jack_server``).
-JACK_SERVER_NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 
 #: The forms of the fault spec's items (``KEY=VALUE``, ``KEY@TIME``, a flag).
 SIM_FAULTS = (

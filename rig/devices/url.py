@@ -86,16 +86,14 @@ from dataclasses import dataclass
 from typing import Any
 from urllib.parse import parse_qs, parse_qsl, urlsplit
 
+from rig.devices.limits import DEFAULT_SAMPLE_RATE, MAX_AUDIO_CHANNEL, MAX_SAMPLE_RATE, MIN_SAMPLE_RATE
+
 __all__ = [
     "DeviceURLError",
     "DeviceKindError",
     "AUDIO_KEYS",
     "LTC_RATES",
     "JACK_SERVER_NAME",
-    "DEFAULT_SAMPLE_RATE",
-    "MIN_SAMPLE_RATE",
-    "MAX_SAMPLE_RATE",
-    "MAX_AUDIO_CHANNEL",
     "MAX_AUDIO_BLOCKSIZE",
     "MAX_AUDIO_LATENCY_S",
     "KINDS",
@@ -157,11 +155,6 @@ AUDIO_KEYS = ("channels", "sync", "ltc", "ltc_rate", "rate", "blocksize", "hosta
 LTC_RATES = ("24", "25", "29.97df", "30")
 #: What ``jackd -n NAME`` takes as a server name.
 JACK_SERVER_NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}")
-DEFAULT_SAMPLE_RATE = 48_000
-#: Audio interfaces run at 8 to 768 kHz.
-MIN_SAMPLE_RATE, MAX_SAMPLE_RATE = 8_000, 768_000
-#: Audio interfaces have at most a few hundred inputs (MADI: 64 per link, Dante cards 256); channels are 1-based.
-MAX_AUDIO_CHANNEL = 256
 #: The most frames per callback a configuration may ask for (0: PortAudio chooses).
 MAX_AUDIO_BLOCKSIZE = 65_536
 #: The longest stream latency a configuration may ask for, in seconds.

@@ -80,7 +80,7 @@ from rig.devices.pulsebox import (
     parse_framed,
     parse_line,
 )
-from rig.devices.url import SerialSpec, device_path
+from rig.devices.url import SerialSpec
 from rig.pulse.box_sequence import (
     MAX_CANDIDATES,
     MAX_HELD,
@@ -96,7 +96,7 @@ __all__ = [
     "BoxEvent",
     "ReaderStats",
     "PulseBoxReader",
-    # the protocol and the URL, from their homes (rig.devices.pulsebox, rig.devices.url)
+    # the protocol, from its home (rig.devices.pulsebox)
     "Pulse",
     "Heartbeat",
     "VersionInfo",
@@ -104,7 +104,6 @@ __all__ = [
     "Message",
     "PulseLineError",
     "parse_line",
-    "device_path",
     "PROTOCOL_VERSION",
 ]
 
@@ -164,7 +163,7 @@ class ReaderStats:
 class PulseBoxReader:
     """Read a pulse box on a serial device in a thread; queue its pulses, record what went wrong.
 
-    ``url_or_port``: a device path or URL (:func:`device_path`; ``serial:///dev/x?baudrate=9600``
+    ``url_or_port``: a device path or URL (:func:`rig.devices.url.device_path`; ``serial:///dev/x?baudrate=9600``
     sets the baud rate too). ``reconnect``: reopen the same path after a disconnect, waiting
     ``backoff[0]`` s and doubling up to ``backoff[1]`` s between attempts (with it off, a
     disconnect ends the reader); a failed open of a missing device costs microseconds, and

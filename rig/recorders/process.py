@@ -74,7 +74,7 @@ from typing import Any
 from rig.bus import ControlServer, RateLimiter, StatusPublisher
 from rig.devices.url import NatNetSpec
 
-__all__ = ["run_recorder", "parse_natnet_url", "KINDS", "main"]
+__all__ = ["run_recorder", "KINDS", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -90,14 +90,6 @@ NICENESS = {"audio": -15, "mocap": -10, "pulse": -5}
 STANDBY_NICE = 10
 #: The audio recorder's ``sys.setswitchinterval`` (CPython's default is 5 ms).
 AUDIO_SWITCH_INTERVAL_S = 0.001
-
-def parse_natnet_url(url: str) -> dict[str, Any]:
-    """``natnet://HOST?command_port=N&multicast=0|1&local=IP&data_port=N`` → NatNetClient keywords (+ ``server``).
-
-    The URL's rules live in :class:`rig.devices.url.NatNetSpec`; this is its keyword form.
-    """
-    spec = NatNetSpec.parse(url)
-    return {"server": spec.server, **spec.client_options()}
 
 
 class _Mocap:

@@ -72,12 +72,12 @@ from fractions import Fraction
 
 import numpy as np
 
+from rig.devices.url import LTC_RATES  # the rates the simulator generates (and SimConfig.ltc accepts)
+
 from .timeline import Timeline
 
-__all__ = ["LtcRate", "LtcSignal", "LTC_RATES", "smpte", "natnet_timecode", "default_rate"]
+__all__ = ["LtcRate", "LtcSignal", "smpte", "natnet_timecode", "default_rate"]
 
-#: The LTC rates the simulator generates (and ``SimConfig.ltc`` accepts).
-LTC_RATES = ("24", "25", "29.97df", "30")
 FRAME_BITS = 80
 SYNC_WORD_BITS = (0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 1)  # bits 64..79 in the order sent
 RISE_10_90 = 2.0 * math.asin(0.8) / math.pi  # 10-90 % time of a raised-cosine step, as a fraction of its width

@@ -25,6 +25,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+# The ranges rig.toml's loader holds ``[rates]`` and audio channels to; DEFAULT_SAMPLE_RATE is the
+# audio's sample rate where a take does not say it (the rig's default, rig.toml ``[rates]``).
+from rig.devices.limits import (
+    DEFAULT_SAMPLE_RATE,
+    MAX_AUDIO_CHANNEL,
+    MAX_FPS,
+    MAX_PULSE_DIVIDER,
+    MAX_SAMPLE_RATE,
+    MIN_SAMPLE_RATE,
+)
+from rig.devices.url import LTC_RATES
 from rig.store import InvalidNameError, validate_name
 from rig.store.atomic import write_json_atomic
 from rig.store.layout import AUDIO_FILE, MANIFEST
@@ -49,8 +60,6 @@ __all__ = [
 
 #: The manifest format this code writes and reads.
 FORMAT = 1
-#: The audio's sample rate where a take does not say it (the rig's default, rig.toml ``[rates]``).
-DEFAULT_SAMPLE_RATE = 48_000
 #: A take's states, in lifecycle order (``failed``: finalize could not complete).
 STATES = ("recording", "stopped", "ready", "recovered", "failed")
 
@@ -127,12 +136,6 @@ MANIFEST_MAX_DEPTH = 32
 MAX_PARTICIPANTS = 16
 #: A take's protocol step, at most (characters).
 MAX_PROTOCOL_STEP = 4000
-# The ranges rig.toml's loader holds ``[rates]`` and audio channels to (rig.coordinator.config:
-# MAX_FPS, MIN_SAMPLE_RATE, MAX_SAMPLE_RATE, MAX_PULSE_DIVIDER, MAX_AUDIO_CHANNEL), restated.
-MAX_FPS = 1000.0
-MIN_SAMPLE_RATE, MAX_SAMPLE_RATE = 8_000, 768_000
-MAX_PULSE_DIVIDER = 1000
-MAX_AUDIO_CHANNEL = 256
 #: ``devices``: a rig has a few recorders; a URL is a host, a path and a few options.
 MAX_DEVICES = 64
 MAX_DEVICE_URL = 8192
@@ -242,8 +245,6 @@ def _check_audio(audio: Any, channels: int | None = None, warnings: Any = ()) ->
     A column the audio file turned out not to have is kept in a finalized manifest when finalize
     said so in its warnings (it then used none): that is a take the rig made.
     """
-    from rig.pulse.ltc import LTC_RATES
-
     audio = _check_object("audio", audio)
     for key in audio:
         if key not in _AUDIO_KEYS:
