@@ -57,7 +57,9 @@ from rig.store.layout import MANIFEST, MOCAP_DIR, MOTION, TakeLayout
 
 from .errors import TakeError
 from .lifecycle import verify
-from .manifest import DEFAULT_SAMPLE_RATE, Manifest, read_manifest
+from rig.devices.limits import DEFAULT_SAMPLE_RATE
+
+from .manifest import Manifest, read_manifest
 from .syncmap import SyncMap
 
 __all__ = ["AlignedTake", "PerformerMotion", "TakeNotReadyError", "open_aligned", "READY_STATES", "NO_SYNC_WARNING"]

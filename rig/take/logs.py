@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rig.devices.limits import DEFAULT_SAMPLE_RATE
 from rig.natnet.decode import frame_number_of, frame_suffix_of
 from rig.natnet.errors import NatNetDecodeError
 from rig.store.atomic import stat_key
@@ -42,7 +43,7 @@ from rig.store.records import RecordFileError, RecordReader
 from rig.store.record_scan import scan_damage
 
 from .audio_files import AudioSegment, read_column, scan_audio
-from .manifest import DEFAULT_SAMPLE_RATE, Manifest, read_manifest
+from .manifest import Manifest, read_manifest
 from .mocap_scan import MocapScan
 from .motion import frame_runs
 from .stream_info import read_stream_info

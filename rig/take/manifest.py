@@ -25,10 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-# The ranges rig.toml's loader holds ``[rates]`` and audio channels to; DEFAULT_SAMPLE_RATE is the
-# audio's sample rate where a take does not say it (the rig's default, rig.toml ``[rates]``).
+# The ranges rig.toml's loader holds ``[rates]`` and audio channels to.
 from rig.devices.limits import (
-    DEFAULT_SAMPLE_RATE,
     MAX_AUDIO_CHANNEL,
     MAX_FPS,
     MAX_PULSE_DIVIDER,
@@ -44,7 +42,6 @@ from rig.store.textfile import read_text_file
 from .errors import TakeError
 
 __all__ = [
-    "DEFAULT_SAMPLE_RATE",
     "FORMAT",
     "MANIFEST_KEYS",
     "Manifest",

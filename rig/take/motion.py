@@ -190,13 +190,8 @@ def write_motion(directory: Path, out: dict[str, np.ndarray]) -> Path:
 
 # ---------------------------------------------------------------------------- the one-pass path
 #
-from rig.natnet.frames import FrameOfData
-from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, MessageId, ModelDefinitions, RigidBodyParams, split_id
-from rig.natnet.version import Version
-from rig.store.layout import MOTION, PACKETS, segment_dirs
-from rig.store.npz import StreamingNpzWriter
-
-from .mocap_scan import CHUNK_FRAMES, MocapScan, ScannedSegment, rows_at, scan_mocap
+# finalize reads packets.rec once (rig.store.record_scan.scan_records: every record located and
+# CRC-checked without copying payloads), walks the frames in bulk (rig.natnet.frame_index.index_frames)
 # and copies the bone and marker records straight from the mapped file into the arrays. A datagram
 # the bulk walk does not vouch for goes through decode() one by one, so what is
 # malformed, and why, is decided by the decoder alone. The same scan gives the mocap timing log.
@@ -491,13 +486,7 @@ class _SkeletonEntries:
             out[j] = np.frombuffer(self.slow_records[-1 - int(at[j])].tobytes(), np.uint8)
         return out.view(RIGID_BODY_DTYPE).reshape(-1)
 
-from rig.natnet.frames import FrameOfData
-from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, MessageId, ModelDefinitions, RigidBodyParams, split_id
-from rig.natnet.version import Version
-from rig.store.layout import MOTION, PACKETS, segment_dirs
-from rig.store.npz import StreamingNpzWriter
 
-from .mocap_scan import CHUNK_FRAMES, MocapScan, ScannedSegment, rows_at, scan_mocap
 
 def _description_in_force(frames: _Frames, entries: np.ndarray, sid: int, models) -> "SkeletonDescription | None":
     """The description of skeleton ``sid`` in the first model definitions in force at one of its frames."""
