@@ -34,9 +34,9 @@ stops there (the deceleration: the closing speed falls by ``min_speed`` within t
 The impact is where the approach, a quadratic least-squares fit over the last five frames
 before contact, reaches the contact distance (the median of the frames at rest within
 ``contact_tol_m`` after the first contact frame; that frame itself may still be closing, and
-is judged by which it lies nearer: the extrapolated approach or the rest level); a contact shorter than two frames has no rest level, and
-the impact is then where the approach meets the departure line. The contact point is the
-midpoint of the two hands there.
+is judged by which it lies nearer: the extrapolated approach or the rest level); a contact
+shorter than two frames has no rest level, and the impact is then where the approach meets
+the departure line. The contact point is the midpoint of the two hands there.
 
 Microphone position: ``mic_positions`` (per participant an (n_frames, 3) trajectory on the
 marker frames, or a callable ``(names, positions (n, M, 3)) -> (n, 3)``), else
@@ -81,8 +81,12 @@ import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from rig.take.syncmap import SyncMap
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +105,9 @@ HEAD_MARKERS = ("HeadTop", "HeadFront", "HeadSide")
 class ClapCheckError(ValueError):
     """The clap test cannot be made or failed. ``what_to_redo`` is the instruction for the operator."""
 
-    def __init__(self, message: str, what_to_redo: str = "redo the clap step", report: "ClapReport | None" = None) -> None:
+    def __init__(
+        self, message: str, what_to_redo: str = "redo the clap step", report: "ClapReport | None" = None
+    ) -> None:
         self.what_to_redo = what_to_redo
         self.report = report
         super().__init__(message)
@@ -164,7 +170,8 @@ def clap_onsets(x: np.ndarray, sample_rate: float, *, highpass_hz: float = 1000.
             continue
         seg_end = min(n, i + int(round(5e-3 * sr)))
         pk = i + int(np.argmax(np.abs(y[i:seg_end]))) if seg_end > i else i
-        early, late = mean(np.array([pk - short]), np.array([pk - short + head]))[0], mean(np.array([pk + tail_a]), np.array([pk + tail_b]))[0]
+        early = mean(np.array([pk - short]), np.array([pk - short + head]))[0]
+        late = mean(np.array([pk + tail_a]), np.array([pk + tail_b]))[0]
         if _db(early) - _db(late + floor) < min_decay_db:
             continue
         amp = abs(y[pk])
@@ -242,7 +249,8 @@ def clap_offsets(audio: np.ndarray, sample_rate: float, impacts_samples: np.ndar
     if onsets is None:
         onsets = clap_onsets(audio, sample_rate, **onset_options)
     predicted = impacts + travel * sample_rate
-    match = match_onsets(onsets.samples, predicted, tolerance=tolerance_s * sample_rate, max_lag=max_lag_s * sample_rate)
+    match = match_onsets(onsets.samples, predicted, tolerance=tolerance_s * sample_rate,
+                         max_lag=max_lag_s * sample_rate)
     onset = np.where(match >= 0, onsets.samples[np.maximum(match, 0)] if len(onsets.samples) else np.nan, np.nan)
     offsets = (onset - predicted) / float(sample_rate)
     return MicClaps(onset, offsets, np.array(travel, float), int(np.sum(match >= 0)), int(len(onsets.samples)))
@@ -253,7 +261,7 @@ def clap_offsets(audio: np.ndarray, sample_rate: float, impacts_samples: np.ndar
 
 @dataclass
 class Impacts:
-    """Hand impacts: fractional frame positions (on the given frame axis), contact points (k, 3), approach speeds (m/s)."""
+    """Hand impacts: fractional frame positions (on the given frame axis), contact points (k, 3), speeds (m/s)."""
 
     frames: np.ndarray
     contact: np.ndarray
@@ -514,71 +522,164 @@ def clap_check(
     listening with the headset on ``channel``. ``expected_claps``: how many were cued (None:
     as many as the motion shows); ``sync_tolerance_s`` defaults to a quarter frame.
     """
-    from rig.take import audio_segments, read_audio
     from rig.take import TakeError, read_manifest
-    from rig.take.syncmap import SyncMap
 
     take_dir = Path(take_dir)
     try:
         manifest = read_manifest(take_dir)
     except TakeError as exc:
         raise ClapCheckError(str(exc), "record the clap step again") from None
-    if mic_channels is None:
-        if asset is None or channel is None:
-            raise TypeError("clap_check needs mic_channels=, or asset= and channel=")
-        listed = manifest.get("participants") or []
-        who = listed[0] if len(listed) == 1 else asset
-        mic_channels, assets = {who: int(channel)}, {who: asset}
-    assets = {p: (assets or {}).get(p, p) for p in mic_channels}
-    clappers = list(clappers) if clappers is not None else list(participant_hands or mic_channels)
-    hands = {p: (participant_hands or {}).get(p, HAND_MARKERS) for p in clappers}
-    for p in clappers:
-        assets.setdefault(p, p)
+    cast = _Cast.of(manifest, asset, channel, mic_channels, assets, clappers, participant_hands)
     if markers is None:
         from calibration.markers import dense_markers as markers  # written alongside; may not exist yet
+    sync = _ClapSync.load(take_dir, sync_tolerance_s)
+    dense = _dense_markers(markers, take_dir, cast)
+    flags: list[str] = []
+    redo: list[str] = []
+    motion = _motion_claps(take_dir, cast, dense, sync, expected_claps, min_claps, flags, redo)
+    audio, first = _clap_audio(take_dir, motion.samples, sync.rate)
+    mics: dict[str, dict] = {}
+    per_mic: dict[str, np.ndarray] = {}
+    for p, col in cast.mic_channels.items():
+        mic_at = _mic_at_impacts(take_dir, p, col, audio, dense[p], motion.frames, mic_positions, head_markers,
+                                 mic_offset_m)
+        dist = np.linalg.norm(motion.contact - mic_at, axis=1)
+        got = clap_offsets(audio[:, int(col)], sync.rate, motion.samples - first, dist, speed_of_sound=speed_of_sound,
+                           **(onset_options or {}))
+        mics[p] = _mic_summary(got, int(col), first)
+        per_mic[p] = got.offsets_s
+        want = expected_claps if expected_claps is not None else len(motion.frames)
+        if got.found < min_claps:
+            flags.append(f"too_few_claps: found {got.found} of {want} claps in {p}'s headset (input {int(col) + 1})")
+            redo.append(f"clap louder, hands in view, and check {p}'s headset (input {int(col) + 1}), "
+                        f"then redo the clap step")
+    all_offsets = np.concatenate([v[np.isfinite(v)] for v in per_mic.values()]) if per_mic else np.zeros(0)
+    enough = not any(f.startswith("too_few_claps") for f in flags)
+    mean = spread = worst = None
+    if enough and len(all_offsets):
+        mean, spread, worst = _judge_offsets(all_offsets, per_mic, sync, flags, redo)
+    if sync.map.verdict != "locked":
+        flags.append(f"not_locked: the sync map's verdict is {sync.map.verdict!r} ({sync.map.method})")
+    return ClapReport(
+        take=str(take_dir), fps=sync.fps, sample_rate=sync.rate, sync_verdict=sync.map.verdict,
+        claps=int(len(motion.frames)), expected=expected_claps, impacts_frame=[float(v) for v in motion.frames],
+        impacts_sample=[float(v) if np.isfinite(v) else None for v in motion.samples], mics=mics,
+        offsets_ms=[round(float(v) * 1e3, 4) for v in all_offsets], mean_offset_ms=_ms(mean), spread_ms=_ms(spread),
+        max_abs_offset_ms=_ms(worst), flags=flags, redo=list(dict.fromkeys(redo)),
+    )
 
-    try:
-        sm = SyncMap.load(take_dir)
-    except (OSError, KeyError, ValueError) as exc:
-        raise ClapCheckError(f"{take_dir}: no usable sync map ({exc})", "finalize the take (rig take finalize), then check again") from None
-    fps, rate = float(sm.fps), int(sm.sample_rate)
-    tol = 0.25 / fps if sync_tolerance_s is None else float(sync_tolerance_s)
-    ok = np.isfinite(sm.audio_sample)
-    fn_map, pos_map = sm.frame_number[ok].astype(float), sm.audio_sample[ok].astype(float)
-    if len(fn_map) < 2 or np.any(np.diff(fn_map) <= 0):
-        raise ClapCheckError(f"{take_dir}: the sync map has {'no audio positions' if len(fn_map) < 2 else 'several mocap runs'}",
-                             "record the clap step again (Motive must not restart during it)")  # fmt: skip
 
-    # ---- motion: impacts per clapper, mic trajectories per listener
-    dense = {}
-    for p in dict.fromkeys(list(clappers) + list(mic_channels)):
+def _ms(seconds: float | None) -> float | None:
+    return None if seconds is None else round(seconds * 1e3, 4)
+
+
+@dataclass
+class _Cast:
+    """Who takes part in a clap check: each listener's audio column and asset, the clappers and their hand markers."""
+
+    mic_channels: dict[str, int]
+    assets: dict[str, str]
+    clappers: list[str]
+    hands: dict[str, tuple[Sequence[str], Sequence[str]]]
+
+    @classmethod
+    def of(cls, manifest: dict, asset, channel, mic_channels, assets, clappers, participant_hands) -> "_Cast":
+        """The cast from :func:`clap_check`'s arguments (its long form, or the short ``asset=, channel=``)."""
+        if mic_channels is None:
+            if asset is None or channel is None:
+                raise TypeError("clap_check needs mic_channels=, or asset= and channel=")
+            listed = manifest.get("participants") or []
+            who = listed[0] if len(listed) == 1 else asset
+            mic_channels, assets = {who: int(channel)}, {who: asset}
+        assets = {p: (assets or {}).get(p, p) for p in mic_channels}
+        clappers = list(clappers) if clappers is not None else list(participant_hands or mic_channels)
+        hands = {p: (participant_hands or {}).get(p, HAND_MARKERS) for p in clappers}
+        for p in clappers:
+            assets.setdefault(p, p)
+        return cls(dict(mic_channels), assets, clappers, hands)
+
+
+@dataclass
+class _ClapSync:
+    """The take's sync map as the clap check uses it: the frame → audio sample pairs of its one mocap run."""
+
+    map: SyncMap
+    fps: float
+    rate: int
+    tolerance_s: float
+    frames: np.ndarray  # float frame numbers that have an audio position
+    samples: np.ndarray  # their audio sample positions
+
+    @classmethod
+    def load(cls, take_dir: Path, sync_tolerance_s: float | None) -> "_ClapSync":
+        from rig.take.syncmap import SyncMap
+
         try:
-            dense[p] = _dense(markers, take_dir, assets[p])
+            sm = SyncMap.load(take_dir)
+        except (OSError, KeyError, ValueError) as exc:
+            raise ClapCheckError(f"{take_dir}: no usable sync map ({exc})",
+                                 "finalize the take (rig take finalize), then check again") from None
+        fps, rate = float(sm.fps), int(sm.sample_rate)
+        tol = 0.25 / fps if sync_tolerance_s is None else float(sync_tolerance_s)
+        ok = np.isfinite(sm.audio_sample)
+        fn_map, pos_map = sm.frame_number[ok].astype(float), sm.audio_sample[ok].astype(float)
+        if len(fn_map) < 2 or np.any(np.diff(fn_map) <= 0):
+            problem = "no audio positions" if len(fn_map) < 2 else "several mocap runs"
+            raise ClapCheckError(f"{take_dir}: the sync map has {problem}",
+                                 "record the clap step again (Motive must not restart during it)")
+        return cls(sm, fps, rate, tol, fn_map, pos_map)
+
+
+def _dense_markers(markers: Callable, take_dir: Path, cast: _Cast) -> dict[str, tuple]:
+    """Each clapper's and listener's dense markers ``(frame_number, positions, names)``."""
+    dense = {}
+    for p in dict.fromkeys(list(cast.clappers) + list(cast.mic_channels)):
+        try:
+            dense[p] = _dense(markers, take_dir, cast.assets[p])
         except ClapCheckError:
             raise
         except (KeyError, ValueError, OSError) as exc:
-            raise ClapCheckError(f"{take_dir}: no markers of {p} (asset {assets[p]!r}): {exc}",
-                                 f"check that {p}'s asset is tracked in Motive, then redo the clap step") from None  # fmt: skip
-    frames_all, points, owners, redo, flags = [], [], [], [], []
-    for p in clappers:
+            raise ClapCheckError(f"{take_dir}: no markers of {p} (asset {cast.assets[p]!r}): {exc}",
+                                 f"check that {p}'s asset is tracked in Motive, then redo the clap step") from None
+    return dense
+
+
+@dataclass
+class _MotionClaps:
+    """Every clapper's impacts in time order: frame positions, contact points (k, 3), audio sample positions."""
+
+    frames: np.ndarray
+    contact: np.ndarray
+    samples: np.ndarray  # NaN: outside the sync map's audio
+
+
+def _motion_claps(take_dir: Path, cast: _Cast, dense: dict[str, tuple], sync: _ClapSync, expected_claps: int | None,
+                  min_claps: int, flags: list[str], redo: list[str]) -> _MotionClaps:
+    """The impacts of every clapper's hands, put on the audio axis; a clapper with too few adds a flag."""
+    frames_all, points = [], []
+    for p in cast.clappers:
         fn, pos, names = dense[p]
-        left, right = hands[p]
+        left, right = cast.hands[p]
         L = _centroid(pos, _columns(names, left, p, take_dir))
         R = _centroid(pos, _columns(names, right, p, take_dir))
-        imp = hand_impacts(fn.astype(float), L, R, fps)
+        imp = hand_impacts(fn.astype(float), L, R, sync.fps)
         frames_all += list(imp.frames)
         points += list(imp.contact)
-        owners += [p] * len(imp.frames)
         want = expected_claps if expected_claps is not None else len(imp.frames)
         if len(imp.frames) < min(min_claps, want) or (expected_claps is not None and len(imp.frames) < min_claps):
             flags.append(f"too_few_claps: found {len(imp.frames)} of {want} claps in {p}'s hands (motion)")
             redo.append(f"{p}: clap with both hands in view of the cameras, then redo the clap step")
     order = np.argsort(frames_all)
-    impact_frames = np.asarray(frames_all, float)[order]
+    frames = np.asarray(frames_all, float)[order]
     contact = np.asarray(points, float).reshape(-1, 3)[order]
-    impact_samples = np.interp(impact_frames, fn_map, pos_map, left=np.nan, right=np.nan)
+    samples = np.interp(frames, sync.frames, sync.samples, left=np.nan, right=np.nan)
+    return _MotionClaps(frames, contact, samples)
 
-    # ---- audio
+
+def _clap_audio(take_dir: Path, impact_samples: np.ndarray, rate: int) -> tuple[np.ndarray, int]:
+    """``(audio, first sample)``: the take's audio from a second before the first impact to a second after the last."""
+    from rig.take import audio_segments, read_audio
+
     segments = audio_segments(take_dir)
     if not segments:
         raise ClapCheckError(f"{take_dir}: the take has no audio", "check the audio interface, then redo the clap step")
@@ -588,65 +689,60 @@ def clap_check(
         b = int(min(total, np.nanmax(impact_samples) + rate))
     else:
         a, b = 0, total
-    audio = read_audio(take_dir, a, b, segments=segments)
-    mics: dict[str, dict] = {}
-    per_mic: dict[str, np.ndarray] = {}
-    for p, col in mic_channels.items():
-        if not 0 <= int(col) < audio.shape[1]:
-            raise ClapCheckError(f"{take_dir}: {p}'s headset is column {col}, the audio has {audio.shape[1]}",
-                                 "check the audio channel configuration, then redo the clap step")  # fmt: skip
-        fn, pos, names = dense[p]
-        if mic_positions is not None and p in mic_positions:
-            given = mic_positions[p]
-            mic = np.asarray(given(names, pos) if callable(given) else given, float)
-        else:
-            cols = _columns(names, head_markers, p, take_dir)
-            with np.errstate(invalid="ignore"):
-                mic = head_mic(pos[:, cols[0]], pos[:, cols[1]], pos[:, cols[2]], mic_offset_m)
-        mic_at = _interp_rows(fn.astype(float), mic, impact_frames) if len(impact_frames) else np.zeros((0, 3))
-        dist = np.linalg.norm(contact - mic_at, axis=1)
-        got = clap_offsets(audio[:, int(col)], rate, impact_samples - a, dist, speed_of_sound=speed_of_sound, **(onset_options or {}))
-        mics[p] = {"channel": int(col), "found": got.found, "detected": got.detected,
-                   "onsets": [None if not np.isfinite(v) else float(v + a) for v in got.onset_samples],
-                   "travel_ms": [round(float(v) * 1e3, 4) for v in got.travel_s],
-                   "offsets_ms": [None if not np.isfinite(v) else round(float(v) * 1e3, 4) for v in got.offsets_s]}  # fmt: skip
-        per_mic[p] = got.offsets_s
-        want = expected_claps if expected_claps is not None else len(impact_frames)
-        if got.found < min_claps:
-            flags.append(f"too_few_claps: found {got.found} of {want} claps in {p}'s headset (input {int(col) + 1})")
-            redo.append(f"clap louder, hands in view, and check {p}'s headset (input {int(col) + 1}), then redo the clap step")
-    all_offsets = np.concatenate([v[np.isfinite(v)] for v in per_mic.values()]) if per_mic else np.zeros(0)
-    enough = not any(f.startswith("too_few_claps") for f in flags)
-    mean = spread = worst = None
-    if enough and len(all_offsets):
-        mean, spread = float(np.mean(all_offsets)), float(np.std(all_offsets, ddof=1)) if len(all_offsets) > 1 else 0.0
-        worst = float(np.max(np.abs(all_offsets)))
-        period = 1.0 / fps
-        if worst > period:
-            flags.append(f"exceeds_frame: an offset of {worst * 1e3:.2f} ms exceeds one frame ({period * 1e3:.2f} ms)")
-        if abs(mean) > tol:
-            flags.append(f"disagrees_with_sync: the mean offset {mean * 1e3:+.2f} ms is beyond ±{tol * 1e3:.2f} ms: the sync map "
-                         f"({sm.method}, {sm.verdict}) is wrong or the audio path has an unaccounted latency")  # fmt: skip
-            redo.append("check the genlock and the sync channel, then finalize the take again and redo the clap step")
-        if spread > tol:
-            flags.append(f"inconsistent: the offsets spread {spread * 1e3:.2f} ms (std) beyond {tol * 1e3:.2f} ms")
-            redo.append("redo the clap step: single sharp claps, about a second apart")
-        if len(per_mic) >= 2:
-            stack = np.array(list(per_mic.values()))
-            both = np.all(np.isfinite(stack), axis=0)
-            if both.any():
-                gap = np.max(np.ptp(stack[:, both], axis=0))
-                if gap > tol:
-                    flags.append(f"mics_disagree: the headsets' offsets for one clap differ by up to {gap * 1e3:.2f} ms: "
-                                 f"a wrong mic position, or swapped channels")  # fmt: skip
-                    redo.append("run the audio channel check (swapped headsets?), then redo the clap step")
-    if sm.verdict != "locked":
-        flags.append(f"not_locked: the sync map's verdict is {sm.verdict!r} ({sm.method})")
-    return ClapReport(
-        take=str(take_dir), fps=fps, sample_rate=rate, sync_verdict=sm.verdict, claps=int(len(impact_frames)),
-        expected=expected_claps, impacts_frame=[float(v) for v in impact_frames],
-        impacts_sample=[float(v) if np.isfinite(v) else None for v in impact_samples], mics=mics,
-        offsets_ms=[round(float(v) * 1e3, 4) for v in all_offsets],
-        mean_offset_ms=None if mean is None else round(mean * 1e3, 4), spread_ms=None if spread is None else round(spread * 1e3, 4),
-        max_abs_offset_ms=None if worst is None else round(worst * 1e3, 4), flags=flags, redo=list(dict.fromkeys(redo)),
-    )  # fmt: skip
+    return read_audio(take_dir, a, b, segments=segments), a
+
+
+def _mic_at_impacts(take_dir: Path, p: str, col: int, audio: np.ndarray, dense: tuple, impact_frames: np.ndarray,
+                    mic_positions, head_markers: Sequence[str], mic_offset_m) -> np.ndarray:
+    """(k, 3) where ``p``'s headset mic is at each impact (given, or on the head markers)."""
+    if not 0 <= int(col) < audio.shape[1]:
+        raise ClapCheckError(f"{take_dir}: {p}'s headset is column {col}, the audio has {audio.shape[1]}",
+                             "check the audio channel configuration, then redo the clap step")
+    fn, pos, names = dense
+    if mic_positions is not None and p in mic_positions:
+        given = mic_positions[p]
+        mic = np.asarray(given(names, pos) if callable(given) else given, float)
+    else:
+        cols = _columns(names, head_markers, p, take_dir)
+        with np.errstate(invalid="ignore"):
+            mic = head_mic(pos[:, cols[0]], pos[:, cols[1]], pos[:, cols[2]], mic_offset_m)
+    return _interp_rows(fn.astype(float), mic, impact_frames) if len(impact_frames) else np.zeros((0, 3))
+
+
+def _mic_summary(got: MicClaps, col: int, first: int) -> dict:
+    """One headset's entry of :attr:`ClapReport.mics` (onsets on the take's sample axis)."""
+    return {
+        "channel": col, "found": got.found, "detected": got.detected,
+        "onsets": [None if not np.isfinite(v) else float(v + first) for v in got.onset_samples],
+        "travel_ms": [round(float(v) * 1e3, 4) for v in got.travel_s],
+        "offsets_ms": [None if not np.isfinite(v) else round(float(v) * 1e3, 4) for v in got.offsets_s],
+    }
+
+
+def _judge_offsets(all_offsets: np.ndarray, per_mic: dict[str, np.ndarray], sync: _ClapSync, flags: list[str],
+                   redo: list[str]) -> tuple[float, float, float]:
+    """``(mean, spread, worst)`` of the offsets (s), flagging what is beyond a frame or the tolerance."""
+    tol = sync.tolerance_s
+    mean, spread = float(np.mean(all_offsets)), float(np.std(all_offsets, ddof=1)) if len(all_offsets) > 1 else 0.0
+    worst = float(np.max(np.abs(all_offsets)))
+    period = 1.0 / sync.fps
+    if worst > period:
+        flags.append(f"exceeds_frame: an offset of {worst * 1e3:.2f} ms exceeds one frame ({period * 1e3:.2f} ms)")
+    if abs(mean) > tol:
+        flags.append(f"disagrees_with_sync: the mean offset {mean * 1e3:+.2f} ms is beyond ±{tol * 1e3:.2f} ms: "
+                     f"the sync map ({sync.map.method}, {sync.map.verdict}) is wrong or the audio path has an "
+                     f"unaccounted latency")
+        redo.append("check the genlock and the sync channel, then finalize the take again and redo the clap step")
+    if spread > tol:
+        flags.append(f"inconsistent: the offsets spread {spread * 1e3:.2f} ms (std) beyond {tol * 1e3:.2f} ms")
+        redo.append("redo the clap step: single sharp claps, about a second apart")
+    if len(per_mic) >= 2:
+        stack = np.array(list(per_mic.values()))
+        both = np.all(np.isfinite(stack), axis=0)
+        if both.any():
+            gap = np.max(np.ptp(stack[:, both], axis=0))
+            if gap > tol:
+                flags.append(f"mics_disagree: the headsets' offsets for one clap differ by up to {gap * 1e3:.2f} ms: "
+                             f"a wrong mic position, or swapped channels")
+                redo.append("run the audio channel check (swapped headsets?), then redo the clap step")
+    return mean, spread, worst
