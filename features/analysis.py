@@ -68,6 +68,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from rig.store.atomic import write_text_atomic
 from rig.store.layout import take_dirs
 from rig.take.aligned import READY_STATES, open_aligned
 from rig.take import TakeError, read_manifest
@@ -101,8 +102,10 @@ def _features() -> tuple[list[str], dict[str, list[str]]]:
 
 
 FEATURES, GROUPS = _features()
-UNITS = {"wrist_height": "m", "wrist_speed": "m/s", "elbow_flexion": "rad", "shoulder_elevation": "rad", "flexion": "rad",
-         "finger_speed": "rad/s", "pitch": "semitones re 27.5 Hz", "loudness": "eGeMAPS loudness"}  # fmt: skip
+UNITS = {
+    "wrist_height": "m", "wrist_speed": "m/s", "elbow_flexion": "rad", "shoulder_elevation": "rad", "flexion": "rad",
+    "finger_speed": "rad/s", "pitch": "semitones re 27.5 Hz", "loudness": "eGeMAPS loudness",
+}
 #: cross-correlations: motion signal x voice signal x whose voice
 XCORR_MOTION = ("finger_speed", "L.finger_speed", "R.finger_speed", "wrist_speed")
 XCORR_VOICE = ("loudness", "pitch")
@@ -211,8 +214,9 @@ def _standardised(parts: list[np.ndarray]) -> list[np.ndarray]:
     return [(p - mu) / sd for p in parts]
 
 
-def correlation_matrix(rows: list[np.ndarray], cols: list[np.ndarray] | None = None, min_n: int = MIN_FRAMES) -> np.ndarray:
-    """Pairwise-complete Pearson correlations, pooled over takes: ``rows[t]`` (n_t, F), ``cols[t]`` (n_t, G) → (F, G)."""
+def correlation_matrix(rows: list[np.ndarray], cols: list[np.ndarray] | None = None,
+                       min_n: int = MIN_FRAMES) -> np.ndarray:
+    """Pairwise-complete Pearson correlations pooled over takes: ``rows[t]`` (n_t, F), ``cols[t]`` (n_t, G) → (F, G)."""
     same = cols is None
     rows = _standardised(rows)
     cols = rows if same else _standardised(cols)
@@ -234,7 +238,8 @@ def correlation_matrix(rows: list[np.ndarray], cols: list[np.ndarray] | None = N
     return r
 
 
-def cross_correlation(pairs: Iterable[tuple[np.ndarray, np.ndarray]], max_lag: int, min_n: int = MIN_FRAMES) -> np.ndarray:
+def cross_correlation(pairs: Iterable[tuple[np.ndarray, np.ndarray]], max_lag: int,
+                      min_n: int = MIN_FRAMES) -> np.ndarray:
     """ρ(τ) for τ = -max_lag..max_lag frames, pooled over ``(x, y)`` pairs (one per take, NaN = no data).
 
     ``ρ(τ) = corr(x_t, y_{t+τ})`` over the t where both are finite (each lag its own Pearson).
@@ -282,7 +287,7 @@ def _group_matrix(r: np.ndarray, row_names: list[str], col_names: list[str], int
 
 
 def session_takes(session_dir: str | os.PathLike[str]) -> tuple[list[dict], list[dict]]:
-    """``(takes, skipped)``: the takes to analyse (``{"take", "path", "kind", "step"}``) and the others with the reason."""
+    """``(takes, skipped)``: the takes to analyse (``{"take", "path", "kind", "step"}``), the others with the reason."""
     session_dir = Path(session_dir)
     takes, skipped = [], []
     for path in take_dirs(session_dir):
@@ -325,8 +330,9 @@ def _nan_json(x: Any) -> Any:
     return x
 
 
-def analyze_session(session_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, max_lag_s: float = MAX_LAG_S,
-                    backend: str = "auto", profiles: bool = True, overwrite: bool = False, plots: bool = True) -> dict:
+def analyze_session(session_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
+                    max_lag_s: float = MAX_LAG_S, backend: str = "auto", profiles: bool = True, overwrite: bool = False,
+                    plots: bool = True) -> dict:
     """Run the analysis (module docstring) over a session folder; write ``report.json`` and the PNGs into ``out_dir``.
 
     ``backend``: the acoustic backend (:func:`features.acoustic.acoustic_features`). ``profiles``:
@@ -342,114 +348,175 @@ def analyze_session(session_dir: str | os.PathLike[str], out_dir: str | os.PathL
         raise FileExistsError(f"{out / REPORT_FILE} exists: choose another --out (reports are not overwritten)")
     takes, skipped = session_takes(session_dir)
     warnings: list[str] = []
-    participants: list[str] = []
-    take_rows: list[dict] = []
-    per_person: dict[str, list[np.ndarray]] = {}  # intra: the person's feature matrix per take
-    inter: dict[tuple[str, str], tuple[list[np.ndarray], list[np.ndarray]]] = {}
-    xpairs: dict[str, dict[str, list]] = {}  # person -> curve name -> [(x, y), ...]
-    fps_seen: float | None = None
-
+    pooled = _Pooled()
     try:
         from .acoustic import acoustic_features
     except ImportError as exc:  # the analysis still runs, without the voice
         acoustic_features = None
         warnings.append(f"features.acoustic is not available ({exc}): no pitch or loudness")
-
     for entry in takes:
-        name = entry["take"]
-        try:
-            take = open_aligned(entry["path"])
-        except (TakeError, OSError, ValueError) as exc:
-            skipped.append({"take": name, "reason": str(exc)})
+        take, who = _open_take(entry, pooled, skipped)
+        if take is None:
             continue
-        who = [p for p in take.cast if take.cast[p].get("asset") in take.performers]
-        if not who:
-            skipped.append({"take": name, "reason": "no participant's motion in the take"})
-            continue
-        fps = float(take.fps)
-        if fps_seen is None:
-            fps_seen = fps
-        elif abs(fps - fps_seen) > 1e-6:
-            skipped.append({"take": name, "reason": f"recorded at {fps:g} fps, the session's first take at {fps_seen:g}"})
-            continue
-        row_info = {"take": name, "kind": entry["kind"], "participants": who, "warnings": list(take.warnings)}
-        feats: dict[str, dict[str, np.ndarray]] = {}
-        grid: dict[str, np.ndarray] = {}
-        times_all = np.concatenate([take.motion(p).times for p in who])
-        t0 = float(np.nanmin(times_all)) if np.isfinite(times_all).any() else 0.0
-        length = 0
-        voices: dict[str, Any] = {}
-        for p in who:
-            voices[p] = None
-            if acoustic_features is not None and take.has_audio:
-                try:
-                    voices[p] = acoustic_features(take, p, backend=backend)
-                except Exception as exc:  # one bad headset must not lose the motion analysis
-                    row_info["warnings"].append(f"{p}: no acoustic features: {exc}")
-            elif acoustic_features is not None:
-                row_info["warnings"].append(f"{p}: the take has no audio")
-        for p in who:
-            mf = motion_features(take, p, profile=None if profiles else False)
-            row_info["warnings"] += mf.warnings
-            other = next((voices[q] for q in who if q != p), None)
-            f = person_features(mf, voices[p], other)
-            k = _timeline(mf.times, fps, t0)
-            feats[p], grid[p] = f, k
-            length = max(length, int(k.max()) + 1 if len(k) and k.max() >= 0 else 0)
-            if p not in participants:
-                participants.append(p)
-        # every person's features on the shared genlock grid (NaN where a frame is missing)
-        on_grid: dict[str, dict[str, np.ndarray]] = {}
-        for p in who:
-            k = grid[p]
-            ok = k >= 0
-            on_grid[p] = {}
-            for fname, values in feats[p].items():
-                g = np.full(length, np.nan)
-                g[k[ok]] = values[ok]
-                on_grid[p][fname] = g
+        row_info = {"take": entry["take"], "kind": entry["kind"], "participants": who, "warnings": list(take.warnings)}
+        voices = _voices(take, who, acoustic_features, backend, row_info["warnings"])
+        on_grid, length = _take_on_grid(take, who, voices, profiles, pooled.participants, row_info["warnings"])
         row_info["frames"] = int(length)
-        row_info["seconds"] = round(length / fps, 3)
+        row_info["seconds"] = round(length / float(take.fps), 3)
         row_info["acoustic"] = bool(np.isfinite(on_grid[who[0]]["loudness"]).any())
-        take_rows.append(row_info)
-        for p in who:
-            per_person.setdefault(p, []).append(np.stack([on_grid[p][f] for f in FEATURES], axis=1))
-        if len(who) == 2:
-            a, b = who
-            key = (a, b) if participants.index(a) <= participants.index(b) else (b, a)
-            xa, xb = inter.setdefault(key, ([], []))
-            xa.append(np.stack([on_grid[key[0]][f] for f in FEATURES], axis=1))
-            xb.append(np.stack([on_grid[key[1]][f] for f in FEATURES], axis=1))
-        for p in who:
-            others = [q for q in who if q != p]
-            curves = xpairs.setdefault(p, {})
-            for motion in XCORR_MOTION:
-                for voice in XCORR_VOICE:
-                    curves.setdefault(f"{motion}~own_{voice}", []).append((on_grid[p][motion], on_grid[p][voice]))
-                    if others:
-                        curves.setdefault(f"{motion}~other_{voice}", []).append((on_grid[p][motion], on_grid[others[0]][voice]))
+        pooled.take_rows.append(row_info)
+        pooled.add(who, on_grid)
 
-    fps = fps_seen or 90.0
+    fps = pooled.fps or 90.0
     max_lag = int(round(max_lag_s * fps))
     lags_s = np.arange(-max_lag, max_lag + 1) / fps
     report: dict[str, Any] = {
         "format": REPORT_FORMAT, "session": session_dir.name, "session_dir": str(session_dir), "out_dir": str(out),
-        "fps": fps, "takes": take_rows, "skipped": skipped, "participants": participants,
+        "fps": fps, "takes": pooled.take_rows, "skipped": skipped, "participants": pooled.participants,
         "features": {"names": FEATURES, "groups": GROUPS, "units": UNITS, "statistic": "pearson"},
-        "intra": {}, "inter": {}, "xcorr": {}, "findings": {}, "plots": [], "warnings": warnings,
-    }  # fmt: skip
+        "intra": _intra_report(pooled.per_person), "inter": _inter_report(pooled.inter), "xcorr": {}, "findings": {},
+        "plots": [], "warnings": warnings,
+    }
+    report["xcorr_lags_s"] = lags_s
+    report["xcorr"] = _xcorr_report(pooled.xpairs, max_lag, lags_s)
+    report["findings"] = _findings(report)
+    out.mkdir(parents=True, exist_ok=True)
+    if plots:
+        report["plots"] = _plots(report, out)
+    clean = _nan_json(report)
+    write_text_atomic(out / REPORT_FILE, json.dumps(clean, indent=1) + "\n")
+    clean["report"] = str(out / REPORT_FILE)
+    return clean
+
+
+class _Pooled:
+    """What the analysed takes add up to: the participants in order, a row per take, and the frames to correlate."""
+
+    def __init__(self) -> None:
+        self.participants: list[str] = []
+        self.take_rows: list[dict] = []
+        self.fps: float | None = None  # the first analysed take's; takes at another rate are skipped
+        self.per_person: dict[str, list[np.ndarray]] = {}  # intra: the person's feature matrix per take
+        self.inter: dict[tuple[str, str], tuple[list[np.ndarray], list[np.ndarray]]] = {}
+        self.xpairs: dict[str, dict[str, list]] = {}  # person -> curve name -> [(x, y), ...]
+
+    def add(self, who: list[str], on_grid: dict[str, dict[str, np.ndarray]]) -> None:
+        """Add one take's features (each person's, on the take's genlock grid)."""
+        for p in who:
+            self.per_person.setdefault(p, []).append(np.stack([on_grid[p][f] for f in FEATURES], axis=1))
+        if len(who) == 2:
+            a, b = who
+            key = (a, b) if self.participants.index(a) <= self.participants.index(b) else (b, a)
+            xa, xb = self.inter.setdefault(key, ([], []))
+            xa.append(np.stack([on_grid[key[0]][f] for f in FEATURES], axis=1))
+            xb.append(np.stack([on_grid[key[1]][f] for f in FEATURES], axis=1))
+        for p in who:
+            others = [q for q in who if q != p]
+            curves = self.xpairs.setdefault(p, {})
+            for motion in XCORR_MOTION:
+                for voice in XCORR_VOICE:
+                    curves.setdefault(f"{motion}~own_{voice}", []).append((on_grid[p][motion], on_grid[p][voice]))
+                    if others:
+                        curves.setdefault(f"{motion}~other_{voice}", []).append(
+                            (on_grid[p][motion], on_grid[others[0]][voice]))
+
+
+def _open_take(entry: dict, pooled: _Pooled, skipped: list[dict]) -> tuple[Any, list[str]]:
+    """``(take, participants with motion)``, or ``(None, [])`` with the reason added to ``skipped``."""
+    name = entry["take"]
+    try:
+        take = open_aligned(entry["path"])
+    except (TakeError, OSError, ValueError) as exc:
+        skipped.append({"take": name, "reason": str(exc)})
+        return None, []
+    who = [p for p in take.cast if take.cast[p].get("asset") in take.performers]
+    if not who:
+        skipped.append({"take": name, "reason": "no participant's motion in the take"})
+        return None, []
+    fps = float(take.fps)
+    if pooled.fps is None:
+        pooled.fps = fps
+    elif abs(fps - pooled.fps) > 1e-6:
+        skipped.append({"take": name, "reason": f"recorded at {fps:g} fps, the session's first take at {pooled.fps:g}"})
+        return None, []
+    return take, who
+
+
+def _voices(take: Any, who: list[str], acoustic_features: Any, backend: str, warnings: list[str]) -> dict[str, Any]:
+    """Each person's acoustic features (None where there are none, with a warning why)."""
+    voices: dict[str, Any] = {}
+    for p in who:
+        voices[p] = None
+        if acoustic_features is not None and take.has_audio:
+            try:
+                voices[p] = acoustic_features(take, p, backend=backend)
+            except Exception as exc:  # one bad headset must not lose the motion analysis
+                warnings.append(f"{p}: no acoustic features: {exc}")
+        elif acoustic_features is not None:
+            warnings.append(f"{p}: the take has no audio")
+    return voices
+
+
+def _take_on_grid(take: Any, who: list[str], voices: dict[str, Any], profiles: bool, participants: list[str],
+                  warnings: list[str]) -> tuple[dict[str, dict[str, np.ndarray]], int]:
+    """``(features, frames)``: every person's features on the take's shared genlock grid (NaN where a frame is missing).
+
+    Adds the take's people to ``participants`` (in order of appearance) and the motion's warnings to ``warnings``.
+    """
+    fps = float(take.fps)
+    feats: dict[str, dict[str, np.ndarray]] = {}
+    grid: dict[str, np.ndarray] = {}
+    times_all = np.concatenate([take.motion(p).times for p in who])
+    t0 = float(np.nanmin(times_all)) if np.isfinite(times_all).any() else 0.0
+    length = 0
+    for p in who:
+        mf = motion_features(take, p, profile=None if profiles else False)
+        warnings += mf.warnings
+        other = next((voices[q] for q in who if q != p), None)
+        k = _timeline(mf.times, fps, t0)
+        feats[p], grid[p] = person_features(mf, voices[p], other), k
+        length = max(length, int(k.max()) + 1 if len(k) and k.max() >= 0 else 0)
+        if p not in participants:
+            participants.append(p)
+    on_grid: dict[str, dict[str, np.ndarray]] = {}
+    for p in who:
+        k = grid[p]
+        ok = k >= 0
+        on_grid[p] = {}
+        for fname, values in feats[p].items():
+            g = np.full(length, np.nan)
+            g[k[ok]] = values[ok]
+            on_grid[p][fname] = g
+    return on_grid, length
+
+
+def _intra_report(per_person: dict[str, list[np.ndarray]]) -> dict[str, dict]:
+    """Per person: the correlations of their own features, and the group matrix."""
+    intra = {}
     for p, mats in per_person.items():
         r = correlation_matrix(mats)
         g, which = _group_matrix(r, FEATURES, FEATURES, intra=True)
-        report["intra"][p] = {"frames": int(sum(np.isfinite(m[:, 0]).sum() for m in mats)), "matrix": r, "groups": list(GROUPS),
-                              "group_matrix": g, "group_pairs": which}  # fmt: skip
+        intra[p] = {"frames": int(sum(np.isfinite(m[:, 0]).sum() for m in mats)), "matrix": r, "groups": list(GROUPS),
+                    "group_matrix": g, "group_pairs": which}
+    return intra
+
+
+def _inter_report(inter: dict[tuple[str, str], tuple[list[np.ndarray], list[np.ndarray]]]) -> dict[str, dict]:
+    """Per pair ``"A|B"``: A's features (rows) against B's (columns), and the group matrix."""
+    report = {}
     for (a, b), (xa, xb) in inter.items():
         r = correlation_matrix(xa, xb)
         g, which = _group_matrix(r, FEATURES, FEATURES, intra=False)
-        report["inter"][f"{a}|{b}"] = {"rows": a, "cols": b, "matrix": r, "groups": list(GROUPS), "group_matrix": g, "group_pairs": which}
-    report["xcorr_lags_s"] = lags_s
+        report[f"{a}|{b}"] = {"rows": a, "cols": b, "matrix": r, "groups": list(GROUPS), "group_matrix": g,
+                              "group_pairs": which}
+    return report
+
+
+def _xcorr_report(xpairs: dict[str, dict[str, list]], max_lag: int, lags_s: np.ndarray) -> dict[str, dict]:
+    """Per person and curve: ρ(τ), ρ(0) and the peak."""
+    report: dict[str, dict] = {}
     for p, curves in xpairs.items():
-        report["xcorr"][p] = {}
+        report[p] = {}
         for cname, pairs in curves.items():
             rho = cross_correlation(pairs, max_lag)
             entry: dict[str, Any] = {"r": rho, "r_at_0": rho[max_lag]}
@@ -458,17 +525,8 @@ def analyze_session(session_dir: str | os.PathLike[str], out_dir: str | os.PathL
                 entry |= {"peak_r": rho[i], "peak_lag_s": lags_s[i]}
             else:
                 entry |= {"peak_r": np.nan, "peak_lag_s": np.nan}
-            report["xcorr"][p][cname] = entry
-    report["findings"] = _findings(report)
-    out.mkdir(parents=True, exist_ok=True)
-    if plots:
-        report["plots"] = _plots(report, out)
-    clean = _nan_json(report)
-    tmp = out / f".{REPORT_FILE}.tmp"
-    tmp.write_text(json.dumps(clean, indent=1) + "\n")
-    os.replace(tmp, out / REPORT_FILE)
-    clean["report"] = str(out / REPORT_FILE)
-    return clean
+            report[p][cname] = entry
+    return report
 
 
 def _findings(report: dict) -> dict:
@@ -491,9 +549,10 @@ def _findings(report: dict) -> dict:
             finding[f"finger_speed~{voice}"] = {
                 "own_peak_r": own["peak_r"] if own else np.nan, "own_peak_lag_s": own["peak_lag_s"] if own else np.nan,
                 "own_r_at_0": own["r_at_0"] if own else np.nan,
-                "other_peak_r": other["peak_r"] if other else np.nan, "other_peak_lag_s": other["peak_lag_s"] if other else np.nan,
+                "other_peak_r": other["peak_r"] if other else np.nan,
+                "other_peak_lag_s": other["peak_lag_s"] if other else np.nan,
                 "other_r_at_0": other["r_at_0"] if other else np.nan,
-            }  # fmt: skip
+            }
         out[p] = finding
     return out
 
@@ -514,7 +573,8 @@ def _heatmap(ax, matrix: np.ndarray, rows: list[str], cols: list[str], title: st
             for j in range(len(cols)):
                 v = matrix[i][j]
                 if v is not None and np.isfinite(v):
-                    ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=8, color="white" if abs(v) > 0.6 else "black")
+                    colour = "white" if abs(v) > 0.6 else "black"
+                    ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=8, color=colour)
     return im
 
 
