@@ -216,7 +216,10 @@ def _standardised(parts: list[np.ndarray]) -> list[np.ndarray]:
 
 def correlation_matrix(rows: list[np.ndarray], cols: list[np.ndarray] | None = None,
                        min_n: int = MIN_FRAMES) -> np.ndarray:
-    """Pairwise-complete Pearson correlations pooled over takes: ``rows[t]`` (n_t, F), ``cols[t]`` (n_t, G) → (F, G)."""
+    """Pairwise-complete Pearson correlations, pooled over takes: ``rows[t]`` (n_t, F), ``cols[t]`` (n_t, G).
+
+    The result is (F, G).
+    """
     same = cols is None
     rows = _standardised(rows)
     cols = rows if same else _standardised(cols)
