@@ -525,50 +525,108 @@ def motion_features(take: Any, who: str, *, profile: Any = None, convention: str
     take's own offsets only. ``convention``: ``"auto"`` (:func:`bone_convention`), ``"local"``
     or ``"world"``: the form of the take's bone data.
     """
-    pm = take.motion(who)
     warnings: list[str] = []
-    names = [_strip(b, pm.asset) for b in pm.bone_names]
-    parents = np.asarray(pm.parents, np.int64)
-    index = {b: i for i, b in enumerate(names)}
-    missing = [b for b in (ROOT, *UPPER_BODY, *FINGER_BONES) if b not in index]
-    if missing:
-        raise KeyError(f"{take.path}: {pm.asset} lacks the bones {', '.join(missing)} (a full-body + fingers skeleton is needed)")
-    n, B = len(pm), len(names)
-    pos = np.asarray(pm.positions, float)
-    ori = qnormalize(np.asarray(pm.orientations, float))
-    valid = np.asarray(pm.valid, bool) & np.all(np.isfinite(ori), axis=-1) & np.all(np.isfinite(pos), axis=-1)
-    if n and not valid.all():
-        warnings.append(f"{pm.asset}: {int((~valid).sum())} bone samples not tracked (NaN in the features)")
-    conv = bone_convention(pos, parents, valid) if convention == "auto" else convention
-    if conv not in ("local", "world"):
-        raise ValueError(f"convention {convention!r} is not 'auto', 'local' or 'world'")
-    root = index[ROOT]
-    cont = contiguous_frames(pm.frame_number, getattr(pm, "run", None), pm.times)
-    gaps = int(np.sum(~cont[1:])) if n > 1 else 0
-    if gaps:
-        warnings.append(f"{pm.asset}: {gaps} gap(s) in the frames: velocities are not taken across them")
+    pose = _TakePose.of(take, who, convention, warnings)
+    pm, names, parents, index, root = pose.motion, pose.names, pose.parents, pose.index, pose.root
+    cont, local, wq, wp = pose.contiguous, pose.local, pose.world_quats, pose.world_positions
+    sk, offsets, source = _calibrated_offsets(take, pm, profile, names, parents, index, pose.take_offsets, warnings)
+    tip_off, tip_source = _tip_offsets(sk.get("tips") or {}, offsets, index)
+    fingertips_world, tips_hand = _fingertips(pose, offsets, tip_off)
 
-    ori_nan = np.where(valid[..., None], ori, np.nan)
-    if conv == "local":
-        local = ori_nan
-        take_off = _take_offsets(pos, None, parents, conv, valid)
-        wp, wq = forward_kinematics(local, take_off, parents, np.where(valid[:, root, None], pos[:, root], np.nan), local[:, root])
-    else:
-        wq = ori_nan
-        wp = np.where(valid[..., None], pos, np.nan)
-        local = np.empty_like(wq)
-        for b in range(B):
-            p = parents[b]
-            local[:, b] = wq[:, b] if p < 0 else qmul(qconj(wq[:, p]), wq[:, b])
-        take_off = _take_offsets(pos, wq, parents, conv, valid)
-    local = qfix(local, cont)
-    wq = qfix(wq, cont)
+    ji = [index[b] for b in UPPER_BODY]
+    fi = [index[b] for b in FINGER_BONES]
+    wi = [index[b] for b in WRISTS]
+    jointvel = angular_velocity(local[:, ji], pm.times, cont)
+    fingervel = angular_velocity(local[:, fi], pm.times, cont)
+    hip_q = wq[:, root : root + 1]
+    wrist_pos = qrot(qconj(hip_q), wp[:, wi] - wp[:, root : root + 1])
+    wrist_q = qfix(qmul(qconj(hip_q), wq[:, wi]), cont)
+    height = wp[:, wi, 1] - wp[:, root : root + 1, 1]
+    with np.errstate(invalid="ignore"):
+        above = np.any(height > 0, axis=1)
 
-    # calibrated offsets: the profile's where it has the bone, else the take's
-    sk = _profile_skeleton(take_profile := (load_profile(take, pm.participant) if profile is None else profile))
+    return MotionFeatures(
+        participant=pm.participant, asset=pm.asset, take=str(take.path), convention=pose.convention, bone_names=names,
+        parents=parents, frame_number=np.asarray(pm.frame_number, np.int64), rows=np.asarray(pm.rows, np.int64),
+        times=np.asarray(pm.times, float), contiguous=cont, valid=pose.valid,
+        local_quats=local, world_quats=wq, world_positions=wp, take_offsets=pose.take_offsets, offsets=offsets,
+        offset_source=source, joint_names=list(UPPER_BODY), joint_rotvec=qlog(local[:, ji]), joint_angvel=jointvel,
+        wrist_names=list(WRISTS), wrist_position=wrist_pos, wrist_quat=wrist_q,
+        finger_names=list(FINGER_BONES), finger_quats=local[:, fi], finger_rotvec=qlog(local[:, fi]),
+        finger_angvel=fingervel, tip_names=list(TIP_NAMES), tip_offsets=tip_off, tip_source=tip_source,
+        fingertips_hand=tips_hand, fingertips_world=fingertips_world,
+        wrist_height_above_pelvis=height, wrist_above_pelvis=above, warnings=warnings,
+    )
+
+
+@dataclass
+class _TakePose:
+    """One performer's bones as the take holds them, in both forms: local rotations and world poses (NaN: invalid)."""
+
+    motion: Any  # the take's performer motion (rig.take.aligned)
+    names: list[str]  # bone names without the asset prefix
+    parents: np.ndarray  # (B,) int64, -1 for the root
+    index: dict[str, int]
+    root: int
+    convention: str  # "local" or "world": the form of the take's data
+    valid: np.ndarray  # (n, B) bool
+    contiguous: np.ndarray  # (n,) bool
+    local: np.ndarray  # (n, B, 4) sign-continuous local rotations
+    world_quats: np.ndarray  # (n, B, 4) sign-continuous
+    world_positions: np.ndarray  # (n, B, 3) m
+    take_offsets: np.ndarray  # (B, 3) m, measured from the take's bone data
+
+    @classmethod
+    def of(cls, take: Any, who: str, convention: str, warnings: list[str]) -> "_TakePose":
+        """Read ``who``'s bones from the take; untracked samples and gaps add a warning."""
+        pm = take.motion(who)
+        names = [_strip(b, pm.asset) for b in pm.bone_names]
+        parents = np.asarray(pm.parents, np.int64)
+        index = {b: i for i, b in enumerate(names)}
+        missing = [b for b in (ROOT, *UPPER_BODY, *FINGER_BONES) if b not in index]
+        if missing:
+            raise KeyError(f"{take.path}: {pm.asset} lacks the bones {', '.join(missing)} "
+                           f"(a full-body + fingers skeleton is needed)")
+        n = len(pm)
+        pos = np.asarray(pm.positions, float)
+        ori = qnormalize(np.asarray(pm.orientations, float))
+        valid = np.asarray(pm.valid, bool) & np.all(np.isfinite(ori), axis=-1) & np.all(np.isfinite(pos), axis=-1)
+        if n and not valid.all():
+            warnings.append(f"{pm.asset}: {int((~valid).sum())} bone samples not tracked (NaN in the features)")
+        conv = bone_convention(pos, parents, valid) if convention == "auto" else convention
+        if conv not in ("local", "world"):
+            raise ValueError(f"convention {convention!r} is not 'auto', 'local' or 'world'")
+        root = index[ROOT]
+        cont = contiguous_frames(pm.frame_number, getattr(pm, "run", None), pm.times)
+        gaps = int(np.sum(~cont[1:])) if n > 1 else 0
+        if gaps:
+            warnings.append(f"{pm.asset}: {gaps} gap(s) in the frames: velocities are not taken across them")
+        ori_nan = np.where(valid[..., None], ori, np.nan)
+        if conv == "local":  # world poses by FK of the take's own offsets
+            local = ori_nan
+            take_off = _take_offsets(pos, None, parents, conv, valid)
+            root_pos = np.where(valid[:, root, None], pos[:, root], np.nan)
+            wp, wq = forward_kinematics(local, take_off, parents, root_pos, local[:, root])
+        else:  # local rotations: q_local = q_parent* ⊗ q_bone
+            wq = ori_nan
+            wp = np.where(valid[..., None], pos, np.nan)
+            local = np.empty_like(wq)
+            for b in range(len(parents)):
+                p = parents[b]
+                local[:, b] = wq[:, b] if p < 0 else qmul(qconj(wq[:, p]), wq[:, b])
+            take_off = _take_offsets(pos, wq, parents, conv, valid)
+        return cls(pm, names, parents, index, root, conv, valid, cont, qfix(local, cont), qfix(wq, cont), wp, take_off)
+
+
+def _calibrated_offsets(take: Any, pm: Any, profile: Any, names: list[str], parents: np.ndarray,
+                        index: dict[str, int], take_off: np.ndarray,
+                        warnings: list[str]) -> tuple[dict, np.ndarray, list[str]]:
+    """``(profile skeleton, offsets (B, 3), source per bone)``: the profile's where it has the bone, else the take's."""
+    take_profile = load_profile(take, pm.participant) if profile is None else profile
+    sk = _profile_skeleton(take_profile)
     bones_json = sk.get("bones") or {}
     offsets = take_off.copy()
-    source = ["take"] * B
+    source = ["take"] * len(names)
     for b, name in enumerate(names):
         entry = bones_json.get(name)
         if parents[b] >= 0 and isinstance(entry, Mapping) and entry.get("offset_m") is not None:
@@ -576,17 +634,20 @@ def motion_features(take: Any, who: str, *, profile: Any = None, convention: str
             if v.shape == (3,) and np.all(np.isfinite(v)):
                 offsets[b] = v
                 source[b] = "profile"
-    needed = [names[b] for b in range(B) if parents[b] >= 0]
+    needed = [names[b] for b in range(len(names)) if parents[b] >= 0]
     fallback = [b for b in needed if source[index[b]] == "take"]
+    who = pm.participant or pm.asset
     if take_profile in (None, False) or not bones_json:
         why = "no profile" if take_profile in (None, False) else "the profile has no skeleton"
-        warnings.append(f"{pm.participant or pm.asset}: {why}: FK uses the offsets measured from the take's own bone data")
+        warnings.append(f"{who}: {why}: FK uses the offsets measured from the take's own bone data")
     elif fallback:
-        warnings.append(f"{pm.participant or pm.asset}: bones missing from the profile ({', '.join(fallback)}): "
-                        "their offsets are measured from the take's own bone data")  # fmt: skip
+        warnings.append(f"{who}: bones missing from the profile ({', '.join(fallback)}): "
+                        "their offsets are measured from the take's own bone data")
+    return sk, offsets, source
 
-    # fingertips: past the distal joint along the distal phalanx
-    tips = sk.get("tips") or {}
+
+def _tip_offsets(tips: Mapping, offsets: np.ndarray, index: dict[str, int]) -> tuple[np.ndarray, list[str]]:
+    """``(offsets (10, 3), source per tip)``: each fingertip past its distal joint, along the distal phalanx."""
     tip_off = np.zeros((len(TIP_NAMES), 3))
     tip_source = []
     for i, tip in enumerate(TIP_NAMES):
@@ -601,46 +662,27 @@ def motion_features(take: Any, who: str, *, profile: Any = None, convention: str
             length = TIP_RATIO[finger] * float(np.linalg.norm(d))
             tip_source.append("ratio")
         tip_off[i] = unit * float(length)
+    return tip_off, tip_source
 
-    fk_parents = np.concatenate([parents, [index[f"{t[0]}{t[1:-3]}3"] for t in TIP_NAMES]])
+
+def _fingertips(pose: _TakePose, offsets: np.ndarray, tip_off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(world (n, 10, 3), in the wrist's frame (n, 10, 3))``: the fingertips by FK of the calibrated skeleton."""
+    n, B = len(pose.motion), len(pose.names)
+    fk_parents = np.concatenate([pose.parents, [pose.index[f"{t[0]}{t[1:-3]}3"] for t in TIP_NAMES]])
     fk_offsets = np.concatenate([offsets, tip_off])
     ident = np.zeros((n, len(TIP_NAMES), 4))
     ident[..., 3] = 1.0
-    fk_local = np.concatenate([local, ident], axis=1)
-    cal_p, _ = forward_kinematics(fk_local, fk_offsets, fk_parents, wp[:, root], wq[:, root])
-    fingertips_world = cal_p[:, B:]
+    fk_local = np.concatenate([pose.local, ident], axis=1)
+    root = pose.root
+    cal_p, _ = forward_kinematics(fk_local, fk_offsets, fk_parents, pose.world_positions[:, root],
+                                  pose.world_quats[:, root])
     tips_hand = np.empty((n, len(TIP_NAMES), 3))
     for s, side in enumerate("LR"):
-        hb = hand_fk_bones(names, parents, side)
+        hb = hand_fk_bones(pose.names, pose.parents, side)
         sub_par = _sub_parents(hb, fk_parents)
         p, _ = forward_kinematics(fk_local[:, hb], fk_offsets[hb], sub_par)
         tips_hand[:, 5 * s : 5 * s + 5] = p[:, -5:]
-
-    # features
-    ji = [index[b] for b in UPPER_BODY]
-    fi = [index[b] for b in FINGER_BONES]
-    wi = [index[b] for b in WRISTS]
-    jointvel = angular_velocity(local[:, ji], pm.times, cont)
-    fingervel = angular_velocity(local[:, fi], pm.times, cont)
-    hip_q = wq[:, root : root + 1]
-    wrist_pos = qrot(qconj(hip_q), wp[:, wi] - wp[:, root : root + 1])
-    wrist_q = qfix(qmul(qconj(hip_q), wq[:, wi]), cont)
-    height = wp[:, wi, 1] - wp[:, root : root + 1, 1]
-    with np.errstate(invalid="ignore"):
-        above = np.any(height > 0, axis=1)
-
-    return MotionFeatures(
-        participant=pm.participant, asset=pm.asset, take=str(take.path), convention=conv, bone_names=names, parents=parents,
-        frame_number=np.asarray(pm.frame_number, np.int64), rows=np.asarray(pm.rows, np.int64),
-        times=np.asarray(pm.times, float), contiguous=cont, valid=valid,
-        local_quats=local, world_quats=wq, world_positions=wp, take_offsets=take_off, offsets=offsets, offset_source=source,
-        joint_names=list(UPPER_BODY), joint_rotvec=qlog(local[:, ji]), joint_angvel=jointvel,
-        wrist_names=list(WRISTS), wrist_position=wrist_pos, wrist_quat=wrist_q,
-        finger_names=list(FINGER_BONES), finger_quats=local[:, fi], finger_rotvec=qlog(local[:, fi]), finger_angvel=fingervel,
-        tip_names=list(TIP_NAMES), tip_offsets=tip_off, tip_source=tip_source,
-        fingertips_hand=tips_hand, fingertips_world=fingertips_world,
-        wrist_height_above_pelvis=height, wrist_above_pelvis=above, warnings=warnings,
-    )  # fmt: skip
+    return cal_p[:, B:], tips_hand
 
 
 def hand_fk_bones(names: Sequence[str], parents: np.ndarray, side: str) -> list[int]:
