@@ -25,11 +25,9 @@ motion and synthesis files (no acoustic columns) and a warning.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +35,7 @@ import numpy as np
 
 import rig
 from rig.take.aligned import AlignedTake, open_aligned
-from rig.store.access import match_umask
+from rig.store.atomic import atomic_file, sha256_file, write_text_atomic
 from rig.store.layout import MANIFEST
 
 from .acoustic import AcousticFeatures, FeatureError, acoustic_features
@@ -49,9 +47,11 @@ __all__ = ["extract_take", "MOTION_KEYS"]
 log = logging.getLogger(__name__)
 
 #: the MotionFeatures arrays written to ``motion-<P>.npz``
-MOTION_KEYS = ("frame_number", "rows", "times", "contiguous", "joint_rotvec", "joint_angvel", "wrist_position", "wrist_quat",
-               "finger_rotvec", "finger_angvel", "fingertips_hand", "fingertips_world", "wrist_height_above_pelvis",
-               "wrist_above_pelvis", "offsets")  # fmt: skip
+MOTION_KEYS = (
+    "frame_number", "rows", "times", "contiguous", "joint_rotvec", "joint_angvel", "wrist_position", "wrist_quat",
+    "finger_rotvec", "finger_angvel", "fingertips_hand", "fingertips_world", "wrist_height_above_pelvis",
+    "wrist_above_pelvis", "offsets",
+)
 
 
 def extract_take(take_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, backend: str = "auto",
@@ -81,10 +81,11 @@ def extract_take(take_dir: str | os.PathLike[str], out_dir: str | os.PathLike[st
     if not take.cast:
         warnings.append(f"{take.path}: the take has no participants: nothing to extract")
     report = {
-        "take": str(take.path), "session": take.manifest.get("session"), "manifest_sha256": _sha256(take.path / MANIFEST),
+        "take": str(take.path), "session": take.manifest.get("session"),
+        "manifest_sha256": sha256_file(take.path / MANIFEST),
         "software": {"name": "talking-hands-rig", "version": rig.__version__}, "backend": backend,
         "participants": list(take.cast), "files": [Path(f).name for f in files], "warnings": warnings,
-    }  # fmt: skip
+    }
     files.append(_save_json(out / "features.json", report))
     return {"out": str(out), "files": files, "warnings": warnings}
 
@@ -115,24 +116,13 @@ def _motion_arrays(mf: MotionFeatures) -> dict[str, np.ndarray]:
 
 
 def _save(path: Path, arrays: dict[str, np.ndarray]) -> str:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz.tmp", dir=path.parent)
-    match_umask(fd)  # mkstemp makes it 0600: the access policy (rig.store.access) decides
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Replace ``path`` with the arrays as a compressed NPZ, atomically, as readable as the access policy says."""
+    with atomic_file(path) as f:
+        np.savez_compressed(f, **arrays)
     return str(path)
 
 
 def _save_json(path: Path, obj: dict) -> str:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=str) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    """Replace ``path`` with ``obj`` as JSON (values JSON lacks written as text), atomically."""
+    write_text_atomic(path, json.dumps(obj, indent=2, default=str) + "\n")
     return str(path)
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
