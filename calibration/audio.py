@@ -56,6 +56,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .errors import CalibrationError
+
 __all__ = ["AudioCalibrationError", "HeadsetLevels", "BleedMatrix", "ChannelCheck", "audio_levels", "bleed",
            "check_channels", "rms_dbfs", "WINDOW_S", "TARGET_SPEECH_DBFS", "PEAK_CEILING_DBFS"]  # fmt: skip
 
@@ -72,7 +74,7 @@ _TINY = 1e-20
 Segments = Sequence[tuple[float, float]]
 
 
-class AudioCalibrationError(ValueError):
+class AudioCalibrationError(CalibrationError, ValueError):
     """The audio step gave no usable levels. ``what_to_redo`` is the instruction for the operator."""
 
     def __init__(self, message: str, what_to_redo: str = "redo the audio step") -> None:

@@ -85,6 +85,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .errors import CalibrationError
+
 if TYPE_CHECKING:
     from rig.take.syncmap import SyncMap
 
@@ -102,7 +104,7 @@ HAND_MARKERS = (("LHandOut", "LHandIn"), ("RHandOut", "RHandIn"))
 HEAD_MARKERS = ("HeadTop", "HeadFront", "HeadSide")
 
 
-class ClapCheckError(ValueError):
+class ClapCheckError(CalibrationError, ValueError):
     """The clap test cannot be made or failed. ``what_to_redo`` is the instruction for the operator."""
 
     def __init__(

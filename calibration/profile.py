@@ -46,6 +46,8 @@ import rig
 from rig.store import validate_name
 from rig.store.access import match_umask
 
+from .errors import CalibrationError
+
 __all__ = ["PROFILE_FORMAT", "ParticipantProfile", "ProfileError", "ProfileStore"]
 
 PROFILE_FORMAT = 1
@@ -53,7 +55,7 @@ PROFILES_DIR = "profiles"
 _VERSION_FILE = re.compile(r"^v(\d{4,})\.json$")
 
 
-class ProfileError(ValueError):
+class ProfileError(CalibrationError, ValueError):
     """A profile that cannot be read or saved; the message names the file and the field."""
 
 

@@ -49,6 +49,7 @@ from typing import Any, Callable
 
 from rig.coordinator import Coordinator
 
+from .errors import CalibrationError
 from .profile import ParticipantProfile, ProfileStore
 
 __all__ = ["CUE_SETTLE_S", "CalibrationRoutine", "CalibrationFailed", "CalibrationResult", "ROM_VIDEOS", "STEPS", "Step", "calibration_steps"]
@@ -101,7 +102,7 @@ def calibration_steps(names=("rom", "audio", "claps"), *, rom: str = "full") -> 
     return tuple(ROM_VIDEOS[rom] if s.name == "rom" else s for s in STEPS if s.name in names)
 
 
-class CalibrationFailed(RuntimeError):
+class CalibrationFailed(CalibrationError, RuntimeError):
     """A step gave no usable result; ``step`` and ``what_to_redo`` say what the operator should do."""
 
     def __init__(self, step: str, message: str, what_to_redo: str | None = None) -> None:

@@ -104,6 +104,8 @@ import scipy.fft as sfft
 import scipy.signal as ssig
 from numpy.lib.stride_tricks import sliding_window_view
 
+from .errors import FeaturesError
+
 if TYPE_CHECKING:  # only for annotations: features reads takes through rig.take
     from rig.take.aligned import AlignedTake
 
@@ -146,7 +148,7 @@ _CHUNK = 512  # frames per batch: the working set stays in cache (512 × 1024 fl
 _NEIGHBOUR_GAP = 1.5  # sma3 neighbours are interpolated across at most this many hops
 
 
-class FeatureError(ValueError):
+class FeatureError(FeaturesError, ValueError):
     """Features cannot be computed (no audio in the take, no such participant, a bad backend)."""
 
 

@@ -90,6 +90,7 @@ import numpy as np
 
 from rig.store.access import match_umask
 
+from .errors import FeaturesError
 from .motion import (
     FINGERS,
     MotionFeatures,
@@ -128,7 +129,7 @@ LAYOUT: dict[str, tuple[tuple, str]] = {
 }  # fmt: skip
 
 
-class SynthesisFormatError(ValueError):
+class SynthesisFormatError(FeaturesError, ValueError):
     """A synthesis file that does not follow the layout; the message names the key."""
 
 

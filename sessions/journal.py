@@ -44,6 +44,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
+from .errors import SessionsError
+
 __all__ = ["JOURNAL_FILE", "JournalError", "SessionExistsError", "SessionJournal", "JournalState"]
 
 log = logging.getLogger(__name__)
@@ -52,11 +54,11 @@ JOURNAL_FILE = "session.jsonl"
 _ENDS_UNIT = ("step_done", "step_skipped", "step_redo", "step_failed")
 
 
-class JournalError(ValueError):
+class JournalError(SessionsError, ValueError):
     """The journal is missing or damaged; the message names the file and line."""
 
 
-class SessionExistsError(FileExistsError):
+class SessionExistsError(SessionsError, FileExistsError):
     """A session of this name already has a journal: resume it, or choose another name."""
 
 

@@ -56,6 +56,8 @@ from pythonosc import osc_packet, osc_server, udp_client
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_message_builder import OscMessageBuilder
 
+from .errors import SessionsError
+
 __all__ = ["COMMANDS", "CueSender", "MAX_BUNDLES", "OscError", "RemoteControl", "parse_osc_target"]
 
 #: Bundles per datagram accepted by remote control (a tablet sends single messages or one bundle).
@@ -75,7 +77,7 @@ _EVENT = re.compile(r"^[a-z_]+$")
 _URL_SCHEMES = ("osc.udp",)
 
 
-class OscError(ValueError):
+class OscError(SessionsError, ValueError):
     """A bad OSC address, target URL, event name, argument or bind request.
 
     The message says what is wrong and names the offending text, e.g.

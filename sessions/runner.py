@@ -56,6 +56,7 @@ from rig.store.layout import MANIFEST, take_dirs
 from rig.take import TakeError, read_manifest, recover, verify
 from rig.take.verdict import format_bound
 
+from .errors import SessionsError
 from .journal import JOURNAL_FILE, JournalState, SessionJournal, read_entries
 from .osc import CueSender
 from .protocol import Phase, Protocol, Subsession, parse_protocol
@@ -69,11 +70,11 @@ TICK_S = 1.0  # how often ``tick`` hears the elapsed time
 GOOD_VERDICTS = ("locked",)  # rig.take.syncmap.VERDICTS: "degraded" and "unlocked" ask for a look
 
 
-class SessionError(RuntimeError):
+class SessionError(SessionsError, RuntimeError):
     """The session cannot go on (a take could not start, the journal is damaged …)."""
 
 
-class SessionAborted(RuntimeError):
+class SessionAborted(SessionsError, RuntimeError):
     """The operator aborted; the journal says where, and ``rig session resume`` continues."""
 
 
@@ -529,7 +530,7 @@ class SessionRunner:
 
 
 class _Skipped(Exception):
-    pass
+    """A control-flow signal, not an error: the operator skipped the unit (never leaves the runner)."""
 
 
 _STOP_REASONS = {"max": "the phase's maximum time was reached", "skip": "stopped by the operator: skip",
