@@ -145,11 +145,12 @@ def test_a_take_and_its_derived_data_have_the_policys_mode_and_group(tmp_path, r
     os.umask(0o022)
     AccessPolicy.of_takes([take]).apply()
     assert current_umask() == 0o027
-    from features.extract import _save
+    from rig.store.atomic import atomic_file  # what features.extract writes its outputs with
 
     out = root / "features" / "S01" / "T001.npz"
     out.parent.mkdir(parents=True)
-    _save(out, {"x": np.zeros(3)})
+    with atomic_file(out) as f:
+        np.savez_compressed(f, x=np.zeros(3))
     assert stat.S_IMODE(out.stat().st_mode) == 0o640 and out.stat().st_gid == gid
 
 
