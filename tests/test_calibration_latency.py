@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from calibration.latency import (HAND_MARKERS, HEAD_MARKERS, MIC_OFFSET_M, ClapCheckError, clap_check, clap_offsets,
-                                 clap_onsets, hand_impacts, head_frame, head_mic)  # fmt: skip
+from calibration.clap_audio import clap_offsets, clap_onsets
+from calibration.clap_motion import HAND_MARKERS, HEAD_MARKERS, MIC_OFFSET_M, hand_impacts, head_frame, head_mic
+from calibration.latency import ClapCheckError, clap_check
 from rig.take.syncmap import SyncMap
 
 SR, FPS = 48_000, 90.0
