@@ -206,7 +206,7 @@ def clap_check(
         raise ClapCheckError(str(exc), "record the clap step again") from None
     cast = _Cast.of(manifest, asset, channel, mic_channels, assets, clappers, participant_hands)
     if markers is None:
-        from calibration.markers import dense_markers as markers  # written alongside; may not exist yet
+        from calibration.markers import dense_markers as markers  # only the default needs the NatNet decoder
     sync = _ClapSync.load(take_dir, sync_tolerance_s)
     dense = _dense_markers(markers, take_dir, cast)
     flags: list[str] = []
