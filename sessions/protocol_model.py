@@ -11,6 +11,8 @@ from dataclasses import dataclass
 from rig.coordinator.config import ConfigError
 from rig.store import InvalidNameError, validate_name
 
+from sessions.errors import SessionsError
+
 __all__ = [
     "ProtocolError",
     "Participant",
@@ -38,7 +40,7 @@ MAX_SUBSESSIONS = 8
 MAX_DURATION_S = 4 * 3600.0
 
 
-class ProtocolError(ConfigError):
+class ProtocolError(ConfigError, SessionsError):
     """A protocol that cannot be run; ``path``, ``line`` (1-based) and ``key`` say where, ``None`` when unknown.
 
     ``str()`` reads ``default.toml:12: subsessions[1].kind: <message>``; unknown parts are left out.

@@ -27,6 +27,8 @@ import numpy as np
 from rig.store import RecordReader, read_index
 from rig.store.records import RECORD_HEADER_SIZE
 
+from rig.audio.errors import AudioError
+
 __all__ = ["BLOCK_DTYPE", "BLOCK_LOG_KIND", "BLOCK_STRUCT", "INPUT_OVERFLOW",
            "INPUT_UNDERFLOW", "BlockLogError", "read_block_log"]  # fmt: skip
 
@@ -43,7 +45,7 @@ assert BLOCK_STRUCT.itemsize == 32
 BLOCK_DTYPE = np.dtype(BLOCK_STRUCT.descr + [("recv_ns", "<i8"), ("wall_ns", "<i8")])
 
 
-class BlockLogError(ValueError):
+class BlockLogError(AudioError, ValueError):
     """A file is not a readable audio block log."""
 
 

@@ -87,6 +87,8 @@ from rig.audio.url import AudioDeviceSpec
 from rig.store import AudioFileWriter, RecordWriter
 from rig.store.layout import AUDIO_FILE, BLOCK_LOG
 
+from rig.audio.errors import AudioError
+
 log = logging.getLogger(__name__)
 
 __all__ = [
@@ -115,7 +117,7 @@ RING_SECONDS = 8.0
 
 
 
-class AudioCaptureError(RuntimeError):
+class AudioCaptureError(AudioError, RuntimeError):
     """The stream could not be opened or run, or a recording could not be written.
 
     Raised by :meth:`AudioCapture.stop_recording` for a failed recording, ``summary`` is the

@@ -56,6 +56,8 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+from rig.devices.errors import DeviceError
+
 __all__ = [
     "PROTOCOL_VERSION",
     "MAX_LINE",
@@ -147,7 +149,7 @@ class Unknown:
 Message = Pulse | Heartbeat | VersionInfo | Unknown
 
 
-class PulseLineError(ValueError):
+class PulseLineError(DeviceError, ValueError):
     """A line that is not a valid pulse-box message.
 
     ``reason`` says what was wrong: ``"framing"`` (no ``$``, no ``*HH`` at the end),

@@ -88,6 +88,8 @@ from urllib.parse import parse_qs, parse_qsl, urlsplit
 
 from rig.devices.limits import DEFAULT_SAMPLE_RATE, MAX_AUDIO_CHANNEL, MAX_SAMPLE_RATE, MIN_SAMPLE_RATE
 
+from rig.devices.errors import DeviceError
+
 __all__ = [
     "DeviceURLError",
     "DeviceKindError",
@@ -129,7 +131,7 @@ _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
 
 
-class DeviceURLError(ValueError):
+class DeviceURLError(DeviceError, ValueError):
     """A device URL that cannot be used: ``url`` is the URL, ``field`` the part or key at fault.
 
     The message (``str()``) names the URL and says what is wrong, in words for the operator;

@@ -27,12 +27,14 @@ import numpy as np
 
 from rig.store.records import RecordReader
 
+from rig.pulse.errors import PulseError
+
 KIND = "pulse-events"
 PULSE_STRUCT = struct.Struct("<qqi")
 PULSE_DTYPE = np.dtype([("index", "<i8"), ("box_us", "<i8"), ("boot", "<i4"), ("host_ns", "<i8"), ("wall_ns", "<i8")])
 
 
-class PulseLogError(ValueError):
+class PulseLogError(PulseError, ValueError):
     """A pulse log that is not one (wrong kind, wrong payload size), naming the file and offset."""
 
 

@@ -86,6 +86,8 @@ import numpy as np
 from rig.devices.url import LTC_RATES  # the rates this module decodes, and the URL key ltc_rate accepts
 from rig.pulse.timecode import Timecode, TimecodeError, frames_per_day, timecode_to_frames
 
+from rig.pulse.errors import PulseError
+
 __all__ = ["LTC_RATES", "DEBIAN_PACKAGE", "LtcFrames", "LtcDecoder", "LtcStats", "LtcLibraryError", "ltc_rate",
            "decode_ltc", "load_libltc"]  # fmt: skip
 
@@ -99,7 +101,7 @@ _QUEUE = 32  # libltc's ring of decoded frames; fed at most _FEED_FRAMES frames'
 _FEED_FRAMES = 8
 
 
-class LtcLibraryError(OSError):
+class LtcLibraryError(PulseError, OSError):
     """libltc could not be loaded (or is not usable on this machine)."""
 
 

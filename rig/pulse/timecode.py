@@ -48,6 +48,8 @@ from fractions import Fraction
 
 import numpy as np
 
+from rig.pulse.errors import PulseError
+
 __all__ = [
     "Timecode",
     "TimecodeError",
@@ -65,7 +67,7 @@ __all__ = [
 ]
 
 
-class TimecodeError(ValueError):
+class TimecodeError(PulseError, ValueError):
     """An invalid timecode or rate. ``field`` names what is wrong (``hours``, ``minutes``,
     ``seconds``, ``frames``, ``subframe``, ``rate``, ``packed``)."""
 

@@ -31,6 +31,8 @@ from typing import Any
 
 from rig.store.textfile import TEXT_LIMIT, read_text_file
 
+from rig.store.errors import StoreError
+
 __all__ = ["Key", "TomlFileError", "TomlDocument", "parse_toml", "read_toml", "index_lines", "key_text", "toml_type"]
 
 #: A key's path: table and key names, and the 0-based index of an array-of-tables entry.
@@ -43,7 +45,7 @@ _KEY_SPLIT = re.compile(_KEY_PART)
 _TOML_POSITION = re.compile(r"\(at line (\d+), column (\d+)\)")
 
 
-class TomlFileError(ValueError):
+class TomlFileError(StoreError, ValueError):
     """A file that cannot be used; ``path``, ``line`` (1-based) and ``key`` say where, ``None`` when unknown.
 
     ``str()`` reads ``rig.toml:12: devices.audio: <message>``; parts that are unknown are left out.
