@@ -1,4 +1,4 @@
-"""Each of calibration, features and sessions has one error base, and its errors keep their built-in kinds."""
+"""Each package has one error base, and its errors keep their built-in kinds (what callers catch)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,11 @@ import pytest
 
 from calibration.errors import CalibrationError
 from features.errors import FeaturesError
+from rig.audio.errors import AudioError
+from rig.devices.errors import DeviceError
+from rig.pulse.errors import PulseError
+from rig.store.errors import StoreError
+from rig.take.errors import TakeError
 from sessions.errors import SessionsError
 
 #: every module of the three packages that defines errors, with the base they must derive from
@@ -18,13 +23,25 @@ MODULES = {
     "calibration.profile": CalibrationError, "calibration.routine": CalibrationError,
     "features.acoustic": FeaturesError, "features.synthesis": FeaturesError,
     "sessions.journal": SessionsError, "sessions.osc": SessionsError, "sessions.runner": SessionsError,
+    "sessions.protocol_model": SessionsError,
+    "rig.store.records": StoreError, "rig.store.audio_file": StoreError, "rig.store.names": StoreError,
+    "rig.store.tomlfile": StoreError, "rig.take.errors": TakeError, "rig.take.aligned": TakeError,
+    "rig.audio.blocklog": AudioError, "rig.audio.capture": AudioError,
+    "rig.pulse.log": PulseError, "rig.pulse.ltc": PulseError, "rig.pulse.timecode": PulseError,
+    "rig.devices.url": DeviceError, "rig.devices.pulsebox": DeviceError,
 }
 #: the built-in exception each error still is, so that every existing ``except`` still catches it
 BUILTIN_KIND = {
     "CalibrationFailed": RuntimeError, "AudioCalibrationError": ValueError, "ClapCheckError": ValueError,
     "ProfileError": ValueError, "FeatureError": ValueError, "SynthesisFormatError": ValueError,
     "SessionError": RuntimeError, "SessionAborted": RuntimeError, "JournalError": ValueError,
-    "SessionExistsError": FileExistsError, "OscError": ValueError,
+    "SessionExistsError": FileExistsError, "OscError": ValueError, "ProtocolError": ValueError,
+    "RecordFileError": Exception, "AudioFileError": Exception, "InvalidNameError": ValueError,
+    "TakeExistsError": FileExistsError, "TomlFileError": ValueError, "TakeError": Exception,
+    "TakeNotReadyError": Exception, "BlockLogError": ValueError, "AudioCaptureError": RuntimeError,
+    "AudioDeviceNotFoundError": LookupError, "PulseLogError": ValueError, "LtcLibraryError": OSError,
+    "TimecodeError": ValueError, "DeviceURLError": ValueError, "DeviceKindError": ValueError,
+    "PulseLineError": ValueError,
 }
 
 
@@ -54,7 +71,7 @@ def test_errors_keep_their_builtin_kind():
 
 
 def test_the_bases_are_plain_exceptions():
-    for base in (CalibrationError, FeaturesError, SessionsError):
+    for base in (CalibrationError, FeaturesError, SessionsError, StoreError, TakeError, AudioError, PulseError, DeviceError):
         assert base.__bases__ == (Exception,)
 
 
