@@ -110,9 +110,16 @@ if TYPE_CHECKING:  # only for annotations: features reads takes through rig.take
     from rig.take.aligned import AlignedTake
 
 __all__ = [
-    "LLD_NAMES", "NUMPY_LLDS", "OPENSMILE_COLUMNS", "BACKENDS", "AcousticFeatures", "FeatureError",
-    "frame_features", "acoustic_features", "opensmile_available",
-]  # fmt: skip
+    "LLD_NAMES",
+    "NUMPY_LLDS",
+    "OPENSMILE_COLUMNS",
+    "BACKENDS",
+    "AcousticFeatures",
+    "FeatureError",
+    "frame_features",
+    "acoustic_features",
+    "opensmile_available",
+]
 
 log = logging.getLogger(__name__)
 
@@ -132,8 +139,15 @@ OPENSMILE_COLUMNS = {
 }
 
 #: Frame length (s) of each openSMILE LLD group: the rows' left-alignment shift is half of it.
-FRAME_S = {"loudness": 0.020, "alpha_ratio": 0.020, "hammarberg": 0.020,
-           "f0_semitone": 0.060, "hnr_db": 0.060, "jitter": 0.060, "shimmer_db": 0.060}  # fmt: skip
+FRAME_S = {
+    "loudness": 0.020,
+    "alpha_ratio": 0.020,
+    "hammarberg": 0.020,
+    "f0_semitone": 0.060,
+    "hnr_db": 0.060,
+    "jitter": 0.060,
+    "shimmer_db": 0.060,
+}
 HOP_S = 0.010  # openSMILE's frame step, and the spacing of the sma3 neighbours
 VOICED_ONLY = frozenset(("f0_semitone", "hnr_db", "jitter", "shimmer_db"))  # the *_sma3nz columns
 
@@ -188,7 +202,9 @@ def opensmile_available() -> bool:
     return importlib.util.find_spec("opensmile") is not None
 
 
-def frame_features(signal: np.ndarray, sample_rate: int, positions: np.ndarray, *, backend: str = "numpy") -> AcousticFeatures:
+def frame_features(
+    signal: np.ndarray, sample_rate: int, positions: np.ndarray, *, backend: str = "numpy"
+) -> AcousticFeatures:
     """The LLDs of ``signal`` (mono) at ``positions``: fractional sample centres, NaN → NaN row.
 
     ``rows`` of the result are ``0..len(positions)-1`` and ``fps`` is NaN.
@@ -205,8 +221,13 @@ def frame_features(signal: np.ndarray, sample_rate: int, positions: np.ndarray, 
     if ok.any():
         compute = _numpy_llds if backend == "numpy" else _opensmile_llds
         values[ok] = compute(x, sample_rate, pos[ok])
-    log.debug("%s LLDs of %.1f s of audio at %d positions in %.2f s", backend, len(x) / sample_rate, int(ok.sum()),
-              time.perf_counter() - started)  # fmt: skip
+    log.debug(
+        "%s LLDs of %.1f s of audio at %d positions in %.2f s",
+        backend,
+        len(x) / sample_rate,
+        int(ok.sum()),
+        time.perf_counter() - started,
+    )
     rows = np.arange(len(pos), dtype=np.int64)
     return AcousticFeatures(LLD_NAMES, values, rows, backend, sample_rate, float("nan"), pos.copy())
 
@@ -219,13 +240,23 @@ def acoustic_features(take: "AlignedTake", who: str, *, backend: str = "auto") -
     try:
         signal = take.audio(who)
     except KeyError as exc:
-        raise FeatureError(f"take {name}: no headset for participant {who!r}: {exc.args[0] if exc.args else exc}") from None
+        raise FeatureError(
+            f"take {name}: no headset for participant {who!r}: {exc.args[0] if exc.args else exc}"
+        ) from None
     positions = np.asarray(take.sync.audio_sample, dtype=np.float64)
     if not np.isfinite(positions).any():
-        raise FeatureError(f"take {name}: no mocap frame has an audio position, so {who!r} has no features at the frames")
+        raise FeatureError(
+            f"take {name}: no mocap frame has an audio position, so {who!r} has no features at the frames"
+        )
     features = frame_features(signal, take.sample_rate, positions, backend=backend)
-    log.info("take %s, %s: %s LLDs at %d frames (%d without audio)", name, who, features.backend, len(positions),
-             int(np.isnan(features["loudness"]).sum()))  # fmt: skip
+    log.info(
+        "take %s, %s: %s LLDs at %d frames (%d without audio)",
+        name,
+        who,
+        features.backend,
+        len(positions),
+        int(np.isnan(features["loudness"]).sum()),
+    )
     return replace(features, rows=np.arange(len(positions), dtype=np.int64), fps=float(take.fps), who=who)
 
 
@@ -274,11 +305,15 @@ def _spectral_plan(sr: int) -> dict[str, Any]:
     kmax = min(max(k5000, n_hi) + 1, nfft // 2 + 1)
     freqs = np.arange(kmax) * df
     return {
-        "n": n, "nfft": nfft, "kmax": kmax,
+        "n": n,
+        "nfft": nfft,
+        "kmax": kmax,
         "window": (0.54 - 0.46 * np.cos(2 * np.pi * np.arange(n) / (n - 1))).astype(np.float32),
         "mel": _mel_filters(freqs, n_lo, n_hi, _mel_top(sr)).astype(np.float32),
-        "alpha_low": int(np.sum(freqs < 1000.0)), "k5000": k5000, "ham_split": int(np.sum(freqs < 2000.0)),
-    }  # fmt: skip
+        "alpha_low": int(np.sum(freqs < 1000.0)),
+        "k5000": k5000,
+        "ham_split": int(np.sum(freqs < 2000.0)),
+    }
 
 
 def _hz_to_mel(f):
@@ -334,11 +369,17 @@ def _pitch_plan(sr: int) -> dict[str, Any]:
     wacf = sfft.irfft(np.abs(sfft.rfft(window, nfft)) ** 2, nfft)[: lag_max + 2]
     lags = np.arange(lag_min, lag_max + 1)
     return {
-        "q": q, "rate": rate, "n": n, "nfft": nfft, "lag_min": lag_min, "lag_max": lag_max,
-        "window": window.astype(np.float32), "wacf": (wacf / wacf[0]).astype(np.float32),
+        "q": q,
+        "rate": rate,
+        "n": n,
+        "nfft": nfft,
+        "lag_min": lag_min,
+        "lag_max": lag_max,
+        "window": window.astype(np.float32),
+        "wacf": (wacf / wacf[0]).astype(np.float32),
         "cost": (OCTAVE_COST * np.log2(lags / lag_min)).astype(np.float32),
         "fir": ssig.firwin(6 * q, 0.8 / q).astype(np.float32) if q > 1 else None,
-    }  # fmt: skip
+    }
 
 
 class _Analyser:
@@ -430,8 +471,9 @@ def _windowed_frames(x: np.ndarray, starts: np.ndarray, window: np.ndarray, widt
 # ---------------------------------------------------------------------------------------- smoothing & resampling
 
 
-def _interpolate(src_pos: np.ndarray, src: np.ndarray, dst_pos: np.ndarray, *, voiced_only: bool, max_gap: float,
-                 reach: float = 0.0) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def _interpolate(
+    src_pos: np.ndarray, src: np.ndarray, dst_pos: np.ndarray, *, voiced_only: bool, max_gap: float, reach: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Linear interpolation of ``src`` (at increasing ``src_pos``) at ``dst_pos``, and where it was possible.
 
     Possible: two source points bracket the position at most ``max_gap`` apart, or one lies within
@@ -462,8 +504,15 @@ def _interpolate(src_pos: np.ndarray, src: np.ndarray, dst_pos: np.ndarray, *, v
     return value, bracket | exact | close
 
 
-def _sma3(pos: np.ndarray, raw: np.ndarray, hop: float, evaluate: Callable[[np.ndarray], np.ndarray], *,
-          voiced_only: tuple[bool, ...], limits: tuple[float, float]) -> np.ndarray:  # fmt: skip
+def _sma3(
+    pos: np.ndarray,
+    raw: np.ndarray,
+    hop: float,
+    evaluate: Callable[[np.ndarray], np.ndarray],
+    *,
+    voiced_only: tuple[bool, ...],
+    limits: tuple[float, float],
+) -> np.ndarray:
     """eGeMAPS' 3-frame moving average around each position: at ``p - hop``, ``p``, ``p + hop``.
 
     The outer values are interpolated between the frames themselves where they are dense
@@ -503,7 +552,9 @@ def _sma3(pos: np.ndarray, raw: np.ndarray, hop: float, evaluate: Callable[[np.n
 def _smile():
     import opensmile
 
-    return opensmile.Smile(feature_set=opensmile.FeatureSet.eGeMAPSv02, feature_level=opensmile.FeatureLevel.LowLevelDescriptors)
+    return opensmile.Smile(
+        feature_set=opensmile.FeatureSet.eGeMAPSv02, feature_level=opensmile.FeatureLevel.LowLevelDescriptors
+    )
 
 
 def opensmile_lld_table(x: np.ndarray, sr: int):

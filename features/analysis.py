@@ -75,8 +75,18 @@ from rig.take import TakeError, read_manifest
 
 from .motion import FINGERS, MotionFeatures, linear_velocity, motion_features
 
-__all__ = ["FEATURES", "GROUPS", "MAX_LAG_S", "MIN_FRAMES", "REPORT_FORMAT", "analyze_session", "correlation_matrix",
-           "cross_correlation", "person_features", "session_takes"]  # fmt: skip
+__all__ = [
+    "FEATURES",
+    "GROUPS",
+    "MAX_LAG_S",
+    "MIN_FRAMES",
+    "REPORT_FORMAT",
+    "analyze_session",
+    "correlation_matrix",
+    "cross_correlation",
+    "person_features",
+    "session_takes",
+]
 
 log = logging.getLogger(__name__)
 
@@ -103,8 +113,14 @@ def _features() -> tuple[list[str], dict[str, list[str]]]:
 
 FEATURES, GROUPS = _features()
 UNITS = {
-    "wrist_height": "m", "wrist_speed": "m/s", "elbow_flexion": "rad", "shoulder_elevation": "rad", "flexion": "rad",
-    "finger_speed": "rad/s", "pitch": "semitones re 27.5 Hz", "loudness": "eGeMAPS loudness",
+    "wrist_height": "m",
+    "wrist_speed": "m/s",
+    "elbow_flexion": "rad",
+    "shoulder_elevation": "rad",
+    "flexion": "rad",
+    "finger_speed": "rad/s",
+    "pitch": "semitones re 27.5 Hz",
+    "loudness": "eGeMAPS loudness",
 }
 #: cross-correlations: motion signal x voice signal x whose voice
 XCORR_MOTION = ("finger_speed", "L.finger_speed", "R.finger_speed", "wrist_speed")
@@ -214,8 +230,9 @@ def _standardised(parts: list[np.ndarray]) -> list[np.ndarray]:
     return [(p - mu) / sd for p in parts]
 
 
-def correlation_matrix(rows: list[np.ndarray], cols: list[np.ndarray] | None = None,
-                       min_n: int = MIN_FRAMES) -> np.ndarray:
+def correlation_matrix(
+    rows: list[np.ndarray], cols: list[np.ndarray] | None = None, min_n: int = MIN_FRAMES
+) -> np.ndarray:
     """Pairwise-complete Pearson correlations, pooled over takes: ``rows[t]`` (n_t, F), ``cols[t]`` (n_t, G).
 
     The result is (F, G).
@@ -241,8 +258,9 @@ def correlation_matrix(rows: list[np.ndarray], cols: list[np.ndarray] | None = N
     return r
 
 
-def cross_correlation(pairs: Iterable[tuple[np.ndarray, np.ndarray]], max_lag: int,
-                      min_n: int = MIN_FRAMES) -> np.ndarray:
+def cross_correlation(
+    pairs: Iterable[tuple[np.ndarray, np.ndarray]], max_lag: int, min_n: int = MIN_FRAMES
+) -> np.ndarray:
     """ρ(τ) for τ = -max_lag..max_lag frames, pooled over ``(x, y)`` pairs (one per take, NaN = no data).
 
     ``ρ(τ) = corr(x_t, y_{t+τ})`` over the t where both are finite (each lag its own Pearson).
@@ -333,9 +351,16 @@ def _nan_json(x: Any) -> Any:
     return x
 
 
-def analyze_session(session_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
-                    max_lag_s: float = MAX_LAG_S, backend: str = "auto", profiles: bool = True, overwrite: bool = False,
-                    plots: bool = True) -> dict:
+def analyze_session(
+    session_dir: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    *,
+    max_lag_s: float = MAX_LAG_S,
+    backend: str = "auto",
+    profiles: bool = True,
+    overwrite: bool = False,
+    plots: bool = True,
+) -> dict:
     """Run the analysis (module docstring) over a session folder; write ``report.json`` and the PNGs into ``out_dir``.
 
     ``backend``: the acoustic backend (:func:`features.acoustic.acoustic_features`). ``profiles``:
@@ -374,11 +399,21 @@ def analyze_session(session_dir: str | os.PathLike[str], out_dir: str | os.PathL
     max_lag = int(round(max_lag_s * fps))
     lags_s = np.arange(-max_lag, max_lag + 1) / fps
     report: dict[str, Any] = {
-        "format": REPORT_FORMAT, "session": session_dir.name, "session_dir": str(session_dir), "out_dir": str(out),
-        "fps": fps, "takes": pooled.take_rows, "skipped": skipped, "participants": pooled.participants,
+        "format": REPORT_FORMAT,
+        "session": session_dir.name,
+        "session_dir": str(session_dir),
+        "out_dir": str(out),
+        "fps": fps,
+        "takes": pooled.take_rows,
+        "skipped": skipped,
+        "participants": pooled.participants,
         "features": {"names": FEATURES, "groups": GROUPS, "units": UNITS, "statistic": "pearson"},
-        "intra": _intra_report(pooled.per_person), "inter": _inter_report(pooled.inter), "xcorr": {}, "findings": {},
-        "plots": [], "warnings": warnings,
+        "intra": _intra_report(pooled.per_person),
+        "inter": _inter_report(pooled.inter),
+        "xcorr": {},
+        "findings": {},
+        "plots": [],
+        "warnings": warnings,
     }
     report["xcorr_lags_s"] = lags_s
     report["xcorr"] = _xcorr_report(pooled.xpairs, max_lag, lags_s)
@@ -421,7 +456,8 @@ class _Pooled:
                     curves.setdefault(f"{motion}~own_{voice}", []).append((on_grid[p][motion], on_grid[p][voice]))
                     if others:
                         curves.setdefault(f"{motion}~other_{voice}", []).append(
-                            (on_grid[p][motion], on_grid[others[0]][voice]))
+                            (on_grid[p][motion], on_grid[others[0]][voice])
+                        )
 
 
 def _open_take(entry: dict, pooled: _Pooled, skipped: list[dict]) -> tuple[Any, list[str]]:
@@ -460,8 +496,9 @@ def _voices(take: Any, who: list[str], acoustic_features: Any, backend: str, war
     return voices
 
 
-def _take_on_grid(take: Any, who: list[str], voices: dict[str, Any], profiles: bool, participants: list[str],
-                  warnings: list[str]) -> tuple[dict[str, dict[str, np.ndarray]], int]:
+def _take_on_grid(
+    take: Any, who: list[str], voices: dict[str, Any], profiles: bool, participants: list[str], warnings: list[str]
+) -> tuple[dict[str, dict[str, np.ndarray]], int]:
     """``(features, frames)``: every person's features on the take's shared genlock grid (NaN where a frame is missing).
 
     Adds the take's people to ``participants`` (in order of appearance) and the motion's warnings to ``warnings``.
@@ -499,8 +536,13 @@ def _intra_report(per_person: dict[str, list[np.ndarray]]) -> dict[str, dict]:
     for p, mats in per_person.items():
         r = correlation_matrix(mats)
         g, which = _group_matrix(r, FEATURES, FEATURES, intra=True)
-        intra[p] = {"frames": int(sum(np.isfinite(m[:, 0]).sum() for m in mats)), "matrix": r, "groups": list(GROUPS),
-                    "group_matrix": g, "group_pairs": which}
+        intra[p] = {
+            "frames": int(sum(np.isfinite(m[:, 0]).sum() for m in mats)),
+            "matrix": r,
+            "groups": list(GROUPS),
+            "group_matrix": g,
+            "group_pairs": which,
+        }
     return intra
 
 
@@ -510,8 +552,14 @@ def _inter_report(inter: dict[tuple[str, str], tuple[list[np.ndarray], list[np.n
     for (a, b), (xa, xb) in inter.items():
         r = correlation_matrix(xa, xb)
         g, which = _group_matrix(r, FEATURES, FEATURES, intra=False)
-        report[f"{a}|{b}"] = {"rows": a, "cols": b, "matrix": r, "groups": list(GROUPS), "group_matrix": g,
-                              "group_pairs": which}
+        report[f"{a}|{b}"] = {
+            "rows": a,
+            "cols": b,
+            "matrix": r,
+            "groups": list(GROUPS),
+            "group_matrix": g,
+            "group_pairs": which,
+        }
     return report
 
 
@@ -550,7 +598,8 @@ def _findings(report: dict) -> dict:
         for voice in XCORR_VOICE:
             own, other = xc.get(f"finger_speed~own_{voice}"), xc.get(f"finger_speed~other_{voice}")
             finding[f"finger_speed~{voice}"] = {
-                "own_peak_r": own["peak_r"] if own else np.nan, "own_peak_lag_s": own["peak_lag_s"] if own else np.nan,
+                "own_peak_r": own["peak_r"] if own else np.nan,
+                "own_peak_lag_s": own["peak_lag_s"] if own else np.nan,
                 "own_r_at_0": own["r_at_0"] if own else np.nan,
                 "other_peak_r": other["peak_r"] if other else np.nan,
                 "other_peak_lag_s": other["peak_lag_s"] if other else np.nan,
@@ -605,8 +654,14 @@ def _plots(report: dict, out: Path) -> list[str]:
         a, b = inter["rows"], inter["cols"]
         fig = Figure(figsize=(16, 7), layout="constrained")
         a1, a2 = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1.6]})
-        _heatmap(a1, inter["group_matrix"], [f"{a}.{g}" for g in groups], [f"{b}.{g}" for g in groups],
-                 f"inter-person {a} (rows) × {b} (cols)", True)  # fmt: skip
+        _heatmap(
+            a1,
+            inter["group_matrix"],
+            [f"{a}.{g}" for g in groups],
+            [f"{b}.{g}" for g in groups],
+            f"inter-person {a} (rows) × {b} (cols)",
+            True,
+        )
         im = _heatmap(a2, inter["matrix"], FEATURES, FEATURES, f"{a} × {b}: feature correlations", False)
         a2.set_ylabel(a)
         a2.set_xlabel(b)

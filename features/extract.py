@@ -48,14 +48,31 @@ log = logging.getLogger(__name__)
 
 #: the MotionFeatures arrays written to ``motion-<P>.npz``
 MOTION_KEYS = (
-    "frame_number", "rows", "times", "contiguous", "joint_rotvec", "joint_angvel", "wrist_position", "wrist_quat",
-    "finger_rotvec", "finger_angvel", "fingertips_hand", "fingertips_world", "wrist_height_above_pelvis",
-    "wrist_above_pelvis", "offsets",
+    "frame_number",
+    "rows",
+    "times",
+    "contiguous",
+    "joint_rotvec",
+    "joint_angvel",
+    "wrist_position",
+    "wrist_quat",
+    "finger_rotvec",
+    "finger_angvel",
+    "fingertips_hand",
+    "fingertips_world",
+    "wrist_height_above_pelvis",
+    "wrist_above_pelvis",
+    "offsets",
 )
 
 
-def extract_take(take_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, backend: str = "auto",
-                 profiles: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
+def extract_take(
+    take_dir: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    *,
+    backend: str = "auto",
+    profiles: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """Write the take's features under ``out_dir/<take>/``; ``{"out", "files", "warnings"}`` (see the module docstring).
 
     ``profiles``: ``{participant: profile JSON}`` to use; a participant not in it gets the
@@ -74,17 +91,27 @@ def extract_take(take_dir: str | os.PathLike[str], out_dir: str | os.PathLike[st
         mf = motion_features(take, who, profile=profile)
         warnings += mf.warnings
         files.append(_save(out / f"motion-{who}.npz", _motion_arrays(mf)))
-        summary = write_synthesis(take, who, out / f"synthesis-{who}.npz", profile=profile,
-                                  acoustic=acoustic if acoustic is not None else False, overwrite=True)  # fmt: skip
+        summary = write_synthesis(
+            take,
+            who,
+            out / f"synthesis-{who}.npz",
+            profile=profile,
+            acoustic=acoustic if acoustic is not None else False,
+            overwrite=True,
+        )
         files.append(summary["path"])
         warnings += [w for w in summary["warnings"] if w not in warnings and "acoustic=False" not in w]
     if not take.cast:
         warnings.append(f"{take.path}: the take has no participants: nothing to extract")
     report = {
-        "take": str(take.path), "session": take.manifest.get("session"),
+        "take": str(take.path),
+        "session": take.manifest.get("session"),
         "manifest_sha256": sha256_file(take.path / MANIFEST),
-        "software": {"name": "talking-hands-rig", "version": rig.__version__}, "backend": backend,
-        "participants": list(take.cast), "files": [Path(f).name for f in files], "warnings": warnings,
+        "software": {"name": "talking-hands-rig", "version": rig.__version__},
+        "backend": backend,
+        "participants": list(take.cast),
+        "files": [Path(f).name for f in files],
+        "warnings": warnings,
     }
     files.append(_save_json(out / "features.json", report))
     return {"out": str(out), "files": files, "warnings": warnings}
@@ -102,9 +129,17 @@ def _acoustic(take: AlignedTake, who: str, backend: str, warnings: list[str]) ->
 
 
 def _acoustic_arrays(take: AlignedTake, a: AcousticFeatures) -> dict[str, np.ndarray]:
-    return {"names": np.array(a.names), "values": a.values, "rows": a.rows, "times": take.sync.genlock_time[a.rows],
-            "frame_number": take.sync.frame_number[a.rows], "positions": a.positions, "backend": np.array(a.backend),
-            "sample_rate": np.array(a.sample_rate), "fps": np.array(a.fps)}  # fmt: skip
+    return {
+        "names": np.array(a.names),
+        "values": a.values,
+        "rows": a.rows,
+        "times": take.sync.genlock_time[a.rows],
+        "frame_number": take.sync.frame_number[a.rows],
+        "positions": a.positions,
+        "backend": np.array(a.backend),
+        "sample_rate": np.array(a.sample_rate),
+        "fps": np.array(a.fps),
+    }
 
 
 def _motion_arrays(mf: MotionFeatures) -> dict[str, np.ndarray]:

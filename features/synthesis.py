@@ -102,8 +102,17 @@ from .motion import (
     quat_to_6d,
 )
 
-__all__ = ["FORMAT", "LAYOUT", "SynthesisData", "SynthesisFormatError", "acoustic_columns", "chain_fingertips",
-           "load_synthesis", "synthesis_arrays", "write_synthesis"]  # fmt: skip
+__all__ = [
+    "FORMAT",
+    "LAYOUT",
+    "SynthesisData",
+    "SynthesisFormatError",
+    "acoustic_columns",
+    "chain_fingertips",
+    "load_synthesis",
+    "synthesis_arrays",
+    "write_synthesis",
+]
 
 log = logging.getLogger(__name__)
 
@@ -112,21 +121,42 @@ ACOUSTIC_INPUTS = ("loudness", "alpha_ratio")
 
 #: key -> (shape, dtype kind): the symbols n, J, A, k, K are checked for consistency; str is a unicode array.
 LAYOUT: dict[str, tuple[tuple, str]] = {
-    "format": ((), "str"), "session": ((), "str"), "take": ((), "str"), "participant": ((), "str"), "asset": ((), "str"),
+    "format": ((), "str"),
+    "session": ((), "str"),
+    "take": ((), "str"),
+    "participant": ((), "str"),
+    "asset": ((), "str"),
     "fps": ((), "float64"),
-    "frame_number": (("n",), "int64"), "rows": (("n",), "int64"), "times": (("n",), "float64"), "contiguous": (("n",), "bool"),
-    "joint_names": (("J",), "str"), "joint_rotvec": (("n", "J", 3), "float32"), "joint_angvel": (("n", "J", 3), "float32"),
-    "wrist_names": ((2,), "str"), "wrist_position": (("n", 2, 3), "float32"), "wrist_quat": (("n", 2, 4), "float32"),
+    "frame_number": (("n",), "int64"),
+    "rows": (("n",), "int64"),
+    "times": (("n",), "float64"),
+    "contiguous": (("n",), "bool"),
+    "joint_names": (("J",), "str"),
+    "joint_rotvec": (("n", "J", 3), "float32"),
+    "joint_angvel": (("n", "J", 3), "float32"),
+    "wrist_names": ((2,), "str"),
+    "wrist_position": (("n", 2, 3), "float32"),
+    "wrist_quat": (("n", 2, 4), "float32"),
     "wrist_rot6d": (("n", 2, 6), "float32"),
-    "acoustic_names": (("A",), "str"), "acoustic": (("n", "A"), "float32"),
-    "input_names": (("k",), "str"), "inputs": (("n", "k"), "float32"),
-    "finger_names": ((30,), "str"), "finger_quat": (("n", 30, 4), "float32"), "finger_rot6d": (("n", 30, 6), "float32"),
+    "acoustic_names": (("A",), "str"),
+    "acoustic": (("n", "A"), "float32"),
+    "input_names": (("k",), "str"),
+    "inputs": (("n", "k"), "float32"),
+    "finger_names": ((30,), "str"),
+    "finger_quat": (("n", 30, 4), "float32"),
+    "finger_rot6d": (("n", 30, 6), "float32"),
     "fingertip_position": (("n", 10, 3), "float32"),
-    "wrist_above_pelvis": (("n",), "bool"), "valid": (("n",), "bool"), "mask": (("n",), "bool"),
-    "fk_names": (("K",), "str"), "fk_parents": (("K",), "int64"), "fk_offsets": (("K", 3), "float64"),
-    "fk_offset_source": (("K",), "str"), "chain_names": ((10,), "str"), "chains": ((10, 5), "int64"),
+    "wrist_above_pelvis": (("n",), "bool"),
+    "valid": (("n",), "bool"),
+    "mask": (("n",), "bool"),
+    "fk_names": (("K",), "str"),
+    "fk_parents": (("K",), "int64"),
+    "fk_offsets": (("K", 3), "float64"),
+    "fk_offset_source": (("K",), "str"),
+    "chain_names": ((10,), "str"),
+    "chains": ((10, 5), "int64"),
     "finger_fk_index": ((30,), "int64"),
-}  # fmt: skip
+}
 
 
 class SynthesisFormatError(FeaturesError, ValueError):
@@ -136,8 +166,9 @@ class SynthesisFormatError(FeaturesError, ValueError):
 # --------------------------------------------------------------------------- acoustic inputs
 
 
-def acoustic_columns(take: Any, who: str, rows: np.ndarray, acoustic: Any = None,
-                     names: tuple[str, ...] = ACOUSTIC_INPUTS) -> tuple[list[str], np.ndarray, list[str]]:
+def acoustic_columns(
+    take: Any, who: str, rows: np.ndarray, acoustic: Any = None, names: tuple[str, ...] = ACOUSTIC_INPUTS
+) -> tuple[list[str], np.ndarray, list[str]]:
     """``(names, values (n, A), warnings)``: acoustic features at the frames' sync-map ``rows``.
 
     ``acoustic``: an :class:`features.acoustic.AcousticFeatures` (or anything indexable by
@@ -184,16 +215,34 @@ def _fk_tables(mf: MotionFeatures) -> dict[str, np.ndarray]:
     parents = np.concatenate([mf.parents, [index[f"{t[0]}{t[1:-3]}3"] for t in TIP_NAMES]]).astype(np.int64)
     offsets = np.concatenate([mf.offsets, mf.tip_offsets]).astype(np.float64)
     source = list(mf.offset_source) + list(mf.tip_source)
-    chains = np.array([[index[f"{s}Hand"], index[f"{s}{f}1"], index[f"{s}{f}2"], index[f"{s}{f}3"], B + TIP_NAMES.index(f"{s}{f}Tip")]
-                       for s in "LR" for f in FINGERS], np.int64)  # fmt: skip
+    chains = np.array(
+        [
+            [
+                index[f"{s}Hand"],
+                index[f"{s}{f}1"],
+                index[f"{s}{f}2"],
+                index[f"{s}{f}3"],
+                B + TIP_NAMES.index(f"{s}{f}Tip"),
+            ]
+            for s in "LR"
+            for f in FINGERS
+        ],
+        np.int64,
+    )
     return {
-        "fk_names": np.array(fk_names), "fk_parents": parents, "fk_offsets": offsets, "fk_offset_source": np.array(source),
-        "chain_names": np.array([f"{s}{f}" for s in "LR" for f in FINGERS]), "chains": chains,
+        "fk_names": np.array(fk_names),
+        "fk_parents": parents,
+        "fk_offsets": offsets,
+        "fk_offset_source": np.array(source),
+        "chain_names": np.array([f"{s}{f}" for s in "LR" for f in FINGERS]),
+        "chains": chains,
         "finger_fk_index": np.array([index[b] for b in mf.finger_names], np.int64),
-    }  # fmt: skip
+    }
 
 
-def chain_fingertips(finger_quat: np.ndarray, fk_offsets: np.ndarray, chains: np.ndarray, finger_fk_index: np.ndarray) -> np.ndarray:
+def chain_fingertips(
+    finger_quat: np.ndarray, fk_offsets: np.ndarray, chains: np.ndarray, finger_fk_index: np.ndarray
+) -> np.ndarray:
     """Fingertip positions (…, 10, 3) in each wrist's frame from finger rotations (…, 30, 4): the IK loss's FK."""
     q_of = {int(node): i for i, node in enumerate(finger_fk_index)}
     fq = np.asarray(finger_quat, float)
@@ -210,8 +259,9 @@ def chain_fingertips(finger_quat: np.ndarray, fk_offsets: np.ndarray, chains: np
     return out
 
 
-def synthesis_arrays(take: Any, who: str, *, profile: Any = None, acoustic: Any = None,
-                     motion: MotionFeatures | None = None) -> tuple[dict[str, np.ndarray], list[str]]:
+def synthesis_arrays(
+    take: Any, who: str, *, profile: Any = None, acoustic: Any = None, motion: MotionFeatures | None = None
+) -> tuple[dict[str, np.ndarray], list[str]]:
     """The arrays of the layout (module docstring) and the warnings; :func:`write_synthesis` saves them."""
     mf = motion if motion is not None else motion_features(take, who, profile=profile)
     warnings = list(mf.warnings)
@@ -237,30 +287,51 @@ def synthesis_arrays(take: Any, who: str, *, profile: Any = None, acoustic: Any 
     above = np.asarray(mf.wrist_above_pelvis, bool)
     manifest = getattr(take, "manifest", {}) or {}
     out = {
-        "format": np.array(FORMAT), "session": np.array(str(manifest.get("session", ""))),
+        "format": np.array(FORMAT),
+        "session": np.array(str(manifest.get("session", ""))),
         "take": np.array(str(manifest.get("take", Path(str(take.path)).name))),
-        "participant": np.array(mf.participant or mf.asset), "asset": np.array(mf.asset),
+        "participant": np.array(mf.participant or mf.asset),
+        "asset": np.array(mf.asset),
         "fps": np.array(float(getattr(take, "fps", mf.fps))),
-        "frame_number": mf.frame_number.astype(np.int64), "rows": mf.rows.astype(np.int64), "times": mf.times.astype(np.float64),
+        "frame_number": mf.frame_number.astype(np.int64),
+        "rows": mf.rows.astype(np.int64),
+        "times": mf.times.astype(np.float64),
         "contiguous": mf.contiguous.astype(bool),
-        "joint_names": np.array(mf.joint_names), "joint_rotvec": mf.joint_rotvec.astype(f32), "joint_angvel": mf.joint_angvel.astype(f32),
-        "wrist_names": np.array(mf.wrist_names), "wrist_position": mf.wrist_position.astype(f32), "wrist_quat": wrist_q.astype(f32),
+        "joint_names": np.array(mf.joint_names),
+        "joint_rotvec": mf.joint_rotvec.astype(f32),
+        "joint_angvel": mf.joint_angvel.astype(f32),
+        "wrist_names": np.array(mf.wrist_names),
+        "wrist_position": mf.wrist_position.astype(f32),
+        "wrist_quat": wrist_q.astype(f32),
         "wrist_rot6d": quat_to_6d(wrist_q).astype(f32),
-        "acoustic_names": np.array(ac_names, dtype=str).reshape(-1), "acoustic": ac_values.astype(f32),
-        "input_names": np.array(input_names), "inputs": inputs.astype(f32),
-        "finger_names": np.array(mf.finger_names), "finger_quat": finger_q.astype(f32), "finger_rot6d": quat_to_6d(finger_q).astype(f32),
+        "acoustic_names": np.array(ac_names, dtype=str).reshape(-1),
+        "acoustic": ac_values.astype(f32),
+        "input_names": np.array(input_names),
+        "inputs": inputs.astype(f32),
+        "finger_names": np.array(mf.finger_names),
+        "finger_quat": finger_q.astype(f32),
+        "finger_rot6d": quat_to_6d(finger_q).astype(f32),
         "fingertip_position": tips.astype(f32),
-        "wrist_above_pelvis": above, "valid": valid, "mask": above & valid,
+        "wrist_above_pelvis": above,
+        "valid": valid,
+        "mask": above & valid,
         **fk,
-    }  # fmt: skip
+    }
     return out, warnings
 
 
 # --------------------------------------------------------------------------- files
 
 
-def write_synthesis(take: Any, who: str, path: str | os.PathLike[str], *, profile: Any = None, acoustic: Any = None,
-                    overwrite: bool = False) -> dict:
+def write_synthesis(
+    take: Any,
+    who: str,
+    path: str | os.PathLike[str],
+    *,
+    profile: Any = None,
+    acoustic: Any = None,
+    overwrite: bool = False,
+) -> dict:
     """Write the synthesis ``.npz`` of ``who`` in ``take`` (layout: module docstring); a summary dict.
 
     ``path``: the file, or an existing directory to write ``<take>-<participant>.npz`` into.
@@ -297,11 +368,17 @@ def write_synthesis(take: Any, who: str, path: str | os.PathLike[str], *, profil
         raise
     sources = arrays["fk_offset_source"].tolist()
     return {
-        "path": str(target), "participant": arrays["participant"].item(), "take": arrays["take"].item(),
-        "frames": int(len(arrays["times"])), "mask_frames": int(arrays["mask"].sum()), "valid_frames": int(arrays["valid"].sum()),
-        "inputs": arrays["input_names"].tolist(), "acoustic": arrays["acoustic_names"].tolist(),
-        "offset_sources": {s: sources.count(s) for s in sorted(set(sources))}, "warnings": warnings,
-    }  # fmt: skip
+        "path": str(target),
+        "participant": arrays["participant"].item(),
+        "take": arrays["take"].item(),
+        "frames": int(len(arrays["times"])),
+        "mask_frames": int(arrays["mask"].sum()),
+        "valid_frames": int(arrays["valid"].sum()),
+        "inputs": arrays["input_names"].tolist(),
+        "acoustic": arrays["acoustic_names"].tolist(),
+        "offset_sources": {s: sources.count(s) for s in sorted(set(sources))},
+        "warnings": warnings,
+    }
 
 
 class SynthesisData(Mapping):
@@ -395,7 +472,11 @@ def _validate(arrays: Mapping[str, np.ndarray], where: str) -> None:
             if parents[b] != a:
                 fail("chains", f"{arrays['fk_names'][b]} is not a child of {arrays['fk_names'][a]}")
     fi = np.asarray(arrays["finger_fk_index"])
-    if np.any(fi < 0) or np.any(fi >= K) or [str(arrays["fk_names"][i]) for i in fi] != [str(x) for x in arrays["finger_names"]]:
+    if (
+        np.any(fi < 0)
+        or np.any(fi >= K)
+        or [str(arrays["fk_names"][i]) for i in fi] != [str(x) for x in arrays["finger_names"]]
+    ):
         fail("finger_fk_index", "does not point at the finger_names' FK nodes")
     if not np.all(np.isfinite(arrays["fk_offsets"])):
         fail("fk_offsets", "not finite")

@@ -81,8 +81,15 @@ class TakeConsumer:
     only); ``curve`` the client keys when it is not on this host. See the module docstring.
     """
 
-    def __init__(self, root: str | os.PathLike[str], endpoint: str | None = None, *, name: str = "features",
-                 curve: ClientCurve | None = None, rescan_s: float = 5.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        root: str | os.PathLike[str],
+        endpoint: str | None = None,
+        *,
+        name: str = "features",
+        curve: ClientCurve | None = None,
+        rescan_s: float = 5.0,
+    ) -> None:
         self.name = validate_name(name)
         self.spool_root = Path(root) / "spool"
         self.endpoint = endpoint
@@ -144,8 +151,12 @@ class TakeConsumer:
         except FileNotFoundError:
             return False
         except (OSError, ValueError) as exc:
-            log.warning("consumer %s: unreadable acknowledgement of %s (%s): treated as not acknowledged",
-                        self.name, entry["name"], exc)  # fmt: skip
+            log.warning(
+                "consumer %s: unreadable acknowledgement of %s (%s): treated as not acknowledged",
+                self.name,
+                entry["name"],
+                exc,
+            )
             return False
         return isinstance(marker, dict) and marker.get("entry_t_wall_ns") == entry.get("t_wall_ns")
 

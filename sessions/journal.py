@@ -79,8 +79,10 @@ class SessionJournal:
         try:
             handle = open(path, "x", encoding="utf-8")
         except FileExistsError:
-            raise SessionExistsError(f"session {session_dir.name} already exists ({path}): `rig session resume "
-                                     f"{session_dir.name}` continues it, or choose another session name") from None  # fmt: skip
+            raise SessionExistsError(
+                f"session {session_dir.name} already exists ({path}): `rig session resume "
+                f"{session_dir.name}` continues it, or choose another session name"
+            ) from None
         journal = cls(path, handle)
         journal.append("session_started", **header)
         return journal
@@ -90,7 +92,9 @@ class SessionJournal:
         """Open an existing journal for appending (after :meth:`entries` has been read)."""
         path = Path(session_dir) / JOURNAL_FILE
         if not path.is_file():
-            raise JournalError(f"{path}: no session journal here (is {Path(session_dir).name} a session started by `rig session run`?)")
+            raise JournalError(
+                f"{path}: no session journal here (is {Path(session_dir).name} a session started by `rig session run`?)"
+            )
         entries = read_entries(path)
         handle = open(path, "a", encoding="utf-8")
         journal = cls(path, handle)
@@ -104,8 +108,13 @@ class SessionJournal:
 
     def append(self, kind: str, **fields: Any) -> dict[str, Any]:
         """Write one entry and fsync it; returns the entry."""
-        entry = {"seq": self._seq, "kind": kind, "utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds"),
-                 "mono_ns": time.monotonic_ns(), **fields}  # fmt: skip
+        entry = {
+            "seq": self._seq,
+            "kind": kind,
+            "utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds"),
+            "mono_ns": time.monotonic_ns(),
+            **fields,
+        }
         self._handle.write(json.dumps(entry, default=str, allow_nan=False) + "\n")
         self._handle.flush()
         os.fsync(self._handle.fileno())
@@ -143,11 +152,17 @@ def read_entries(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
         last = number == len(lines)  # no newline after it: the write was cut short
         try:
             entry = json.loads(raw)
-            if not isinstance(entry, dict) or not isinstance(entry.get("kind"), str) or not isinstance(entry.get("seq"), int):
+            if (
+                not isinstance(entry, dict)
+                or not isinstance(entry.get("kind"), str)
+                or not isinstance(entry.get("seq"), int)
+            ):
                 raise ValueError("not a journal entry (an object with 'seq' and 'kind')")
         except ValueError as exc:
             if last:
-                log.warning("%s:%d: ignoring a torn last line (%d bytes): the session stopped mid-write", path, number, len(raw))
+                log.warning(
+                    "%s:%d: ignoring a torn last line (%d bytes): the session stopped mid-write", path, number, len(raw)
+                )
                 break
             raise JournalError(f"{path}:{number}: damaged journal line: {exc}") from None
         entries.append(entry)

@@ -264,7 +264,9 @@ class CueSender:
     def __enter__(self) -> CueSender:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     def __repr__(self) -> str:
@@ -446,18 +448,24 @@ class RemoteControl:
             self._server.shutdown()
             thread.join(timeout=5.0)
         self._server.server_close()
-        log.info("OSC remote control on %s:%d closed (received %d, rejected %d)", *self.address, self.received, self.rejected)
+        log.info(
+            "OSC remote control on %s:%d closed (received %d, rejected %d)", *self.address, self.received, self.rejected
+        )
 
     def _shut_down(self) -> None:
         self._server.shutdown()
         self._server.server_close()
-        log.info("OSC remote control on %s:%d closed (received %d, rejected %d)", *self.address, self.received, self.rejected)
+        log.info(
+            "OSC remote control on %s:%d closed (received %d, rejected %d)", *self.address, self.received, self.rejected
+        )
 
     def __enter__(self) -> RemoteControl:
         """``with RemoteControl(...) as remote:`` starts serving and closes on exit."""
         return self.start()
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     def __repr__(self) -> str:
@@ -522,7 +530,12 @@ class RemoteControl:
                 return
         elif args:
             value = args[0]
-            if len(args) != 1 or isinstance(value, (str, bool)) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            if (
+                len(args) != 1
+                or isinstance(value, (str, bool))
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+            ):
                 self._reject(client_address, f"{address} {args!r} ({command} takes no argument, or a button value)")
                 return
             if value == 0:  # a tablet button's release; the press already sent the command

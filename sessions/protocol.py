@@ -181,6 +181,9 @@ def _build(doc: TomlDocument, base_dir: Path, **overrides: Any) -> Protocol:
     protocol = build_protocol(doc, base_dir, **overrides)
     log.debug(
         "protocol %s from %s: %d subsessions, seed %d",
-        protocol.session, doc.source, len(protocol.subsessions), protocol.seed,
+        protocol.session,
+        doc.source,
+        len(protocol.subsessions),
+        protocol.seed,
     )
     return protocol

@@ -280,7 +280,6 @@ class ProtocolLoader:
         return topics
 
 
-
 _CONVERSATION_KEYS = ("name", "kind", "topics", "target_s", "target_min", "max_s", "max_min")
 _RETELLING_STEMS = ("watch", "watch_max", "tell_target", "tell_max", "retell_target", "retell_max")
 _RETELLING_KEYS = ("name", "kind", "watcher", "video") + tuple(
@@ -388,8 +387,14 @@ def _build(ld: ProtocolLoader, d: _Draft, topics: tuple[str, ...], pair: tuple[P
     return sub
 
 
-def build_protocol(doc: TomlDocument, base_dir: Path, *, session: str | None = None,
-                   participants: Mapping[str, str] | None = None, seed: int | None = None) -> Protocol:
+def build_protocol(
+    doc: TomlDocument,
+    base_dir: Path,
+    *,
+    session: str | None = None,
+    participants: Mapping[str, str] | None = None,
+    seed: int | None = None,
+) -> Protocol:
     """The protocol of a parsed file, overrides applied and topics drawn; raises :class:`ProtocolError`."""
     ld = ProtocolLoader(doc, base_dir)
     data = doc.data

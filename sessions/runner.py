@@ -142,9 +142,11 @@ class SessionSummary:
         for row in self.takes:
             duration = "-" if row.duration_s is None else f"{row.duration_s:6.1f} s"
             bound = f" (≤ {format_bound(row.bound_s)})" if row.verdict and row.bound_s is not None else ""
-            out.append(f"  {row.quality:5s} {row.take:34s} {row.state:9s} {duration:>8s}  sync {row.verdict or '-'}{bound}"
-                       + ("" if row.verified is None else "  verified" if row.verified else "  VERIFY FAILED")
-                       + (f"  ({row.note})" if row.note else ""))  # fmt: skip
+            out.append(
+                f"  {row.quality:5s} {row.take:34s} {row.state:9s} {duration:>8s}  sync {row.verdict or '-'}{bound}"
+                + ("" if row.verified is None else "  verified" if row.verified else "  VERIFY FAILED")
+                + (f"  ({row.note})" if row.note else "")
+            )
             out += [f"        warning: {w}" for w in row.warnings]
         out += [f"  skipped {u}" for u in self.skipped]
         out += [f"  to do   {u}" for u in self.pending]
@@ -155,18 +157,36 @@ class SessionSummary:
         return out
 
     def to_json(self) -> dict[str, Any]:
-        return {"session": self.session, "path": str(self.path), "finished": self.finished, "calibration": self.calibration,
-                "takes": [{**vars(r), "quality": r.quality} for r in self.takes], "skipped": self.skipped,
-                "pending": self.pending, "warnings": self.warnings}  # fmt: skip
+        return {
+            "session": self.session,
+            "path": str(self.path),
+            "finished": self.finished,
+            "calibration": self.calibration,
+            "takes": [{**vars(r), "quality": r.quality} for r in self.takes],
+            "skipped": self.skipped,
+            "pending": self.pending,
+            "warnings": self.warnings,
+        }
 
 
 class SessionRunner:
     """Runs ``protocol`` on ``coordinator``; see the module docstring."""
 
-    def __init__(self, coordinator: Coordinator, protocol: Protocol, *, say: Callable[[str], None] = log.info,
-                 tick: Callable[[dict], None] | None = None, auto: bool = False, simulated: bool = False,
-                 cues: CueSender | None = None, protocol_text: str | None = None, overrides: dict | None = None,
-                 journal: SessionJournal | None = None, state: JournalState | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        coordinator: Coordinator,
+        protocol: Protocol,
+        *,
+        say: Callable[[str], None] = log.info,
+        tick: Callable[[dict], None] | None = None,
+        auto: bool = False,
+        simulated: bool = False,
+        cues: CueSender | None = None,
+        protocol_text: str | None = None,
+        overrides: dict | None = None,
+        journal: SessionJournal | None = None,
+        state: JournalState | None = None,
+    ) -> None:
         self.coordinator = coordinator
         self.protocol = protocol
         self.say = say
@@ -176,7 +196,9 @@ class SessionRunner:
         self.cues = cues or CueSender()
         self.commands: queue.Queue[tuple[str, tuple]] = queue.Queue()
         self.session_dir = Path(coordinator.root) / protocol.session
-        self._protocol_text = protocol_text if protocol_text is not None else Path(protocol.source).read_text(encoding="utf-8")
+        self._protocol_text = (
+            protocol_text if protocol_text is not None else Path(protocol.source).read_text(encoding="utf-8")
+        )
         self._overrides = dict(overrides or {})
         self.journal = journal
         self.state = state or JournalState(header={})
@@ -195,10 +217,21 @@ class SessionRunner:
             raise SessionError(f"session {session} is finished ({journal.path}); nothing to resume")
         header = state.header
         overrides = header.get("overrides") or {}
-        protocol = parse_protocol(header["protocol_text"], source=header.get("protocol_source", "<journal>"),
-                                  base_dir=header.get("protocol_dir"), **overrides)  # fmt: skip
-        return cls(coordinator, protocol, protocol_text=header["protocol_text"], overrides=overrides, journal=journal,
-                   state=state, **options)  # fmt: skip
+        protocol = parse_protocol(
+            header["protocol_text"],
+            source=header.get("protocol_source", "<journal>"),
+            base_dir=header.get("protocol_dir"),
+            **overrides,
+        )
+        return cls(
+            coordinator,
+            protocol,
+            protocol_text=header["protocol_text"],
+            overrides=overrides,
+            journal=journal,
+            state=state,
+            **options,
+        )
 
     # ------------------------------------------------------------------ commands
 
@@ -237,7 +270,9 @@ class SessionRunner:
             self.say(f"session {self.protocol.session} finished")
         except SessionAborted as exc:
             self.cues.session_event("aborted", self.protocol.session, str(exc))
-            self.say(f"session {self.protocol.session} aborted: {exc}; `rig session resume {self.protocol.session}` continues it")
+            self.say(
+                f"session {self.protocol.session} aborted: {exc}; `rig session resume {self.protocol.session}` continues it"
+            )
         finally:
             self.journal.close()
         return summarize(self.session_dir)
@@ -257,13 +292,20 @@ class SessionRunner:
     def _header(self) -> dict[str, Any]:
         p = self.protocol
         return {
-            "session": p.session, "protocol_source": p.source, "protocol_text": self._protocol_text,
+            "session": p.session,
+            "protocol_source": p.source,
+            "protocol_text": self._protocol_text,
             "protocol_dir": str(Path(p.source).parent) if p.source and not p.source.startswith("<") else None,
-            "overrides": self._overrides, "seed": p.seed,
-            "participants": [{"id": x.id, "role": x.role, "asset": x.asset, "channel": x.channel} for x in p.participants],
-            "subsessions": [{"name": s.name, "kind": s.kind, "topics": list(s.topics), "watcher": s.watcher} for s in p.subsessions],
+            "overrides": self._overrides,
+            "seed": p.seed,
+            "participants": [
+                {"id": x.id, "role": x.role, "asset": x.asset, "channel": x.channel} for x in p.participants
+            ],
+            "subsessions": [
+                {"name": s.name, "kind": s.kind, "topics": list(s.topics), "watcher": s.watcher} for s in p.subsessions
+            ],
             "units": [u.id for u in self.units],
-        }  # fmt: skip
+        }
 
     def _log(self, kind: str, **fields: Any) -> dict:
         entry = self.journal.append(kind, **fields)
@@ -335,7 +377,12 @@ class SessionRunner:
                 self.say(f"calibration of {p.id}: the stored profile cannot be used ({exc}); calibrating again")
                 profile = None
             if profile is not None:
-                self._log("step_skipped", unit=unit.id, reason=f"profile v{profile.version} exists", profile_version=profile.version)
+                self._log(
+                    "step_skipped",
+                    unit=unit.id,
+                    reason=f"profile v{profile.version} exists",
+                    profile_version=profile.version,
+                )
                 self.say(f"calibration of {p.id}: reusing profile v{profile.version}")
                 return
         try:
@@ -346,9 +393,19 @@ class SessionRunner:
         steps = calibration_steps(self.protocol.calibration.steps, rom=self.protocol.calibration.rom)
         attempt = self.state.attempts.get(unit.id, 0) + 1
         self._log("step_started", unit=unit.id, attempt=attempt)
-        routine = CalibrationRoutine(self.coordinator, p.id, asset=p.asset, channel=p.channel - 1, store=store,
-                                     other_asset=other.asset if self.simulated else None, other_channel=other.channel - 1,
-                                     prompt=self.say, simulated=self.simulated, steps=steps, session=self.protocol.session)  # fmt: skip
+        routine = CalibrationRoutine(
+            self.coordinator,
+            p.id,
+            asset=p.asset,
+            channel=p.channel - 1,
+            store=store,
+            other_asset=other.asset if self.simulated else None,
+            other_channel=other.channel - 1,
+            prompt=self.say,
+            simulated=self.simulated,
+            steps=steps,
+            session=self.protocol.session,
+        )
         try:
             result = routine.run()
         except CalibrationFailed as exc:
@@ -357,8 +414,13 @@ class SessionRunner:
             self._calibration_failed(unit, exc)
             return
         self._journal_calibration_takes(unit, routine)
-        self._log("step_done", unit=unit.id, profile_version=result.profile.version, profile=str(result.path),
-                  warnings=result.warnings)  # fmt: skip
+        self._log(
+            "step_done",
+            unit=unit.id,
+            profile_version=result.profile.version,
+            profile=str(result.path),
+            warnings=result.warnings,
+        )
         for line in result.report_lines():
             self.say(f"calibration {p.id}: {line}")
 
@@ -422,21 +484,34 @@ class SessionRunner:
         participants = tuple(p.id for p in self.protocol.participants if p.id != phase.outside)
         step = f"{sub.kind}: {sub.name} {phase.name}" + (f" (topics: {'; '.join(sub.topics)})" if sub.topics else "")
         try:
-            cast = {p.id: {"asset": p.asset, "channel": p.channel} for p in self.protocol.participants if p.id in participants}
-            self.coordinator.start_take(take, session=self.protocol.session, participants=participants, protocol_step=step, cast=cast)
+            cast = {
+                p.id: {"asset": p.asset, "channel": p.channel}
+                for p in self.protocol.participants
+                if p.id in participants
+            }
+            self.coordinator.start_take(
+                take, session=self.protocol.session, participants=participants, protocol_step=step, cast=cast
+            )
         except (CoordinatorError, OSError, ValueError) as exc:
             self._log("step_failed", unit=unit.id, take=take, error=str(exc))
             raise SessionError(f"{unit.id}: the take {take} could not start: {exc}") from exc
         self.cues.take_started(self.protocol.session, take, sub.name, phase.name)
-        self.say(f"recording {take} (target {_clock(phase.target_s)}" + (f", at most {_clock(phase.max_s)})" if phase.max_s else ")"))
+        self.say(
+            f"recording {take} (target {_clock(phase.target_s)}"
+            + (f", at most {_clock(phase.max_s)})" if phase.max_s else ")")
+        )
         outcome = self._wait_phase(unit, time.monotonic(), take=take)
         manifest = self._stop(take, reason=_STOP_REASONS.get(outcome))
         facts = self._take_facts(self.session_dir / take, manifest)
         self._log("take_stopped", unit=unit.id, take=take, **facts)
         self.cues.take_stopped(self.protocol.session, take, facts["state"])
-        bound = f" (every mapped frame within {format_bound(facts['bound_s'])})" if facts.get("bound_s") is not None else ""
-        self.say(f"{take}: {facts['state']}, {facts['duration_s'] or 0:.1f} s, sync {facts['verdict']}{bound}"
-                 + "".join(f"; warning: {w}" for w in facts["warnings"]))  # fmt: skip
+        bound = (
+            f" (every mapped frame within {format_bound(facts['bound_s'])})" if facts.get("bound_s") is not None else ""
+        )
+        self.say(
+            f"{take}: {facts['state']}, {facts['duration_s'] or 0:.1f} s, sync {facts['verdict']}{bound}"
+            + "".join(f"; warning: {w}" for w in facts["warnings"])
+        )
         if outcome == "redo":
             self._log("step_redo", unit=unit.id, take=take)
             self.say(f"redoing {unit.id}; {take} is kept")
@@ -446,7 +521,9 @@ class SessionRunner:
             return
         if outcome == "failed":
             self._log("step_failed", unit=unit.id, take=take, error=facts.get("error") or "the take stopped by itself")
-            raise SessionError(f"{unit.id}: the take {take} stopped by itself: {facts.get('error') or self.coordinator.last_error}")
+            raise SessionError(
+                f"{unit.id}: the take {take} stopped by itself: {facts.get('error') or self.coordinator.last_error}"
+            )
         self._log("step_done", unit=unit.id, take=take)
         if outcome == "abort":
             self._log("aborted", unit=unit.id, reason="aborted by the operator")
@@ -467,8 +544,16 @@ class SessionRunner:
                 return "failed"  # the coordinator stopped it: a full disk, a write error
             if self.tick is not None and elapsed - last_tick >= TICK_S:
                 last_tick = elapsed
-                self.tick({"unit": unit.id, "take": take, "elapsed_s": elapsed, "target_s": phase.target_s, "max_s": phase.max_s,
-                           "status": self.coordinator.status() if take else None})  # fmt: skip
+                self.tick(
+                    {
+                        "unit": unit.id,
+                        "take": take,
+                        "elapsed_s": elapsed,
+                        "target_s": phase.target_s,
+                        "max_s": phase.max_s,
+                        "status": self.coordinator.status() if take else None,
+                    }
+                )
             got = self._next_command(0.1)
             if got is None:
                 continue
@@ -525,7 +610,9 @@ class SessionRunner:
                 activity = "speak" if p.id == phase.speaker else "silent"
             reply = self.coordinator.natnet_command(f"SimActivity,{p.asset},{activity}")
             if not reply.get("ok"):
-                log.warning("the simulated participant %s did not take the cue %r: %s", p.id, activity, reply.get("error"))
+                log.warning(
+                    "the simulated participant %s did not take the cue %r: %s", p.id, activity, reply.get("error")
+                )
         time.sleep(CUE_SETTLE_S)  # the take starts when both are in their activity (a returning one in view)
 
 
@@ -533,8 +620,12 @@ class _Skipped(Exception):
     """A control-flow signal, not an error: the operator skipped the unit (never leaves the runner)."""
 
 
-_STOP_REASONS = {"max": "the phase's maximum time was reached", "skip": "stopped by the operator: skip",
-                 "redo": "stopped by the operator: redo", "abort": "stopped by the operator: abort"}  # fmt: skip
+_STOP_REASONS = {
+    "max": "the phase's maximum time was reached",
+    "skip": "stopped by the operator: skip",
+    "redo": "stopped by the operator: redo",
+    "abort": "stopped by the operator: abort",
+}
 
 
 def _clock(seconds: float | None) -> str:
@@ -548,8 +639,15 @@ def take_facts(path: Path, manifest: dict | None = None) -> dict[str, Any]:
     try:
         m = read_manifest(path)
     except (TakeError, OSError) as exc:
-        return {"state": "missing", "duration_s": None, "verdict": None, "bound_s": None, "verified": False, "warnings": [],
-                "error": str(exc)}  # fmt: skip
+        return {
+            "state": "missing",
+            "duration_s": None,
+            "verdict": None,
+            "bound_s": None,
+            "verified": False,
+            "warnings": [],
+            "error": str(exc),
+        }
     duration = None
     if m.get("stopped_host_ns") and m.get("started_host_ns"):
         duration = round((m["stopped_host_ns"] - m["started_host_ns"]) / 1e9, 3)
@@ -559,8 +657,15 @@ def take_facts(path: Path, manifest: dict | None = None) -> dict[str, Any]:
     sync = m.get("sync") or {}
     warnings = list(m.get("warnings") or []) + [f"sync: {w}" for w in sync.get("warnings") or []]
     warnings += [f"damaged: {line}" for line in (report.damage_lines() if report is not None else [])]
-    return {"state": m.get("state"), "duration_s": duration, "verdict": sync.get("verdict"), "bound_s": sync.get("bound_s"),
-            "verified": verified, "warnings": warnings, "error": error}  # fmt: skip
+    return {
+        "state": m.get("state"),
+        "duration_s": duration,
+        "verdict": sync.get("verdict"),
+        "bound_s": sync.get("bound_s"),
+        "verified": verified,
+        "warnings": warnings,
+        "error": error,
+    }
 
 
 def summarize(session_dir: str | Path) -> SessionSummary:
@@ -574,8 +679,19 @@ def summarize(session_dir: str | Path) -> SessionSummary:
     for take, entry in state.takes.items():
         facts = take_facts(session_dir / take)
         note = "interrupted by a crash" if entry["kind"] == "take_recovered" else ""
-        rows.append(TakeRow(entry.get("unit", "?"), take, facts["state"], facts["duration_s"], facts["verdict"], facts["verified"],
-                            facts["warnings"], note, facts.get("bound_s")))  # fmt: skip
+        rows.append(
+            TakeRow(
+                entry.get("unit", "?"),
+                take,
+                facts["state"],
+                facts["duration_s"],
+                facts["verdict"],
+                facts["verified"],
+                facts["warnings"],
+                note,
+                facts.get("bound_s"),
+            )
+        )
     calibration = {}
     warnings = []
     for entry in entries:
@@ -592,5 +708,13 @@ def summarize(session_dir: str | Path) -> SessionSummary:
                 warnings.append(f"calibration {who}: {calibration[who]}")
     skipped = [u for u in units if u in state.skipped and not u.startswith("calibration/")]
     pending = [u for u in units if not state.is_settled(u)]
-    return SessionSummary(header.get("session", session_dir.name), session_dir, rows, calibration, skipped, pending, warnings,
-                          state.finished)  # fmt: skip
+    return SessionSummary(
+        header.get("session", session_dir.name),
+        session_dir,
+        rows,
+        calibration,
+        skipped,
+        pending,
+        warnings,
+        state.finished,
+    )

@@ -48,7 +48,14 @@ __all__ = [
 ]
 
 
-_CAPTURE = ("AudioCapture", "AudioCaptureError", "AudioDeviceNotFoundError", "AudioStatus", "RecordingSummary", "resolve_device")
+_CAPTURE = (
+    "AudioCapture",
+    "AudioCaptureError",
+    "AudioDeviceNotFoundError",
+    "AudioStatus",
+    "RecordingSummary",
+    "resolve_device",
+)
 
 
 def __getattr__(name: str):

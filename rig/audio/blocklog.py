@@ -29,8 +29,15 @@ from rig.store.records import RECORD_HEADER_SIZE
 
 from rig.audio.errors import AudioError
 
-__all__ = ["BLOCK_DTYPE", "BLOCK_LOG_KIND", "BLOCK_STRUCT", "INPUT_OVERFLOW",
-           "INPUT_UNDERFLOW", "BlockLogError", "read_block_log"]  # fmt: skip
+__all__ = [
+    "BLOCK_DTYPE",
+    "BLOCK_LOG_KIND",
+    "BLOCK_STRUCT",
+    "INPUT_OVERFLOW",
+    "INPUT_UNDERFLOW",
+    "BlockLogError",
+    "read_block_log",
+]
 
 BLOCK_LOG_KIND = "audio-blocks"
 INPUT_UNDERFLOW = 0x1
@@ -69,8 +76,10 @@ def read_block_log(path: str | os.PathLike[str]) -> np.ndarray:
         return out
     bad = np.flatnonzero(idx.length != BLOCK_STRUCT.itemsize)
     if len(bad):
-        raise BlockLogError(f"{path}: record at byte {int(idx.offset[bad[0]])} has a {int(idx.length[bad[0]])}-byte payload, "
-                            f"expected {BLOCK_STRUCT.itemsize}")
+        raise BlockLogError(
+            f"{path}: record at byte {int(idx.offset[bad[0]])} has a {int(idx.length[bad[0]])}-byte payload, "
+            f"expected {BLOCK_STRUCT.itemsize}"
+        )
     raw = np.fromfile(path, dtype=np.uint8)
     starts = idx.offset + RECORD_HEADER_SIZE
     gathered = raw[starts[:, None] + np.arange(BLOCK_STRUCT.itemsize)]

@@ -116,7 +116,6 @@ LOG_FLUSH_INTERVAL_S = 0.5
 RING_SECONDS = 8.0
 
 
-
 class AudioCaptureError(AudioError, RuntimeError):
     """The stream could not be opened or run, or a recording could not be written.
 
@@ -213,8 +212,17 @@ def _flags_of(status: Any) -> int:
     flags = getattr(status, "_flags", None)  # sounddevice.CallbackFlags keeps the raw int here
     if flags is not None:
         return int(flags)
-    return sum(bit for bit, name in ((1, "input_underflow"), (2, "input_overflow"), (4, "output_underflow"),
-                                     (8, "output_overflow"), (16, "priming_output")) if getattr(status, name, False))
+    return sum(
+        bit
+        for bit, name in (
+            (1, "input_underflow"),
+            (2, "input_overflow"),
+            (4, "output_underflow"),
+            (8, "output_overflow"),
+            (16, "priming_output"),
+        )
+        if getattr(status, name, False)
+    )
 
 
 def resolve_device(
@@ -236,8 +244,11 @@ def resolve_device(
     hostapis = list(sd.query_hostapis()) if hostapis is None else list(hostapis)
 
     def listing() -> str:
-        rows = [f"  [{d.get('index', i)}] {d['name']!r} ({hostapis[d['hostapi']]['name']}, {d['max_input_channels']} in)"
-                for i, d in enumerate(devices) if d["max_input_channels"] > 0]
+        rows = [
+            f"  [{d.get('index', i)}] {d['name']!r} ({hostapis[d['hostapi']]['name']}, {d['max_input_channels']} in)"
+            for i, d in enumerate(devices)
+            if d["max_input_channels"] > 0
+        ]
         return "\n".join(rows) or "  (no input devices)"
 
     api_ids: set[int] | None = None
@@ -250,12 +261,17 @@ def resolve_device(
             hint = ""
             if "jack" in want:
                 server = spec.jack_server or os.environ.get("JACK_DEFAULT_SERVER") or "default"
-                hint = (f". PortAudio lists its JACK host API only when it reached a running JACK server as it started: "
-                        f"is jackd running, as the same user, with the name {server!r} (`jackd -n {server} ...`; "
-                        f"name another with jack_server= in the URL or $JACK_DEFAULT_SERVER)?")  # fmt: skip
-            raise AudioDeviceNotFoundError(f"{spec.url or spec}: no host API matches {spec.hostapi!r}; available: {names}{hint}")
+                hint = (
+                    f". PortAudio lists its JACK host API only when it reached a running JACK server as it started: "
+                    f"is jackd running, as the same user, with the name {server!r} (`jackd -n {server} ...`; "
+                    f"name another with jack_server= in the URL or $JACK_DEFAULT_SERVER)?"
+                )
+            raise AudioDeviceNotFoundError(
+                f"{spec.url or spec}: no host API matches {spec.hostapi!r}; available: {names}{hint}"
+            )
     candidates = [
-        (i, d) for i, d in enumerate(devices)
+        (i, d)
+        for i, d in enumerate(devices)
         if (api_ids is None or d["hostapi"] in api_ids) and d["max_input_channels"] >= spec.stream_channels
     ]
     if isinstance(spec.device, int):
@@ -272,7 +288,9 @@ def resolve_device(
     if len(found) != 1:
         what = "no input device" if not found else f"{len(found)} input devices"
         need = f" with >= {spec.stream_channels} inputs" + (f" on host API {spec.hostapi!r}" if spec.hostapi else "")
-        raise AudioDeviceNotFoundError(f"{spec.url or spec}: {what} match {spec.device!r}{need}; input devices:\n{listing()}")
+        raise AudioDeviceNotFoundError(
+            f"{spec.url or spec}: {what} match {spec.device!r}{need}; input devices:\n{listing()}"
+        )
     i, d = found[0]
     index = int(d.get("index", i))
     log.debug("device %r resolved to [%d] %r", spec.device, index, d["name"])
@@ -385,8 +403,15 @@ class AudioCapture:
         # allocation, no lock, no I/O, no logging). A block the full ring cannot take is not
         # counted: the stream's sample index runs on the stored samples, as after an overflow.
         host_ns = time.perf_counter_ns()
-        if self._inbox.put(indata, self._columns, self._next_sample, time_info.inputBufferAdcTime,
-                           time_info.currentTime, host_ns, _flags_of(status)):  # fmt: skip
+        if self._inbox.put(
+            indata,
+            self._columns,
+            self._next_sample,
+            time_info.inputBufferAdcTime,
+            time_info.currentTime,
+            host_ns,
+            _flags_of(status),
+        ):
             self._next_sample += frames
             self._wake.put(None)
 
@@ -401,11 +426,18 @@ class AudioCapture:
         self.device_index = device
         try:
             stream = self._factory(
-                device=device, channels=spec.stream_channels, samplerate=spec.sample_rate, blocksize=spec.blocksize,
-                dtype=self.dtype, latency=spec.latency, callback=self._callback,
+                device=device,
+                channels=spec.stream_channels,
+                samplerate=spec.sample_rate,
+                blocksize=spec.blocksize,
+                dtype=self.dtype,
+                latency=spec.latency,
+                callback=self._callback,
             )
         except sd.PortAudioError as exc:
-            raise AudioCaptureError(f"{spec.url or spec}: cannot open the input stream on device {device!r}: {exc}") from exc
+            raise AudioCaptureError(
+                f"{spec.url or spec}: cannot open the input stream on device {device!r}: {exc}"
+            ) from exc
         self._wall_offset_ns = time.time_ns() - time.perf_counter_ns()
         self._closing.clear()
         self._consumer = threading.Thread(target=self._consume, name="audio-consumer", daemon=True)
@@ -417,8 +449,14 @@ class AudioCapture:
             self._closing.set()
             raise AudioCaptureError(f"{spec.url or spec}: cannot start the input stream: {exc}") from exc
         self._stream = stream
-        log.info("audio stream open: %s (device %r, %d Hz, channels %s, blocksize %d)",
-                 spec.url or spec, device, spec.sample_rate, list(spec.channels), spec.blocksize)
+        log.info(
+            "audio stream open: %s (device %r, %d Hz, channels %s, blocksize %d)",
+            spec.url or spec,
+            device,
+            spec.sample_rate,
+            list(spec.channels),
+            spec.blocksize,
+        )
         return self
 
     def close(self) -> None:
@@ -440,7 +478,9 @@ class AudioCapture:
     def __enter__(self) -> AudioCapture:
         return self.open()
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     @property
@@ -493,14 +533,27 @@ class AudioCapture:
         if not rec.done.wait(timeout):
             raise AudioCaptureError(f"stop_recording(): the writer did not finish within {timeout} s")
         error = None if rec.error is None else _describe(rec.error)
-        summary = RecordingSummary(rec.directory, rec.audio.frames_written, rec.blocks, rec.first_sample, rec.overflows, error,
-                                   rec.times.summary())
+        summary = RecordingSummary(
+            rec.directory,
+            rec.audio.frames_written,
+            rec.blocks,
+            rec.first_sample,
+            rec.overflows,
+            error,
+            rec.times.summary(),
+        )
         if rec.error is not None:
             exc = AudioCaptureError(f"recording to {rec.directory} failed: {error}")
             exc.summary = summary
             raise exc from rec.error
-        log.info("recording stopped: %s: %d frames in %d blocks from sample %s, %d overflows",
-                 rec.directory, summary.frames, summary.blocks, summary.first_sample, summary.overflows)
+        log.info(
+            "recording stopped: %s: %d frames in %d blocks from sample %s, %d overflows",
+            rec.directory,
+            summary.frames,
+            summary.blocks,
+            summary.first_sample,
+            summary.overflows,
+        )
         return summary
 
     # ------------------------------------------------------------------ the consumer thread
@@ -520,8 +573,15 @@ class AudioCapture:
                 for row, block in inbox.drain():
                     handled = True
                     self._times.add(row, inbox.depth + 1, inbox.depth_frames + len(block))
-                    item = (block, int(row["first_sample"]), int(row["frames"]), float(row["adc_time"]),
-                            float(row["current_time"]), int(row["host_ns"]), int(row["flags"]))  # fmt: skip
+                    item = (
+                        block,
+                        int(row["first_sample"]),
+                        int(row["frames"]),
+                        float(row["adc_time"]),
+                        float(row["current_time"]),
+                        int(row["host_ns"]),
+                        int(row["flags"]),
+                    )
                     self._monitor(item)
                     self._route(item, row)
                 if not handled:
@@ -542,10 +602,10 @@ class AudioCapture:
         else:
             end = self._ring_pos + len(x)
             if end <= w:
-                self._ring[self._ring_pos:end] = x
+                self._ring[self._ring_pos : end] = x
             else:
                 k = w - self._ring_pos
-                self._ring[self._ring_pos:] = x[:k]
+                self._ring[self._ring_pos :] = x[:k]
                 self._ring[: end - w] = x[k:]
             self._ring_pos = end % w
             self._ring_fill = min(w, self._ring_fill + len(x))
@@ -559,8 +619,11 @@ class AudioCapture:
             if flags & INPUT_OVERFLOW:
                 self._overflows += 1
         if flags & RING_OVERRUN:
-            log.warning("audio ring full (the consumer was %.0f s behind): blocks lost before stream sample %d",
-                        RING_SECONDS, _first)  # fmt: skip
+            log.warning(
+                "audio ring full (the consumer was %.0f s behind): blocks lost before stream sample %d",
+                RING_SECONDS,
+                _first,
+            )
         elif flags & INPUT_OVERFLOW:
             log.warning("audio input overflow before stream sample %d", _first)
 
@@ -610,8 +673,14 @@ class AudioCapture:
             if flags & INPUT_OVERFLOW:
                 rec.overflows += 1
         except BaseException as exc:  # e.g. a full disk: stop writing, keep the stream and monitoring
-            log.error("recording to %s failed at stream sample %d: %s; it stops writing here (%d frames on disk), "
-                      "the stream goes on", rec.directory, first, _describe(exc), rec.audio.frames_written)  # fmt: skip
+            log.error(
+                "recording to %s failed at stream sample %d: %s; it stops writing here (%d frames on disk), "
+                "the stream goes on",
+                rec.directory,
+                first,
+                _describe(exc),
+                rec.audio.frames_written,
+            )
             rec.fail(exc)
 
     def _close_recording(self, rec: _Recording) -> None:

@@ -41,17 +41,26 @@ __all__ = ["BlockRing", "CallbackTimes", "RING_OVERRUN", "ROW_DTYPE"]
 #: outside PortAudio's flag bits (``paInputUnderflow`` … ``paPrimingOutput`` are 0x1–0x10).
 RING_OVERRUN = 0x100
 
-ROW_DTYPE = np.dtype([
-    ("first_sample", "<i8"), ("frames", "<i4"), ("offset", "<i8"), ("adc_time", "<f8"), ("current_time", "<f8"),
-    ("host_ns", "<i8"), ("callback_ns", "<i8"), ("flags", "<u4"),
-])  # fmt: skip
+ROW_DTYPE = np.dtype(
+    [
+        ("first_sample", "<i8"),
+        ("frames", "<i4"),
+        ("offset", "<i8"),
+        ("adc_time", "<f8"),
+        ("current_time", "<f8"),
+        ("host_ns", "<i8"),
+        ("callback_ns", "<i8"),
+        ("flags", "<u4"),
+    ]
+)
 
 
 class BlockRing:
     """Samples of ``seconds`` and up to ``max_blocks`` block rows, preallocated; one producer, one consumer."""
 
-    def __init__(self, channels: int, seconds: float, sample_rate: int, *, max_blocks: int = 4096,
-                 dtype: str = "float32") -> None:  # fmt: skip
+    def __init__(
+        self, channels: int, seconds: float, sample_rate: int, *, max_blocks: int = 4096, dtype: str = "float32"
+    ) -> None:
         self.capacity = max(1, int(round(seconds * sample_rate)))
         self.samples = np.zeros((self.capacity, channels), dtype)
         self.rows = np.zeros(max_blocks, ROW_DTYPE)
@@ -74,29 +83,39 @@ class BlockRing:
     def depth_frames(self) -> int:
         return self.written_frames - self.read_frames
 
-    def put(self, indata: np.ndarray, columns: np.ndarray | None, first_sample: int, adc_time: float,
-            current_time: float, host_ns: int, flags: int) -> bool:  # fmt: skip
+    def put(
+        self,
+        indata: np.ndarray,
+        columns: np.ndarray | None,
+        first_sample: int,
+        adc_time: float,
+        current_time: float,
+        host_ns: int,
+        flags: int,
+    ) -> bool:
         """Store one block (the callback's side); False when the ring is full and the block is lost.
 
         ``columns``: the stream columns to keep (``None``: all of them, in order).
         """
         frames = len(indata)
-        if (self.written_frames - self.read_frames + frames > self.capacity
-                or self.written_blocks - self.read_blocks >= self.max_blocks):  # fmt: skip
+        if (
+            self.written_frames - self.read_frames + frames > self.capacity
+            or self.written_blocks - self.read_blocks >= self.max_blocks
+        ):
             self.overruns += 1
             self._pending_flags = INPUT_OVERFLOW | RING_OVERRUN
             return False
         offset = self.written_frames % self.capacity
         head = min(frames, self.capacity - offset)
         if columns is None:
-            self.samples[offset:offset + head] = indata[:head]
+            self.samples[offset : offset + head] = indata[:head]
             if head < frames:
-                self.samples[:frames - head] = indata[head:]
+                self.samples[: frames - head] = indata[head:]
         else:
             for k, c in enumerate(columns):  # column by column: basic slices, no fancy-index copy
-                self.samples[offset:offset + head, k] = indata[:head, c]
+                self.samples[offset : offset + head, k] = indata[:head, c]
                 if head < frames:
-                    self.samples[:frames - head, k] = indata[head:, c]
+                    self.samples[: frames - head, k] = indata[head:, c]
         row = self.rows[self.written_blocks % self.max_blocks]
         row["first_sample"] = first_sample
         row["frames"] = frames
@@ -125,9 +144,9 @@ class BlockRing:
             frames, offset = int(row["frames"]), int(row["offset"])
             head = min(frames, self.capacity - offset)
             if head == frames:
-                block = self.samples[offset:offset + frames].copy()
+                block = self.samples[offset : offset + frames].copy()
             else:
-                block = np.concatenate([self.samples[offset:], self.samples[:frames - head]])
+                block = np.concatenate([self.samples[offset:], self.samples[: frames - head]])
             self.read_frames += frames
             self.read_blocks += 1
             yield row, block

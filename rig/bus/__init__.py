@@ -21,7 +21,15 @@ from .curve import ClientCurve, KeyPair, ServerCurve, generate_keypair, load_key
 from .endpoints import Endpoints, check_bind, is_loopback
 from .errors import BusError, BusMessageError, BusTimeout, CurveKeyError, InsecureEndpointError
 from .handoff import HandoffPublisher, HandoffSubscriber, Spool, SpoolError
-from .messages import CONTROL_COMMANDS, STATUS_AUDIO, STATUS_COORDINATOR, STATUS_MOCAP, STATUS_PULSE, STATUS_TOPICS, TAKE_READY
+from .messages import (
+    CONTROL_COMMANDS,
+    STATUS_AUDIO,
+    STATUS_COORDINATOR,
+    STATUS_MOCAP,
+    STATUS_PULSE,
+    STATUS_TOPICS,
+    TAKE_READY,
+)
 from .status import RateLimiter, StatusPublisher, StatusSubscriber
 
 __all__ = [

@@ -98,7 +98,9 @@ class ControlServer:
     def start(self) -> "ControlServer":
         if self._thread is not None:
             raise BusError("the control server was already started")
-        self._thread = threading.Thread(target=self._run, name=f"rig.bus.control {self._requested_endpoint}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, name=f"rig.bus.control {self._requested_endpoint}", daemon=True
+        )
         self._thread.start()
         self._ready.wait()
         if self._bind_error is not None:
@@ -113,7 +115,11 @@ class ControlServer:
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout)
             if thread.is_alive():
-                log.warning("control server on %s did not stop within %.1f s (a handler is still running?)", self._endpoint, timeout)
+                log.warning(
+                    "control server on %s did not stop within %.1f s (a handler is still running?)",
+                    self._endpoint,
+                    timeout,
+                )
 
     def __enter__(self) -> "ControlServer":
         return self.start()
@@ -144,7 +150,9 @@ class ControlServer:
                     reply = self._reply(frames)
                 except Exception as exc:  # whatever a request does, the server answers and goes on
                     self.handler_errors += 1
-                    log.error("control request on %s failed: %s: %s", self._endpoint, type(exc).__name__, exc, exc_info=True)
+                    log.error(
+                        "control request on %s failed: %s: %s", self._endpoint, type(exc).__name__, exc, exc_info=True
+                    )
                     reply = error_reply(f"the request failed: {type(exc).__name__}")
                 sock.send(reply)
                 self.requests_served += 1

@@ -121,7 +121,11 @@ class Endpoints:
     def ipc(cls, directory: str) -> "Endpoints":
         """Endpoints as ``ipc://`` sockets in ``directory`` (``control``, ``status``, ``handoff``)."""
         directory = directory.rstrip("/")
-        return cls(control=f"ipc://{directory}/control", status=f"ipc://{directory}/status", handoff=f"ipc://{directory}/handoff")
+        return cls(
+            control=f"ipc://{directory}/control",
+            status=f"ipc://{directory}/status",
+            handoff=f"ipc://{directory}/handoff",
+        )
 
     def is_loopback(self) -> bool:
         """Whether every endpoint is local to this host."""

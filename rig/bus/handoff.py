@@ -132,7 +132,9 @@ class HandoffPublisher(TopicPublisher):
 
     prefix = "take."
 
-    def __init__(self, endpoint: str, *, spool: Spool | str | os.PathLike[str] | None = None, curve: ServerCurve | None = None) -> None:
+    def __init__(
+        self, endpoint: str, *, spool: Spool | str | os.PathLike[str] | None = None, curve: ServerCurve | None = None
+    ) -> None:
         self.spool = spool if isinstance(spool, Spool) or spool is None else Spool(spool)
         super().__init__(endpoint, curve=curve)
 
@@ -152,12 +154,21 @@ class HandoffPublisher(TopicPublisher):
         payload = {"name": name, "take_path": take_path, "manifest": dict(manifest)}
         if self.spool is not None:
             # Stamped here too so the spool entry matches the message (the message's stamps are the publisher's).
-            self.spool.add({**payload, "t_wall_ns": time.time_ns(), "t_mono_ns": time.monotonic_ns(), "seq": self._seq.get(TAKE_READY, 0)})
+            self.spool.add(
+                {
+                    **payload,
+                    "t_wall_ns": time.time_ns(),
+                    "t_mono_ns": time.monotonic_ns(),
+                    "seq": self._seq.get(TAKE_READY, 0),
+                }
+            )
         return self._publish(TAKE_READY, payload)
 
 
 class HandoffSubscriber(TopicSubscriber):
     """Receives ``take.ready`` messages."""
 
-    def __init__(self, endpoint: str, topics: Iterable[str] = (TAKE_READY,), *, curve: ClientCurve | None = None) -> None:
+    def __init__(
+        self, endpoint: str, topics: Iterable[str] = (TAKE_READY,), *, curve: ClientCurve | None = None
+    ) -> None:
         super().__init__(endpoint, topics, curve=curve)

@@ -125,9 +125,14 @@ def _reject_constant(name: str) -> Any:
 
 
 def _json_type(value: Any) -> str:
-    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", int: "a number", float: "a number"}.get(
-        type(value), "null" if value is None else type(value).__name__
-    )
+    return {
+        dict: "an object",
+        list: "a list",
+        str: "a string",
+        bool: "a boolean",
+        int: "a number",
+        float: "a number",
+    }.get(type(value), "null" if value is None else type(value).__name__)
 
 
 def _check_cmd(cmd: Any, known: Collection[str] | None) -> str:
@@ -152,7 +157,7 @@ def parse_request(data: bytes | str, known: Collection[str] | None = None) -> tu
     """``(cmd, args)`` of a control request; ``known`` restricts the commands accepted."""
     obj = _loads_object(data, "a request")
     if "cmd" not in obj:
-        raise BusMessageError("cmd", "missing: a request is {\"cmd\": <name>, ...}")
+        raise BusMessageError("cmd", 'missing: a request is {"cmd": <name>, ...}')
     cmd = _check_cmd(obj.pop("cmd"), known)
     return cmd, obj
 
@@ -180,7 +185,7 @@ def parse_reply(data: bytes | str) -> dict[str, Any]:
     """The reply object, checked: ``ok`` is a boolean and ``error`` a string when not ok."""
     obj = _loads_object(data, "a reply")
     if "ok" not in obj:
-        raise BusMessageError("ok", "missing: a reply is {\"ok\": <bool>, ...}")
+        raise BusMessageError("ok", 'missing: a reply is {"ok": <bool>, ...}')
     if not isinstance(obj["ok"], bool):
         raise BusMessageError("ok", f"must be a boolean, not {_json_type(obj['ok'])}")
     if not obj["ok"] and not isinstance(obj.get("error"), str):
@@ -217,4 +222,3 @@ def parse_topic_message(frames: Sequence[bytes]) -> tuple[str, dict[str, Any]]:
         raise BusMessageError("topic", "is not ASCII") from None
     validate_topic(topic)
     return topic, _loads_object(frames[1], "a payload")
-

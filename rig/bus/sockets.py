@@ -74,12 +74,18 @@ def bind_server(socket_type: int, endpoint: str, curve: ServerCurve | None = Non
             authenticator.stop()
         context.term()
         raise
-    log.info("bound %s %s%s", socket.type.name if hasattr(socket.type, "name") else socket_type, bound,
-             " (CURVE)" if curve is not None else "")
+    log.info(
+        "bound %s %s%s",
+        socket.type.name if hasattr(socket.type, "name") else socket_type,
+        bound,
+        " (CURVE)" if curve is not None else "",
+    )
     return BoundSocket(context, socket, bound, authenticator)
 
 
-def connect_client(context: zmq.Context, socket_type: int, endpoint: str, curve: ClientCurve | None = None) -> zmq.Socket:
+def connect_client(
+    context: zmq.Context, socket_type: int, endpoint: str, curve: ClientCurve | None = None
+) -> zmq.Socket:
     """A new socket of ``socket_type`` on ``context`` connected to ``endpoint`` (CURVE client if ``curve``)."""
     if curve is not None and not isinstance(curve, ClientCurve):
         raise TypeError(f"a client needs rig.bus.curve.ClientCurve keys, not {type(curve).__name__}")

@@ -110,7 +110,9 @@ class StatusPublisher(TopicPublisher):
 class TopicSubscriber:
     """A SUB socket connected to ``endpoint``, subscribed to the topic prefixes ``topics``."""
 
-    def __init__(self, endpoint: str, topics: Iterable[str] = ("status.",), *, curve: ClientCurve | None = None) -> None:
+    def __init__(
+        self, endpoint: str, topics: Iterable[str] = ("status.",), *, curve: ClientCurve | None = None
+    ) -> None:
         topics = (topics,) if isinstance(topics, str) else tuple(topics)
         if not topics:
             raise ValueError("subscribe to at least one topic prefix")

@@ -69,7 +69,6 @@ class ConfigLoader:
         """The line of ``key``, else of the nearest enclosing table or inline table."""
         return self.doc.line_of(tuple(key.split("."))) if key else None
 
-
     # -- typed getters
 
     def typed(self, key: str, value: Any, want: type) -> Any:
@@ -142,8 +141,9 @@ class ConfigLoader:
         umask = t.get("umask", format(DEFAULT_UMASK, "03o"))
         if not isinstance(umask, str):  # an int would be read as decimal: 27 is not 027
             got = f"{toml_type(umask)} {umask!r}"
-            raise self.error("storage.umask", f'write it as a string of three octal digits, e.g. umask = "027"; '
-                                              f"got {got}")
+            raise self.error(
+                "storage.umask", f'write it as a string of three octal digits, e.g. umask = "027"; got {got}'
+            )
         group = t.get("group")
         if group is not None and not self.typed("storage.group", group, str):
             raise self.error("storage.group", "empty: name the group that may read the data, or leave the key out")
@@ -159,7 +159,7 @@ class ConfigLoader:
 
     def devices(self, value: Any, rates: Rates) -> dict[str, DeviceConfig]:
         if value is None:
-            raise self.error("devices", "missing: name at least one device, e.g. [devices] mocap = \"natnet://HOST\"")
+            raise self.error("devices", 'missing: name at least one device, e.g. [devices] mocap = "natnet://HOST"')
         if not isinstance(value, dict):
             raise self.error("devices", f"expected a table ([devices]), got {toml_type(value)} {value!r}")
         if not value:
@@ -175,7 +175,7 @@ class ConfigLoader:
             if isinstance(entry, dict):
                 t = self.table(key, entry, ("url", "kind"))
                 if "url" not in t:
-                    raise self.error(key, "the table form needs url = \"...\" (and optionally kind)")
+                    raise self.error(key, 'the table form needs url = "..." (and optionally kind)')
                 url = self.typed(f"{key}.url", t["url"], str)
                 if "kind" in t:
                     kind = self.typed(f"{key}.kind", t["kind"], str)

@@ -276,4 +276,3 @@ class RigConfig:
             for key, value in self.sim.items():
                 out.append(f"{toml_key(key)} = {toml_value(value)}")
         return "\n".join(out) + "\n"
-

@@ -35,6 +35,7 @@ __all__ = ["SIM_PATHS", "SIM_CHECKS"]
 #: The [sim] keys that are paths, resolved against the file's directory like storage.root.
 SIM_PATHS = ("truth", "pulse_link")
 
+
 def _sim_natnet_version(text: str) -> str | None:
     try:
         version = Version.parse(text)  # as rig.sim.rig.SimConfig parses it

@@ -90,15 +90,23 @@ def check_mark(label: Any, fields: Mapping[str, Any] | None = None) -> None:
     """Raise :class:`CoordinatorError` for a mark the journal should not hold (see :meth:`Coordinator.mark`)."""
     fields = fields or {}
     if not isinstance(label, str) or len(label) > MAX_MARK_TEXT:
-        raise CoordinatorError(f"a mark's label is text of at most {MAX_MARK_TEXT} characters"
-                               + (f", not {len(label)}" if isinstance(label, str) else f", not {type(label).__name__}"))  # fmt: skip
+        raise CoordinatorError(
+            f"a mark's label is text of at most {MAX_MARK_TEXT} characters"
+            + (f", not {len(label)}" if isinstance(label, str) else f", not {type(label).__name__}")
+        )
     if len(fields) > MAX_MARK_FIELDS:
         raise CoordinatorError(f"a mark takes at most {MAX_MARK_FIELDS} fields besides its label, not {len(fields)}")
     for key, value in fields.items():
         if key in ("kind", "utc", "host_ns"):
             raise CoordinatorError(f"a mark cannot set {key!r}: the journal writes it")
-        if not (value is None or isinstance(value, (bool, int, float)) or (isinstance(value, str) and len(value) <= MAX_MARK_TEXT)):
-            raise CoordinatorError(f"mark field {key!r}: a number, a boolean or text of at most {MAX_MARK_TEXT} characters")
+        if not (
+            value is None
+            or isinstance(value, (bool, int, float))
+            or (isinstance(value, str) and len(value) <= MAX_MARK_TEXT)
+        ):
+            raise CoordinatorError(
+                f"mark field {key!r}: a number, a boolean or text of at most {MAX_MARK_TEXT} characters"
+            )
 
 
 #: Participants of one take, at most (a pair records; a calibration take has one).
@@ -115,16 +123,20 @@ def check_take_args(participants: Any, protocol_step: Any) -> None:
     :data:`MAX_PROTOCOL_STEP` characters. The names themselves are checked where the take is created.
     """
     if isinstance(participants, (str, bytes)) or not isinstance(participants, (list, tuple)):
-        raise CoordinatorError(f"participants: a list of participant names, not {type(participants).__name__}"
-                               + (f" {participants!r}" if isinstance(participants, str) and len(participants) <= 64 else ""))  # fmt: skip
+        raise CoordinatorError(
+            f"participants: a list of participant names, not {type(participants).__name__}"
+            + (f" {participants!r}" if isinstance(participants, str) and len(participants) <= 64 else "")
+        )
     if len(participants) > MAX_PARTICIPANTS:
         raise CoordinatorError(f"participants: at most {MAX_PARTICIPANTS} in one take, not {len(participants)}")
     for i, p in enumerate(participants):
         if not isinstance(p, str):
             raise CoordinatorError(f"participants[{i}]: a participant name, not {type(p).__name__}")
     if protocol_step is not None and not (isinstance(protocol_step, str) and len(protocol_step) <= MAX_PROTOCOL_STEP):
-        raise CoordinatorError(f"protocol_step: text of at most {MAX_PROTOCOL_STEP} characters, not "
-                               + (f"{len(protocol_step)} characters" if isinstance(protocol_step, str) else type(protocol_step).__name__))  # fmt: skip
+        raise CoordinatorError(
+            f"protocol_step: text of at most {MAX_PROTOCOL_STEP} characters, not "
+            + (f"{len(protocol_step)} characters" if isinstance(protocol_step, str) else type(protocol_step).__name__)
+        )
 
 
 class CoordinatorError(RuntimeError):
@@ -158,8 +170,10 @@ class RootLock:
         except BlockingIOError:
             holder = os.pread(fd, 4096, 0).decode("utf-8", "replace").strip()
             os.close(fd)
-            raise RootLockedError(f"storage root {str(self.root)!r} is in use by another coordinator ({holder or 'unknown holder'}); "
-                                  "stop it first, or give this one another root") from None  # fmt: skip
+            raise RootLockedError(
+                f"storage root {str(self.root)!r} is in use by another coordinator ({holder or 'unknown holder'}); "
+                "stop it first, or give this one another root"
+            ) from None
         try:
             text = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since_utc_ns": time.time_ns()})
             os.ftruncate(fd, 0)
@@ -196,17 +210,28 @@ class Coordinator:
     override the bus endpoints (tests pass ``tcp://127.0.0.1:*``).
     """
 
-    def __init__(self, config: Any, *, devices: dict[str, tuple[str, str]] | None = None,
-                 control: str | None = None, status: str | None = None, server_curve: Any = None,
-                 min_free_bytes: int = MIN_FREE_BYTES, stop_free_bytes: int = STOP_FREE_BYTES,
-                 recorder_log_level: str = "INFO", handoff: str | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        config: Any,
+        *,
+        devices: dict[str, tuple[str, str]] | None = None,
+        control: str | None = None,
+        status: str | None = None,
+        server_curve: Any = None,
+        min_free_bytes: int = MIN_FREE_BYTES,
+        stop_free_bytes: int = STOP_FREE_BYTES,
+        recorder_log_level: str = "INFO",
+        handoff: str | None = None,
+    ) -> None:
         self.config = config
         self.root = Path(config.storage.root)
         self.session = config.storage.session
         if devices is None:
             devices = {role: (d.kind, d.url) for role, d in config.devices.items()}
         if any(url.startswith("sim:") for _, url in devices.values()):
-            raise CoordinatorError("sim:// device URLs must be resolved to the simulated rig's endpoints first (rig record does)")
+            raise CoordinatorError(
+                "sim:// device URLs must be resolved to the simulated rig's endpoints first (rig record does)"
+            )
         self.devices = dict(devices)
         self.control_endpoint = control or config.bus.control
         self.status_endpoint = status or config.bus.status
@@ -214,8 +239,9 @@ class Coordinator:
         self.server_curve = server_curve
         self.min_free_bytes = int(min_free_bytes)
         self.stop_free_bytes = int(stop_free_bytes)
-        self.supervisor = Supervisor(self.devices, base_port=config.bus.recorder_base_port, log_level=recorder_log_level,
-                                     root=self.root)  # fmt: skip
+        self.supervisor = Supervisor(
+            self.devices, base_port=config.bus.recorder_base_port, log_level=recorder_log_level, root=self.root
+        )
         self._lock = threading.RLock()
         self._root_lock = RootLock(self.root)
         self._server: ControlServer | None = None
@@ -246,14 +272,20 @@ class Coordinator:
             try:
                 access.prepare_root(self.root)
             except OSError as exc:
-                raise CoordinatorError(f"storage root {str(self.root)!r} is not usable: cannot give it the access "
-                                       f"policy ({access.describe()}): {exc.strerror or exc}") from exc  # fmt: skip
+                raise CoordinatorError(
+                    f"storage root {str(self.root)!r} is not usable: cannot give it the access "
+                    f"policy ({access.describe()}): {exc.strerror or exc}"
+                ) from exc
             log.info("participants' data under %s: %s", self.root, access.describe())
         self._root_lock.acquire()
         try:
             self.abandoned = abandoned_takes(self.root)
             for path in self.abandoned:
-                log.warning("take %s was left recording by a coordinator that stopped; `rig take recover %s` finalizes it", path, path)
+                log.warning(
+                    "take %s was left recording by a coordinator that stopped; `rig take recover %s` finalizes it",
+                    path,
+                    path,
+                )
             self._publisher = StatusPublisher(self.status_endpoint, curve=self.server_curve)
             self._server = ControlServer(self.control_endpoint, self._handlers(), curve=self.server_curve).start()
             self._handoff = self._open_handoff()
@@ -265,8 +297,13 @@ class Coordinator:
         self.state = "idle"
         self._monitor = threading.Thread(target=self._watch, name="rig.coordinator", daemon=True)
         self._monitor.start()
-        log.info("coordinator on %s: control %s, status %s, recorders %s", self.root, self._server.endpoint,
-                 self._publisher.endpoint, ", ".join(f"{r}={u}" for r, (_, u) in self.devices.items()))  # fmt: skip
+        log.info(
+            "coordinator on %s: control %s, status %s, recorders %s",
+            self.root,
+            self._server.endpoint,
+            self._publisher.endpoint,
+            ", ".join(f"{r}={u}" for r, (_, u) in self.devices.items()),
+        )
         return self
 
     @property
@@ -317,8 +354,12 @@ class Coordinator:
         try:
             return HandoffPublisher(self.handoff_endpoint, spool=self._spool, curve=self.server_curve)
         except (BusError, zmq.ZMQError) as exc:  # e.g. the port is taken: consumers still find every take in the spool
-            log.warning("take.ready will not be published on %s (%s); ready takes still go to the spool %s",
-                        self.handoff_endpoint, exc, self._spool.root)  # fmt: skip
+            log.warning(
+                "take.ready will not be published on %s (%s); ready takes still go to the spool %s",
+                self.handoff_endpoint,
+                exc,
+                self._spool.root,
+            )
             return None
 
     def _hand_off(self, path: Path, manifest: dict) -> None:
@@ -327,8 +368,15 @@ class Coordinator:
             if self._handoff is not None:
                 self._handoff.publish_ready(str(path), manifest, name=name)
             elif self._spool is not None:
-                self._spool.add({"name": name, "take_path": str(path), "manifest": manifest, "t_wall_ns": time.time_ns(),
-                                 "t_mono_ns": time.monotonic_ns()})  # fmt: skip
+                self._spool.add(
+                    {
+                        "name": name,
+                        "take_path": str(path),
+                        "manifest": manifest,
+                        "t_wall_ns": time.time_ns(),
+                        "t_mono_ns": time.monotonic_ns(),
+                    }
+                )
         except (BusError, OSError, ValueError) as exc:
             log.error("take %s is ready but its hand-off failed: %s", path, exc)
 
@@ -351,8 +399,15 @@ class Coordinator:
 
     # ------------------------------------------------------------------ takes
 
-    def start_take(self, take: str, *, session: str | None = None, participants=(), protocol_step: str | None = None,
-                   cast: dict[str, dict] | None = None) -> Take:
+    def start_take(
+        self,
+        take: str,
+        *,
+        session: str | None = None,
+        participants=(),
+        protocol_step: str | None = None,
+        cast: dict[str, dict] | None = None,
+    ) -> Take:
         """Create ``<root>/<session>/<take>`` and start every recorder in it.
 
         Raises :class:`CoordinatorError` (a take is open, the disk is too full, the root is not
@@ -370,12 +425,22 @@ class Coordinator:
                 raise CoordinatorError(f"a take is already recording: {self.take.path}")
             free = self.disk_free()
             if free is not None and free < self.min_free_bytes:
-                raise CoordinatorError(f"only {free / 1e6:.0f} MB free on {self.root}; a take needs at least "
-                                       f"{self.min_free_bytes / 1e6:.0f} MB. Free space or choose another root")  # fmt: skip
+                raise CoordinatorError(
+                    f"only {free / 1e6:.0f} MB free on {self.root}; a take needs at least "
+                    f"{self.min_free_bytes / 1e6:.0f} MB. Free space or choose another root"
+                )
             rates = {k: v for k, v in vars(self.config.rates).items() if v is not None} if self.config.rates else {}
             try:
-                t = self.supervisor.start_take(self.root, session, take, participants=participants, protocol_step=protocol_step,
-                                               cast=cast, rates=rates, devices={r: u for r, (_, u) in self.devices.items()})  # fmt: skip
+                t = self.supervisor.start_take(
+                    self.root,
+                    session,
+                    take,
+                    participants=participants,
+                    protocol_step=protocol_step,
+                    cast=cast,
+                    rates=rates,
+                    devices={r: u for r, (_, u) in self.devices.items()},
+                )
             except OSError as exc:
                 if isinstance(exc, FileExistsError):
                     raise
@@ -389,7 +454,9 @@ class Coordinator:
             self.last_error = None
         if failed:
             self.stop_take(reason=f"recorder(s) {', '.join(failed)} did not start")
-            raise CoordinatorError(f"take {t.path} stopped at once: recorder(s) {', '.join(failed)} did not start (see the log)")
+            raise CoordinatorError(
+                f"take {t.path} stopped at once: recorder(s) {', '.join(failed)} did not start (see the log)"
+            )
         self._motive_start(t)
         log.info("take %s recording", t.path)
         return t
@@ -432,15 +499,22 @@ class Coordinator:
             self.finalizing = str(t.path)
         if wait:
             return self._finalize(t.path, reason)
-        self._finalizer = threading.Thread(target=self._finalize, args=(t.path, reason), name="rig.coordinator.finalize", daemon=True)
+        self._finalizer = threading.Thread(
+            target=self._finalize, args=(t.path, reason), name="rig.coordinator.finalize", daemon=True
+        )
         self._finalizer.start()
         return {"path": str(t.path), "state": "stopped"}
 
     def _finalize(self, path: Path, reason: str | None) -> dict:
         try:
             manifest = finalize(path)
-            self.last_take = {"path": str(path), "state": manifest["state"], "verdict": (manifest.get("sync") or {}).get("verdict"),
-                              "warnings": manifest.get("warnings", []), "error": reason}  # fmt: skip
+            self.last_take = {
+                "path": str(path),
+                "state": manifest["state"],
+                "verdict": (manifest.get("sync") or {}).get("verdict"),
+                "warnings": manifest.get("warnings", []),
+                "error": reason,
+            }
             log.info("take %s %s (sync %s)", path, manifest["state"], self.last_take["verdict"])
             if manifest["state"] in ("ready", "recovered"):
                 self._hand_off(path, manifest)
@@ -449,7 +523,13 @@ class Coordinator:
             log.error("%s", error)
             self.last_error = error
             manifest = {"path": str(path), "state": "stopped", "error": error}
-            self.last_take = {"path": str(path), "state": "stopped", "verdict": None, "warnings": [], "error": reason or error}
+            self.last_take = {
+                "path": str(path),
+                "state": "stopped",
+                "verdict": None,
+                "warnings": [],
+                "error": reason or error,
+            }
         with self._lock:
             if self.state == "finalizing":
                 self.state = "idle"
@@ -481,7 +561,12 @@ class Coordinator:
         reply = self.natnet_command(command)
         ok = bool(reply.get("ok")) and reply.get("result") in (0, None)
         if not ok:
-            self._journal(take, "warning", source="motive", message=f"Motive command {command!r} failed: {reply.get('error') or reply}")
+            self._journal(
+                take,
+                "warning",
+                source="motive",
+                message=f"Motive command {command!r} failed: {reply.get('error') or reply}",
+            )
         return ok
 
     def _motive_start(self, take: Take) -> None:
@@ -504,8 +589,11 @@ class Coordinator:
         self._motive_checked = True
         flag = mocap.get("motive_recording")
         if flag is not True:
-            message = ("Motive is not recording: the frames' recording flag is clear after StartRecording"
-                       if flag is False else "Motive's recording flag is unknown (no frames)")  # fmt: skip
+            message = (
+                "Motive is not recording: the frames' recording flag is clear after StartRecording"
+                if flag is False
+                else "Motive's recording flag is unknown (no frames)"
+            )
             log.warning("take %s: %s", take.path, message)
             self._journal(take, "warning", source="motive", message=message)
 
@@ -552,7 +640,9 @@ class Coordinator:
         if reason is not None:
             log.error("take %s: stopping: %s", take.path, reason)
             self.last_error = f"take {take.path} stopped: {reason}"
-            threading.Thread(target=self._auto_stop, args=(reason,), name="rig.coordinator.autostop", daemon=True).start()
+            threading.Thread(
+                target=self._auto_stop, args=(reason,), name="rig.coordinator.autostop", daemon=True
+            ).start()
             self.state = "stopping"
             return
         mocap_role = self._mocap_role()
@@ -609,16 +699,26 @@ class Coordinator:
         return out
 
     def _handlers(self) -> dict:
-        def start_take(take: str, session: str | None = None, participants=(), protocol_step: str | None = None,
-                       cast: dict | None = None) -> dict:
+        def start_take(
+            take: str,
+            session: str | None = None,
+            participants=(),
+            protocol_step: str | None = None,
+            cast: dict | None = None,
+        ) -> dict:
             check_take_args(participants if participants is not None else (), protocol_step)
-            t = self.start_take(take, session=session, participants=tuple(participants or ()), protocol_step=protocol_step, cast=cast)
+            t = self.start_take(
+                take, session=session, participants=tuple(participants or ()), protocol_step=protocol_step, cast=cast
+            )
             return {"path": str(t.path)}
 
         def stop_take(wait: bool = False, reason: str | None = None) -> dict:
             result = self.stop_take(reason=reason, wait=bool(wait))
-            return {"path": result.get("path", str(self.last_take["path"]) if self.last_take else None),
-                    "state": result.get("state"), "verdict": (result.get("sync") or {}).get("verdict")}  # fmt: skip
+            return {
+                "path": result.get("path", str(self.last_take["path"]) if self.last_take else None),
+                "state": result.get("state"),
+                "verdict": (result.get("sync") or {}).get("verdict"),
+            }
 
         def mark(label: str, **fields: Any) -> dict:
             return {"event": self.mark(label, **fields)}
@@ -627,4 +727,10 @@ class Coordinator:
             threading.Thread(target=self.shutdown, name="rig.coordinator.shutdown", daemon=True).start()
             return {}
 
-        return {"status": self.status, "start_take": start_take, "stop_take": stop_take, "mark": mark, "shutdown": shutdown}
+        return {
+            "status": self.status,
+            "start_take": start_take,
+            "stop_take": stop_take,
+            "mark": mark,
+            "shutdown": shutdown,
+        }

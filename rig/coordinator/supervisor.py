@@ -134,9 +134,17 @@ class Supervisor:
     status ``base_port+2i+1``); without it free loopback ports are chosen.
     """
 
-    def __init__(self, recorders: dict[str, tuple[str, str]], *, base_port: int | None = None,
-                 python: str = sys.executable, log_level: str = "INFO", restart: bool = True,
-                 standby: bool = True, root: str | os.PathLike[str] | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        recorders: dict[str, tuple[str, str]],
+        *,
+        base_port: int | None = None,
+        python: str = sys.executable,
+        log_level: str = "INFO",
+        restart: bool = True,
+        standby: bool = True,
+        root: str | os.PathLike[str] | None = None,
+    ) -> None:
         if not recorders:
             raise ValueError("no recorders to supervise")
         self.python = python
@@ -151,7 +159,9 @@ class Supervisor:
                 cport, sport = _free_tcp_port(), _free_tcp_port()
             else:
                 cport, sport = base_port + 2 * i, base_port + 2 * i + 1
-            self.recorders[name] = RecorderProcess(name, kind, url, f"tcp://127.0.0.1:{cport}", f"tcp://127.0.0.1:{sport}")
+            self.recorders[name] = RecorderProcess(
+                name, kind, url, f"tcp://127.0.0.1:{cport}", f"tcp://127.0.0.1:{sport}"
+            )
         self.events: list[dict] = []  # crashed / restarted / resumed, for reporting
         self.start_failures: list[str] = []  # recorders that refused the last start_take
         self.stop_summaries: dict[str, dict | None] = {}  # each recorder's stop_take summary of the last take
@@ -174,8 +184,22 @@ class Supervisor:
 
     def _spawn(self, rec: RecorderProcess, take_directory: Path | None = None) -> None:
         if not self._promote_standby(rec, take_directory):
-            cmd = [self.python, "-m", "rig.recorders.process", "--kind", rec.kind, "--device", rec.url,
-                   "--control", rec.control, "--status", rec.status, "--log-level", self.log_level, *self._root_args()]  # fmt: skip
+            cmd = [
+                self.python,
+                "-m",
+                "rig.recorders.process",
+                "--kind",
+                rec.kind,
+                "--device",
+                rec.url,
+                "--control",
+                rec.control,
+                "--status",
+                rec.status,
+                "--log-level",
+                self.log_level,
+                *self._root_args(),
+            ]
             if take_directory is not None:
                 cmd += ["--take-directory", str(take_directory)]
             rec.proc = subprocess.Popen(cmd)
@@ -184,8 +208,9 @@ class Supervisor:
         rec.last_status_at = None
         rec.last_seq = None
         rec.standby_at = rec.started_at + STANDBY_DELAY if self.use_standby else None
-        threading.Thread(target=self._await_exit, args=(rec, rec.proc), name=f"rig.supervisor.wait-{rec.name}",
-                         daemon=True).start()  # fmt: skip
+        threading.Thread(
+            target=self._await_exit, args=(rec, rec.proc), name=f"rig.supervisor.wait-{rec.name}", daemon=True
+        ).start()
 
     def _await_exit(self, rec: RecorderProcess, proc: subprocess.Popen) -> None:
         """Block on ``proc``'s exit and handle it at once (the poll would notice it up to a poll later)."""
@@ -205,8 +230,11 @@ class Supervisor:
         standby, rec.standby = rec.standby, None
         if standby is None or standby.poll() is not None or standby.stdin is None:
             return False
-        orders = {"control": rec.control, "status": rec.status,
-                  "take_directory": None if take_directory is None else str(take_directory)}  # fmt: skip
+        orders = {
+            "control": rec.control,
+            "status": rec.status,
+            "take_directory": None if take_directory is None else str(take_directory),
+        }
         try:
             standby.stdin.write((json.dumps(orders) + "\n").encode())
             standby.stdin.close()
@@ -223,16 +251,31 @@ class Supervisor:
         """Start ``rec``'s standby when it is due (its recorder is up), and notice one that died waiting."""
         if rec.standby is not None:
             if rec.standby.poll() is not None:
-                log.warning("standby of recorder %r (pid %d) exited with %s while waiting", rec.name, rec.standby.pid,
-                            rec.standby.returncode)  # fmt: skip
+                log.warning(
+                    "standby of recorder %r (pid %d) exited with %s while waiting",
+                    rec.name,
+                    rec.standby.pid,
+                    rec.standby.returncode,
+                )
                 rec.standby = None
                 rec.standby_at = now + STANDBY_RETRY
             return
         if rec.standby_at is None or now < rec.standby_at or rec.last_status_at is None:
             return
         rec.standby_at = None
-        cmd = [self.python, "-m", "rig.recorders.process", "--kind", rec.kind, "--device", rec.url,
-               "--log-level", self.log_level, "--standby", *self._root_args()]  # fmt: skip
+        cmd = [
+            self.python,
+            "-m",
+            "rig.recorders.process",
+            "--kind",
+            rec.kind,
+            "--device",
+            rec.url,
+            "--log-level",
+            self.log_level,
+            "--standby",
+            *self._root_args(),
+        ]
         rec.standby = subprocess.Popen(cmd, stdin=subprocess.PIPE)
         log.debug("standby for recorder %r: pid %d", rec.name, rec.standby.pid)
 
@@ -267,9 +310,13 @@ class Supervisor:
             for name, r in self.recorders.items():
                 s = dict(r.latest) if r.latest is not None else None
                 if s is not None:
-                    s["supervisor"] = {"alive": r.proc is not None and r.proc.poll() is None, "pid": r.pid,
-                                       "restarts": r.restarts, "segment": r.segment,
-                                       "standby": r.standby.pid if r.standby is not None else None}  # fmt: skip
+                    s["supervisor"] = {
+                        "alive": r.proc is not None and r.proc.poll() is None,
+                        "pid": r.pid,
+                        "restarts": r.restarts,
+                        "segment": r.segment,
+                        "standby": r.standby.pid if r.standby is not None else None,
+                    }
                 out[name] = s
             return out
 
@@ -362,7 +409,12 @@ class Supervisor:
             rec.latest = None
             rec.resume_pending = self.take is not None
         if delay > 0:
-            log.warning("recorder %r crashed %d times in a row; restarting it in %.1f s", rec.name, rec.consecutive_crashes, delay)
+            log.warning(
+                "recorder %r crashed %d times in a row; restarting it in %.1f s",
+                rec.name,
+                rec.consecutive_crashes,
+                delay,
+            )
         rec.restart_at = now + delay
         if delay == 0:
             self._restart(rec)
@@ -380,8 +432,13 @@ class Supervisor:
                 log.error("could not check %s after the crash: %s", path, exc)
                 continue
             if report.bytes_dropped:
-                self._event("segment_closed", name=rec.name, file=str(path.relative_to(take.path)),
-                            records_kept=report.complete_records, bytes_dropped=report.bytes_dropped)  # fmt: skip
+                self._event(
+                    "segment_closed",
+                    name=rec.name,
+                    file=str(path.relative_to(take.path)),
+                    records_kept=report.complete_records,
+                    bytes_dropped=report.bytes_dropped,
+                )
 
     def _new_ports(self, rec: RecorderProcess) -> None:
         """Fresh free ports for a recorder that never came up: the ones picked at construction may
@@ -407,8 +464,13 @@ class Supervisor:
                 directory = self._segment_dir(rec)
             rec.resume_pending = directory is not None
             self._spawn(rec, directory)
-        self._event("recorder_restarted", name=rec.name, at_ns=time.perf_counter_ns(), pid=rec.pid,
-                    consecutive=rec.consecutive_crashes)  # fmt: skip
+        self._event(
+            "recorder_restarted",
+            name=rec.name,
+            at_ns=time.perf_counter_ns(),
+            pid=rec.pid,
+            consecutive=rec.consecutive_crashes,
+        )
 
     def _segment_dir(self, rec: RecorderProcess) -> Path:
         assert self.take is not None
@@ -433,7 +495,12 @@ class Supervisor:
             except BusError as exc:
                 reply = {"ok": False, "error": str(exc)}
         if reply.get("ok"):
-            self._event("recorder_resumed", name=rec.name, at_ns=time.perf_counter_ns(), directory=str(directory.relative_to(take.path)))
+            self._event(
+                "recorder_resumed",
+                name=rec.name,
+                at_ns=time.perf_counter_ns(),
+                directory=str(directory.relative_to(take.path)),
+            )
         else:
             log.error("recorder %r did not resume the take: %s", rec.name, reply.get("error"))
             self._event("recorder_resume_failed", name=rec.name, at_ns=time.perf_counter_ns(), error=reply.get("error"))

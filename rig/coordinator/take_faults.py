@@ -32,12 +32,17 @@ __all__ = ["COUNTERS", "JOURNAL_INTERVAL_S", "TakeFaults"]
 
 #: Per recorder kind: status counter → the fault it counts (words for it: rig.take.journal.COUNTED_FAULTS).
 COUNTERS: dict[str, dict[str, str]] = {
-    "mocap": {"dropped": "frames_lost", "restarts": "motive_restart", "malformed": "malformed_packets",
-              "foreign": "foreign_datagrams", "queue_overflows": "queue_overflows",
-              "out_of_sequence": "out_of_sequence_frames"},
+    "mocap": {
+        "dropped": "frames_lost",
+        "restarts": "motive_restart",
+        "malformed": "malformed_packets",
+        "foreign": "foreign_datagrams",
+        "queue_overflows": "queue_overflows",
+        "out_of_sequence": "out_of_sequence_frames",
+    },
     "audio": {"overflows": "xrun"},
     "pulse": {"disconnects": "disconnect", "bad_lines": "bad_lines"},
-}  # fmt: skip
+}
 JOURNAL_INTERVAL_S = 1.0
 NO_PULSE_S = 1.0  # a pulse box silent this long is "no pulses"
 
@@ -134,4 +139,7 @@ class TakeFaults:
     def status(self) -> dict[str, dict]:
         """Per recorder: ``{"counts": {...}, "conditions": {...}}``, for the status line."""
         names = set(self.counts) | set(self.conditions)
-        return {n: {"counts": dict(self.counts.get(n, {})), "conditions": dict(self.conditions.get(n, {}))} for n in sorted(names)}
+        return {
+            n: {"counts": dict(self.counts.get(n, {})), "conditions": dict(self.conditions.get(n, {}))}
+            for n in sorted(names)
+        }

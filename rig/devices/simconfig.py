@@ -75,9 +75,26 @@ SIM_JACK_PERIODS = (16, 8192)
 
 #: The forms of the fault spec's items (``KEY=VALUE``, ``KEY@TIME``, a flag).
 SIM_FAULTS = (
-    "loss=P", "burst=P:N", "reorder=P", "dup=P", "jitter=Xms", "truncate=P", "restart@T", "models@T",
-    "overflow@T[:N]", "xrun@T", "jack-restart@T:D", "drift=Xppm@T", "pulse-miss=P", "pulse-extra=P",
-    "serial-noise=P", "stuck@T:D", "disconnect@T:D", "mic-dead=P", "hand-missing=P:L|R", "swap-mics",
+    "loss=P",
+    "burst=P:N",
+    "reorder=P",
+    "dup=P",
+    "jitter=Xms",
+    "truncate=P",
+    "restart@T",
+    "models@T",
+    "overflow@T[:N]",
+    "xrun@T",
+    "jack-restart@T:D",
+    "drift=Xppm@T",
+    "pulse-miss=P",
+    "pulse-extra=P",
+    "serial-noise=P",
+    "stuck@T:D",
+    "disconnect@T:D",
+    "mic-dead=P",
+    "hand-missing=P:L|R",
+    "swap-mics",
 )
 #: Limits of a fault's values: times and durations within a day of simulated time, counts (burst
 #: length, overflowed blocks) up to 100,000, network jitter up to 1 s, word-clock drift up to

@@ -73,8 +73,19 @@ from rig.take.journal import read_events
 
 from .xdf import write_xdf
 
-__all__ = ["export_take", "bvh_name", "TakeNotReadyError", "write_bvh", "write_wav", "write_xdf", "read_bvh_header",
-           "offsets_from_profile", "BvhInfo", "WavInfo", "FORMATS"]  # fmt: skip
+__all__ = [
+    "export_take",
+    "bvh_name",
+    "TakeNotReadyError",
+    "write_bvh",
+    "write_wav",
+    "write_xdf",
+    "read_bvh_header",
+    "offsets_from_profile",
+    "BvhInfo",
+    "WavInfo",
+    "FORMATS",
+]
 
 log = logging.getLogger(__name__)
 
@@ -116,15 +127,25 @@ def _calibrated_offsets(profile: Mapping, motion, unmapped: str, who: str, warni
     filled = sorted(b for b in (profile.get("skeleton") or {}).get("missing") or {} if b not in bones and b in own)
     if filled:
         bones.update({b: own[b] for b in filled})
-        warnings.append(f"{who}: bones not in the calibration profile ({', '.join(filled)}): "
-                        f"the BVH has Motive's own offsets for them")
+        warnings.append(
+            f"{who}: bones not in the calibration profile ({', '.join(filled)}): "
+            f"the BVH has Motive's own offsets for them"
+        )
     return offsets_from_profile({"bones": bones}, unmapped=unmapped)
 
 
-def export_take(take_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, formats: Iterable[str] = FORMATS,
-                profiles: Mapping[str, Mapping] | None = None, sample_rate: int | None = None,
-                deep: bool | Iterable[str] | Mapping[str, bool] | None = None, unmapped: str = "rest",
-                subtype: str = "PCM_16", overwrite: bool = False) -> dict[str, Any]:
+def export_take(
+    take_dir: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    *,
+    formats: Iterable[str] = FORMATS,
+    profiles: Mapping[str, Mapping] | None = None,
+    sample_rate: int | None = None,
+    deep: bool | Iterable[str] | Mapping[str, bool] | None = None,
+    unmapped: str = "rest",
+    subtype: str = "PCM_16",
+    overwrite: bool = False,
+) -> dict[str, Any]:
     """Export one take (module docstring).
 
     Returns ``{"directory" (also as "out"), "files", "participants", "timeline", "warnings", "metadata"}``.
@@ -163,11 +184,16 @@ def export_take(take_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str
             if profiles is not None and profile is None:
                 warnings.append(f"{p}: no calibration profile given: the BVH has the TWH template's bone offsets")
             elif profile is not None and not offsets:
-                warnings.append(f"{p}: the calibration profile has no skeleton: "
-                                f"the BVH has the TWH template's bone offsets")
-            entry: dict[str, Any] = {"asset": take.cast[p].get("asset"), "channel": take.cast[p].get("channel"),
-                                     "deep": is_deep, "has_fingers": has_fingers,
-                                     "calibration": calibration_summary(profile)}
+                warnings.append(
+                    f"{p}: the calibration profile has no skeleton: the BVH has the TWH template's bone offsets"
+                )
+            entry: dict[str, Any] = {
+                "asset": take.cast[p].get("asset"),
+                "channel": take.cast[p].get("channel"),
+                "deep": is_deep,
+                "has_fingers": has_fingers,
+                "calibration": calibration_summary(profile),
+            }
             stem = bvh_name(take_name, p, has_fingers=has_fingers, deep=is_deep)[: -len(".bvh")]
             if "bvh" in formats and span.t0 is not None:
                 entry |= _export_bvh(work / f"{stem}.bvh", p, motion, offsets, span, unmapped, files, warnings)
@@ -192,8 +218,15 @@ def export_take(take_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str
         f["path"] = str(final / name)
     for w in warnings:
         log.info("%s: %s", final, w)
-    return {"directory": str(final), "out": str(final), "files": files, "participants": participants,
-            "timeline": meta["timeline"], "warnings": warnings, "metadata": str(final / "metadata.json")}
+    return {
+        "directory": str(final),
+        "out": str(final),
+        "files": files,
+        "participants": participants,
+        "timeline": meta["timeline"],
+        "warnings": warnings,
+        "metadata": str(final / "metadata.json"),
+    }
 
 
 def _exported_people(take: Any, warnings: list[str]) -> list[str]:
@@ -201,13 +234,17 @@ def _exported_people(take: Any, warnings: list[str]) -> list[str]:
     people = [p for p in take.cast if (take.cast[p] or {}).get("asset") in take.performers]
     for p in take.cast:
         if p not in people:
-            warnings.append(f"{p}: the cast names skeleton {take.cast[p].get('asset')!r}, "
-                            f"which the take's motion does not have: no BVH")
+            warnings.append(
+                f"{p}: the cast names skeleton {take.cast[p].get('asset')!r}, "
+                f"which the take's motion does not have: no BVH"
+            )
     cast_assets = {take.cast[p]["asset"] for p in people}
     for asset in take.performers:
         if asset not in cast_assets:
-            warnings.append(f"skeleton {asset!r} is in the motion but not in the cast: "
-                            f"not exported as a participant (it is in the XDF)")
+            warnings.append(
+                f"skeleton {asset!r} is in the motion but not in the cast: "
+                f"not exported as a participant (it is in the XDF)"
+            )
     return people
 
 
@@ -241,23 +278,58 @@ class _Span:
         return cls(fps, t0, frames, first_row)
 
 
-def _export_bvh(path: Path, p: str, motion: Any, offsets: dict, span: _Span, unmapped: str,
-                files: dict[str, dict[str, Any]], warnings: list[str]) -> dict[str, Any]:
+def _export_bvh(
+    path: Path,
+    p: str,
+    motion: Any,
+    offsets: dict,
+    span: _Span,
+    unmapped: str,
+    files: dict[str, dict[str, Any]],
+    warnings: list[str],
+) -> dict[str, Any]:
     """Write ``p``'s BVH and its ``<p>.bvh`` alias; returns what the participant's entry says of them."""
-    info = write_bvh(path, motion, bone_offsets_cm=offsets or None, fps=span.fps, frames=span.frames,
-                     start_time=span.t0, unmapped=unmapped)
+    info = write_bvh(
+        path,
+        motion,
+        bone_offsets_cm=offsets or None,
+        fps=span.fps,
+        frames=span.frames,
+        start_time=span.t0,
+        unmapped=unmapped,
+    )
     warnings += [f"{p} BVH: {w}" for w in info.warnings]
     how = _alias(info.path, path.parent / f"{p}.bvh")
-    files[info.path.name] = {"kind": "bvh", "participant": p, "frames": info.frames, "fps": span.fps,
-                             "duration_s": info.duration_s}
+    files[info.path.name] = {
+        "kind": "bvh",
+        "participant": p,
+        "frames": info.frames,
+        "fps": span.fps,
+        "duration_s": info.duration_s,
+    }
     files[f"{p}.bvh"] = {**files[info.path.name], "alias_of": info.path.name, "alias": how}
-    return {"bvh": info.path.name, "bvh_alias": f"{p}.bvh", "offsets": info.offsets, "unmapped_joints": info.unmapped,
-            "grid_frames_filled": info.grid_frames_filled, "bone_frames_filled": info.bone_frames_filled,
-            "bone_frame": info.bone_frame, "missing_bones": list(info.missing_bones)}
+    return {
+        "bvh": info.path.name,
+        "bvh_alias": f"{p}.bvh",
+        "offsets": info.offsets,
+        "unmapped_joints": info.unmapped,
+        "grid_frames_filled": info.grid_frames_filled,
+        "bone_frames_filled": info.bone_frames_filled,
+        "bone_frame": info.bone_frame,
+        "missing_bones": list(info.missing_bones),
+    }
 
 
-def _export_wav(path: Path, take: Any, p: str, span: _Span, sample_rate: int | None, subtype: str,
-                files: dict[str, dict[str, Any]], warnings: list[str]) -> dict[str, Any]:
+def _export_wav(
+    path: Path,
+    take: Any,
+    p: str,
+    span: _Span,
+    sample_rate: int | None,
+    subtype: str,
+    files: dict[str, dict[str, Any]],
+    warnings: list[str],
+) -> dict[str, Any]:
     """Write ``p``'s headset WAV and its ``<p>.wav`` alias (none, with a warning, if the audio cannot be placed)."""
     if not take.has_audio:
         msg = f"{p}: the take has no audio: no WAV"
@@ -265,19 +337,36 @@ def _export_wav(path: Path, take: Any, p: str, span: _Span, sample_rate: int | N
         warnings.append(msg)
         return {}
     try:
-        winfo = write_wav(path, take, p, first_row=span.first_row, start_time=span.t0, frames=span.frames,
-                          sample_rate=sample_rate, subtype=subtype)
+        winfo = write_wav(
+            path,
+            take,
+            p,
+            first_row=span.first_row,
+            start_time=span.t0,
+            frames=span.frames,
+            sample_rate=sample_rate,
+            subtype=subtype,
+        )
     except ValueError as exc:  # the audio cannot be placed on the timeline
         warnings.append(f"{p}: no WAV: {exc}")
         log.warning("%s: %s: no WAV: %s", take.path, p, exc)
         return {}
     how = _alias(winfo.path, path.parent / f"{p}.wav")
-    files[winfo.path.name] = {"kind": "wav", "participant": p, "samples": winfo.frames,
-                              "sample_rate": winfo.sample_rate, "duration_s": winfo.duration_s,
-                              "zero_samples": winfo.zero_samples}
+    files[winfo.path.name] = {
+        "kind": "wav",
+        "participant": p,
+        "samples": winfo.frames,
+        "sample_rate": winfo.sample_rate,
+        "duration_s": winfo.duration_s,
+        "zero_samples": winfo.zero_samples,
+    }
     files[f"{p}.wav"] = {**files[winfo.path.name], "alias_of": winfo.path.name, "alias": how}
-    return {"wav": winfo.path.name, "wav_alias": f"{p}.wav", "wav_start_genlock_s": winfo.start_time,
-            "audio_channel": winfo.channel}
+    return {
+        "wav": winfo.path.name,
+        "wav_alias": f"{p}.wav",
+        "wav_start_genlock_s": winfo.start_time,
+        "audio_channel": winfo.channel,
+    }
 
 
 def _export_xdf(path: Path, take: Any, files: dict[str, dict[str, Any]], warnings: list[str]) -> None:
@@ -327,8 +416,17 @@ def _clean(value: Any) -> Any:
 _SEGMENT_KEYS = ("kind", "first", "last", "mode", "slope_ppm", "residual_rms_s", "note")
 
 
-def _metadata(take, take_name: str, participants: dict, files: dict, warnings: list[str], t0: float | None, frames: int,
-              fps: float, first_row: int | None) -> dict[str, Any]:  # fmt: skip
+def _metadata(
+    take,
+    take_name: str,
+    participants: dict,
+    files: dict,
+    warnings: list[str],
+    t0: float | None,
+    frames: int,
+    fps: float,
+    first_row: int | None,
+) -> dict[str, Any]:
     m = take.manifest
     step = parse_protocol_step(m.get("protocol_step"))
     clock = HostClock.of(take)
@@ -338,40 +436,64 @@ def _metadata(take, take_name: str, participants: dict, files: dict, warnings: l
             continue
         t = float(clock.genlock(e["host_ns"]))
         label = e.get("label") if e.get("kind") == "mark" else None
-        events.append({"kind": e.get("kind"), "label": label, "utc": e.get("utc"), "genlock_s": t,
-                       "frame": int(round((t - t0) * fps)) if t0 is not None and np.isfinite(t) else None,
-                       **{k: v for k, v in e.items() if k in ("unit", "reason", "prompt", "cue")}})  # fmt: skip
+        events.append(
+            {
+                "kind": e.get("kind"),
+                "label": label,
+                "utc": e.get("utc"),
+                "genlock_s": t,
+                "frame": int(round((t - t0) * fps)) if t0 is not None and np.isfinite(t) else None,
+                **{k: v for k, v in e.items() if k in ("unit", "reason", "prompt", "cue")},
+            }
+        )
         if step["topics"] == [] and e.get("kind") in ("topic", "prompt") and e.get("topic"):
             step["topics"].append(str(e["topic"]))
     wav = next((f for f in files.values() if f["kind"] == "wav" and "alias_of" not in f), None)
     sync = take.sync
-    return _clean({
-        "format": METADATA_FORMAT,
-        "software": {"name": "talking-hands-rig", "version": rig.__version__},
-        "exported_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(),
-        "session": m.get("session"), "take": take_name,
-        "subsession": step["subsession"], "kind": step["kind"], "phase": step["phase"], "topics": step["topics"],
-        "protocol_step": m.get("protocol_step"),
-        "take_started_utc": m.get("started_utc"), "take_state": m.get("state"),
-        "participants": participants,
-        "cast": take.cast,
-        "timeline": {
-            "fps": fps, "frame_time": f"{1.0 / fps:.7f}", "frames": frames, "duration_s": frames / fps if fps else 0.0,
-            "frame0_genlock_s": t0, "frame0_sync_row": first_row,
-            "frame0_frame_number": int(sync.frame_number[first_row]) if first_row is not None else None,
-            "wav_sample_rate": wav["sample_rate"] if wav else None, "wav_samples": wav["samples"] if wav else None,
-            "convention": ("BVH frame k is the mocap frame at genlock time frame0_genlock_s + k/fps "
-                           "(its mid-exposure); WAV sample 0 is half a frame earlier, so frame k owns WAV samples "
-                           "[k, k+1) * sample_rate/fps and its mid-exposure is at WAV time (k + 1/2)/fps"),
-            "bvh_position_channels": "equal to the OFFSETs on every joint but body_world "
-                                     "(PyMO adds them: subtract first)",
-        },
-        "sync": {"verdict": sync.verdict, "method": sync.method, "warnings": list(sync.warnings),
-                 "gaps": list(sync.gaps),
-                 "segments": [{k: getattr(s, k) for k in _SEGMENT_KEYS}
-                              for s in sync.segments],
-                 "host_clock": clock.source},  # fmt: skip
-        "events": events,
-        "files": files,
-        "warnings": warnings,
-    })  # fmt: skip
+    return _clean(
+        {
+            "format": METADATA_FORMAT,
+            "software": {"name": "talking-hands-rig", "version": rig.__version__},
+            "exported_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+            "session": m.get("session"),
+            "take": take_name,
+            "subsession": step["subsession"],
+            "kind": step["kind"],
+            "phase": step["phase"],
+            "topics": step["topics"],
+            "protocol_step": m.get("protocol_step"),
+            "take_started_utc": m.get("started_utc"),
+            "take_state": m.get("state"),
+            "participants": participants,
+            "cast": take.cast,
+            "timeline": {
+                "fps": fps,
+                "frame_time": f"{1.0 / fps:.7f}",
+                "frames": frames,
+                "duration_s": frames / fps if fps else 0.0,
+                "frame0_genlock_s": t0,
+                "frame0_sync_row": first_row,
+                "frame0_frame_number": int(sync.frame_number[first_row]) if first_row is not None else None,
+                "wav_sample_rate": wav["sample_rate"] if wav else None,
+                "wav_samples": wav["samples"] if wav else None,
+                "convention": (
+                    "BVH frame k is the mocap frame at genlock time frame0_genlock_s + k/fps "
+                    "(its mid-exposure); WAV sample 0 is half a frame earlier, so frame k owns WAV samples "
+                    "[k, k+1) * sample_rate/fps and its mid-exposure is at WAV time (k + 1/2)/fps"
+                ),
+                "bvh_position_channels": "equal to the OFFSETs on every joint but body_world "
+                "(PyMO adds them: subtract first)",
+            },
+            "sync": {
+                "verdict": sync.verdict,
+                "method": sync.method,
+                "warnings": list(sync.warnings),
+                "gaps": list(sync.gaps),
+                "segments": [{k: getattr(s, k) for k in _SEGMENT_KEYS} for s in sync.segments],
+                "host_clock": clock.source,
+            },
+            "events": events,
+            "files": files,
+            "warnings": warnings,
+        }
+    )

@@ -35,7 +35,9 @@ from typing import Any
 __all__ = ["METADATA_FORMAT", "parse_protocol_step", "calibration_summary"]
 
 METADATA_FORMAT = 1
-_STEP = re.compile(r"^\s*(?P<kind>[A-Za-z0-9_-]+)\s*:\s*(?P<sub>[A-Za-z0-9_-]+)\s+(?P<phase>[A-Za-z0-9_-]+)\s*(?:\(topics:\s*(?P<topics>.*)\))?\s*$")
+_STEP = re.compile(
+    r"^\s*(?P<kind>[A-Za-z0-9_-]+)\s*:\s*(?P<sub>[A-Za-z0-9_-]+)\s+(?P<phase>[A-Za-z0-9_-]+)\s*(?:\(topics:\s*(?P<topics>.*)\))?\s*$"
+)
 
 
 def parse_protocol_step(step: str | None) -> dict[str, Any]:

@@ -54,7 +54,11 @@ class AudioTimeline:
         """The take's audio timeline; :class:`ValueError` if no frame has both a genlock time and an audio position."""
         sync = take.sync
         total = int(take.audio_length)
-        gaps = sorted((float(g["at_sample"]), float(g.get("missing_samples") or 0.0)) for g in sync.gaps if g.get("stream") == "audio")
+        gaps = sorted(
+            (float(g["at_sample"]), float(g.get("missing_samples") or 0.0))
+            for g in sync.gaps
+            if g.get("stream") == "audio"
+        )
         cuts: list[tuple[int, int]] = []  # (recorded position, samples missing there)
         for at, missing in gaps:
             lost = int(round(missing))
@@ -74,12 +78,18 @@ class AudioTimeline:
         a = np.asarray(sync.audio_sample, dtype=float)
         ok = np.isfinite(t) & np.isfinite(a)
         if not ok.any():
-            raise ValueError(f"{take.path}: no mocap frame has both a genlock time and an audio position: the audio cannot be placed")
+            raise ValueError(
+                f"{take.path}: no mocap frame has both a genlock time and an audio position: the audio cannot be placed"
+            )
         offsets = tl.timeline_of(a[ok]) - tl.sample_rate * t[ok]
         offset = float(np.median(offsets))
         spread = float(np.max(np.abs(offsets - offset)))
         if spread > 1.0:
-            log.warning("%s: audio positions scatter by up to %.1f samples about one line on the genlock timeline", take.path, spread)
+            log.warning(
+                "%s: audio positions scatter by up to %.1f samples about one line on the genlock timeline",
+                take.path,
+                spread,
+            )
         return cls(tl.sample_rate, offset, tl.stretches, total)
 
     def timeline_of(self, recorded) -> np.ndarray:
@@ -153,8 +163,9 @@ class HostClock:
         return self.fit.inverse(np.asarray(host_ns, dtype=np.int64))
 
 
-def pulse_times(index: np.ndarray, host_ns: np.ndarray, clock: HostClock, period_s: float,
-                box_us: np.ndarray | None = None) -> tuple[np.ndarray, dict]:  # fmt: skip
+def pulse_times(
+    index: np.ndarray, host_ns: np.ndarray, clock: HostClock, period_s: float, box_us: np.ndarray | None = None
+) -> tuple[np.ndarray, dict]:
     """Genlock times of pulse-box pulses by counting: ``t = t0 + (index - index[0]) · period``.
 
     Only the phase ``t0`` comes from host time: each pulse's edge on the host clock (the
@@ -183,5 +194,7 @@ def pulse_times(index: np.ndarray, host_ns: np.ndarray, clock: HostClock, period
         info["snapped_by_s"] = whole - phase
         phase = whole
     else:
-        info["not_snapped"] = f"the host-time phase {math.fmod(phase, period_s) * 1e3:.2f} ms is not within a quarter period of a pulse"
+        info["not_snapped"] = (
+            f"the host-time phase {math.fmod(phase, period_s) * 1e3:.2f} ms is not within a quarter period of a pulse"
+        )
     return phase + counted, info

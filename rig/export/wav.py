@@ -75,8 +75,17 @@ def wav_length(frames: int, fps: float, sample_rate: int) -> int:
     return int(math.floor(n + Fraction(1, 2)))
 
 
-def write_wav(path: str | os.PathLike[str], take, who: str, *, first_row: int | None = None, frames: int,
-              start_time: float | None = None, sample_rate: int | None = None, subtype: str = "PCM_16") -> WavInfo:  # fmt: skip
+def write_wav(
+    path: str | os.PathLike[str],
+    take,
+    who: str,
+    *,
+    first_row: int | None = None,
+    frames: int,
+    start_time: float | None = None,
+    sample_rate: int | None = None,
+    subtype: str = "PCM_16",
+) -> WavInfo:
     """Write participant ``who``'s headset (mono) for ``frames`` BVH frames from the frame at sync-map row ``first_row``.
 
     ``start_time`` (genlock s of BVH frame 0) may be given instead of ``first_row`` (a frame
@@ -137,9 +146,20 @@ def write_wav(path: str | os.PathLike[str], take, who: str, *, first_row: int | 
                 y = resample_poly(block.astype(np.float64), up, down)
                 cut = margin * up // down
                 f.write(y[cut : cut + (b - a)].astype(np.float32))
-    info = WavInfo(path=path, participant=who, channel=column + 1, sample_rate=out_rate, frames=n_out, duration_s=n_out / out_rate,
-                   start_time=(start - timeline.offset) / src_rate, start_position=start, source_rate=src_rate,
-                   resampled=up != down, subtype=subtype, zero_samples=int(min(zeros, n_out)))  # fmt: skip
+    info = WavInfo(
+        path=path,
+        participant=who,
+        channel=column + 1,
+        sample_rate=out_rate,
+        frames=n_out,
+        duration_s=n_out / out_rate,
+        start_time=(start - timeline.offset) / src_rate,
+        start_position=start,
+        source_rate=src_rate,
+        resampled=up != down,
+        subtype=subtype,
+        zero_samples=int(min(zeros, n_out)),
+    )
     if info.zero_samples:
         log.info("%s: %d of %d samples were never recorded (zeros)", path, info.zero_samples, n_out)
     return info

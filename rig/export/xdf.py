@@ -75,10 +75,20 @@ __all__ = ["XdfWriter", "XdfInfo", "write_xdf", "FORMATS"]
 log = logging.getLogger(__name__)
 
 #: XDF channel formats and their little-endian numpy types.
-FORMATS = {"float32": "<f4", "double64": "<f8", "int8": "<i1", "int16": "<i2", "int32": "<i4", "int64": "<i8", "string": None}
+FORMATS = {
+    "float32": "<f4",
+    "double64": "<f8",
+    "int8": "<i1",
+    "int16": "<i2",
+    "int32": "<i4",
+    "int64": "<i8",
+    "string": None,
+}
 _FILE_HEADER, _STREAM_HEADER, _SAMPLES, _CLOCK_OFFSET, _BOUNDARY, _STREAM_FOOTER = 1, 2, 3, 4, 5, 6
 _BOUNDARY_UUID = bytes.fromhex("43A546DCCBF5410FB30ED5467383CBE4")
-_PULSE_STRUCT = struct.Struct("<qqi")  # rig.pulse.log's record: index, box_us, boot (rig.export may not import rig.pulse)
+_PULSE_STRUCT = struct.Struct(
+    "<qqi"
+)  # rig.pulse.log's record: index, box_us, boot (rig.export may not import rig.pulse)
 _PULSE_KIND = "pulse-events"
 
 
@@ -123,11 +133,11 @@ class _Stream:
 class XdfWriter:
     """Write an XDF 1.0 file stream by stream::
 
-        with XdfWriter("out.xdf") as w:
-            sid = w.add_stream("P01 headset", "Audio", 1, 48000.0, "float32", desc={...})
-            w.samples(sid, values, stamps, stamp="first")    # (n, channels) and (n,) seconds
-            w.clock_offset(sid, 0.0, 0.0)
-        # footers written on close
+    with XdfWriter("out.xdf") as w:
+        sid = w.add_stream("P01 headset", "Audio", 1, 48000.0, "float32", desc={...})
+        w.samples(sid, values, stamps, stamp="first")    # (n, channels) and (n,) seconds
+        w.clock_offset(sid, 0.0, 0.0)
+    # footers written on close
     """
 
     def __init__(self, path: str | os.PathLike[str], *, header: dict[str, Any] | None = None) -> None:
@@ -148,15 +158,33 @@ class XdfWriter:
         self._f.write(_varlen(len(body)))
         self._f.write(body)
 
-    def add_stream(self, name: str, type_: str, channel_count: int, nominal_srate: float, channel_format: str, *,
-                   source_id: str = "", desc: dict[str, Any] | None = None) -> int:  # fmt: skip
+    def add_stream(
+        self,
+        name: str,
+        type_: str,
+        channel_count: int,
+        nominal_srate: float,
+        channel_format: str,
+        *,
+        source_id: str = "",
+        desc: dict[str, Any] | None = None,
+    ) -> int:
         """Declare a stream (its StreamHeader); returns its id."""
         if channel_format not in FORMATS:
             raise ValueError(f"channel_format {channel_format!r} is not one of {', '.join(FORMATS)}")
         sid = len(self._streams) + 1
-        info = {"name": name, "type": type_, "channel_count": int(channel_count), "nominal_srate": float(nominal_srate),
-                "channel_format": channel_format, "source_id": source_id or name, "version": "1.1", "created_at": 0.0,
-                "uid": f"{source_id or name}-{sid}", "desc": desc or {}}  # fmt: skip
+        info = {
+            "name": name,
+            "type": type_,
+            "channel_count": int(channel_count),
+            "nominal_srate": float(nominal_srate),
+            "channel_format": channel_format,
+            "source_id": source_id or name,
+            "version": "1.1",
+            "created_at": 0.0,
+            "uid": f"{source_id or name}-{sid}",
+            "desc": desc or {},
+        }
         self._chunk(_STREAM_HEADER, sid, _xml("info", info))
         self._streams[sid] = _Stream(sid, channel_format, int(channel_count), float(nominal_srate))
         return sid
@@ -174,7 +202,9 @@ class XdfWriter:
             parts = [_varlen(n)]
             for i, row in enumerate(values):
                 if len(row) != s.channels:
-                    raise ValueError(f"stream {stream_id}: sample {i} has {len(row)} values, the stream {s.channels} channels")
+                    raise ValueError(
+                        f"stream {stream_id}: sample {i} has {len(row)} values, the stream {s.channels} channels"
+                    )
                 if stamp == "all" or i == 0:
                     parts.append(b"\x08" + stamps[i].tobytes())
                 else:
@@ -221,9 +251,12 @@ class XdfWriter:
             return
         try:
             for s in self._streams.values():
-                footer = {"first_timestamp": s.first if s.first is not None else 0.0, "last_timestamp": s.last if s.last is not None else 0.0,
-                          "sample_count": s.count,
-                          "clock_offsets": {"offset": [{"time": t, "value": v} for t, v in s.offsets]}}  # fmt: skip
+                footer = {
+                    "first_timestamp": s.first if s.first is not None else 0.0,
+                    "last_timestamp": s.last if s.last is not None else 0.0,
+                    "sample_count": s.count,
+                    "clock_offsets": {"offset": [{"time": t, "value": v} for t, v in s.offsets]},
+                }
                 self._chunk(_STREAM_FOOTER, s.id, _xml("info", footer))
         finally:
             self._f.close()
@@ -237,7 +270,13 @@ class XdfInfo:
 
 
 def _sync_desc() -> dict[str, Any]:
-    return {"synchronization": {"can_drop_samples": "true", "clock": "genlock", "note": "stamps are genlock seconds; load with dejitter_timestamps=False"}}
+    return {
+        "synchronization": {
+            "can_drop_samples": "true",
+            "clock": "genlock",
+            "note": "stamps are genlock seconds; load with dejitter_timestamps=False",
+        }
+    }
 
 
 def _write_mocap(w: XdfWriter, take, asset: str, motion, chunk: int = 1024) -> dict[str, Any] | None:
@@ -248,13 +287,37 @@ def _write_mocap(w: XdfWriter, take, asset: str, motion, chunk: int = 1024) -> d
     if not len(order):
         return None
     names = motive_bone_names(motion)
-    labels = [{"label": f"{b}_{c}", "unit": "m" if c in "XYZ" else "", "type": "Position" + c if c in "XYZ" else "Orientation" + c[1]}
-              for b in names for c in ("X", "Y", "Z", "QX", "QY", "QZ", "QW")]  # fmt: skip
-    bones = [{"name": b, "parent": names[p] if p >= 0 else "", "id": int(i)} for b, p, i in zip(names, motion.parents, motion.bone_ids)]
-    desc = {**_sync_desc(), "participant": motion.participant or "", "asset": asset, "coordinates": "world (Motive: metres, Y up), quaternions x y z w",
-            "channels": {"channel": labels}, "skeleton": {"bone": bones}}  # fmt: skip
+    labels = [
+        {
+            "label": f"{b}_{c}",
+            "unit": "m" if c in "XYZ" else "",
+            "type": "Position" + c if c in "XYZ" else "Orientation" + c[1],
+        }
+        for b in names
+        for c in ("X", "Y", "Z", "QX", "QY", "QZ", "QW")
+    ]
+    bones = [
+        {"name": b, "parent": names[p] if p >= 0 else "", "id": int(i)}
+        for b, p, i in zip(names, motion.parents, motion.bone_ids)
+    ]
+    desc = {
+        **_sync_desc(),
+        "participant": motion.participant or "",
+        "asset": asset,
+        "coordinates": "world (Motive: metres, Y up), quaternions x y z w",
+        "channels": {"channel": labels},
+        "skeleton": {"bone": bones},
+    }
     name = f"{asset} mocap"
-    sid = w.add_stream(name, "MoCap", len(names) * 7, float(take.fps), "float32", source_id=f"{take.manifest.get('session')}/{take.manifest.get('take')}/{asset}", desc=desc)
+    sid = w.add_stream(
+        name,
+        "MoCap",
+        len(names) * 7,
+        float(take.fps),
+        "float32",
+        source_id=f"{take.manifest.get('session')}/{take.manifest.get('take')}/{asset}",
+        desc=desc,
+    )
     B = len(names)
     for a in range(0, len(order), chunk):
         rows = order[a : a + chunk]
@@ -267,17 +330,34 @@ def _write_mocap(w: XdfWriter, take, asset: str, motion, chunk: int = 1024) -> d
     first, last = float(motion.times[order[0]]), float(motion.times[order[-1]])
     w.clock_offset(sid, first, 0.0)
     w.clock_offset(sid, last, 0.0)
-    return {"type": "MoCap", "samples": len(order), "first_timestamp": first, "last_timestamp": last,
-            "duration_s": last - first + 1.0 / take.fps}  # fmt: skip
+    return {
+        "type": "MoCap",
+        "samples": len(order),
+        "first_timestamp": first,
+        "last_timestamp": last,
+        "duration_s": last - first + 1.0 / take.fps,
+    }
 
 
 def _write_audio(w: XdfWriter, take, who: str, timeline: AudioTimeline, chunk_s: float) -> dict[str, Any] | None:
     column = take.channel(who)
     sr = timeline.sample_rate
-    desc = {**_sync_desc(), "participant": who, "input_channel": column + 1,
-            "channels": {"channel": [{"label": f"{who} headset", "unit": "full scale", "type": "Audio"}]}}  # fmt: skip
+    desc = {
+        **_sync_desc(),
+        "participant": who,
+        "input_channel": column + 1,
+        "channels": {"channel": [{"label": f"{who} headset", "unit": "full scale", "type": "Audio"}]},
+    }
     name = f"{who} headset"
-    sid = w.add_stream(name, "Audio", 1, float(sr), "float32", source_id=f"{take.manifest.get('session')}/{take.manifest.get('take')}/audio{column + 1}", desc=desc)
+    sid = w.add_stream(
+        name,
+        "Audio",
+        1,
+        float(sr),
+        "float32",
+        source_id=f"{take.manifest.get('session')}/{take.manifest.get('take')}/audio{column + 1}",
+        desc=desc,
+    )
     step = max(1, int(chunk_s * sr))
     total = 0
     first = last = None
@@ -294,7 +374,13 @@ def _write_audio(w: XdfWriter, take, who: str, timeline: AudioTimeline, chunk_s:
         return None
     w.clock_offset(sid, first, 0.0)
     w.clock_offset(sid, last, 0.0)
-    return {"type": "Audio", "samples": total, "first_timestamp": first, "last_timestamp": last, "duration_s": last - first + 1.0 / sr}
+    return {
+        "type": "Audio",
+        "samples": total,
+        "first_timestamp": first,
+        "last_timestamp": last,
+        "duration_s": last - first + 1.0 / sr,
+    }
 
 
 def _pulse_records(take_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -330,14 +416,31 @@ def _write_pulses(w: XdfWriter, take, clock: HostClock, warnings: list[str]) -> 
     if not ok.any():
         warnings.append("pulses: no host clock to place them on the genlock timeline; stream left out")
         return None
-    desc = {"channels": {"channel": [{"label": "index"}, {"label": "box_us", "unit": "us"}, {"label": "host_ns", "unit": "ns"}]},
-            "timing": {k: v for k, v in how.items()}}  # fmt: skip
-    sid = w.add_stream("pulses", "Pulse", 3, 0.0, "int64", source_id=f"{take.manifest.get('session')}/{take.manifest.get('take')}/pulses", desc=desc)
+    desc = {
+        "channels": {
+            "channel": [{"label": "index"}, {"label": "box_us", "unit": "us"}, {"label": "host_ns", "unit": "ns"}]
+        },
+        "timing": {k: v for k, v in how.items()},
+    }
+    sid = w.add_stream(
+        "pulses",
+        "Pulse",
+        3,
+        0.0,
+        "int64",
+        source_id=f"{take.manifest.get('session')}/{take.manifest.get('take')}/pulses",
+        desc=desc,
+    )
     values = np.column_stack([index, box, host])[ok]
     w.samples(sid, values, times[ok], stamp="all")
     w.clock_offset(sid, float(times[ok][0]), 0.0)
     w.clock_offset(sid, float(times[ok][-1]), 0.0)
-    return {"type": "Pulse", "samples": int(ok.sum()), "first_timestamp": float(times[ok][0]), "last_timestamp": float(times[ok][-1])}
+    return {
+        "type": "Pulse",
+        "samples": int(ok.sum()),
+        "first_timestamp": float(times[ok][0]),
+        "last_timestamp": float(times[ok][-1]),
+    }
 
 
 def _label(event: dict) -> str:
@@ -359,11 +462,24 @@ def _write_markers(w: XdfWriter, take, clock: HostClock, warnings: list[str]) ->
     order = np.argsort(times, kind="stable")
     rows = [[_label(events[i]), json.dumps(events[i], sort_keys=True, default=str)] for i in order]
     desc = {"channels": {"channel": [{"label": "label"}, {"label": "json"}]}, "timing": {"source": clock.source}}
-    sid = w.add_stream("markers", "Markers", 2, 0.0, "string", source_id=f"{take.manifest.get('session')}/{take.manifest.get('take')}/events", desc=desc)
+    sid = w.add_stream(
+        "markers",
+        "Markers",
+        2,
+        0.0,
+        "string",
+        source_id=f"{take.manifest.get('session')}/{take.manifest.get('take')}/events",
+        desc=desc,
+    )
     w.samples(sid, rows, times[order], stamp="all")
     w.clock_offset(sid, float(times[order][0]), 0.0)
     w.clock_offset(sid, float(times[order][-1]), 0.0)
-    return {"type": "Markers", "samples": len(rows), "first_timestamp": float(times[order][0]), "last_timestamp": float(times[order][-1])}
+    return {
+        "type": "Markers",
+        "samples": len(rows),
+        "first_timestamp": float(times[order][0]),
+        "last_timestamp": float(times[order][-1]),
+    }
 
 
 def write_xdf(path: str | os.PathLike[str], take, *, audio_chunk_s: float = 1.0, software: str = "") -> XdfInfo:
@@ -372,8 +488,13 @@ def write_xdf(path: str | os.PathLike[str], take, *, audio_chunk_s: float = 1.0,
     warnings: list[str] = []
     streams: dict[str, dict[str, Any]] = {}
     m = take.manifest
-    header = {"datetime": m.get("started_utc") or "", "session": m.get("session") or "", "take": m.get("take") or "",
-              "clock": "genlock seconds (origin at the take's first pulse)", "writer": software or "rig.export.xdf"}  # fmt: skip
+    header = {
+        "datetime": m.get("started_utc") or "",
+        "session": m.get("session") or "",
+        "take": m.get("take") or "",
+        "clock": "genlock seconds (origin at the take's first pulse)",
+        "writer": software or "rig.export.xdf",
+    }
     clock = HostClock.of(take)
     with XdfWriter(path, header=header) as w:
         for asset, motion in take.performers.items():

@@ -51,8 +51,10 @@ def read_pulse_log(path: str | Path) -> np.ndarray:
             raise PulseLogError(f"{path}: record kind {reader.kind!r}, expected {KIND!r}")
         for record in reader:
             if len(record.payload) != PULSE_STRUCT.size:
-                raise PulseLogError(f"{path}: record at byte {record.offset} has {len(record.payload)} bytes, "
-                                    f"a pulse record has {PULSE_STRUCT.size}")  # fmt: skip
+                raise PulseLogError(
+                    f"{path}: record at byte {record.offset} has {len(record.payload)} bytes, "
+                    f"a pulse record has {PULSE_STRUCT.size}"
+                )
             index, box_us, boot = PULSE_STRUCT.unpack(record.payload)
             rows.append((index, box_us, boot, record.recv_ns, record.wall_ns))
     return np.array(rows, dtype=PULSE_DTYPE)

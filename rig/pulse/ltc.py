@@ -88,8 +88,17 @@ from rig.pulse.timecode import Timecode, TimecodeError, frames_per_day, timecode
 
 from rig.pulse.errors import PulseError
 
-__all__ = ["LTC_RATES", "DEBIAN_PACKAGE", "LtcFrames", "LtcDecoder", "LtcStats", "LtcLibraryError", "ltc_rate",
-           "decode_ltc", "load_libltc"]  # fmt: skip
+__all__ = [
+    "LTC_RATES",
+    "DEBIAN_PACKAGE",
+    "LtcFrames",
+    "LtcDecoder",
+    "LtcStats",
+    "LtcLibraryError",
+    "ltc_rate",
+    "decode_ltc",
+    "load_libltc",
+]
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +120,11 @@ def ltc_rate(rate: str | int | Fraction) -> tuple[int, bool, Fraction]:
     ``Fraction(30000, 1001)`` is 29.97 drop-frame; 24, 25, 30 as integers or Fractions too.
     """
     if isinstance(rate, Fraction):
-        name = "29.97df" if rate == Fraction(30_000, 1001) else (str(rate.numerator) if rate.denominator == 1 else str(rate))
+        name = (
+            "29.97df"
+            if rate == Fraction(30_000, 1001)
+            else (str(rate.numerator) if rate.denominator == 1 else str(rate))
+        )
     elif isinstance(rate, bool) or not isinstance(rate, str | int):
         raise ValueError(f"an LTC rate is one of {', '.join(LTC_RATES)}, got {rate!r}")
     else:
@@ -130,16 +143,30 @@ class _LTCFrame(ctypes.Structure):
     """``struct LTCFrame`` of ltc.h (little-endian version): 80 bits in three 32-bit bit-field units."""
 
     _fields_ = [
-        ("frame_units", ctypes.c_uint, 4), ("user1", ctypes.c_uint, 4), ("frame_tens", ctypes.c_uint, 2),
-        ("dfbit", ctypes.c_uint, 1), ("col_frame", ctypes.c_uint, 1), ("user2", ctypes.c_uint, 4),
-        ("secs_units", ctypes.c_uint, 4), ("user3", ctypes.c_uint, 4), ("secs_tens", ctypes.c_uint, 3),
-        ("biphase_mark_phase_correction", ctypes.c_uint, 1), ("user4", ctypes.c_uint, 4),
-        ("mins_units", ctypes.c_uint, 4), ("user5", ctypes.c_uint, 4), ("mins_tens", ctypes.c_uint, 3),
-        ("binary_group_flag_bit0", ctypes.c_uint, 1), ("user6", ctypes.c_uint, 4), ("hours_units", ctypes.c_uint, 4),
-        ("user7", ctypes.c_uint, 4), ("hours_tens", ctypes.c_uint, 2), ("binary_group_flag_bit1", ctypes.c_uint, 1),
-        ("binary_group_flag_bit2", ctypes.c_uint, 1), ("user8", ctypes.c_uint, 4),
+        ("frame_units", ctypes.c_uint, 4),
+        ("user1", ctypes.c_uint, 4),
+        ("frame_tens", ctypes.c_uint, 2),
+        ("dfbit", ctypes.c_uint, 1),
+        ("col_frame", ctypes.c_uint, 1),
+        ("user2", ctypes.c_uint, 4),
+        ("secs_units", ctypes.c_uint, 4),
+        ("user3", ctypes.c_uint, 4),
+        ("secs_tens", ctypes.c_uint, 3),
+        ("biphase_mark_phase_correction", ctypes.c_uint, 1),
+        ("user4", ctypes.c_uint, 4),
+        ("mins_units", ctypes.c_uint, 4),
+        ("user5", ctypes.c_uint, 4),
+        ("mins_tens", ctypes.c_uint, 3),
+        ("binary_group_flag_bit0", ctypes.c_uint, 1),
+        ("user6", ctypes.c_uint, 4),
+        ("hours_units", ctypes.c_uint, 4),
+        ("user7", ctypes.c_uint, 4),
+        ("hours_tens", ctypes.c_uint, 2),
+        ("binary_group_flag_bit1", ctypes.c_uint, 1),
+        ("binary_group_flag_bit2", ctypes.c_uint, 1),
+        ("user8", ctypes.c_uint, 4),
         ("sync_word", ctypes.c_uint, 16),
-    ]  # fmt: skip
+    ]
 
 
 class _LTCFrameExt(ctypes.Structure):
@@ -162,9 +189,14 @@ class _SMPTETimecode(ctypes.Structure):
 
     _fields_ = [
         ("timezone", ctypes.c_char * 6),
-        ("years", ctypes.c_ubyte), ("months", ctypes.c_ubyte), ("days", ctypes.c_ubyte),
-        ("hours", ctypes.c_ubyte), ("mins", ctypes.c_ubyte), ("secs", ctypes.c_ubyte), ("frame", ctypes.c_ubyte),
-    ]  # fmt: skip
+        ("years", ctypes.c_ubyte),
+        ("months", ctypes.c_ubyte),
+        ("days", ctypes.c_ubyte),
+        ("hours", ctypes.c_ubyte),
+        ("mins", ctypes.c_ubyte),
+        ("secs", ctypes.c_ubyte),
+        ("frame", ctypes.c_ubyte),
+    ]
 
 
 _SIZES = {_LTCFrame: 12, _LTCFrameExt: 368, _SMPTETimecode: 13}  # sizeof() in libltc 1.3.2 on x86-64/aarch64
@@ -182,7 +214,9 @@ def load_libltc() -> ctypes.CDLL:
             raise LtcLibraryError("libltc's LTCFrame bit fields are declared here for little-endian machines only")
         for struct, size in _SIZES.items():
             if ctypes.sizeof(struct) != size:
-                raise LtcLibraryError(f"ctypes lays out {struct.__name__[1:]} in {ctypes.sizeof(struct)} bytes, libltc in {size}")
+                raise LtcLibraryError(
+                    f"ctypes lays out {struct.__name__[1:]} in {ctypes.sizeof(struct)} bytes, libltc in {size}"
+                )
         names = [n for n in (ctypes.util.find_library("ltc"), *_LIBRARY_NAMES) if n]
         errors = []
         lib = None
@@ -204,8 +238,12 @@ def load_libltc() -> ctypes.CDLL:
             lib.ltc_decoder_free.restype = ctypes.c_int
             lib.ltc_decoder_free.argtypes = [ctypes.c_void_p]
             lib.ltc_decoder_write_float.restype = None
-            lib.ltc_decoder_write_float.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_float), ctypes.c_size_t,
-                                                    ctypes.c_longlong]  # fmt: skip
+            lib.ltc_decoder_write_float.argtypes = [
+                ctypes.c_void_p,
+                ctypes.POINTER(ctypes.c_float),
+                ctypes.c_size_t,
+                ctypes.c_longlong,
+            ]
             lib.ltc_decoder_read.restype = ctypes.c_int
             lib.ltc_decoder_read.argtypes = [ctypes.c_void_p, ctypes.POINTER(_LTCFrameExt)]
             lib.ltc_frame_to_time.restype = None
@@ -243,8 +281,16 @@ class LtcFrames:
 
     @classmethod
     def empty(cls, rate: Fraction | None = None, drop_frame: bool = False) -> LtcFrames:
-        return cls(np.zeros(0), np.zeros(0), np.zeros(0, np.int64), rate, drop_frame, np.zeros(0, bool),
-                   np.zeros(0, np.int64), np.zeros(0))  # fmt: skip
+        return cls(
+            np.zeros(0),
+            np.zeros(0),
+            np.zeros(0, np.int64),
+            rate,
+            drop_frame,
+            np.zeros(0, bool),
+            np.zeros(0, np.int64),
+            np.zeros(0),
+        )
 
     @classmethod
     def concatenate(cls, parts: list[LtcFrames]) -> LtcFrames:
@@ -259,8 +305,10 @@ class LtcFrames:
         rates = {(p.rate, p.drop_frame) for p in full}
         if len(rates) > 1:
             raise ValueError(f"cannot concatenate LTC decoded at different rates: {sorted(map(str, rates))}")
-        joined = {name: np.concatenate([getattr(p, name) for p in full])
-                  for name in ("start", "end", "count", "reverse", "off_start", "volume_dbfs")}
+        joined = {
+            name: np.concatenate([getattr(p, name) for p in full])
+            for name in ("start", "end", "count", "reverse", "off_start", "volume_dbfs")
+        }
         return cls(rate=full[0].rate, drop_frame=full[0].drop_frame, **joined)
 
     def __len__(self) -> int:
@@ -413,8 +461,9 @@ class LtcDecoder:
         step = _FEED_FRAMES * self._apv  # keep libltc's queue from overflowing between reads
         for a in range(0, len(pcm), step):
             piece = pcm[a : a + step]
-            self._lib.ltc_decoder_write_float(self._decoder, piece.ctypes.data_as(ctypes.POINTER(ctypes.c_float)),
-                                              len(piece), first_position + a)  # fmt: skip
+            self._lib.ltc_decoder_write_float(
+                self._decoder, piece.ctypes.data_as(ctypes.POINTER(ctypes.c_float)), len(piece), first_position + a
+            )
             while self._lib.ltc_decoder_read(self._decoder, ctypes.byref(self._frame)) == 1:
                 found.append(self._take())
         out = self._frames(found)
@@ -435,8 +484,17 @@ class LtcDecoder:
         f = self._frame
         self._lib.ltc_frame_to_time(ctypes.byref(self._time), ctypes.byref(f.ltc), 0)
         t = self._time
-        return (int(f.off_start), int(f.off_end), bool(f.reverse), float(f.volume),
-                int(t.hours), int(t.mins), int(t.secs), int(t.frame), bool(f.ltc.dfbit))  # fmt: skip
+        return (
+            int(f.off_start),
+            int(f.off_end),
+            bool(f.reverse),
+            float(f.volume),
+            int(t.hours),
+            int(t.mins),
+            int(t.secs),
+            int(t.frame),
+            bool(f.ltc.dfbit),
+        )
 
     def _detect(self, off_start: int, off_end: int, dfbit: bool) -> None:
         if dfbit:
@@ -445,7 +503,9 @@ class LtcDecoder:
             spf = max(off_end - off_start + 1, 1)
             nominal = min((24, 25, 30), key=lambda n: abs(self.sample_rate / n - spf))
             self.nominal, self.drop_frame, self.rate = ltc_rate(nominal)
-        log.info("LTC rate detected: %s (%d samples per frame, drop-frame bit %d)", self.rate, off_end - off_start + 1, dfbit)
+        log.info(
+            "LTC rate detected: %s (%d samples per frame, drop-frame bit %d)", self.rate, off_end - off_start + 1, dfbit
+        )
 
     def _frames(self, found: list[tuple]) -> LtcFrames:
         starts, ends, counts, rev, offs, vols = [], [], [], [], [], []
@@ -478,8 +538,16 @@ class LtcDecoder:
             vols.append(volume)
         if not counts:
             return LtcFrames.empty(self.rate, self.drop_frame)
-        return LtcFrames(np.array(starts, np.float64), np.array(ends, np.float64), np.array(counts, np.int64), self.rate,
-                         self.drop_frame, np.array(rev, bool), np.array(offs, np.int64), np.array(vols, np.float64))  # fmt: skip
+        return LtcFrames(
+            np.array(starts, np.float64),
+            np.array(ends, np.float64),
+            np.array(counts, np.int64),
+            self.rate,
+            self.drop_frame,
+            np.array(rev, bool),
+            np.array(offs, np.int64),
+            np.array(vols, np.float64),
+        )
 
     def _refine(self, off_start: int, off_end: int) -> tuple[float, float] | None:
         """(start, end) from the interpolated mid-level crossings at the 80 bit boundaries, or None."""

@@ -112,7 +112,9 @@ class Timecode:
 
 def _check_rate(rate: int, drop_frame: bool) -> int:
     if isinstance(rate, bool) or not isinstance(rate, int | np.integer) or not 1 <= rate <= 255:
-        raise TimecodeError("rate", f"the timecode rate is a whole number of frames per second (24, 25, 30, ...), got {rate!r}")
+        raise TimecodeError(
+            "rate", f"the timecode rate is a whole number of frames per second (24, 25, 30, ...), got {rate!r}"
+        )
     if drop_frame and rate % 30:
         raise TimecodeError("rate", f"drop-frame timecode exists at 30 (29.97) and 60 (59.94) only, not {rate}")
     return int(rate)
@@ -227,7 +229,8 @@ def subframes_per_frame(fps: float, tc_rate: int, drop_frame: bool, *, ntsc: boo
     # NTSC rates are written rounded (89.91 for 90000/1001): allow that, not more.
     if n < 1 or abs(ratio - n) > 1e-4 * n:
         raise TimecodeError(
-            "rate", f"{fps} fps is not a whole multiple of the {real:.6g} fps timecode ({ratio:.6f} mocap frames per frame)"
+            "rate",
+            f"{fps} fps is not a whole multiple of the {real:.6g} fps timecode ({ratio:.6f} mocap frames per frame)",
         )
     return n
 

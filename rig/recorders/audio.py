@@ -65,8 +65,11 @@ def input_devices_listing() -> str:
 
     try:
         apis = sd.query_hostapis()
-        rows = [f"  [{d['index']}] {d['name']!r} ({apis[d['hostapi']]['name']}, {d['max_input_channels']} in)"
-                for d in sd.query_devices() if d["max_input_channels"] > 0]  # fmt: skip
+        rows = [
+            f"  [{d['index']}] {d['name']!r} ({apis[d['hostapi']]['name']}, {d['max_input_channels']} in)"
+            for d in sd.query_devices()
+            if d["max_input_channels"] > 0
+        ]
     except Exception as exc:  # PortAudio itself is broken: say so rather than hide the first error
         return f"  (cannot list PortAudio devices: {exc})"
     return "\n".join(rows) or "  (no input devices)"
@@ -141,10 +144,17 @@ class AudioRecorder:
             summary = exc.summary
         self._directory = None
         spec = self.capture.spec
-        return {"directory": str(summary.directory), "frames": summary.frames, "blocks": summary.blocks,
-                "first_sample": summary.first_sample, "overflows": summary.overflows,
-                "sample_rate": spec.sample_rate, "channels": list(spec.channels), "error": summary.error,
-                "timing": summary.timing}  # fmt: skip
+        return {
+            "directory": str(summary.directory),
+            "frames": summary.frames,
+            "blocks": summary.blocks,
+            "first_sample": summary.first_sample,
+            "overflows": summary.overflows,
+            "sample_rate": spec.sample_rate,
+            "channels": list(spec.channels),
+            "error": summary.error,
+            "timing": summary.timing,
+        }
 
     def status(self) -> dict[str, Any]:
         """Levels and counters for monitoring (see the module docstring)."""
@@ -160,8 +170,10 @@ class AudioRecorder:
             if not st.running:
                 device_error = f"{spec.url or spec}: the input stream stopped"
             elif silent > STALL_S:
-                device_error = (f"{spec.url or spec}: no audio for {silent:.1f} s "
-                                f"(the interface unplugged, or its JACK server gone?)")  # fmt: skip
+                device_error = (
+                    f"{spec.url or spec}: no audio for {silent:.1f} s "
+                    f"(the interface unplugged, or its JACK server gone?)"
+                )
         if error is not None:  # a write error fails the take; a device that went quiet is the device's
             state = "failed"
         else:

@@ -74,8 +74,17 @@ from rig.store.layout import MODELDEF, MOTION, PACKETS, STREAM
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MocapWriter", "MocapRecorder", "RecorderStats", "describe_write_error", "finalize_motion",
-           "PACKETS", "MODELDEF", "STREAM", "MOTION"]
+__all__ = [
+    "MocapWriter",
+    "MocapRecorder",
+    "RecorderStats",
+    "describe_write_error",
+    "finalize_motion",
+    "PACKETS",
+    "MODELDEF",
+    "STREAM",
+    "MOTION",
+]
 
 RECORD_KIND = "natnet"
 FLUSH_INTERVAL = 0.5  # s: principle 4 allows at most 1 s of loss
@@ -174,7 +183,9 @@ class MocapWriter:
     def append(self, data: bytes, recv_ns: int, wall_ns: int, version: Version | None = None) -> int:
         """Write one received datagram; returns its byte offset in ``packets.rec``."""
         if version is not None and version != self.version:
-            log.warning("%s: stream version changed %s -> %s at record %d", self.directory, self.version, version, self.written)
+            log.warning(
+                "%s: stream version changed %s -> %s at record %d", self.directory, self.version, version, self.written
+            )
             self.version = version
             self._stream["version_changes"].append([self.written, str(version)])
             if self._stream["natnet_version"] is None:
@@ -270,7 +281,9 @@ class MocapRecorder:
     anything slower). A failure is handled as the module docstring says.
     """
 
-    def __init__(self, client, *, on_status: Callable[[dict], None] | None = None, flush_interval: float = FLUSH_INTERVAL):
+    def __init__(
+        self, client, *, on_status: Callable[[dict], None] | None = None, flush_interval: float = FLUSH_INTERVAL
+    ):
         self.client = client
         self.on_status = on_status
         self.flush_interval = flush_interval
@@ -326,8 +339,13 @@ class MocapRecorder:
             if self._writer is not None:
                 raise RuntimeError(f"a take is already recording into {self._writer.directory}")
             client = self.client
-            writer = MocapWriter(directory, server_info=client.server_info, version=client.version,
-                                 server=getattr(client, "server", None), flush_interval=self.flush_interval)  # fmt: skip
+            writer = MocapWriter(
+                directory,
+                server_info=client.server_info,
+                version=client.version,
+                server=getattr(client, "server", None),
+                flush_interval=self.flush_interval,
+            )
             current = self._last_model_def
             if current is None and client.model_definitions is not None and client.version is not None:
                 # Not seen raw yet (the client had them before we consumed): re-encode, marked by its time.
@@ -343,9 +361,15 @@ class MocapRecorder:
                 writer._close_quietly()  # the take never started: stay idle and healthy
                 raise
             s = client.stats
-            self._client_at_start = {"datagrams": s.datagrams, "frames": s.frames, "dropped_frames": s.dropped_frames,
-                                     "malformed": s.malformed, "queue_overflows": s.queue_overflows, "foreign": s.foreign,
-                                     "out_of_sequence": s.out_of_sequence}  # fmt: skip
+            self._client_at_start = {
+                "datagrams": s.datagrams,
+                "frames": s.frames,
+                "dropped_frames": s.dropped_frames,
+                "malformed": s.malformed,
+                "queue_overflows": s.queue_overflows,
+                "foreign": s.foreign,
+                "out_of_sequence": s.out_of_sequence,
+            }
             self.stats.written = self.stats.written_frames = 0
             self.stats.takes += 1
             self._take_stop_ns = None
@@ -424,8 +448,12 @@ class MocapRecorder:
         if self._failure is not None:
             return
         self._failure = describe_write_error(exc)
-        log.error("mocap take in %s: writing failed: %s; the take stops writing here (after %d datagrams), "
-                  "streaming goes on", writer.directory, self._failure, writer.written)  # fmt: skip
+        log.error(
+            "mocap take in %s: writing failed: %s; the take stops writing here (after %d datagrams), streaming goes on",
+            writer.directory,
+            self._failure,
+            writer.written,
+        )
         writer._close_quietly()  # closed now, so everything written reads back whatever happens next
 
     def _flush_check(self, now: float) -> None:

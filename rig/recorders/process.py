@@ -125,8 +125,12 @@ class _Mocap:
         value = reply.float_value
         # Not reply.text: its surrogate escapes (a result code of -1 is b"\xff\xff\xff\xff") are not JSON.
         text = reply.data.split(b"\0", 1)[0].decode("utf-8", "replace")
-        return {"command": command, "result": reply.int_value, "text": text,
-                "value": value if value is not None and math.isfinite(value) else None}  # fmt: skip
+        return {
+            "command": command,
+            "result": reply.int_value,
+            "text": text,
+            "value": value if value is not None and math.isfinite(value) else None,
+        }
 
     def close(self) -> None:
         try:
@@ -186,10 +190,13 @@ class _Audio:
         closer.join(CLOSE_TIMEOUT_S)
         if closer.is_alive():
             url = self.recorder.capture.spec.url
-            log.error("audio recorder: the input stream %s did not stop within %.0f s (JACK server or device gone?); "
-                      "its files are closed, exiting without it", url, CLOSE_TIMEOUT_S)  # fmt: skip
+            log.error(
+                "audio recorder: the input stream %s did not stop within %.0f s (JACK server or device gone?); "
+                "its files are closed, exiting without it",
+                url,
+                CLOSE_TIMEOUT_S,
+            )
             _ABANDONED.append(self)
-
 
     def abandon(self) -> None:
         """Leave the stream to the process's exit, once the take's files are closed (the parent is gone).
@@ -239,9 +246,17 @@ def _outside_root(directory: Any, root: str | None) -> str | None:
     return None
 
 
-def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpoint: str,
-                 *, stop: threading.Event | None = None, parent_pid: int | None = None,
-                 take_directory: str | None = None, root: str | None = None) -> int:  # fmt: skip
+def run_recorder(
+    kind: str,
+    device_url: str,
+    control_endpoint: str,
+    status_endpoint: str,
+    *,
+    stop: threading.Event | None = None,
+    parent_pid: int | None = None,
+    take_directory: str | None = None,
+    root: str | None = None,
+) -> int:
     """The main of one recorder process; returns the exit code (0: clean shutdown).
 
     With ``parent_pid`` it also stops (cleanly, as on SIGTERM) once that process is gone,
@@ -286,8 +301,12 @@ def run_recorder(kind: str, device_url: str, control_endpoint: str, status_endpo
                 recorder.start_take(directory)
             except OSError as exc:  # unwritable, read-only, a file in the path, full: say so, stay idle
                 log.error("%s recorder: cannot start a take in %s: %s", kind, directory, exc)
-                return {"ok": False, "error": f"{kind} recorder cannot record into {directory}: {exc}",
-                        "directory": str(directory), "errno": exc.errno}  # fmt: skip
+                return {
+                    "ok": False,
+                    "error": f"{kind} recorder cannot record into {directory}: {exc}",
+                    "directory": str(directory),
+                    "errno": exc.errno,
+                }
             state["directory"] = str(directory)
         log.info("%s recorder: take started in %s", kind, directory)
         return {"directory": str(directory)}
@@ -372,9 +391,14 @@ def raise_priority(nice: int) -> int:
         os.setpriority(os.PRIO_PROCESS, 0, nice)
     except OSError as exc:
         limit = 20 - resource.getrlimit(resource.RLIMIT_NICE)[0] if hasattr(resource, "RLIMIT_NICE") else None
-        log.warning("cannot run at nice %d (%s; RLIMIT_NICE allows %s): running at nice %d. Allow it with a "
-                    "'nice' line for the recording user in /etc/security/limits.conf", nice, exc.strerror,
-                    limit, current)  # fmt: skip
+        log.warning(
+            "cannot run at nice %d (%s; RLIMIT_NICE allows %s): running at nice %d. Allow it with a "
+            "'nice' line for the recording user in /etc/security/limits.conf",
+            nice,
+            exc.strerror,
+            limit,
+            current,
+        )
         return current
     return os.getpriority(os.PRIO_PROCESS, 0)
 
@@ -420,16 +444,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", required=True, help="device URL (natnet://…, serial://…, sounddevice://…)")
     p.add_argument("--control", help="control endpoint to bind (tcp://127.0.0.1:P)")
     p.add_argument("--status", help="status endpoint to bind (tcp://127.0.0.1:Q)")
-    p.add_argument("--standby", action="store_true",
-                   help="load the modules, then wait for a JSON line on stdin with control, status and take_directory")
+    p.add_argument(
+        "--standby",
+        action="store_true",
+        help="load the modules, then wait for a JSON line on stdin with control, status and take_directory",
+    )
     p.add_argument("--log-level", default="INFO")
-    p.add_argument("--nice", type=int, help="the nice value to run at (default: by kind, %s)" %
-                   ", ".join(f"{k} {v}" for k, v in NICENESS.items()))  # fmt: skip
+    p.add_argument(
+        "--nice",
+        type=int,
+        help="the nice value to run at (default: by kind, %s)" % ", ".join(f"{k} {v}" for k, v in NICENESS.items()),
+    )
     p.add_argument("--root", metavar="DIR", help="the storage root: start_take outside it is refused")
-    p.add_argument("--take-directory", metavar="DIR",
-                   help="start recording into DIR as soon as the device is open (a restart into an open take)")
-    p.add_argument("--keep-running-orphaned", action="store_true",
-                   help="keep recording when the parent process (the coordinator) dies; by default stop cleanly")
+    p.add_argument(
+        "--take-directory",
+        metavar="DIR",
+        help="start recording into DIR as soon as the device is open (a restart into an open take)",
+    )
+    p.add_argument(
+        "--keep-running-orphaned",
+        action="store_true",
+        help="keep recording when the parent process (the coordinator) dies; by default stop cleanly",
+    )
     args = p.parse_args(argv)
     if not args.standby and (args.control is None or args.status is None):
         p.error("--control and --status are required (or --standby)")
@@ -455,8 +491,16 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     parent = None if args.keep_running_orphaned else os.getppid()
-    code = run_recorder(args.kind, args.device, args.control, args.status, stop=stop, parent_pid=parent,
-                        take_directory=args.take_directory, root=args.root)
+    code = run_recorder(
+        args.kind,
+        args.device,
+        args.control,
+        args.status,
+        stop=stop,
+        parent_pid=parent,
+        take_directory=args.take_directory,
+        root=args.root,
+    )
     if _ABANDONED:
         logging.shutdown()
         os._exit(code)

@@ -148,8 +148,14 @@ class PulseRecorder:
                 except OSError as exc:
                     self._fail(exc)
             self._close_quietly(writer, self._events_file)  # no-op unless something above failed
-            summary = {"directory": str(writer.path.parent), "written": self.written, "start_ns": self._take_start_ns,
-                       "stop_ns": stop_ns, "box_events": self._events_done, "error": self._failure}  # fmt: skip
+            summary = {
+                "directory": str(writer.path.parent),
+                "written": self.written,
+                "start_ns": self._take_start_ns,
+                "stop_ns": stop_ns,
+                "box_events": self._events_done,
+                "error": self._failure,
+            }
             self._writer = self._events_file = self._events_path = None
             self._take_start_ns = None
             self._failure = None
@@ -169,11 +175,19 @@ class PulseRecorder:
         last = self.last_pulse
         failure = self._failure
         state = "failed" if failure is not None else ("recording" if self._writer is not None else "idle")
-        return {"state": state, "error": failure, "pulses": self.pulses_seen, "written": self.written,
-                "recording": self._writer is not None, "last_index": None if last is None else last.index,
-                "bad_lines": stats.bad_lines, "disconnects": stats.disconnects, "connected": self.reader.connected,
-                "rate_hz": self.rate_hz(),
-                "last_pulse_age_s": None if last is None else (time.perf_counter_ns() - last.host_ns) / 1e9}  # fmt: skip
+        return {
+            "state": state,
+            "error": failure,
+            "pulses": self.pulses_seen,
+            "written": self.written,
+            "recording": self._writer is not None,
+            "last_index": None if last is None else last.index,
+            "bad_lines": stats.bad_lines,
+            "disconnects": stats.disconnects,
+            "connected": self.reader.connected,
+            "rate_hz": self.rate_hz(),
+            "last_pulse_age_s": None if last is None else (time.perf_counter_ns() - last.host_ns) / 1e9,
+        }
 
     def rate_hz(self) -> float | None:
         """The pulse rate over the last :data:`RATE_WINDOW` pulses, by the box's own clock (None: too few)."""
@@ -236,8 +250,12 @@ class PulseRecorder:
         if self._failure is not None:
             return
         self._failure = _describe(exc)
-        log.error("pulse take in %s: writing failed: %s; the take stops writing here (after %d pulses), "
-                  "counting goes on", self._writer.path.parent, self._failure, self.written)  # fmt: skip
+        log.error(
+            "pulse take in %s: writing failed: %s; the take stops writing here (after %d pulses), counting goes on",
+            self._writer.path.parent,
+            self._failure,
+            self.written,
+        )
         self._close_quietly(self._writer, self._events_file)
 
     @staticmethod

@@ -79,26 +79,32 @@ class AccessPolicy:
     def parse(cls, umask: str | int = DEFAULT_UMASK, group: str | None = None) -> AccessPolicy:
         """From ``rig.toml``'s text (``"077"``, ``"0o027"``, ``"0027"``) or an int; ValueError says why not."""
         if isinstance(umask, bool) or not isinstance(umask, str | int):
-            raise ValueError(f"umask must be three octal digits such as \"077\" or \"027\", got {umask!r}")
+            raise ValueError(f'umask must be three octal digits such as "077" or "027", got {umask!r}')
         if isinstance(umask, str):
             m = _OCTAL.match(umask.strip())
             if m is None:
-                raise ValueError(f"umask {umask!r} is not three octal digits such as \"077\" (owner only) or \"027\" (and the group)")
+                raise ValueError(
+                    f'umask {umask!r} is not three octal digits such as "077" (owner only) or "027" (and the group)'
+                )
             value = int(m.group(1), 8)
         else:
             value = umask
             if not 0 <= value <= 0o777:
                 raise ValueError(f"umask {oct(value)} is out of range (000 to 777)")
         if value & 0o007 != 0o007:
-            raise ValueError(f"umask {value:03o} lets other accounts read or write participants' data; "
-                             f"use \"077\" (owner only) or \"027\" (owner and group)")  # fmt: skip
+            raise ValueError(
+                f"umask {value:03o} lets other accounts read or write participants' data; "
+                f'use "077" (owner only) or "027" (owner and group)'
+            )
         if value & 0o600:
             raise ValueError(f"umask {value:03o} takes read or write access from the recording account itself")
         if group is not None:
             if not isinstance(group, str) or not group:
                 raise ValueError(f"group must be a group name, got {group!r}")
             if value & 0o040:
-                raise ValueError(f"group {group!r} is named, but umask {value:03o} does not let the group read; use \"027\"")
+                raise ValueError(
+                    f'group {group!r} is named, but umask {value:03o} does not let the group read; use "027"'
+                )
         return cls(value, group)
 
     @property

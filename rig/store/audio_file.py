@@ -99,8 +99,13 @@ class AudioFileWriter:
         fd = os.open(self.path, flags, 0o644)
         try:
             self._f = sf.SoundFile(
-                fd, mode="w", samplerate=self.sample_rate, channels=self.channels,
-                subtype=subtype, format=format, closefd=True,
+                fd,
+                mode="w",
+                samplerate=self.sample_rate,
+                channels=self.channels,
+                subtype=subtype,
+                format=format,
+                closefd=True,
             )
         except BaseException:
             os.close(fd)
@@ -117,7 +122,8 @@ class AudioFileWriter:
         if not self.header_auto:
             log.warning(
                 "%s: SFC_SET_UPDATE_HEADER_AUTO unavailable; header updated and fsync'ed every %.2f s instead",
-                self.path, self.flush_interval,
+                self.path,
+                self.flush_interval,
             )
         self._f.flush()
         self._last_flush = time.monotonic()

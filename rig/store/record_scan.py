@@ -63,9 +63,7 @@ def _gather_headers(buf: np.ndarray, cand: np.ndarray, chunk: int = 1 << 16) -> 
     return out
 
 
-def _chained_prefix(
-    mm: mmap.mmap, start: int, size: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+def _chained_prefix(mm: mmap.mmap, start: int, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """The longest run of records from ``start`` that chain exactly, found with numpy; and where it ends."""
     buf = np.frombuffer(mm, np.uint8)
     try:
@@ -131,8 +129,9 @@ class RecordScan:
     and ``created_utc_ns`` are as the reader reports them after a full iteration.
     """
 
-    def __init__(self, reader: RecordReader, offset: np.ndarray, length: np.ndarray, recv_ns: np.ndarray,
-                 wall_ns: np.ndarray) -> None:  # fmt: skip
+    def __init__(
+        self, reader: RecordReader, offset: np.ndarray, length: np.ndarray, recv_ns: np.ndarray, wall_ns: np.ndarray
+    ) -> None:
         self.path = reader.path
         self.kind = reader.kind
         self.created_utc_ns = reader.created_utc_ns
@@ -302,10 +301,20 @@ def scan_damage(path: str | os.PathLike[str]) -> DamageScan:
         return _damage_scan(path, reader.kind, reader.size, np.asarray(offsets, np.int64), spans, reader._mm)
 
 
-def _damage_scan(path: Path, kind: str, size: int, valid: np.ndarray, spans: list[tuple[int, int]], mm: mmap.mmap) -> DamageScan:
+def _damage_scan(
+    path: Path, kind: str, size: int, valid: np.ndarray, spans: list[tuple[int, int]], mm: mmap.mmap
+) -> DamageScan:
     regions = []
     for off, length in spans:
         chain = _chained_records(mm, off, off + length)
-        regions.append(DamagedRegion(off, length, int(np.searchsorted(valid, off)), None if chain is None else len(chain),
-                                     chain or (), off + length == size))  # fmt: skip
+        regions.append(
+            DamagedRegion(
+                off,
+                length,
+                int(np.searchsorted(valid, off)),
+                None if chain is None else len(chain),
+                chain or (),
+                off + length == size,
+            )
+        )
     return DamageScan(path, kind, size, int(len(valid)), tuple(regions))

@@ -94,9 +94,7 @@ FILE_HEADER_SIZE = _FILE_HEADER.size  # 40
 RECORD_HEADER_SIZE = RECORD_HEADER.size  # 28
 CRC_SPAN = RECORD_HEADER_SIZE - 4  # the CRC covers the header up to (not including) itself
 
-RECORD_DTYPE = np.dtype(
-    [("sync", "<u4"), ("length", "<u4"), ("recv_ns", "<i8"), ("wall_ns", "<i8"), ("crc", "<u4")]
-)
+RECORD_DTYPE = np.dtype([("sync", "<u4"), ("length", "<u4"), ("recv_ns", "<i8"), ("wall_ns", "<i8"), ("crc", "<u4")])
 assert RECORD_DTYPE.itemsize == RECORD_HEADER_SIZE
 SYNC_U32 = int.from_bytes(SYNC, "little")
 
@@ -390,7 +388,11 @@ class RecordReader:
                     self.truncated_at = off
                     log.info(
                         "%s: torn tail at byte %d (%d bytes: %s) after %d complete records",
-                        self.path, off, size - off, problem, self.complete_records,
+                        self.path,
+                        off,
+                        size - off,
+                        problem,
+                        self.complete_records,
                     )
                     return
                 if not self.resync:

@@ -95,8 +95,9 @@ def parse_toml(text: str, *, source: str = "<string>", error: type[TomlFileError
     return TomlDocument(text, data, source)
 
 
-def read_toml(path: str | os.PathLike[str], *, error: type[TomlFileError] = TomlFileError,
-              limit: int = TEXT_LIMIT) -> TomlDocument:
+def read_toml(
+    path: str | os.PathLike[str], *, error: type[TomlFileError] = TomlFileError, limit: int = TEXT_LIMIT
+) -> TomlDocument:
     """Read the regular file ``path`` (at most ``limit`` bytes of UTF-8, :func:`rig.store.textfile.read_text_file`)
     and parse it; an unreadable file raises ``error`` too, so callers have one exception to report."""
     source = os.fspath(path)

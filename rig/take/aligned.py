@@ -67,7 +67,9 @@ __all__ = ["AlignedTake", "PerformerMotion", "TakeNotReadyError", "open_aligned"
 log = logging.getLogger(__name__)
 
 READY_STATES = ("ready", "recovered")
-NO_SYNC_WARNING = "the take has no sync map (no audio was recorded): times are counted from its first mocap frame, not genlock"
+NO_SYNC_WARNING = (
+    "the take has no sync map (no audio was recorded): times are counted from its first mocap frame, not genlock"
+)
 
 
 class TakeNotReadyError(TakeError):
@@ -143,10 +145,14 @@ class AlignedTake:
             return self.performers[who]
         asset = (self.cast.get(who) or {}).get("asset")
         if asset is None:
-            raise KeyError(f"{self.path}: {who!r} is neither a participant in the cast ({', '.join(self.cast) or 'none'}) "
-                           f"nor a skeleton asset ({', '.join(self.performers) or 'none'})")  # fmt: skip
+            raise KeyError(
+                f"{self.path}: {who!r} is neither a participant in the cast ({', '.join(self.cast) or 'none'}) "
+                f"nor a skeleton asset ({', '.join(self.performers) or 'none'})"
+            )
         if asset not in self.performers:
-            raise KeyError(f"{self.path}: {who}'s skeleton asset {asset!r} is not in the take's motion (it has {', '.join(self.performers)})")
+            raise KeyError(
+                f"{self.path}: {who}'s skeleton asset {asset!r} is not in the take's motion (it has {', '.join(self.performers)})"
+            )
         return self.performers[asset]
 
     def channel(self, who: str) -> int:
@@ -163,7 +169,9 @@ class AlignedTake:
             raise FileNotFoundError(f"{self.path}: the take has no audio")
         column = who if isinstance(who, int) else self.channel(who)
         if not 0 <= column < segments[0].channels:
-            raise KeyError(f"{self.path}: audio column {column} is outside the recording's {segments[0].channels} channels")
+            raise KeyError(
+                f"{self.path}: audio column {column} is outside the recording's {segments[0].channels} channels"
+            )
         stop = segments[-1].stop_position if stop is None else stop
         return read_audio(self.path, start, stop, segments=segments)[:, column]
 
@@ -194,8 +202,10 @@ def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True)
         raise TakeNotReadyError(str(exc)) from None  # a take.json that is not the rig's: not usable, with the reason
     state = manifest.get("state")
     if state not in READY_STATES:
-        raise TakeNotReadyError(f"{path}: the take is {state!r}, not ready: "
-                                + ("`rig take recover` finalizes it" if state in ("recording", "stopped") else "it cannot be used"))  # fmt: skip
+        raise TakeNotReadyError(
+            f"{path}: the take is {state!r}, not ready: "
+            + ("`rig take recover` finalizes it" if state in ("recording", "stopped") else "it cannot be used")
+        )
     warnings: list[str] = []
     damaged: dict[str, list[dict]] = {}
     if verify_files:
@@ -205,8 +215,11 @@ def open_aligned(take_dir: str | os.PathLike[str], *, verify_files: bool = True)
         if report.damaged:  # whole records lost: the rest of the take is sound, so it is used, and says so
             damaged = report.damaged
             lines = report.damage_lines()
-            text = (f"{report.damaged_records} damaged record(s) in {', '.join(damaged)} (the take is used without them): "
-                    + "; ".join(lines[:3]) + (f"; and {len(lines) - 3} more" if len(lines) > 3 else ""))  # fmt: skip
+            text = (
+                f"{report.damaged_records} damaged record(s) in {', '.join(damaged)} (the take is used without them): "
+                + "; ".join(lines[:3])
+                + (f"; and {len(lines) - 3} more" if len(lines) > 3 else "")
+            )
             warnings.append(text)
             log.warning("%s: %s", path, text)
     motion_file = TakeLayout(path).motion
@@ -239,7 +252,10 @@ def _counted_sync(motion_file: Path, manifest: dict) -> SyncMap:
     first_recv: dict[tuple[int, int], int] = {}
     with np.load(motion_file) as npz:
         for asset in (str(a) for a in npz["performers"]) if "performers" in npz.files else ():
-            for key, recv in zip(zip(npz[f"{asset}/run"].tolist(), npz[f"{asset}/frame_number"].tolist()), npz[f"{asset}/recv_ns"].tolist()):
+            for key, recv in zip(
+                zip(npz[f"{asset}/run"].tolist(), npz[f"{asset}/frame_number"].tolist()),
+                npz[f"{asset}/recv_ns"].tolist(),
+            ):
                 first_recv.setdefault(key, recv)
     keys = sorted(first_recv)
     segment = np.array([run for run, _ in keys], np.int64)
@@ -252,17 +268,29 @@ def _counted_sync(motion_file: Path, manifest: dict) -> SyncMap:
         base = 0.0 if run == segment[0] else max(round((recv[sel[0]] - recv[0]) / 1e9 * fps) / fps, t_next)
         times[sel] = base + (frame_number[sel] - frame_number[sel[0]]) / fps
         t_next = times[sel].max() + 1.0 / fps
-    return SyncMap(frame_number=frame_number, mocap_segment=segment, genlock_time=times, audio_sample=np.full(len(keys), np.nan),
-                   audio_segment=np.full(len(keys), -1, np.int64), fps=fps, sample_rate=rate, method="host_clock",
-                   verdict="unlocked", warnings=[NO_SYNC_WARNING])  # fmt: skip
+    return SyncMap(
+        frame_number=frame_number,
+        mocap_segment=segment,
+        genlock_time=times,
+        audio_sample=np.full(len(keys), np.nan),
+        audio_segment=np.full(len(keys), -1, np.int64),
+        fps=fps,
+        sample_rate=rate,
+        method="host_clock",
+        verdict="unlocked",
+        warnings=[NO_SYNC_WARNING],
+    )
 
 
 def _cast_by_order(manifest: dict, assets: list[str], warnings: list[str]) -> dict[str, dict]:
     participants = list(manifest.get("participants") or [])
     cast = {p: {"asset": a, "channel": i + 1} for i, (p, a) in enumerate(zip(participants, assets))}
     if cast:
-        warnings.append("the take names no cast: participants paired with performers and audio columns in order ("
-                        + ", ".join(f"{p}={r['asset']}/ch{r['channel']}" for p, r in cast.items()) + ")")  # fmt: skip
+        warnings.append(
+            "the take names no cast: participants paired with performers and audio columns in order ("
+            + ", ".join(f"{p}={r['asset']}/ch{r['channel']}" for p, r in cast.items())
+            + ")"
+        )
     return cast
 
 
@@ -285,8 +313,16 @@ def _performer(npz, asset: str, participant: str | None, sync: SyncMap, sync_key
     index = {int(b): i for i, b in enumerate(bone_ids)}
     parents = np.array([index.get(int(p), -1) for p in parent_ids], np.int64)
     return PerformerMotion(
-        asset=asset, participant=participant, frame_number=fn, run=run, rows=rows, times=times,
-        positions=npz[f"{asset}/positions"].astype(np.float64), orientations=npz[f"{asset}/orientations"].astype(np.float64),
-        valid=npz[f"{asset}/valid"].astype(bool), bone_names=[str(b) for b in npz[f"{asset}/bone_names"]],
-        bone_ids=bone_ids, parents=parents,
-    )  # fmt: skip
+        asset=asset,
+        participant=participant,
+        frame_number=fn,
+        run=run,
+        rows=rows,
+        times=times,
+        positions=npz[f"{asset}/positions"].astype(np.float64),
+        orientations=npz[f"{asset}/orientations"].astype(np.float64),
+        valid=npz[f"{asset}/valid"].astype(bool),
+        bone_names=[str(b) for b in npz[f"{asset}/bone_names"]],
+        bone_ids=bone_ids,
+        parents=parents,
+    )

@@ -72,8 +72,10 @@ def scan_audio(take_dir: Path) -> tuple[list[AudioSegment], list[str]]:
             problems.append(f"{rel} is unreadable ({exc}): left out of the audio positions")
             continue
         if out and (info.samplerate != out[0].sample_rate or info.channels != out[0].channels):
-            problems.append(f"{rel} is {info.samplerate} Hz, {info.channels} ch, {out[0].relative_path} "
-                            f"{out[0].sample_rate} Hz, {out[0].channels} ch: left out of the audio positions")  # fmt: skip
+            problems.append(
+                f"{rel} is {info.samplerate} Hz, {info.channels} ch, {out[0].relative_path} "
+                f"{out[0].sample_rate} Hz, {out[0].channels} ch: left out of the audio positions"
+            )
             continue
         out.append(AudioSegment(path, position, int(info.frames), int(info.samplerate), int(info.channels), rel))
         position += int(info.frames)
@@ -92,8 +94,9 @@ def audio_segments(take_dir: str | os.PathLike[str]) -> list[AudioSegment]:
     return segments
 
 
-def read_audio(take_dir: str | os.PathLike[str], start: int, stop: int, *,
-               segments: list[AudioSegment] | None = None) -> np.ndarray:  # fmt: skip
+def read_audio(
+    take_dir: str | os.PathLike[str], start: int, stop: int, *, segments: list[AudioSegment] | None = None
+) -> np.ndarray:
     """Positions ``start`` (inclusive) to ``stop`` (exclusive) of the take's audio: (frames, channels) float32.
 
     Reads across segment files as needed. ``segments`` (from :func:`audio_segments`) saves
@@ -110,7 +113,9 @@ def read_audio(take_dir: str | os.PathLike[str], start: int, stop: int, *,
     start, stop = int(start), int(stop)
     total = segments[-1].stop_position
     if not 0 <= start <= stop <= total:
-        raise ValueError(f"audio positions {start}..{stop} are outside the take {take_dir}: it has positions 0..{total}")
+        raise ValueError(
+            f"audio positions {start}..{stop} are outside the take {take_dir}: it has positions 0..{total}"
+        )
     out = np.empty((stop - start, segments[0].channels), dtype=np.float32)
     for seg in segments:
         lo, hi = max(start, seg.first_position), min(stop, seg.stop_position)
@@ -158,7 +163,11 @@ def read_column(path: str | os.PathLike[str], column: int, chunk_frames: int):
 
     path = Path(path)
     info = sf.info(str(path))
-    offset = _data_offset(path) if info.subtype == "PCM_24" and info.endian in ("FILE", "LITTLE") and info.format in ("WAV", "RF64", "WAVEX") else None
+    offset = (
+        _data_offset(path)
+        if info.subtype == "PCM_24" and info.endian in ("FILE", "LITTLE") and info.format in ("WAV", "RF64", "WAVEX")
+        else None
+    )
     frame_bytes = 3 * info.channels
     if offset is not None and offset + info.frames * frame_bytes <= path.stat().st_size:
         import mmap

@@ -40,7 +40,11 @@ def record_entry(scan: DamageScan, before: Any = None) -> dict:
     out: dict[str, Any] = {"records": scan.valid_records}
     if not scan.regions:
         return out
-    old = before if isinstance(before, dict) and is_count(before.get("records")) and before.get("size") == scan.size else None
+    old = (
+        before
+        if isinstance(before, dict) and is_count(before.get("records")) and before.get("size") == scan.size
+        else None
+    )
     known = known_regions(old)
     counts = {r.offset: known.get((r.offset, r.length), r.records) for r in scan.regions}
     new = [r for r in scan.regions if (r.offset, r.length) not in known]
@@ -63,10 +67,16 @@ def _regions_as_damage(regions: list, counts: dict[int, int | None], since: dict
     lost_before: int | None = 0
     for r in regions:
         n = counts.get(r.offset, r.records)
-        out.append({"offset": r.offset, "bytes": r.length, "records": n,
-                    "first_record": None if lost_before is None else r.valid_before + lost_before,
-                    "record_offsets": list(r.record_offsets) if n is not None and n == r.records else [],
-                    "since": since[r.offset]})  # fmt: skip
+        out.append(
+            {
+                "offset": r.offset,
+                "bytes": r.length,
+                "records": n,
+                "first_record": None if lost_before is None else r.valid_before + lost_before,
+                "record_offsets": list(r.record_offsets) if n is not None and n == r.records else [],
+                "since": since[r.offset],
+            }
+        )
         lost_before = None if lost_before is None or n is None else lost_before + n
     return out
 

@@ -32,12 +32,16 @@ log = logging.getLogger(__name__)
 
 #: Faults that count something, and how an operator reads them.
 COUNTED_FAULTS = {
-    "frames_lost": "frames lost", "motive_restart": "Motive restarted", "malformed_packets": "malformed NatNet packets",
+    "frames_lost": "frames lost",
+    "motive_restart": "Motive restarted",
+    "malformed_packets": "malformed NatNet packets",
     "foreign_datagrams": "datagrams from other senders than Motive (dropped)",
     "out_of_sequence_frames": "frames out of Motive's sequence (ignored)",
-    "queue_overflows": "frames dropped by the client queue", "xrun": "audio overflows/xruns",
-    "disconnect": "pulse box disconnects", "bad_lines": "garbled pulse-box lines",
-}  # fmt: skip
+    "queue_overflows": "frames dropped by the client queue",
+    "xrun": "audio overflows/xruns",
+    "disconnect": "pulse box disconnects",
+    "bad_lines": "garbled pulse-box lines",
+}
 
 
 def utc_text(ns: int) -> str:
@@ -98,8 +102,14 @@ def device_fault_warnings(events: Iterable[Mapping[str, Any]]) -> list[str]:
             details.setdefault(key, str(e.get("detail") or key[1]))
     out = [f"during the take: {name}: {COUNTED_FAULTS[fault]}: {n}" for (name, fault), n in sorted(counts.items()) if n]
     # a recorder that did not answer the stop was ended: its files hold what it wrote until then
-    out += [f"the {e.get('name')} recorder did not stop the take when asked ({e.get('error')}): it was ended, its files "
-            "keep every complete record it wrote" for e in events if e.get("kind") == "recorder_stop_failed"]  # fmt: skip
-    out += [f"during the take: {name}: {details[(name, fault)]}" + (f" ({n} times)" if n > 1 else "")
-            for (name, fault), n in sorted(began.items())]  # fmt: skip
+    out += [
+        f"the {e.get('name')} recorder did not stop the take when asked ({e.get('error')}): it was ended, its files "
+        "keep every complete record it wrote"
+        for e in events
+        if e.get("kind") == "recorder_stop_failed"
+    ]
+    out += [
+        f"during the take: {name}: {details[(name, fault)]}" + (f" ({n} times)" if n > 1 else "")
+        for (name, fault), n in sorted(began.items())
+    ]
     return out

@@ -166,7 +166,9 @@ class Take:
     def stop(self) -> dict:
         """Mark the take stopped (stop times in UTC and host monotonic); returns the manifest."""
         utc_ns, host_ns = time.time_ns(), time.perf_counter_ns()
-        self.manifest.update(state="stopped", stopped_utc=utc_text(utc_ns), stopped_utc_ns=utc_ns, stopped_host_ns=host_ns)
+        self.manifest.update(
+            state="stopped", stopped_utc=utc_text(utc_ns), stopped_utc_ns=utc_ns, stopped_host_ns=host_ns
+        )
         write_json_atomic(self.path / MANIFEST, self.manifest)
         self.event("stop")
         return self.manifest
@@ -185,9 +187,18 @@ class Take:
         return f"Take({str(self.path)!r}, state={self.manifest.get('state')!r})"
 
 
-def create_take(root: str | os.PathLike[str], session: str, take: str, *, participants=(), protocol_step: str | None = None,
-                devices: dict[str, str] | None = None, rates: dict | None = None, audio: dict | None = None,
-                cast: dict[str, dict] | None = None) -> Take:
+def create_take(
+    root: str | os.PathLike[str],
+    session: str,
+    take: str,
+    *,
+    participants=(),
+    protocol_step: str | None = None,
+    devices: dict[str, str] | None = None,
+    rates: dict | None = None,
+    audio: dict | None = None,
+    cast: dict[str, dict] | None = None,
+) -> Take:
     """Create ``<root>/<session>/<take>/`` exclusively, write its manifest (state "recording"), open its journal.
 
     Names (session, take, every participant) must match ``[A-Za-z0-9_-]{1,64}``
@@ -206,13 +217,24 @@ def create_take(root: str | os.PathLike[str], session: str, take: str, *, partic
     path = create_take_dir(root, session, take)  # validates session and take first
     utc_ns, host_ns = time.time_ns(), time.perf_counter_ns()
     manifest = {
-        "format": FORMAT, "session": session, "take": take, "participants": participants,
-        "protocol_step": protocol_step, "devices": dict(devices or {}), "rates": dict(rates or {}),
-        "audio": dict(audio or {}), "state": "recording",
-        "started_utc": utc_text(utc_ns), "started_utc_ns": utc_ns, "started_host_ns": host_ns,
-        "stopped_utc": None, "stopped_utc_ns": None, "stopped_host_ns": None,
-        "software": {"name": "talking-hands-rig", "version": rig.__version__}, "cast": cast,
-    }  # fmt: skip
+        "format": FORMAT,
+        "session": session,
+        "take": take,
+        "participants": participants,
+        "protocol_step": protocol_step,
+        "devices": dict(devices or {}),
+        "rates": dict(rates or {}),
+        "audio": dict(audio or {}),
+        "state": "recording",
+        "started_utc": utc_text(utc_ns),
+        "started_utc_ns": utc_ns,
+        "started_host_ns": host_ns,
+        "stopped_utc": None,
+        "stopped_utc_ns": None,
+        "stopped_host_ns": None,
+        "software": {"name": "talking-hands-rig", "version": rig.__version__},
+        "cast": cast,
+    }
     manifest["audio"].setdefault("sync_column", Manifest(manifest).sync_column)
     manifest["audio"].setdefault("ltc_column", Manifest(manifest).ltc_column)
     if manifest["audio"]["ltc_column"] is not None:
@@ -279,9 +301,15 @@ class VerifyReport:
         for rel, regions in self.damaged.items():
             for r in regions:
                 n = r["records"]
-                what = (f"record {r['first_record']}" if n == 1 and r["first_record"] is not None else
-                        f"records {r['first_record']}-{r['first_record'] + n - 1}" if n and r["first_record"] is not None else
-                        f"{n} records" if n else "at least 1 record")  # fmt: skip
+                what = (
+                    f"record {r['first_record']}"
+                    if n == 1 and r["first_record"] is not None
+                    else f"records {r['first_record']}-{r['first_record'] + n - 1}"
+                    if n and r["first_record"] is not None
+                    else f"{n} records"
+                    if n
+                    else "at least 1 record"
+                )
                 out.append(f"{rel}: {what} at byte {r['offset']} ({r['bytes']} bytes) damaged {r['since']}")
         return out
 
@@ -295,8 +323,11 @@ class VerifyReport:
         return f"failed: {len(self.problems)} problem(s)"
 
     def __str__(self) -> str:
-        return "\n".join([self.summary()] + [f"  damaged: {line}" for line in self.damage_lines()]
-                         + [f"  problem: {p}" for p in self.problems])  # fmt: skip
+        return "\n".join(
+            [self.summary()]
+            + [f"  damaged: {line}" for line in self.damage_lines()]
+            + [f"  problem: {p}" for p in self.problems]
+        )
 
 
 _SHA256_HEX = frozenset("0123456789abcdef")
@@ -320,8 +351,14 @@ def _entry_problem(take_dir: Path, rel: Any, entry: Any) -> str | None:
     if "records" in entry and not is_count(entry["records"]):
         return f"{where}: records {entry['records']!r} is not a count"
     regions = entry.get("bad_regions", [])
-    if not isinstance(regions, list) or not all(isinstance(r, list) and len(r) in (2, 3) and is_count(r[0]) and is_count(r[1])
-                                                and (len(r) == 2 or r[2] is None or is_count(r[2])) for r in regions):  # fmt: skip
+    if not isinstance(regions, list) or not all(
+        isinstance(r, list)
+        and len(r) in (2, 3)
+        and is_count(r[0])
+        and is_count(r[1])
+        and (len(r) == 2 or r[2] is None or is_count(r[2]))
+        for r in regions
+    ):
         return f"{where}: bad_regions {regions!r} is not a list of [offset, length, records or null]"
     try:  # a symlink (or a crafted path) that leads out of the take
         (take_dir / rel).resolve().relative_to(take_dir.resolve())
@@ -435,9 +472,11 @@ def recover(take_dir: str | os.PathLike[str], *, force: bool = False) -> dict:
     mismatches: list[str] = []
     if manifest["state"] not in UNFINISHED:
         if not force:
-            raise TakeError(f"{take_dir}: the take finished ({manifest['state']}): recover is for takes that did not finish; "
-                            "`rig take verify` checks this one (recover --force re-finalizes it and reports every file that "
-                            "changed since)")  # fmt: skip
+            raise TakeError(
+                f"{take_dir}: the take finished ({manifest['state']}): recover is for takes that did not finish; "
+                "`rig take verify` checks this one (recover --force re-finalizes it and reports every file that "
+                "changed since)"
+            )
         report = verify(take_dir)
         mismatches = report.problems + [f"damaged: {line}" for line in report.damage_lines()]
     records: dict[str, dict] = {}
@@ -452,11 +491,18 @@ def recover(take_dir: str | os.PathLike[str], *, force: bool = False) -> dict:
                 # Finalize saw this file whole at this size: a bad region at its end is damage to complete records
                 # (kept, like any other bad record), not a torn tail to cut.
                 scanned = scan_damage(path)
-                records[rel] = {"records_kept": scanned.valid_records, "bytes_dropped": 0, "original_size": scanned.size}
+                records[rel] = {
+                    "records_kept": scanned.valid_records,
+                    "bytes_dropped": 0,
+                    "original_size": scanned.size,
+                }
                 continue
             report = recover_records(path)
-            records[rel] = {"records_kept": report.complete_records, "bytes_dropped": report.bytes_dropped,
-                            "original_size": report.original_size}  # fmt: skip
+            records[rel] = {
+                "records_kept": report.complete_records,
+                "bytes_dropped": report.bytes_dropped,
+                "original_size": report.original_size,
+            }
         except (RecordFileError, OSError) as exc:
             records[rel] = {"error": str(exc)}
             problems.append(f"{rel}: {exc}")
@@ -472,13 +518,25 @@ def recover(take_dir: str | os.PathLike[str], *, force: bool = False) -> dict:
             with sf.SoundFile(rf64) as f:
                 f.seek(max(0, f.frames - 1))
                 f.read(1)
-                audio_files[rel] = {"frames": f.frames, "samplerate": f.samplerate, "channels": f.channels, "readable": True}
+                audio_files[rel] = {
+                    "frames": f.frames,
+                    "samplerate": f.samplerate,
+                    "channels": f.channels,
+                    "readable": True,
+                }
         except Exception as exc:
             audio_files[rel] = {"readable": False, "error": str(exc)}
             problems.append(f"{rel}: {exc}")
     audio = audio_files.get(f"{AUDIO_DIR}/{AUDIO_FILE}")  # segment 0 (the first recorder process)
-    manifest["recovery"] = {"at_utc": utc_text(time.time_ns()), "previous_state": manifest["state"], "records": records,
-                            "audio": audio, "audio_files": audio_files, "problems": problems, "mismatches": mismatches}  # fmt: skip
+    manifest["recovery"] = {
+        "at_utc": utc_text(time.time_ns()),
+        "previous_state": manifest["state"],
+        "records": records,
+        "audio": audio,
+        "audio_files": audio_files,
+        "problems": problems,
+        "mismatches": mismatches,
+    }
     if mismatches:  # kept in the take's own warnings too: finalize re-hashes, this is what the old hashes said
         manifest["recovery_warnings"] = [f"re-finalized after it had finished; then: {m}" for m in mismatches]
     manifest["state"] = "recovered"
@@ -510,18 +568,31 @@ def info(take_dir: str | os.PathLike[str]) -> dict:
     sync = m.get("sync") or {}
     files = m.get("files") if isinstance(m.get("files"), dict) else {}
     return {
-        "path": str(take_dir), "session": m.get("session"), "take": m.get("take"), "state": m["state"],
-        "participants": m.get("participants", []), "protocol_step": m.get("protocol_step"),
-        "started_utc": m.get("started_utc"), "stopped_utc": m.get("stopped_utc"), "duration_s": duration,
-        "frames": mocap.get("frames"), "fps": mocap.get("fps"), "audio_seconds": audio.get("seconds"),
-        "sync_method": sync.get("method"), "verdict": sync.get("verdict"), "bound_s": sync.get("bound_s"),
-        "mapped_frames": sync.get("mapped_frames"), "audio_gaps": sync.get("audio_gaps"), "samples_lost": sync.get("samples_lost"),
-        "files": len(files), "bytes": sum(f["size"] for f in files.values() if isinstance(f, dict) and is_count(f.get("size"))),
+        "path": str(take_dir),
+        "session": m.get("session"),
+        "take": m.get("take"),
+        "state": m["state"],
+        "participants": m.get("participants", []),
+        "protocol_step": m.get("protocol_step"),
+        "started_utc": m.get("started_utc"),
+        "stopped_utc": m.get("stopped_utc"),
+        "duration_s": duration,
+        "frames": mocap.get("frames"),
+        "fps": mocap.get("fps"),
+        "audio_seconds": audio.get("seconds"),
+        "sync_method": sync.get("method"),
+        "verdict": sync.get("verdict"),
+        "bound_s": sync.get("bound_s"),
+        "mapped_frames": sync.get("mapped_frames"),
+        "audio_gaps": sync.get("audio_gaps"),
+        "samples_lost": sync.get("samples_lost"),
+        "files": len(files),
+        "bytes": sum(f["size"] for f in files.values() if isinstance(f, dict) and is_count(f.get("size"))),
         "damaged_records": _damaged_records(take_dir, files),
         "warnings": list(m.get("warnings") or []) + [f"sync: {w}" for w in sync.get("warnings") or []],
         "recovered": m.get("recovery") is not None,
         "recorder_restarts": {role: len(dirs) - 1 for role, dirs in (m.get("segments") or {}).items() if dirs},
-    }  # fmt: skip
+    }
 
 
 def _damaged_records(take_dir: Path, files: dict) -> dict[str, int]:
@@ -539,11 +610,14 @@ def _damaged_records(take_dir: Path, files: dict) -> dict[str, int]:
         except (RecordFileError, OSError):
             continue  # unreadable: verify says so
         expected = entry.get("records")
-        mid = [r for r in scan.regions if not r.at_end]  # a region at the end without a count to hold it to: a torn tail
+        mid = [
+            r for r in scan.regions if not r.at_end
+        ]  # a region at the end without a count to hold it to: a torn tail
         if is_count(expected):  # lost since finalize, and what finalize already read around (but a torn tail)
             known = known_regions(entry)
-            n = max(0, expected - scan.valid_records) + sum(known[k] or r.records or 1 for r in scan.regions
-                                                            if known.get(k := (r.offset, r.length), 0) != 0)  # fmt: skip
+            n = max(0, expected - scan.valid_records) + sum(
+                known[k] or r.records or 1 for r in scan.regions if known.get(k := (r.offset, r.length), 0) != 0
+            )
         else:
             n = sum(r.records or 1 for r in mid)
         if n:

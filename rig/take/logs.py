@@ -77,7 +77,9 @@ def snap_fps(fps: float) -> float:
     return best if abs(best - fps) <= 5e-4 * best else round(fps, 3)
 
 
-def read_mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str], scan: MocapScan | None = None) -> tuple[MocapLog, dict]:
+def read_mocap_log(
+    segment_paths: list[Path], manifest: dict, warnings: list[str], scan: MocapScan | None = None
+) -> tuple[MocapLog, dict]:
     """One MocapLog over the mocap segments in order (recv_ns is host monotonic: one clock for all processes).
 
     ``scan`` (:func:`rig.take.motion.scan_mocap` of the same segments) saves reading the
@@ -99,7 +101,9 @@ def read_mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str
             if entry["open_error"] is not None:
                 if len(segment_paths) == 1:
                     raise entry["open_error"]
-                warnings.append(f"mocap log: {segment_label(segment)}/{PACKETS} is unreadable, its frames are left out: {entry['open_error']}")
+                warnings.append(
+                    f"mocap log: {segment_label(segment)}/{PACKETS} is unreadable, its frames are left out: {entry['open_error']}"
+                )
                 continue
             datagrams += entry["datagrams"]
             undecodable += entry["undecodable"]
@@ -116,7 +120,9 @@ def read_mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str
         except RecordFileError as exc:
             if len(segment_paths) == 1:
                 raise
-            warnings.append(f"mocap log: {segment_label(segment)}/{PACKETS} is unreadable, its frames are left out: {exc}")
+            warnings.append(
+                f"mocap log: {segment_label(segment)}/{PACKETS} is unreadable, its frames are left out: {exc}"
+            )
             continue
         s_numbers, s_recv, s_mid, s_transmit, s_stamps, s_tc, s_sub = [], [], [], [], [], [], []
         with reader:
@@ -149,15 +155,26 @@ def read_mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str
         stamps.append(np.asarray(s_stamps, np.float64))
         tcs.append(np.asarray(s_tc, np.int64))
         subs.append(np.asarray(s_sub, np.int64))
-    join = (lambda parts, dtype: np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype))
-    numbers, recv, mid, transmit, stamps = (join(numbers, np.int64), join(recv, np.int64), join(mid, np.int64),
-                                            join(transmit, np.int64), join(stamps, np.float64))  # fmt: skip
+    join = lambda parts, dtype: np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype)
+    numbers, recv, mid, transmit, stamps = (
+        join(numbers, np.int64),
+        join(recv, np.int64),
+        join(mid, np.int64),
+        join(transmit, np.int64),
+        join(stamps, np.float64),
+    )
     timecode, subframe = join(tcs, np.int64), join(subs, np.int64)
     # Frames out of sequence (a forged frame number nothing continued) are left out, as finalize_motion does.
     in_seq = frame_runs(numbers, recv)[1]
     out_of_sequence = int(in_seq.size - np.count_nonzero(in_seq))
     if out_of_sequence:
-        numbers, recv, mid, transmit, stamps = numbers[in_seq], recv[in_seq], mid[in_seq], transmit[in_seq], stamps[in_seq]
+        numbers, recv, mid, transmit, stamps = (
+            numbers[in_seq],
+            recv[in_seq],
+            mid[in_seq],
+            transmit[in_seq],
+            stamps[in_seq],
+        )
         timecode, subframe = timecode[in_seq], subframe[in_seq]
     fn = np.asarray(numbers, np.int64)
     fps, source = Manifest(manifest).rates.fps, "manifest"
@@ -175,11 +192,25 @@ def read_mocap_log(segment_paths: list[Path], manifest: dict, warnings: list[str
             fps, source = snap_fps(float(1e9 / np.median(dr[ok] / dn[ok]))), "receive times"
     has_ticks = clock and bool(np.any(mid))
     tc_rate = _timecode_rate(manifest, float(fps), subframe) if np.any(timecode) else None
-    m = MocapLog(fn, np.asarray(recv, np.int64), float(fps),
-                 np.asarray(mid, np.int64) if has_ticks else None, np.asarray(transmit, np.int64) if has_ticks else None,
-                 int(clock) if has_ticks else None, timecode if tc_rate else None, subframe if tc_rate else None, tc_rate)  # fmt: skip
-    return m, {"datagrams": datagrams, "frames": len(fn), "undecodable_frames": undecodable, "out_of_sequence_frames": out_of_sequence,
-                "fps": float(fps), "fps_source": source}  # fmt: skip
+    m = MocapLog(
+        fn,
+        np.asarray(recv, np.int64),
+        float(fps),
+        np.asarray(mid, np.int64) if has_ticks else None,
+        np.asarray(transmit, np.int64) if has_ticks else None,
+        int(clock) if has_ticks else None,
+        timecode if tc_rate else None,
+        subframe if tc_rate else None,
+        tc_rate,
+    )
+    return m, {
+        "datagrams": datagrams,
+        "frames": len(fn),
+        "undecodable_frames": undecodable,
+        "out_of_sequence_frames": out_of_sequence,
+        "fps": float(fps),
+        "fps_source": source,
+    }
 
 
 def _timecode_rate(manifest: dict, fps: float, subframe: np.ndarray) -> Fraction | None:
@@ -226,7 +257,9 @@ def all_sync_edges(files: list[AudioSegment], column: int) -> np.ndarray:
 
 
 def _edges_key(files: list[AudioSegment], column: int) -> tuple:
-    return tuple((str(f.path), f.first_position, f.frames, f.sample_rate, f.channels, stat_key(f.path)) for f in files), column
+    return tuple(
+        (str(f.path), f.first_position, f.frames, f.sample_rate, f.channels, stat_key(f.path)) for f in files
+    ), column
 
 
 def prefetch_sync_edges(pool: ThreadPoolExecutor, take_dir: Path, manifest: dict):
@@ -282,7 +315,9 @@ def prefetch_ltc(pool: ThreadPoolExecutor, take_dir: Path, manifest: dict):
     return (_edges_key(files, column), rate), pool.submit(_all_ltc_frames, files, column, rate)
 
 
-def read_audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_job=None, ltc_job=None) -> tuple[AudioLog, dict]:
+def read_audio_log(
+    take_dir: Path, manifest: dict, warnings: list[str], edges_job=None, ltc_job=None
+) -> tuple[AudioLog, dict]:
     """One AudioLog over the audio segments: positions in the concatenation of their files (module docstring).
 
     ``edges_job`` (:func:`_prefetch_sync_edges`) has the sync edges computed already, if it
@@ -341,7 +376,9 @@ def read_audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_jo
                 origin = int(blocks["first_sample"][-1]) + int(blocks["frames"][-1]) - file.frames
                 note += "; the first block's record is among them: positions counted back from the last block"
             elif lost_head:
-                note += "; the first block's record is among them and the file's end cannot place it: positions may be off"
+                note += (
+                    "; the first block's record is among them and the file's end cannot place it: positions may be off"
+                )
             warnings.append(f"audio: {note}")
         first = blocks["first_sample"].astype(np.int64) - origin
         if file is not None:
@@ -353,7 +390,9 @@ def read_audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_jo
         parts_first.append(first)
         parts_frames.append(blocks["frames"].astype(np.int64))
         parts_host.append(blocks["recv_ns"].astype(np.int64))
-        parts_delay.append(_callback_delay_ns(blocks, int(file.sample_rate if file is not None else sample_rate_hint(manifest))))
+        parts_delay.append(
+            _callback_delay_ns(blocks, int(file.sample_rate if file is not None else sample_rate_hint(manifest)))
+        )
         parts_overflow.append(overflow)
     if not parts_first:
         raise ValueError("the audio block log is empty")
@@ -389,11 +428,21 @@ def read_audio_log(take_dir: Path, manifest: dict, warnings: list[str], edges_jo
             elif ltc.jumps:
                 warnings.append(f"LTC: {ltc.jumps} of {len(ltc)} frames do not follow their predecessor")
     summary["ltc_frames"] = None if ltc is None else int(len(ltc))
-    summary["files"] = [{"path": f.relative_path, "first_position": f.first_position, "frames": f.frames} for f in files]
+    summary["files"] = [
+        {"path": f.relative_path, "first_position": f.first_position, "frames": f.frames} for f in files
+    ]
     if not sample_rate:
         raise ValueError(f"the audio sample rate is unknown (no {AUDIO_FILE}, no rates.sample_rate)")
-    a = AudioLog(int(sample_rate), np.concatenate(parts_first), np.concatenate(parts_frames), np.concatenate(parts_host),
-                 np.concatenate(parts_overflow), edges, ltc=ltc, block_delay_ns=np.concatenate(parts_delay))  # fmt: skip
+    a = AudioLog(
+        int(sample_rate),
+        np.concatenate(parts_first),
+        np.concatenate(parts_frames),
+        np.concatenate(parts_host),
+        np.concatenate(parts_overflow),
+        edges,
+        ltc=ltc,
+        block_delay_ns=np.concatenate(parts_delay),
+    )
     return a, summary
 
 
@@ -417,7 +466,9 @@ def _callback_delay_ns(blocks: np.ndarray, sample_rate: int) -> np.ndarray:
     delay after its last. Host APIs that leave the times at 0, or report them on clocks
     that do not agree, give nothing usable: those blocks keep their callback time.
     """
-    delay = (blocks["current_time"].astype(np.float64) - blocks["adc_time"].astype(np.float64)) - blocks["frames"] / sample_rate
+    delay = (blocks["current_time"].astype(np.float64) - blocks["adc_time"].astype(np.float64)) - blocks[
+        "frames"
+    ] / sample_rate
     usable = np.isfinite(delay) & (blocks["adc_time"] != 0) & (delay > -1e-3) & (delay < 1.0)
     if usable.mean() < 0.9:  # not a clock this host API keeps: the callback times alone
         return np.zeros(len(blocks))
@@ -439,7 +490,9 @@ def read_pulse_log(segment_paths: list[Path], warnings: list[str]) -> PulseLog |
     events = np.concatenate(events) if events else np.zeros(0)
     if len(events) == 0:
         return None
-    return PulseLog(events["index"].astype(np.int64), events["box_us"].astype(np.int64), events["host_ns"].astype(np.int64))
+    return PulseLog(
+        events["index"].astype(np.int64), events["box_us"].astype(np.int64), events["host_ns"].astype(np.int64)
+    )
 
 
 def sync_inputs_of(manifest: dict, mocap_log: MocapLog, audio_log: AudioLog, pulses: PulseLog | None) -> SyncInputs:

@@ -139,12 +139,37 @@ MAX_DEVICE_URL = 8192
 #: A path in the manifest (a segment directory, an audio file, a listed file), at most (characters).
 MAX_PATH = 4096
 #: The top-level keys of a manifest (module docstring); any other is refused.
-MANIFEST_KEYS = frozenset({
-    "format", "session", "take", "participants", "protocol_step", "devices", "rates", "audio", "state",
-    "started_utc", "started_utc_ns", "started_host_ns", "stopped_utc", "stopped_utc_ns", "stopped_host_ns",
-    "software", "cast", "finalized_utc", "files", "motion", "mocap", "audio_summary", "sync", "segments",
-    "warnings", "recovery", "recovery_warnings",
-})  # fmt: skip
+MANIFEST_KEYS = frozenset(
+    {
+        "format",
+        "session",
+        "take",
+        "participants",
+        "protocol_step",
+        "devices",
+        "rates",
+        "audio",
+        "state",
+        "started_utc",
+        "started_utc_ns",
+        "started_host_ns",
+        "stopped_utc",
+        "stopped_utc_ns",
+        "stopped_host_ns",
+        "software",
+        "cast",
+        "finalized_utc",
+        "files",
+        "motion",
+        "mocap",
+        "audio_summary",
+        "sync",
+        "segments",
+        "warnings",
+        "recovery",
+        "recovery_warnings",
+    }
+)
 _RATES = ("fps", "sample_rate", "pulse_divider", "audio_delay_ms", "box_delay_ms")
 _AUDIO_KEYS = ("sync_column", "ltc_column", "ltc_rate")
 
@@ -164,7 +189,11 @@ def is_count(value: Any) -> bool:
 
 def _short(value: Any) -> str:
     text = repr(value)
-    return text if len(text) <= 80 else f"{text[:60]}... ({type(value).__name__} of {len(value) if hasattr(value, '__len__') else '?'})"
+    return (
+        text
+        if len(text) <= 80
+        else f"{text[:60]}... ({type(value).__name__} of {len(value) if hasattr(value, '__len__') else '?'})"
+    )
 
 
 def path_problem(rel: Any) -> str | None:
@@ -220,7 +249,9 @@ def _check_devices(devices: Any) -> None:
         except InvalidNameError as exc:
             raise ValueError(f"devices: {exc}") from None
         if not isinstance(url, str) or len(url) > MAX_DEVICE_URL or "\0" in url:
-            raise ValueError(f"devices.{role}: {_short(url)} is not a device URL (text of at most {MAX_DEVICE_URL} characters)")
+            raise ValueError(
+                f"devices.{role}: {_short(url)} is not a device URL (text of at most {MAX_DEVICE_URL} characters)"
+            )
 
 
 def _check_rates(rates: Any) -> None:
@@ -228,9 +259,13 @@ def _check_rates(rates: Any) -> None:
     for key in rates:
         if key not in _RATES:
             raise ValueError(f"rates: unknown key {_short(key)} (the rates are {', '.join(_RATES)})")
-    checks = {"fps": (1.0, MAX_FPS, "frames per second", False), "sample_rate": (MIN_SAMPLE_RATE, MAX_SAMPLE_RATE, "a sample rate in Hz", True),
-              "pulse_divider": (1, MAX_PULSE_DIVIDER, "frames per pulse", True),
-              "audio_delay_ms": (0.0, 100.0, "an audio delay in ms", False), "box_delay_ms": (-100.0, 100.0, "a box delay in ms", False)}  # fmt: skip
+    checks = {
+        "fps": (1.0, MAX_FPS, "frames per second", False),
+        "sample_rate": (MIN_SAMPLE_RATE, MAX_SAMPLE_RATE, "a sample rate in Hz", True),
+        "pulse_divider": (1, MAX_PULSE_DIVIDER, "frames per pulse", True),
+        "audio_delay_ms": (0.0, 100.0, "an audio delay in ms", False),
+        "box_delay_ms": (-100.0, 100.0, "a box delay in ms", False),
+    }
     for key, (low, high, what, integer) in checks.items():
         if rates.get(key) is not None:
             _check_range(f"rates.{key}", rates[key], low, high, what, integer=integer)
@@ -253,7 +288,9 @@ def _check_audio(audio: Any, channels: int | None = None, warnings: Any = ()) ->
         _check_range(f"audio.{key}", column, 0, MAX_AUDIO_CHANNEL - 1, "a 0-based audio column", integer=True)
         said = f"{name} {column} is not among the {channels} channels of {AUDIO_FILE}"
         if channels is not None and column >= channels and not (isinstance(warnings, list) and said in warnings):
-            raise ValueError(f"audio.{key}: {column} is not a column of the take's audio (0 to {channels - 1}: {channels} channels)")
+            raise ValueError(
+                f"audio.{key}: {column} is not a column of the take's audio (0 to {channels - 1}: {channels} channels)"
+            )
     rate = audio.get("ltc_rate")
     if rate is not None and rate not in LTC_RATES:
         raise ValueError(f"audio.ltc_rate: {_short(rate)} is not an LTC rate ({', '.join(LTC_RATES)})")
@@ -269,7 +306,9 @@ def _check_audio_summary(summary: Any) -> int | None:
         _check_range("audio_summary.channels", channels, 1, MAX_AUDIO_CHANNEL, "a channel count", integer=True)
     rate = summary.get("sample_rate")
     if rate is not None:
-        _check_range("audio_summary.sample_rate", rate, MIN_SAMPLE_RATE, MAX_SAMPLE_RATE, "a sample rate in Hz", integer=True)
+        _check_range(
+            "audio_summary.sample_rate", rate, MIN_SAMPLE_RATE, MAX_SAMPLE_RATE, "a sample rate in Hz", integer=True
+        )
     files = summary.get("files", [])
     if not isinstance(files, list):
         raise ValueError(f"audio_summary.files: a JSON {type(files).__name__}, not a list")
@@ -313,8 +352,11 @@ def check_manifest(manifest: dict) -> None:
     """
     unknown = sorted(k for k in manifest if k not in MANIFEST_KEYS)
     if unknown:
-        raise ValueError(f"unknown key {_short(unknown[0])}" + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else "")
-                         + " (not a key a take manifest has)")  # fmt: skip
+        raise ValueError(
+            f"unknown key {_short(unknown[0])}"
+            + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else "")
+            + " (not a key a take manifest has)"
+        )
     participants = manifest.get("participants") or []
     if not isinstance(participants, list) or len(participants) > MAX_PARTICIPANTS:
         raise ValueError(f"participants: a list of at most {MAX_PARTICIPANTS} participant names")
@@ -364,7 +406,9 @@ def validate_cast(cast: dict, participants: list[str]) -> dict[str, dict]:
     out = {}
     for who, role in cast.items():
         if who not in participants:
-            raise ValueError(f"cast: {_short(who)} is not one of the take's participants ({', '.join(map(str, participants)) or 'none'})")
+            raise ValueError(
+                f"cast: {_short(who)} is not one of the take's participants ({', '.join(map(str, participants)) or 'none'})"
+            )
         if not isinstance(role, dict):
             raise ValueError(f"cast.{who}: a JSON {type(role).__name__}, not an object {{asset, channel}}")
         asset, channel = role.get("asset"), role.get("channel")
@@ -417,9 +461,13 @@ class Rates:
             value = rates.get(key)
             return None if value is None else cast(value)
 
-        return cls(fps=number("fps", float), sample_rate=number("sample_rate", int),
-                   pulse_divider=int(rates.get("pulse_divider") or 1),
-                   audio_delay_ms=number("audio_delay_ms", float), box_delay_ms=number("box_delay_ms", float))
+        return cls(
+            fps=number("fps", float),
+            sample_rate=number("sample_rate", int),
+            pulse_divider=int(rates.get("pulse_divider") or 1),
+            audio_delay_ms=number("audio_delay_ms", float),
+            box_delay_ms=number("box_delay_ms", float),
+        )
 
 
 class Manifest(dict):

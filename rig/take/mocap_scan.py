@@ -69,7 +69,9 @@ class ScannedSegment:
         self.scan = None
         self.open_error: RecordFileError | None = None
         self.missing = not (segment / PACKETS).exists()
-        self.packets_stat = stat_key(segment / PACKETS)  # finalize reuses this scan's damage count only for the file as it was
+        self.packets_stat = stat_key(
+            segment / PACKETS
+        )  # finalize reuses this scan's damage count only for the file as it was
         if self.missing:
             log.warning("%s is missing", segment / PACKETS)
         else:
@@ -91,7 +93,9 @@ class ScannedSegment:
         # versions: 0 the base version, k >= 1 changes[k - 1] (the last change at or before the record)
         self.versions = [self.base_version] + [v for _, v in self.changes]
         firsts = np.array([i for i, _ in self.changes], np.int64)
-        self.version_index = np.searchsorted(firsts, np.arange(n), side="right") if self.changes else np.zeros(n, np.int64)
+        self.version_index = (
+            np.searchsorted(firsts, np.arange(n), side="right") if self.changes else np.zeros(n, np.int64)
+        )
         if n:
             s = np.where(self.size >= 4, self.start, 0)
             mid = buf[s].astype(np.int64) | (buf[s + 1].astype(np.int64) << 8)
@@ -195,14 +199,22 @@ class MocapScan:
                         column[sel] = suf[name].astype(np.int64)
             entry["undecodable"] = int(rows.size - np.count_nonzero(good))
             keep = rows[good]
-            entry.update(frame_number=fn[good], recv_ns=seg.recv_ns[keep], mid_exposure_ticks=mid[good],
-                         transmit_ticks=transmit[good], timestamp=stamp[good], timecode=timecode[good],
-                         timecode_subframe=subframe[good])  # fmt: skip
+            entry.update(
+                frame_number=fn[good],
+                recv_ns=seg.recv_ns[keep],
+                mid_exposure_ticks=mid[good],
+                transmit_ticks=transmit[good],
+                timestamp=stamp[good],
+                timecode=timecode[good],
+                timecode_subframe=subframe[good],
+            )
             out.append(entry)
         return out
 
 
-def scan_mocap(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None) -> MocapScan:
+def scan_mocap(
+    directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None
+) -> MocapScan:
     """Read the mocap segments' packets once (close it, or use it as a context manager)."""
     directory = Path(directory)
     dirs = segment_dirs(directory) if segments is None else [Path(d) for d in segments]

@@ -46,7 +46,14 @@ import numpy as np
 from rig.natnet.decode import decode
 from rig.natnet.errors import NatNetDecodeError
 from rig.natnet.frames import FrameOfData
-from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, MessageId, ModelDefinitions, RigidBodyParams, split_id
+from rig.natnet.messages import (
+    LABELED_MARKER_DTYPE,
+    RIGID_BODY_DTYPE,
+    MessageId,
+    ModelDefinitions,
+    RigidBodyParams,
+    split_id,
+)
 from rig.natnet.version import Version
 from rig.store.layout import MOTION, PACKETS, segment_dirs
 from rig.store.npz import StreamingNpzWriter
@@ -62,10 +69,12 @@ _MODEL_DEF = MessageId.MODEL_DEF
 __all__ = ["finalize_motion", "frame_runs", "motion_arrays", "start_finalize_motion", "write_motion"]
 
 
-
-
-def finalize_motion(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None, *,
-                    scan: "MocapScan | None" = None) -> Path:
+def finalize_motion(
+    directory: str | os.PathLike[str],
+    segments: Sequence[str | os.PathLike[str]] | None = None,
+    *,
+    scan: "MocapScan | None" = None,
+) -> Path:
     """Decode ``packets.rec`` (of every recorder segment) into ``motion.npz`` (atomically) and return its path.
 
     ::
@@ -137,7 +146,9 @@ def frame_runs(frame_number: np.ndarray, recv_ns: np.ndarray) -> tuple[np.ndarra
     d = fn[1:] - top
     dt = np.diff(np.asarray(recv_ns, np.int64)) * 1e-9
     # A superset of what the rule holds (it measures time from the last frame in sequence, never later).
-    odd = (d <= -REORDER_WINDOW) | ((d > 4 * REORDER_WINDOW) & (d > MAX_FRAME_RATE * (np.maximum(dt, 0.0) + JUMP_SLACK_S)))
+    odd = (d <= -REORDER_WINDOW) | (
+        (d > 4 * REORDER_WINDOW) & (d > MAX_FRAME_RATE * (np.maximum(dt, 0.0) + JUMP_SLACK_S))
+    )
     if not odd.any():
         return runs, keep, []
     seq = FrameSequence()
@@ -209,7 +220,12 @@ def _description(sid: int, models) -> "SkeletonDescription | None":
 def _phantom(directory, sid: int, frames: int) -> None:
     # Motive describes every skeleton it streams: one that no model definition of the take names is
     # a forged or corrupted frame's, not a performer (it would become one in motion.npz)
-    log.warning("%s: skeleton id %d is in %d frame(s) but in none of the take's model definitions: left out", directory, sid, frames)
+    log.warning(
+        "%s: skeleton id %d is in %d frame(s) but in none of the take's model definitions: left out",
+        directory,
+        sid,
+        frames,
+    )
 
 
 class _Decoded:
@@ -279,16 +295,21 @@ def _decode_segment(directory: Path, seg: ScannedSegment, malformed: list) -> di
         m_at.append(np.full(len(decoded_slow), -1, np.int64))
         m_n.append(np.array([len(f.labeled_markers.records) for _, f in decoded_slow], np.int64))
         slow_i.append(np.arange(len(decoded_slow), dtype=np.int64))
-    cat = (lambda parts, shape: np.concatenate(parts) if parts else np.zeros(shape, np.int64))
+    cat = lambda parts, shape: np.concatenate(parts) if parts else np.zeros(shape, np.int64)
     rec = cat(recs, (0,))
     order = np.argsort(rec, kind="stable")
     return {
-        "rec": rec[order], "frame_number": cat(fns, (0,))[order], "skeleton_count": cat(counts, (0,))[order],
-        "skeleton_id": cat(sk_ids, (0, K))[order], "bones_at": cat(sk_at, (0, K))[order],
-        "bone_count": cat(sk_n, (0, K))[order], "markers_at": cat(m_at, (0,))[order],
-        "marker_count": cat(m_n, (0,))[order], "slow": cat(slow_i, (0,))[order],
+        "rec": rec[order],
+        "frame_number": cat(fns, (0,))[order],
+        "skeleton_count": cat(counts, (0,))[order],
+        "skeleton_id": cat(sk_ids, (0, K))[order],
+        "bones_at": cat(sk_at, (0, K))[order],
+        "bone_count": cat(sk_n, (0, K))[order],
+        "markers_at": cat(m_at, (0,))[order],
+        "marker_count": cat(m_n, (0,))[order],
+        "slow": cat(slow_i, (0,))[order],
         "slow_frames": [f for _, f in decoded_slow],
-    }  # fmt: skip
+    }
 
 
 def _finalize_scanned(directory: Path, scan: MocapScan) -> Path:
@@ -352,8 +373,11 @@ def start_finalize_motion(directory: str | os.PathLike[str], scan: MocapScan, ex
     emit(out)
     opened.result()  # opening failed: raise it now, as writing at once would have
     names = [str(n) for n in out["performers"]]
-    summary = {"performers": names, "frames": {n: int(len(out[f"{n}/frame_number"])) for n in names},
-               "malformed": int(out["malformed"])}  # fmt: skip
+    summary = {
+        "performers": names,
+        "frames": {n: int(len(out[f"{n}/frame_number"])) for n in names},
+        "malformed": int(out["malformed"]),
+    }
     return executor.submit(finish, note), summary
 
 
@@ -432,12 +456,23 @@ class _Frames:
         self.runs, self.in_seq, starts = frame_runs(self.fn, self.recv)
         self.run = len(starts)
         for r, i in enumerate(starts, 1):
-            log.info("%s: frame number fell to %d at byte %d of %s: run %d (server restart)", directory,
-                     int(self.fn[i]), int(self.offset_of[i]), self.where(i), r)  # fmt: skip
+            log.info(
+                "%s: frame number fell to %d at byte %d of %s: run %d (server restart)",
+                directory,
+                int(self.fn[i]),
+                int(self.offset_of[i]),
+                self.where(i),
+                r,
+            )
         self.outliers = np.flatnonzero(~self.in_seq)
         for i in self.outliers[:10].tolist():
-            log.warning("%s: frame %d at byte %d of %s is out of sequence (nothing continued it): left out",
-                        directory, int(self.fn[i]), int(self.offset_of[i]), self.where(i))  # fmt: skip
+            log.warning(
+                "%s: frame %d at byte %d of %s is out of sequence (nothing continued it): left out",
+                directory,
+                int(self.fn[i]),
+                int(self.offset_of[i]),
+                self.where(i),
+            )
 
 
 class _SkeletonEntries:
@@ -487,7 +522,6 @@ class _SkeletonEntries:
         return out.view(RIGID_BODY_DTYPE).reshape(-1)
 
 
-
 def _description_in_force(frames: _Frames, entries: np.ndarray, sid: int, models) -> "SkeletonDescription | None":
     """The description of skeleton ``sid`` in the first model definitions in force at one of its frames."""
     for m in np.unique(frames.model_at[entries]).tolist():
@@ -498,8 +532,9 @@ def _description_in_force(frames: _Frames, entries: np.ndarray, sid: int, models
     return None
 
 
-def _performer_arrays(directory: Path, sk: _SkeletonEntries, sid: int, models, names: list[str],
-                      out: dict[str, np.ndarray]) -> None:  # fmt: skip
+def _performer_arrays(
+    directory: Path, sk: _SkeletonEntries, sid: int, models, names: list[str], out: dict[str, np.ndarray]
+) -> None:
     """The arrays of one performer (skeleton ``sid``) into ``out``; a skeleton no definition names is left out."""
     frames = sk.frames
     entries = np.flatnonzero(sk.sid == sid)
@@ -543,7 +578,9 @@ def _performer_arrays(directory: Path, sk: _SkeletonEntries, sid: int, models, n
         valid[a : a + CHUNK_FRAMES] = (bones["params"] & RigidBodyParams.TRACKING_VALID) != 0
     out[f"{name}/skeleton_id"] = np.asarray(sid, np.int32)
     out[f"{name}/bone_ids"] = bone_ids.astype(np.int32)
-    out[f"{name}/parent_ids"] = np.array([by_id[b].parent_id if b in by_id else -1 for b in bone_ids.tolist()], np.int32)
+    out[f"{name}/parent_ids"] = np.array(
+        [by_id[b].parent_id if b in by_id else -1 for b in bone_ids.tolist()], np.int32
+    )
     out[f"{name}/bone_names"] = np.array([by_id[b].name if b in by_id else "" for b in bone_ids.tolist()], dtype=str)
     if mismatched:
         log.warning("%s: %s: %d frames with a different bone list skipped", directory, name, mismatched)
@@ -564,7 +601,9 @@ def _marker_arrays(frames: _Frames, out: dict[str, np.ndarray]) -> None:
     order_l, at_l, nbytes_l = order.tolist(), m_at.tolist(), (counts * item).tolist()
     seg_of, slow_frames, slow_global = frames.seg_of, frames.slow_frames, frames.slow_global
     try:
-        for a in range(0, order.size, CHUNK_FRAMES):  # a chunk of frames' markers: copied together, then split into columns
+        for a in range(
+            0, order.size, CHUNK_FRAMES
+        ):  # a chunk of frames' markers: copied together, then split into columns
             b = min(a + CHUNK_FRAMES, order.size)
             raw = bytearray(int(first[b] - first[a]) * item)
             with memoryview(raw) as dst:
@@ -587,7 +626,13 @@ def _marker_arrays(frames: _Frames, out: dict[str, np.ndarray]) -> None:
     out["markers/recv_ns"] = frames.recv[order]
     out["markers/run"] = frames.runs[order]
     out["markers/offsets"] = first
-    for column, dtype in (("id", np.int32), ("position", np.float32), ("size", np.float32), ("params", np.int16), ("residual", np.float32)):
+    for column, dtype in (
+        ("id", np.int32),
+        ("position", np.float32),
+        ("size", np.float32),
+        ("params", np.int16),
+        ("residual", np.float32),
+    ):
         out[f"markers/{column}"] = np.ascontiguousarray(columns[column], dtype=dtype)
 
 
@@ -604,9 +649,13 @@ def _take_arrays(frames: _Frames, names: list[str], out: dict[str, np.ndarray]) 
     out["runs"] = np.asarray(frames.run + 1 if frames.count else 0, np.int64)
     out["out_of_sequence"] = np.asarray(outliers.size, np.int64)
     out["out_of_sequence_offsets"] = frames.offset_of[outliers].astype(np.int64)
-    out["out_of_sequence_files"] = np.array([segs[k].name + PACKETS for k in frames.seg_of[outliers].tolist()], dtype=str)
+    out["out_of_sequence_files"] = np.array(
+        [segs[k].name + PACKETS for k in frames.seg_of[outliers].tolist()], dtype=str
+    )
     out["segments"] = np.array([seg.name.rstrip("/") or "." for seg in segs], dtype=str)
-    out["segment_natnet_version"] = np.array([str(seg.base_version) if seg.base_version else "" for seg in segs], dtype=str)
+    out["segment_natnet_version"] = np.array(
+        [str(seg.base_version) if seg.base_version else "" for seg in segs], dtype=str
+    )
     out["segment_truncated_at"] = np.asarray(truncated, np.int64)
     out["segment_frames"] = np.asarray(frames.segment_frames, np.int64)
 
@@ -625,7 +674,9 @@ def motion_arrays(directory: Path, scan: MocapScan, emit=None) -> tuple[dict[str
         emit(out)
     _marker_arrays(frames, out)
     _take_arrays(frames, names, out)
-    note = (f"{sum(len(seg) for seg in segs)} datagrams in {len(segs)} segment(s), {frames.count} frames, "
-            f"{len(names)} performers, {len(frames.malformed_offsets)} malformed, {frames.outliers.size} out of sequence, "
-            f"{frames.run + 1} runs")  # fmt: skip
+    note = (
+        f"{sum(len(seg) for seg in segs)} datagrams in {len(segs)} segment(s), {frames.count} frames, "
+        f"{len(names)} performers, {len(frames.malformed_offsets)} malformed, {frames.outliers.size} out of sequence, "
+        f"{frames.run + 1} runs"
+    )
     return out, note

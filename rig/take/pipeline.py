@@ -140,7 +140,12 @@ def start_prefetch(run: FinalizeRun) -> None:
     take_dir = run.take_dir
     run.edges_job = prefetch_sync_edges(run.pool, take_dir, run.manifest)
     run.ltc_job = prefetch_ltc(run.pool, take_dir, run.manifest)
-    written = {f"{MOCAP_DIR}/{MOTION}", SYNC_ARRAYS, SYNC_MODEL, JOURNAL}  # finalize rewrites these: hashed once written
+    written = {
+        f"{MOCAP_DIR}/{MOTION}",
+        SYNC_ARRAYS,
+        SYNC_MODEL,
+        JOURNAL,
+    }  # finalize rewrites these: hashed once written
     run.hashes = _prefetch_checksums(run.pool, take_dir, [r for r in data_files(take_dir) if r not in written])
     if run.found["mocap"]:
         try:
@@ -172,7 +177,9 @@ def read_logs(run: FinalizeRun) -> None:
     """The mocap, audio and pulse logs (rig.take.logs); a part that fails is a warning."""
     if run.found["mocap"]:
         try:
-            run.mocap_log, run.mocap_summary = read_mocap_log(run.found["mocap"], run.manifest, run.warnings, scan=run.scan)
+            run.mocap_log, run.mocap_summary = read_mocap_log(
+                run.found["mocap"], run.manifest, run.warnings, scan=run.scan
+            )
         except Exception as exc:
             run.warnings.append(f"mocap log: {type(exc).__name__}: {exc}")
     if run.layout.segments(AUDIO_DIR, BLOCK_LOG):
@@ -329,15 +336,20 @@ def sync_summary(sm) -> dict:
     audio_gaps = [g for g in sm.gaps if g.get("stream") == "audio"]
     sized = [g["missing_samples"] for g in audio_gaps if g.get("missing_samples") is not None]
     return {
-        "method": sm.method, "verdict": sm.verdict, "bound_s": sm.bound_s, "frames": int(len(sm.frame_number)),
+        "method": sm.method,
+        "verdict": sm.verdict,
+        "bound_s": sm.bound_s,
+        "frames": int(len(sm.frame_number)),
         "mapped_frames": int(np.count_nonzero(np.isfinite(sm.audio_sample))),
-        "audio_gaps": len(audio_gaps), "samples_lost": float(sum(sized)) if len(sized) == len(audio_gaps) else None,
+        "audio_gaps": len(audio_gaps),
+        "samples_lost": float(sum(sized)) if len(sized) == len(audio_gaps) else None,
         "mocap_gaps": sum(1 for g in sm.gaps if g.get("stream") == "mocap"),
         "frames_lost": int(sum(g.get("missing_frames", 0) for g in sm.gaps if g.get("stream") == "mocap")),
-        "unmapped": dict(sm.stats.get("unmapped") or {}), "audio_delay_s": sm.stats.get("audio_delay_s"),
+        "unmapped": dict(sm.stats.get("unmapped") or {}),
+        "audio_delay_s": sm.stats.get("audio_delay_s"),
         "box_delay_s": sm.stats.get("box_delay_s"),
         "warnings": list(sm.warnings),
-    }  # fmt: skip
+    }
 
 
 def _scanned_damage(take_dir: Path, rel: str, scan: MocapScan | None) -> DamageScan:

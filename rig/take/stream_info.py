@@ -125,7 +125,9 @@ def _derive_stream(segment: Path, problem: str) -> StreamInfo:
     where = STREAM  # the caller names the segment
     if not defs and not sample:
         log.warning("%s %s, and no datagram says the NatNet version", segment / STREAM, problem)
-        return StreamInfo(None, note=f"{where} {problem}: no model definition or frame to re-derive the NatNet version from")
+        return StreamInfo(
+            None, note=f"{where} {problem}: no model definition or frame to re-derive the NatNet version from"
+        )
 
     def score(v: Version) -> tuple[int, int]:
         good_defs = good_frames = 0
@@ -151,7 +153,7 @@ def _derive_stream(segment: Path, problem: str) -> StreamInfo:
         return StreamInfo(None, note=f"{where} {problem}: no NatNet version decodes its datagrams")
     clock = None
     ticks, stamps = [], []
-    for r in frames[::max(1, len(frames) // 2000)]:
+    for r in frames[:: max(1, len(frames) // 2000)]:
         try:
             suffix = frame_suffix_of(r.payload, version) or {}
         except NatNetDecodeError:
@@ -166,9 +168,11 @@ def _derive_stream(segment: Path, problem: str) -> StreamInfo:
             measured = float(np.median(dk[ok] / dt[ok]))
             near = min(_CLOCK_SNAP, key=lambda f: abs(f - measured))
             clock = near if abs(near - measured) <= 2e-4 * near else int(round(measured))
-    note = (f"{where} {problem}: re-derived from the datagrams: NatNet {version} (model definitions "
-            f"{best[0]}/{len(defs)} and frames {best[1]}/{len(sample)} decode with it), clock frequency "
-            + (f"{clock} Hz (mid-exposure ticks over frame timestamps)" if clock else "unknown (latency not corrected)")
-            + "; the server info and any version change during the take are lost")  # fmt: skip
+    note = (
+        f"{where} {problem}: re-derived from the datagrams: NatNet {version} (model definitions "
+        f"{best[0]}/{len(defs)} and frames {best[1]}/{len(sample)} decode with it), clock frequency "
+        + (f"{clock} Hz (mid-exposure ticks over frame timestamps)" if clock else "unknown (latency not corrected)")
+        + "; the server info and any version change during the take are lost"
+    )
     log.warning("%s", note)
     return StreamInfo(version, [], clock, {}, note)

@@ -123,7 +123,9 @@ class SyncMap:
             rows = rows[self.mocap_segment[rows] == mocap_segment]
         if len(rows) != 1:
             where = "" if mocap_segment is None else f" in mocap segment {mocap_segment}"
-            raise KeyError(f"frame {frame_number}{where}: {'not in the take' if not len(rows) else 'in several runs; give the segment'}")
+            raise KeyError(
+                f"frame {frame_number}{where}: {'not in the take' if not len(rows) else 'in several runs; give the segment'}"
+            )
         return int(rows[0])
 
     def audio_range(self, first_row: int, last_row: int) -> tuple[int, int]:
@@ -177,12 +179,21 @@ class SyncMap:
                 return clean(value.item())
             return value
 
-        return clean({
-            "fps": self.fps, "sample_rate": self.sample_rate, "method": self.method, "verdict": self.verdict,
-            "frames": int(len(self.frame_number)), "segments": [asdict(s) for s in self.segments], "gaps": self.gaps,
-            "warnings": self.warnings, "unobservable_bias_s": self.unobservable_bias_s, "stats": self.stats,
-            "bound_s": self.bound_s,
-        })  # fmt: skip
+        return clean(
+            {
+                "fps": self.fps,
+                "sample_rate": self.sample_rate,
+                "method": self.method,
+                "verdict": self.verdict,
+                "frames": int(len(self.frame_number)),
+                "segments": [asdict(s) for s in self.segments],
+                "gaps": self.gaps,
+                "warnings": self.warnings,
+                "unobservable_bias_s": self.unobservable_bias_s,
+                "stats": self.stats,
+                "bound_s": self.bound_s,
+            }
+        )
 
     @classmethod
     def load(cls, directory: str | Path) -> "SyncMap":
@@ -191,7 +202,15 @@ class SyncMap:
         with np.load(directory / SYNC_ARRAYS) as arrays:
             columns = {name: arrays[name] for name in ARRAYS}
         return cls(
-            **columns, fps=meta["fps"], sample_rate=meta["sample_rate"], method=meta["method"], verdict=meta["verdict"],
-            segments=[Segment(**s) for s in meta["segments"]], gaps=meta["gaps"], warnings=meta["warnings"],
-            unobservable_bias_s=meta["unobservable_bias_s"], stats=meta["stats"], bound_s=meta.get("bound_s"),
-        )  # fmt: skip
+            **columns,
+            fps=meta["fps"],
+            sample_rate=meta["sample_rate"],
+            method=meta["method"],
+            verdict=meta["verdict"],
+            segments=[Segment(**s) for s in meta["segments"]],
+            gaps=meta["gaps"],
+            warnings=meta["warnings"],
+            unobservable_bias_s=meta["unobservable_bias_s"],
+            stats=meta["stats"],
+            bound_s=meta.get("bound_s"),
+        )

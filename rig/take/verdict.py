@@ -54,8 +54,17 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 
-__all__ = ["HOST_CLOCK_BOUND_S", "LTC_BOUND_SAMPLES", "PULSE_BOX_BOUND_S", "PULSE_BOX_UNMEASURED_BOUND_S", "SYNC_CHANNEL_BOUND_S",
-           "VERDICTS", "assess", "bound_s", "format_bound"]
+__all__ = [
+    "HOST_CLOCK_BOUND_S",
+    "LTC_BOUND_SAMPLES",
+    "PULSE_BOX_BOUND_S",
+    "PULSE_BOX_UNMEASURED_BOUND_S",
+    "SYNC_CHANNEL_BOUND_S",
+    "VERDICTS",
+    "assess",
+    "bound_s",
+    "format_bound",
+]
 
 VERDICTS = ("locked", "degraded", "unlocked")
 SYNC_CHANNEL_BOUND_S = 1e-6
@@ -65,8 +74,14 @@ PULSE_BOX_UNMEASURED_BOUND_S = 2e-3
 HOST_CLOCK_BOUND_S = 20e-3
 
 # Warnings that mean the evidence itself was imperfect (the verdict drops to degraded).
-_DEGRADING = ("off the pulse grid", "missing on the sync channel", "disagrees", "could not be decided", "lock lost",
-              "left unmapped")  # fmt: skip
+_DEGRADING = (
+    "off the pulse grid",
+    "missing on the sync channel",
+    "disagrees",
+    "could not be decided",
+    "lock lost",
+    "left unmapped",
+)
 
 
 def bound_s(method: str, sample_rate: int, *, delay_measured: bool = True) -> float:
@@ -86,8 +101,15 @@ def bound_s(method: str, sample_rate: int, *, delay_measured: bool = True) -> fl
     raise ValueError(f"unknown sync method {method!r}")
 
 
-def assess(method: str, segments: Iterable, warnings: Iterable[str], unmapped: Mapping[str, int], sample_rate: int, *,
-           delay_measured: bool = True) -> tuple[str, float]:  # fmt: skip
+def assess(
+    method: str,
+    segments: Iterable,
+    warnings: Iterable[str],
+    unmapped: Mapping[str, int],
+    sample_rate: int,
+    *,
+    delay_measured: bool = True,
+) -> tuple[str, float]:
     """``(verdict, bound_s)`` of a sync map made by ``method`` with these audio segments, warnings and unmapped frames."""
     bound = bound_s(method, sample_rate, delay_measured=delay_measured)
     if method == "host_clock":

@@ -77,4 +77,4 @@ __all__ = [
     "siegel_fit",
     "split_at_resets",
     "theil_sen_fit",
-]  # fmt: skip
+]

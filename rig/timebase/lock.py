@@ -203,9 +203,19 @@ class LockMonitor:
     from a step) and for four edges of look-ahead (outlier filter).
     """
 
-    def __init__(self, spacing: Fraction | float, window: int | None = None, threshold_ppm: float = 1.0, *,
-                 cusum_k: float = 3.0, cusum_h: float = 10.0, z: float = 5.0, relock_windows: float = 2.0,
-                 pulse_rate: float | None = None, min_sigma: float | None = None):  # fmt: skip
+    def __init__(
+        self,
+        spacing: Fraction | float,
+        window: int | None = None,
+        threshold_ppm: float = 1.0,
+        *,
+        cusum_k: float = 3.0,
+        cusum_h: float = 10.0,
+        z: float = 5.0,
+        relock_windows: float = 2.0,
+        pulse_rate: float | None = None,
+        min_sigma: float | None = None,
+    ):
         self._sp = Fraction(spacing) if isinstance(spacing, Fraction | int) else None
         self._s = float(spacing)
         if not self._s > 0:
@@ -431,8 +441,16 @@ class LockMonitor:
             relock_at = max(relock_at, self._lost_at)
             self._good_run = 0
             k_at = int(self._k[relock_at])
-            self.events.append(LockEvent("relock", k_at, int(self._k[ends[i]]), int(self._k[ends[i]]) - k_at,
-                                         self._seconds(int(self._k[ends[i]]) - k_at), by="slope"))  # fmt: skip
+            self.events.append(
+                LockEvent(
+                    "relock",
+                    k_at,
+                    int(self._k[ends[i]]),
+                    int(self._k[ends[i]]) - k_at,
+                    self._seconds(int(self._k[ends[i]]) - k_at),
+                    by="slope",
+                )
+            )
             self._boundaries.append((k_at, True, "relock"))
             log.info("lock monitor: slope back to nominal from pulse %d: new phase", k_at)
             self._seg = relock_at
@@ -481,8 +499,12 @@ class LockMonitor:
         k_on, k_det = int(self._k[at]), int(self._k[j])
         if ramp:
             slope = float(syh[ir] / shh[ir]) if shh[ir] > 0 else 0.0
-            ev = LockEvent("drift", k_on, k_det, k_det - k_on, self._seconds(k_det - k_on), ppm=slope / self._s * 1e6, by=by)
-            log.warning("lock lost from pulse %d (%+.2f ppm; detected at pulse %d by the %s detector)", k_on, ev.ppm, k_det, by)
+            ev = LockEvent(
+                "drift", k_on, k_det, k_det - k_on, self._seconds(k_det - k_on), ppm=slope / self._s * 1e6, by=by
+            )
+            log.warning(
+                "lock lost from pulse %d (%+.2f ppm; detected at pulse %d by the %s detector)", k_on, ev.ppm, k_det, by
+            )
             self.events.append(ev)
             self._boundaries.append((k_on, False, "drift"))
             self.state = "lost"
@@ -502,9 +524,17 @@ class LockMonitor:
 # ---------------------------------------------------------------------------- batch
 
 
-def detect_lock_loss(indices: ArrayLike, positions: ArrayLike, spacing: Fraction | float, threshold_ppm: float = 1.0, *,
-                     window: int | None = None, sample_gaps: Sequence[SampleGap] | None = None,
-                     pulse_rate: float | None = None, **monitor_options) -> LockReport:  # fmt: skip
+def detect_lock_loss(
+    indices: ArrayLike,
+    positions: ArrayLike,
+    spacing: Fraction | float,
+    threshold_ppm: float = 1.0,
+    *,
+    window: int | None = None,
+    sample_gaps: Sequence[SampleGap] | None = None,
+    pulse_rate: float | None = None,
+    **monitor_options,
+) -> LockReport:
     """Run the lock monitor over a whole pulse train and report segments, events and window slopes.
 
     ``indices``/``positions`` as for :func:`rig.timebase.counting.fit_phase`;
@@ -543,8 +573,19 @@ def detect_lock_loss(indices: ArrayLike, positions: ArrayLike, spacing: Fraction
         if locked:
             ph = float(np.median(es))
             res = es - ph
-            segs.append(LockSegment(int(start), int(stop), True, m, ph, float(np.sqrt(np.mean(res**2))),
-                                    float(np.max(np.abs(res))), ppm, reason))  # fmt: skip
+            segs.append(
+                LockSegment(
+                    int(start),
+                    int(stop),
+                    True,
+                    m,
+                    ph,
+                    float(np.sqrt(np.mean(res**2))),
+                    float(np.max(np.abs(res))),
+                    ppm,
+                    reason,
+                )
+            )
         else:
             segs.append(LockSegment(int(start), int(stop), False, m, ppm=ppm, reason=reason))
     drifts = [ev for ev in mon.events if ev.kind == "drift"]
@@ -556,10 +597,18 @@ def detect_lock_loss(indices: ArrayLike, positions: ArrayLike, spacing: Fraction
         slope_ppm = float(siegel_fit(k, e, max_points=1000).slope / s * 1e6)
     wi, wp, ws = mon.history()
     return LockReport(
-        locked=first is None, onset_index=None if first is None else first.onset_index,
+        locked=first is None,
+        onset_index=None if first is None else first.onset_index,
         detected_index=None if first is None else first.detected_index,
         detection_delay=None if first is None else first.delay,
         detection_delay_s=None if first is None else first.delay_s,
-        slope_ppm=float(slope_ppm), events=tuple(mon.events), segments=tuple(segs), window=int(mon.window or 0),
-        sigma=float(mon.sigma), threshold_ppm=float(threshold_ppm), window_index=wi, window_ppm=wp, window_se_ppm=ws,
-    )  # fmt: skip
+        slope_ppm=float(slope_ppm),
+        events=tuple(mon.events),
+        segments=tuple(segs),
+        window=int(mon.window or 0),
+        sigma=float(mon.sigma),
+        threshold_ppm=float(threshold_ppm),
+        window_index=wi,
+        window_ppm=wp,
+        window_se_ppm=ws,
+    )

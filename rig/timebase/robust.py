@@ -180,16 +180,42 @@ def stratified_subsample(x: np.ndarray, m: int, seed: int = _SUBSAMPLE_SEED) -> 
     return np.sort(order[np.minimum(pick, n - 1)])
 
 
-def _finish(dx: np.ndarray, dy: np.ndarray, x_ref, y_ref, slope: float, intercept_ref: float, method: str,
-            slope_points: int, sub: np.ndarray | None = None, bias: float | None = None) -> LineFit:  # fmt: skip
+def _finish(
+    dx: np.ndarray,
+    dy: np.ndarray,
+    x_ref,
+    y_ref,
+    slope: float,
+    intercept_ref: float,
+    method: str,
+    slope_points: int,
+    sub: np.ndarray | None = None,
+    bias: float | None = None,
+) -> LineFit:
     residuals = dy - (intercept_ref + slope * dx)
-    mad = float(np.median(np.abs(residuals))) if bias is None else float(np.median(np.abs(residuals - np.median(residuals))))
+    mad = (
+        float(np.median(np.abs(residuals)))
+        if bias is None
+        else float(np.median(np.abs(residuals - np.median(residuals))))
+    )
     xs = dx if sub is None else dx[sub]
     sxx = float(np.sum((xs - xs.mean()) ** 2))
     slope_se = MAD_TO_SIGMA * mad / np.sqrt(sxx) if sxx > 0 else float("nan")
     intercept = float(y_ref) + intercept_ref - slope * float(x_ref)
-    return LineFit(float(slope), intercept, residuals, mad, len(dx), method, x_ref, y_ref, float(intercept_ref),
-                   int(slope_points), float(slope_se), bias)  # fmt: skip
+    return LineFit(
+        float(slope),
+        intercept,
+        residuals,
+        mad,
+        len(dx),
+        method,
+        x_ref,
+        y_ref,
+        float(intercept_ref),
+        int(slope_points),
+        float(slope_se),
+        bias,
+    )
 
 
 def _subset(dx: np.ndarray, max_points: int | None) -> np.ndarray | None:
@@ -242,8 +268,16 @@ def least_squares_fit(x: ArrayLike, y: ArrayLike) -> LineFit:
     return _finish(dx, dy, x_ref, y_ref, slope, float(ym - slope * xm), "least-squares", len(dx))
 
 
-def lower_envelope_fit(x: ArrayLike, y: ArrayLike, quantile: float = 0.02, *, bins: int = 64, iterations: int = 3,
-                       min_per_bin: int = 25, max_points: int | None = SIEGEL_MAX_POINTS) -> LineFit:  # fmt: skip
+def lower_envelope_fit(
+    x: ArrayLike,
+    y: ArrayLike,
+    quantile: float = 0.02,
+    *,
+    bins: int = 64,
+    iterations: int = 3,
+    min_per_bin: int = 25,
+    max_points: int | None = SIEGEL_MAX_POINTS,
+) -> LineFit:
     """The line under latency-biased timestamps (``y`` = true time + a latency ≥ 0).
 
     1. A Siegel fit gives a robust starting slope.
@@ -287,5 +321,15 @@ def lower_envelope_fit(x: ArrayLike, y: ArrayLike, quantile: float = 0.02, *, bi
     r = dy - slope * dx
     intercept_ref = float(np.quantile(r, quantile))
     bias = float(np.median(r) - intercept_ref)
-    return _finish(dx, dy, x_ref, y_ref, slope, intercept_ref, f"lower-envelope(q={quantile:g})", start.slope_points,
-                   None if start.slope_points == len(dx) else stratified_subsample(dx, start.slope_points), bias)  # fmt: skip
+    return _finish(
+        dx,
+        dy,
+        x_ref,
+        y_ref,
+        slope,
+        intercept_ref,
+        f"lower-envelope(q={quantile:g})",
+        start.slope_points,
+        None if start.slope_points == len(dx) else stratified_subsample(dx, start.slope_points),
+        bias,
+    )

@@ -47,7 +47,15 @@ from numpy.typing import ArrayLike
 from .counting import exact_multiple
 from .robust import MAD_TO_SIGMA
 
-__all__ = ["REORDER_WINDOW", "Gap", "SampleGap", "close_sample_gaps", "find_gaps", "find_sample_gaps", "split_at_resets"]
+__all__ = [
+    "REORDER_WINDOW",
+    "Gap",
+    "SampleGap",
+    "close_sample_gaps",
+    "find_gaps",
+    "find_sample_gaps",
+    "split_at_resets",
+]
 
 log = logging.getLogger(__name__)
 
@@ -229,9 +237,16 @@ def _predict(line: tuple[float, float, float, float, float, int], x: float) -> t
     return mid + slope * (x - km), var
 
 
-def find_sample_gaps(edge_positions: ArrayLike, indices: ArrayLike, spacing: Fraction | float,
-                     block_starts: ArrayLike | None = None, overflow_blocks: Iterable[int] | None = None, *,
-                     window: int = 64, min_step: float = 0.5) -> list[SampleGap]:  # fmt: skip
+def find_sample_gaps(
+    edge_positions: ArrayLike,
+    indices: ArrayLike,
+    spacing: Fraction | float,
+    block_starts: ArrayLike | None = None,
+    overflow_blocks: Iterable[int] | None = None,
+    *,
+    window: int = 64,
+    min_step: float = 0.5,
+) -> list[SampleGap]:
     """Steps in ``positions − spacing · indices``: samples lost from the recording, sized to a fraction of a sample.
 
     ``edge_positions`` are the pulse edges in recorded samples and ``indices``
@@ -317,8 +332,10 @@ def find_sample_gaps(edge_positions: ArrayLike, indices: ArrayLike, spacing: Fra
         note = ""
         if located and abs(step) < max(min_step, 5 * unc):
             missing, plausible = 0, False
-            note = ("overflow flagged but no step in the pulse train: nothing lost, or a whole number of pulse spacings "
-                    "(invisible here; the block log's ADC times must tell)")  # fmt: skip
+            note = (
+                "overflow flagged but no step in the pulse train: nothing lost, or a whole number of pulse spacings "
+                "(invisible here; the block log's ADC times must tell)"
+            )
             log.warning("overflow before block %s (sample %.0f): %s", block, at, note)
         elif step > 0:
             note = "the residual steps up: not a loss; the pulse count across it is probably one short"
@@ -328,12 +345,29 @@ def find_sample_gaps(edge_positions: ArrayLike, indices: ArrayLike, spacing: Fra
             log.warning("sample gap between edges %d and %d: %.3f samples, %s", i, i + 1, estimate, note)
         if block is not None:
             used_blocks.add(block)
-        gaps.append(SampleGap(i, int(k[i]), int(k[i + 1]), lo, hi, float(at), missing, float(estimate), unc, block,
-                              located, bool(plausible), note))  # fmt: skip
+        gaps.append(
+            SampleGap(
+                i,
+                int(k[i]),
+                int(k[i + 1]),
+                lo,
+                hi,
+                float(at),
+                missing,
+                float(estimate),
+                unc,
+                block,
+                located,
+                bool(plausible),
+                note,
+            )
+        )
         left = i + 1
     unmatched = [b for b, _ in flagged if b not in used_blocks]
     if unmatched:
-        log.warning("overflow flagged before block(s) %s outside the pulse train: their loss is not measured", unmatched)
+        log.warning(
+            "overflow flagged before block(s) %s outside the pulse train: their loss is not measured", unmatched
+        )
     return gaps
 
 
