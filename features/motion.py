@@ -71,6 +71,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from rig.devices.skeleton import FINGER_BONES, FINGERS
+
 __all__ = [
     "FINGERS", "FINGER_BONES", "MotionFeatures", "TIP_NAMES", "TIP_RATIO", "UPPER_BODY", "WRISTS",
     "angular_velocity", "bone_convention", "contiguous_frames", "forward_kinematics", "hand_fk_bones", "linear_velocity", "load_profile",
@@ -80,14 +82,12 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-FINGERS = ("Thumb", "Index", "Middle", "Ring", "Pinky")
 UPPER_BODY = ("Ab", "Chest", "Neck", "Head",
               "LShoulder", "LUArm", "LFArm", "LHand", "RShoulder", "RUArm", "RFArm", "RHand")  # fmt: skip
 WRISTS = ("LHand", "RHand")
-FINGER_BONES = tuple(f"{s}{f}{j}" for s in "LR" for f in FINGERS for j in (1, 2, 3))
 TIP_NAMES = tuple(f"{s}{f}Tip" for s in "LR" for f in FINGERS)
 #: Distal phalanx / middle phalanx (for the thumb: distal / proximal) length: typical adult
-#: proportions (the ones the simulator's bodies use), for when the profile has no tip length.
+#: proportions (:data:`rig.devices.skeleton.PHALANGES`, rounded), for when the profile has no tip length.
 TIP_RATIO = {"Thumb": 0.84, "Index": 0.80, "Middle": 0.76, "Ring": 0.79, "Pinky": 0.96}
 ROOT = "Hip"
 

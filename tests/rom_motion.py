@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from rig.sim.skeleton import BONE_NAMES, FINGERS, MARKER_NAMES, N_BONES, Body, bone_index, forward_kinematics
+from rig.devices.skeleton import BONE_NAMES, FINGERS, MARKER_NAMES, N_BONES, bone_index
+from rig.sim.skeleton import Body, forward_kinematics
 
 X, Y, Z = np.eye(3)
 

@@ -11,25 +11,27 @@ import time
 import numpy as np
 import pytest
 
-from calibration.markers import BONES, MARKER_NAMES, MARKER_SEGMENT, MarkerTrajectories, dense_markers
+from calibration.markers import MarkerTrajectories, dense_markers
 from calibration.skeleton import UNOBSERVABLE, CalibrationError, estimate_skeleton
 from rig.natnet import FrameOfData, LabeledMarkers, MarkerSetDescription, ModelDefinitions
 from rig.natnet.encode import encode
 from rig.natnet.messages import ServerInfo
 from rig.natnet.version import Version
 from rig.recorders.mocap import MocapWriter
+from rig.devices import skeleton as layout
+from rig.devices.skeleton import MARKER_NAMES, MARKER_SEGMENT, PARENT
 from rig.sim import skeleton as sim
 from rig.take.motion import finalize_motion
 from rom_motion import drop_markers, rom_take
 
 
 def _traj(markers):
-    return MarkerTrajectories(np.arange(len(markers)), markers, sim.MARKER_NAMES, asset="P", fps=90.0)
+    return MarkerTrajectories(np.arange(len(markers)), markers, layout.MARKER_NAMES, asset="P", fps=90.0)
 
 
 def _score(cal, body, label):
     truth = body.bone_lengths()
-    offsets = dict(zip(sim.BONE_NAMES, body.offsets()))
+    offsets = dict(zip(layout.BONE_NAMES, body.offsets()))
     err = np.array([(e.length_m - truth[b]) * 1000 for b, e in cal.bones.items()])
     ang = []
     for b, e in cal.bones.items():
@@ -42,12 +44,11 @@ def _score(cal, body, label):
     return rms, np.array(ang), err
 
 
-def test_layout_matches_the_simulator():
-    assert MARKER_NAMES == sim.MARKER_NAMES
-    assert [b for b, _ in BONES] == list(sim.BONE_NAMES)
-    assert [p for _, p in BONES] == [b.parent for b in sim.SKELETON]
+def test_the_simulator_puts_every_marker_on_its_segment():
+    assert list(PARENT) == list(layout.BONE_NAMES)
+    assert list(PARENT.values()) == [b.parent for b in layout.SKELETON]
     bones, _ = sim.Body().marker_offsets()
-    assert [MARKER_SEGMENT[m] for m in MARKER_NAMES] == [sim.BONE_NAMES[i] for i in bones]
+    assert [MARKER_SEGMENT[m] for m in MARKER_NAMES] == [layout.BONE_NAMES[i] for i in bones]
 
 
 def test_clean_rom_gives_bone_lengths_within_2_mm():
@@ -57,7 +58,7 @@ def test_clean_rom_gives_bone_lengths_within_2_mm():
     cal = estimate_skeleton(_traj(markers))
     elapsed = time.perf_counter() - t0
     rms, ang, _ = _score(cal, body, f"clean ROM ({elapsed:.1f} s)")
-    assert set(cal.bones) == set(sim.BONE_NAMES) - set(UNOBSERVABLE)
+    assert set(cal.bones) == set(layout.BONE_NAMES) - set(UNOBSERVABLE)
     assert set(cal.missing) == set(UNOBSERVABLE)
     assert rms <= 2.0
     assert np.median(ang) < 5 and ang.max() < 30
@@ -73,7 +74,7 @@ def test_five_percent_dropout_gives_bone_lengths_within_5_mm():
     assert 0.045 < np.isnan(dropped[..., 0]).mean() < 0.06
     cal = estimate_skeleton(_traj(dropped), strict=False)
     rms, ang, _ = _score(cal, body, "5 % dropout")
-    assert len(cal.bones) >= len(sim.BONE_NAMES) - len(UNOBSERVABLE) - 2  # at most two flagged uncertain, never wrong silently
+    assert len(cal.bones) >= len(layout.BONE_NAMES) - len(UNOBSERVABLE) - 2  # at most two flagged uncertain, never wrong silently
     assert rms <= 5.0
     assert np.median(ang) < 5
 
@@ -88,7 +89,7 @@ def test_absent_performer_is_told_to_step_into_view():
 
 def test_missing_hand_names_the_glove():
     markers, _ = rom_take(sim.Body.random(6), seed=6, duration=20)
-    left_glove = [i for i, m in enumerate(sim.MARKER_NAMES) if m in sim.GLOVE_MARKERS and m.startswith("L")]
+    left_glove = [i for i, m in enumerate(layout.MARKER_NAMES) if m in layout.GLOVE_MARKERS and m.startswith("L")]
     markers[:, left_glove] = np.nan
     with pytest.raises(CalibrationError) as info:
         estimate_skeleton(_traj(markers))
@@ -117,7 +118,7 @@ def test_no_tpose_is_reported():
 def test_dense_markers_reads_motion_npz(tmp_path):
     rng = np.random.default_rng(1)
     version = Version(4, 1)
-    names = sim.MARKER_NAMES
+    names = layout.MARKER_NAMES
     defs = ModelDefinitions([sim.skeleton_description("Alice", 1, sim.Body()), MarkerSetDescription("Alice", names),
                              sim.skeleton_description("Bob", 2, sim.Body(height=1.8)), MarkerSetDescription("Bob", names)])  # fmt: skip
     info = ServerInfo("Motive", Version(3, 1), version, 1_000_000, 1511, True, "239.255.42.99")
@@ -159,7 +160,7 @@ def _sim_rom_take(seed: int = 0):
     perf.set_activity(0, "tpose", at=0.5)
     perf.set_activity(0, "rom", at=3.5)
     n = int((3.5 + ROM_DURATION_S) * 90)
-    markers = np.full((n, len(sim.MARKER_NAMES), 3), np.nan)
+    markers = np.full((n, len(layout.MARKER_NAMES), 3), np.nan)
     for k in range(n):
         lm = perf.frame(k, k / 90).labeled_markers
         mine = lm.model_id == perf.ids[0]
@@ -170,7 +171,7 @@ def _sim_rom_take(seed: int = 0):
 def test_sim_rom_calibrates():
     body, markers = _sim_rom_take(0)
     truth = body.bone_lengths()
-    expected = set(sim.BONE_NAMES) - set(UNOBSERVABLE)
+    expected = set(layout.BONE_NAMES) - set(UNOBSERVABLE)
     # (dropouts: test_five_percent_dropout_gives_bone_lengths_within_5_mm)
     for label, m, limit in (("sim ROM", markers, 2.0),):
         t0 = time.perf_counter()

@@ -17,11 +17,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from rig.devices.skeleton import BONE_IDS, BONE_NAMES, PARENTS
 from rig.export.bvh import bone_frame, motive_offsets, read_bvh_header, write_bvh
 from rig.export.skeleton import (CHANNELS, JOINT_MAP, JOINT_NAMES, TEMPLATE_OFFSETS, TEMPLATE_REST_ZXY, UNMAPPED,
                                  offsets_from_profile, retarget)  # fmt: skip
 from rig.export.twh_template import TWH_TEMPLATE
-from rig.sim.skeleton import BONE_IDS, BONE_NAMES, PARENTS, Body, forward_kinematics
+from rig.sim.skeleton import Body, forward_kinematics
 from rig.take.aligned import PerformerMotion
 
 from bvh_fk import bvh_positions, end_site, read_bvh

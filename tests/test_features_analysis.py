@@ -186,7 +186,7 @@ def test_rig_analyze_prints_the_summary(session, tmp_path):
 def test_fk_of_the_take_agrees_with_the_labeled_glove_markers(session):
     """The bone poses FK builds from the streamed local rotations hold Motive's glove markers rigidly, where the body puts them."""
     from rig.sim.performers import DEFAULT_BODIES
-    from rig.sim.skeleton import GLOVE_MARKERS, MARKER_NAMES
+    from rig.devices.skeleton import GLOVE_MARKERS, MARKER_NAMES
 
     take = open_aligned(session / CONVERSATION)
     mf = motion_features(take, "P01")

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from calibration.profile import ParticipantProfile, ProfileStore
+from rig.devices.skeleton import BONE_IDS, BONE_NAMES, FINGER_BONES, PARENTS, bone_index
 from features.motion import (
-    FINGER_BONES,
     TIP_NAMES,
     UPPER_BODY,
     angular_velocity,
@@ -35,7 +35,7 @@ from features.motion import (
 from features.synthesis import FORMAT, SynthesisFormatError, chain_fingertips, load_synthesis, write_synthesis
 from rig.sim.conversation import Conversation
 from rig.sim.performers import Performers
-from rig.sim.skeleton import BONE_IDS, BONE_NAMES, PARENTS, Body, bone_index
+from rig.sim.skeleton import Body
 from rig.take.aligned import AlignedTake, PerformerMotion
 from rig.take.syncmap import SyncMap
 

@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from rig.devices.skeleton import BONE_NAMES, GLOVE_MARKERS, MARKER_NAMES, bone_index
 from rig.natnet import ModelDefinitions
 from rig.natnet.client import NatNetClient
 from rig.sim.activities import ACTIVITIES, BLEND_S, CLAP_COUNT, ROM_DURATION_S, ROM_QUICK_DURATION_S, ROM_QUICK_PACE, Activities
@@ -18,7 +19,6 @@ from rig.sim.faults import FaultPlan, FaultSpecError
 from rig.sim.headsets import HeadsetSignal
 from rig.sim.performers import Performers
 from rig.sim.rig import SimConfig, SimRig
-from rig.sim.skeleton import BONE_NAMES, GLOVE_MARKERS, MARKER_NAMES, bone_index
 from rig.sim.timeline import Timeline
 
 from natnet_server import free_udp_port

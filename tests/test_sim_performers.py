@@ -8,10 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rig.natnet import FrameOfData, MarkerParams, ModelDefinitions, decode, encode
-from rig.sim.conversation import Conversation
-from rig.sim.performers import Performers
-from rig.sim.skeleton import (
+from rig.devices.skeleton import (
     BONE_IDS,
     BONE_NAMES,
     GLOVE_MARKERS,
@@ -22,9 +19,12 @@ from rig.sim.skeleton import (
     PARENTS,
     SKELETON,
     SUIT_MARKERS,
-    Body,
     bone_index,
 )
+from rig.natnet import FrameOfData, MarkerParams, ModelDefinitions, decode, encode
+from rig.sim.conversation import Conversation
+from rig.sim.performers import Performers
+from rig.sim.skeleton import Body
 
 FPS = 30.0
 DURATION = 240.0

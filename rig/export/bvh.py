@@ -61,8 +61,19 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .skeleton import (CHANNELS, END_SITES, JOINT_MAP, JOINT_NAMES, JOINT_PARENTS, MOTIVE_FINGER_BONES, TEMPLATE_OFFSETS,
-                       offsets_from_motive, offsets_from_profile, retarget)  # fmt: skip
+from rig.devices.skeleton import FINGER_BONES
+
+from .skeleton import (
+    CHANNELS,
+    END_SITES,
+    JOINT_MAP,
+    JOINT_NAMES,
+    JOINT_PARENTS,
+    TEMPLATE_OFFSETS,
+    offsets_from_motive,
+    offsets_from_profile,
+    retarget,
+)
 
 __all__ = ["BvhInfo", "write_bvh", "read_bvh_header", "offsets_from_profile", "offsets_from_motive", "motive_offsets",
            "motive_bone_names", "bone_frame", "world_pose", "frame_time_text"]  # fmt: skip
@@ -422,7 +433,7 @@ def write_bvh(path: str | os.PathLike[str], motion, *, bone_offsets_cm: Mapping[
                 motive_of[j] = index[bone]
             else:
                 missing.append(bone)
-    has_fingers = all(b in index for b in MOTIVE_FINGER_BONES)
+    has_fingers = all(b in index for b in FINGER_BONES)
     if missing:
         warn.append(f"the motion has no {', '.join(missing)}: those joints stay at rest (Motive's T-pose)")
     root_offset = offsets[JOINT_NAMES.index("b_root")]

@@ -3,7 +3,7 @@
 The BVH files keep the Talking With Hands layout exactly (:mod:`rig.export.twh_template`:
 ``ROOT body_world``, 83 joints, 6 channels each, the template's joint frames, in which every
 bone lies along its parent joint's local ±X). Motive streams a 51-bone skeleton (21 body
-bones, 15 finger bones per hand; :data:`MOTIVE_PARENT`). This module says which TWH joint
+bones, 15 finger bones per hand; :mod:`rig.devices.skeleton`). This module says which TWH joint
 moves with which Motive bone, and how a Motive bone's frame turns into the TWH joint's frame.
 
 The mapping (:data:`JOINT_MAP`; ``<s>``/``<S>`` = ``l``/``L`` and ``r``/``R``)::
@@ -76,11 +76,13 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from rig.devices.skeleton import FINGER_BONES, FINGERS, PARENT, THUMB_AXIS
+
 from .twh_template import TWH_TEMPLATE
 
 __all__ = [
     "JOINT_NAMES", "JOINT_PARENTS", "TEMPLATE_OFFSETS", "TEMPLATE_REST_ZXY", "END_SITES", "CHANNELS",
-    "JOINT_MAP", "UNMAPPED", "MOTIVE_PARENT", "MOTIVE_FINGER_BONES", "ALIGN",
+    "JOINT_MAP", "UNMAPPED", "MOTIVE_FINGER_BONES", "ALIGN",
     "Retarget", "retarget", "offsets_from_profile", "offsets_from_motive", "template_positions",
 ]  # fmt: skip
 
@@ -95,18 +97,8 @@ TEMPLATE_REST_ZXY: np.ndarray = np.array([j[3] for j in TWH_TEMPLATE], dtype=flo
 #: End Site offsets (cm, in the leaf's frame), by joint index.
 END_SITES: dict[int, np.ndarray] = {i: np.array(j[4], dtype=float) for i, j in enumerate(TWH_TEMPLATE) if j[4] is not None}
 
-_FINGERS = ("Thumb", "Index", "Middle", "Ring", "Pinky")
-_BODY_PARENT = {
-    "Hip": None, "Ab": "Hip", "Chest": "Ab", "Neck": "Chest", "Head": "Neck",
-    **{f"{S}{b}": p for S in "LR" for b, p in (("Shoulder", "Chest"), ("UArm", f"{S}Shoulder"), ("FArm", f"{S}UArm"), ("Hand", f"{S}FArm"),
-                                                  ("Thigh", "Hip"), ("Shin", f"{S}Thigh"), ("Foot", f"{S}Shin"), ("Toe", f"{S}Foot"))},
-}  # fmt: skip
-#: Motive's full-body + fingers skeleton: every bone's parent (Motive's names, without the asset prefix).
-MOTIVE_PARENT: dict[str, str | None] = {
-    **_BODY_PARENT,
-    **{f"{S}{f}{k}": (f"{S}Hand" if k == 1 else f"{S}{f}{k - 1}") for S in "LR" for f in _FINGERS for k in (1, 2, 3)},
-}
-MOTIVE_FINGER_BONES = frozenset(f"{S}{f}{k}" for S in "LR" for f in _FINGERS for k in (1, 2, 3))
+#: Motive's 30 finger bones, as a set (a skeleton has fingers when it has them all).
+MOTIVE_FINGER_BONES = frozenset(FINGER_BONES)
 
 
 def _joint_map() -> dict[str, str]:
@@ -114,7 +106,7 @@ def _joint_map() -> dict[str, str]:
     for s, S in (("l", "L"), ("r", "R")):
         out |= {f"b_{s}_shoulder": f"{S}Shoulder", f"b_{s}_arm": f"{S}UArm", f"b_{s}_forearm": f"{S}FArm", f"b_{s}_wrist": f"{S}Hand",
                 f"b_{s}_upleg": f"{S}Thigh", f"b_{s}_leg": f"{S}Shin", f"b_{s}_foot": f"{S}Foot"}  # fmt: skip
-        for f in _FINGERS:
+        for f in FINGERS:
             for k in (1, 2, 3):
                 out[f"b_{s}_{f.lower()}{k}"] = f"{S}{f}{k}"
     return out
@@ -131,7 +123,6 @@ def _unit(v) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-_THUMB = (0.55, -0.20, 0.81)  # thumb forward and out, a little down (palms down)
 _FOOT = (0.0, -0.45, 0.89)  # ankle to the ball of the foot: forward and down
 
 
@@ -162,8 +153,8 @@ def _align_table() -> dict[str, tuple[str, np.ndarray, tuple[str, str] | None, n
             f"b_{s}_leg": (f"b_{s}_foot", -Y, None, None),
             f"b_{s}_foot": (f"b_{s}_foot_Nub", _unit(_FOOT), None, None),
         }
-        for f in _FINGERS:
-            direction = _unit(np.array(_THUMB) * side) if f == "Thumb" else sx * X
+        for f in FINGERS:
+            direction = _unit(np.array(THUMB_AXIS) * side) if f == "Thumb" else sx * X
             for k in (1, 2, 3):
                 name = f"b_{s}_{f.lower()}{k}"
                 out[name] = (f"b_{s}_{f.lower()}{k + 1}" if k < 3 else f"{name}_Nub", direction, None, None)
@@ -295,7 +286,7 @@ def _check_map(anchor: dict[int, int]) -> None:
     """Every mapped joint's nearest mapped ancestor is the image of its Motive bone's parent (a table error otherwise)."""
     for j, a in anchor.items():
         bone = JOINT_MAP[JOINT_NAMES[j]]
-        expected = MOTIVE_PARENT[bone]
+        expected = PARENT[bone]
         got = JOINT_MAP.get(JOINT_NAMES[a]) if a > 0 else None
         if got != expected:
             raise AssertionError(f"mapping: {JOINT_NAMES[j]} ({bone}) hangs from {JOINT_NAMES[a]} ({got}), Motive's parent is {expected}")

@@ -96,6 +96,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rig.devices.acoustics import SPEED_OF_SOUND
 from rig.sim.activities import Activities, ClapEvent, Monologue
 from rig.sim.conversation import Conversation
 from rig.sim.ltc import LtcSignal, default_rate
@@ -104,7 +105,6 @@ from rig.sim.timeline import Timeline
 __all__ = ["HeadsetSignal", "BlockTruth", "DropPolicy", "CHANNEL_KINDS", "SPEED_OF_SOUND"]
 
 CHANNEL_KINDS = ("headset1", "headset2", "sync", "ltc", "silence")
-SPEED_OF_SOUND = 343.0  # m/s
 
 _GRID = 64  # tile size of the absolute sample grid (see the module docstring)
 _CHUNK = 4096  # samples per vectorised voice computation (bounds memory: 4096 × harmonics)

@@ -102,9 +102,10 @@ from rig.natnet import (
 
 from .activities import ACTIVITIES, ROM_QUICK_PACE, Activities, ActivityChange, ClapEvent, RomTimeline, clap_profile, rom_terms
 from .conversation import Conversation
-from .skeleton import (
+from rig.devices.skeleton import (
     BONE_IDS,
     BONE_NAMES,
+    FINGER_DIRECTIONS,
     FINGERS,
     GLOVE_MARKER_SIZE,
     GLOVE_MARKERS,
@@ -116,12 +117,9 @@ from .skeleton import (
     PARENTS,
     SKELETON,
     SUIT_MARKER_SIZE,
-    _THUMB_DIR,
-    Body,
     bone_index,
-    marker_set_description,
-    skeleton_description,
 )
+from .skeleton import Body, marker_set_description, skeleton_description
 
 # --------------------------------------------------------------------------- joint parametrisation
 
@@ -130,6 +128,7 @@ D = N_BONES * N_SLOTS + 3  # the pose vector: slot angles, then the root transla
 _ROOT_T = N_BONES * N_SLOTS
 _X, _Y, _Z = np.eye(3)
 _PALM = -_Y
+_THUMB_DIR = FINGER_DIRECTIONS["Thumb"]
 _THUMB_FLEX = np.cross(_THUMB_DIR, _PALM) / np.linalg.norm(np.cross(_THUMB_DIR, _PALM))  # curls the thumb into the palm
 
 _SLOT_AXES = {  # left-side / central bones; right bones use the mirror image
