@@ -75,8 +75,18 @@ from .skeleton import (
     retarget,
 )
 
-__all__ = ["BvhInfo", "write_bvh", "read_bvh_header", "offsets_from_profile", "offsets_from_motive", "motive_offsets",
-           "motive_bone_names", "bone_frame", "world_pose", "frame_time_text"]  # fmt: skip
+__all__ = [
+    "BvhInfo",
+    "bone_frame",
+    "frame_time_text",
+    "motive_bone_names",
+    "motive_offsets",
+    "offsets_from_motive",
+    "offsets_from_profile",
+    "read_bvh_header",
+    "world_pose",
+    "write_bvh",
+]
 
 log = logging.getLogger(__name__)
 
@@ -262,7 +272,8 @@ def motive_offsets(motion, *, frame: str = "auto") -> dict[str, dict[str, list[f
         world_r, world_p, ok = world_pose(motion, frame="world")
         rel = np.full_like(pos, np.nan)
         child = np.flatnonzero(parents >= 0)
-        rel[:, child] = (np.swapaxes(world_r[:, parents[child]], -1, -2) @ (world_p[:, child] - world_p[:, parents[child]])[..., None])[..., 0]
+        parent_r = np.swapaxes(world_r[:, parents[child]], -1, -2)
+        rel[:, child] = (parent_r @ (world_p[:, child] - world_p[:, parents[child]])[..., None])[..., 0]
         ok = ok & np.isfinite(rel).all(-1)
     for b in np.flatnonzero(parents >= 0):
         if ok[:, b].any():
@@ -310,7 +321,9 @@ def _hold(values: np.ndarray, have: np.ndarray, initial: np.ndarray | None) -> n
     return out
 
 
-def _offsets(bone_offsets_cm: Mapping[str, tuple[float, float, float]] | None) -> tuple[np.ndarray, dict[int, np.ndarray], tuple[str, ...]]:
+def _offsets(
+    bone_offsets_cm: Mapping[str, tuple[float, float, float]] | None,
+) -> tuple[np.ndarray, dict[int, np.ndarray], tuple[str, ...]]:
     """The OFFSETs of the joints and of the End Sites (``<joint>_Nub`` keys), and the names replaced."""
     offsets = TEMPLATE_OFFSETS.copy()
     ends = dict(END_SITES)
@@ -318,8 +331,10 @@ def _offsets(bone_offsets_cm: Mapping[str, tuple[float, float, float]] | None) -
     replaced: list[str] = []
     for name, vec in (bone_offsets_cm or {}).items():
         if name not in JOINT_NAMES and name not in nubs:
-            raise KeyError(f"bone_offsets_cm: {name!r} is not a TWH joint or End Site (they are {', '.join(JOINT_NAMES)} "
-                           "and <joint>_Nub for a joint's End Site)")  # fmt: skip
+            raise KeyError(
+                f"bone_offsets_cm: {name!r} is not a TWH joint or End Site (they are {', '.join(JOINT_NAMES)} "
+                "and <joint>_Nub for a joint's End Site)"
+            )
         v = np.asarray(vec, dtype=float)
         if v.shape != (3,) or not np.isfinite(v).all():
             raise ValueError(f"bone_offsets_cm[{name!r}] = {vec!r} is not a finite 3-vector (cm)")
@@ -366,9 +381,17 @@ def _hierarchy(offsets: np.ndarray, ends: Mapping[int, np.ndarray]) -> list[str]
     return lines
 
 
-def write_bvh(path: str | os.PathLike[str], motion, *, bone_offsets_cm: Mapping[str, tuple[float, float, float]] | None = None,
-              fps: float | None = None, frames: int | None = None, start_time: float | None = None,
-              unmapped: str = "rest", bone_frame_of_motion: str = "auto") -> BvhInfo:  # fmt: skip
+def write_bvh(
+    path: str | os.PathLike[str],
+    motion,
+    *,
+    bone_offsets_cm: Mapping[str, tuple[float, float, float]] | None = None,
+    fps: float | None = None,
+    frames: int | None = None,
+    start_time: float | None = None,
+    unmapped: str = "rest",
+    bone_frame_of_motion: str = "auto",
+) -> BvhInfo:
     """Write ``motion`` (a :class:`rig.take.aligned.PerformerMotion`) as a TWH-layout BVH (module docstring).
 
     ``fps``: the grid's rate (default: from the motion's times, snapped to a standard rate).
@@ -387,7 +410,10 @@ def write_bvh(path: str | os.PathLike[str], motion, *, bone_offsets_cm: Mapping[
         start_time = float(np.nanmin(times))
     k, worst = _grid_index(times, float(start_time), fps)
     if worst > 0.25:
-        warn.append(f"frame times are up to {worst:.2f} frames off the 1/{fps:g} s grid (unlocked sync?): rounded to the nearest frame")
+        warn.append(
+            f"frame times are up to {worst:.2f} frames off the 1/{fps:g} s grid (unlocked sync?): "
+            "rounded to the nearest frame"
+        )
     if frames is None:
         frames = int(k.max()) + 1 if (k >= 0).any() else 0
     frames = int(frames)
@@ -424,15 +450,7 @@ def write_bvh(path: str | os.PathLike[str], motion, *, bone_offsets_cm: Mapping[
 
     r = retarget(unmapped)
     offsets, ends, replaced = _offsets(bone_offsets_cm)
-    motive_of = np.full(len(JOINT_NAMES), -1)
-    missing = []
-    for j, name in enumerate(JOINT_NAMES):
-        bone = JOINT_MAP.get(name)
-        if bone is not None:
-            if bone in index:
-                motive_of[j] = index[bone]
-            else:
-                missing.append(bone)
+    motive_of, missing = _motive_rows(index)
     has_fingers = all(b in index for b in FINGER_BONES)
     if missing:
         warn.append(f"the motion has no {', '.join(missing)}: those joints stay at rest (Motive's T-pose)")
@@ -458,11 +476,39 @@ def write_bvh(path: str | os.PathLike[str], motion, *, bone_offsets_cm: Mapping[
         first_fn = int(np.asarray(motion.frame_number)[at0[0]])
     for w in warn:
         log.warning("%s: %s", path, w)
-    return BvhInfo(path=path, frames=frames, fps=fps, frame_time=float(frame_time), start_time=float(start_time),
-                   duration_s=frames / fps, joints=JOINT_NAMES, first_frame_number=first_fn, has_fingers=has_fingers,
-                   bone_frame=kind, offsets=offsets_kind, replaced_offsets=replaced, unmapped=unmapped,
-                   grid_frames_filled=int(grid_filled), bone_frames_filled=int(max(bone_filled, 0)),
-                   missing_bones=tuple(missing), warnings=warn)  # fmt: skip
+    return BvhInfo(
+        path=path,
+        frames=frames,
+        fps=fps,
+        frame_time=float(frame_time),
+        start_time=float(start_time),
+        duration_s=frames / fps,
+        joints=JOINT_NAMES,
+        first_frame_number=first_fn,
+        has_fingers=has_fingers,
+        bone_frame=kind,
+        offsets=offsets_kind,
+        replaced_offsets=replaced,
+        unmapped=unmapped,
+        grid_frames_filled=int(grid_filled),
+        bone_frames_filled=int(max(bone_filled, 0)),
+        missing_bones=tuple(missing),
+        warnings=warn,
+    )
+
+
+def _motive_rows(index: Mapping[str, int]) -> tuple[np.ndarray, list[str]]:
+    """(the motion's row of each TWH joint's Motive bone, -1 if unmapped or absent; the mapped bones it lacks)."""
+    motive_of = np.full(len(JOINT_NAMES), -1)
+    missing = []
+    for j, name in enumerate(JOINT_NAMES):
+        bone = JOINT_MAP.get(name)
+        if bone is not None:
+            if bone in index:
+                motive_of[j] = index[bone]
+            else:
+                missing.append(bone)
+    return motive_of, missing
 
 
 def _fk(local: np.ndarray, parents: np.ndarray) -> np.ndarray:
@@ -474,7 +520,9 @@ def _fk(local: np.ndarray, parents: np.ndarray) -> np.ndarray:
     return world
 
 
-def _channels(world_m: np.ndarray, root_pos_m: np.ndarray, motive_of: np.ndarray, r, offsets: np.ndarray, root_offset: np.ndarray) -> np.ndarray:
+def _channels(
+    world_m: np.ndarray, root_pos_m: np.ndarray, motive_of: np.ndarray, r, offsets: np.ndarray, root_offset: np.ndarray
+) -> np.ndarray:
     """(F, 83*6) channel values of F frames."""
     F = len(world_m)
     J = len(JOINT_NAMES)
@@ -496,7 +544,8 @@ def _channels(world_m: np.ndarray, root_pos_m: np.ndarray, motive_of: np.ndarray
             W[:, j] = W[:, p] @ r.local[j]
         local[:, j] = np.swapaxes(W[:, p], -1, -2) @ W[:, j]
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # "Gimbal lock detected": b_root sits at X = 90° by TWH's convention; still exact
+        # "Gimbal lock detected": b_root sits at X = 90° by TWH's convention; still exact
+        warnings.simplefilter("ignore")
         euler = Rotation.from_matrix(local.reshape(-1, 3, 3)).as_euler("ZXY", degrees=True).reshape(F, J, 3)
     out = np.empty((F, J, 6))
     out[:, :, :3] = offsets[None]
@@ -553,5 +602,12 @@ def read_bvh_header(path: str | os.PathLike[str]) -> dict:
             elif head == "Frame" and len(tok) >= 3 and tok[1] == "Time:":
                 frame_time = float(tok[2])
                 break
-    return {"joints": joints, "parents": np.array(parents), "offsets": np.array(offsets), "channels": channels,
-            "end_sites": {k: np.array(v) for k, v in end_sites.items()}, "frames": frames, "frame_time": frame_time}  # fmt: skip
+    return {
+        "joints": joints,
+        "parents": np.array(parents),
+        "offsets": np.array(offsets),
+        "channels": channels,
+        "end_sites": {k: np.array(v) for k, v in end_sites.items()},
+        "frames": frames,
+        "frame_time": frame_time,
+    }

@@ -25,8 +25,8 @@ The mapping (:data:`JOINT_MAP`; ``<s>``/``<S>`` = ``l``/``L`` and ``r``/``R``)::
     b_<s>_foot                <S>Foot       ankle: the foot
 
 49 of Motive's 51 bones are mapped; ``LToe``/``RToe`` (ankle → ball of the foot) have no TWH
-joint: the TWH foot ends in an End Site, which their offsets place (:func:`offsets_from_motive`). The other 33 TWH joints have no Motive
-counterpart (:data:`UNMAPPED`): ``b_spine1``, ``b_spine2``, ``p_navel``, the face
+joint: the TWH foot ends in an End Site, which their offsets place (:func:`offsets_from_motive`).
+The other 33 TWH joints have no Motive counterpart (:data:`UNMAPPED`): ``b_spine1``, ``b_spine2``, ``p_navel``, the face
 (``b_head_null``, eyes, jaw, teeth, tongue), ``p_<s>_scap``, ``p_l_delt``,
 ``b_<s>_arm_twist``, ``b_<s>_wrist_twist``, ``b_<s>_thumb0``, ``b_<s>_foot_twist``. They move
 rigidly with their parent: their local rotation is a constant, by default the template's rest
@@ -81,10 +81,22 @@ from rig.devices.skeleton import FINGER_BONES, FINGERS, PARENT, THUMB_AXIS
 from .twh_template import TWH_TEMPLATE
 
 __all__ = [
-    "JOINT_NAMES", "JOINT_PARENTS", "TEMPLATE_OFFSETS", "TEMPLATE_REST_ZXY", "END_SITES", "CHANNELS",
-    "JOINT_MAP", "UNMAPPED", "MOTIVE_FINGER_BONES", "ALIGN",
-    "Retarget", "retarget", "offsets_from_profile", "offsets_from_motive", "template_positions",
-]  # fmt: skip
+    "ALIGN",
+    "CHANNELS",
+    "END_SITES",
+    "JOINT_MAP",
+    "JOINT_NAMES",
+    "JOINT_PARENTS",
+    "MOTIVE_FINGER_BONES",
+    "Retarget",
+    "TEMPLATE_OFFSETS",
+    "TEMPLATE_REST_ZXY",
+    "UNMAPPED",
+    "offsets_from_motive",
+    "offsets_from_profile",
+    "retarget",
+    "template_positions",
+]
 
 #: The six channels of every joint, in the TWH order.
 CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
@@ -95,7 +107,9 @@ JOINT_PARENTS: np.ndarray = np.array([-1 if p is None else _INDEX[p] for _, p, _
 TEMPLATE_OFFSETS: np.ndarray = np.array([j[2] for j in TWH_TEMPLATE], dtype=float)  # (83, 3) cm
 TEMPLATE_REST_ZXY: np.ndarray = np.array([j[3] for j in TWH_TEMPLATE], dtype=float)  # (83, 3) degrees
 #: End Site offsets (cm, in the leaf's frame), by joint index.
-END_SITES: dict[int, np.ndarray] = {i: np.array(j[4], dtype=float) for i, j in enumerate(TWH_TEMPLATE) if j[4] is not None}
+END_SITES: dict[int, np.ndarray] = {
+    i: np.array(j[4], dtype=float) for i, j in enumerate(TWH_TEMPLATE) if j[4] is not None
+}
 
 #: Motive's 30 finger bones, as a set (a skeleton has fingers when it has them all).
 MOTIVE_FINGER_BONES = frozenset(FINGER_BONES)
@@ -104,8 +118,15 @@ MOTIVE_FINGER_BONES = frozenset(FINGER_BONES)
 def _joint_map() -> dict[str, str]:
     out = {"b_root": "Hip", "b_spine0": "Ab", "b_spine3": "Chest", "b_neck0": "Neck", "b_head": "Head"}
     for s, S in (("l", "L"), ("r", "R")):
-        out |= {f"b_{s}_shoulder": f"{S}Shoulder", f"b_{s}_arm": f"{S}UArm", f"b_{s}_forearm": f"{S}FArm", f"b_{s}_wrist": f"{S}Hand",
-                f"b_{s}_upleg": f"{S}Thigh", f"b_{s}_leg": f"{S}Shin", f"b_{s}_foot": f"{S}Foot"}  # fmt: skip
+        out |= {
+            f"b_{s}_shoulder": f"{S}Shoulder",
+            f"b_{s}_arm": f"{S}UArm",
+            f"b_{s}_forearm": f"{S}FArm",
+            f"b_{s}_wrist": f"{S}Hand",
+            f"b_{s}_upleg": f"{S}Thigh",
+            f"b_{s}_leg": f"{S}Shin",
+            f"b_{s}_foot": f"{S}Foot",
+        }
         for f in FINGERS:
             for k in (1, 2, 3):
                 out[f"b_{s}_{f.lower()}{k}"] = f"{S}{f}{k}"
@@ -166,7 +187,8 @@ ALIGN = _align_table()
 
 
 def template_positions(unmapped: str = "rest") -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """The template in its rest pose: world rotations (83, 3, 3), joint positions (83, 3) cm, End Sites (``<joint>_Nub``).
+    """The template in its rest pose: world rotations (83, 3, 3), joint positions (83, 3) cm, End Sites
+    (``<joint>_Nub``).
 
     Mapped joints take the template's rest rotations; unmapped ones the rotation ``unmapped``
     gives them relative to their parent (``"rest"``: the template's, ``"identity"``).
@@ -283,16 +305,20 @@ def _retarget(unmapped: str) -> Retarget:
 
 
 def _check_map(anchor: dict[int, int]) -> None:
-    """Every mapped joint's nearest mapped ancestor is the image of its Motive bone's parent (a table error otherwise)."""
+    """Every mapped joint's nearest mapped ancestor is the image of its Motive bone's parent (else the table errs)."""
     for j, a in anchor.items():
         bone = JOINT_MAP[JOINT_NAMES[j]]
         expected = PARENT[bone]
         got = JOINT_MAP.get(JOINT_NAMES[a]) if a > 0 else None
         if got != expected:
-            raise AssertionError(f"mapping: {JOINT_NAMES[j]} ({bone}) hangs from {JOINT_NAMES[a]} ({got}), Motive's parent is {expected}")
+            raise AssertionError(
+                f"mapping: {JOINT_NAMES[j]} ({bone}) hangs from {JOINT_NAMES[a]} ({got}), Motive's parent is {expected}"
+            )
 
 
-def offsets_from_motive(bones: Mapping[str, Mapping], *, unmapped: str = "rest") -> dict[str, tuple[float, float, float]]:
+def offsets_from_motive(
+    bones: Mapping[str, Mapping], *, unmapped: str = "rest"
+) -> dict[str, tuple[float, float, float]]:
     """TWH OFFSETs (cm) from Motive bone offsets ``{bone: {"offset_m": [x, y, z]} or {"length_m": l}}``.
 
     ``offset_m`` is the vector from the parent's joint to the bone's joint in the T-pose
@@ -350,7 +376,7 @@ _TOE_ENDS = {f"{S}Toe": JOINT_NAMES.index(f"b_{s}_foot") for s, S in (("l", "L")
 
 
 def _toe_end_site(r: Retarget, bone: str, entry: Mapping) -> tuple[float, float, float] | None:
-    """The foot's End Site OFFSET (cm, in the TWH foot's frame) that puts it on Motive's toe joint (the ball of the foot)."""
+    """The foot's End Site OFFSET (cm, in the TWH foot's frame) on Motive's toe joint (the ball of the foot)."""
     j = _TOE_ENDS[bone]
     offset, length = entry.get("offset_m"), entry.get("length_m")
     if offset is not None:
@@ -360,7 +386,9 @@ def _toe_end_site(r: Retarget, bone: str, entry: Mapping) -> tuple[float, float,
     return None
 
 
-def offsets_from_profile(profile_skeleton: Mapping | None, *, unmapped: str = "rest") -> dict[str, tuple[float, float, float]]:
+def offsets_from_profile(
+    profile_skeleton: Mapping | None, *, unmapped: str = "rest"
+) -> dict[str, tuple[float, float, float]]:
     """``bone_offsets_cm`` for :func:`rig.export.bvh.write_bvh` from a calibration profile's ``skeleton`` section.
 
     ``profile_skeleton`` is the plain JSON dict (``{"bones": {Motive bone: {"offset_m": [x,y,z],
