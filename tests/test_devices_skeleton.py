@@ -80,3 +80,15 @@ def test_the_rooms_share_the_one_copy():
     assert rig.export.skeleton.MOTIVE_FINGER_BONES == frozenset(FINGER_BONES)
     assert calibration.chain.PARENT is skeleton.PARENT and rig.sim.skeleton.MARKER_SEGMENT is skeleton.MARKER_SEGMENT
     assert rig.sim.headsets.SPEED_OF_SOUND is acoustics.SPEED_OF_SOUND
+
+
+def test_the_docstring_examples_run():
+    import doctest
+
+    import calibration.rotations
+    import rig.sim.counter_noise
+    import rig.sim.pose
+    import rig.sim.skeleton
+
+    for module in (skeleton, acoustics, rig.sim.skeleton, rig.sim.pose, rig.sim.counter_noise, calibration.rotations):
+        assert doctest.testmod(module, raise_on_error=False).failed == 0, module.__name__
