@@ -94,6 +94,7 @@ from collections.abc import Collection
 
 import numpy as np
 
+from rig.devices.acoustics import SPEED_OF_SOUND
 from rig.sim.activities import Activities, ClapEvent, Monologue
 from rig.sim.conversation import Conversation
 from rig.sim.counter_random import gaussian, stream_key, uniform
@@ -103,7 +104,6 @@ from rig.sim.timeline import Timeline
 __all__ = ["HeadsetSignal", "CHANNEL_KINDS", "SPEED_OF_SOUND"]
 
 CHANNEL_KINDS = ("headset1", "headset2", "sync", "ltc", "silence")
-SPEED_OF_SOUND = 343.0  # m/s
 
 _GRID = 64  # tile size of the absolute sample grid (see the module docstring)
 _CHUNK = 4096  # samples per vectorised voice computation (bounds memory: 4096 × harmonics)
