@@ -12,9 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SPEED_OF_SOUND", "MicClaps", "Onsets", "clap_offsets", "clap_onsets", "match_onsets"]
+from rig.devices.acoustics import SPEED_OF_SOUND
 
-SPEED_OF_SOUND = 343.0  # m/s, air at ~20 °C
+__all__ = ["MicClaps", "Onsets", "clap_offsets", "clap_onsets", "match_onsets"]
+
 
 
 def _highpass(x: np.ndarray, sample_rate: float, cutoff_hz: float) -> np.ndarray:

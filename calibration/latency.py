@@ -86,7 +86,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .clap_audio import SPEED_OF_SOUND, MicClaps, clap_offsets
+from rig.devices.acoustics import SPEED_OF_SOUND
+
+from .clap_audio import MicClaps, clap_offsets
 from .clap_motion import HAND_MARKERS, HEAD_MARKERS, MIC_OFFSET_M, hand_centroid, hand_impacts, head_mic, interp_rows
 from .errors import CalibrationError
 

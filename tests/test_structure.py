@@ -27,13 +27,10 @@ MAX_LINES = 700
 
 #: Modules still longer than MAX_LINES, with their line count: each may shrink, none may grow.
 OVERSIZED = {
-    "calibration.skeleton": 1215,
-    "rig.sim.performers": 1200,
 }
 
 #: Import edges that still close a cycle (importer, imported), each with what removes it.
 CYCLE_EDGES = {
-    ("rig.sim.activities", "rig.sim.headsets"): "SPEED_OF_SOUND, imported from its floor-1 home rig.devices.acoustics",
 }
 
 #: Private names a module still imports from another: (importer, home, name).
@@ -46,7 +43,6 @@ PRIVATE_IMPORTS = {
     ("rig.cli.session", "rig.cli.record", "_load"),
     ("rig.cli.session", "rig.cli.record", "_stop_on_sigterm"),
     ("rig.cli.session", "rig.cli.record", "_wait_ready"),
-    ("rig.sim.performers", "rig.sim.skeleton", "_THUMB_DIR"),
 }
 
 

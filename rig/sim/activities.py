@@ -78,6 +78,8 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from rig.devices.acoustics import SPEED_OF_SOUND
+
 from .conversation import Conversation, Turn, Voiced
 
 __all__ = [
@@ -320,7 +322,6 @@ class Activities:
             raise RuntimeError("clap geometry needs the performers (Activities.geometry is not set)")
         point, mics = self.geometry(performer, T)
         distance = np.linalg.norm(np.asarray(mics) - np.asarray(point)[None, :], axis=1)
-        from .headsets import SPEED_OF_SOUND
 
         event = ClapEvent(
             performer,

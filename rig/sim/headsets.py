@@ -101,7 +101,7 @@ from rig.sim.counter_random import gaussian, stream_key, uniform
 from rig.sim.ltc import LtcSignal, default_rate
 from rig.sim.timeline import Timeline
 
-__all__ = ["HeadsetSignal", "CHANNEL_KINDS", "SPEED_OF_SOUND"]
+__all__ = ["HeadsetSignal", "CHANNEL_KINDS"]
 
 CHANNEL_KINDS = ("headset1", "headset2", "sync", "ltc", "silence")
 

@@ -167,7 +167,7 @@ class SimRig:
     def bodies(self) -> dict:
         """The performers' true bodies, as ``bodies.json`` of the ground truth has them."""
         perf = self.performers
-        from .skeleton import BONE_NAMES
+        from rig.devices.skeleton import BONE_NAMES
 
         out = {}
         for p, (name, body) in enumerate(zip(perf.names, perf.bodies)):
