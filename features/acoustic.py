@@ -450,7 +450,7 @@ def _starts(pos: np.ndarray, n: int) -> np.ndarray:
 
 
 def _windowed_frames(x: np.ndarray, starts: np.ndarray, window: np.ndarray, width: int) -> np.ndarray:
-    """``x[s : s + n] · window`` per start (zeros beyond the signal), padded to ``width``: (len(starts), width) float32.
+    """``x[s : s + n] · window`` per start (zeros beyond the signal), padded to ``width``: (starts, width) float32.
 
     Built in the FFT's own buffer, so the FFT needs no padding copy.
     """

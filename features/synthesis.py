@@ -34,7 +34,7 @@ key                      shape           dtype    units   meaning
 ``rows``                 (n,)            int64            rows of the take's sync map (-1: not mapped)
 ``times``                (n,)            float64  s       genlock time of each frame (mid-exposure)
 ``contiguous``           (n,)            bool             frame k follows k-1 without a gap (sequence models cut here)
-``joint_names``          (J,)            str              ``Ab Chest Neck Head`` and per side ``Shoulder UArm FArm Hand``
+``joint_names``          (J,)            str              ``Ab Chest Neck Head``, per side ``Shoulder UArm FArm Hand``
 ``joint_rotvec``         (n, J, 3)       float32  rad     local rotation of each joint, rotation vector (parent frame)
 ``joint_angvel``         (n, J, 3)       float32  rad/s   angular velocity (parent frame), never across a gap
 ``wrist_names``          (2,)            str              ``LHand RHand``
@@ -57,7 +57,7 @@ key                      shape           dtype    units   meaning
 ``fk_names``             (K,)            str              the skeleton's bones, then ``LThumbTip … RPinkyTip``
 ``fk_parents``           (K,)            int64            parent of each FK node (-1: the root)
 ``fk_offsets``           (K, 3)          float64  m       each node's joint in its parent's frame (calibrated)
-``fk_offset_source``     (K,)            str              ``profile`` | ``take`` (measured from the take) | ``ratio`` (tips)
+``fk_offset_source``     (K,)            str              ``profile`` | ``take`` (measured in the take) | ``ratio``
 ``chain_names``          (10,)           str              ``LThumb … RPinky``
 ``chains``               (10, 5)         int64            FK node indices: wrist, joint 1, 2, 3, tip of each finger
 ``finger_fk_index``      (30,)           int64            the FK node of each ``finger_names`` entry

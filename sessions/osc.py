@@ -320,7 +320,9 @@ class _Server(osc_server.BlockingOSCUDPServer):
 
 
 class RemoteControl:
-    """OSC remote control in, from an operator's tablet (e.g. TouchOSC): /rig/next, /rig/mark [text], /rig/stop, /rig/skip, /rig/redo, /rig/abort.
+    """OSC remote control in, from an operator's tablet (e.g. TouchOSC).
+
+    The addresses: /rig/next, /rig/mark [text], /rig/stop, /rig/skip, /rig/redo, /rig/abort.
 
     >>> def on_command(command: str, args: tuple) -> None:       # doctest: +SKIP
     ...     runner_queue.put((command, args))

@@ -11,7 +11,8 @@ Serve handlers (each returns a dict, merged into an ``ok=true`` reply)::
     ...     client.request("nope")
     {'ok': True, 'state': 'idle'}
     {'ok': True, 'label': 'laugh'}
-    {'ok': False, 'error': "cmd: unknown command 'nope'; known: mark, status", 'field': 'cmd', 'known': ['mark', 'status']}
+    {'ok': False, 'error': "cmd: unknown command 'nope'; known: mark, status", 'field': 'cmd',
+     'known': ['mark', 'status']}
 
 The server never dies from a request: a malformed one (not JSON, not an object, no or
 an unknown ``cmd``) is answered ``ok=false`` with the error and the field at fault, and

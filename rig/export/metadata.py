@@ -36,12 +36,13 @@ __all__ = ["METADATA_FORMAT", "parse_protocol_step", "calibration_summary"]
 
 METADATA_FORMAT = 1
 _STEP = re.compile(
-    r"^\s*(?P<kind>[A-Za-z0-9_-]+)\s*:\s*(?P<sub>[A-Za-z0-9_-]+)\s+(?P<phase>[A-Za-z0-9_-]+)\s*(?:\(topics:\s*(?P<topics>.*)\))?\s*$"
+    r"^\s*(?P<kind>[A-Za-z0-9_-]+)\s*:\s*(?P<sub>[A-Za-z0-9_-]+)\s+(?P<phase>[A-Za-z0-9_-]+)"
+    r"\s*(?:\(topics:\s*(?P<topics>.*)\))?\s*$"
 )
 
 
 def parse_protocol_step(step: str | None) -> dict[str, Any]:
-    """``kind``, ``subsession``, ``phase`` and ``topics`` of a manifest's ``protocol_step`` (None-filled if it is not one)."""
+    """``kind``, ``subsession``, ``phase`` and ``topics`` of a manifest's ``protocol_step`` (None-filled if not one)."""
     out: dict[str, Any] = {"kind": None, "subsession": None, "phase": None, "topics": []}
     if not step:
         return out

@@ -116,7 +116,7 @@ class AudioTimeline:
         return self.stretches[0][2], self.stretches[-1][2] + self.stretches[-1][1] - self.stretches[-1][0]
 
     def read(self, take, column: int, v0: int, v1: int) -> tuple[np.ndarray, int]:
-        """Timeline positions ``v0..v1`` of one audio column (float32) and how many of them were never recorded (zeros)."""
+        """Timeline positions ``v0..v1`` of one audio column (float32) and how many were never recorded (zeros)."""
         out = np.zeros(max(v1 - v0, 0), dtype=np.float32)
         filled = 0
         for r0, r1, s0 in self.stretches:

@@ -86,7 +86,8 @@ def write_wav(
     sample_rate: int | None = None,
     subtype: str = "PCM_16",
 ) -> WavInfo:
-    """Write participant ``who``'s headset (mono) for ``frames`` BVH frames from the frame at sync-map row ``first_row``.
+    """Write participant ``who``'s headset (mono) for ``frames`` BVH frames from the frame at sync-map row
+    ``first_row``.
 
     ``start_time`` (genlock s of BVH frame 0) may be given instead of ``first_row`` (a frame
     the mocap dropped has no row). Raises :class:`FileNotFoundError` for a take without audio,

@@ -239,7 +239,7 @@ class XdfWriter:
         self._chunk(_SAMPLES, stream_id, content)
 
     def clock_offset(self, stream_id: int, collection_time: float, offset: float) -> None:
-        """A ClockOffset chunk: add ``offset`` to the stream's stamps near ``collection_time`` to get the file's clock."""
+        """A ClockOffset chunk: add ``offset`` to the stream's stamps near ``collection_time`` for the file's clock."""
         self._chunk(_CLOCK_OFFSET, stream_id, struct.pack("<dd", float(collection_time), float(offset)))
         self._streams[stream_id].offsets.append((float(collection_time), float(offset)))
 

@@ -43,7 +43,7 @@ def encode_pulse(index: int, box_us: int, boot: int = 0) -> bytes:
 
 
 def read_pulse_log(path: str | Path) -> np.ndarray:
-    """Every complete pulse record as a :data:`PULSE_DTYPE` array (a torn tail is left out, a corrupt record skipped)."""
+    """Every complete pulse record as a :data:`PULSE_DTYPE` array (a torn tail left out, a corrupt record skipped)."""
     path = Path(path)
     rows = []
     with RecordReader(path, resync=True) as reader:  # a corrupt record (flipped bit) costs itself, logged

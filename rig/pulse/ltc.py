@@ -205,7 +205,7 @@ _lib_lock = threading.Lock()
 
 
 def load_libltc() -> ctypes.CDLL:
-    """The loaded libltc with the signatures this module uses (once per process); :class:`LtcLibraryError` if missing."""
+    """The loaded libltc with the signatures this module uses (once per process); :class:`LtcLibraryError` if not."""
     global _lib
     with _lib_lock:
         if _lib is not None:

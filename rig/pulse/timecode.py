@@ -22,10 +22,10 @@ wall clock (108 frames an hour); the frames themselves all exist. 59.94 DF skips
 
     >>> frames_to_timecode(1800, 30, drop_frame=True).format(drop_frame=True)  # 00:00:59;29 + 1
     '00:01:00;02'
-    >>> validate_timecode(Timecode(0, 1, 0, 0), 30, drop_frame=True)
+    >>> validate_timecode(Timecode(0, 1, 0, 0), 30, drop_frame=True)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    rig.pulse.timecode.TimecodeError: frames: 00:01:00;00 does not exist in drop-frame timecode (frames 0-1 are skipped at minute 1)
+    rig.pulse.timecode.TimecodeError: frames: 00:01:00;00 does not exist in drop-frame timecode (frames 0-1 ...)
 
 ``mocap_frame_index`` is ``frame_count(timecode) × subframes_per_frame + subframe``: a
 counter of mocap frames, monotonic through a take (apart from the midnight wrap, which

@@ -151,7 +151,8 @@ class AlignedTake:
             )
         if asset not in self.performers:
             raise KeyError(
-                f"{self.path}: {who}'s skeleton asset {asset!r} is not in the take's motion (it has {', '.join(self.performers)})"
+                f"{self.path}: {who}'s skeleton asset {asset!r} is not in the take's motion "
+                f"(it has {', '.join(self.performers)})"
             )
         return self.performers[asset]
 
@@ -163,7 +164,7 @@ class AlignedTake:
         return int(role["channel"]) - 1
 
     def audio(self, who: str | int, start: int = 0, stop: int | None = None) -> np.ndarray:
-        """One headset's samples ``start..stop`` (positions of the take's audio), float32; by participant or 0-based column."""
+        """One headset's samples ``start..stop`` (positions of the take's audio), float32; by participant or column."""
         segments = self._audio_segments()
         if not segments:
             raise FileNotFoundError(f"{self.path}: the take has no audio")

@@ -41,7 +41,8 @@
                         what :func:`verify` localizes later damage with
     motion              {"frames": {performer: n}, "performers": [...], "malformed": n} or null
     mocap               {"datagrams": n, "frames": n, "fps": f, "fps_source": ...} or null
-    audio_summary       {"sample_rate", "channels", "frames", "seconds", "blocks", "overflows", "sync_edges", "ltc_frames",
+    audio_summary       {"sample_rate", "channels", "frames", "seconds", "blocks", "overflows", "sync_edges",
+                        "ltc_frames",
                         "files": [{"path": "audio/input.rf64", "first_position": 0, "frames": n}, ...]} or null
                         (``frames`` is the total over ``files``; ``overflows`` counts the interface's flags;
                         ``ltc_frames``: LTC frames decoded on the LTC column, null without one)
@@ -204,7 +205,8 @@ def create_take(
     Names (session, take, every participant) must match ``[A-Za-z0-9_-]{1,64}``
     (:class:`rig.store.InvalidNameError`); an existing take raises :class:`rig.store.TakeExistsError`.
     ``audio`` may give ``{"sync_column": k, "ltc_column": m, "ltc_rate": "30"}`` (0-based
-    columns of input.rf64); otherwise the audio URL's ``sync=``, ``ltc=`` and ``ltc_rate=`` say. ``cast`` says who is who:
+    columns of input.rf64); otherwise the audio URL's ``sync=``, ``ltc=`` and ``ltc_rate=`` say.
+    ``cast`` says who is who:
     ``{participant: {"asset": "Performer1", "channel": 1}}`` (the Motive skeleton asset and the
     1-based audio column of the participant's headset), for the consumers of the take.
     """
@@ -296,7 +298,10 @@ class VerifyReport:
         return sum(r["records"] or 1 for regions in self.damaged.values() for r in regions)
 
     def damage_lines(self) -> list[str]:
-        """One line a damaged region: ``"mocap/packets.rec: record 93 at byte 991234 (10748 bytes) damaged after finalize"``."""
+        """One line a damaged region, e.g.
+
+        ``"mocap/packets.rec: record 93 at byte 991234 (10748 bytes) damaged after finalize"``.
+        """
         out = []
         for rel, regions in self.damaged.items():
             for r in regions:
@@ -319,7 +324,8 @@ class VerifyReport:
             return f"ok: {self.checked} files as finalized"
         if self.usable:
             n = self.damaged_records
-            return f"usable: {n} damaged record{'s' if n != 1 else ''} in {len(self.damaged)} file(s) ({', '.join(self.damaged)})"
+            plural = "s" if n != 1 else ""
+            return f"usable: {n} damaged record{plural} in {len(self.damaged)} file(s) ({', '.join(self.damaged)})"
         return f"failed: {len(self.problems)} problem(s)"
 
     def __str__(self) -> str:
@@ -547,7 +553,7 @@ def recover(take_dir: str | os.PathLike[str], *, force: bool = False) -> dict:
 
 
 def _finalized_whole(path: Path, entry: Any) -> bool:
-    """Whether a manifest entry says finalize counted this record file's records at its present size, with no torn tail."""
+    """Whether a manifest entry says finalize counted this record file's records at its size, with no torn tail."""
     if not isinstance(entry, dict) or not is_count(entry.get("records")) or entry.get("size") != path.stat().st_size:
         return False
     return not any(count == 0 for count in known_regions(entry).values())

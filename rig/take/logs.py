@@ -102,7 +102,8 @@ def read_mocap_log(
                 if len(segment_paths) == 1:
                     raise entry["open_error"]
                 warnings.append(
-                    f"mocap log: {segment_label(segment)}/{PACKETS} is unreadable, its frames are left out: {entry['open_error']}"
+                    f"mocap log: {segment_label(segment)}/{PACKETS} is unreadable, its frames are left out: "
+                    f"{entry['open_error']}"
                 )
                 continue
             datagrams += entry["datagrams"]
@@ -215,7 +216,8 @@ def read_mocap_log(
 
 def _timecode_rate(manifest: dict, fps: float, subframe: np.ndarray) -> Fraction | None:
     """The rate of the frames' SMPTE timecode: the audio URL's ``ltc_rate`` (the same LTC feeds the eSync), else
-    what the subframes say (``fps / (largest subframe + 1)`` when that is a timecode rate); None if it cannot be told."""
+    what the subframes say (``fps / (largest subframe + 1)`` when that is a timecode rate); None if it
+    cannot be told."""
     from rig.pulse.ltc import ltc_rate
     from rig.timebase.counting import exact_rate
 
@@ -263,7 +265,7 @@ def _edges_key(files: list[AudioSegment], column: int) -> tuple:
 
 
 def prefetch_sync_edges(pool: ThreadPoolExecutor, take_dir: Path, manifest: dict):
-    """Start the sync edges of the take's audio files on ``pool``: ``(key, future)``, or None if there are none to find."""
+    """Start the sync edges of the take's audio files on ``pool``: ``(key, future)``, or None if none to find."""
     try:
         files, _ = scan_audio(take_dir)
         column = Manifest(manifest).sync_column
@@ -275,7 +277,7 @@ def prefetch_sync_edges(pool: ThreadPoolExecutor, take_dir: Path, manifest: dict
 
 
 def _ltc_frames(path: Path, column: int, sample_rate: int, offset: int, rate: str | None):
-    """The LTC frames on the LTC column of one audio file, at positions ``offset + frame`` (like :func:`_sync_edges`)."""
+    """The LTC frames on the LTC column of one audio file, at positions ``offset + frame`` (as :func:`sync_edges`)."""
     from rig.pulse.ltc import LtcDecoder, LtcFrames
 
     found, pos = [], offset
@@ -363,13 +365,17 @@ def read_audio_log(
         if file is not None and file.frames != int(blocks["frames"].sum()):
             name = AUDIO_FILE if directory == audio else f"{rel}/{AUDIO_FILE}"
             warnings.append(f"{name} holds {file.frames} frames, the block log {int(blocks['frames'].sum())}")
-        # The file's frame i is stream sample first_recorded_sample + i; each process's stream counts from its own origin.
+        # The file's frame i is stream sample first_recorded_sample + i; each process's stream counts from its
+        # own origin.
         origin = int(blocks["first_sample"][0])
         damage = _block_log_damage(directory / BLOCK_LOG)
         if any(not r.at_end for r in damage):  # a torn tail alone is recover's (and verify's) to report
             lost_head = any(r.valid_before == 0 for r in damage)
             lost_tail = any(r.at_end for r in damage)
-            note = f"{rel}/{BLOCK_LOG}: {len(damage)} damaged region(s) skipped (their blocks' timing is lost, not their samples)"
+            note = (
+                f"{rel}/{BLOCK_LOG}: {len(damage)} damaged region(s) skipped "
+                "(their blocks' timing is lost, not their samples)"
+            )
             if lost_head and file is not None and not lost_tail:
                 # The first record is gone: counting from the next one would shift every position by the lost
                 # blocks' frames. The file ends where the last block ends, so count back from there.

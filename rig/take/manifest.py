@@ -272,7 +272,8 @@ def _check_rates(rates: Any) -> None:
 
 
 def _check_audio(audio: Any, channels: int | None = None, warnings: Any = ()) -> None:
-    """``audio``: the sync and LTC columns are columns of the audio (of its ``channels`` when known), the LTC rate a rate.
+    """``audio``: the sync and LTC columns are columns of the audio (of its ``channels`` when known), the LTC
+    rate a rate.
 
     A column the audio file turned out not to have is kept in a finalized manifest when finalize
     said so in its warnings (it then used none): that is a take the rig made.
@@ -407,7 +408,8 @@ def validate_cast(cast: dict, participants: list[str]) -> dict[str, dict]:
     for who, role in cast.items():
         if who not in participants:
             raise ValueError(
-                f"cast: {_short(who)} is not one of the take's participants ({', '.join(map(str, participants)) or 'none'})"
+                f"cast: {_short(who)} is not one of the take's participants "
+                f"({', '.join(map(str, participants)) or 'none'})"
             )
         if not isinstance(role, dict):
             raise ValueError(f"cast.{who}: a JSON {type(role).__name__}, not an object {{asset, channel}}")

@@ -209,7 +209,7 @@ def write_motion(directory: Path, out: dict[str, np.ndarray]) -> Path:
 
 
 def _description(sid: int, models) -> "SkeletonDescription | None":
-    """The description of skeleton ``sid`` in any of the take's model definitions (``[(recv_ns, ModelDefinitions)]``)."""
+    """The description of skeleton ``sid`` in any of the take's model definitions (``[(recv_ns, definitions)]``)."""
     for _, definitions in models:
         d = next((x for x in definitions.skeletons if x.id == sid), None)
         if d is not None:

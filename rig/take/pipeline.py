@@ -353,7 +353,7 @@ def sync_summary(sm) -> dict:
 
 
 def _scanned_damage(take_dir: Path, rel: str, scan: MocapScan | None) -> DamageScan:
-    """:func:`rig.store.record_scan.scan_damage` of a take's record file; a packets.rec the mocap scan read is not read again."""
+    """:func:`rig.store.record_scan.scan_damage` of a take's record file (a packets.rec the scan read: not again)."""
     path = take_dir / rel
     for seg in scan.segments if scan is not None else ():
         if seg.path / PACKETS == path and seg.scan is not None and seg.packets_stat == stat_key(path):

@@ -63,7 +63,8 @@ class Segment:
     nominal ratio, phase fitted), ``"unlocked"`` (following the measured edges) or
     ``"host"`` (a fit against host time only). A ``"stretch"`` (mode ``"placed"``) is audio
     with no sample lost, placed on the take's frame grid: ``phase`` is the frame-grid index
-    of its first edge; a ``"mocap"`` segment's ``phase`` is frame-grid index − frame number. ``slope_ppm`` is the fitted slope against the
+    of its first edge; a ``"mocap"`` segment's ``phase`` is frame-grid index − frame number. ``slope_ppm`` is
+    the fitted slope against the
     nominal one; ``residual_rms_s``/``residual_max_s`` describe the fit.
     """
 
@@ -124,7 +125,8 @@ class SyncMap:
         if len(rows) != 1:
             where = "" if mocap_segment is None else f" in mocap segment {mocap_segment}"
             raise KeyError(
-                f"frame {frame_number}{where}: {'not in the take' if not len(rows) else 'in several runs; give the segment'}"
+                f"frame {frame_number}{where}: "
+                f"{'not in the take' if not len(rows) else 'in several runs; give the segment'}"
             )
         return int(rows[0])
 

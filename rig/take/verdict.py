@@ -110,7 +110,7 @@ def assess(
     *,
     delay_measured: bool = True,
 ) -> tuple[str, float]:
-    """``(verdict, bound_s)`` of a sync map made by ``method`` with these audio segments, warnings and unmapped frames."""
+    """``(verdict, bound_s)`` of a map made by ``method`` with these audio segments, warnings and unmapped frames."""
     bound = bound_s(method, sample_rate, delay_measured=delay_measured)
     if method == "host_clock":
         return "unlocked", bound

@@ -122,7 +122,7 @@ def split_at_resets(counter: ArrayLike, window: int = REORDER_WINDOW, *, max_jum
 
 @dataclass(frozen=True)
 class Gap:
-    """``missing`` counter values after ``after`` (values ``after + step … after + missing·step``) in run ``segment``.
+    """``missing`` counter values after ``after`` (``after + step … after + missing·step``) in run ``segment``.
 
     ``position`` is where the gap shows in the input (arrival order): the first
     element whose value lies beyond it.
