@@ -58,8 +58,19 @@ import numpy as np
 
 from .errors import CalibrationError
 
-__all__ = ["AudioCalibrationError", "HeadsetLevels", "BleedMatrix", "ChannelCheck", "audio_levels", "bleed",
-           "check_channels", "rms_dbfs", "WINDOW_S", "TARGET_SPEECH_DBFS", "PEAK_CEILING_DBFS"]  # fmt: skip
+__all__ = [
+    "AudioCalibrationError",
+    "HeadsetLevels",
+    "BleedMatrix",
+    "ChannelCheck",
+    "audio_levels",
+    "bleed",
+    "check_channels",
+    "rms_dbfs",
+    "WINDOW_S",
+    "TARGET_SPEECH_DBFS",
+    "PEAK_CEILING_DBFS",
+]
 
 WINDOW_S = 0.050  # short-term rms window
 TARGET_SPEECH_DBFS = -20.0
@@ -129,7 +140,10 @@ class BleedMatrix:
         return self.db[index]
 
     def to_json(self) -> dict:
-        return {"channels": list(self.channels), "db": [[None if not np.isfinite(v) else round(float(v), 2) for v in row] for row in self.db]}
+        return {
+            "channels": list(self.channels),
+            "db": [[None if not np.isfinite(v) else round(float(v), 2) for v in row] for row in self.db],
+        }
 
 
 @dataclass
@@ -172,8 +186,10 @@ def _window_power(x: np.ndarray, sample_rate: float, window_s: float = WINDOW_S)
     w = max(1, int(round(window_s * sample_rate)))
     n = x.shape[0] // w
     if n == 0:
-        raise AudioCalibrationError(f"the recording is {x.shape[0] / sample_rate:.3f} s long: too short to measure levels",
-                                    "record the audio step again, for the whole prompt")  # fmt: skip
+        raise AudioCalibrationError(
+            f"the recording is {x.shape[0] / sample_rate:.3f} s long: too short to measure levels",
+            "record the audio step again, for the whole prompt",
+        )
     return np.mean(x[: n * w].reshape(n, w, -1) ** 2, axis=1), w
 
 
@@ -290,21 +306,40 @@ def audio_levels(
         mine: list[tuple[str, str]] = []  # (what is wrong, what to redo)
         redo = "then redo the audio step"
         if floor < DIGITAL_SILENCE_DBFS:
-            mine.append((f"{name} carries no signal (floor {floor:.1f} dBFS, digital silence)",
-                         f"check the {name} is plugged in and switched on, {redo}"))  # fmt: skip
+            mine.append(
+                (
+                    f"{name} carries no signal (floor {floor:.1f} dBFS, digital silence)",
+                    f"check the {name} is plugged in and switched on, {redo}",
+                )
+            )
         elif speech is None or snr < MIN_SNR_DB:
             said = "no speech above the floor" if speech is None else f"speech only {snr:.1f} dB above the floor"
-            mine.append((f"{name} carries no speech ({said}, floor {floor:.1f} dBFS)",
-                         f"check the {name} is plugged in, switched on and worn close to the mouth, {redo}"))  # fmt: skip
+            mine.append(
+                (
+                    f"{name} carries no speech ({said}, floor {floor:.1f} dBFS)",
+                    f"check the {name} is plugged in, switched on and worn close to the mouth, {redo}",
+                )
+            )
         if fraction > max_clipped_fraction:
-            mine.append((f"{name} clips: {clipped} samples ({100 * fraction:.3f} %) at full scale in {runs} runs",
-                         f"lower the input gain of the {name} by at least 6 dB, {redo}"))  # fmt: skip
+            mine.append(
+                (
+                    f"{name} clips: {clipped} samples ({100 * fraction:.3f} %) at full scale in {runs} runs",
+                    f"lower the input gain of the {name} by at least 6 dB, {redo}",
+                )
+            )
         levels = HeadsetLevels(
-            channel=c, label=(labels or {}).get(c, ""), noise_floor_dbfs=round(floor, 2),
-            speech_dbfs=None if speech is None else round(speech, 2), peak_dbfs=round(peak, 2),
-            clipped_samples=clipped, clipped_fraction=fraction, snr_db=None if snr is None else round(snr, 2),
-            gain_db=gain, speech_fraction=float(active.mean()) if len(active) else 0.0, problems=[f"{m}: {r}" for m, r in mine],
-        )  # fmt: skip
+            channel=c,
+            label=(labels or {}).get(c, ""),
+            noise_floor_dbfs=round(floor, 2),
+            speech_dbfs=None if speech is None else round(speech, 2),
+            peak_dbfs=round(peak, 2),
+            clipped_samples=clipped,
+            clipped_fraction=fraction,
+            snr_db=None if snr is None else round(snr, 2),
+            gain_db=gain,
+            speech_fraction=float(active.mean()) if len(active) else 0.0,
+            problems=[f"{m}: {r}" for m, r in mine],
+        )
         out[c] = levels
         checked = speaker_segments is None or c in speaker_segments
         if checked:
@@ -317,8 +352,13 @@ def audio_levels(
 # ---------------------------------------------------------------------------- bleed
 
 
-def bleed(signal: np.ndarray, sample_rate: float, speaker_segments: Mapping[int, Segments], *,
-          channels: Sequence[int] | None = None) -> BleedMatrix:  # fmt: skip
+def bleed(
+    signal: np.ndarray,
+    sample_rate: float,
+    speaker_segments: Mapping[int, Segments],
+    *,
+    channels: Sequence[int] | None = None,
+) -> BleedMatrix:
     """How much of each talker reaches the other headsets: :class:`BleedMatrix` (dB).
 
     For talker ``i`` (the column whose own talker speaks in ``speaker_segments[i]``): over
@@ -338,7 +378,10 @@ def bleed(signal: np.ndarray, sample_rate: float, speaker_segments: Mapping[int,
     for m in masks.values():
         anyone |= m
     quiet = ~anyone if (~anyone).any() else np.ones(n_win, bool)
-    noise = {c: float(np.median(power[quiet, c])) if (~anyone).any() else float(np.percentile(power[:, c], 10)) for c in chans}
+    noise = {
+        c: float(np.median(power[quiet, c])) if (~anyone).any() else float(np.percentile(power[:, c], 10))
+        for c in chans
+    }
     out = np.full((len(chans), len(chans)), np.nan)
     for r, i in enumerate(chans):
         if i not in masks:
@@ -364,8 +407,16 @@ def bleed(signal: np.ndarray, sample_rate: float, speaker_segments: Mapping[int,
 # ---------------------------------------------------------------------------- channel check
 
 
-def check_channels(signal: np.ndarray, sample_rate: float, expected: Mapping[str, int], speaking: str,
-                   segments: Segments, *, min_margin_db: float = 6.0, min_follow_db: float = MIN_SNR_DB) -> ChannelCheck:  # fmt: skip
+def check_channels(
+    signal: np.ndarray,
+    sample_rate: float,
+    expected: Mapping[str, int],
+    speaking: str,
+    segments: Segments,
+    *,
+    min_margin_db: float = 6.0,
+    min_follow_db: float = MIN_SNR_DB,
+) -> ChannelCheck:
     """Which input follows ``speaking``'s speech during ``segments``; ``swapped`` if it is not ``expected[speaking]``.
 
     Every column of ``signal`` is a candidate (a loud column that does not follow the
@@ -392,15 +443,21 @@ def check_channels(signal: np.ndarray, sample_rate: float, expected: Mapping[str
     redo = f"check that {speaking} wears their own headset and it is switched on, then redo the audio step"
     candidates = sorted((c for c in follows if follows[c] >= min_follow_db), key=lambda c: speech[c], reverse=True)
     if not candidates:
-        raise AudioCalibrationError(f"no input follows {speaking}'s speech (best {max(follows.values()):.1f} dB above its "
-                                    f"level outside the speech): the headset is dead or unplugged", redo)  # fmt: skip
+        raise AudioCalibrationError(
+            f"no input follows {speaking}'s speech (best {max(follows.values()):.1f} dB above its "
+            f"level outside the speech): the headset is dead or unplugged",
+            redo,
+        )
     found = candidates[0]
     others = [speech[c] for c in candidates[1:]]  # a column that does not follow (the sync pulse) is no rival
     margin = speech[found] - max(others) if others else float("inf")
     if margin < min_margin_db:
         runner = candidates[1]
-        raise AudioCalibrationError(f"inputs {found + 1} and {runner + 1} carry {speaking}'s speech at similar levels "
-                                    f"({margin:.1f} dB apart): cannot tell which headset is theirs", redo)  # fmt: skip
+        raise AudioCalibrationError(
+            f"inputs {found + 1} and {runner + 1} carry {speaking}'s speech at similar levels "
+            f"({margin:.1f} dB apart): cannot tell which headset is theirs",
+            redo,
+        )
     swapped = found != want
     suggested = dict(expected)
     if swapped:
@@ -408,9 +465,19 @@ def check_channels(signal: np.ndarray, sample_rate: float, expected: Mapping[str
         suggested[speaking] = found
         if holder is not None:
             suggested[holder] = want
-        message = (f"{speaking}'s speech is on input {found + 1}, expected input {want + 1}: the headsets are swapped "
-                   f"(swap the cables or configure {suggested})")  # fmt: skip
+        message = (
+            f"{speaking}'s speech is on input {found + 1}, expected input {want + 1}: the headsets are swapped "
+            f"(swap the cables or configure {suggested})"
+        )
     else:
         message = f"{speaking}'s speech is on input {found + 1}, as expected ({margin:.1f} dB above the next input)"
-    return ChannelCheck(speaking, want, found, swapped, round(margin, 2), {c: round(v, 2) for c, v in follows.items()},
-                        suggested, message)  # fmt: skip
+    return ChannelCheck(
+        speaking,
+        want,
+        found,
+        swapped,
+        round(margin, 2),
+        {c: round(v, 2) for c, v in follows.items()},
+        suggested,
+        message,
+    )

@@ -287,7 +287,6 @@ def _normal_equations(chain: KinematicChain, JP, JG, w, r):
     return A, B, C, gP, gG
 
 
-
 def _frame_jacobian(chain: KinematicChain, R0, p0, P, G) -> np.ndarray:
     """d residual (N, M, 3) / d per-frame parameters, analytic: turning bone i by w (in its frame) moves every marker
     it carries by (R_i w) x (x - joint_i)."""

@@ -204,5 +204,3 @@ def initial_rotations(chain: KinematicChain, R0, p0, obs, seen, G, tpose) -> np.
             Rb = Rp @ Rl
         Rw[i], pw[i] = Rb, joint
     return P
-
-

@@ -17,7 +17,6 @@ from rig.devices.acoustics import SPEED_OF_SOUND
 __all__ = ["MicClaps", "Onsets", "clap_offsets", "clap_onsets", "match_onsets"]
 
 
-
 def _highpass(x: np.ndarray, sample_rate: float, cutoff_hz: float) -> np.ndarray:
     from scipy.signal import butter, sosfilt
 
@@ -37,9 +36,18 @@ class Onsets:
     peak_db: np.ndarray
 
 
-def clap_onsets(x: np.ndarray, sample_rate: float, *, highpass_hz: float = 1000.0, min_rise_db: float = 20.0,
-                min_decay_db: float = 10.0, below_loudest_db: float = 25.0, above_floor_db: float = 30.0,
-                min_separation_s: float = 0.2, rel_threshold: float = 0.1) -> Onsets:  # fmt: skip
+def clap_onsets(
+    x: np.ndarray,
+    sample_rate: float,
+    *,
+    highpass_hz: float = 1000.0,
+    min_rise_db: float = 20.0,
+    min_decay_db: float = 10.0,
+    below_loudest_db: float = 25.0,
+    above_floor_db: float = 30.0,
+    min_separation_s: float = 0.2,
+    rel_threshold: float = 0.1,
+) -> Onsets:
     """Claps in one audio channel (see the module docstring): :class:`Onsets`, in time order.
 
     Positions are fractional sample indices of ``x`` (sample ``k`` is at ``k``).
@@ -137,9 +145,18 @@ class MicClaps:
     detected: int  # impulsive onsets in the audio, matched or not
 
 
-def clap_offsets(audio: np.ndarray, sample_rate: float, impacts_samples: np.ndarray, mic_distance_m: np.ndarray, *,
-                 speed_of_sound: float = SPEED_OF_SOUND, tolerance_s: float = 0.02, max_lag_s: float = 0.2,
-                 onsets: Onsets | None = None, **onset_options) -> MicClaps:  # fmt: skip
+def clap_offsets(
+    audio: np.ndarray,
+    sample_rate: float,
+    impacts_samples: np.ndarray,
+    mic_distance_m: np.ndarray,
+    *,
+    speed_of_sound: float = SPEED_OF_SOUND,
+    tolerance_s: float = 0.02,
+    max_lag_s: float = 0.2,
+    onsets: Onsets | None = None,
+    **onset_options,
+) -> MicClaps:
     """Offsets of the claps in one channel: ``onset − (impact + distance / c)`` in seconds.
 
     ``impacts_samples`` (k,) the motion impacts as fractional sample positions of ``audio``;
@@ -151,8 +168,9 @@ def clap_offsets(audio: np.ndarray, sample_rate: float, impacts_samples: np.ndar
     if onsets is None:
         onsets = clap_onsets(audio, sample_rate, **onset_options)
     predicted = impacts + travel * sample_rate
-    match = match_onsets(onsets.samples, predicted, tolerance=tolerance_s * sample_rate,
-                         max_lag=max_lag_s * sample_rate)
+    match = match_onsets(
+        onsets.samples, predicted, tolerance=tolerance_s * sample_rate, max_lag=max_lag_s * sample_rate
+    )
     onset = np.where(match >= 0, onsets.samples[np.maximum(match, 0)] if len(onsets.samples) else np.nan, np.nan)
     offsets = (onset - predicted) / float(sample_rate)
     return MicClaps(onset, offsets, np.array(travel, float), int(np.sum(match >= 0)), int(len(onsets.samples)))

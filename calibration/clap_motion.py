@@ -12,8 +12,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["HAND_MARKERS", "HEAD_MARKERS", "MIC_OFFSET_M", "Impacts", "hand_centroid", "hand_impacts", "head_frame",
-           "head_mic", "interp_rows"]
+__all__ = [
+    "HAND_MARKERS",
+    "HEAD_MARKERS",
+    "MIC_OFFSET_M",
+    "Impacts",
+    "hand_centroid",
+    "hand_impacts",
+    "head_frame",
+    "head_mic",
+    "interp_rows",
+]
 
 #: The mic in the head frame of :func:`head_frame` (forward, up, left), metres from HeadFront.
 MIC_OFFSET_M = (0.020, -0.0665, 0.015)
@@ -92,9 +101,18 @@ def _approach_root(t: np.ndarray, d: np.ndarray, last: int, level: float, frames
     return (x0 + float(roots[0]) if len(roots) else None), coef
 
 
-def hand_impacts(frames: np.ndarray, left: np.ndarray, right: np.ndarray, fps: float, *, max_contact_m: float = 0.15,
-                 min_speed: float = 0.3, contact_tol_m: float = 0.002, approach_frames: int = 5,
-                 min_separation_s: float = 0.2) -> Impacts:  # fmt: skip
+def hand_impacts(
+    frames: np.ndarray,
+    left: np.ndarray,
+    right: np.ndarray,
+    fps: float,
+    *,
+    max_contact_m: float = 0.15,
+    min_speed: float = 0.3,
+    contact_tol_m: float = 0.002,
+    approach_frames: int = 5,
+    min_separation_s: float = 0.2,
+) -> Impacts:
     """Impacts of two hands (see the module docstring). ``frames`` (n,) frame positions, ``left``/``right`` (n, 3) m."""
     t = np.asarray(frames, float)
     L, R = np.asarray(left, float), np.asarray(right, float)
@@ -169,8 +187,15 @@ def head_frame(top: np.ndarray, front: np.ndarray, side: np.ndarray) -> np.ndarr
     return np.stack([e1, e2, np.cross(e1, e2)], axis=1)
 
 
-def head_mic(top: np.ndarray, front: np.ndarray, side: np.ndarray, offset_m=MIC_OFFSET_M, *,
-             up=(0.0, 1.0, 0.0), reference: int | str = "median") -> np.ndarray:  # fmt: skip
+def head_mic(
+    top: np.ndarray,
+    front: np.ndarray,
+    side: np.ndarray,
+    offset_m=MIC_OFFSET_M,
+    *,
+    up=(0.0, 1.0, 0.0),
+    reference: int | str = "median",
+) -> np.ndarray:
     """(n, 3) the headset mic on a head's markers: ``HeadFront`` + ``offset_m`` (forward, up, left).
 
     The directions are those of the head in its ``reference`` pose (a row, or ``"median"``:

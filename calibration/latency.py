@@ -160,8 +160,10 @@ def _dense(markers, take_dir, asset):
 def _columns(names: list[str], wanted: Sequence[str], who: str, take_dir) -> list[int]:
     missing = [m for m in wanted if m not in names]
     if missing:
-        raise ClapCheckError(f"{take_dir}: {who} has no marker(s) {', '.join(missing)}",
-                             f"check {who}'s marker set in Motive (the labels), then redo the clap step")  # fmt: skip
+        raise ClapCheckError(
+            f"{take_dir}: {who} has no marker(s) {', '.join(missing)}",
+            f"check {who}'s marker set in Motive (the labels), then redo the clap step",
+        )
     return [names.index(m) for m in wanted]
 
 
@@ -218,18 +220,26 @@ def clap_check(
     mics: dict[str, dict] = {}
     per_mic: dict[str, np.ndarray] = {}
     for p, col in cast.mic_channels.items():
-        mic_at = _mic_at_impacts(take_dir, p, col, audio, dense[p], motion.frames, mic_positions, head_markers,
-                                 mic_offset_m)
+        mic_at = _mic_at_impacts(
+            take_dir, p, col, audio, dense[p], motion.frames, mic_positions, head_markers, mic_offset_m
+        )
         dist = np.linalg.norm(motion.contact - mic_at, axis=1)
-        got = clap_offsets(audio[:, int(col)], sync.rate, motion.samples - first, dist, speed_of_sound=speed_of_sound,
-                           **(onset_options or {}))
+        got = clap_offsets(
+            audio[:, int(col)],
+            sync.rate,
+            motion.samples - first,
+            dist,
+            speed_of_sound=speed_of_sound,
+            **(onset_options or {}),
+        )
         mics[p] = _mic_summary(got, int(col), first)
         per_mic[p] = got.offsets_s
         want = expected_claps if expected_claps is not None else len(motion.frames)
         if got.found < min_claps:
             flags.append(f"too_few_claps: found {got.found} of {want} claps in {p}'s headset (input {int(col) + 1})")
-            redo.append(f"clap louder, hands in view, and check {p}'s headset (input {int(col) + 1}), "
-                        f"then redo the clap step")
+            redo.append(
+                f"clap louder, hands in view, and check {p}'s headset (input {int(col) + 1}), then redo the clap step"
+            )
     all_offsets = np.concatenate([v[np.isfinite(v)] for v in per_mic.values()]) if per_mic else np.zeros(0)
     enough = not any(f.startswith("too_few_claps") for f in flags)
     mean = spread = worst = None
@@ -238,11 +248,21 @@ def clap_check(
     if sync.map.verdict != "locked":
         flags.append(f"not_locked: the sync map's verdict is {sync.map.verdict!r} ({sync.map.method})")
     return ClapReport(
-        take=str(take_dir), fps=sync.fps, sample_rate=sync.rate, sync_verdict=sync.map.verdict,
-        claps=int(len(motion.frames)), expected=expected_claps, impacts_frame=[float(v) for v in motion.frames],
-        impacts_sample=[float(v) if np.isfinite(v) else None for v in motion.samples], mics=mics,
-        offsets_ms=[round(float(v) * 1e3, 4) for v in all_offsets], mean_offset_ms=_ms(mean), spread_ms=_ms(spread),
-        max_abs_offset_ms=_ms(worst), flags=flags, redo=list(dict.fromkeys(redo)),
+        take=str(take_dir),
+        fps=sync.fps,
+        sample_rate=sync.rate,
+        sync_verdict=sync.map.verdict,
+        claps=int(len(motion.frames)),
+        expected=expected_claps,
+        impacts_frame=[float(v) for v in motion.frames],
+        impacts_sample=[float(v) if np.isfinite(v) else None for v in motion.samples],
+        mics=mics,
+        offsets_ms=[round(float(v) * 1e3, 4) for v in all_offsets],
+        mean_offset_ms=_ms(mean),
+        spread_ms=_ms(spread),
+        max_abs_offset_ms=_ms(worst),
+        flags=flags,
+        redo=list(dict.fromkeys(redo)),
     )
 
 
@@ -294,16 +314,19 @@ class _ClapSync:
         try:
             sm = SyncMap.load(take_dir)
         except (OSError, KeyError, ValueError) as exc:
-            raise ClapCheckError(f"{take_dir}: no usable sync map ({exc})",
-                                 "finalize the take (rig take finalize), then check again") from None
+            raise ClapCheckError(
+                f"{take_dir}: no usable sync map ({exc})", "finalize the take (rig take finalize), then check again"
+            ) from None
         fps, rate = float(sm.fps), int(sm.sample_rate)
         tol = 0.25 / fps if sync_tolerance_s is None else float(sync_tolerance_s)
         ok = np.isfinite(sm.audio_sample)
         fn_map, pos_map = sm.frame_number[ok].astype(float), sm.audio_sample[ok].astype(float)
         if len(fn_map) < 2 or np.any(np.diff(fn_map) <= 0):
             problem = "no audio positions" if len(fn_map) < 2 else "several mocap runs"
-            raise ClapCheckError(f"{take_dir}: the sync map has {problem}",
-                                 "record the clap step again (Motive must not restart during it)")
+            raise ClapCheckError(
+                f"{take_dir}: the sync map has {problem}",
+                "record the clap step again (Motive must not restart during it)",
+            )
         return cls(sm, fps, rate, tol, fn_map, pos_map)
 
 
@@ -316,8 +339,10 @@ def _dense_markers(markers: Callable, take_dir: Path, cast: _Cast) -> dict[str, 
         except ClapCheckError:
             raise
         except (KeyError, ValueError, OSError) as exc:
-            raise ClapCheckError(f"{take_dir}: no markers of {p} (asset {cast.assets[p]!r}): {exc}",
-                                 f"check that {p}'s asset is tracked in Motive, then redo the clap step") from None
+            raise ClapCheckError(
+                f"{take_dir}: no markers of {p} (asset {cast.assets[p]!r}): {exc}",
+                f"check that {p}'s asset is tracked in Motive, then redo the clap step",
+            ) from None
     return dense
 
 
@@ -330,8 +355,16 @@ class _MotionClaps:
     samples: np.ndarray  # NaN: outside the sync map's audio
 
 
-def _motion_claps(take_dir: Path, cast: _Cast, dense: dict[str, tuple], sync: _ClapSync, expected_claps: int | None,
-                  min_claps: int, flags: list[str], redo: list[str]) -> _MotionClaps:
+def _motion_claps(
+    take_dir: Path,
+    cast: _Cast,
+    dense: dict[str, tuple],
+    sync: _ClapSync,
+    expected_claps: int | None,
+    min_claps: int,
+    flags: list[str],
+    redo: list[str],
+) -> _MotionClaps:
     """The impacts of every clapper's hands, put on the audio axis; a clapper with too few adds a flag."""
     frames_all, points = [], []
     for p in cast.clappers:
@@ -369,12 +402,23 @@ def _clap_audio(take_dir: Path, impact_samples: np.ndarray, rate: int) -> tuple[
     return read_audio(take_dir, a, b, segments=segments), a
 
 
-def _mic_at_impacts(take_dir: Path, p: str, col: int, audio: np.ndarray, dense: tuple, impact_frames: np.ndarray,
-                    mic_positions, head_markers: Sequence[str], mic_offset_m) -> np.ndarray:
+def _mic_at_impacts(
+    take_dir: Path,
+    p: str,
+    col: int,
+    audio: np.ndarray,
+    dense: tuple,
+    impact_frames: np.ndarray,
+    mic_positions,
+    head_markers: Sequence[str],
+    mic_offset_m,
+) -> np.ndarray:
     """(k, 3) where ``p``'s headset mic is at each impact (given, or on the head markers)."""
     if not 0 <= int(col) < audio.shape[1]:
-        raise ClapCheckError(f"{take_dir}: {p}'s headset is column {col}, the audio has {audio.shape[1]}",
-                             "check the audio channel configuration, then redo the clap step")
+        raise ClapCheckError(
+            f"{take_dir}: {p}'s headset is column {col}, the audio has {audio.shape[1]}",
+            "check the audio channel configuration, then redo the clap step",
+        )
     fn, pos, names = dense
     if mic_positions is not None and p in mic_positions:
         given = mic_positions[p]
@@ -389,15 +433,18 @@ def _mic_at_impacts(take_dir: Path, p: str, col: int, audio: np.ndarray, dense: 
 def _mic_summary(got: MicClaps, col: int, first: int) -> dict:
     """One headset's entry of :attr:`ClapReport.mics` (onsets on the take's sample axis)."""
     return {
-        "channel": col, "found": got.found, "detected": got.detected,
+        "channel": col,
+        "found": got.found,
+        "detected": got.detected,
         "onsets": [None if not np.isfinite(v) else float(v + first) for v in got.onset_samples],
         "travel_ms": [round(float(v) * 1e3, 4) for v in got.travel_s],
         "offsets_ms": [None if not np.isfinite(v) else round(float(v) * 1e3, 4) for v in got.offsets_s],
     }
 
 
-def _judge_offsets(all_offsets: np.ndarray, per_mic: dict[str, np.ndarray], sync: _ClapSync, flags: list[str],
-                   redo: list[str]) -> tuple[float, float, float]:
+def _judge_offsets(
+    all_offsets: np.ndarray, per_mic: dict[str, np.ndarray], sync: _ClapSync, flags: list[str], redo: list[str]
+) -> tuple[float, float, float]:
     """``(mean, spread, worst)`` of the offsets (s), flagging what is beyond a frame or the tolerance."""
     tol = sync.tolerance_s
     mean, spread = float(np.mean(all_offsets)), float(np.std(all_offsets, ddof=1)) if len(all_offsets) > 1 else 0.0
@@ -406,9 +453,11 @@ def _judge_offsets(all_offsets: np.ndarray, per_mic: dict[str, np.ndarray], sync
     if worst > period:
         flags.append(f"exceeds_frame: an offset of {worst * 1e3:.2f} ms exceeds one frame ({period * 1e3:.2f} ms)")
     if abs(mean) > tol:
-        flags.append(f"disagrees_with_sync: the mean offset {mean * 1e3:+.2f} ms is beyond ±{tol * 1e3:.2f} ms: "
-                     f"the sync map ({sync.map.method}, {sync.map.verdict}) is wrong or the audio path has an "
-                     f"unaccounted latency")
+        flags.append(
+            f"disagrees_with_sync: the mean offset {mean * 1e3:+.2f} ms is beyond ±{tol * 1e3:.2f} ms: "
+            f"the sync map ({sync.map.method}, {sync.map.verdict}) is wrong or the audio path has an "
+            f"unaccounted latency"
+        )
         redo.append("check the genlock and the sync channel, then finalize the take again and redo the clap step")
     if spread > tol:
         flags.append(f"inconsistent: the offsets spread {spread * 1e3:.2f} ms (std) beyond {tol * 1e3:.2f} ms")
@@ -419,7 +468,9 @@ def _judge_offsets(all_offsets: np.ndarray, per_mic: dict[str, np.ndarray], sync
         if both.any():
             gap = np.max(np.ptp(stack[:, both], axis=0))
             if gap > tol:
-                flags.append(f"mics_disagree: the headsets' offsets for one clap differ by up to {gap * 1e3:.2f} ms: "
-                             f"a wrong mic position, or swapped channels")
+                flags.append(
+                    f"mics_disagree: the headsets' offsets for one clap differ by up to {gap * 1e3:.2f} ms: "
+                    f"a wrong mic position, or swapped channels"
+                )
                 redo.append("run the audio channel check (swapped headsets?), then redo the clap step")
     return mean, spread, worst

@@ -137,7 +137,7 @@ def dense_markers(source: str | os.PathLike[str], performer_asset: str) -> Marke
             f"{mocap}: no skeleton with a marker set named {performer_asset!r} (the take has {known})"
         )
     prefix = performer_asset + "_"
-    names = tuple(n[len(prefix):] if n.startswith(prefix) else n for n in marker_names)
+    names = tuple(n[len(prefix) :] if n.startswith(prefix) else n for n in marker_names)
     with np.load(npz_path, allow_pickle=False) as z:
         frame_number = z["markers/frame_number"].astype(np.int64)
         offsets = z["markers/offsets"].astype(np.int64)

@@ -75,8 +75,12 @@ class ParticipantProfile:
     @classmethod
     def new(cls, participant: str, **parts: Any) -> "ParticipantProfile":
         validate_name("participant", participant)
-        return cls(participant=participant, created_utc=_dt.datetime.now(_dt.timezone.utc).isoformat(),
-                   software={"name": "talking-hands-rig", "version": rig.__version__}, **parts)  # fmt: skip
+        return cls(
+            participant=participant,
+            created_utc=_dt.datetime.now(_dt.timezone.utc).isoformat(),
+            software={"name": "talking-hands-rig", "version": rig.__version__},
+            **parts,
+        )
 
     def to_json(self) -> dict:
         return {"format": PROFILE_FORMAT, **asdict(self)}
@@ -164,12 +168,16 @@ class ProfileStore:
         """The newest profile of ``participant`` (or ``version``); :class:`ProfileError` if there is none."""
         versions = self.versions(participant)
         if not versions:
-            raise ProfileError(f"no calibration profile for participant {participant!r} under {self.directory} "
-                               f"(run: rig calibrate --participant {participant})")  # fmt: skip
+            raise ProfileError(
+                f"no calibration profile for participant {participant!r} under {self.directory} "
+                f"(run: rig calibrate --participant {participant})"
+            )
         if version is None:
             version = versions[-1]
         elif version not in versions:
-            raise ProfileError(f"participant {participant!r} has no profile version {version} (has {', '.join(map(str, versions))})")
+            raise ProfileError(
+                f"participant {participant!r} has no profile version {version} (has {', '.join(map(str, versions))})"
+            )
         path = self.path(participant, version)
         try:
             obj = json.loads(path.read_text(encoding="utf-8"))
@@ -181,5 +189,9 @@ class ProfileStore:
         """What a take records about the profile it used: participant, version, file and its sha256."""
         profile = self.load(participant, version)
         path = self.path(participant, profile.version)
-        return {"participant": participant, "version": profile.version, "path": str(path.relative_to(self.root)),
-                "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}  # fmt: skip
+        return {
+            "participant": participant,
+            "version": profile.version,
+            "path": str(path.relative_to(self.root)),
+            "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+        }

@@ -81,4 +81,3 @@ def right_jacobian(v: np.ndarray) -> np.ndarray:
     b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / (ths * ths * ths))
     K = skew(v)
     return np.eye(3) - a[:, None, None] * K + b[:, None, None] * (K @ K)
-

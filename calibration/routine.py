@@ -52,7 +52,16 @@ from rig.coordinator import Coordinator
 from .errors import CalibrationError
 from .profile import ParticipantProfile, ProfileStore
 
-__all__ = ["CUE_SETTLE_S", "CalibrationRoutine", "CalibrationFailed", "CalibrationResult", "ROM_VIDEOS", "STEPS", "Step", "calibration_steps"]
+__all__ = [
+    "CUE_SETTLE_S",
+    "CalibrationRoutine",
+    "CalibrationFailed",
+    "CalibrationResult",
+    "ROM_VIDEOS",
+    "STEPS",
+    "Step",
+    "calibration_steps",
+]
 
 log = logging.getLogger(__name__)
 
@@ -71,14 +80,24 @@ class Step:
     seconds: float
 
 
-_ROM_PROMPT = ("{p}: stand in the T-pose (arms out, palms down) until told, then follow the video: "
-               "gestures and large movements of the whole body and every finger")
+_ROM_PROMPT = (
+    "{p}: stand in the T-pose (arms out, palms down) until told, then follow the video: "
+    "gestures and large movements of the whole body and every finger"
+)
 STEPS = (
     Step("rom", _ROM_PROMPT, ((0.0, "tpose"), (3.0, "rom")), 3.0 + 61.0),  # the video runs 59 s
-    Step("audio", "{p}: stay silent for four seconds, then read the passage aloud until told to stop",
-         ((0.0, "silent"), (4.0, "speak")), 12.0),
-    Step("claps", "{p}: clap five times in front of your chest, about once a second, hands in view",
-         ((0.5, "claps"),), 8.0),
+    Step(
+        "audio",
+        "{p}: stay silent for four seconds, then read the passage aloud until told to stop",
+        ((0.0, "silent"), (4.0, "speak")),
+        12.0,
+    ),
+    Step(
+        "claps",
+        "{p}: clap five times in front of your chest, about once a second, hands in view",
+        ((0.5, "claps"),),
+        8.0,
+    ),
 )
 
 
@@ -88,7 +107,9 @@ STEPS = (
 #: pose, not the time (0.2 mm RMS on the simulator either way).
 ROM_VIDEOS = {
     "full": STEPS[0],
-    "quick": Step("rom", _ROM_PROMPT.replace("the video", "the quick video"), ((0.0, "tpose"), (3.0, "rom-quick")), 3.0 + 21.5),
+    "quick": Step(
+        "rom", _ROM_PROMPT.replace("the video", "the quick video"), ((0.0, "tpose"), (3.0, "rom-quick")), 3.0 + 21.5
+    ),
 }
 
 
@@ -98,7 +119,9 @@ def calibration_steps(names=("rom", "audio", "claps"), *, rom: str = "full") -> 
         raise ValueError(f"unknown ROM video {rom!r} (accepted: {', '.join(ROM_VIDEOS)})")
     unknown = sorted(set(names) - {s.name for s in STEPS})
     if unknown:
-        raise ValueError(f"unknown calibration step(s) {', '.join(unknown)} (accepted: {', '.join(s.name for s in STEPS)})")
+        raise ValueError(
+            f"unknown calibration step(s) {', '.join(unknown)} (accepted: {', '.join(s.name for s in STEPS)})"
+        )
     return tuple(ROM_VIDEOS[rom] if s.name == "rom" else s for s in STEPS if s.name in names)
 
 
@@ -127,11 +150,25 @@ class CalibrationResult:
 
 
 class CalibrationRoutine:
-    def __init__(self, coordinator: Coordinator, participant: str, *, asset: str, channel: int, store: ProfileStore,
-                 other_channel: int | None = None, other_asset: str | None = None, prompt: Callable[[str], None] = log.info,
-                 confirm: Callable[[str], None] | None = None, simulated: bool = False, steps=STEPS,
-                 session: str = SESSION, attempts: int = 2, redo: Callable[["CalibrationFailed"], bool] | None = None,
-                 background: bool = True) -> None:  # fmt: skip
+    def __init__(
+        self,
+        coordinator: Coordinator,
+        participant: str,
+        *,
+        asset: str,
+        channel: int,
+        store: ProfileStore,
+        other_channel: int | None = None,
+        other_asset: str | None = None,
+        prompt: Callable[[str], None] = log.info,
+        confirm: Callable[[str], None] | None = None,
+        simulated: bool = False,
+        steps=STEPS,
+        session: str = SESSION,
+        attempts: int = 2,
+        redo: Callable[["CalibrationFailed"], bool] | None = None,
+        background: bool = True,
+    ) -> None:
         self.coordinator = coordinator
         self.participant = participant
         self.asset = asset
@@ -173,9 +210,13 @@ class CalibrationRoutine:
         if self.confirm is not None:
             self.confirm(text)
         self.prompt(text)
-        take = self.coordinator.start_take(self._take_name(step.name), session=self.session, participants=(self.participant,),
-                                           protocol_step=f"calibration: {step.name}",
-                                           cast={self.participant: {"asset": self.asset, "channel": self.channel + 1}})  # fmt: skip
+        take = self.coordinator.start_take(
+            self._take_name(step.name),
+            session=self.session,
+            participants=(self.participant,),
+            protocol_step=f"calibration: {step.name}",
+            cast={self.participant: {"asset": self.asset, "channel": self.channel + 1}},
+        )
         started = time.monotonic()
         for at, activity in step.cues:
             time.sleep(max(0.0, at - (time.monotonic() - started)))
@@ -203,7 +244,9 @@ class CalibrationRoutine:
                 if step.name == "rom" and self.background and step is not self.steps[-1]:
                     # the skeleton's fit (10-20 s) runs while the next steps record; a failed fit is redone after them
                     path = self.record(step)
-                    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_analysis_process_init)
+                    pool = ProcessPoolExecutor(
+                        1, mp_context=multiprocessing.get_context("spawn"), initializer=_analysis_process_init
+                    )
                     fitting = (step, pool.submit(analyse_rom, path, self.asset, Path(self.coordinator.root)))
                     continue
                 parts[step.name], step_warnings = self._run_step(step)
@@ -221,9 +264,12 @@ class CalibrationRoutine:
                 time.sleep(CUE_SETTLE_S)
         root = Path(self.coordinator.root)
         profile = ParticipantProfile.new(
-            self.participant, skeleton=parts.get("rom"), audio=parts.get("audio"), latency=parts.get("claps"),
+            self.participant,
+            skeleton=parts.get("rom"),
+            audio=parts.get("audio"),
+            latency=parts.get("claps"),
             takes=[str(p.relative_to(root)) for p in self.takes.values()],
-        )  # fmt: skip
+        )
         path = self.store.save(profile)
         return CalibrationResult(profile, path, {k: str(v) for k, v in self.takes.items()}, warnings)
 
@@ -244,8 +290,12 @@ class CalibrationRoutine:
         except CalibrationFailed as exc:
             self._may_redo(exc, 1)
         except Exception as exc:  # the analysis process died (killed, out of memory): fit here instead
-            log.error("the range-of-motion fit of %s failed in its process (%s: %s); fitting here", self.participant,
-                      type(exc).__name__, exc)  # fmt: skip
+            log.error(
+                "the range-of-motion fit of %s failed in its process (%s: %s); fitting here",
+                self.participant,
+                type(exc).__name__,
+                exc,
+            )
             try:
                 return self._analyse_rom(self.takes[step.name], step)
             except CalibrationFailed as failed:
@@ -256,7 +306,9 @@ class CalibrationRoutine:
         """After attempt ``attempt`` failed with ``exc``: raise it, unless another attempt may follow (then say so)."""
         if attempt >= self.attempts or (self.redo is not None and not self.redo(exc)):
             raise exc
-        log.warning("calibration of %s: %s; redoing (attempt %d of %d)", self.participant, exc, attempt + 1, self.attempts)
+        log.warning(
+            "calibration of %s: %s; redoing (attempt %d of %d)", self.participant, exc, attempt + 1, self.attempts
+        )
         self.prompt(f"{self.participant}: that did not work ({exc.problem}). Again: {exc.what_to_redo}")
 
     # ------------------------------------------------------------------ analyses
@@ -271,7 +323,9 @@ class CalibrationRoutine:
 
         segments = audio_segments(take)
         if not segments:
-            raise CalibrationFailed(step.name, f"the take {take} has no audio", "check the audio interface, then redo the audio step")
+            raise CalibrationFailed(
+                step.name, f"the take {take} has no audio", "check the audio interface, then redo the audio step"
+            )
         total = segments[-1].stop_position
         rate = segments[0].sample_rate
         signal = read_audio(take, 0, total)
@@ -279,21 +333,30 @@ class CalibrationRoutine:
         silence = [(0.3, step.cues[-1][0] - 0.3)]
         speech = [(speech_from, total / rate - 0.2)]
         try:
-            levels = audio_levels(signal, rate, speaker_segments={self.channel: speech}, silence_segments={self.channel: silence})
-            channel_check = check_channels(signal, rate, expected={self.participant: self.channel}, speaking=self.participant,
-                                           segments=speech)  # fmt: skip
+            levels = audio_levels(
+                signal, rate, speaker_segments={self.channel: speech}, silence_segments={self.channel: silence}
+            )
+            channel_check = check_channels(
+                signal, rate, expected={self.participant: self.channel}, speaking=self.participant, segments=speech
+            )
             leak = bleed(signal, rate, {self.channel: speech}) if self.other_channel is not None else None
         except AudioCalibrationError as exc:
             raise CalibrationFailed(step.name, str(exc), getattr(exc, "what_to_redo", None)) from exc
         mine = levels[self.channel]
-        part = {"take": str(take.relative_to(self.coordinator.root)), "channel": self.channel, **_as_dict(mine),
-                "channel_check": _as_dict(channel_check)}  # fmt: skip
+        part = {
+            "take": str(take.relative_to(self.coordinator.root)),
+            "channel": self.channel,
+            **_as_dict(mine),
+            "channel_check": _as_dict(channel_check),
+        }
         if leak is not None:
             part["bleed_db"] = _as_dict(leak)
         warnings = []
         if getattr(channel_check, "swapped", False):
-            warnings.append(f"{self.participant}'s speech is loudest on input {getattr(channel_check, 'found', '?')}, "
-                            f"not {self.channel}: the headsets are swapped (fix the cabling or the configuration)")  # fmt: skip
+            warnings.append(
+                f"{self.participant}'s speech is loudest on input {getattr(channel_check, 'found', '?')}, "
+                f"not {self.channel}: the headsets are swapped (fix the cabling or the configuration)"
+            )
         return part, warnings
 
     def _analyse_claps(self, take: Path, step: Step) -> tuple[dict, list[str]]:
@@ -319,8 +382,12 @@ def analyse_rom(take: Path, asset: str, root: Path) -> tuple[dict, list[str]]:
         if failing or not result.bones:
             result.check()  # raises what strict estimation would, with what to redo
     except MarkerLayoutError as exc:
-        raise CalibrationFailed("rom", str(exc), f"check that Motive streams the skeleton asset {asset!r} "
-                                "with its labeled markers, then redo the range-of-motion take") from exc  # fmt: skip
+        raise CalibrationFailed(
+            "rom",
+            str(exc),
+            f"check that Motive streams the skeleton asset {asset!r} "
+            "with its labeled markers, then redo the range-of-motion take",
+        ) from exc
     except CalibrationError as exc:  # its message alone: what to redo is said once, by CalibrationFailed
         raise CalibrationFailed("rom", exc.message, exc.what_to_redo) from exc
     part = result.to_json() if hasattr(result, "to_json") else dict(result)
@@ -344,7 +411,11 @@ def _may_be_missing(bone: str) -> bool:
     """Bones a profile may lack (listed as missing with the reason): the toes, which this marker set
     cannot locate, and the fingertip phalanges, the least observed (one marker each); any other bone
     that could not be estimated fails the step."""
-    return bone.endswith("Toe") or bone.endswith("3") and any(f in bone for f in ("Thumb", "Index", "Middle", "Ring", "Pinky"))
+    return (
+        bone.endswith("Toe")
+        or bone.endswith("3")
+        and any(f in bone for f in ("Thumb", "Index", "Middle", "Ring", "Pinky"))
+    )
 
 
 def _as_dict(obj: Any) -> Any:
@@ -366,23 +437,35 @@ def report_lines(profile: ParticipantProfile) -> list[str]:
     bones = sk.get("bones") or {}
     if bones:
         low = [b for b, e in bones.items() if e.get("confidence", 1.0) < 0.5]
-        lines.append(f"  skeleton  {len(bones)} bones by {sk.get('method', '?')}" + (f"; low confidence: {', '.join(low)}" if low else ""))
+        lines.append(
+            f"  skeleton  {len(bones)} bones by {sk.get('method', '?')}"
+            + (f"; low confidence: {', '.join(low)}" if low else "")
+        )
         for name in ("LUArm", "LFArm", "LHand", "RUArm", "RFArm", "RHand", "LShin", "LFoot", "LIndex2", "RIndex2"):
             if name in bones:
                 e = bones[name]
-                lines.append(f"            {name:<8} {e['length_m'] * 1000:7.1f} mm  (confidence {e.get('confidence', 0):.2f})")
+                lines.append(
+                    f"            {name:<8} {e['length_m'] * 1000:7.1f} mm  (confidence {e.get('confidence', 0):.2f})"
+                )
         for bone, reason in (sk.get("missing") or {}).items():
             lines.append(f"            {bone}: not estimated ({reason})")
     audio = profile.audio or {}
     if audio:
+
         def db(key):
             v = audio.get(key)
             return "-" if v is None else f"{v:.1f}"
-        lines.append(f"  audio     input {audio.get('channel')}: floor {db('noise_floor_dbfs')} dBFS, speech {db('speech_dbfs')} dBFS, "
-                     f"peak {db('peak_dbfs')} dBFS, clipped {audio.get('clipped_samples', 0)}, gain {db('gain_db')} dB")  # fmt: skip
+
+        lines.append(
+            f"  audio     input {audio.get('channel')}: floor {db('noise_floor_dbfs')} dBFS, speech {db('speech_dbfs')} dBFS, "
+            f"peak {db('peak_dbfs')} dBFS, clipped {audio.get('clipped_samples', 0)}, gain {db('gain_db')} dB"
+        )
     lat = profile.latency or {}
     if lat:
         mean, spread = lat.get("mean_offset_ms"), lat.get("spread_ms")
-        lines.append(f"  latency   {lat.get('claps', '?')} claps: audio - mocap {mean if mean is None else f'{mean:+.2f}'} ms, "
-                     f"spread {spread if spread is None else f'{spread:.2f}'} ms" + (f"; flags: {', '.join(lat.get('flags') or [])}" if lat.get("flags") else ""))  # fmt: skip
+        lines.append(
+            f"  latency   {lat.get('claps', '?')} claps: audio - mocap {mean if mean is None else f'{mean:+.2f}'} ms, "
+            f"spread {spread if spread is None else f'{spread:.2f}'} ms"
+            + (f"; flags: {', '.join(lat.get('flags') or [])}" if lat.get("flags") else "")
+        )
     return lines

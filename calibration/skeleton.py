@@ -84,8 +84,15 @@ from .skeleton_assembly import assemble_skeleton
 from .skeleton_fit import SkeletonFit
 from .skeleton_result import METHOD, UNOBSERVABLE, BoneEstimate, CalibrationError, SkeletonCalibration, joint_name
 
-__all__ = ["BoneEstimate", "CalibrationError", "METHOD", "SkeletonCalibration", "UNOBSERVABLE", "estimate_skeleton",
-           "joint_name"]
+__all__ = [
+    "BoneEstimate",
+    "CalibrationError",
+    "METHOD",
+    "SkeletonCalibration",
+    "UNOBSERVABLE",
+    "estimate_skeleton",
+    "joint_name",
+]
 
 
 def estimate_skeleton(

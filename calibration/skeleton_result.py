@@ -16,8 +16,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["BoneEstimate", "CalibrationError", "METHOD", "SIDE_WORDS", "SkeletonCalibration", "UNOBSERVABLE",
-           "joint_name"]
+__all__ = [
+    "BoneEstimate",
+    "CalibrationError",
+    "METHOD",
+    "SIDE_WORDS",
+    "SkeletonCalibration",
+    "UNOBSERVABLE",
+    "joint_name",
+]
 
 METHOD = "chain bundle adjustment (Kabsch pelvis/thorax, LM + Schur, Cauchy IRLS, T-pose gauge)"
 #: Bones this marker layout cannot locate: the two toe markers lie nearly along the toe joint's

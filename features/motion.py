@@ -74,16 +74,49 @@ import numpy as np
 from rig.devices.skeleton import FINGER_BONES, FINGERS
 
 __all__ = [
-    "FINGERS", "FINGER_BONES", "MotionFeatures", "TIP_NAMES", "TIP_RATIO", "UPPER_BODY", "WRISTS",
-    "angular_velocity", "bone_convention", "contiguous_frames", "forward_kinematics", "hand_fk_bones", "linear_velocity", "load_profile",
-    "motion_features", "qconj", "qfix", "qlog", "qexp", "qmul", "qnormalize", "qrot", "quat_to_matrix", "quat_to_6d",
+    "FINGERS",
+    "FINGER_BONES",
+    "MotionFeatures",
+    "TIP_NAMES",
+    "TIP_RATIO",
+    "UPPER_BODY",
+    "WRISTS",
+    "angular_velocity",
+    "bone_convention",
+    "contiguous_frames",
+    "forward_kinematics",
+    "hand_fk_bones",
+    "linear_velocity",
+    "load_profile",
+    "motion_features",
+    "qconj",
+    "qfix",
+    "qlog",
+    "qexp",
+    "qmul",
+    "qnormalize",
+    "qrot",
+    "quat_to_matrix",
+    "quat_to_6d",
     "sixd_to_quat",
-]  # fmt: skip
+]
 
 log = logging.getLogger(__name__)
 
-UPPER_BODY = ("Ab", "Chest", "Neck", "Head",
-              "LShoulder", "LUArm", "LFArm", "LHand", "RShoulder", "RUArm", "RFArm", "RHand")  # fmt: skip
+UPPER_BODY = (
+    "Ab",
+    "Chest",
+    "Neck",
+    "Head",
+    "LShoulder",
+    "LUArm",
+    "LFArm",
+    "LHand",
+    "RShoulder",
+    "RUArm",
+    "RFArm",
+    "RHand",
+)
 WRISTS = ("LHand", "RHand")
 TIP_NAMES = tuple(f"{s}{f}Tip" for s in "LR" for f in FINGERS)
 #: Distal phalanx / middle phalanx (for the thumb: distal / proximal) length: typical adult
@@ -99,10 +132,15 @@ def qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a, b = np.asarray(a, float), np.asarray(b, float)
     ax, ay, az, aw = np.moveaxis(a, -1, 0)
     bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack((aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz), axis=-1)  # fmt: skip
+    return np.stack(
+        (
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ),
+        axis=-1,
+    )
 
 
 def qconj(q: np.ndarray) -> np.ndarray:
@@ -150,11 +188,14 @@ def qexp(r: np.ndarray) -> np.ndarray:
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (…, 3, 3) of unit quaternions (…, 4)."""
     x, y, z, w = np.moveaxis(np.asarray(q, float), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)  # fmt: skip
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
 
 
 def quat_to_6d(q: np.ndarray) -> np.ndarray:
@@ -178,12 +219,41 @@ def sixd_to_quat(d: np.ndarray) -> np.ndarray:
 def _matrix_to_quat(m: np.ndarray) -> np.ndarray:
     m = np.asarray(m, float)
     t = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    cands = np.stack([
-        np.stack([1 + 2 * m[..., 0, 0] - t, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0], m[..., 2, 1] - m[..., 1, 2]], -1),
-        np.stack([m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - t, m[..., 1, 2] + m[..., 2, 1], m[..., 0, 2] - m[..., 2, 0]], -1),
-        np.stack([m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - t, m[..., 1, 0] - m[..., 0, 1]], -1),
-        np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1], 1 + t], -1),
-    ], -2)  # fmt: skip
+    cands = np.stack(
+        [
+            np.stack(
+                [
+                    1 + 2 * m[..., 0, 0] - t,
+                    m[..., 0, 1] + m[..., 1, 0],
+                    m[..., 0, 2] + m[..., 2, 0],
+                    m[..., 2, 1] - m[..., 1, 2],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    m[..., 0, 1] + m[..., 1, 0],
+                    1 + 2 * m[..., 1, 1] - t,
+                    m[..., 1, 2] + m[..., 2, 1],
+                    m[..., 0, 2] - m[..., 2, 0],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    m[..., 0, 2] + m[..., 2, 0],
+                    m[..., 1, 2] + m[..., 2, 1],
+                    1 + 2 * m[..., 2, 2] - t,
+                    m[..., 1, 0] - m[..., 0, 1],
+                ],
+                -1,
+            ),
+            np.stack(
+                [m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1], 1 + t], -1
+            ),
+        ],
+        -2,
+    )
     diag = np.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2], t], -1)
     best = np.where(t > np.max(diag[..., :3], axis=-1), 3, np.argmax(diag[..., :3], axis=-1))
     q = np.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
@@ -246,8 +316,13 @@ def _levels(parents: np.ndarray) -> list[np.ndarray]:
     return [np.flatnonzero(depth == d) for d in range(depth.max() + 1)]
 
 
-def forward_kinematics(local_quats: np.ndarray, offsets: np.ndarray, parents: Sequence[int] | np.ndarray,
-                       root_pos: np.ndarray | None = None, root_quat: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def forward_kinematics(
+    local_quats: np.ndarray,
+    offsets: np.ndarray,
+    parents: Sequence[int] | np.ndarray,
+    root_pos: np.ndarray | None = None,
+    root_quat: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """World joint positions (…, B, 3) and rotations (…, B, 4) from local rotations (QuaterNet-style FK).
 
     ``local_quats`` (…, B, 4) (x, y, z, w): each bone's rotation relative to its parent;
@@ -264,14 +339,19 @@ def forward_kinematics(local_quats: np.ndarray, offsets: np.ndarray, parents: Se
     parents = np.asarray(parents, np.int64)
     B = local.shape[-2]
     if local.shape[-1] != 4 or len(parents) != B:
-        raise ValueError(f"local_quats {local.shape} and parents ({len(parents)},) disagree: expected (…, {len(parents)}, 4)")
+        raise ValueError(
+            f"local_quats {local.shape} and parents ({len(parents)},) disagree: expected (…, {len(parents)}, 4)"
+        )
     batch = local.shape[:-2]
     off = np.broadcast_to(np.asarray(offsets, float), batch + (B, 3))
     world_q = np.empty(batch + (B, 4))
     world_p = np.empty(batch + (B, 3))
     rp = np.zeros(batch + (3,)) if root_pos is None else np.broadcast_to(np.asarray(root_pos, float), batch + (3,))
-    rq = np.broadcast_to(np.array([0.0, 0.0, 0.0, 1.0]), batch + (4,)) if root_quat is None else \
-        np.broadcast_to(np.asarray(root_quat, float), batch + (4,))  # fmt: skip
+    rq = (
+        np.broadcast_to(np.array([0.0, 0.0, 0.0, 1.0]), batch + (4,))
+        if root_quat is None
+        else np.broadcast_to(np.asarray(root_quat, float), batch + (4,))
+    )
     levels = _levels(parents)
     roots = levels[0]
     world_q[..., roots, :] = rq[..., None, :]
@@ -299,8 +379,9 @@ def contiguous_frames(frame_number: np.ndarray, run: np.ndarray | None, times: n
     return out
 
 
-def angular_velocity(quats: np.ndarray, times: np.ndarray, contiguous: np.ndarray | None = None,
-                     valid: np.ndarray | None = None) -> np.ndarray:
+def angular_velocity(
+    quats: np.ndarray, times: np.ndarray, contiguous: np.ndarray | None = None, valid: np.ndarray | None = None
+) -> np.ndarray:
     """Angular velocities (n, …, 3) rad/s of rotations ``quats`` (n, …, 4) sampled at ``times`` (n,) s.
 
     Central differences ``log(q_{k+1} ⊗ q_{k-1}*) / (t_{k+1} - t_{k-1})`` where both neighbours
@@ -384,7 +465,7 @@ def linear_velocity(x: np.ndarray, times: np.ndarray, contiguous: np.ndarray | N
 
 def _strip(name: str, asset: str) -> str:
     prefix = f"{asset}_"
-    return name[len(prefix):] if name.startswith(prefix) else name
+    return name[len(prefix) :] if name.startswith(prefix) else name
 
 
 def bone_convention(positions: np.ndarray, parents: np.ndarray, valid: np.ndarray | None = None) -> str:
@@ -409,8 +490,9 @@ def bone_convention(positions: np.ndarray, parents: np.ndarray, valid: np.ndarra
     return "local" if np.nanmax(np.abs(p)) < 0.7 else "world"
 
 
-def _take_offsets(pos: np.ndarray, world_q: np.ndarray | None, parents: np.ndarray, convention: str,
-                  valid: np.ndarray) -> np.ndarray:
+def _take_offsets(
+    pos: np.ndarray, world_q: np.ndarray | None, parents: np.ndarray, convention: str, valid: np.ndarray
+) -> np.ndarray:
     """(B, 3): each bone's offset in its parent's frame, the median over the frames where both are tracked."""
     B = len(parents)
     out = np.zeros((B, 3))
@@ -546,16 +628,41 @@ def motion_features(take: Any, who: str, *, profile: Any = None, convention: str
         above = np.any(height > 0, axis=1)
 
     return MotionFeatures(
-        participant=pm.participant, asset=pm.asset, take=str(take.path), convention=pose.convention, bone_names=names,
-        parents=parents, frame_number=np.asarray(pm.frame_number, np.int64), rows=np.asarray(pm.rows, np.int64),
-        times=np.asarray(pm.times, float), contiguous=cont, valid=pose.valid,
-        local_quats=local, world_quats=wq, world_positions=wp, take_offsets=pose.take_offsets, offsets=offsets,
-        offset_source=source, joint_names=list(UPPER_BODY), joint_rotvec=qlog(local[:, ji]), joint_angvel=jointvel,
-        wrist_names=list(WRISTS), wrist_position=wrist_pos, wrist_quat=wrist_q,
-        finger_names=list(FINGER_BONES), finger_quats=local[:, fi], finger_rotvec=qlog(local[:, fi]),
-        finger_angvel=fingervel, tip_names=list(TIP_NAMES), tip_offsets=tip_off, tip_source=tip_source,
-        fingertips_hand=tips_hand, fingertips_world=fingertips_world,
-        wrist_height_above_pelvis=height, wrist_above_pelvis=above, warnings=warnings,
+        participant=pm.participant,
+        asset=pm.asset,
+        take=str(take.path),
+        convention=pose.convention,
+        bone_names=names,
+        parents=parents,
+        frame_number=np.asarray(pm.frame_number, np.int64),
+        rows=np.asarray(pm.rows, np.int64),
+        times=np.asarray(pm.times, float),
+        contiguous=cont,
+        valid=pose.valid,
+        local_quats=local,
+        world_quats=wq,
+        world_positions=wp,
+        take_offsets=pose.take_offsets,
+        offsets=offsets,
+        offset_source=source,
+        joint_names=list(UPPER_BODY),
+        joint_rotvec=qlog(local[:, ji]),
+        joint_angvel=jointvel,
+        wrist_names=list(WRISTS),
+        wrist_position=wrist_pos,
+        wrist_quat=wrist_q,
+        finger_names=list(FINGER_BONES),
+        finger_quats=local[:, fi],
+        finger_rotvec=qlog(local[:, fi]),
+        finger_angvel=fingervel,
+        tip_names=list(TIP_NAMES),
+        tip_offsets=tip_off,
+        tip_source=tip_source,
+        fingertips_hand=tips_hand,
+        fingertips_world=fingertips_world,
+        wrist_height_above_pelvis=height,
+        wrist_above_pelvis=above,
+        warnings=warnings,
     )
 
 
@@ -585,8 +692,10 @@ class _TakePose:
         index = {b: i for i, b in enumerate(names)}
         missing = [b for b in (ROOT, *UPPER_BODY, *FINGER_BONES) if b not in index]
         if missing:
-            raise KeyError(f"{take.path}: {pm.asset} lacks the bones {', '.join(missing)} "
-                           f"(a full-body + fingers skeleton is needed)")
+            raise KeyError(
+                f"{take.path}: {pm.asset} lacks the bones {', '.join(missing)} "
+                f"(a full-body + fingers skeleton is needed)"
+            )
         n = len(pm)
         pos = np.asarray(pm.positions, float)
         ori = qnormalize(np.asarray(pm.orientations, float))
@@ -618,9 +727,16 @@ class _TakePose:
         return cls(pm, names, parents, index, root, conv, valid, cont, qfix(local, cont), qfix(wq, cont), wp, take_off)
 
 
-def _calibrated_offsets(take: Any, pm: Any, profile: Any, names: list[str], parents: np.ndarray,
-                        index: dict[str, int], take_off: np.ndarray,
-                        warnings: list[str]) -> tuple[dict, np.ndarray, list[str]]:
+def _calibrated_offsets(
+    take: Any,
+    pm: Any,
+    profile: Any,
+    names: list[str],
+    parents: np.ndarray,
+    index: dict[str, int],
+    take_off: np.ndarray,
+    warnings: list[str],
+) -> tuple[dict, np.ndarray, list[str]]:
     """``(profile skeleton, offsets (B, 3), source per bone)``: the profile's where it has the bone, else the take's."""
     take_profile = load_profile(take, pm.participant) if profile is None else profile
     sk = _profile_skeleton(take_profile)
@@ -641,8 +757,10 @@ def _calibrated_offsets(take: Any, pm: Any, profile: Any, names: list[str], pare
         why = "no profile" if take_profile in (None, False) else "the profile has no skeleton"
         warnings.append(f"{who}: {why}: FK uses the offsets measured from the take's own bone data")
     elif fallback:
-        warnings.append(f"{who}: bones missing from the profile ({', '.join(fallback)}): "
-                        "their offsets are measured from the take's own bone data")
+        warnings.append(
+            f"{who}: bones missing from the profile ({', '.join(fallback)}): "
+            "their offsets are measured from the take's own bone data"
+        )
     return sk, offsets, source
 
 
@@ -674,8 +792,9 @@ def _fingertips(pose: _TakePose, offsets: np.ndarray, tip_off: np.ndarray) -> tu
     ident[..., 3] = 1.0
     fk_local = np.concatenate([pose.local, ident], axis=1)
     root = pose.root
-    cal_p, _ = forward_kinematics(fk_local, fk_offsets, fk_parents, pose.world_positions[:, root],
-                                  pose.world_quats[:, root])
+    cal_p, _ = forward_kinematics(
+        fk_local, fk_offsets, fk_parents, pose.world_positions[:, root], pose.world_quats[:, root]
+    )
     tips_hand = np.empty((n, len(TIP_NAMES), 3))
     for s, side in enumerate("LR"):
         hb = hand_fk_bones(pose.names, pose.parents, side)

@@ -129,7 +129,7 @@ def motive_bone_names(motion) -> list[str]:
     prefix = f"{motion.asset}_"
     for name in motion.bone_names:
         if name.startswith(prefix):
-            out.append(name[len(prefix):])
+            out.append(name[len(prefix) :])
         else:
             out.append(name.rsplit("_", 1)[-1] if "_" in name else name)  # e.g. an older Motive's "Skeleton:LHand"
     return [n.rsplit(":", 1)[-1] for n in out]

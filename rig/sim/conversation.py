@@ -79,8 +79,13 @@ class Conversation:
     starts before the current one has finished.
     """
 
-    def __init__(self, seed: int = 0, f0: tuple[float, float] = (115.0, 205.0), overlap_probability: float = 0.2,
-                 mean_turn_s: float = 4.5):
+    def __init__(
+        self,
+        seed: int = 0,
+        f0: tuple[float, float] = (115.0, 205.0),
+        overlap_probability: float = 0.2,
+        mean_turn_s: float = 4.5,
+    ):
         self.seed = seed
         self.mean_f0 = f0
         self.overlap_probability = overlap_probability
@@ -166,7 +171,16 @@ class Conversation:
             direction = 0.0
         apex = 0.5 * (start + end)
         self.gestures.append(
-            Gesture(speaker, hand, kind, apex - lead, apex, apex + hold, float(np.clip(level * rng.uniform(0.6, 1.2), 0, 1)), direction)
+            Gesture(
+                speaker,
+                hand,
+                kind,
+                apex - lead,
+                apex,
+                apex + hold,
+                float(np.clip(level * rng.uniform(0.6, 1.2), 0, 1)),
+                direction,
+            )
         )
 
     # ------------------------------------------------------------------ queries
@@ -179,7 +193,8 @@ class Conversation:
             segments = [v for v in self.voiced if v.speaker == speaker]
             segments.sort(key=lambda v: v.start)
             cached = tuple(
-                np.array([getattr(v, name) for v in segments], dtype=float) for name in ("start", "end", "level", "f0_start", "f0_end")
+                np.array([getattr(v, name) for v in segments], dtype=float)
+                for name in ("start", "end", "level", "f0_start", "f0_end")
             )
             self._index[speaker] = cached
             return cached

@@ -84,8 +84,14 @@ def _read_blocks(truth_dir: Path) -> list[dict]:
     with open(truth_dir / "audio_blocks.csv", newline="") as f:
         for row in csv.DictReader(f):
             prints = row.get("fingerprint") or ""
-            rows.append({"first_sample": int(row["first_sample"]), "frames": int(row["frames"]), "dropped": row["dropped"] == "1",
-                         "fingerprint": np.array([float(v) for v in prints.split()]) if prints else None})  # fmt: skip
+            rows.append(
+                {
+                    "first_sample": int(row["first_sample"]),
+                    "frames": int(row["frames"]),
+                    "dropped": row["dropped"] == "1",
+                    "fingerprint": np.array([float(v) for v in prints.split()]) if prints else None,
+                }
+            )
     if rows and all(r["fingerprint"] is None for r in rows if not r["dropped"]):
         raise ValueError(f"{truth_dir / 'audio_blocks.csv'} has no fingerprints (written by an older simulator?)")
     return rows
@@ -141,7 +147,10 @@ def locate_blocks(recording: np.ndarray, played: list[dict], position: int = 0) 
                 nxt = played[i + 1]
                 pieces.append(Piece(position + at, nxt["first_sample"], len(recording) - at))
             break
-        nxt = next((k for k in range(i + 1, min(i + 200, len(played))) if _matches(recording, at, played[k]["fingerprint"])), None)
+        nxt = next(
+            (k for k in range(i + 1, min(i + 200, len(played))) if _matches(recording, at, played[k]["fingerprint"])),
+            None,
+        )
         if nxt is None:
             found = search(at, 4 * frames)
             if found is None:
@@ -206,8 +215,13 @@ class Judge:
         """Compare a sync map's ``audio_sample`` per (run, frame number) row with the truth."""
         errors, checked = [], []
         phantom = unmatched = recordable = 0
-        for row, (run, number, claimed) in enumerate(zip(np.asarray(mocap_segment).tolist(), np.asarray(frame_number).tolist(),
-                                                         np.asarray(audio_sample, dtype=np.float64).tolist())):  # fmt: skip
+        for row, (run, number, claimed) in enumerate(
+            zip(
+                np.asarray(mocap_segment).tolist(),
+                np.asarray(frame_number).tolist(),
+                np.asarray(audio_sample, dtype=np.float64).tolist(),
+            )
+        ):
             truth = self.frames.get(int(run), {}).get(int(number))
             if truth is None:
                 unmatched += 1
@@ -222,19 +236,35 @@ class Judge:
             errors.append((claimed - true) / self.sample_rate)
             checked.append(row)
         mapped = int(np.count_nonzero(np.isfinite(np.asarray(audio_sample, dtype=np.float64))))
-        return Check(len(frame_number), mapped, recordable, np.array(errors), np.array(checked, dtype=np.int64), phantom, unmatched)
-
+        return Check(
+            len(frame_number),
+            mapped,
+            recordable,
+            np.array(errors),
+            np.array(checked, dtype=np.int64),
+            phantom,
+            unmatched,
+        )
 
     def genlock_of(self, frame_number: np.ndarray, mocap_segment: np.ndarray) -> np.ndarray:
         """The true genlock time of every row (NaN for a row the truth does not have)."""
-        return np.array([self.frames.get(int(r), {}).get(int(n), (np.nan, np.nan))[1]
-                         for r, n in zip(np.asarray(mocap_segment).tolist(), np.asarray(frame_number).tolist())])  # fmt: skip
+        return np.array(
+            [
+                self.frames.get(int(r), {}).get(int(n), (np.nan, np.nan))[1]
+                for r, n in zip(np.asarray(mocap_segment).tolist(), np.asarray(frame_number).tolist())
+            ]
+        )
 
     def recordable(self, frame_number: np.ndarray, mocap_segment: np.ndarray) -> np.ndarray:
         """Whether every row's mid-exposure was recorded (only those can be mapped)."""
-        return np.array([np.isfinite(self.true_position(self.frames.get(int(r), {}).get(int(n), (np.nan, np.nan))[0]))
-                         if int(n) in self.frames.get(int(r), {}) else False
-                         for r, n in zip(np.asarray(mocap_segment).tolist(), np.asarray(frame_number).tolist())])  # fmt: skip
+        return np.array(
+            [
+                np.isfinite(self.true_position(self.frames.get(int(r), {}).get(int(n), (np.nan, np.nan))[0]))
+                if int(n) in self.frames.get(int(r), {})
+                else False
+                for r, n in zip(np.asarray(mocap_segment).tolist(), np.asarray(frame_number).tolist())
+            ]
+        )
 
 
 def _take_runs(truth_dir: Path, manifest: dict) -> dict[int, dict[int, tuple[float, float]]]:

@@ -58,28 +58,49 @@ class Lab:
     ``lab.endpoints`` what ``rig sim`` reported, ``lab.truth`` its ground truth directory.
     """
 
-    def __init__(self, out: Path, *, fps: float = 90.0, faults: str = "", seed: int = 0, ltc: str | None = "30",
-                 cues: bool = False, session: str = "S01") -> None:  # fmt: skip
+    def __init__(
+        self,
+        out: Path,
+        *,
+        fps: float = 90.0,
+        faults: str = "",
+        seed: int = 0,
+        ltc: str | None = "30",
+        cues: bool = False,
+        session: str = "S01",
+    ) -> None:
         self.out = Path(out)
         self.fps, self.ltc, self.cues, self.session = fps, ltc, cues, session
         self.truth = self.out / "truth"
         self.config = self.out / "rig.toml"
-        self.options = dict(fps=fps, faults=faults, truth=str(self.truth), seed=seed,
-                            jack_server=f"lab-{os.getpid()}-{random.randint(0, 99999)}", command_port=free_port(),
-                            data_port=free_port(), multicast_group=f"239.255.78.{random.randint(2, 250)}",
-                            pulse_link=str(self.out / "pulsebox"), ltc=ltc, ltc_channel=4)  # fmt: skip
+        self.options = dict(
+            fps=fps,
+            faults=faults,
+            truth=str(self.truth),
+            seed=seed,
+            jack_server=f"lab-{os.getpid()}-{random.randint(0, 99999)}",
+            command_port=free_port(),
+            data_port=free_port(),
+            multicast_group=f"239.255.78.{random.randint(2, 250)}",
+            pulse_link=str(self.out / "pulsebox"),
+            ltc=ltc,
+            ltc_channel=4,
+        )
         self.process: subprocess.Popen | None = None
         self.endpoints: dict = {}
 
     def start(self) -> "Lab":
         self.out.mkdir(parents=True, exist_ok=True)
-        self.process = subprocess.Popen([sys.executable, "-m", "rig", "sim", "--json", "--options", json.dumps(self.options)],
-                                        stdout=subprocess.PIPE, text=True)  # fmt: skip
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "rig", "sim", "--json", "--options", json.dumps(self.options)],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         line = self.process.stdout.readline()
         if not line.startswith("ready "):
             self.stop()
             raise RuntimeError(f"rig sim did not start: {line!r}")
-        self.endpoints = json.loads(line[len("ready "):])
+        self.endpoints = json.loads(line[len("ready ") :])
         self.config.write_text(self.config_text())
         return self
 
@@ -91,12 +112,12 @@ class Lab:
         audio = f"sounddevice://system?hostapi=JACK&jack_server={ep['jack']['server']}&rate=48000&{channels}"
         return f"""
 [storage]
-root = "{self.out / 'takes'}"
+root = "{self.out / "takes"}"
 session = "{self.session}"
 [devices]
-mocap = "natnet://127.0.0.1?command_port={n['command_port']}&multicast={1 if n['multicast'] else 0}&local=127.0.0.1"
+mocap = "natnet://127.0.0.1?command_port={n["command_port"]}&multicast={1 if n["multicast"] else 0}&local=127.0.0.1"
 audio = "{audio}"
-pulse = "serial://{ep['pulse_box']['path']}"
+pulse = "serial://{ep["pulse_box"]["path"]}"
 [rates]
 fps = {self.fps}
 sample_rate = 48000
@@ -130,8 +151,23 @@ def record_lab_take(out: Path, fps: float, faults: str, seconds: float, seed: in
     """``rig sim`` as the lab and ``rig record`` through real URLs; returns the take directory (``OUT/takes/S01/T1``)."""
     out.mkdir(parents=True)
     with Lab(out, fps=fps, faults=faults, seed=seed, ltc=ltc) as lab:
-        done = subprocess.run([sys.executable, "-m", "rig", "record", "--config", str(lab.config), "--take", "T1",
-                               "--duration", str(seconds), "--json"], capture_output=True, text=True)  # fmt: skip
+        done = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "rig",
+                "record",
+                "--config",
+                str(lab.config),
+                "--take",
+                "T1",
+                "--duration",
+                str(seconds),
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+        )
         (out / "record.log").write_text(done.stdout + "\n" + done.stderr)
         if done.returncode not in (0, 1):
             raise RuntimeError(f"rig record exited {done.returncode}: {done.stderr[-2000:]}")

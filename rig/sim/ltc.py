@@ -127,7 +127,9 @@ class LtcRate:
         if not (0 <= hh < 24 and 0 <= mm < 60 and 0 <= ss < 60 and 0 <= ff < self.nominal):
             raise ValueError(f"timecode {label!r} does not exist at {self.name} fps")
         if self.drop_frame and ss == 0 and mm % 10 and ff < 2:
-            raise ValueError(f"timecode {label!r} does not exist in drop-frame timecode (;00 and ;01 are skipped at minute {mm})")
+            raise ValueError(
+                f"timecode {label!r} does not exist in drop-frame timecode (;00 and ;01 are skipped at minute {mm})"
+            )
         count = ((hh * 60 + mm) * 60 + ss) * self.nominal + ff
         if self.drop_frame:
             minutes = hh * 60 + mm
@@ -188,8 +190,16 @@ class LtcSignal:
     transition; ``user_bits``: the 32 user bits (user group 1 in the lowest nibble).
     """
 
-    def __init__(self, timeline: Timeline, rate: LtcRate | str | int = "30", start: str = "10:00:00:00", *,
-                 level_dbfs: float = -10.0, rise_time_s: float = 40e-6, user_bits: int = 0):  # fmt: skip
+    def __init__(
+        self,
+        timeline: Timeline,
+        rate: LtcRate | str | int = "30",
+        start: str = "10:00:00:00",
+        *,
+        level_dbfs: float = -10.0,
+        rise_time_s: float = 40e-6,
+        user_bits: int = 0,
+    ):
         self.timeline = timeline
         self.rate = LtcRate.parse(rate)
         self.start = start
@@ -201,8 +211,10 @@ class LtcSignal:
         self.edge_samples = rise_time_s / RISE_10_90 * timeline.sample_rate
         half_bit = timeline.sample_rate / float(2 * FRAME_BITS * self.rate.fps)
         if not 0.5 <= self.edge_samples <= 0.8 * half_bit:
-            raise ValueError(f"rise_time_s {rise_time_s!r} gives transitions {self.edge_samples:.2f} samples wide; "
-                             f"they must fit in half a bit ({half_bit:.2f} samples at {self.rate.name} fps)")  # fmt: skip
+            raise ValueError(
+                f"rise_time_s {rise_time_s!r} gives transitions {self.edge_samples:.2f} samples wide; "
+                f"they must fit in half a bit ({half_bit:.2f} samples at {self.rate.name} fps)"
+            )
         if not 0 <= int(user_bits) < 2**32:
             raise ValueError("user_bits is a 32-bit unsigned value")
         self.user_bits = int(user_bits)

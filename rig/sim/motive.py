@@ -95,7 +95,13 @@ from .timeline import MasterClock, Timeline
 log = logging.getLogger(__name__)
 
 STREAMABLE = tuple(Version.parse(v) for v in SIM_NATNET_VERSIONS)
-MOTIVE_FOR_NATNET = {(3, 0): Version(2, 0), (3, 1): Version(2, 1), (4, 0): Version(3, 0), (4, 1): Version(3, 1), (4, 2): Version(3, 2)}
+MOTIVE_FOR_NATNET = {
+    (3, 0): Version(2, 0),
+    (3, 1): Version(2, 1),
+    (4, 0): Version(3, 0),
+    (4, 1): Version(3, 1),
+    (4, 2): Version(3, 2),
+}
 CURRENT_MODE_LIVE, CURRENT_MODE_RECORDING, CURRENT_MODE_EDIT = 0, 1, 2
 
 
@@ -132,8 +138,10 @@ class MotiveConfig:
     def __post_init__(self):
         version = as_version(self.natnet_version)
         if tuple(version[:2]) not in {tuple(v[:2]) for v in STREAMABLE}:
-            raise ValueError(f"NatNet version {version} is not one the simulated Motive streams; choose one of "
-                             + ", ".join(str(v) for v in STREAMABLE))
+            raise ValueError(
+                f"NatNet version {version} is not one the simulated Motive streams; choose one of "
+                + ", ".join(str(v) for v in STREAMABLE)
+            )
         self.natnet_version = version
         if not SIM_MIN_FPS <= self.fps <= SIM_MAX_FPS:
             raise ValueError(f"frame rate {self.fps} is outside Motive's {SIM_MIN_FPS:g}..{SIM_MAX_FPS:g} fps")
@@ -163,8 +171,15 @@ class MotiveStats:
 class SimMotive:
     """The simulated Motive. ``start()`` binds and streams; ``stop()`` ends it."""
 
-    def __init__(self, config: MotiveConfig, scene: Scene, clock: MasterClock, timeline: Timeline,
-                 faults: NetworkFaults | None = None, truth=None):
+    def __init__(
+        self,
+        config: MotiveConfig,
+        scene: Scene,
+        clock: MasterClock,
+        timeline: Timeline,
+        faults: NetworkFaults | None = None,
+        truth=None,
+    ):
         self.config = config
         self.scene = scene
         self.clock = clock
@@ -225,8 +240,12 @@ class SimMotive:
             self.data.bind((c.address, c.data_port))  # Motive sends frames from :1511, as in the capture
         except OSError:
             self.data.bind((c.address, 0))  # the data port is taken (a client on this host listens there)
-            log.warning("the data port %d is taken: frames leave from port %d instead, and clients that check the source "
-                        "(rig.natnet, NatNetLib in unicast) drop them", c.data_port, self.data.getsockname()[1])  # fmt: skip
+            log.warning(
+                "the data port %d is taken: frames leave from port %d instead, and clients that check the source "
+                "(rig.natnet, NatNetLib in unicast) drop them",
+                c.data_port,
+                self.data.getsockname()[1],
+            )
         period = 1.0 / self.fps
         self._multicast_link = FaultyLink(self.data, self.faults, c.seed, period)
         # Unicast frames leave from the data socket too (source port 1511), as Motive's do: NatNetLib
@@ -242,8 +261,14 @@ class SimMotive:
         ]
         for t in self._threads:
             t.start()
-        log.info("simulated Motive on %s:%d (NatNet %s, %s, %.0f fps)", c.address, self.command_port,
-                 c.natnet_version, "multicast" if c.multicast else "unicast", self.fps)
+        log.info(
+            "simulated Motive on %s:%d (NatNet %s, %s, %.0f fps)",
+            c.address,
+            self.command_port,
+            c.natnet_version,
+            "multicast" if c.multicast else "unicast",
+            self.fps,
+        )
         return self
 
     def stop(self) -> None:
@@ -264,10 +289,14 @@ class SimMotive:
     def endpoints(self) -> dict:
         c = self.config
         return {
-            "address": c.address, "command_port": self.command_port, "data_port": c.data_port,
-            "multicast": c.multicast, "multicast_group": c.multicast_group if c.multicast else None,
-            "natnet_version": str(c.natnet_version), "fps": self.fps,
-        }  # fmt: skip
+            "address": c.address,
+            "command_port": self.command_port,
+            "data_port": c.data_port,
+            "multicast": c.multicast,
+            "multicast_group": c.multicast_group if c.multicast else None,
+            "natnet_version": str(c.natnet_version),
+            "fps": self.fps,
+        }
 
     # ------------------------------------------------------------------ faults the plan schedules
 
@@ -292,7 +321,9 @@ class SimMotive:
         with self._lock:
             self.stats.model_changes += 1
             body_id = 100 + len(self._extra_models)
-            self._extra_models.append(RigidBodyDescription(f"Prop{len(self._extra_models) + 1}", body_id, -1, [0.0, 0.9, 0.0]))
+            self._extra_models.append(
+                RigidBodyDescription(f"Prop{len(self._extra_models) + 1}", body_id, -1, [0.0, 0.9, 0.0])
+            )
             self._models_changed_frames = max(3, int(self.fps * 0.1))
         self._event("model_change")
 
@@ -311,8 +342,16 @@ class SimMotive:
     def server_info(self) -> ServerInfo:
         c = self.config
         padding = b"\x00ib\x00gidBody 1\x00" if c.quirks else b""  # what real Motive leaves there
-        return ServerInfo("Motive", MOTIVE_FOR_NATNET.get(tuple(c.natnet_version[:2]), Version(3, 1)), c.natnet_version,
-                          c.clock_frequency, c.data_port, c.multicast, c.multicast_group, padding)
+        return ServerInfo(
+            "Motive",
+            MOTIVE_FOR_NATNET.get(tuple(c.natnet_version[:2]), Version(3, 1)),
+            c.natnet_version,
+            c.clock_frequency,
+            c.data_port,
+            c.multicast,
+            c.multicast_group,
+            padding,
+        )
 
     def model_definitions(self) -> ModelDefinitions:
         with self._lock:
@@ -359,8 +398,12 @@ class SimMotive:
         now = time.monotonic()
         if isinstance(message, Connect):  # and Discovery
             version = self.config.natnet_version
-            if (not self.config.multicast and message.form is ConnectForm.SENDER_OPTIONS
-                    and message.bitstream_version != Version(0) and self._can_stream(message.bitstream_version)):
+            if (
+                not self.config.multicast
+                and message.form is ConnectForm.SENDER_OPTIONS
+                and message.bitstream_version != Version(0)
+                and self._can_stream(message.bitstream_version)
+            ):
                 version = Version(*message.bitstream_version[:2])  # honoured only in unicast, as Motive does
             if not self.config.multicast and type(message) is Connect:
                 # registered once the SERVERINFO reply is out (_serve_commands): no frame may reach a
@@ -395,7 +438,9 @@ class SimMotive:
         if name == "UnitsToMillimeters":
             return Response.of_float(1000.0)
         if name == "CurrentMode":
-            mode = CURRENT_MODE_EDIT if self.edit_mode else CURRENT_MODE_RECORDING if self.recording else CURRENT_MODE_LIVE
+            mode = (
+                CURRENT_MODE_EDIT if self.edit_mode else CURRENT_MODE_RECORDING if self.recording else CURRENT_MODE_LIVE
+            )
             return Response.of_int(mode)
         if name in ("StartRecording", "StopRecording"):
             if self.edit_mode:
@@ -409,7 +454,13 @@ class SimMotive:
         if name in ("LiveMode", "EditMode"):
             self.edit_mode = name == "EditMode"
             return ok
-        if name in ("TimelinePlay", "TimelineStop", "SetPlaybackTakeName", "SetPlaybackCurrentFrame", "SetCurrentSession"):
+        if name in (
+            "TimelinePlay",
+            "TimelineStop",
+            "SetPlaybackTakeName",
+            "SetPlaybackCurrentFrame",
+            "SetCurrentSession",
+        ):
             return ok
         if name == "AnalogSamplesPerMocapFrame":
             return Response.of_int(0)
@@ -483,8 +534,17 @@ class SimMotive:
         names = getattr(self.scene, "names", ("Performer1", "Performer2"))
         for clap in claps(t0, t1):
             tl = self.timeline
-            self.truth.clap(names[clap.performer], clap.performer + 1, clap.index, clap.T, tl.sample_at(clap.T), clap.point,
-                            clap.mic_distance, clap.travel_s, [tl.sample_at(clap.T + d) for d in clap.travel_s])  # fmt: skip
+            self.truth.clap(
+                names[clap.performer],
+                clap.performer + 1,
+                clap.index,
+                clap.T,
+                tl.sample_at(clap.T),
+                clap.point,
+                clap.mic_distance,
+                clap.travel_s,
+                [tl.sample_at(clap.T + d) for d in clap.travel_s],
+            )
 
     def _can_stream(self, version: Version) -> bool:
         """A bitstream this Motive can send: one the sim encodes, and not newer than its own NatNet.
@@ -527,11 +587,17 @@ class SimMotive:
         received = mid + int(c.exposure_to_receive_s * c.clock_frequency)
         number = self._frame_base + k
         timecode, subframe = self._timecode(k, T)
-        params = extra_params | (FrameParams.RECORDING if self.recording else 0) | (FrameParams.EDIT_MODE if self.edit_mode else 0)
+        params = (
+            extra_params
+            | (FrameParams.RECORDING if self.recording else 0)
+            | (FrameParams.EDIT_MODE if self.edit_mode else 0)
+        )
         rigid_bodies = getattr(content, "rigid_bodies", None) or RigidBodies()
         if self._extra_models:  # the props that appeared: at rest where they were put
             props = RigidBodies.from_columns(
-                [m.id for m in self._extra_models], [m.offset for m in self._extra_models], [[0, 0, 0, 1]] * len(self._extra_models)
+                [m.id for m in self._extra_models],
+                [m.offset for m in self._extra_models],
+                [[0, 0, 0, 1]] * len(self._extra_models),
             )
             rigid_bodies = RigidBodies(np.concatenate([rigid_bodies.records, props.records]))
         return FrameOfData(
@@ -580,8 +646,15 @@ class SimMotive:
             outcome = self._send(frame)
             self.stats.frames += 1
             if self.truth is not None:
-                self.truth.frame(frame.frame_number, k, T, self.timeline.sample_at(T), frame.mid_exposure_ticks,
-                                 time.perf_counter_ns(), outcome)
+                self.truth.frame(
+                    frame.frame_number,
+                    k,
+                    T,
+                    self.timeline.sample_at(T),
+                    frame.mid_exposure_ticks,
+                    time.perf_counter_ns(),
+                    outcome,
+                )
                 self._truth_claps(T - 1.0 / self.fps if clap_cursor is None else clap_cursor, T)
                 clap_cursor = T
             self._k = k + 1
@@ -589,7 +662,10 @@ class SimMotive:
             frame = None
 
     def _run_scheduled(self, T: float) -> None:
-        for pending, action in ((self._pending_restarts, self.restart), (self._pending_model_changes, self.change_models)):
+        for pending, action in (
+            (self._pending_restarts, self.restart),
+            (self._pending_model_changes, self.change_models),
+        ):
             due = [t for t in pending if t <= T]
             for t in due:
                 pending.remove(t)

@@ -181,7 +181,6 @@ class Motion:
     markers: np.ndarray  # (n, 2, M, 3) true marker positions
 
 
-
 _VISIBLE = int(MarkerParams.POINT_CLOUD_SOLVED | MarkerParams.HAS_MODEL)
 _FILLED = int(MarkerParams.OCCLUDED | MarkerParams.MODEL_SOLVED | MarkerParams.HAS_MODEL)
 _GLOVE = np.array([n in GLOVE_MARKERS for n in MARKER_NAMES])
@@ -271,7 +270,10 @@ class Performers:
         self._script = ScriptArrays(conversation, dominant=(1, 1))
         patterns = build_patterns(self.seed, self.offsets)
         self._base, self._omega, self._phase, self._patterns = (
-            patterns.base, patterns.omega, patterns.phase, patterns.patterns
+            patterns.base,
+            patterns.omega,
+            patterns.phase,
+            patterns.patterns,
         )
         self._n_sin = patterns.n_sin
         self._n_channels = self._patterns.shape[1]
@@ -510,8 +512,8 @@ class Performers:
                 palm = self._palms(m.joints, m.world_rotations, p)[:, h]
                 rct = np.swapaxes(rc, -1, -2)
                 palm_c = (rct @ (palm - pc)[..., None])[..., 0]
-                f = (rct @ rh @ finger_dir)
-                n = (rct @ rh @ palm_normal)
+                f = rct @ rh @ finger_dir
+                n = rct @ rh @ palm_normal
                 return np.stack([palm_c[:, 0], f[:, 0], n[:, 1]], axis=1)
 
             eps = 1e-6

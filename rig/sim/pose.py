@@ -21,8 +21,22 @@ import numpy as np
 
 from rig.devices.skeleton import FINGER_DIRECTIONS, FINGERS, LEVELS, N_BONES, PARENTS, SKELETON, bone_index
 
-__all__ = ["DOF", "HALF_SIGN", "LIMITS", "N_SLOTS", "POSE_SIZE", "ROOT_T", "SLOT_COEFFICIENTS", "dof_index",
-           "forward_transforms", "pose_vector", "qmul", "quaternion_matrices", "slot_quaternions", "soft_limit"]
+__all__ = [
+    "DOF",
+    "HALF_SIGN",
+    "LIMITS",
+    "N_SLOTS",
+    "POSE_SIZE",
+    "ROOT_T",
+    "SLOT_COEFFICIENTS",
+    "dof_index",
+    "forward_transforms",
+    "pose_vector",
+    "qmul",
+    "quaternion_matrices",
+    "slot_quaternions",
+    "soft_limit",
+]
 
 N_SLOTS = 4  # every bone's local rotation is R(slot0) R(slot1) R(slot2) R(slot3), each about a fixed axis
 POSE_SIZE = N_BONES * N_SLOTS + 3  # the pose vector: slot angles, then the root translation (performer frame)
@@ -66,7 +80,6 @@ for _i, _b in enumerate(SKELETON):
 #: its axis in X and negates its angle, which is the mirror image of the same motion.
 _SIGN = np.where(_RIGHT, -1.0, 1.0)[:, None].repeat(N_SLOTS, 1)
 HALF_SIGN = 0.5 * _SIGN
-
 
 
 def _slot_product_coefficients() -> np.ndarray:
@@ -175,6 +188,7 @@ def soft_limit(flat: np.ndarray) -> None:
     below, above = np.logaddexp(0.0, _SOFT * (_LIMIT_LO - x)), np.logaddexp(0.0, _SOFT * (x - _LIMIT_HI))
     flat[..., _LIMITED] = x + (below - above) / _SOFT
 
+
 # --------------------------------------------------------------------------- quaternions
 
 
@@ -244,7 +258,6 @@ def forward_transforms(local: np.ndarray) -> np.ndarray:
     for level, parents in _FK_LEVELS:
         world[..., level, :, :] = np.matmul(world[..., parents, :, :], local[..., level, :, :])
     return world
-
 
 
 def slot_quaternions(half: np.ndarray) -> np.ndarray:

@@ -63,8 +63,12 @@ def _log_long_collections(phase: str, info: dict) -> None:
     if phase == "start":
         _collection_started[0] = now
     elif _collection_started[0] and now - _collection_started[0] > LONG_COLLECTION_S:
-        log.warning("simulated rig: a garbage collection (generation %s, %d objects collected) held the GIL for %.1f ms",
-                    info.get("generation"), info.get("collected", 0), (now - _collection_started[0]) * 1e3)  # fmt: skip
+        log.warning(
+            "simulated rig: a garbage collection (generation %s, %d objects collected) held the GIL for %.1f ms",
+            info.get("generation"),
+            info.get("collected", 0),
+            (now - _collection_started[0]) * 1e3,
+        )
 
 
 @dataclass
@@ -105,7 +109,9 @@ class SimConfig:
         except ValueError as exc:
             raise ValueError(f"{exc}; the simulated Motive streams {', '.join(map(str, STREAMABLE))}") from None
         if version[:2] not in [v[:2] for v in STREAMABLE]:
-            raise ValueError(f"NatNet {version} is not streamed by the simulated Motive; choose {', '.join(map(str, STREAMABLE))}")
+            raise ValueError(
+                f"NatNet {version} is not streamed by the simulated Motive; choose {', '.join(map(str, STREAMABLE))}"
+            )
         if self.sample_rate not in SIM_SAMPLE_RATES:
             raise ValueError(f"sample rate {self.sample_rate} is not {' or '.join(map(str, SIM_SAMPLE_RATES))}")
         if self.ltc is not None:
@@ -115,7 +121,9 @@ class SimConfig:
         if isinstance(self.ltc_channel, bool) or self.ltc_channel not in (3, 4):
             raise ValueError(f"ltc_channel is input 3 (instead of the pulse) or 4 (after it), not {self.ltc_channel!r}")
         if self.ltc is not None and self.ltc_channel == 3 and self.sync_channel:
-            raise ValueError("input 3 carries the genlock pulse: set sync_channel=False to put the LTC there, or ltc_channel=4")
+            raise ValueError(
+                "input 3 carries the genlock pulse: set sync_channel=False to put the LTC there, or ltc_channel=4"
+            )
 
     @property
     def audio_channels(self) -> tuple[str, ...]:
@@ -133,16 +141,23 @@ class SimRig:
         self.config = config
         self.plan = FaultPlan.parse(config.faults)
         self.timeline = Timeline(
-            fps=config.fps, sample_rate=config.sample_rate, drift_ppm=self.plan.drift_ppm,
-            drift_onset=self.plan.drift_onset, pulse_divider=config.pulse_divider,
-        )  # fmt: skip
+            fps=config.fps,
+            sample_rate=config.sample_rate,
+            drift_ppm=self.plan.drift_ppm,
+            drift_onset=self.plan.drift_onset,
+            pulse_divider=config.pulse_divider,
+        )
         self.conversation = Conversation(seed=config.seed)
         from .performers import Performers
 
         plan = self.plan
         names = ("Performer1", "Performer2")
-        self.performers = Performers(self.conversation, seed=config.seed, names=names,
-                                     hand_missing=[(self._performer(who, names), hand) for who, hand in plan.hand_missing])
+        self.performers = Performers(
+            self.conversation,
+            seed=config.seed,
+            names=names,
+            hand_missing=[(self._performer(who, names), hand) for who, hand in plan.hand_missing],
+        )
         self.dead_mics = sorted({self._performer(who, names) for who in plan.mic_dead})
         self.truth: TruthWriter | None = None
         self.jack_server = None
@@ -173,17 +188,27 @@ class SimRig:
         for p, (name, body) in enumerate(zip(perf.names, perf.bodies)):
             offsets = body.offsets()
             out[name] = {
-                "index": p + 1, "skeleton_id": perf.ids[p], "height": body.height, "hand_scale": body.hand_scale,
-                "bone_lengths": body.bone_lengths(), "offsets": {b: offsets[i].tolist() for i, b in enumerate(BONE_NAMES)},
-                "tip_lengths": body.tip_lengths(), "mic_offset": body.mic_offset().tolist(),
-            }  # fmt: skip
+                "index": p + 1,
+                "skeleton_id": perf.ids[p],
+                "height": body.height,
+                "hand_scale": body.hand_scale,
+                "bone_lengths": body.bone_lengths(),
+                "offsets": {b: offsets[i].tolist() for i, b in enumerate(BONE_NAMES)},
+                "tip_lengths": body.tip_lengths(),
+                "mic_offset": body.mic_offset().tolist(),
+            }
         return out
 
     def _truth_activity(self, change) -> None:
         truth = self.truth
         if truth is not None:
-            truth.event("activity", genlock_time=change.T, performer=self.performers.names[change.performer],
-                        performer_index=change.performer + 1, activity=change.activity)
+            truth.event(
+                "activity",
+                genlock_time=change.T,
+                performer=self.performers.names[change.performer],
+                performer_index=change.performer + 1,
+                activity=change.activity,
+            )
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -196,11 +221,24 @@ class SimRig:
                 self.performers.activities.listeners.append(self._truth_activity)
             self.clock = self._start_audio()
             self.motive = SimMotive(
-                MotiveConfig(natnet_version=c.natnet_version, fps=c.fps, multicast=c.multicast, address=c.address,
-                             command_port=c.command_port, data_port=c.data_port, multicast_group=c.multicast_group, seed=c.seed,
-                             timecode_start=LTC_START, ltc_rate=c.ltc),
-                self.performers, self.clock, self.timeline, self.plan.network, self.truth,
-            )  # fmt: skip
+                MotiveConfig(
+                    natnet_version=c.natnet_version,
+                    fps=c.fps,
+                    multicast=c.multicast,
+                    address=c.address,
+                    command_port=c.command_port,
+                    data_port=c.data_port,
+                    multicast_group=c.multicast_group,
+                    seed=c.seed,
+                    timecode_start=LTC_START,
+                    ltc_rate=c.ltc,
+                ),
+                self.performers,
+                self.clock,
+                self.timeline,
+                self.plan.network,
+                self.truth,
+            )
             for t in self.plan.restart_at:
                 self.motive.schedule_restart(t)
             for t in self.plan.models_at:
@@ -245,7 +283,9 @@ class SimRig:
         if self.truth is not None:
             for number, headsets in enumerate([*self._retired_headsets, self.headsets]):
                 if headsets is not None:  # JACK's xrun reports, per server the headsets played into
-                    self.truth.event("jack_xruns", server=number, xruns=headsets.xruns, render_misses=headsets.render_misses)
+                    self.truth.event(
+                        "jack_xruns", server=number, xruns=headsets.xruns, render_misses=headsets.render_misses
+                    )
         if self.audio_stream is not None:
             self._write_audio_truth(self.audio_stream)
         else:
@@ -280,31 +320,55 @@ class SimRig:
         from .headsets import HeadsetSignal
         from .ltc import LtcSignal
 
-        ltc = None if c.ltc is None else LtcSignal(self.timeline, c.ltc, LTC_START)  # the timecode Motive's frames carry
-        signal = HeadsetSignal(self.conversation, self.timeline, channels=c.audio_channels, seed=c.seed,
-                               activities=self.performers.activities, dead_mics=self.dead_mics, swap_mics=self.plan.swap_mics,
-                               ltc=ltc)  # fmt: skip
+        ltc = (
+            None if c.ltc is None else LtcSignal(self.timeline, c.ltc, LTC_START)
+        )  # the timecode Motive's frames carry
+        signal = HeadsetSignal(
+            self.conversation,
+            self.timeline,
+            channels=c.audio_channels,
+            seed=c.seed,
+            activities=self.performers.activities,
+            dead_mics=self.dead_mics,
+            swap_mics=self.plan.swap_mics,
+            ltc=ltc,
+        )
         self.signal = signal
         if c.audio == "inproc":
             from .inproc_audio import InProcessInputStream
 
             clock = HostClock(c.sample_rate)
             self.audio_stream_factory = lambda **kw: InProcessInputStream(
-                signal=signal, clock=clock, drop_at=drop_times(self.plan, c.jack_period / c.sample_rate), seed=c.seed, **kw
+                signal=signal,
+                clock=clock,
+                drop_at=drop_times(self.plan, c.jack_period / c.sample_rate),
+                seed=c.seed,
+                **kw,
             )
             return clock
         from .jack_backend import JackHeadsets, JackServer
 
-        self.jack_server = JackServer(name=c.jack_server, sample_rate=c.sample_rate, period=c.jack_period,
-                                      capture_channels=max(8, len(c.audio_channels))).start()
-        self.headsets = JackHeadsets(signal, server_name=self.jack_server.name, seed=c.seed, stall_at=self.plan.xrun_at,
-                                     drop_at=drop_times(self.plan, c.jack_period / c.sample_rate)).start()  # fmt: skip
+        self.jack_server = JackServer(
+            name=c.jack_server,
+            sample_rate=c.sample_rate,
+            period=c.jack_period,
+            capture_channels=max(8, len(c.audio_channels)),
+        ).start()
+        self.headsets = JackHeadsets(
+            signal,
+            server_name=self.jack_server.name,
+            seed=c.seed,
+            stall_at=self.plan.xrun_at,
+            drop_at=drop_times(self.plan, c.jack_period / c.sample_rate),
+        ).start()
         if not self.plan.jack_restart:
             return self.headsets.clock
         from .timeline import HoldoverClock
 
         clock = HoldoverClock(self.headsets.clock, c.sample_rate)
-        self._restarter = threading.Thread(target=self._restart_jack, args=(clock, signal), name="sim-jack-restart", daemon=True)
+        self._restarter = threading.Thread(
+            target=self._restart_jack, args=(clock, signal), name="sim-jack-restart", daemon=True
+        )
         self._restarter.start()
         return clock
 
@@ -334,36 +398,63 @@ class SimRig:
                 log.debug("closing the headsets of a stopped JACK server", exc_info=True)
             if self._stopping.wait(D):
                 return
-            self.jack_server = JackServer(name=c.jack_server, sample_rate=c.sample_rate, period=c.jack_period,
-                                          capture_channels=max(8, len(c.audio_channels))).start()  # fmt: skip
+            self.jack_server = JackServer(
+                name=c.jack_server,
+                sample_rate=c.sample_rate,
+                period=c.jack_period,
+                capture_channels=max(8, len(c.audio_channels)),
+            ).start()
             now = clock.now_samples()
             later = [t for t in self.plan.xrun_at if self.timeline.sample_at(t) > now]
-            self.headsets = JackHeadsets(signal, server_name=self.jack_server.name, seed=c.seed, stall_at=later,
-                                         drop_at=[t for t in drop_times(self.plan, c.jack_period / c.sample_rate)
-                                                  if self.timeline.sample_at(t) > now],
-                                         start_sample=clock.now_samples, first_block=old._block).start()  # fmt: skip
+            self.headsets = JackHeadsets(
+                signal,
+                server_name=self.jack_server.name,
+                seed=c.seed,
+                stall_at=later,
+                drop_at=[
+                    t for t in drop_times(self.plan, c.jack_period / c.sample_rate) if self.timeline.sample_at(t) > now
+                ],
+                start_sample=clock.now_samples,
+                first_block=old._block,
+            ).start()
             clock.follow(self.headsets.clock)
-            log.warning("simulated JACK server %s back at genlock %.3f s", c.jack_server, self.timeline.time_at_sample(clock.now_samples()))
+            log.warning(
+                "simulated JACK server %s back at genlock %.3f s",
+                c.jack_server,
+                self.timeline.time_at_sample(clock.now_samples()),
+            )
 
     def _start_pulse_box(self) -> None:
         from .pulsebox import PulseBox, PulseBoxFaults
 
         c = self.config
         faults = PulseBoxFaults(
-            miss_probability=self.plan.pulse_miss, extra_probability=self.plan.pulse_extra,
-            noise_probability=self.plan.serial_noise, stuck=list(self.plan.stuck), disconnect=list(self.plan.disconnect),
-        )  # fmt: skip
+            miss_probability=self.plan.pulse_miss,
+            extra_probability=self.plan.pulse_extra,
+            noise_probability=self.plan.serial_noise,
+            stuck=list(self.plan.stuck),
+            disconnect=list(self.plan.disconnect),
+        )
         self.pulse_box = PulseBox(self.timeline, self.clock, faults=faults, seed=c.seed, link=c.pulse_link).start()
 
     def _meta(self) -> dict:
         c = self.config
         return {
-            "fps": c.fps, "sample_rate": c.sample_rate, "natnet_version": str(Version.parse(c.natnet_version)),
-            "seed": c.seed, "faults": c.faults, "clock_frequency": 10_000_000, "drift_ppm": self.plan.drift_ppm,
-            "drift_onset": self.plan.drift_onset, "pulse_divider": c.pulse_divider, "audio": c.audio,
-            "audio_channels": list(c.audio_channels), "ltc": self._ltc_meta(),
-            "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(), "pid": os.getpid(),
-        }  # fmt: skip
+            "fps": c.fps,
+            "sample_rate": c.sample_rate,
+            "natnet_version": str(Version.parse(c.natnet_version)),
+            "seed": c.seed,
+            "faults": c.faults,
+            "clock_frequency": 10_000_000,
+            "drift_ppm": self.plan.drift_ppm,
+            "drift_onset": self.plan.drift_onset,
+            "pulse_divider": c.pulse_divider,
+            "audio": c.audio,
+            "audio_channels": list(c.audio_channels),
+            "ltc": self._ltc_meta(),
+            "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+            "pid": os.getpid(),
+        }
 
     def _ltc_meta(self) -> dict | None:
         c = self.config
@@ -372,16 +463,29 @@ class SimRig:
         from .ltc import LtcRate
 
         rate = LtcRate.parse(c.ltc)
-        return {"rate": rate.name, "fps": str(rate.fps), "drop_frame": rate.drop_frame, "start": LTC_START,
-                "start_count": rate.count_of(LTC_START), "origin_genlock_s": 0.0,
-                "channel": c.audio_channels.index("ltc") + 1}  # fmt: skip
+        return {
+            "rate": rate.name,
+            "fps": str(rate.fps),
+            "drop_frame": rate.drop_frame,
+            "start": LTC_START,
+            "start_count": rate.count_of(LTC_START),
+            "origin_genlock_s": 0.0,
+            "channel": c.audio_channels.index("ltc") + 1,
+        }
 
     def _write_audio_truth(self, source) -> None:
         if self.truth is None:
             return
         for record in getattr(source, "truth", []):
-            self.truth.audio_block(record.block, record.first_sample, record.frames, record.genlock_time, record.dropped,
-                                   record.device_frame, record.fingerprint)
+            self.truth.audio_block(
+                record.block,
+                record.first_sample,
+                record.frames,
+                record.genlock_time,
+                record.dropped,
+                record.device_frame,
+                record.fingerprint,
+            )
 
     def _write_pulse_truth(self, last_T: float) -> None:
         """The sync channel's pulses up to ``last_T``: they follow from the timeline exactly."""
@@ -394,9 +498,13 @@ class SimRig:
         """Every endpoint, for the ``ready`` line."""
         out = {"natnet": self.motive.endpoints() if self.motive else None}
         if self.config.audio == "jack" and self.headsets is not None:
-            out["jack"] = {"server": self.jack_server.name, "client": self.headsets.client_name,
-                           "ports": list(self.headsets.port_names), "sample_rate": self.config.sample_rate,
-                           "channels": list(self.config.audio_channels)}
+            out["jack"] = {
+                "server": self.jack_server.name,
+                "client": self.headsets.client_name,
+                "ports": list(self.headsets.port_names),
+                "sample_rate": self.config.sample_rate,
+                "channels": list(self.config.audio_channels),
+            }
         else:
             out["audio"] = self.config.audio
         if self.config.ltc is not None:

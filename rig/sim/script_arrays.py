@@ -42,7 +42,6 @@ def saturate(x: np.ndarray, limit: float) -> np.ndarray:
     return x / np.sqrt(np.sqrt(1.0 + (x / limit) ** 4))
 
 
-
 _SCRIPT_CHUNK_S = 8.0
 _SCRIPT_LOOKAHEAD_S = 2.0
 # channels driven by the script, per side: gesture space, beat, point, pointing direction, syllable beats
@@ -197,4 +196,3 @@ class ScriptArrays:
         lo = np.searchsorted(knots[:, 0], t[0] - longest, "left")
         hi = np.searchsorted(knots[:, 0], t[-1], "right")
         return _envelopes(t, knots[lo:hi]), weights[lo:hi]
-

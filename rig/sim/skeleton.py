@@ -57,8 +57,14 @@ from rig.devices.skeleton import (
 )
 from rig.natnet import MarkerSetDescription, RigidBodyDescription, SkeletonDescription
 
-__all__ = ["Body", "MIC_OFFSET", "PALM_HALF_THICKNESS", "forward_kinematics", "marker_set_description",
-           "skeleton_description"]
+__all__ = [
+    "Body",
+    "MIC_OFFSET",
+    "PALM_HALF_THICKNESS",
+    "forward_kinematics",
+    "marker_set_description",
+    "skeleton_description",
+]
 
 #: T-pose offsets (fractions of height) of every bone but the Hip.
 _TEMPLATE = {name: default_offset(name) for name in BONE_NAMES[1:]}

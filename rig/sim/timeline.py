@@ -70,7 +70,9 @@ class Timeline:
             return n
         import numpy as np
 
-        extra = np.maximum(np.asarray(T, dtype=float) - self.drift_onset, 0.0) * self.sample_rate * self.drift_ppm * 1e-6
+        extra = (
+            np.maximum(np.asarray(T, dtype=float) - self.drift_onset, 0.0) * self.sample_rate * self.drift_ppm * 1e-6
+        )
         return n + (extra if np.ndim(extra) else float(extra))
 
     def time_at_sample(self, n):

@@ -74,13 +74,33 @@ import threading
 import time
 from pathlib import Path
 
-FRAME_COLUMNS = ("frame_number", "genlock_index", "genlock_time_s", "audio_sample", "mid_exposure_ticks", "sent_host_ns", "outcome")
+FRAME_COLUMNS = (
+    "frame_number",
+    "genlock_index",
+    "genlock_time_s",
+    "audio_sample",
+    "mid_exposure_ticks",
+    "sent_host_ns",
+    "outcome",
+)
 PULSE_COLUMNS = ("pulse_index", "genlock_time_s", "audio_sample")
 BLOCK_COLUMNS = ("block", "first_sample", "frames", "genlock_time_s", "dropped", "device_frame", "fingerprint")
 CLAP_COLUMNS = (
-    "performer", "performer_index", "clap", "genlock_time_s", "audio_sample", "contact_x", "contact_y", "contact_z",
-    "mic1_distance_m", "mic1_travel_s", "mic1_arrival_sample", "mic2_distance_m", "mic2_travel_s", "mic2_arrival_sample",
-)  # fmt: skip
+    "performer",
+    "performer_index",
+    "clap",
+    "genlock_time_s",
+    "audio_sample",
+    "contact_x",
+    "contact_y",
+    "contact_z",
+    "mic1_distance_m",
+    "mic1_travel_s",
+    "mic1_arrival_sample",
+    "mic2_distance_m",
+    "mic2_travel_s",
+    "mic2_arrival_sample",
+)
 
 
 class TruthWriter:
@@ -89,14 +109,29 @@ class TruthWriter:
     def __init__(self, directory: str | Path, meta: dict):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
-        for name in ("meta.json", "frames.csv", "pulses.csv", "audio_blocks.csv", "claps.csv", "bodies.json", "events.jsonl"):
+        for name in (
+            "meta.json",
+            "frames.csv",
+            "pulses.csv",
+            "audio_blocks.csv",
+            "claps.csv",
+            "bodies.json",
+            "events.jsonl",
+        ):
             if (self.directory / name).exists():
-                raise FileExistsError(f"{self.directory / name} exists: ground truth is never overwritten; choose an empty directory")
+                raise FileExistsError(
+                    f"{self.directory / name} exists: ground truth is never overwritten; choose an empty directory"
+                )
         (self.directory / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
         self._lock = threading.Lock()
         self._files = {}
         self._writers = {}
-        for name, columns in (("frames", FRAME_COLUMNS), ("pulses", PULSE_COLUMNS), ("audio_blocks", BLOCK_COLUMNS), ("claps", CLAP_COLUMNS)):
+        for name, columns in (
+            ("frames", FRAME_COLUMNS),
+            ("pulses", PULSE_COLUMNS),
+            ("audio_blocks", BLOCK_COLUMNS),
+            ("claps", CLAP_COLUMNS),
+        ):
             f = open(self.directory / f"{name}.csv", "w", newline="")
             writer = csv.writer(f)
             writer.writerow(columns)
@@ -116,25 +151,75 @@ class TruthWriter:
                 f.flush()
             self._last_flush = now
 
-    def frame(self, frame_number, genlock_index, genlock_time_s, audio_sample, mid_exposure_ticks, sent_host_ns, outcome) -> None:
-        self._row("frames", (frame_number, genlock_index, repr(float(genlock_time_s)), repr(float(audio_sample)),
-                             mid_exposure_ticks, sent_host_ns, outcome))
+    def frame(
+        self, frame_number, genlock_index, genlock_time_s, audio_sample, mid_exposure_ticks, sent_host_ns, outcome
+    ) -> None:
+        self._row(
+            "frames",
+            (
+                frame_number,
+                genlock_index,
+                repr(float(genlock_time_s)),
+                repr(float(audio_sample)),
+                mid_exposure_ticks,
+                sent_host_ns,
+                outcome,
+            ),
+        )
 
     def pulse(self, pulse_index: int, genlock_time_s: float, audio_sample: float) -> None:
         self._row("pulses", (pulse_index, repr(float(genlock_time_s)), repr(float(audio_sample))))
 
-    def audio_block(self, block: int, first_sample: int, frames: int, genlock_time_s: float, dropped: bool,
-                    device_frame: int | None = None, fingerprint: tuple[float, ...] | None = None) -> None:
+    def audio_block(
+        self,
+        block: int,
+        first_sample: int,
+        frames: int,
+        genlock_time_s: float,
+        dropped: bool,
+        device_frame: int | None = None,
+        fingerprint: tuple[float, ...] | None = None,
+    ) -> None:
         prints = "" if fingerprint is None else " ".join(repr(v) for v in fingerprint)
-        self._row("audio_blocks", (block, first_sample, frames, repr(float(genlock_time_s)), int(bool(dropped)),
-                                   "" if device_frame is None else int(device_frame), prints))
+        self._row(
+            "audio_blocks",
+            (
+                block,
+                first_sample,
+                frames,
+                repr(float(genlock_time_s)),
+                int(bool(dropped)),
+                "" if device_frame is None else int(device_frame),
+                prints,
+            ),
+        )
 
-    def clap(self, performer: str, performer_index: int, clap: int, genlock_time_s: float, audio_sample: float,
-             contact, distance_m, travel_s, arrival_sample) -> None:
+    def clap(
+        self,
+        performer: str,
+        performer_index: int,
+        clap: int,
+        genlock_time_s: float,
+        audio_sample: float,
+        contact,
+        distance_m,
+        travel_s,
+        arrival_sample,
+    ) -> None:
         """One clap contact; ``distance_m``, ``travel_s``, ``arrival_sample`` are per mic (performer 1's first)."""
         per_mic = [repr(float(v)) for m in (0, 1) for v in (distance_m[m], travel_s[m], arrival_sample[m])]
-        self._row("claps", (performer, int(performer_index), int(clap), repr(float(genlock_time_s)), repr(float(audio_sample)),
-                            *(repr(float(c)) for c in contact), *per_mic))  # fmt: skip
+        self._row(
+            "claps",
+            (
+                performer,
+                int(performer_index),
+                int(clap),
+                repr(float(genlock_time_s)),
+                repr(float(audio_sample)),
+                *(repr(float(c)) for c in contact),
+                *per_mic,
+            ),
+        )
 
     def bodies(self, bodies: dict) -> None:
         """Write ``bodies.json`` (once): the performers' true bodies, see the module docstring."""
