@@ -77,15 +77,74 @@ def snap_fps(fps: float) -> float:
     return best if abs(best - fps) <= 5e-4 * best else round(fps, 3)
 
 
+#: The columns of a mocap log, as the scan's frame log names them, and their dtypes.
+_LOG_COLUMNS = {
+    "frame_number": np.int64,
+    "recv_ns": np.int64,
+    "mid_exposure_ticks": np.int64,
+    "transmit_ticks": np.int64,
+    "timestamp": np.float64,
+    "timecode": np.int64,
+    "timecode_subframe": np.int64,
+}
+
+
+def _read_segment_frames(segment: Path, stream) -> tuple[dict[str, np.ndarray], int, int]:
+    """One segment's frame timing, datagram by datagram: ``(columns, datagrams, undecodable)``."""
+    reader = RecordReader(segment / PACKETS, resync=True)
+    rows: dict[str, list] = {name: [] for name in _LOG_COLUMNS}
+    datagrams = undecodable = 0
+    with reader:
+        for index, record in enumerate(reader):
+            datagrams += 1
+            number = frame_number_of(record.payload)
+            if number is None:
+                continue
+            version = stream.natnet_version
+            for first, changed in stream.version_changes:  # this segment's indices
+                if first <= index:
+                    version = changed
+            try:  # timing only: the suffix, read from the end (finalize_motion decodes the bodies)
+                suffix = frame_suffix_of(record.payload, version)
+            except NatNetDecodeError:  # malformed: counted, skipped (finalize_motion logs where)
+                undecodable += 1
+                continue
+            rows["frame_number"].append(number)
+            rows["recv_ns"].append(record.recv_ns)
+            for name in ("mid_exposure_ticks", "transmit_ticks", "timecode", "timecode_subframe"):
+                rows[name].append(suffix.get(name) or 0)
+            stamp = suffix.get("timestamp")
+            rows["timestamp"].append(np.nan if stamp is None else stamp)
+    columns = {name: np.asarray(rows[name], dtype) for name, dtype in _LOG_COLUMNS.items()}
+    return columns, datagrams, undecodable
+
+
+def _frame_rate(manifest: dict, fn: np.ndarray, stamps: np.ndarray, recv: np.ndarray) -> tuple[float, str]:
+    """The take's frame rate and where it came from: the manifest, else the frames' timestamps, else receive times."""
+    fps = Manifest(manifest).rates.fps
+    if fps:
+        return fps, "manifest"
+    ts = np.asarray(stamps, np.float64)
+    dn, dt = np.diff(fn), np.diff(ts)
+    ok = (dn > 0) & (dn <= 16) & np.isfinite(dt) & (dt > 0)
+    if ok.sum() >= 3:
+        return snap_fps(float(1.0 / np.median(dt[ok] / dn[ok]))), "frame timestamps"
+    dr = np.diff(np.asarray(recv, np.float64))
+    ok = (dn > 0) & (dn <= 16)
+    if ok.sum() < 3:
+        raise ValueError("too few frames to measure the frame rate")
+    return snap_fps(float(1e9 / np.median(dr[ok] / dn[ok]))), "receive times"
+
+
 def read_mocap_log(
     segment_paths: list[Path], manifest: dict, warnings: list[str], scan: MocapScan | None = None
 ) -> tuple[MocapLog, dict]:
     """One MocapLog over the mocap segments in order (recv_ns is host monotonic: one clock for all processes).
 
-    ``scan`` (:func:`rig.take.motion.scan_mocap` of the same segments) saves reading the
-    packets again: its frame log gives what the datagram-by-datagram loop below would.
+    ``scan`` (:func:`rig.take.mocap_scan.scan_mocap` of the same segments) saves reading the
+    packets again: its frame log gives what the datagram-by-datagram read would.
     """
-    numbers, recv, mid, transmit, stamps, tcs, subs = [], [], [], [], [], [], []
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in _LOG_COLUMNS}
     datagrams = undecodable = 0
     clock = None
     frame_log = None
@@ -93,118 +152,52 @@ def read_mocap_log(
         frame_log = scan.frame_log()
     for s_i, segment in enumerate(segment_paths):
         stream = read_stream_info(segment)  # re-derived from the datagrams when stream.json is unreadable
-        base = stream.natnet_version
-        changes = stream.version_changes  # this segment's indices
         clock = clock or stream.clock_frequency
-        if frame_log is not None:
-            entry = frame_log[s_i]
-            if entry["open_error"] is not None:
-                if len(segment_paths) == 1:
-                    raise entry["open_error"]
-                warnings.append(
-                    f"mocap log: {segment_label(segment)}/{PACKETS} is unreadable, its frames are left out: "
-                    f"{entry['open_error']}"
-                )
-                continue
-            datagrams += entry["datagrams"]
-            undecodable += entry["undecodable"]
-            numbers.append(entry["frame_number"])
-            recv.append(entry["recv_ns"])
-            mid.append(entry["mid_exposure_ticks"])
-            transmit.append(entry["transmit_ticks"])
-            stamps.append(entry["timestamp"])
-            tcs.append(entry["timecode"])
-            subs.append(entry["timecode_subframe"])
-            continue
         try:
-            reader = RecordReader(segment / PACKETS, resync=True)
+            if frame_log is not None:
+                entry = frame_log[s_i]
+                if entry["open_error"] is not None:
+                    raise entry["open_error"]
+                columns, n, bad = {name: entry[name] for name in _LOG_COLUMNS}, entry["datagrams"], entry["undecodable"]
+            else:
+                columns, n, bad = _read_segment_frames(segment, stream)
         except RecordFileError as exc:
             if len(segment_paths) == 1:
                 raise
-            warnings.append(
-                f"mocap log: {segment_label(segment)}/{PACKETS} is unreadable, its frames are left out: {exc}"
-            )
+            label = f"{segment_label(segment)}/{PACKETS}"
+            warnings.append(f"mocap log: {label} is unreadable, its frames are left out: {exc}")
             continue
-        s_numbers, s_recv, s_mid, s_transmit, s_stamps, s_tc, s_sub = [], [], [], [], [], [], []
-        with reader:
-            for index, record in enumerate(reader):
-                datagrams += 1
-                number = frame_number_of(record.payload)
-                if number is None:
-                    continue
-                version = base
-                for first, changed in changes:
-                    if first <= index:
-                        version = changed
-                try:  # timing only: the suffix, read from the end (finalize_motion decodes the bodies)
-                    suffix = frame_suffix_of(record.payload, version)
-                except NatNetDecodeError:  # malformed: counted, skipped (finalize_motion logs where)
-                    undecodable += 1
-                    continue
-                s_numbers.append(number)
-                s_recv.append(record.recv_ns)
-                s_mid.append(suffix.get("mid_exposure_ticks") or 0)
-                s_transmit.append(suffix.get("transmit_ticks") or 0)
-                stamp = suffix.get("timestamp")
-                s_stamps.append(np.nan if stamp is None else stamp)
-                s_tc.append(suffix.get("timecode") or 0)
-                s_sub.append(suffix.get("timecode_subframe") or 0)
-        numbers.append(np.asarray(s_numbers, np.int64))
-        recv.append(np.asarray(s_recv, np.int64))
-        mid.append(np.asarray(s_mid, np.int64))
-        transmit.append(np.asarray(s_transmit, np.int64))
-        stamps.append(np.asarray(s_stamps, np.float64))
-        tcs.append(np.asarray(s_tc, np.int64))
-        subs.append(np.asarray(s_sub, np.int64))
-    join = lambda parts, dtype: np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype)
-    numbers, recv, mid, transmit, stamps = (
-        join(numbers, np.int64),
-        join(recv, np.int64),
-        join(mid, np.int64),
-        join(transmit, np.int64),
-        join(stamps, np.float64),
-    )
-    timecode, subframe = join(tcs, np.int64), join(subs, np.int64)
+        datagrams, undecodable = datagrams + n, undecodable + bad
+        for name in _LOG_COLUMNS:
+            parts[name].append(columns[name])
+
+    def join(name: str) -> np.ndarray:
+        dtype = _LOG_COLUMNS[name]
+        return np.concatenate(parts[name]).astype(dtype, copy=False) if parts[name] else np.zeros(0, dtype)
+
+    col = {name: join(name) for name in _LOG_COLUMNS}
     # Frames out of sequence (a forged frame number nothing continued) are left out, as finalize_motion does.
-    in_seq = frame_runs(numbers, recv)[1]
+    in_seq = frame_runs(col["frame_number"], col["recv_ns"])[1]
     out_of_sequence = int(in_seq.size - np.count_nonzero(in_seq))
     if out_of_sequence:
-        numbers, recv, mid, transmit, stamps = (
-            numbers[in_seq],
-            recv[in_seq],
-            mid[in_seq],
-            transmit[in_seq],
-            stamps[in_seq],
-        )
-        timecode, subframe = timecode[in_seq], subframe[in_seq]
-    fn = np.asarray(numbers, np.int64)
-    fps, source = Manifest(manifest).rates.fps, "manifest"
-    if not fps:
-        ts = np.asarray(stamps, np.float64)
-        dn, dt = np.diff(fn), np.diff(ts)
-        ok = (dn > 0) & (dn <= 16) & np.isfinite(dt) & (dt > 0)
-        if ok.sum() >= 3:
-            fps, source = snap_fps(float(1.0 / np.median(dt[ok] / dn[ok]))), "frame timestamps"
-        else:
-            dr = np.diff(np.asarray(recv, np.float64))
-            ok = (dn > 0) & (dn <= 16)
-            if ok.sum() < 3:
-                raise ValueError("too few frames to measure the frame rate")
-            fps, source = snap_fps(float(1e9 / np.median(dr[ok] / dn[ok]))), "receive times"
+        col = {name: values[in_seq] for name, values in col.items()}
+    fn, recv, mid = col["frame_number"], col["recv_ns"], col["mid_exposure_ticks"]
+    timecode, subframe = col["timecode"], col["timecode_subframe"]
+    fps, source = _frame_rate(manifest, fn, col["timestamp"], recv)
     has_ticks = clock and bool(np.any(mid))
     tc_rate = _timecode_rate(manifest, float(fps), subframe) if np.any(timecode) else None
     m = MocapLog(
         fn,
-        np.asarray(recv, np.int64),
+        recv,
         float(fps),
-        np.asarray(mid, np.int64) if has_ticks else None,
-        np.asarray(transmit, np.int64) if has_ticks else None,
+        mid if has_ticks else None,
+        col["transmit_ticks"] if has_ticks else None,
         int(clock) if has_ticks else None,
         timecode if tc_rate else None,
         subframe if tc_rate else None,
         tc_rate,
     )
-    return m, {
+    summary = {
         "datagrams": datagrams,
         "frames": len(fn),
         "undecodable_frames": undecodable,
@@ -212,6 +205,7 @@ def read_mocap_log(
         "fps": float(fps),
         "fps_source": source,
     }
+    return m, summary
 
 
 def _timecode_rate(manifest: dict, fps: float, subframe: np.ndarray) -> Fraction | None:
