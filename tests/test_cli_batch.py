@@ -1,11 +1,11 @@
-"""rig.cli.batch.session_takes: listing a session's takes never blocks or fails on a take.json that is not a manifest."""
+"""rig.cli.common.session_takes: listing a session's takes never blocks or fails on a take.json that is not a manifest."""
 
 from __future__ import annotations
 
 import json
 import os
 
-from rig.cli.batch import session_takes
+from rig.cli.common import session_takes
 
 
 def test_session_takes_lists_what_is_not_a_manifest_for_the_job_to_refuse(tmp_path):

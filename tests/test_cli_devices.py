@@ -28,7 +28,7 @@ def _devices(*argv: str, env: dict | None = None, timeout: float = 60.0) -> subp
 
 def test_register_adds_the_command():
     parser = argparse.ArgumentParser(prog="rig")
-    devices.register(parser.add_subparsers(dest="room", required=True))
+    devices.register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["devices", "--config", "rig.toml", "--json"])
     assert args.run is devices.devices_command and args.json and args.config == "rig.toml"
 

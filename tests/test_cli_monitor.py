@@ -238,7 +238,7 @@ def test_dashboard_prefers_the_fresher_copy_and_keeps_the_supervisors_view():
 
 def test_register_adds_the_command():
     parser = argparse.ArgumentParser(prog="rig")
-    monitor.register(parser.add_subparsers(dest="room", required=True))
+    monitor.register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["monitor", "--config", "rig.toml", "--once", "--json", "--duration", "3"])
     assert args.run is monitor.monitor_command and args.once and args.json and args.duration == 3.0 and args.config == "rig.toml"
     args = parser.parse_args(["monitor"])
@@ -431,7 +431,7 @@ def test_once_json_over_curve(tmp_path, capsys):
         thread.start()
         try:
             parser = argparse.ArgumentParser(prog="rig")
-            monitor.register(parser.add_subparsers(dest="room", required=True))
+            monitor.register(parser.add_subparsers(dest="command", required=True))
             args = parser.parse_args(["monitor", "--once", "--json", "--config", str(cfg)])
             handler = signal.getsignal(signal.SIGTERM)
             assert args.run(args) == 0

@@ -24,7 +24,7 @@ import pyxdf
 import soundfile as sf
 from scipy.spatial.transform import Rotation
 
-from rig.cli.record import _wait_ready, running_rig
+from rig.cli.common import running_rig, wait_ready
 from rig.coordinator.config import load_config
 from rig.export import export_take
 from rig.export.bvh import motive_offsets
@@ -46,7 +46,7 @@ def _record(tmp: Path, tag: str, *, audio: bool) -> Path:
     if not audio:  # no audio device: the simulator runs without JACK and the take has no audio
         cfg.write_text(cfg.read_text().replace('audio = "sim://"\n', ""))
     with running_rig(load_config(cfg)) as coordinator:
-        _wait_ready(coordinator)
+        wait_ready(coordinator)
         take = coordinator.start_take("T001", participants=tuple(CAST), protocol_step=STEP, cast=CAST)
         time.sleep(1.5)
         coordinator.mark("laugh")

@@ -15,7 +15,7 @@ import pytest
 
 from features import acoustic
 from features.acoustic import LLD_NAMES, NUMPY_LLDS, AcousticFeatures, FeatureError, acoustic_features, frame_features
-from rig.cli.record import _wait_ready, running_rig
+from rig.cli.common import running_rig, wait_ready
 from rig.coordinator.config import load_config
 from rig.sim.conversation import Conversation
 from rig.sim.headsets import HeadsetSignal
@@ -182,7 +182,7 @@ def test_a_take_without_audio_is_a_feature_error(tmp_path):
 def _record(tmp: Path) -> Path:
     cast = {"P01": {"asset": "Performer1", "channel": 1}, "P02": {"asset": "Performer2", "channel": 2}}
     with running_rig(load_config(sim_rig_toml(tmp, tmp / "takes", "feat"))) as coordinator:
-        _wait_ready(coordinator)
+        wait_ready(coordinator)
         take = coordinator.start_take("T001", participants=tuple(cast), cast=cast)
         time.sleep(6.0)
         manifest = coordinator.stop_take(wait=True)

@@ -162,7 +162,7 @@ def test_plots_and_the_report_are_written(report):
 
 def test_rig_analyze_prints_the_summary(session, tmp_path):
     parser = argparse.ArgumentParser(prog="rig")
-    analyze_cli.register(parser.add_subparsers(dest="room", required=True))
+    analyze_cli.register(parser.add_subparsers(dest="command", required=True))
     out = tmp_path / "cli"
     args = parser.parse_args(["analyze", str(session), "--out", str(out), "--backend", "numpy"])
     buf = io.StringIO()

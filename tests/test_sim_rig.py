@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from jack_helpers import jack_system_device, portaudio_on
 
-from rig.cli.sim import _describe as describe_endpoints
+from rig.cli.sim import describe_endpoints
 from rig.natnet.client import NatNetClient
 
 from natnet_server import free_udp_port

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 from rig_config import sim_rig_toml
 
-from rig.cli.record import _wait_ready, running_rig
+from rig.cli.common import running_rig, wait_ready
 from rig.coordinator.config import load_config
 from rig.natnet.decode import frame_number_of
 from rig.store.records import RECORD_HEADER_SIZE, RecordReader
@@ -45,7 +45,7 @@ def take(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("damage")
     cfg = sim_rig_toml(tmp, tmp / "takes", "dmg")
     with running_rig(load_config(cfg)) as coordinator:
-        _wait_ready(coordinator)
+        wait_ready(coordinator)
         started = coordinator.start_take("T001", participants=tuple(CAST), cast=CAST)
         time.sleep(2.0)
         manifest = coordinator.stop_take(wait=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from rig.cli.record import status_line
+from rig.cli.common import status_line
 from rig.coordinator.take_faults import TakeFaults
 from rig.take.journal import device_fault_warnings, read_events
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -29,59 +28,32 @@ from pathlib import Path
 from typing import Any, Callable
 
 from rig.store.access import AccessPolicy
-from rig.store.textfile import read_text_file
 
-__all__ = ["register", "session_takes", "features_command", "export_command"]
+from .common import newest_profiles, session_takes
 
-log = logging.getLogger(__name__)
-
-
-#: A take's manifest is tens of kB; this bounds what listing a session reads of one that is not.
-MANIFEST_LIMIT = 64 << 20
+__all__ = ["register", "features_command", "export_command"]
 
 
-def register(rooms: argparse._SubParsersAction) -> None:
-    features = rooms.add_parser("features", help="acoustic and motion features and synthesis-ready data for a session's takes")
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add ``rig features`` and ``rig export`` to the ``rig`` parser's commands."""
+    features = commands.add_parser("features",
+                                   help="acoustic and motion features and synthesis-ready data for a session's takes")
     features.add_argument("--backend", choices=("auto", "numpy", "opensmile"), default="auto",
-                          help="acoustic features: openSMILE's eGeMAPSv02 (auto: when installed) or the numpy path")  # fmt: skip
-    export = rooms.add_parser("export", help="BVH, WAV and XDF exports and the metadata sidecar for a session's takes")
-    export.add_argument("--formats", default="bvh,wav,xdf", help="a comma-separated subset of bvh,wav,xdf (default all)")
-    export.add_argument("--sample-rate", type=int, help="resample the WAVs (e.g. 44100: 490 samples per 90 fps frame)")
+                          help="acoustic features: openSMILE's eGeMAPSv02 (auto: when installed) or the numpy path")
+    export = commands.add_parser("export",
+                                 help="BVH, WAV and XDF exports and the metadata sidecar for a session's takes")
+    export.add_argument("--formats", default="bvh,wav,xdf",
+                        help="a comma-separated subset of bvh,wav,xdf (default all)")
+    export.add_argument("--sample-rate", type=int,
+                        help="resample the WAVs (e.g. 44100: 490 samples per 90 fps frame)")
     for p, run in ((features, features_command), (export, export_command)):
         p.add_argument("session_dir", metavar="SESSION_DIR", help="a session folder: <root>/<session>")
-        p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="takes processed at once (default: the cores)")
+        p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                       help="takes processed at once (default: the cores)")
         p.add_argument("--out", help="the output folder (default: <root>/features or <root>/export)")
         p.add_argument("--include-calibration", action="store_true", help="also the calibration takes")
         p.add_argument("--json", action="store_true", help="print the results as JSON")
         p.set_defaults(run=run)
-
-
-def session_takes(session_dir: Path, *, include_calibration: bool = False) -> list[Path]:
-    """The take folders of a session (every folder with a ``take.json``), calibration takes left out unless asked."""
-    takes = []
-    for manifest in sorted(session_dir.glob("*/take.json")):
-        try:  # a regular file only (a FIFO or /dev/zero in its place would block this loop for ever)
-            data = json.loads(read_text_file(manifest, limit=MANIFEST_LIMIT))
-        except (OSError, ValueError, RecursionError):
-            data = None  # unreadable: the job refuses it with the reason
-        step = data.get("protocol_step") if isinstance(data, dict) else None
-        step = step if isinstance(step, str) else ""  # not a manifest (a list, a number): the job refuses it
-        if include_calibration or not step.startswith("calibration"):
-            takes.append(manifest.parent)
-    return takes
-
-
-def _profiles(root: Path) -> dict[str, dict]:
-    from calibration.profile import ProfileError, ProfileStore
-
-    store = ProfileStore(root)
-    out = {}
-    for participant in store.participants():
-        try:
-            out[participant] = store.load(participant).to_json()
-        except ProfileError as exc:
-            log.warning("not using the profile of %s: %s", participant, exc)
-    return out
 
 
 def _features_job(take: str, out: str, backend: str, profiles: dict) -> dict:
@@ -97,16 +69,26 @@ def _export_job(take: str, out: str, formats: tuple[str, ...], sample_rate: int 
 
 
 def features_command(args: argparse.Namespace) -> int:
-    return _batch(args, "features", lambda take, out, profiles: (_features_job, (str(take), str(out), args.backend, profiles)))
+    """``rig features SESSION_DIR``: every take's features; exit 0 all done, 1 some refused, 2 bad arguments."""
+
+    def job(take: Path, out: Path, profiles: dict) -> tuple:
+        return _features_job, (str(take), str(out), args.backend, profiles)
+
+    return _batch(args, "features", job)
 
 
 def export_command(args: argparse.Namespace) -> int:
+    """``rig export SESSION_DIR``: every take's exports; exit 0 all done, 1 some refused, 2 bad arguments."""
     formats = tuple(f.strip() for f in args.formats.split(",") if f.strip())
     unknown = sorted(set(formats) - {"bvh", "wav", "xdf"})
     if unknown or not formats:
         print(f"rig export: --formats: {', '.join(unknown) or 'empty'}: choose from bvh, wav, xdf", file=sys.stderr)
         return 2
-    return _batch(args, "export", lambda take, out, profiles: (_export_job, (str(take), str(out), formats, args.sample_rate, profiles)))
+
+    def job(take: Path, out: Path, profiles: dict) -> tuple:
+        return _export_job, (str(take), str(out), formats, args.sample_rate, profiles)
+
+    return _batch(args, "export", job)
 
 
 def _batch(args: argparse.Namespace, what: str, job_of: Callable[[Path, Path, dict], tuple]) -> int:
@@ -123,16 +105,20 @@ def _batch(args: argparse.Namespace, what: str, job_of: Callable[[Path, Path, di
     root = session_dir.parent
     AccessPolicy.of_takes(takes).apply()  # outputs as readable as the takes they come from, no more
     out_base = Path(args.out).resolve() if args.out else root / what
-    profiles = _profiles(root)
+    profiles = newest_profiles(root)
     results: dict[str, Any] = {}
     jobs = max(1, min(args.jobs, len(takes)))
     with ProcessPoolExecutor(max_workers=jobs) as pool, _progress(len(takes), f"rig {what}") as bar:
-        futures = {pool.submit(fn, *fn_args): take for take in takes for fn, fn_args in [job_of(take, out_base / session_dir.name, profiles)]}
+        futures = {}
+        for take in takes:
+            fn, fn_args = job_of(take, out_base / session_dir.name, profiles)
+            futures[pool.submit(fn, *fn_args)] = take
         for future in as_completed(futures):
             take = futures[future]
             try:
                 results[take.name] = {"ok": True, **future.result()}
-            except (TakeError, OSError, ValueError, KeyError) as exc:  # refused (not ready, failed verification) or bad input
+            # refused (not ready, failed verification) or bad input
+            except (TakeError, OSError, ValueError, KeyError) as exc:
                 results[take.name] = {"ok": False, "error": str(exc)}
             bar.update(1)
     failed = {name: r for name, r in results.items() if not r["ok"]}
@@ -147,7 +133,8 @@ def _batch(args: argparse.Namespace, what: str, job_of: Callable[[Path, Path, di
                     print(f"  warning: {w}")
             else:
                 print(f"{name}: refused: {r['error']}")
-        print(f"rig {what}: {len(results) - len(failed)} of {len(results)} take(s) done, into {out_base / session_dir.name}")
+        done = len(results) - len(failed)
+        print(f"rig {what}: {done} of {len(results)} take(s) done, into {out_base / session_dir.name}")
     return 1 if failed else 0
 
 

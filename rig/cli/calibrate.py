@@ -2,7 +2,8 @@
 
 ::
 
-    rig calibrate --participant P01 [--asset Performer1] [--channel 1] [--rom full|quick] [--config rig.toml] [--root DIR] [--yes]
+    rig calibrate --participant P01 [--asset Performer1] [--channel 1] [--rom full|quick] [--config rig.toml]
+                  [--root DIR] [--yes]
     rig calibrate report P01 [--version N] [--root DIR] [--json]
 
 The routine prompts the operator step by step (T-pose and the range-of-motion video, the
@@ -13,6 +14,9 @@ participant's profile (``<root>/profiles/P01/vNNNN.json``) and prints the report
 follows the prompts by itself (and the other one steps out of view). A step that fails is redone once
 (asked first, unless ``--yes``). Exit codes: 0 profile written;
 1 a step failed (the message says what to redo; no profile is written); 2 bad arguments.
+
+``report`` is a subcommand of its own; the options it shares with the routine (``--config``,
+``--root``, ``--version``, ``--json``) may come before or after it.
 """
 
 from __future__ import annotations
@@ -21,23 +25,64 @@ import argparse
 import json
 import signal
 import sys
+from typing import Any
 
-from calibration.profile import ProfileError, ProfileStore
-from calibration.routine import CalibrationFailed, CalibrationRoutine, calibration_steps, report_lines
-from rig.coordinator import CoordinatorError, RootLockedError
+from .common import config_from_args, running_rig, stop_on_sigterm, wait_ready
 
-from .record import _load, _stop_on_sigterm, _wait_ready, running_rig
+# Calibration and the coordinator load only when a command runs (``rig --help`` stays quick).
 
-__all__ = ["calibrate_command", "report_command"]
+__all__ = ["register", "calibrate_command", "report_command"]
+
+_VERSION_HELP = "report: a profile version (default: the newest)"
+_JSON_HELP = "report: print the profile as JSON"
 
 
-def calibrate_command(args: argparse.Namespace) -> int:
-    config = _load(args, "rig calibrate")
-    if config is None:
-        return 2
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add ``rig calibrate`` and its ``report`` subcommand to the ``rig`` parser's commands."""
+    cal = commands.add_parser("calibrate",
+                              help="calibrate a participant (skeleton, audio levels, clap latency), or show a report",
+                              description="rig calibrate --participant P01 | rig calibrate report P01")
+    cal.add_argument("--participant", metavar="ID", help="the participant to calibrate")
+    cal.add_argument("--asset", default="Performer1",
+                     help="the participant's skeleton asset in Motive (default Performer1)")
+    cal.add_argument("--channel", type=int, default=1,
+                     help="the participant's headset input, 1-based column of the recording (default 1)")
+    cal.add_argument("--version", type=int, help=_VERSION_HELP)
+    cal.add_argument("--json", action="store_true", help=_JSON_HELP)
+    cal.add_argument("--rom", choices=("full", "quick"), default="full",
+                     help="the range-of-motion video: full (59 s, default) or quick (the same movements at three "
+                          "times the pace)")
+    cal.add_argument("--yes", action="store_true", help="do not wait for Enter before each step")
+    cal.add_argument("--config", metavar="rig.toml")
+    cal.add_argument("--root", metavar="DIR")
+    cal.add_argument("--recorder-log-level", default="WARNING")
+    cal.set_defaults(run=calibrate_command)
+
+    subcommands = cal.add_subparsers(dest="subcommand")
+    report = subcommands.add_parser("report", help="show a participant's stored profile",
+                                    description="rig calibrate report P01 [--version N] [--root DIR] [--json]")
+    report.add_argument("participant", nargs="?", metavar="ID", help="the participant")
+    # SUPPRESS: given before ``report``, the calibrate parser's value stands
+    report.add_argument("--version", type=int, default=argparse.SUPPRESS, help=_VERSION_HELP)
+    report.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help=_JSON_HELP)
+    report.add_argument("--config", metavar="rig.toml", default=argparse.SUPPRESS)
+    report.add_argument("--root", metavar="DIR", default=argparse.SUPPRESS)
+    report.set_defaults(run=report_command)
+
+
+def _other_performer(args: argparse.Namespace, config: Any) -> tuple[str | None, int | None]:
+    """The other simulated performer's asset and headset column (it steps out of view), or ``(None, None)``."""
+    other = {"Performer1": "Performer2", "Performer2": "Performer1"}.get(args.asset) if config.cues_simulator else None
     channel = args.channel - 1
-    signal.signal(signal.SIGTERM, _stop_on_sigterm)
-    store = ProfileStore(config.storage.root)
+    if other is None or channel not in (0, 1):
+        return other, None
+    return other, 1 - channel
+
+
+def _run_routine(args: argparse.Namespace, config: Any) -> Any:
+    """Start the rig, run the routine with the operator's prompts, return its result."""
+    from calibration.profile import ProfileStore
+    from calibration.routine import CalibrationFailed, CalibrationRoutine, calibration_steps
 
     def prompt(text: str) -> None:
         print(f"operator: {text}", flush=True)
@@ -49,17 +94,32 @@ def calibrate_command(args: argparse.Namespace) -> int:
         answer = input(f"{failure}\n  redo this step now? [Y/n] ").strip().lower()
         return answer in ("", "y", "yes")
 
+    store = ProfileStore(config.storage.root)
+    with running_rig(config, log_level=args.recorder_log_level) as coordinator:
+        wait_ready(coordinator)
+        interactive = not (args.yes or config.uses_sim)
+        other, other_channel = _other_performer(args, config)
+        routine = CalibrationRoutine(coordinator, args.participant, asset=args.asset, channel=args.channel - 1,
+                                     store=store, other_asset=other, other_channel=other_channel, prompt=prompt,
+                                     confirm=confirm if interactive else None, redo=redo if interactive else None,
+                                     simulated=config.cues_simulator, steps=calibration_steps(rom=args.rom))
+        return routine.run()
+
+
+def calibrate_command(args: argparse.Namespace) -> int:
+    """``rig calibrate --participant ID``: the routine; exit 0 profile written, 1 a step failed, 2 bad arguments."""
+    if args.participant is None:
+        print("rig calibrate: give --participant ID (or: rig calibrate report ID)", file=sys.stderr)
+        return 2
+    from calibration.routine import CalibrationFailed
+    from rig.coordinator import CoordinatorError, RootLockedError
+
+    config = config_from_args(args, "rig calibrate")
+    if config is None:
+        return 2
+    signal.signal(signal.SIGTERM, stop_on_sigterm)
     try:
-        with running_rig(config, log_level=args.recorder_log_level) as coordinator:
-            _wait_ready(coordinator)
-            interactive = not (args.yes or config.uses_sim)
-            other = {"Performer1": "Performer2", "Performer2": "Performer1"}.get(args.asset) if config.cues_simulator else None
-            routine = CalibrationRoutine(coordinator, args.participant, asset=args.asset, channel=channel, store=store,
-                                         other_asset=other, other_channel=None if other is None else 1 - channel if channel in (0, 1) else None,
-                                         prompt=prompt, confirm=confirm if interactive else None,
-                                         redo=redo if interactive else None, simulated=config.cues_simulator,
-                                         steps=calibration_steps(rom=getattr(args, "rom", "full")))  # fmt: skip
-            result = routine.run()
+        result = _run_routine(args, config)
     except CalibrationFailed as exc:
         print(f"rig calibrate: {exc}", file=sys.stderr)
         return 1
@@ -78,7 +138,14 @@ def calibrate_command(args: argparse.Namespace) -> int:
 
 
 def report_command(args: argparse.Namespace) -> int:
-    config = _load(args, "rig calibrate report")
+    """``rig calibrate report ID``: a stored profile's report (or JSON); exit 2 when there is none."""
+    if not args.participant:
+        print("rig calibrate report: give the participant: rig calibrate report P01", file=sys.stderr)
+        return 2
+    from calibration.profile import ProfileError, ProfileStore
+    from calibration.routine import report_lines
+
+    config = config_from_args(args, "rig calibrate report")
     if config is None:
         return 2
     try:

@@ -404,11 +404,11 @@ def devices_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(rooms: argparse._SubParsersAction) -> None:
-    """Add ``rig devices`` to the ``rig`` parser's subcommands (``rooms``)."""
-    p = rooms.add_parser("devices", help="list the configured devices and what this host sees (PortAudio, serial, NatNet)",
-                         description="List the configured devices and the audio inputs, serial ports and NatNet servers "
-                                     "this host can see.")  # fmt: skip
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add ``rig devices`` to the ``rig`` parser's commands."""
+    p = commands.add_parser("devices", help="list the configured devices and what this host sees (PortAudio, serial, NatNet)",
+                            description="List the configured devices and the audio inputs, serial ports and NatNet "
+                                        "servers this host can see.")
     p.add_argument("--config", metavar="rig.toml", help="the rig configuration (default: the embedded simulated rig)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=devices_command)
@@ -417,7 +417,7 @@ def register(rooms: argparse._SubParsersAction) -> None:
 def main(argv: list[str] | None = None) -> int:
     """``python -m rig.cli.devices ...``: the command on its own (same arguments as ``rig devices``)."""
     parser = argparse.ArgumentParser(prog="rig")
-    register(parser.add_subparsers(dest="room", required=True))
+    register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["devices", *(sys.argv[1:] if argv is None else argv)])
     return args.run(args)
 

@@ -57,6 +57,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from .common import stop_on_sigterm
+
 __all__ = ["register", "monitor_command", "render", "Dashboard", "STALE_S", "CLIP_DBFS", "main"]
 
 #: A recorder (or the coordinator) without a fresh status for longer than this is STALE.
@@ -182,7 +184,8 @@ def _recorder_lines(name: str, s: dict | None, status: dict, now: float, bar: in
     counts = dict(s)
     counts.update(((status.get("take_faults") or {}).get(name) or {}).get("counts") or {})
     if kind == "mocap":
-        parts = [f"{s.get('fps') or 0.0:.1f} fps", f"dropped {counts.get('dropped', 0)}", f"malformed {counts.get('malformed', 0)}"]
+        parts = [f"{s.get('fps') or 0.0:.1f} fps", f"dropped {counts.get('dropped', 0)}",
+                 f"malformed {counts.get('malformed', 0)}"]
         if counts.get("foreign"):  # datagrams from someone other than Motive: dropped, but an operator should know
             parts.append(f"FOREIGN {counts['foreign']}")
         latency = s.get("latency_ms")
@@ -264,7 +267,8 @@ def render(status: dict, recorders: dict[str, dict], now: float, width: int = 10
     state = status.get("state") or "?"
     take = status.get("take")
     if take:
-        title = f"{'RECORDING' if state == 'recording' else state.upper()}  {_take_name(take)}  {_clock(status.get('elapsed_s'))}"
+        word = "RECORDING" if state == "recording" else state.upper()
+        title = f"{word}  {_take_name(take)}  {_clock(status.get('elapsed_s'))}"
     elif state in ("stopping", "finalizing"):
         # the take being finalized, not the one before it (last_take is that one until this finishes)
         current = status.get("finalizing")
@@ -375,22 +379,20 @@ class Dashboard:
             ages[name] = None if age is None else round(age, 3)
         out["recorders"] = recorders
         coordinator_age = _age(self.coordinator, now)
+        stale = [n for n, a in ages.items() if a is not None and a > STALE_S]
+        if coordinator_age is not None and coordinator_age > STALE_S:
+            stale.append("coordinator")
         out["monitor"] = {
             "endpoint": endpoint,
             "t_wall_ns": time.time_ns(),
             "coordinator_age_s": None if coordinator_age is None else round(coordinator_age, 3),
             "recorder_age_s": ages,
-            "stale": sorted([n for n, a in ages.items() if a is not None and a > STALE_S]
-                            + (["coordinator"] if coordinator_age is not None and coordinator_age > STALE_S else [])),
-        }  # fmt: skip
+            "stale": sorted(stale),
+        }
         return out
 
 
 # ---------------------------------------------------------------------------- the command
-
-
-def _stop_on_sigterm(_signum, _frame):
-    raise KeyboardInterrupt
 
 
 def _waiting_message(endpoint: str) -> str:
@@ -407,7 +409,7 @@ def _subscribers(config: Any) -> tuple[str, list[tuple[str | None, Any]]]:
         curve = config.bus.curve.client_curve()
     elif not is_loopback(endpoint):
         raise ValueError(f"{endpoint} is not on this host: [bus.curve] needs server_public_key_file (the coordinator's "
-                         "public key) and secret_key_file (this host's keys) to subscribe with CURVE")  # fmt: skip
+                         "public key) and secret_key_file (this host's keys) to subscribe with CURVE")
     subs: list[tuple[str | None, Any]] = [(None, StatusSubscriber(endpoint, ("status.",), curve=curve))]
     base = config.bus.recorder_base_port
     if base is not None and is_loopback(endpoint):
@@ -434,7 +436,10 @@ def _screen(dash: Dashboard, endpoint: str, now: float, width: int) -> str:
 
 
 def monitor_command(args: argparse.Namespace) -> int:
-    """``rig monitor``: see the module docstring. Exit 0 (Ctrl-C, --duration, --once), 1 no coordinator, 2 bad config."""
+    """``rig monitor``: see the module docstring.
+
+    Exit 0 (Ctrl-C, --duration, --once), 1 no coordinator, 2 bad config.
+    """
     from rig.bus import BusError, CurveKeyError
     from rig.coordinator.config import ConfigError, load_config
 
@@ -448,7 +453,7 @@ def monitor_command(args: argparse.Namespace) -> int:
     dash = Dashboard()
     tty = sys.stdout.isatty() and not args.json
     try:
-        previous = signal.signal(signal.SIGTERM, _stop_on_sigterm)
+        previous = signal.signal(signal.SIGTERM, stop_on_sigterm)
     except ValueError:  # not the main thread (called from a test's thread): Ctrl-C still works
         previous = None
     try:
@@ -462,7 +467,8 @@ def monitor_command(args: argparse.Namespace) -> int:
                     time.sleep(0.02)
             _pump(subs, dash)
             now = time.monotonic()
-            print(json.dumps(dash.snapshot(now, endpoint)) if args.json else _screen(dash, endpoint, now, 100), flush=True)
+            screen = json.dumps(dash.snapshot(now, endpoint)) if args.json else _screen(dash, endpoint, now, 100)
+            print(screen, flush=True)
             return 0
         started = time.monotonic()
         period = REFRESH_TTY if tty else REFRESH_PLAIN
@@ -506,22 +512,24 @@ def monitor_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(rooms: argparse._SubParsersAction) -> None:
-    """Add ``rig monitor`` to the ``rig`` parser's subcommands (``rooms``)."""
-    p = rooms.add_parser("monitor", help="live dashboard of a running coordinator (levels, fps, pulse lock, disk)",
-                         description="Show the status of a running coordinator and its recorders.")  # fmt: skip
-    p.add_argument("--config", metavar="rig.toml", help="the rig configuration, for [bus] status (default: the embedded one)")
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add ``rig monitor`` to the ``rig`` parser's commands."""
+    p = commands.add_parser("monitor", help="live dashboard of a running coordinator (levels, fps, pulse lock, disk)",
+                            description="Show the status of a running coordinator and its recorders.")
+    p.add_argument("--config", metavar="rig.toml",
+                   help="the rig configuration, for [bus] status (default: the embedded one)")
     p.add_argument("--once", action="store_true", help="wait for one coordinator status, print it, exit (1 if none)")
     p.add_argument("--json", action="store_true", help="print the merged status as JSON lines instead of the dashboard")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
-    p.add_argument("--timeout", type=float, metavar="S", help=f"--once: seconds to wait for a status (default {ONCE_TIMEOUT:g})")
+    p.add_argument("--timeout", type=float, metavar="S",
+                   help=f"--once: seconds to wait for a status (default {ONCE_TIMEOUT:g})")
     p.set_defaults(run=monitor_command)
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m rig.cli.monitor ...``: the command on its own (same arguments as ``rig monitor``)."""
     parser = argparse.ArgumentParser(prog="rig")
-    register(parser.add_subparsers(dest="room", required=True))
+    register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["monitor", *(sys.argv[1:] if argv is None else argv)])
     return args.run(args)
 

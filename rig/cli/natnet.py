@@ -9,8 +9,10 @@ import time
 from pathlib import Path
 
 from rig.natnet import NatNetDecodeError, NatNetError, ServerInfo, Version, decode
-from rig.natnet.client import NatNetClient
+from rig.natnet.client import COMMAND_PORT, NatNetClient
 from rig.natnet.jsonview import to_jsonable
+
+__all__ = ["register", "natnet_decode", "natnet_listen"]
 
 
 def _version(text: str) -> Version:
@@ -18,6 +20,30 @@ def _version(text: str) -> Version:
         return Version.parse(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add ``rig natnet decode|listen`` to the ``rig`` parser's commands."""
+    natnet = commands.add_parser("natnet", help="the NatNet protocol: decode packets, listen to a server")
+    subcommands = natnet.add_subparsers(dest="subcommand", required=True)
+
+    dec = subcommands.add_parser("decode", help="print packet files as JSON lines")
+    dec.add_argument("--version", type=_version,
+                     help="NatNet version of frames and model definitions (else from a server-info file before them)")
+    dec.add_argument("files", nargs="+", metavar="FILE")
+    dec.set_defaults(run=natnet_decode)
+
+    listen = subcommands.add_parser("listen", help="connect and print a live summary each second")
+    listen.add_argument("--server", default="127.0.0.1", help="the server's address (default: loopback)")
+    mode = listen.add_mutually_exclusive_group()
+    mode.add_argument("--multicast", dest="mode", action="store_const", const="multicast")
+    mode.add_argument("--unicast", dest="mode", action="store_const", const="unicast")
+    listen.add_argument("--local", default="127.0.0.1",
+                        help="local interface address (binds the socket, joins multicast)")
+    listen.add_argument("--command-port", type=int, default=COMMAND_PORT)
+    listen.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the server")
+    listen.add_argument("--duration", type=float, help="stop after this many seconds")
+    listen.set_defaults(run=natnet_listen, mode=None)
 
 
 def natnet_decode(args: argparse.Namespace) -> int:
@@ -63,7 +89,8 @@ def _latency_ms(client: NatNetClient) -> tuple[float | None, float | None]:
 def natnet_listen(args: argparse.Namespace) -> int:
     """Connect and print a one-line summary every second until Ctrl-C (or --duration)."""
     multicast = {"multicast": True, "unicast": False}.get(args.mode)
-    client = NatNetClient(args.server, local=args.local, multicast=multicast, command_port=args.command_port, queue_datagrams=False)
+    client = NatNetClient(args.server, local=args.local, multicast=multicast, command_port=args.command_port,
+                          queue_datagrams=False)
     try:
         info = client.connect(timeout=args.timeout)
     except NatNetError as exc:
@@ -71,7 +98,8 @@ def natnet_listen(args: argparse.Namespace) -> int:
         client.close()
         return 1
     mode = "multicast" if client.multicast else "unicast"
-    print(f"connected to {info.app_name} {info.app_version} at {args.server}, NatNet {client.version}, {mode}", flush=True)
+    print(f"connected to {info.app_name} {info.app_version} at {args.server}, NatNet {client.version}, {mode}",
+          flush=True)
     started = time.monotonic()
     try:
         while args.duration is None or time.monotonic() - started < args.duration:

@@ -1,4 +1,4 @@
-"""``rig record``: one take, with a live status line (the helpers the session commands share).
+"""``rig record``: one take, with a live status line.
 
 ::
 
@@ -14,149 +14,58 @@ root is held by another coordinator.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import signal
 import sys
 import time
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
-from rig.coordinator import Coordinator, CoordinatorError, RootLockedError
-from rig.coordinator.config import ConfigError, load_config
-from rig.store import InvalidNameError, TakeExistsError, validate_name
-from rig.take.verdict import format_bound
+from .common import config_from_args, running_rig, status_line, stop_on_sigterm, wait_ready
 
-__all__ = ["record_command", "status_line", "running_rig", "sync_line"]
+# The coordinator loads only when a take records (``rig --help`` stays quick).
 
-READY_TIMEOUT = 30.0  # s for every recorder to publish status (JACK and NatNet connect take a few)
+__all__ = ["register", "record_command", "sync_line", "summary_lines"]
 
 
-def _stop_on_sigterm(_signum, _frame):
-    raise KeyboardInterrupt
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add ``rig record`` to the ``rig`` parser's commands."""
+    record = commands.add_parser("record", help="record one take (from the simulated rig without --config)")
+    record.add_argument("--take", required=True, help="take name ([A-Za-z0-9_-], 1-64 characters)")
+    record.add_argument("--session", help="session name (default: [storage] session of the config)")
+    record.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    record.add_argument("--config", metavar="rig.toml",
+                        help="the rig configuration (default: the embedded simulated rig)")
+    record.add_argument("--root", metavar="DIR", help="storage root (overrides the config's)")
+    record.add_argument("--participants", metavar="P01,P02", help="participant names")
+    record.add_argument("--step", help="protocol step, free text for the manifest")
+    record.add_argument("--json", action="store_true",
+                        help="print the manifest as JSON instead of the status line and summary")
+    record.add_argument("--recorder-log-level", default="WARNING", help="log level of the recorder processes")
+    record.set_defaults(run=record_command)
 
 
-def _db(values) -> str:
-    if not values:
-        return "-"
-    return "/".join("-inf" if v is None or v == float("-inf") else f"{v:.0f}" for v in values)
+def _show_status(status: dict, tty: bool) -> None:
+    line = status_line(status)
+    print(f"\r{line[:200]:<200}" if tty else line, end="" if tty else "\n", flush=True)
 
 
-def status_line(status: dict) -> str:
-    """One line for the operator: take, time, and the health of every recorder.
-
-    While a take records, counters are the take's own (they start at 0 with it) and a fault
-    going on now is said in capitals: ``DISCONNECTED``, ``NO PULSES``, ``STALLED``, ``DOWN``.
-    """
-    parts = []
-    if status.get("take"):
-        elapsed = status.get("elapsed_s") or 0.0
-        parts.append(f"{Path(status['take']).name} {int(elapsed // 60):02d}:{elapsed % 60:04.1f}")
-    elif status.get("finalizing"):
-        parts.append(f"finalizing {Path(status['finalizing']).name}")
-    else:
-        parts.append(status.get("state", "?"))
-    faults = status.get("take_faults") or {}
-    for name, s in (status.get("recorders") or {}).items():
-        if s is None:
-            parts.append(f"{name} (starting)")
-            continue
-        alive = (s.get("supervisor") or {}).get("alive", True)
-        flag = "" if alive else " DOWN"
-        if s.get("state") == "failed":
-            flag += " FAILED"
-        mine = faults.get(name) or {}
-        counts = mine.get("counts") or {}
-        conditions = mine.get("conditions") or {}
-
-        def count(key: str) -> int:
-            return int(counts[key]) if key in counts else int(s.get(key) or 0)
-
-        kind = s.get("kind")
-        if kind == "mocap":
-            text = f"{name} {s.get('fps') or 0:.1f} fps drop {count('dropped')}"
-            if count("restarts"):
-                text += f" MOTIVE RESTARTED {count('restarts')}"
-            if "no_frames" in conditions:
-                text += " NO FRAMES"
-            parts.append(text + flag)
-        elif kind == "audio":
-            text = f"{name} peak {_db(s.get('peak_dbfs'))} dBFS xrun {count('overflows')}"
-            if "stream_stopped" in conditions or "audio_stalled" in conditions or s.get("device_error"):
-                text += " STALLED"
-            parts.append(text + flag)
-        elif kind == "pulse":
-            rate = s.get("rate_hz")
-            lock = (status.get("pulse_lock") or {}).get(name, "")
-            if "disconnected" in conditions:
-                lock = "DISCONNECTED"
-            elif "no_pulses" in conditions:
-                lock = "NO PULSES"
-            text = (f"{name} {rate:.2f} Hz" if rate and lock not in ("DISCONNECTED", "NO PULSES") else f"{name}") + (f" {lock}" if lock else "")
-            if count("disconnects"):
-                text += f" disconnects {count('disconnects')}"
-            parts.append(text + flag)
-        else:
-            parts.append(f"{name}{flag}")
-    restarts = sum((status.get("restarts") or {}).values())
-    if restarts:
-        parts.append(f"restarts {restarts}")
-    free = status.get("disk_free_bytes")
-    if free is not None:
-        parts.append(f"disk {free / 1e9:.1f} GB")
-    return "  ".join(parts)
-
-
-@contextmanager
-def running_rig(config: Any, *, sim_overrides: dict | None = None, log_level: str = "WARNING") -> Iterator[Coordinator]:
-    """The coordinator of ``config`` (and the simulator, when a device is ``sim://``), stopped on exit."""
-    from .simdevices import start_simulated_devices
-
-    sim = None
-    devices = None
-    if config.uses_sim:
-        sim, devices = start_simulated_devices(config, **(sim_overrides or {}))
-    try:
-        coordinator = Coordinator(config, devices=devices, recorder_log_level=log_level).start()
-        try:
-            yield coordinator
-        finally:
-            coordinator.shutdown()
-    finally:
-        if sim is not None:
-            sim.stop()
-
-
-def _wait_ready(coordinator: Coordinator) -> None:
-    if not coordinator.wait_ready(READY_TIMEOUT):
-        missing = [name for name, s in coordinator.supervisor.status().items() if s is None]
-        raise CoordinatorError(f"recorder(s) {', '.join(missing)} did not come up within {READY_TIMEOUT:g} s (see the log above)")
-
-
-def _record_one(coordinator: Coordinator, take: str, *, session: str | None, participants: tuple[str, ...],
-                protocol_step: str | None, duration: float | None, live: bool, marks: dict[float, str] | None = None) -> dict:  # fmt: skip
+def _record_one(coordinator: Any, take: str, *, session: str | None, participants: tuple[str, ...],
+                protocol_step: str | None, duration: float | None, live: bool) -> dict:
     """Record one take until ``duration`` or Ctrl-C; returns the finalized manifest (or the error)."""
     path = coordinator.start_take(take, session=session, participants=participants, protocol_step=protocol_step).path
     started = time.monotonic()
     tty = live and sys.stdout.isatty()
     last_print = 0.0
-    pending = sorted((marks or {}).items())
     try:
         while duration is None or time.monotonic() - started < duration:
             time.sleep(0.1)
             status = coordinator.status()
             if coordinator.take is None:  # the coordinator stopped it: a write error, a full disk
                 break
-            while pending and time.monotonic() - started >= pending[0][0]:
-                try:
-                    coordinator.mark(pending.pop(0)[1])
-                except CoordinatorError as exc:  # the take goes on without it
-                    print(f"rig record: mark refused: {exc}", file=sys.stderr)
             now = time.monotonic()
             if live and (tty and now - last_print >= 0.25 or now - last_print >= 1.0):
-                line = status_line(status)
-                print(f"\r{line[:200]:<200}" if tty else line, end="" if tty else "\n", flush=True)
+                _show_status(status, tty)
                 last_print = now
     except KeyboardInterrupt:
         pass
@@ -166,23 +75,31 @@ def _record_one(coordinator: Coordinator, take: str, *, session: str | None, par
     if coordinator.take is not None:
         return {**coordinator.stop_take(wait=True), "path": str(path)}
     last = coordinator.wait_finalized(120.0) or {}  # the coordinator stopped it and is finalizing
-    return {"path": last.get("path"), "state": last.get("state"), "error": coordinator.last_error, "warnings": last.get("warnings", [])}
+    return {"path": last.get("path"), "state": last.get("state"), "error": coordinator.last_error,
+            "warnings": last.get("warnings", [])}
 
 
 def sync_line(sync: dict) -> str:
-    """``locked by sync_channel (every mapped frame within 1 µs): 2253 of 2259 frames mapped; 1 audio gap (2048 samples)``."""
-    line = (f"{sync.get('verdict')} by {sync.get('method')} (every mapped frame within {format_bound(sync.get('bound_s'))}): "
-            f"{sync.get('mapped_frames')} of {sync.get('frames')} frames mapped")  # fmt: skip
+    """The sync verdict in one line, e.g.::
+
+        locked by sync_channel (every mapped frame within 1 µs): 2253 of 2259 frames mapped; 1 audio gap (2048 samples)
+    """
+    from rig.take.verdict import format_bound
+
+    line = (f"{sync.get('verdict')} by {sync.get('method')} (every mapped frame within "
+            f"{format_bound(sync.get('bound_s'))}): {sync.get('mapped_frames')} of {sync.get('frames')} frames mapped")
     gaps = sync.get("audio_gaps")
     if gaps:
         lost = sync.get("samples_lost")
-        line += f"; {gaps} audio gap{'s' if gaps > 1 else ''} (" + (f"{lost:.0f} samples lost)" if lost is not None else "size undecided)")
+        size = f"{lost:.0f} samples lost)" if lost is not None else "size undecided)"
+        line += f"; {gaps} audio gap{'s' if gaps > 1 else ''} (" + size
     if sync.get("frames_lost"):
         line += f"; {sync['frames_lost']} mocap frames lost"
     return line
 
 
-def _summary(manifest: dict) -> list[str]:
+def summary_lines(manifest: dict) -> list[str]:
+    """What ``rig record`` prints when a take ends: its state, mocap, audio, sync, warnings and error."""
     mocap = manifest.get("mocap") or {}
     audio = manifest.get("audio_summary") or {}
     sync = manifest.get("sync") or {}
@@ -190,10 +107,12 @@ def _summary(manifest: dict) -> list[str]:
     path = manifest.get("path") or (Path(manifest["session"]) / manifest["take"] if manifest.get("session") else "?")
     lines = [f"take {path}: {manifest.get('state')}"]
     if mocap:
-        lines.append(f"  mocap   {mocap.get('frames')} frames at {mocap.get('fps')} fps, performers {', '.join(motion.get('performers', [])) or '-'}")
+        performers = ", ".join(motion.get("performers", [])) or "-"
+        lines.append(f"  mocap   {mocap.get('frames')} frames at {mocap.get('fps')} fps, performers {performers}")
     if audio:
-        lines.append(f"  audio   {audio.get('seconds', 0):.2f} s, {audio.get('channels')} channels at {audio.get('sample_rate')} Hz, "
-                     f"overflows {audio.get('overflows')}, sync edges {audio.get('sync_edges')}")  # fmt: skip
+        lines.append(f"  audio   {audio.get('seconds', 0):.2f} s, {audio.get('channels')} channels at "
+                     f"{audio.get('sample_rate')} Hz, overflows {audio.get('overflows')}, "
+                     f"sync edges {audio.get('sync_edges')}")
     if sync:
         lines.append(f"  sync    {sync_line(sync)}")
     for w in manifest.get("warnings") or []:
@@ -205,37 +124,39 @@ def _summary(manifest: dict) -> list[str]:
     return lines
 
 
-def _load(args: argparse.Namespace, prog: str):
-    try:
-        config = load_config(args.config)
-    except ConfigError as exc:
-        print(f"{prog}: {exc}", file=sys.stderr)
-        return None
-    if getattr(args, "root", None):
-        config = dataclasses.replace(config, storage=dataclasses.replace(config.storage, root=Path(args.root).resolve()))
-    return config
+def _participants(args: argparse.Namespace, config: Any) -> tuple[str, ...] | None:
+    """The ``--participants``, every name checked before the rig starts (a typo must not wait for it); None: refused."""
+    from rig.store import InvalidNameError, validate_name
 
-
-def record_command(args: argparse.Namespace) -> int:
-    """``rig record``: one take, a live status line, Ctrl-C stops cleanly."""
-    config = _load(args, "rig record")
-    if config is None:
-        return 2
     participants = tuple(p for p in (args.participants or "").split(",") if p)
-    try:  # names first: a typo must not wait for the whole rig to start
+    try:
         validate_name("take", args.take)
         validate_name("session", args.session or config.storage.session)
         for p in participants:
             validate_name("participant", p)
     except InvalidNameError as exc:
         print(f"rig record: {exc}", file=sys.stderr)
+        return None
+    return participants
+
+
+def record_command(args: argparse.Namespace) -> int:
+    """``rig record``: one take, a live status line, Ctrl-C stops cleanly."""
+    from rig.coordinator import CoordinatorError, RootLockedError
+    from rig.store import InvalidNameError, TakeExistsError
+
+    config = config_from_args(args, "rig record")
+    if config is None:
         return 2
-    signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    participants = _participants(args, config)
+    if participants is None:
+        return 2
+    signal.signal(signal.SIGTERM, stop_on_sigterm)
     try:
         with running_rig(config, log_level=args.recorder_log_level) as coordinator:
-            _wait_ready(coordinator)
+            wait_ready(coordinator)
             manifest = _record_one(coordinator, args.take, session=args.session, participants=participants,
-                                   protocol_step=args.step, duration=args.duration, live=not args.json)  # fmt: skip
+                                   protocol_step=args.step, duration=args.duration, live=not args.json)
     except RootLockedError as exc:
         print(f"rig record: {exc}", file=sys.stderr)
         return 3
@@ -248,5 +169,5 @@ def record_command(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(manifest, indent=2, default=str))
     else:
-        print("\n".join(_summary(manifest)))
+        print("\n".join(summary_lines(manifest)))
     return 0 if manifest.get("state") in ("ready", "recovered") and not manifest.get("error") else 1

@@ -40,40 +40,45 @@ from typing import Any
 
 from rig.store import InvalidNameError, validate_name
 
+from .common import config_from_args, newest_profiles, running_rig, status_line, stop_on_sigterm, wait_ready
+
 # The coordinator, the bus and the sessions load only when a command runs (``rig --help`` stays quick).
 
 __all__ = ["register", "session_run", "session_resume", "session_status", "demo_command"]
 
-_KEYS = {"": "next", "n": "next", "next": "next", "stop": "stop", "m": "mark", "mark": "mark", "s": "skip", "skip": "skip",
-         "r": "redo", "redo": "redo", "a": "abort", "q": "abort", "abort": "abort"}  # fmt: skip
+_KEYS = {"": "next", "n": "next", "next": "next", "stop": "stop", "m": "mark", "mark": "mark", "s": "skip",
+         "skip": "skip", "r": "redo", "redo": "redo", "a": "abort", "q": "abort", "abort": "abort"}
 
 
-def register(rooms: argparse._SubParsersAction) -> None:
-    """Add ``rig session`` and ``rig demo`` to the top-level parser."""
-    session = rooms.add_parser("session", help="run a capture session by its protocol; resume it; show its state")
-    commands = session.add_subparsers(dest="command", required=True)
-    run = commands.add_parser("run", help="run a session: calibration, free conversations, video retellings")
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add ``rig session run|resume|status`` and ``rig demo`` to the ``rig`` parser's commands."""
+    session = commands.add_parser("session", help="run a capture session by its protocol; resume it; show its state")
+    subcommands = session.add_subparsers(dest="subcommand", required=True)
+    run = subcommands.add_parser("run", help="run a session: calibration, free conversations, video retellings")
     run.add_argument("protocol", nargs="?", help="the protocol file (TOML; default: the shipped default session)")
     run.add_argument("--session", help="the session name (default: the protocol's)")
     run.add_argument("--participants", help="the two participants' ids, A then B (default: the protocol's)")
     run.add_argument("--seed", type=int, help="the topic draw's seed (default: the protocol's)")
-    resume = commands.add_parser("resume", help="continue a session after a crash or an abort")
+    resume = subcommands.add_parser("resume", help="continue a session after a crash or an abort")
     resume.add_argument("session")
     for p in (run, resume):
         _common(p)
-        p.add_argument("--auto", action="store_true", help="unattended: start each take at once, stop it at its target")
-        p.add_argument("--osc-cue", action="append", default=[], metavar="HOST:PORT", help="send OSC cues here too (repeatable)")
-        p.add_argument("--osc-control", metavar="HOST:PORT", help="listen for OSC remote control here (default: [osc] control)")
+        p.add_argument("--auto", action="store_true",
+                       help="unattended: start each take at once, stop it at its target")
+        p.add_argument("--osc-cue", action="append", default=[], metavar="HOST:PORT",
+                       help="send OSC cues here too (repeatable)")
+        p.add_argument("--osc-control", metavar="HOST:PORT",
+                       help="listen for OSC remote control here (default: [osc] control)")
         p.add_argument("--json", action="store_true", help="print the summary as JSON")
     run.set_defaults(run=session_run)
     resume.set_defaults(run=session_resume)
-    status = commands.add_parser("status", help="where a session is: units done and to do, its takes")
+    status = subcommands.add_parser("status", help="where a session is: units done and to do, its takes")
     status.add_argument("session")
     _common(status)
     status.add_argument("--json", action="store_true")
     status.set_defaults(run=session_status)
 
-    demo = rooms.add_parser("demo", help="a complete short session on the simulated rig (the README's main command)")
+    demo = commands.add_parser("demo", help="a complete short session on the simulated rig (the README's main command)")
     _common(demo)
     demo.add_argument("--session", help="the session name (default: demo-YYYYMMDD-HHMMSS)")
     demo.set_defaults(run=demo_command)
@@ -89,10 +94,9 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def session_run(args: argparse.Namespace) -> int:
-    from .record import _load
     from sessions.protocol import ProtocolError, load_protocol
 
-    config = _load(args, "rig session run")
+    config = config_from_args(args, "rig session run")
     if config is None:
         return 2
     overrides: dict[str, Any] = {}
@@ -103,7 +107,8 @@ def session_run(args: argparse.Namespace) -> int:
             ids = [p.strip() for p in args.participants.split(",")]
             if len(ids) != 2:
                 raise ValueError(f"--participants: give two ids, A then B (got {args.participants!r})")
-            overrides["participants"] = {"A": validate_name("participant", ids[0]), "B": validate_name("participant", ids[1])}
+            overrides["participants"] = {"A": validate_name("participant", ids[0]),
+                                         "B": validate_name("participant", ids[1])}
         if args.seed is not None:
             overrides["seed"] = args.seed
         protocol = load_protocol(args.protocol, **overrides)
@@ -115,15 +120,18 @@ def session_run(args: argparse.Namespace) -> int:
         print(f"rig session run: {problem}", file=sys.stderr)
         return 2
     text = Path(protocol.source).read_text(encoding="utf-8")
-    return _drive(args, config, "rig session run", lambda coordinator, **kw: _new_runner(coordinator, protocol, text, overrides, **kw))
+
+    def make(coordinator: Any, **kw: Any) -> Any:
+        return _new_runner(coordinator, protocol, text, overrides, **kw)
+
+    return _drive(args, config, "rig session run", make)
 
 
 def session_resume(args: argparse.Namespace) -> int:
-    from .record import _load
     from sessions.journal import JournalError, JournalState, read_entries
     from sessions.runner import SessionError, SessionRunner
 
-    config = _load(args, "rig session resume")
+    config = config_from_args(args, "rig session resume")
     if config is None:
         return 2
     try:
@@ -131,7 +139,8 @@ def session_resume(args: argparse.Namespace) -> int:
         journal = _journal_of(config, args.session)
         if JournalState.replay(read_entries(journal)).finished:
             # refused before the rig starts, as SessionRunner.resume would refuse it once the rig is up
-            print(f"rig session resume: session {args.session} is finished ({journal}); nothing to resume", file=sys.stderr)
+            print(f"rig session resume: session {args.session} is finished ({journal}); nothing to resume",
+                  file=sys.stderr)
             return 2
     except (InvalidNameError, JournalError) as exc:
         print(f"rig session resume: {exc}", file=sys.stderr)
@@ -147,11 +156,10 @@ def session_resume(args: argparse.Namespace) -> int:
 
 
 def session_status(args: argparse.Namespace) -> int:
-    from .record import _load
     from sessions.journal import JournalError
     from sessions.runner import summarize
 
-    config = _load(args, "rig session status")
+    config = config_from_args(args, "rig session status")
     if config is None:
         return 2
     try:
@@ -168,25 +176,25 @@ def demo_command(args: argparse.Namespace) -> int:
     """``rig demo``: the demo protocol on the simulated rig, unattended, ending with the summary and the hand-off."""
     from sessions.protocol import DEMO_PROTOCOL
 
-    from .record import _load
-
-    config = _load(args, "rig demo")
+    config = config_from_args(args, "rig demo")
     if config is None:
         return 2
     if not config.uses_sim:
-        print("rig demo: the demo records from the simulated rig; this config names real devices (use rig session run)", file=sys.stderr)
+        print("rig demo: the demo records from the simulated rig; this config names real devices (use rig session run)",
+              file=sys.stderr)
         return 2
     session = args.session or "demo-" + _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     print(f"rig demo: a short session on the simulated rig: {session} under {config.storage.root}", flush=True)
     demo = argparse.Namespace(**{**vars(args), "protocol": str(DEMO_PROTOCOL), "session": session, "participants": None,
-                                 "seed": None, "auto": True, "osc_cue": [], "osc_control": None, "json": False})  # fmt: skip
+                                 "seed": None, "auto": True, "osc_cue": [], "osc_control": None, "json": False})
     started = time.monotonic()
     code = session_run(demo)
     if code in (0, 1) and _demo_handoff(config, session):
         code = 1
     if code in (0, 1):
-        print(f"rig demo: {'done' if code == 0 else 'finished with problems (see above)'} in {time.monotonic() - started:.0f} s; "
-              f"the session is in {Path(config.storage.root) / session}")  # fmt: skip
+        outcome = "done" if code == 0 else "finished with problems (see above)"
+        print(f"rig demo: {outcome} in {time.monotonic() - started:.0f} s; "
+              f"the session is in {Path(config.storage.root) / session}")
     return code
 
 
@@ -212,14 +220,15 @@ def _refuse(config, protocol) -> str | None:
 
     root = Path(config.storage.root)
     if (root / protocol.session).exists():
-        return (f"session {protocol.session} already exists under {root}: `rig session resume {protocol.session}` continues it, "
-                "or give another --session")  # fmt: skip
+        return (f"session {protocol.session} already exists under {root}: `rig session resume {protocol.session}` "
+                "continues it, or give another --session")
     if not protocol.calibration.steps:
         store = ProfileStore(root)
         unknown = [p.id for p in protocol.participants if not store.versions(p.id)]
         if unknown:
-            return (f"unknown participant(s) {', '.join(unknown)}: no calibration profile under {root / 'profiles'} and the "
-                    f"protocol does not calibrate; run `rig calibrate --participant {unknown[0]}` or use a protocol with [calibration] steps")  # fmt: skip
+            return (f"unknown participant(s) {', '.join(unknown)}: no calibration profile under {root / 'profiles'} "
+                    f"and the protocol does not calibrate; run `rig calibrate --participant {unknown[0]}` or use a "
+                    "protocol with [calibration] steps")
     return None
 
 
@@ -233,9 +242,7 @@ def _drive(args: argparse.Namespace, config, prog: str, make_runner) -> int:
     from rig.coordinator import CoordinatorError, RootLockedError
     from sessions.osc import CueSender, OscError, RemoteControl, parse_osc_target
 
-    from .record import _stop_on_sigterm, _wait_ready, running_rig
-
-    signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    signal.signal(signal.SIGTERM, stop_on_sigterm)
     try:
         cues = CueSender(list(config.osc.cues) + list(args.osc_cue))
         control_at = args.osc_control or config.osc.control
@@ -247,15 +254,17 @@ def _drive(args: argparse.Namespace, config, prog: str, make_runner) -> int:
     remote = None
     try:
         with running_rig(config, log_level=args.recorder_log_level) as coordinator:
-            _wait_ready(coordinator)
+            wait_ready(coordinator)
             say, tick = _operator_output()
-            runner = make_runner(coordinator, say=say, tick=tick, auto=args.auto, simulated=config.cues_simulator, cues=cues)
+            runner = make_runner(coordinator, say=say, tick=tick, auto=args.auto, simulated=config.cues_simulator,
+                                 cues=cues)
             if control_at:
                 host, port = parse_osc_target(control_at)
                 remote = RemoteControl(lambda name, a: _forward(runner, name, a), host=host, port=port,
-                                       allow_remote=config.osc.allow_remote, allowed_senders=config.osc.allowed_senders).start()  # fmt: skip
-                print(f"{prog}: OSC remote control on {remote.address[0]}:{remote.address[1]} (/rig/next, /rig/mark, /rig/stop, "
-                      "/rig/skip, /rig/redo, /rig/abort)", flush=True)  # fmt: skip
+                                       allow_remote=config.osc.allow_remote,
+                                       allowed_senders=config.osc.allowed_senders).start()
+                print(f"{prog}: OSC remote control on {remote.address[0]}:{remote.address[1]} (/rig/next, /rig/mark, "
+                      "/rig/stop, /rig/skip, /rig/redo, /rig/abort)", flush=True)
             if not args.auto:
                 _read_terminal(runner)
             summary = runner.run()
@@ -285,8 +294,6 @@ def _forward(runner, name: str, args: tuple) -> None:
 
 
 def _operator_output():
-    from .record import status_line
-
     tty = sys.stdout.isatty()
     last = [0.0]
 
@@ -335,17 +342,17 @@ def _demo_handoff(config, session: str) -> int:
     from rig.handoff import TakeConsumer
     from rig.take.aligned import TakeNotReadyError
 
-    from .batch import _profiles
-
     root = Path(config.storage.root)
     # the consumers' notes (frames at the take's edges outside the audio) go to features.json and
     # metadata.json; on the terminal they would bury the summary
     for name in ("features", "rig.export"):
         logging.getLogger(name).setLevel(logging.ERROR)
-    profiles = _profiles(root)  # the calibration of this session: the skeletons of the BVHs and of the features' FK
+    # the calibration of this session: the skeletons of the BVHs and of the features' FK
+    profiles = newest_profiles(root)
     with TakeConsumer(root, name=f"demo-{session}") as consumer:
         entries = [e for e in consumer.pending() if (e.get("manifest") or {}).get("session") == session]
-        print(f"hand-off: {len(entries)} take(s) ready (spooled in {root / 'spool'}, announced as take.ready on {config.bus.handoff})")
+        print(f"hand-off: {len(entries)} take(s) ready (spooled in {root / 'spool'}, announced as take.ready on "
+              f"{config.bus.handoff})")
         failures = 0
         for entry in entries:
             manifest = entry.get("manifest") or {}
@@ -353,17 +360,25 @@ def _demo_handoff(config, session: str) -> int:
                 consumer.ack(entry["name"])
                 continue
             try:
-                features = extract_take(entry["take_path"], root / "features" / session, backend="auto", profiles=profiles)
-                exported = export_take(entry["take_path"], root / "export" / session, overwrite=True, profiles=profiles)
+                features = extract_take(entry["take_path"], root / "features" / session, backend="auto",
+                                        profiles=profiles)
+                exported = export_take(entry["take_path"], root / "export" / session, overwrite=True,
+                                       profiles=profiles)
             except (TakeNotReadyError, OSError, ValueError, KeyError) as exc:
                 print(f"  {manifest.get('take')}: refused: {exc}")
                 failures += 1
                 continue
             consumer.ack(entry["name"])
-            names = [n for n in exported["files"] if not n.startswith("take_")]  # the plain-name aliases
-            seconds = max([(exported["files"][n].get("duration_s") or 0.0) for n in names if n.endswith(".bvh")] or [0.0])
-            kinds = sorted({Path(f).name.split("-")[0] for f in features["files"] if f.endswith(".npz")})
-            notes = len(features["warnings"]) + len(exported.get("warnings", []))
-            print(f"  {manifest.get('take')}: features ({', '.join(kinds)}) in {features['out']}; exports ({', '.join(sorted(names))}, "
-                  f"{seconds:.1f} s) in {exported.get('out')}" + (f"; {notes} note(s) in features.json, metadata.json" if notes else ""))  # fmt: skip
+            print(_handed_off_line(manifest, features, exported))
     return failures
+
+
+def _handed_off_line(manifest: dict, features: dict, exported: dict) -> str:
+    """What the demo says of one take it caught up on: its features and exports, and how many notes they left."""
+    names = [n for n in exported["files"] if not n.startswith("take_")]  # the plain-name aliases
+    seconds = max([(exported["files"][n].get("duration_s") or 0.0) for n in names if n.endswith(".bvh")] or [0.0])
+    kinds = sorted({Path(f).name.split("-")[0] for f in features["files"] if f.endswith(".npz")})
+    notes = len(features["warnings"]) + len(exported.get("warnings", []))
+    line = (f"  {manifest.get('take')}: features ({', '.join(kinds)}) in {features['out']}; "
+            f"exports ({', '.join(sorted(names))}, {seconds:.1f} s) in {exported.get('out')}")
+    return line + (f"; {notes} note(s) in features.json, metadata.json" if notes else "")

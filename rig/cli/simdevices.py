@@ -71,8 +71,10 @@ class SimProcess:
         line = ready[0] if ready else ""
         if not line.startswith("ready "):
             self.stop()
-            raise RuntimeError(f"the simulated rig did not start (exit code {self.proc.returncode}; its error is above)"
-                               if line == "" else f"the simulated rig said {line.strip()!r} instead of its ready line")  # fmt: skip
+            if line == "":
+                raise RuntimeError(f"the simulated rig did not start (exit code {self.proc.returncode}; "
+                                   "its error is above)")
+            raise RuntimeError(f"the simulated rig said {line.strip()!r} instead of its ready line")
         return json.loads(line[len("ready "):])
 
     def stop(self, timeout: float = 10.0) -> None:
@@ -88,7 +90,8 @@ class SimProcess:
             self.proc.stdout.close()
 
 
-def start_simulated_devices(config: Any, *, in_process: bool = False, **overrides: Any) -> tuple[Any, dict[str, tuple[str, str]]]:
+def start_simulated_devices(config: Any, *, in_process: bool = False,
+                            **overrides: Any) -> tuple[Any, dict[str, tuple[str, str]]]:
     """Start the simulated rig for the ``sim://`` devices of ``config``.
 
     Returns the running rig (a :class:`SimProcess`, or with ``in_process`` a

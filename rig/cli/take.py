@@ -6,6 +6,29 @@ import argparse
 import json
 import sys
 
+__all__ = ["register", "take_command"]
+
+_SUBCOMMANDS = (
+    ("info", "print a summary of a take"),
+    ("verify", "check take.json and every file against it; exit 0: ok, or usable with damaged records (listed); "
+               "1: failed; 2: not a take"),
+    ("recover", "after a crash: keep every complete record, mark recovered, finalize"),
+)
+_FORCE_HELP = "re-finalize a take that finished, keeping every file that changed since as a warning"
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add ``rig take info|verify|recover`` to the ``rig`` parser's commands."""
+    take = commands.add_parser("take", help="a take on disk: info, verify, recover")
+    subcommands = take.add_subparsers(dest="subcommand", required=True)
+    for name, text in _SUBCOMMANDS:
+        cmd = subcommands.add_parser(name, help=text)
+        cmd.add_argument("path", metavar="PATH", help="the take directory")
+        cmd.add_argument("--json", action="store_true", help="print JSON")
+        if name == "recover":
+            cmd.add_argument("--force", action="store_true", help=_FORCE_HELP)
+        cmd.set_defaults(run=take_command)
+
 
 def take_command(args: argparse.Namespace) -> int:
     """``rig take info|verify|recover PATH [--json]``: a readable summary, or JSON.
@@ -19,16 +42,17 @@ def take_command(args: argparse.Namespace) -> int:
     from rig.take import lifecycle
 
     try:
-        if args.command == "info":
+        if args.subcommand == "info":
             out = lifecycle.info(args.path)
             problems = []
-        elif args.command == "verify":
+        elif args.subcommand == "verify":
             report = lifecycle.verify(args.path)
             if not report.ok and report.problems and "is not a take" in report.problems[0]:
                 raise lifecycle.TakeError(report.problems[0])
             out = {"path": args.path, "status": report.status, "summary": report.summary(), "ok": report.ok,
                    "usable": report.usable, "checked": report.checked, "damaged_records": report.damaged_records,
-                   "damaged": report.damage_lines() if not args.json else report.damaged, "problems": report.problems}  # fmt: skip
+                   "damaged": report.damage_lines() if not args.json else report.damaged,
+                   "problems": report.problems}
             problems = report.problems
         else:
             from rig.store.access import AccessPolicy
@@ -38,7 +62,7 @@ def take_command(args: argparse.Namespace) -> int:
             out = lifecycle.info(args.path)
             problems = []
     except lifecycle.TakeError as exc:
-        print(f"rig take {args.command}: {exc}", file=sys.stderr)
+        print(f"rig take {args.subcommand}: {exc}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(out, indent=2, default=str))
