@@ -1,4 +1,4 @@
-"""rig.cli.common.session_takes: listing a session's takes never blocks or fails on a take.json that is not a manifest."""
+"""rig.cli.common.session_takes: listing takes never blocks or fails on a take.json that is not a manifest."""
 
 from __future__ import annotations
 

@@ -406,7 +406,8 @@ def devices_command(args: argparse.Namespace) -> int:
 
 def register(commands: argparse._SubParsersAction) -> None:
     """Add ``rig devices`` to the ``rig`` parser's commands."""
-    p = commands.add_parser("devices", help="list the configured devices and what this host sees (PortAudio, serial, NatNet)",
+    p = commands.add_parser("devices",
+                            help="list the configured devices and what this host sees (PortAudio, serial, NatNet)",
                             description="List the configured devices and the audio inputs, serial ports and NatNet "
                                         "servers this host can see.")
     p.add_argument("--config", metavar="rig.toml", help="the rig configuration (default: the embedded simulated rig)")

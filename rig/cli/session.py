@@ -62,7 +62,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     resume = subcommands.add_parser("resume", help="continue a session after a crash or an abort")
     resume.add_argument("session")
     for p in (run, resume):
-        _common(p)
+        _config_options(p)
         p.add_argument("--auto", action="store_true",
                        help="unattended: start each take at once, stop it at its target")
         p.add_argument("--osc-cue", action="append", default=[], metavar="HOST:PORT",
@@ -74,17 +74,18 @@ def register(commands: argparse._SubParsersAction) -> None:
     resume.set_defaults(run=session_resume)
     status = subcommands.add_parser("status", help="where a session is: units done and to do, its takes")
     status.add_argument("session")
-    _common(status)
+    _config_options(status)
     status.add_argument("--json", action="store_true")
     status.set_defaults(run=session_status)
 
     demo = commands.add_parser("demo", help="a complete short session on the simulated rig (the README's main command)")
-    _common(demo)
+    _config_options(demo)
     demo.add_argument("--session", help="the session name (default: demo-YYYYMMDD-HHMMSS)")
     demo.set_defaults(run=demo_command)
 
 
-def _common(p: argparse.ArgumentParser) -> None:
+def _config_options(p: argparse.ArgumentParser) -> None:
+    """The options every session command takes: the configuration, the storage root, the recorders' log level."""
     p.add_argument("--config", help="rig.toml (default: the simulated rig)")
     p.add_argument("--root", help="the storage root (overrides the config's)")
     p.add_argument("--recorder-log-level", default="WARNING", help=argparse.SUPPRESS)
@@ -94,6 +95,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def session_run(args: argparse.Namespace) -> int:
+    """``rig session run [PROTOCOL]``: a new session by its protocol (the shipped default without one)."""
     from sessions.protocol import ProtocolError, load_protocol
 
     config = config_from_args(args, "rig session run")
@@ -128,6 +130,7 @@ def session_run(args: argparse.Namespace) -> int:
 
 
 def session_resume(args: argparse.Namespace) -> int:
+    """``rig session resume SESSION``: continue a session where its journal says it stopped."""
     from sessions.journal import JournalError, JournalState, read_entries
     from sessions.runner import SessionError, SessionRunner
 
@@ -156,6 +159,7 @@ def session_resume(args: argparse.Namespace) -> int:
 
 
 def session_status(args: argparse.Namespace) -> int:
+    """``rig session status SESSION``: the units done and to do, and the takes, from the journal."""
     from sessions.journal import JournalError
     from sessions.runner import summarize
 
