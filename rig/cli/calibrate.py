@@ -63,8 +63,9 @@ def register(commands: argparse._SubParsersAction) -> None:
                                     description="rig calibrate report P01 [--version N] [--root DIR] [--json]")
     report.add_argument("participant", nargs="?", metavar="ID", help="the participant")
     # SUPPRESS: given before ``report``, the calibrate parser's value stands
-    report.add_argument("--version", type=int, default=argparse.SUPPRESS, help=_VERSION_HELP)
-    report.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help=_JSON_HELP)
+    report.add_argument("--version", type=int, default=argparse.SUPPRESS,
+                        help="a profile version (default: the newest)")
+    report.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help="print the profile as JSON")
     report.add_argument("--config", metavar="rig.toml", default=argparse.SUPPRESS)
     report.add_argument("--root", metavar="DIR", default=argparse.SUPPRESS)
     report.set_defaults(run=report_command)
