@@ -33,10 +33,6 @@ from .common import config_from_args, running_rig, stop_on_sigterm, wait_ready
 
 __all__ = ["register", "calibrate_command", "report_command"]
 
-_VERSION_HELP = "report: a profile version (default: the newest)"
-_JSON_HELP = "report: print the profile as JSON"
-
-
 def register(commands: argparse._SubParsersAction) -> None:
     """Add ``rig calibrate`` and its ``report`` subcommand to the ``rig`` parser's commands."""
     cal = commands.add_parser("calibrate",
@@ -47,8 +43,8 @@ def register(commands: argparse._SubParsersAction) -> None:
                      help="the participant's skeleton asset in Motive (default Performer1)")
     cal.add_argument("--channel", type=int, default=1,
                      help="the participant's headset input, 1-based column of the recording (default 1)")
-    cal.add_argument("--version", type=int, help=_VERSION_HELP)
-    cal.add_argument("--json", action="store_true", help=_JSON_HELP)
+    cal.add_argument("--version", type=int, help="report: a profile version (default: the newest)")
+    cal.add_argument("--json", action="store_true", help="report: print the profile as JSON")
     cal.add_argument("--rom", choices=("full", "quick"), default="full",
                      help="the range-of-motion video: full (59 s, default) or quick (the same movements at three "
                           "times the pace)")
