@@ -38,8 +38,9 @@ COMMAND_MODULES = (natnet, sim, record, session, monitor, devices, batch, analyz
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``rig`` parser: the top-level options and every command module's commands."""
-    parser = argparse.ArgumentParser(prog="rig",
-                                     description="Acquisition and sync of a two-person conversational mocap rig.")
+    parser = argparse.ArgumentParser(
+        prog="rig", description="Acquisition and sync of a two-person conversational mocap rig."
+    )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="log more (-vv for debug)")
     commands = parser.add_subparsers(dest="command", required=True)
     for module in COMMAND_MODULES:

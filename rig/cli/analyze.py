@@ -23,21 +23,31 @@ from pathlib import Path
 __all__ = ["register", "analyze_command"]
 
 _HELP = "the paper's analysis of a session: covariances, speech-gesture cross-correlation, plots"
-_DESCRIPTION = ("Covariance of arm, hand and voice features within and across the two people, and the "
-                "cross-correlation of finger motion with loudness and pitch, over every conversation and "
-                "retelling take of a session (calibration takes skipped).")
+_DESCRIPTION = (
+    "Covariance of arm, hand and voice features within and across the two people, and the "
+    "cross-correlation of finger motion with loudness and pitch, over every conversation and "
+    "retelling take of a session (calibration takes skipped)."
+)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
     """Add ``rig analyze`` to the ``rig`` parser's commands."""
     p = commands.add_parser("analyze", help=_HELP, description=_DESCRIPTION)
     p.add_argument("session_dir", metavar="SESSION_DIR", help="the session folder (<root>/<session>)")
-    p.add_argument("--out", metavar="DIR", help="where the report and the plots go (default: SESSION_DIR/analysis, "
-                                                "or the next free analysis-N)")
-    p.add_argument("--backend", choices=("auto", "numpy", "opensmile"), default="auto",
-                   help="acoustic features backend (default auto)")
-    p.add_argument("--max-lag", type=float, default=2.0, metavar="S",
-                   help="cross-correlation lags ±S seconds (default 2)")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="where the report and the plots go (default: SESSION_DIR/analysis, or the next free analysis-N)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("auto", "numpy", "opensmile"),
+        default="auto",
+        help="acoustic features backend (default auto)",
+    )
+    p.add_argument(
+        "--max-lag", type=float, default=2.0, metavar="S", help="cross-correlation lags ±S seconds (default 2)"
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(run=analyze_command)
 
@@ -79,16 +89,20 @@ def analyze_command(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=1))
         return 0 if report["takes"] else 1
     seconds = sum(t.get("seconds") or 0 for t in report["takes"])
-    print(f"session {report['session']}: {len(report['takes'])} take(s) analysed ({seconds:.1f} s), "
-          f"{len(report['skipped'])} skipped")
+    print(
+        f"session {report['session']}: {len(report['takes'])} take(s) analysed ({seconds:.1f} s), "
+        f"{len(report['skipped'])} skipped"
+    )
     for s in report["skipped"]:
         print(f"  skipped {s['take']}: {s['reason']}")
     for p, f in report["findings"].items():
         wf = f["wrist_finger_r"]
         loud = f["finger_speed~loudness"]
-        print(f"  {p}: wrist-finger speed r L {_fmt(wf['L'])} R {_fmt(wf['R'])}; finger speed x own loudness peak "
-              f"{_fmt(loud['own_peak_r'])} at {_fmt(loud['own_peak_lag_s'], '+.2f')} s "
-              f"(r(0) {_fmt(loud['own_r_at_0'])}), x other's loudness peak {_fmt(loud['other_peak_r'])}")
+        print(
+            f"  {p}: wrist-finger speed r L {_fmt(wf['L'])} R {_fmt(wf['R'])}; finger speed x own loudness peak "
+            f"{_fmt(loud['own_peak_r'])} at {_fmt(loud['own_peak_lag_s'], '+.2f')} s "
+            f"(r(0) {_fmt(loud['own_r_at_0'])}), x other's loudness peak {_fmt(loud['other_peak_r'])}"
+        )
     for w in report["warnings"]:
         print(f"  warning: {w}")
     out_dir = Path(report["out_dir"])

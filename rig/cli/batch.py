@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from rig.store.access import AccessPolicy
+from rig.store.layout import MANIFEST
 
 from .common import newest_profiles, session_takes
 
@@ -36,20 +37,27 @@ __all__ = ["register", "features_command", "export_command"]
 
 def register(commands: argparse._SubParsersAction) -> None:
     """Add ``rig features`` and ``rig export`` to the ``rig`` parser's commands."""
-    features = commands.add_parser("features",
-                                   help="acoustic and motion features and synthesis-ready data for a session's takes")
-    features.add_argument("--backend", choices=("auto", "numpy", "opensmile"), default="auto",
-                          help="acoustic features: openSMILE's eGeMAPSv02 (auto: when installed) or the numpy path")
-    export = commands.add_parser("export",
-                                 help="BVH, WAV and XDF exports and the metadata sidecar for a session's takes")
-    export.add_argument("--formats", default="bvh,wav,xdf",
-                        help="a comma-separated subset of bvh,wav,xdf (default all)")
-    export.add_argument("--sample-rate", type=int,
-                        help="resample the WAVs (e.g. 44100: 490 samples per 90 fps frame)")
+    features = commands.add_parser(
+        "features", help="acoustic and motion features and synthesis-ready data for a session's takes"
+    )
+    features.add_argument(
+        "--backend",
+        choices=("auto", "numpy", "opensmile"),
+        default="auto",
+        help="acoustic features: openSMILE's eGeMAPSv02 (auto: when installed) or the numpy path",
+    )
+    export = commands.add_parser(
+        "export", help="BVH, WAV and XDF exports and the metadata sidecar for a session's takes"
+    )
+    export.add_argument(
+        "--formats", default="bvh,wav,xdf", help="a comma-separated subset of bvh,wav,xdf (default all)"
+    )
+    export.add_argument("--sample-rate", type=int, help="resample the WAVs (e.g. 44100: 490 samples per 90 fps frame)")
     for p, run in ((features, features_command), (export, export_command)):
         p.add_argument("session_dir", metavar="SESSION_DIR", help="a session folder: <root>/<session>")
-        p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                       help="takes processed at once (default: the cores)")
+        p.add_argument(
+            "--jobs", type=int, default=os.cpu_count() or 1, help="takes processed at once (default: the cores)"
+        )
         p.add_argument("--out", help="the output folder (default: <root>/features or <root>/export)")
         p.add_argument("--include-calibration", action="store_true", help="also the calibration takes")
         p.add_argument("--json", action="store_true", help="print the results as JSON")
@@ -100,7 +108,7 @@ def _batch(args: argparse.Namespace, what: str, job_of: Callable[[Path, Path, di
         return 2
     takes = session_takes(session_dir, include_calibration=args.include_calibration)
     if not takes:
-        print(f"rig {what}: no takes in {session_dir} (a take is a folder with a take.json)", file=sys.stderr)
+        print(f"rig {what}: no takes in {session_dir} (a take is a folder with a {MANIFEST})", file=sys.stderr)
         return 2
     root = session_dir.parent
     AccessPolicy.of_takes(takes).apply()  # outputs as readable as the takes they come from, no more

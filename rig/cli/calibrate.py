@@ -33,21 +33,32 @@ from .common import config_from_args, running_rig, stop_on_sigterm, wait_ready
 
 __all__ = ["register", "calibrate_command", "report_command"]
 
+
 def register(commands: argparse._SubParsersAction) -> None:
     """Add ``rig calibrate`` and its ``report`` subcommand to the ``rig`` parser's commands."""
-    cal = commands.add_parser("calibrate",
-                              help="calibrate a participant (skeleton, audio levels, clap latency), or show a report",
-                              description="rig calibrate --participant P01 | rig calibrate report P01")
+    cal = commands.add_parser(
+        "calibrate",
+        help="calibrate a participant (skeleton, audio levels, clap latency), or show a report",
+        description="rig calibrate --participant P01 | rig calibrate report P01",
+    )
     cal.add_argument("--participant", metavar="ID", help="the participant to calibrate")
-    cal.add_argument("--asset", default="Performer1",
-                     help="the participant's skeleton asset in Motive (default Performer1)")
-    cal.add_argument("--channel", type=int, default=1,
-                     help="the participant's headset input, 1-based column of the recording (default 1)")
+    cal.add_argument(
+        "--asset", default="Performer1", help="the participant's skeleton asset in Motive (default Performer1)"
+    )
+    cal.add_argument(
+        "--channel",
+        type=int,
+        default=1,
+        help="the participant's headset input, 1-based column of the recording (default 1)",
+    )
     cal.add_argument("--version", type=int, help="report: a profile version (default: the newest)")
     cal.add_argument("--json", action="store_true", help="report: print the profile as JSON")
-    cal.add_argument("--rom", choices=("full", "quick"), default="full",
-                     help="the range-of-motion video: full (59 s, default) or quick (the same movements at three "
-                          "times the pace)")
+    cal.add_argument(
+        "--rom",
+        choices=("full", "quick"),
+        default="full",
+        help="the range-of-motion video: full (59 s, default) or quick (the same movements at three times the pace)",
+    )
     cal.add_argument("--yes", action="store_true", help="do not wait for Enter before each step")
     cal.add_argument("--config", metavar="rig.toml")
     cal.add_argument("--root", metavar="DIR")
@@ -55,12 +66,16 @@ def register(commands: argparse._SubParsersAction) -> None:
     cal.set_defaults(run=calibrate_command)
 
     subcommands = cal.add_subparsers(dest="subcommand")
-    report = subcommands.add_parser("report", help="show a participant's stored profile",
-                                    description="rig calibrate report P01 [--version N] [--root DIR] [--json]")
+    report = subcommands.add_parser(
+        "report",
+        help="show a participant's stored profile",
+        description="rig calibrate report P01 [--version N] [--root DIR] [--json]",
+    )
     report.add_argument("participant", nargs="?", metavar="ID", help="the participant")
     # SUPPRESS: given before ``report``, the calibrate parser's value stands
-    report.add_argument("--version", type=int, default=argparse.SUPPRESS,
-                        help="a profile version (default: the newest)")
+    report.add_argument(
+        "--version", type=int, default=argparse.SUPPRESS, help="a profile version (default: the newest)"
+    )
     report.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help="print the profile as JSON")
     report.add_argument("--config", metavar="rig.toml", default=argparse.SUPPRESS)
     report.add_argument("--root", metavar="DIR", default=argparse.SUPPRESS)
@@ -96,10 +111,20 @@ def _run_routine(args: argparse.Namespace, config: Any) -> Any:
         wait_ready(coordinator)
         interactive = not (args.yes or config.uses_sim)
         other, other_channel = _other_performer(args, config)
-        routine = CalibrationRoutine(coordinator, args.participant, asset=args.asset, channel=args.channel - 1,
-                                     store=store, other_asset=other, other_channel=other_channel, prompt=prompt,
-                                     confirm=confirm if interactive else None, redo=redo if interactive else None,
-                                     simulated=config.cues_simulator, steps=calibration_steps(rom=args.rom))
+        routine = CalibrationRoutine(
+            coordinator,
+            args.participant,
+            asset=args.asset,
+            channel=args.channel - 1,
+            store=store,
+            other_asset=other,
+            other_channel=other_channel,
+            prompt=prompt,
+            confirm=confirm if interactive else None,
+            redo=redo if interactive else None,
+            simulated=config.cues_simulator,
+            steps=calibration_steps(rom=args.rom),
+        )
         return routine.run()
 
 

@@ -25,8 +25,17 @@ from typing import Any, Iterator
 
 log = logging.getLogger(__name__)
 
-__all__ = ["READY_TIMEOUT", "MANIFEST_LIMIT", "config_from_args", "stop_on_sigterm", "running_rig", "wait_ready",
-           "status_line", "session_takes", "newest_profiles"]
+__all__ = [
+    "READY_TIMEOUT",
+    "MANIFEST_LIMIT",
+    "config_from_args",
+    "stop_on_sigterm",
+    "running_rig",
+    "wait_ready",
+    "status_line",
+    "session_takes",
+    "newest_profiles",
+]
 
 #: Seconds for every recorder to publish status (JACK and NatNet take a few to connect).
 READY_TIMEOUT = 30.0
@@ -86,8 +95,9 @@ def wait_ready(coordinator: Any, timeout: float = READY_TIMEOUT) -> None:
 
     if not coordinator.wait_ready(timeout):
         missing = [name for name, s in coordinator.supervisor.status().items() if s is None]
-        raise CoordinatorError(f"recorder(s) {', '.join(missing)} did not come up within {timeout:g} s "
-                               "(see the log above)")
+        raise CoordinatorError(
+            f"recorder(s) {', '.join(missing)} did not come up within {timeout:g} s (see the log above)"
+        )
 
 
 def _db(values: list | None) -> str:
@@ -168,10 +178,12 @@ def _recorder_part(name: str, s: dict | None, status: dict, mine: dict) -> str:
 
 def session_takes(session_dir: Path, *, include_calibration: bool = False) -> list[Path]:
     """The take folders of a session (every folder with a ``take.json``), calibration takes left out unless asked."""
+    from rig.store.layout import MANIFEST, take_dirs
     from rig.store.textfile import read_text_file
 
     takes = []
-    for manifest in sorted(session_dir.glob("*/take.json")):
+    for take in take_dirs(session_dir):
+        manifest = take / MANIFEST
         try:  # a regular file only (a FIFO or /dev/zero in its place would block this loop for ever)
             data = json.loads(read_text_file(manifest, limit=MANIFEST_LIMIT))
         except (OSError, ValueError, RecursionError):
@@ -179,7 +191,7 @@ def session_takes(session_dir: Path, *, include_calibration: bool = False) -> li
         step = data.get("protocol_step") if isinstance(data, dict) else None
         step = step if isinstance(step, str) else ""  # not a manifest (a list, a number): the job refuses it
         if include_calibration or not step.startswith("calibration"):
-            takes.append(manifest.parent)
+            takes.append(take)
     return takes
 
 

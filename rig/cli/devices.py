@@ -110,11 +110,19 @@ def natnet_ping(url: str, timeout: float = PING_TIMEOUT) -> dict[str, Any]:
                         sock.sendto(encode(Request("Disconnect")), (server, port))
                     except OSError:
                         pass
-                return {**out, "answered": True, "app": f"{message.app_name} {message.app_version}",
-                        "natnet_version": str(message.natnet_version), "multicast": message.multicast,
-                        "rtt_ms": round(rtt, 2)}  # fmt: skip
-        return {**out, "error": f"no answer from {server}:{port} within {timeout:g} s (Motive not running, "
-                               "streaming off, or another network/interface?)"}  # fmt: skip
+                return {
+                    **out,
+                    "answered": True,
+                    "app": f"{message.app_name} {message.app_version}",
+                    "natnet_version": str(message.natnet_version),
+                    "multicast": message.multicast,
+                    "rtt_ms": round(rtt, 2),
+                }
+        return {
+            **out,
+            "error": f"no answer from {server}:{port} within {timeout:g} s (Motive not running, "
+            "streaming off, or another network/interface?)",
+        }
     except (OSError, ValueError) as exc:
         return {**out, "error": f"cannot reach {server}:{port}: {exc}"}
     finally:
@@ -130,8 +138,13 @@ def list_portaudio(*, rescan: bool = False) -> dict[str, Any]:
     try:
         import sounddevice as sd
     except (OSError, ImportError) as exc:  # sounddevice raises OSError when libportaudio is missing
-        return {"available": False, "error": f"PortAudio is not available ({exc}): {PORTAUDIO_HINT}",
-                "version": None, "hostapis": [], "input_devices": []}  # fmt: skip
+        return {
+            "available": False,
+            "error": f"PortAudio is not available ({exc}): {PORTAUDIO_HINT}",
+            "version": None,
+            "hostapis": [],
+            "input_devices": [],
+        }
     try:
         if rescan:
             sd._terminate()
@@ -141,12 +154,24 @@ def list_portaudio(*, rescan: bool = False) -> dict[str, Any]:
         version = sd.get_portaudio_version()[1]
         default_input = sd.default.device[0]
     except Exception as exc:  # PortAudio loaded but will not answer: say what it said
-        return {"available": False, "error": f"PortAudio does not answer: {type(exc).__name__}: {exc}",
-                "version": None, "hostapis": [], "input_devices": []}  # fmt: skip
+        return {
+            "available": False,
+            "error": f"PortAudio does not answer: {type(exc).__name__}: {exc}",
+            "version": None,
+            "hostapis": [],
+            "input_devices": [],
+        }
     if default_input is None or default_input < 0:
         default_input = next((a["default_input_device"] for a in apis if a.get("default_input_device", -1) >= 0), -1)
-    hostapis = [{"index": i, "name": a["name"], "devices": len(a.get("devices", ())),
-                 "default_input_device": a.get("default_input_device", -1)} for i, a in enumerate(apis)]  # fmt: skip
+    hostapis = [
+        {
+            "index": i,
+            "name": a["name"],
+            "devices": len(a.get("devices", ())),
+            "default_input_device": a.get("default_input_device", -1),
+        }
+        for i, a in enumerate(apis)
+    ]
     inputs = []
     for i, d in enumerate(devices):
         if d.get("max_input_channels", 0) <= 0:
@@ -155,8 +180,15 @@ def list_portaudio(*, rescan: bool = False) -> dict[str, Any]:
         entry = {"index": index, "name": d["name"], "hostapi": d["hostapi"], "hostapi_name": apis[d["hostapi"]]["name"]}
         entry.update(max_input_channels=d["max_input_channels"], default_samplerate=d.get("default_samplerate"))
         inputs.append({**entry, "default_input": index == default_input, "selected_by": []})
-    return {"available": True, "error": None, "version": version, "hostapis": hostapis, "input_devices": inputs,
-            "default_input_device": default_input, "_raw": (devices, apis)}  # fmt: skip
+    return {
+        "available": True,
+        "error": None,
+        "version": version,
+        "hostapis": hostapis,
+        "input_devices": inputs,
+        "default_input_device": default_input,
+        "_raw": (devices, apis),
+    }
 
 
 def list_serial_ports() -> list[dict[str, Any]]:
@@ -165,8 +197,16 @@ def list_serial_ports() -> list[dict[str, Any]]:
         from serial.tools.list_ports import comports
     except ImportError:
         return []
-    return [{"device": p.device, "description": p.description, "hwid": p.hwid, "manufacturer": p.manufacturer,
-             "serial_number": p.serial_number} for p in sorted(comports(), key=lambda p: p.device)]  # fmt: skip
+    return [
+        {
+            "device": p.device,
+            "description": p.description,
+            "hwid": p.hwid,
+            "manufacturer": p.manufacturer,
+            "serial_number": p.serial_number,
+        }
+        for p in sorted(comports(), key=lambda p: p.device)
+    ]
 
 
 def _audio_selection(url: str, portaudio: dict[str, Any]) -> dict[str, Any]:
@@ -189,9 +229,13 @@ def _audio_selection(url: str, portaudio: dict[str, Any]) -> dict[str, Any]:
     if found is None:
         return {"error": f"{url} resolves to device [{index}], which has no inputs"}
     if found["max_input_channels"] < spec.stream_channels:
-        return {"index": index, "name": found["name"], "hostapi_name": found["hostapi_name"],
-                "error": f"[{index}] {found['name']!r} has {found['max_input_channels']} inputs; "
-                         f"{url} needs {spec.stream_channels}"}  # fmt: skip
+        return {
+            "index": index,
+            "name": found["name"],
+            "hostapi_name": found["hostapi_name"],
+            "error": f"[{index}] {found['name']!r} has {found['max_input_channels']} inputs; "
+            f"{url} needs {spec.stream_channels}",
+        }
     return {"index": index, "name": found["name"], "hostapi_name": found["hostapi_name"]}
 
 
@@ -202,8 +246,12 @@ def _serial_presence(url: str, ports: list[dict[str, Any]]) -> dict[str, Any]:
         return {"path": None, "exists": False, "listed": False, "error": str(exc)}
     real = os.path.realpath(path)
     listed = next((p for p in ports if os.path.realpath(p["device"]) == real), None)
-    return {"path": path, "exists": os.path.exists(path), "listed": listed is not None,
-            "description": listed["description"] if listed else None}  # fmt: skip
+    return {
+        "path": path,
+        "exists": os.path.exists(path),
+        "listed": listed is not None,
+        "description": listed["description"] if listed else None,
+    }
 
 
 # ---------------------------------------------------------------------------- configuration
@@ -247,8 +295,9 @@ def _raw_devices(path: str | None) -> tuple[str, dict[str, tuple[str, str]], dic
 # ---------------------------------------------------------------------------- the command
 
 
-def _describe(role: str, kind: str, url: str, *, portaudio: dict, ports: list, sim: dict,
-              jack_server: str | None) -> dict[str, Any]:  # fmt: skip
+def _describe(
+    role: str, kind: str, url: str, *, portaudio: dict, ports: list, sim: dict, jack_server: str | None
+) -> dict[str, Any]:
     entry: dict[str, Any] = {"role": role, "kind": kind, "url": url, "sim": urlsplit(url).scheme == "sim"}
     scheme = urlsplit(url).scheme
     if entry["sim"]:
@@ -334,8 +383,10 @@ def _text(report: dict[str, Any]) -> str:
         for d in pa["input_devices"]:
             marks = (["default"] if d["default_input"] else []) + [f"<- {r}" for r in d["selected_by"]]
             rate = f"{d['default_samplerate']:.0f} Hz" if d.get("default_samplerate") else "? Hz"
-            out.append(f"    [{d['index']}] {d['name']!r}  {d['hostapi_name']}  {d['max_input_channels']} in  {rate}"
-                       + ("  " + "  ".join(marks) if marks else ""))  # fmt: skip
+            out.append(
+                f"    [{d['index']}] {d['name']!r}  {d['hostapi_name']}  {d['max_input_channels']} in  {rate}"
+                + ("  " + "  ".join(marks) if marks else "")
+            )
     out.append("serial ports:" + ("" if report["serial_ports"] else " none"))
     for p in report["serial_ports"]:
         hwid = f"  {p['hwid']}" if p.get("hwid") and p["hwid"] != "n/a" else ""
@@ -360,16 +411,25 @@ def devices_report(config_path: str | None) -> dict[str, Any]:
         rescan = "sounddevice" in sys.modules
     portaudio = list_portaudio(rescan=rescan)
     ports = list_serial_ports()
-    entries = [_describe(role, kind, url, portaudio=portaudio, ports=ports, sim=sim, jack_server=jack_server)
-               for role, (kind, url) in devices.items()]  # fmt: skip
+    entries = [
+        _describe(role, kind, url, portaudio=portaudio, ports=ports, sim=sim, jack_server=jack_server)
+        for role, (kind, url) in devices.items()
+    ]
     for entry in entries:
         index = (entry.get("selects") or {}).get("index")
         for d in portaudio["input_devices"]:
             if index is not None and d["index"] == index:
                 d["selected_by"].append(entry["role"])
     portaudio.pop("_raw", None)
-    return {"config": source, "config_note": note, "jack_server": jack_server, "devices": entries,
-            "ready": all(e["ok"] for e in entries), "portaudio": portaudio, "serial_ports": ports}  # fmt: skip
+    return {
+        "config": source,
+        "config_note": note,
+        "jack_server": jack_server,
+        "devices": entries,
+        "ready": all(e["ok"] for e in entries),
+        "portaudio": portaudio,
+        "serial_ports": ports,
+    }
 
 
 def _url_jack_server(devices: dict[str, tuple[str, str]]) -> str | None:
@@ -410,10 +470,12 @@ def devices_command(args: argparse.Namespace) -> int:
 
 def register(commands: argparse._SubParsersAction) -> None:
     """Add ``rig devices`` to the ``rig`` parser's commands."""
-    p = commands.add_parser("devices",
-                            help="list the configured devices and what this host sees (PortAudio, serial, NatNet)",
-                            description="List the configured devices and the audio inputs, serial ports and NatNet "
-                                        "servers this host can see.")
+    p = commands.add_parser(
+        "devices",
+        help="list the configured devices and what this host sees (PortAudio, serial, NatNet)",
+        description="List the configured devices and the audio inputs, serial ports and NatNet "
+        "servers this host can see.",
+    )
     p.add_argument("--config", metavar="rig.toml", help="the rig configuration (default: the embedded simulated rig)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=devices_command)

@@ -184,8 +184,11 @@ def _recorder_lines(name: str, s: dict | None, status: dict, now: float, bar: in
     counts = dict(s)
     counts.update(((status.get("take_faults") or {}).get(name) or {}).get("counts") or {})
     if kind == "mocap":
-        parts = [f"{s.get('fps') or 0.0:.1f} fps", f"dropped {counts.get('dropped', 0)}",
-                 f"malformed {counts.get('malformed', 0)}"]
+        parts = [
+            f"{s.get('fps') or 0.0:.1f} fps",
+            f"dropped {counts.get('dropped', 0)}",
+            f"malformed {counts.get('malformed', 0)}",
+        ]
         if counts.get("foreign"):  # datagrams from someone other than Motive: dropped, but an operator should know
             parts.append(f"FOREIGN {counts['foreign']}")
         latency = s.get("latency_ms")
@@ -408,8 +411,10 @@ def _subscribers(config: Any) -> tuple[str, list[tuple[str | None, Any]]]:
     if config.bus.curve is not None and config.bus.curve.server_public_key_file is not None:
         curve = config.bus.curve.client_curve()
     elif not is_loopback(endpoint):
-        raise ValueError(f"{endpoint} is not on this host: [bus.curve] needs server_public_key_file (the coordinator's "
-                         "public key) and secret_key_file (this host's keys) to subscribe with CURVE")
+        raise ValueError(
+            f"{endpoint} is not on this host: [bus.curve] needs server_public_key_file (the coordinator's "
+            "public key) and secret_key_file (this host's keys) to subscribe with CURVE"
+        )
     subs: list[tuple[str | None, Any]] = [(None, StatusSubscriber(endpoint, ("status.",), curve=curve))]
     base = config.bus.recorder_base_port
     if base is not None and is_loopback(endpoint):
@@ -514,15 +519,20 @@ def monitor_command(args: argparse.Namespace) -> int:
 
 def register(commands: argparse._SubParsersAction) -> None:
     """Add ``rig monitor`` to the ``rig`` parser's commands."""
-    p = commands.add_parser("monitor", help="live dashboard of a running coordinator (levels, fps, pulse lock, disk)",
-                            description="Show the status of a running coordinator and its recorders.")
-    p.add_argument("--config", metavar="rig.toml",
-                   help="the rig configuration, for [bus] status (default: the embedded one)")
+    p = commands.add_parser(
+        "monitor",
+        help="live dashboard of a running coordinator (levels, fps, pulse lock, disk)",
+        description="Show the status of a running coordinator and its recorders.",
+    )
+    p.add_argument(
+        "--config", metavar="rig.toml", help="the rig configuration, for [bus] status (default: the embedded one)"
+    )
     p.add_argument("--once", action="store_true", help="wait for one coordinator status, print it, exit (1 if none)")
     p.add_argument("--json", action="store_true", help="print the merged status as JSON lines instead of the dashboard")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
-    p.add_argument("--timeout", type=float, metavar="S",
-                   help=f"--once: seconds to wait for a status (default {ONCE_TIMEOUT:g})")
+    p.add_argument(
+        "--timeout", type=float, metavar="S", help=f"--once: seconds to wait for a status (default {ONCE_TIMEOUT:g})"
+    )
     p.set_defaults(run=monitor_command)
 
 

@@ -28,8 +28,11 @@ def register(commands: argparse._SubParsersAction) -> None:
     subcommands = natnet.add_subparsers(dest="subcommand", required=True)
 
     dec = subcommands.add_parser("decode", help="print packet files as JSON lines")
-    dec.add_argument("--version", type=_version,
-                     help="NatNet version of frames and model definitions (else from a server-info file before them)")
+    dec.add_argument(
+        "--version",
+        type=_version,
+        help="NatNet version of frames and model definitions (else from a server-info file before them)",
+    )
     dec.add_argument("files", nargs="+", metavar="FILE")
     dec.set_defaults(run=natnet_decode)
 
@@ -38,8 +41,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     mode = listen.add_mutually_exclusive_group()
     mode.add_argument("--multicast", dest="mode", action="store_const", const="multicast")
     mode.add_argument("--unicast", dest="mode", action="store_const", const="unicast")
-    listen.add_argument("--local", default="127.0.0.1",
-                        help="local interface address (binds the socket, joins multicast)")
+    listen.add_argument(
+        "--local", default="127.0.0.1", help="local interface address (binds the socket, joins multicast)"
+    )
     listen.add_argument("--command-port", type=int, default=COMMAND_PORT)
     listen.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the server")
     listen.add_argument("--duration", type=float, help="stop after this many seconds")
@@ -89,8 +93,9 @@ def _latency_ms(client: NatNetClient) -> tuple[float | None, float | None]:
 def natnet_listen(args: argparse.Namespace) -> int:
     """Connect and print a one-line summary every second until Ctrl-C (or --duration)."""
     multicast = {"multicast": True, "unicast": False}.get(args.mode)
-    client = NatNetClient(args.server, local=args.local, multicast=multicast, command_port=args.command_port,
-                          queue_datagrams=False)
+    client = NatNetClient(
+        args.server, local=args.local, multicast=multicast, command_port=args.command_port, queue_datagrams=False
+    )
     try:
         info = client.connect(timeout=args.timeout)
     except NatNetError as exc:
@@ -98,8 +103,9 @@ def natnet_listen(args: argparse.Namespace) -> int:
         client.close()
         return 1
     mode = "multicast" if client.multicast else "unicast"
-    print(f"connected to {info.app_name} {info.app_version} at {args.server}, NatNet {client.version}, {mode}",
-          flush=True)
+    print(
+        f"connected to {info.app_name} {info.app_version} at {args.server}, NatNet {client.version}, {mode}", flush=True
+    )
     started = time.monotonic()
     try:
         while args.duration is None or time.monotonic() - started < args.duration:

@@ -34,13 +34,15 @@ def register(commands: argparse._SubParsersAction) -> None:
     record.add_argument("--take", required=True, help="take name ([A-Za-z0-9_-], 1-64 characters)")
     record.add_argument("--session", help="session name (default: [storage] session of the config)")
     record.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
-    record.add_argument("--config", metavar="rig.toml",
-                        help="the rig configuration (default: the embedded simulated rig)")
+    record.add_argument(
+        "--config", metavar="rig.toml", help="the rig configuration (default: the embedded simulated rig)"
+    )
     record.add_argument("--root", metavar="DIR", help="storage root (overrides the config's)")
     record.add_argument("--participants", metavar="P01,P02", help="participant names")
     record.add_argument("--step", help="protocol step, free text for the manifest")
-    record.add_argument("--json", action="store_true",
-                        help="print the manifest as JSON instead of the status line and summary")
+    record.add_argument(
+        "--json", action="store_true", help="print the manifest as JSON instead of the status line and summary"
+    )
     record.add_argument("--recorder-log-level", default="WARNING", help="log level of the recorder processes")
     record.set_defaults(run=record_command)
 
@@ -50,8 +52,16 @@ def _show_status(status: dict, tty: bool) -> None:
     print(f"\r{line[:200]:<200}" if tty else line, end="" if tty else "\n", flush=True)
 
 
-def _record_one(coordinator: Any, take: str, *, session: str | None, participants: tuple[str, ...],
-                protocol_step: str | None, duration: float | None, live: bool) -> dict:
+def _record_one(
+    coordinator: Any,
+    take: str,
+    *,
+    session: str | None,
+    participants: tuple[str, ...],
+    protocol_step: str | None,
+    duration: float | None,
+    live: bool,
+) -> dict:
     """Record one take until ``duration`` or Ctrl-C; returns the finalized manifest (or the error)."""
     path = coordinator.start_take(take, session=session, participants=participants, protocol_step=protocol_step).path
     started = time.monotonic()
@@ -75,19 +85,25 @@ def _record_one(coordinator: Any, take: str, *, session: str | None, participant
     if coordinator.take is not None:
         return {**coordinator.stop_take(wait=True), "path": str(path)}
     last = coordinator.wait_finalized(120.0) or {}  # the coordinator stopped it and is finalizing
-    return {"path": last.get("path"), "state": last.get("state"), "error": coordinator.last_error,
-            "warnings": last.get("warnings", [])}
+    return {
+        "path": last.get("path"),
+        "state": last.get("state"),
+        "error": coordinator.last_error,
+        "warnings": last.get("warnings", []),
+    }
 
 
 def sync_line(sync: dict) -> str:
     """The sync verdict in one line, e.g.::
 
-        locked by sync_channel (every mapped frame within 1 µs): 2253 of 2259 frames mapped; 1 audio gap (2048 samples)
+    locked by sync_channel (every mapped frame within 1 µs): 2253 of 2259 frames mapped; 1 audio gap (2048 samples)
     """
     from rig.take.verdict import format_bound
 
-    line = (f"{sync.get('verdict')} by {sync.get('method')} (every mapped frame within "
-            f"{format_bound(sync.get('bound_s'))}): {sync.get('mapped_frames')} of {sync.get('frames')} frames mapped")
+    line = (
+        f"{sync.get('verdict')} by {sync.get('method')} (every mapped frame within "
+        f"{format_bound(sync.get('bound_s'))}): {sync.get('mapped_frames')} of {sync.get('frames')} frames mapped"
+    )
     gaps = sync.get("audio_gaps")
     if gaps:
         lost = sync.get("samples_lost")
@@ -110,9 +126,11 @@ def summary_lines(manifest: dict) -> list[str]:
         performers = ", ".join(motion.get("performers", [])) or "-"
         lines.append(f"  mocap   {mocap.get('frames')} frames at {mocap.get('fps')} fps, performers {performers}")
     if audio:
-        lines.append(f"  audio   {audio.get('seconds', 0):.2f} s, {audio.get('channels')} channels at "
-                     f"{audio.get('sample_rate')} Hz, overflows {audio.get('overflows')}, "
-                     f"sync edges {audio.get('sync_edges')}")
+        lines.append(
+            f"  audio   {audio.get('seconds', 0):.2f} s, {audio.get('channels')} channels at "
+            f"{audio.get('sample_rate')} Hz, overflows {audio.get('overflows')}, "
+            f"sync edges {audio.get('sync_edges')}"
+        )
     if sync:
         lines.append(f"  sync    {sync_line(sync)}")
     for w in manifest.get("warnings") or []:
@@ -155,8 +173,15 @@ def record_command(args: argparse.Namespace) -> int:
     try:
         with running_rig(config, log_level=args.recorder_log_level) as coordinator:
             wait_ready(coordinator)
-            manifest = _record_one(coordinator, args.take, session=args.session, participants=participants,
-                                   protocol_step=args.step, duration=args.duration, live=not args.json)
+            manifest = _record_one(
+                coordinator,
+                args.take,
+                session=args.session,
+                participants=participants,
+                protocol_step=args.step,
+                duration=args.duration,
+                live=not args.json,
+            )
     except RootLockedError as exc:
         print(f"rig record: {exc}", file=sys.stderr)
         return 3

@@ -46,8 +46,21 @@ from .common import config_from_args, newest_profiles, running_rig, status_line,
 
 __all__ = ["register", "session_run", "session_resume", "session_status", "demo_command"]
 
-_KEYS = {"": "next", "n": "next", "next": "next", "stop": "stop", "m": "mark", "mark": "mark", "s": "skip",
-         "skip": "skip", "r": "redo", "redo": "redo", "a": "abort", "q": "abort", "abort": "abort"}
+_KEYS = {
+    "": "next",
+    "n": "next",
+    "next": "next",
+    "stop": "stop",
+    "m": "mark",
+    "mark": "mark",
+    "s": "skip",
+    "skip": "skip",
+    "r": "redo",
+    "redo": "redo",
+    "a": "abort",
+    "q": "abort",
+    "abort": "abort",
+}
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -63,12 +76,13 @@ def register(commands: argparse._SubParsersAction) -> None:
     resume.add_argument("session")
     for p in (run, resume):
         _config_options(p)
-        p.add_argument("--auto", action="store_true",
-                       help="unattended: start each take at once, stop it at its target")
-        p.add_argument("--osc-cue", action="append", default=[], metavar="HOST:PORT",
-                       help="send OSC cues here too (repeatable)")
-        p.add_argument("--osc-control", metavar="HOST:PORT",
-                       help="listen for OSC remote control here (default: [osc] control)")
+        p.add_argument("--auto", action="store_true", help="unattended: start each take at once, stop it at its target")
+        p.add_argument(
+            "--osc-cue", action="append", default=[], metavar="HOST:PORT", help="send OSC cues here too (repeatable)"
+        )
+        p.add_argument(
+            "--osc-control", metavar="HOST:PORT", help="listen for OSC remote control here (default: [osc] control)"
+        )
         p.add_argument("--json", action="store_true", help="print the summary as JSON")
     run.set_defaults(run=session_run)
     resume.set_defaults(run=session_resume)
@@ -109,8 +123,10 @@ def session_run(args: argparse.Namespace) -> int:
             ids = [p.strip() for p in args.participants.split(",")]
             if len(ids) != 2:
                 raise ValueError(f"--participants: give two ids, A then B (got {args.participants!r})")
-            overrides["participants"] = {"A": validate_name("participant", ids[0]),
-                                         "B": validate_name("participant", ids[1])}
+            overrides["participants"] = {
+                "A": validate_name("participant", ids[0]),
+                "B": validate_name("participant", ids[1]),
+            }
         if args.seed is not None:
             overrides["seed"] = args.seed
         protocol = load_protocol(args.protocol, **overrides)
@@ -142,8 +158,10 @@ def session_resume(args: argparse.Namespace) -> int:
         journal = _journal_of(config, args.session)
         if JournalState.replay(read_entries(journal)).finished:
             # refused before the rig starts, as SessionRunner.resume would refuse it once the rig is up
-            print(f"rig session resume: session {args.session} is finished ({journal}); nothing to resume",
-                  file=sys.stderr)
+            print(
+                f"rig session resume: session {args.session} is finished ({journal}); nothing to resume",
+                file=sys.stderr,
+            )
             return 2
     except (InvalidNameError, JournalError) as exc:
         print(f"rig session resume: {exc}", file=sys.stderr)
@@ -184,21 +202,36 @@ def demo_command(args: argparse.Namespace) -> int:
     if config is None:
         return 2
     if not config.uses_sim:
-        print("rig demo: the demo records from the simulated rig; this config names real devices (use rig session run)",
-              file=sys.stderr)
+        print(
+            "rig demo: the demo records from the simulated rig; this config names real devices (use rig session run)",
+            file=sys.stderr,
+        )
         return 2
     session = args.session or "demo-" + _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     print(f"rig demo: a short session on the simulated rig: {session} under {config.storage.root}", flush=True)
-    demo = argparse.Namespace(**{**vars(args), "protocol": str(DEMO_PROTOCOL), "session": session, "participants": None,
-                                 "seed": None, "auto": True, "osc_cue": [], "osc_control": None, "json": False})
+    demo = argparse.Namespace(
+        **{
+            **vars(args),
+            "protocol": str(DEMO_PROTOCOL),
+            "session": session,
+            "participants": None,
+            "seed": None,
+            "auto": True,
+            "osc_cue": [],
+            "osc_control": None,
+            "json": False,
+        }
+    )
     started = time.monotonic()
     code = session_run(demo)
     if code in (0, 1) and _demo_handoff(config, session):
         code = 1
     if code in (0, 1):
         outcome = "done" if code == 0 else "finished with problems (see above)"
-        print(f"rig demo: {outcome} in {time.monotonic() - started:.0f} s; "
-              f"the session is in {Path(config.storage.root) / session}")
+        print(
+            f"rig demo: {outcome} in {time.monotonic() - started:.0f} s; "
+            f"the session is in {Path(config.storage.root) / session}"
+        )
     return code
 
 
@@ -224,15 +257,19 @@ def _refuse(config, protocol) -> str | None:
 
     root = Path(config.storage.root)
     if (root / protocol.session).exists():
-        return (f"session {protocol.session} already exists under {root}: `rig session resume {protocol.session}` "
-                "continues it, or give another --session")
+        return (
+            f"session {protocol.session} already exists under {root}: `rig session resume {protocol.session}` "
+            "continues it, or give another --session"
+        )
     if not protocol.calibration.steps:
         store = ProfileStore(root)
         unknown = [p.id for p in protocol.participants if not store.versions(p.id)]
         if unknown:
-            return (f"unknown participant(s) {', '.join(unknown)}: no calibration profile under {root / 'profiles'} "
-                    f"and the protocol does not calibrate; run `rig calibrate --participant {unknown[0]}` or use a "
-                    "protocol with [calibration] steps")
+            return (
+                f"unknown participant(s) {', '.join(unknown)}: no calibration profile under {root / 'profiles'} "
+                f"and the protocol does not calibrate; run `rig calibrate --participant {unknown[0]}` or use a "
+                "protocol with [calibration] steps"
+            )
     return None
 
 
@@ -260,15 +297,23 @@ def _drive(args: argparse.Namespace, config, prog: str, make_runner) -> int:
         with running_rig(config, log_level=args.recorder_log_level) as coordinator:
             wait_ready(coordinator)
             say, tick = _operator_output()
-            runner = make_runner(coordinator, say=say, tick=tick, auto=args.auto, simulated=config.cues_simulator,
-                                 cues=cues)
+            runner = make_runner(
+                coordinator, say=say, tick=tick, auto=args.auto, simulated=config.cues_simulator, cues=cues
+            )
             if control_at:
                 host, port = parse_osc_target(control_at)
-                remote = RemoteControl(lambda name, a: _forward(runner, name, a), host=host, port=port,
-                                       allow_remote=config.osc.allow_remote,
-                                       allowed_senders=config.osc.allowed_senders).start()
-                print(f"{prog}: OSC remote control on {remote.address[0]}:{remote.address[1]} (/rig/next, /rig/mark, "
-                      "/rig/stop, /rig/skip, /rig/redo, /rig/abort)", flush=True)
+                remote = RemoteControl(
+                    lambda name, a: _forward(runner, name, a),
+                    host=host,
+                    port=port,
+                    allow_remote=config.osc.allow_remote,
+                    allowed_senders=config.osc.allowed_senders,
+                ).start()
+                print(
+                    f"{prog}: OSC remote control on {remote.address[0]}:{remote.address[1]} (/rig/next, /rig/mark, "
+                    "/rig/stop, /rig/skip, /rig/redo, /rig/abort)",
+                    flush=True,
+                )
             if not args.auto:
                 _read_terminal(runner)
             summary = runner.run()
@@ -355,8 +400,10 @@ def _demo_handoff(config, session: str) -> int:
     profiles = newest_profiles(root)
     with TakeConsumer(root, name=f"demo-{session}") as consumer:
         entries = [e for e in consumer.pending() if (e.get("manifest") or {}).get("session") == session]
-        print(f"hand-off: {len(entries)} take(s) ready (spooled in {root / 'spool'}, announced as take.ready on "
-              f"{config.bus.handoff})")
+        print(
+            f"hand-off: {len(entries)} take(s) ready (spooled in {root / 'spool'}, announced as take.ready on "
+            f"{config.bus.handoff})"
+        )
         failures = 0
         for entry in entries:
             manifest = entry.get("manifest") or {}
@@ -364,10 +411,10 @@ def _demo_handoff(config, session: str) -> int:
                 consumer.ack(entry["name"])
                 continue
             try:
-                features = extract_take(entry["take_path"], root / "features" / session, backend="auto",
-                                        profiles=profiles)
-                exported = export_take(entry["take_path"], root / "export" / session, overwrite=True,
-                                       profiles=profiles)
+                features = extract_take(
+                    entry["take_path"], root / "features" / session, backend="auto", profiles=profiles
+                )
+                exported = export_take(entry["take_path"], root / "export" / session, overwrite=True, profiles=profiles)
             except (TakeNotReadyError, OSError, ValueError, KeyError) as exc:
                 print(f"  {manifest.get('take')}: refused: {exc}")
                 failures += 1
@@ -383,6 +430,8 @@ def _handed_off_line(manifest: dict, features: dict, exported: dict) -> str:
     seconds = max([(exported["files"][n].get("duration_s") or 0.0) for n in names if n.endswith(".bvh")] or [0.0])
     kinds = sorted({Path(f).name.split("-")[0] for f in features["files"] if f.endswith(".npz")})
     notes = len(features["warnings"]) + len(exported.get("warnings", []))
-    line = (f"  {manifest.get('take')}: features ({', '.join(kinds)}) in {features['out']}; "
-            f"exports ({', '.join(sorted(names))}, {seconds:.1f} s) in {exported.get('out')}")
+    line = (
+        f"  {manifest.get('take')}: features ({', '.join(kinds)}) in {features['out']}; "
+        f"exports ({', '.join(sorted(names))}, {seconds:.1f} s) in {exported.get('out')}"
+    )
     return line + (f"; {notes} note(s) in features.json, metadata.json" if notes else "")

@@ -15,8 +15,10 @@ from .common import stop_on_sigterm
 
 __all__ = ["register", "sim_run", "describe_endpoints", "SIM_NICE"]
 
-_LTC_HELP = (f"SMPTE LTC at this rate ({', '.join(LTC_RATES)}) on audio input 4, and as Motive's timecode "
-             "(input 3 instead of the pulse: --options '{\"ltc_channel\": 3, \"sync_channel\": false}')")
+_LTC_HELP = (
+    f"SMPTE LTC at this rate ({', '.join(LTC_RATES)}) on audio input 4, and as Motive's timecode "
+    '(input 3 instead of the pulse: --options \'{"ltc_channel": 3, "sync_channel": false}\')'
+)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -27,12 +29,17 @@ def register(commands: argparse._SubParsersAction) -> None:
     mode = sim.add_mutually_exclusive_group()
     mode.add_argument("--unicast", dest="mode", action="store_const", const="unicast")
     mode.add_argument("--multicast", dest="mode", action="store_const", const="multicast")
-    sim.add_argument("--audio", choices=("jack", "inproc", "none"), default="jack",
-                     help="jack: a JACK server (dummy driver) that PortAudio records from; inproc/none: no real audio")
+    sim.add_argument(
+        "--audio",
+        choices=("jack", "inproc", "none"),
+        default="jack",
+        help="jack: a JACK server (dummy driver) that PortAudio records from; inproc/none: no real audio",
+    )
     sim.add_argument("--sample-rate", type=int, choices=(48_000, 44_100), default=48_000)
     sim.add_argument("--seed", type=int, default=0)
-    sim.add_argument("--faults", metavar="SPEC",
-                     help="e.g. loss=0.05,burst=0.01:20,jitter=2ms,restart@600 (see rig.sim.faults)")
+    sim.add_argument(
+        "--faults", metavar="SPEC", help="e.g. loss=0.05,burst=0.01:20,jitter=2ms,restart@600 (see rig.sim.faults)"
+    )
     sim.add_argument("--truth", metavar="DIR", help="write the ground truth here (a new or empty directory)")
     sim.add_argument("--duration", type=float, help="stop after this many seconds")
     sim.add_argument("--json", action="store_true", help="print the ready line's endpoints as JSON")
@@ -43,17 +50,20 @@ def register(commands: argparse._SubParsersAction) -> None:
     sim.add_argument("--no-pulse-box", action="store_true")
     sim.add_argument("--ltc", choices=LTC_RATES, metavar="RATE", help=_LTC_HELP)
     sim.add_argument("--options", metavar="JSON", help="simulator settings as a JSON object (override the flags)")
-    sim.add_argument("--exit-with-parent", action="store_true",
-                     help="stop when the process that started this one is gone")
+    sim.add_argument(
+        "--exit-with-parent", action="store_true", help="stop when the process that started this one is gone"
+    )
     sim.set_defaults(run=sim_run, mode="multicast")
 
 
 def describe_endpoints(endpoints: dict) -> str:
     """The ready line ``rig sim`` prints: ``ready natnet ...; jack server ...; pulse box ...``."""
     natnet = endpoints["natnet"]
-    parts = [f"natnet {natnet['address']}:{natnet['command_port']} (data {natnet['data_port']}"
-             + (f", multicast {natnet['multicast_group']})" if natnet["multicast"] else ", unicast)")
-             + f" NatNet {natnet['natnet_version']} {natnet['fps']:g} fps"]
+    parts = [
+        f"natnet {natnet['address']}:{natnet['command_port']} (data {natnet['data_port']}"
+        + (f", multicast {natnet['multicast_group']})" if natnet["multicast"] else ", unicast)")
+        + f" NatNet {natnet['natnet_version']} {natnet['fps']:g} fps"
+    ]
     if "jack" in endpoints:
         jack = endpoints["jack"]
         parts.append(f"jack server {jack['server']} ports {','.join(jack['ports'])}")
@@ -96,10 +106,21 @@ def sim_run(args: argparse.Namespace) -> int:
 
     try:
         options = dict(
-            natnet_version=args.natnet_version, fps=args.fps, multicast=args.mode != "unicast", audio=args.audio,
-            sample_rate=args.sample_rate, seed=args.seed, faults=args.faults or "", truth=args.truth,
-            command_port=args.command_port, data_port=args.data_port, jack_server=args.jack_server,
-            pulse_box=not args.no_pulse_box, pulse_link=args.pulse_link, ltc=args.ltc)
+            natnet_version=args.natnet_version,
+            fps=args.fps,
+            multicast=args.mode != "unicast",
+            audio=args.audio,
+            sample_rate=args.sample_rate,
+            seed=args.seed,
+            faults=args.faults or "",
+            truth=args.truth,
+            command_port=args.command_port,
+            data_port=args.data_port,
+            jack_server=args.jack_server,
+            pulse_box=not args.no_pulse_box,
+            pulse_link=args.pulse_link,
+            ltc=args.ltc,
+        )
         if args.options:
             options.update(_options(args.options))
         rig = SimRig(SimConfig(**options))

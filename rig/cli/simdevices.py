@@ -72,10 +72,11 @@ class SimProcess:
         if not line.startswith("ready "):
             self.stop()
             if line == "":
-                raise RuntimeError(f"the simulated rig did not start (exit code {self.proc.returncode}; "
-                                   "its error is above)")
+                raise RuntimeError(
+                    f"the simulated rig did not start (exit code {self.proc.returncode}; its error is above)"
+                )
             raise RuntimeError(f"the simulated rig said {line.strip()!r} instead of its ready line")
-        return json.loads(line[len("ready "):])
+        return json.loads(line[len("ready ") :])
 
     def stop(self, timeout: float = 10.0) -> None:
         if self.proc.poll() is None:
@@ -90,8 +91,9 @@ class SimProcess:
             self.proc.stdout.close()
 
 
-def start_simulated_devices(config: Any, *, in_process: bool = False,
-                            **overrides: Any) -> tuple[Any, dict[str, tuple[str, str]]]:
+def start_simulated_devices(
+    config: Any, *, in_process: bool = False, **overrides: Any
+) -> tuple[Any, dict[str, tuple[str, str]]]:
     """Start the simulated rig for the ``sim://`` devices of ``config``.
 
     Returns the running rig (a :class:`SimProcess`, or with ``in_process`` a
@@ -137,7 +139,7 @@ def _resolve(kind: str, endpoints: dict) -> str:
         return f"natnet://127.0.0.1?command_port={n['command_port']}&multicast={multicast}&local=127.0.0.1"
     if kind == "audio":
         if "jack" not in endpoints:
-            raise ValueError("a sim:// audio device needs the simulator's JACK audio ([sim] audio = \"jack\")")
+            raise ValueError('a sim:// audio device needs the simulator\'s JACK audio ([sim] audio = "jack")')
         return sim_audio_url(endpoints["jack"], endpoints.get("ltc"))
     if kind == "pulse":
         return f"serial://{endpoints['pulse_box']['path']}"

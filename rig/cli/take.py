@@ -6,12 +6,17 @@ import argparse
 import json
 import sys
 
+from rig.store.layout import MANIFEST
+
 __all__ = ["register", "take_command"]
 
 _SUBCOMMANDS = (
     ("info", "print a summary of a take"),
-    ("verify", "check take.json and every file against it; exit 0: ok, or usable with damaged records (listed); "
-               "1: failed; 2: not a take"),
+    (
+        "verify",
+        f"check {MANIFEST} and every file against it; exit 0: ok, or usable with damaged records (listed); "
+        "1: failed; 2: not a take",
+    ),
     ("recover", "after a crash: keep every complete record, mark recovered, finalize"),
 )
 _FORCE_HELP = "re-finalize a take that finished, keeping every file that changed since as a warning"
@@ -49,10 +54,17 @@ def take_command(args: argparse.Namespace) -> int:
             report = lifecycle.verify(args.path)
             if not report.ok and report.problems and "is not a take" in report.problems[0]:
                 raise lifecycle.TakeError(report.problems[0])
-            out = {"path": args.path, "status": report.status, "summary": report.summary(), "ok": report.ok,
-                   "usable": report.usable, "checked": report.checked, "damaged_records": report.damaged_records,
-                   "damaged": report.damage_lines() if not args.json else report.damaged,
-                   "problems": report.problems}
+            out = {
+                "path": args.path,
+                "status": report.status,
+                "summary": report.summary(),
+                "ok": report.ok,
+                "usable": report.usable,
+                "checked": report.checked,
+                "damaged_records": report.damaged_records,
+                "damaged": report.damage_lines() if not args.json else report.damaged,
+                "problems": report.problems,
+            }
             problems = report.problems
         else:
             from rig.store.access import AccessPolicy
