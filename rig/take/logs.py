@@ -329,14 +329,7 @@ def read_audio_log(
     if only and problems:
         raise ValueError(problems[0])
     warnings.extend(f"audio: {p}" for p in problems)
-    column = Manifest(manifest).sync_column
-    if files and column is not None and not 0 <= column < files[0].channels:
-        warnings.append(f"sync column {column} is not among the {files[0].channels} channels of {AUDIO_FILE}")
-        column = None
-    ltc_column, ltc_rate = Manifest(manifest).ltc_column, Manifest(manifest).ltc_rate
-    if files and ltc_column is not None and not 0 <= ltc_column < files[0].channels:
-        warnings.append(f"LTC column {ltc_column} is not among the {files[0].channels} channels of {AUDIO_FILE}")
-        ltc_column = None
+    column, ltc_column, ltc_rate = _checked_columns(Manifest(manifest), files, warnings)
     parts_first, parts_frames, parts_host, parts_overflow, parts_delay = [], [], [], [], []
     n_blocks = n_overflows = block_frames = 0
     for k, directory in enumerate(with_blocks):
@@ -361,25 +354,7 @@ def read_audio_log(
             warnings.append(f"{name} holds {file.frames} frames, the block log {int(blocks['frames'].sum())}")
         # The file's frame i is stream sample first_recorded_sample + i; each process's stream counts from its
         # own origin.
-        origin = int(blocks["first_sample"][0])
-        damage = _block_log_damage(directory / BLOCK_LOG)
-        if any(not r.at_end for r in damage):  # a torn tail alone is recover's (and verify's) to report
-            lost_head = any(r.valid_before == 0 for r in damage)
-            lost_tail = any(r.at_end for r in damage)
-            note = (
-                f"{rel}/{BLOCK_LOG}: {len(damage)} damaged region(s) skipped "
-                "(their blocks' timing is lost, not their samples)"
-            )
-            if lost_head and file is not None and not lost_tail:
-                # The first record is gone: counting from the next one would shift every position by the lost
-                # blocks' frames. The file ends where the last block ends, so count back from there.
-                origin = int(blocks["first_sample"][-1]) + int(blocks["frames"][-1]) - file.frames
-                note += "; the first block's record is among them: positions counted back from the last block"
-            elif lost_head:
-                note += (
-                    "; the first block's record is among them and the file's end cannot place it: positions may be off"
-                )
-            warnings.append(f"audio: {note}")
+        origin = _block_origin(directory, rel, blocks, file, warnings)
         first = blocks["first_sample"].astype(np.int64) - origin
         if file is not None:
             first += file.first_position
@@ -413,20 +388,7 @@ def read_audio_log(
         warnings.append(f"{AUDIO_DIR}/{AUDIO_FILE} is missing: sync edges unavailable")
     if column is None:
         summary["sync_edges"] = None
-    ltc = None
-    if files and ltc_column is not None:
-        try:
-            if ltc_job is not None and ltc_job[0] == (_edges_key(files, ltc_column), ltc_rate):
-                ltc = ltc_job[1].result()
-            else:
-                ltc = _all_ltc_frames(files, ltc_column, ltc_rate)
-        except Exception as exc:  # libltc missing, or LTC at two rates: the take keeps its other evidence
-            warnings.append(f"LTC on column {ltc_column}: {type(exc).__name__}: {exc}")
-        else:
-            if not len(ltc):
-                warnings.append(f"LTC column {ltc_column} holds no LTC frames")
-            elif ltc.jumps:
-                warnings.append(f"LTC: {ltc.jumps} of {len(ltc)} frames do not follow their predecessor")
+    ltc = _audio_ltc(files, ltc_column, ltc_rate, ltc_job, warnings) if files and ltc_column is not None else None
     summary["ltc_frames"] = None if ltc is None else int(len(ltc))
     summary["files"] = [
         {"path": f.relative_path, "first_position": f.first_position, "frames": f.frames} for f in files
@@ -444,6 +406,61 @@ def read_audio_log(
         block_delay_ns=np.concatenate(parts_delay),
     )
     return a, summary
+
+
+def _checked_columns(manifest: Manifest, files: list[AudioSegment], warnings: list[str]):
+    """The sync column, the LTC column and rate the take names, a column the audio does not have dropped (warned)."""
+    column, ltc_column = manifest.sync_column, manifest.ltc_column
+    channels = files[0].channels if files else None
+    if files and column is not None and not 0 <= column < channels:
+        warnings.append(f"sync column {column} is not among the {channels} channels of {AUDIO_FILE}")
+        column = None
+    if files and ltc_column is not None and not 0 <= ltc_column < channels:
+        warnings.append(f"LTC column {ltc_column} is not among the {channels} channels of {AUDIO_FILE}")
+        ltc_column = None
+    return column, ltc_column, manifest.ltc_rate
+
+
+def _block_origin(directory: Path, rel: str, blocks: np.ndarray, file: AudioSegment | None, warnings: list[str]) -> int:
+    """The stream sample of the file's frame 0: the first block's, or counted back from the last when it was lost.
+
+    The file's frame i is stream sample ``origin + i``; each process's stream counts from its own origin.
+    """
+    origin = int(blocks["first_sample"][0])
+    damage = _block_log_damage(directory / BLOCK_LOG)
+    if not any(not r.at_end for r in damage):  # a torn tail alone is recover's (and verify's) to report
+        return origin
+    lost_head = any(r.valid_before == 0 for r in damage)
+    lost_tail = any(r.at_end for r in damage)
+    note = (
+        f"{rel}/{BLOCK_LOG}: {len(damage)} damaged region(s) skipped (their blocks' timing is lost, not their samples)"
+    )
+    if lost_head and file is not None and not lost_tail:
+        # The first record is gone: counting from the next one would shift every position by the lost
+        # blocks' frames. The file ends where the last block ends, so count back from there.
+        origin = int(blocks["first_sample"][-1]) + int(blocks["frames"][-1]) - file.frames
+        note += "; the first block's record is among them: positions counted back from the last block"
+    elif lost_head:
+        note += "; the first block's record is among them and the file's end cannot place it: positions may be off"
+    warnings.append(f"audio: {note}")
+    return origin
+
+
+def _audio_ltc(files: list[AudioSegment], column: int, rate: str | None, job, warnings: list[str]):
+    """The LTC decoded on ``column`` (from ``job`` when it decoded these files), or None when it cannot be."""
+    try:
+        if job is not None and job[0] == (_edges_key(files, column), rate):
+            ltc = job[1].result()
+        else:
+            ltc = _all_ltc_frames(files, column, rate)
+    except Exception as exc:  # libltc missing, or LTC at two rates: the take keeps its other evidence
+        warnings.append(f"LTC on column {column}: {type(exc).__name__}: {exc}")
+        return None
+    if not len(ltc):
+        warnings.append(f"LTC column {column} holds no LTC frames")
+    elif ltc.jumps:
+        warnings.append(f"LTC: {ltc.jumps} of {len(ltc)} frames do not follow their predecessor")
+    return ltc
 
 
 def _block_log_damage(path: Path) -> list:
