@@ -23,7 +23,7 @@ Three phases (the issue's performance clause):
    :class:`rig.sim.headsets.HeadsetSignal` plus the block log exactly as
    :mod:`rig.audio.capture` writes it; the pulse box log through :mod:`rig.pulse.log`; the
    manifest through :func:`rig.take.lifecycle.create_take`). Generated once and cached under
-   ``--root``. Then :func:`rig.take.lifecycle.finalize` is timed, and its parts one by one.
+   ``--root``. Then :func:`rig.take.finalize` is timed, and its parts one by one.
 
 Loss accounting ("frames lost by the recorder" = datagrams that reached its socket but are
 not on disk)::

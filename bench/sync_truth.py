@@ -8,7 +8,7 @@ started on its own as "the lab" (NatNet on UDP, the headsets played into a JACK 
 pulse box on a pseudo-terminal, LTC on a fourth audio channel), and ``rig record`` through
 ``natnet://``, ``sounddevice://?hostapi=JACK&channels=1,2,3,4&sync=3&ltc=4`` and ``serial://``
 URLs. From each take's logs the sync map is computed once per method, with the other evidence
-taken away (:func:`rig.take.lifecycle.sync_inputs`):
+taken away (:func:`rig.take.sync_inputs`):
 
 ``sync``        the pulse channel (and the NatNet frames, the pulse box, the block log)
 ``sync+ltc``    the pulse channel and LTC
