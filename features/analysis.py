@@ -68,12 +68,14 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from rig.devices.skeleton import FINGERS
 from rig.store.atomic import write_text_atomic
 from rig.store.layout import take_dirs
 from rig.take.aligned import READY_STATES, open_aligned
 from rig.take import TakeError, read_manifest
 
-from .motion import FINGERS, MotionFeatures, linear_velocity, motion_features
+from .kinematics import linear_velocity
+from .motion import MotionFeatures, motion_features
 
 __all__ = [
     "FEATURES",

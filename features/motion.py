@@ -73,6 +73,20 @@ import numpy as np
 
 from rig.devices.skeleton import FINGER_BONES, FINGERS
 
+from .kinematics import angular_velocity, contiguous_frames, forward_kinematics, linear_velocity
+from .quaternions import (
+    qconj,
+    qexp,
+    qfix,
+    qlog,
+    qmul,
+    qnormalize,
+    qrot,
+    quat_to_6d,
+    quat_to_matrix,
+    sixd_to_quat,
+)
+
 __all__ = [
     "FINGERS",
     "FINGER_BONES",
@@ -123,342 +137,6 @@ TIP_NAMES = tuple(f"{s}{f}Tip" for s in "LR" for f in FINGERS)
 #: proportions (:data:`rig.devices.skeleton.PHALANGES`, rounded), for when the profile has no tip length.
 TIP_RATIO = {"Thumb": 0.84, "Index": 0.80, "Middle": 0.76, "Ring": 0.79, "Pinky": 0.96}
 ROOT = "Hip"
-
-# --------------------------------------------------------------------------- quaternions (x, y, z, w)
-
-
-def qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a ⊗ b`` of (…, 4) quaternions (x, y, z, w), broadcasting."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack(
-        (
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ),
-        axis=-1,
-    )
-
-
-def qconj(q: np.ndarray) -> np.ndarray:
-    """The conjugate (the inverse of a unit quaternion)."""
-    q = np.asarray(q, float)
-    return np.concatenate([-q[..., :3], q[..., 3:]], axis=-1)
-
-
-def qrot(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors (…, 3) by unit quaternions (…, 4): ``v + 2w(u×v) + 2u×(u×v)``."""
-    q, v = np.asarray(q, float), np.asarray(v, float)
-    u, w = q[..., :3], q[..., 3:]
-    uv = np.cross(u, v)
-    return v + 2.0 * (w * uv + np.cross(u, uv))
-
-
-def qnormalize(q: np.ndarray) -> np.ndarray:
-    q = np.asarray(q, float)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
-def qlog(q: np.ndarray) -> np.ndarray:
-    """Rotation vectors (…, 3) (axis × angle, angle in [0, π]) of unit quaternions."""
-    q = np.asarray(q, float)
-    q = np.where(q[..., 3:] < 0, -q, q)  # the shorter way round
-    u, w = q[..., :3], q[..., 3]
-    s = np.linalg.norm(u, axis=-1)
-    angle = 2.0 * np.arctan2(s, w)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        factor = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0 / np.where(w == 0, 1.0, w))
-    return u * factor[..., None]
-
-
-def qexp(r: np.ndarray) -> np.ndarray:
-    """Unit quaternions of rotation vectors (…, 3)."""
-    r = np.asarray(r, float)
-    angle = np.linalg.norm(r, axis=-1, keepdims=True)
-    half = 0.5 * angle
-    with np.errstate(invalid="ignore", divide="ignore"):
-        k = np.where(angle > 1e-12, np.sin(half) / np.where(angle > 1e-12, angle, 1.0), 0.5 - angle**2 / 48.0)
-    return np.concatenate([r * k, np.cos(half)], axis=-1)
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (…, 3, 3) of unit quaternions (…, 4)."""
-    x, y, z, w = np.moveaxis(np.asarray(q, float), -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
-
-
-def quat_to_6d(q: np.ndarray) -> np.ndarray:
-    """The continuous 6D rotation representation (Zhou et al. 2019): the matrix's first two columns, (…, 6)."""
-    m = quat_to_matrix(q)
-    return np.concatenate([m[..., :, 0], m[..., :, 1]], axis=-1)
-
-
-def sixd_to_quat(d: np.ndarray) -> np.ndarray:
-    """Unit quaternions (w ≥ 0) from 6D vectors (Gram-Schmidt on the two columns)."""
-    d = np.asarray(d, float)
-    a, b = d[..., :3], d[..., 3:]
-    x = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b - np.sum(x * b, axis=-1, keepdims=True) * x
-    y = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    z = np.cross(x, y)
-    m = np.stack([x, y, z], axis=-1)
-    return _matrix_to_quat(m)
-
-
-def _matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    m = np.asarray(m, float)
-    t = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    cands = np.stack(
-        [
-            np.stack(
-                [
-                    1 + 2 * m[..., 0, 0] - t,
-                    m[..., 0, 1] + m[..., 1, 0],
-                    m[..., 0, 2] + m[..., 2, 0],
-                    m[..., 2, 1] - m[..., 1, 2],
-                ],
-                -1,
-            ),
-            np.stack(
-                [
-                    m[..., 0, 1] + m[..., 1, 0],
-                    1 + 2 * m[..., 1, 1] - t,
-                    m[..., 1, 2] + m[..., 2, 1],
-                    m[..., 0, 2] - m[..., 2, 0],
-                ],
-                -1,
-            ),
-            np.stack(
-                [
-                    m[..., 0, 2] + m[..., 2, 0],
-                    m[..., 1, 2] + m[..., 2, 1],
-                    1 + 2 * m[..., 2, 2] - t,
-                    m[..., 1, 0] - m[..., 0, 1],
-                ],
-                -1,
-            ),
-            np.stack(
-                [m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1], 1 + t], -1
-            ),
-        ],
-        -2,
-    )
-    diag = np.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2], t], -1)
-    best = np.where(t > np.max(diag[..., :3], axis=-1), 3, np.argmax(diag[..., :3], axis=-1))
-    q = np.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
-    q = qnormalize(q)
-    return np.where(q[..., 3:] < 0, -q, q)
-
-
-def qfix(q: np.ndarray, contiguous: np.ndarray | None = None) -> np.ndarray:
-    """Sign-continuous quaternions along axis 0 (QuaterNet's ``qfix``), restarting at every non-contiguous frame.
-
-    ``q`` (n, …, 4); ``contiguous`` (n,) or (n, …) bool, True where sample k continues k-1
-    (a per-bone mask may say where a bone was not tracked). A run starts with ``w ≥ 0``; each
-    later sample takes the sign nearer its predecessor's. Non-finite samples restart the run.
-    """
-    q = np.array(q, float, copy=True)
-    n = len(q)
-    if n == 0:
-        return q
-    shape = q.shape[:-1]
-    if contiguous is None:
-        cont = np.ones(shape, bool)
-    else:
-        c = np.asarray(contiguous, bool)
-        cont = np.array(np.broadcast_to(c.reshape(c.shape + (1,) * (len(shape) - c.ndim)), shape))
-    finite = np.all(np.isfinite(q), axis=-1)
-    cont[1:] &= finite[1:] & finite[:-1]
-    cont[0] = False
-    flip = np.zeros(shape, bool)
-    flip[1:] = np.sum(q[1:] * q[:-1], axis=-1) < 0
-    flip[~cont] = q[..., 3][~cont] < 0  # a run starts from the canonical sign
-    csum = np.cumsum(flip, axis=0)
-    at = np.arange(n).reshape((n,) + (1,) * (len(shape) - 1))
-    last_start = np.maximum.accumulate(np.where(~cont, at, 0), axis=0)
-    before = np.take_along_axis(csum - flip, last_start, axis=0)  # flips counted before the run began
-    parity = (csum - before) % 2
-    return np.where(parity[..., None] == 1, -q, q)
-
-
-# --------------------------------------------------------------------------- kinematics
-
-
-def _levels(parents: np.ndarray) -> list[np.ndarray]:
-    parents = np.asarray(parents, np.int64)
-    depth = np.full(len(parents), -1)
-    for _ in range(len(parents) + 1):
-        done = True
-        for b, p in enumerate(parents):
-            if depth[b] >= 0:
-                continue
-            if p < 0:
-                depth[b] = 0
-            elif depth[p] >= 0:
-                depth[b] = depth[p] + 1
-            else:
-                done = False
-        if done:
-            break
-    if (depth < 0).any():
-        raise ValueError(f"parents {parents.tolist()} has a cycle or an index out of range")
-    return [np.flatnonzero(depth == d) for d in range(depth.max() + 1)]
-
-
-def forward_kinematics(
-    local_quats: np.ndarray,
-    offsets: np.ndarray,
-    parents: Sequence[int] | np.ndarray,
-    root_pos: np.ndarray | None = None,
-    root_quat: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """World joint positions (…, B, 3) and rotations (…, B, 4) from local rotations (QuaterNet-style FK).
-
-    ``local_quats`` (…, B, 4) (x, y, z, w): each bone's rotation relative to its parent;
-    ``offsets`` (B, 3) or (…, B, 3): each bone's joint in its parent's frame; ``parents`` (B,)
-    with -1 for a root. A root bone is placed at ``root_pos`` (…, 3) with rotation
-    ``root_quat`` (…, 4) (defaults: the origin, the identity); its own ``local_quats`` and
-    ``offsets`` entries are ignored. For a take's local bone data that is
-    ``forward_kinematics(q, offsets, parents, positions[:, hip], q[:, hip])``; for a finger chain
-    hanging from the wrist, the defaults give positions in the wrist's frame. Then, level by
-    level over the tree: ``p[b] = p[parent] + q_world[parent] ⊗ offset[b]``,
-    ``q_world[b] = q_world[parent] ⊗ q_local[b]``.
-    """
-    local = np.asarray(local_quats, float)
-    parents = np.asarray(parents, np.int64)
-    B = local.shape[-2]
-    if local.shape[-1] != 4 or len(parents) != B:
-        raise ValueError(
-            f"local_quats {local.shape} and parents ({len(parents)},) disagree: expected (…, {len(parents)}, 4)"
-        )
-    batch = local.shape[:-2]
-    off = np.broadcast_to(np.asarray(offsets, float), batch + (B, 3))
-    world_q = np.empty(batch + (B, 4))
-    world_p = np.empty(batch + (B, 3))
-    rp = np.zeros(batch + (3,)) if root_pos is None else np.broadcast_to(np.asarray(root_pos, float), batch + (3,))
-    rq = (
-        np.broadcast_to(np.array([0.0, 0.0, 0.0, 1.0]), batch + (4,))
-        if root_quat is None
-        else np.broadcast_to(np.asarray(root_quat, float), batch + (4,))
-    )
-    levels = _levels(parents)
-    roots = levels[0]
-    world_q[..., roots, :] = rq[..., None, :]
-    world_p[..., roots, :] = rp[..., None, :]
-    for level in levels[1:]:
-        par = parents[level]
-        pq = world_q[..., par, :]
-        world_p[..., level, :] = world_p[..., par, :] + qrot(pq, off[..., level, :])
-        world_q[..., level, :] = qmul(pq, local[..., level, :])
-    return world_p, world_q
-
-
-def contiguous_frames(frame_number: np.ndarray, run: np.ndarray | None, times: np.ndarray) -> np.ndarray:
-    """(n,) bool: frame k directly follows frame k-1 (same run, next frame number, both times finite)."""
-    fn = np.asarray(frame_number, np.int64)
-    n = len(fn)
-    out = np.zeros(n, bool)
-    if n < 2:
-        return out
-    t = np.asarray(times, float)
-    ok = (np.diff(fn) == 1) & np.isfinite(t[1:]) & np.isfinite(t[:-1]) & (np.diff(t) > 0)
-    if run is not None:
-        ok &= np.diff(np.asarray(run, np.int64)) == 0
-    out[1:] = ok
-    return out
-
-
-def angular_velocity(
-    quats: np.ndarray, times: np.ndarray, contiguous: np.ndarray | None = None, valid: np.ndarray | None = None
-) -> np.ndarray:
-    """Angular velocities (n, …, 3) rad/s of rotations ``quats`` (n, …, 4) sampled at ``times`` (n,) s.
-
-    Central differences ``log(q_{k+1} ⊗ q_{k-1}*) / (t_{k+1} - t_{k-1})`` where both neighbours
-    are contiguous, one-sided at the ends of a run, NaN with neither: never across a gap
-    (``contiguous`` (n,): frame k follows k-1; default: all) or an invalid sample (``valid``
-    (n, …) bool, and non-finite quaternions). ``ω`` is in the frame ``quats`` rotate into
-    (the parent's, for local rotations).
-    """
-    q = np.asarray(quats, float)
-    t = np.asarray(times, float)
-    n = len(q)
-    out = np.full(q.shape[:-1] + (3,), np.nan)
-    if n < 2:
-        return out
-    cont = np.ones(n, bool) if contiguous is None else np.asarray(contiguous, bool).copy()
-    cont[0] = False
-    ok = np.all(np.isfinite(q), axis=-1)
-    if valid is not None:
-        ok &= np.asarray(valid, bool)
-    extra = (1,) * (q.ndim - 2)
-    link = cont[1:].reshape((-1,) + extra) & ok[1:] & ok[:-1]  # (n-1, …): k -> k+1 usable
-    dt = np.diff(t).reshape((-1,) + extra)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        fwd = qlog(qmul(q[1:], qconj(q[:-1]))) / dt[..., None]  # (n-1, …, 3), at the interval k -> k+1
-    fwd[~link] = np.nan
-    both = np.zeros(q.shape[:-1], bool)
-    both[1:-1] = link[:-1] & link[1:]
-    if n >= 3:
-        span = (t[2:] - t[:-2]).reshape((-1,) + extra)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            central = qlog(qmul(q[2:], qconj(q[:-2]))) / span[..., None]
-        out[1:-1] = np.where(both[1:-1, ..., None], central, np.nan)
-    after = np.zeros(q.shape[:-1], bool)  # a forward difference exists
-    after[:-1] = link
-    before = np.zeros(q.shape[:-1], bool)
-    before[1:] = link
-    use_fwd = ~both & after
-    use_bwd = ~both & ~after & before
-    fwd_at = np.concatenate([fwd, np.full((1,) + fwd.shape[1:], np.nan)])
-    bwd_at = np.concatenate([np.full((1,) + fwd.shape[1:], np.nan), fwd])
-    out = np.where(use_fwd[..., None], fwd_at, out)
-    out = np.where(use_bwd[..., None], bwd_at, out)
-    return out
-
-
-def linear_velocity(x: np.ndarray, times: np.ndarray, contiguous: np.ndarray | None = None) -> np.ndarray:
-    """Velocities (n, …, 3) of positions ``x`` (n, …, 3): the same differencing rules as :func:`angular_velocity`."""
-    x = np.asarray(x, float)
-    t = np.asarray(times, float)
-    n = len(x)
-    out = np.full(x.shape, np.nan)
-    if n < 2:
-        return out
-    cont = np.ones(n, bool) if contiguous is None else np.asarray(contiguous, bool).copy()
-    cont[0] = False
-    extra = (1,) * (x.ndim - 1)
-    ok = np.all(np.isfinite(x), axis=-1)
-    link = cont[1:].reshape((-1,) + extra[:-1]) & ok[1:] & ok[:-1]
-    dt = np.diff(t).reshape((-1,) + extra)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        fwd = np.diff(x, axis=0) / dt
-    fwd[~link] = np.nan
-    both = np.zeros(x.shape[:-1], bool)
-    both[1:-1] = link[:-1] & link[1:]
-    if n >= 3:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            central = (x[2:] - x[:-2]) / (t[2:] - t[:-2]).reshape((-1,) + extra)
-        out[1:-1] = np.where(both[1:-1, ..., None], central, np.nan)
-    after = np.zeros(x.shape[:-1], bool)
-    after[:-1] = link
-    before = np.zeros(x.shape[:-1], bool)
-    before[1:] = link
-    nanrow = np.full((1,) + fwd.shape[1:], np.nan)
-    out = np.where((~both & after)[..., None], np.concatenate([fwd, nanrow]), out)
-    out = np.where((~both & ~after & before)[..., None], np.concatenate([nanrow, fwd]), out)
-    return out
-
 
 # --------------------------------------------------------------------------- the take's bone data
 
@@ -805,7 +483,10 @@ def _fingertips(pose: _TakePose, offsets: np.ndarray, tip_off: np.ndarray) -> tu
 
 
 def hand_fk_bones(names: Sequence[str], parents: np.ndarray, side: str) -> list[int]:
-    """Indices (into the skeleton + the 10 appended tips) of a hand's FK tree: the wrist, its 15 finger bones, its 5 tips."""
+    """Indices of a hand's FK tree: the wrist, its 15 finger bones and its 5 tips.
+
+    Indices count the skeleton's bones, then the 10 appended tips.
+    """
     index = {b: i for i, b in enumerate(names)}
     B = len(names)
     bones = [index[f"{side}Hand"]] + [index[f"{side}{f}{j}"] for f in FINGERS for j in (1, 2, 3)]

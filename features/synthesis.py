@@ -88,19 +88,12 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from rig.devices.skeleton import FINGERS
 from rig.store.access import match_umask
 
 from .errors import FeaturesError
-from .motion import (
-    FINGERS,
-    MotionFeatures,
-    TIP_NAMES,
-    motion_features,
-    qmul,
-    qnormalize,
-    qrot,
-    quat_to_6d,
-)
+from .motion import TIP_NAMES, MotionFeatures, motion_features
+from .quaternions import qmul, qnormalize, qrot, quat_to_6d
 
 __all__ = [
     "FORMAT",

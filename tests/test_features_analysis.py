@@ -35,7 +35,8 @@ import pytest
 
 from calibration.profile import ParticipantProfile, ProfileStore
 from features.analysis import FEATURES, GROUPS, analyze_session
-from features.motion import motion_features, qconj, qrot
+from features.motion import motion_features
+from features.quaternions import qconj, qrot
 from features.synthesis import load_synthesis, write_synthesis
 from rig.cli import analyze as analyze_cli
 from rig.take.aligned import open_aligned

@@ -17,21 +17,9 @@ import pytest
 
 from calibration.profile import ParticipantProfile, ProfileStore
 from rig.devices.skeleton import BONE_IDS, BONE_NAMES, FINGER_BONES, PARENTS, bone_index
-from features.motion import (
-    TIP_NAMES,
-    UPPER_BODY,
-    angular_velocity,
-    bone_convention,
-    forward_kinematics,
-    motion_features,
-    qconj,
-    qexp,
-    qfix,
-    qlog,
-    qmul,
-    quat_to_6d,
-    sixd_to_quat,
-)
+from features.kinematics import angular_velocity, forward_kinematics
+from features.motion import TIP_NAMES, UPPER_BODY, bone_convention, motion_features
+from features.quaternions import qconj, qexp, qfix, qlog, qmul, quat_to_6d, sixd_to_quat
 from features.synthesis import FORMAT, SynthesisFormatError, chain_fingertips, load_synthesis, write_synthesis
 from rig.sim.conversation import Conversation
 from rig.sim.performers import Performers
@@ -141,7 +129,7 @@ def test_angular_velocity_of_a_constant_rotation_and_never_across_a_gap():
     t = fn / FPS
     q = qexp(omega * t[:, None] * axis)
     q[fn >= 45] = qmul(qexp(np.array([0.0, 2.0, 0.0])), q[fn >= 45])  # a big jump across the first gap: must not show
-    from features.motion import contiguous_frames
+    from features.kinematics import contiguous_frames
 
     cont = contiguous_frames(fn, None, t)
     w = angular_velocity(q, t, cont)
