@@ -55,12 +55,11 @@ import logging
 import socket
 import threading
 import time
-from dataclasses import dataclass, field
-from typing import Protocol
+from dataclasses import dataclass
 
 import numpy as np
 
-from rig.devices.simconfig import SIM_MAX_FPS, SIM_MIN_FPS, SIM_NATNET_VERSIONS
+from rig.devices.simconfig import SIM_MAX_FPS, SIM_MIN_FPS
 from rig.natnet import (
     LATEST,
     Connect,
@@ -85,68 +84,16 @@ from rig.natnet import (
     decode,
     encode,
 )
-from rig.natnet.layout import as_version
 
 from .activities import COMMAND_LEAD_S
 from .faults import FaultyLink, NetworkFaults
 from .ltc import LtcRate, natnet_timecode, smpte
+from .motive_config import MOTIVE_FOR_NATNET, STREAMABLE, MotiveConfig, MotiveStats, Scene
 from .timeline import MasterClock, Timeline
 
 log = logging.getLogger(__name__)
 
-STREAMABLE = tuple(Version.parse(v) for v in SIM_NATNET_VERSIONS)
-MOTIVE_FOR_NATNET = {
-    (3, 0): Version(2, 0),
-    (3, 1): Version(2, 1),
-    (4, 0): Version(3, 0),
-    (4, 1): Version(3, 1),
-    (4, 2): Version(3, 2),
-}
 CURRENT_MODE_LIVE, CURRENT_MODE_RECORDING, CURRENT_MODE_EDIT = 0, 1, 2
-
-
-class Scene(Protocol):
-    """What Motive tracks: :class:`rig.sim.performers.Performers` is one."""
-
-    def model_definitions(self) -> list: ...
-
-    def frame(self, k: int, T: float): ...
-
-
-@dataclass
-class MotiveConfig:
-    natnet_version: "Version | str" = Version(4, 1)
-    fps: float = 90.0
-    multicast: bool = True
-    address: str = "127.0.0.1"  # loopback unless told otherwise
-    command_port: int = 1510
-    data_port: int = 1511
-    multicast_group: str = "239.255.42.99"
-    multicast_interface: str = "127.0.0.1"
-    multicast_ttl: int = 1
-    also_to_data_port: bool = False  # unicast: also send to client_ip:data_port
-    keepalive_timeout_s: float = 5.0
-    clock_frequency: int = 10_000_000
-    exposure_to_receive_s: float = 0.0046
-    receive_to_transmit_s: float = 0.0009
-    first_frame_number: int = 120_000
-    timecode_start: str = "10:00:00:00"
-    ltc_rate: str | None = None  # the LTC on the timecode input (rig.sim.ltc.LTC_RATES); None: Motive's own choice
-    quirks: bool = True
-    seed: int = 0
-
-    def __post_init__(self):
-        version = as_version(self.natnet_version)
-        if tuple(version[:2]) not in {tuple(v[:2]) for v in STREAMABLE}:
-            raise ValueError(
-                f"NatNet version {version} is not one the simulated Motive streams; choose one of "
-                + ", ".join(str(v) for v in STREAMABLE)
-            )
-        self.natnet_version = version
-        if not SIM_MIN_FPS <= self.fps <= SIM_MAX_FPS:
-            raise ValueError(f"frame rate {self.fps} is outside Motive's {SIM_MIN_FPS:g}..{SIM_MAX_FPS:g} fps")
-        if self.ltc_rate is not None:
-            LtcRate.parse(self.ltc_rate).count_of(self.timecode_start)  # a rate and a start label that exist
 
 
 @dataclass
@@ -155,17 +102,6 @@ class _Client:
     version: Version
     last_seen: float
     bitstream_changed: bool = False
-
-
-@dataclass
-class MotiveStats:
-    frames: int = 0
-    datagrams_out: int = 0
-    requests: int = 0
-    bad_requests: int = 0
-    restarts: int = 0
-    model_changes: int = 0
-    commands: list[str] = field(default_factory=list)
 
 
 class SimMotive:
