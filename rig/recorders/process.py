@@ -246,6 +246,70 @@ def _outside_root(directory: Any, root: str | None) -> str | None:
     return None
 
 
+class _Session:
+    """One open device and the take it records into, as the control commands see them."""
+
+    def __init__(self, kind: str, device_url: str, device: Any, root: str | None):
+        self.kind = kind
+        self.device_url = device_url
+        self.device = device
+        self.recorder = device.recorder
+        self.root = root
+        self.lock = threading.Lock()
+        self.directory: str | None = None
+
+    def status(self) -> dict:
+        directory = self.directory
+        out = {"kind": self.kind, "pid": os.getpid(), "device": self.device_url, "directory": directory}
+        out.update(self.recorder.status())
+        out["recording"] = directory is not None
+        out["disk_free_bytes"] = _disk_free(directory)
+        return out
+
+    def start_take(self, directory: str) -> dict:
+        kind = self.kind
+        refused = _outside_root(directory, self.root)
+        if refused is not None:  # anyone on this host can reach the control port: never write elsewhere
+            log.error("%s recorder: refused a take in %r: %s", kind, directory, refused)
+            return {"ok": False, "error": f"{kind} recorder: {refused}", "directory": str(directory)}
+        with self.lock:
+            try:
+                self.recorder.start_take(directory)
+            except OSError as exc:  # unwritable, read-only, a file in the path, full: say so, stay idle
+                log.error("%s recorder: cannot start a take in %s: %s", kind, directory, exc)
+                return {
+                    "ok": False,
+                    "error": f"{kind} recorder cannot record into {directory}: {exc}",
+                    "directory": str(directory),
+                    "errno": exc.errno,
+                }
+            self.directory = str(directory)
+        log.info("%s recorder: take started in %s", kind, directory)
+        return {"directory": str(directory)}
+
+    def stop_take(self) -> dict:
+        with self.lock:
+            summary = self.recorder.stop_take()
+            self.directory = None
+        if summary.get("error"):
+            log.error("%s recorder: take stopped after a write error: %s", self.kind, summary["error"])
+        return {"summary": summary}
+
+    def close(self, orphaned: bool) -> None:
+        """Stop an open take, then release the device (abandon it, when orphaned and the kind can)."""
+        with self.lock:
+            if self.directory is not None:
+                try:
+                    self.recorder.stop_take()
+                except Exception:
+                    log.exception("%s recorder: could not stop the take on shutdown", self.kind)
+                self.directory = None
+        if orphaned and hasattr(self.device, "abandon"):
+            self.device.abandon()
+        else:
+            self.device.close()
+
+
 def run_recorder(
     kind: str,
     device_url: str,
@@ -270,112 +334,88 @@ def run_recorder(
     if kind not in _DEVICES:
         raise ValueError(f"recorder kind {kind!r} is not one of {', '.join(KINDS)}")
     stop = stop if stop is not None else threading.Event()
-    topic = f"status.{kind}"
     try:
         device = _DEVICES[kind](device_url)
     except Exception as exc:
         log.error("%s recorder: could not open %s: %s: %s", kind, device_url, type(exc).__name__, exc)
         return 2
-    recorder = device.recorder
     # What start-up made (modules, the device) lives as long as the process: out of the collector's
     # sight, a full collection (which holds the GIL the audio callback waits for) has less to walk.
     gc.freeze()
-    lock = threading.Lock()
-    state: dict[str, Any] = {"directory": None}
-
-    def status() -> dict:
-        directory = state["directory"]
-        out = {"kind": kind, "pid": os.getpid(), "device": device_url, "directory": directory}
-        out.update(recorder.status())
-        out["recording"] = directory is not None
-        out["disk_free_bytes"] = _disk_free(directory)
-        return out
-
-    def start_take(directory: str) -> dict:
-        refused = _outside_root(directory, root)
-        if refused is not None:  # anyone on this host can reach the control port: never write elsewhere
-            log.error("%s recorder: refused a take in %r: %s", kind, directory, refused)
-            return {"ok": False, "error": f"{kind} recorder: {refused}", "directory": str(directory)}
-        with lock:
-            try:
-                recorder.start_take(directory)
-            except OSError as exc:  # unwritable, read-only, a file in the path, full: say so, stay idle
-                log.error("%s recorder: cannot start a take in %s: %s", kind, directory, exc)
-                return {
-                    "ok": False,
-                    "error": f"{kind} recorder cannot record into {directory}: {exc}",
-                    "directory": str(directory),
-                    "errno": exc.errno,
-                }
-            state["directory"] = str(directory)
-        log.info("%s recorder: take started in %s", kind, directory)
-        return {"directory": str(directory)}
-
-    def stop_take() -> dict:
-        with lock:
-            summary = recorder.stop_take()
-            state["directory"] = None
-        if summary.get("error"):
-            log.error("%s recorder: take stopped after a write error: %s", kind, summary["error"])
-        return {"summary": summary}
+    session = _Session(kind, device_url, device, root)
 
     def shutdown() -> dict:
         stop.set()
         return {}
 
-    handlers = {"status": status, "start_take": start_take, "stop_take": stop_take, "shutdown": shutdown}
-    exit_code = 0
+    handlers = {
+        "status": session.status,
+        "start_take": session.start_take,
+        "stop_take": session.stop_take,
+        "shutdown": shutdown,
+    }
     if take_directory is not None:
-        reply = start_take(take_directory)  # a refusal is logged; the status then shows no directory
+        reply = session.start_take(take_directory)  # a refusal is logged; the status then shows no directory
         if reply.get("ok", True) is False:
             log.error("%s recorder: did not resume the take: %s", kind, reply["error"])
     handlers.update(getattr(device, "handlers", dict)())  # the kind's own commands (mocap: natnet_command)
+    return _serve(session, handlers, control_endpoint, status_endpoint, stop, parent_pid)
+
+
+def _serve(
+    session: _Session,
+    handlers: dict,
+    control_endpoint: str,
+    status_endpoint: str,
+    stop: threading.Event,
+    parent_pid: int | None,
+) -> int:
+    """Serve control commands and publish the status until told to stop; then close everything, in order."""
+    kind = session.kind
     publisher = server = None
-    orphaned = False
+    ending = "stopped"
     try:
         publisher = StatusPublisher(status_endpoint)
         server = ControlServer(control_endpoint, handlers).start()
         limiter = RateLimiter(STATUS_HZ)
         endpoints = (server.endpoint, publisher.endpoint)
-        log.info("%s recorder (pid %d) on %s: control %s, status %s", kind, os.getpid(), device_url, *endpoints)
-        while not stop.is_set():
-            if limiter.ready():
-                try:
-                    current = status()
-                    publisher.publish(topic, current)
-                except Exception:
-                    log.exception("%s recorder: could not publish status", kind)
-                    current = {}
-                if current.get("device_lost"):
-                    # the take's segment is closed below; the supervisor starts a fresh process into the next one
-                    error = current.get("device_error")
-                    log.error("%s recorder: %s: exiting so that a fresh process reopens the device", kind, error)
-                    exit_code = DEVICE_LOST_EXIT
-                    break
-                if parent_pid is not None and os.getppid() != parent_pid:
-                    gone = "%s recorder: parent process %d is gone; stopping (an open take is closed)"
-                    log.warning(gone, kind, parent_pid)
-                    orphaned = True
-                    break
-            stop.wait(0.02)
+        log.info("%s recorder (pid %d) on %s: control %s, status %s", kind, os.getpid(), session.device_url, *endpoints)
+        ending = _publish_until_stopped(session, publisher, limiter, stop, parent_pid)
     finally:
         if server is not None:
             server.stop()
-        with lock:
-            if state["directory"] is not None:
-                try:
-                    recorder.stop_take()
-                except Exception:
-                    log.exception("%s recorder: could not stop the take on shutdown", kind)
-                state["directory"] = None
-        if orphaned and hasattr(device, "abandon"):
-            device.abandon()
-        else:
-            device.close()
+        session.close(orphaned=ending == "orphaned")
         if publisher is not None:
             publisher.close()
         log.info("%s recorder (pid %d) stopped", kind, os.getpid())
-    return exit_code
+    return DEVICE_LOST_EXIT if ending == "device_lost" else 0
+
+
+def _publish_until_stopped(
+    session: _Session, publisher: StatusPublisher, limiter: RateLimiter, stop: threading.Event, parent_pid: int | None
+) -> str:
+    """Publish the status at the limiter's rate until ``stop``; why it ended: stopped, device_lost or orphaned."""
+    kind = session.kind
+    topic = f"status.{kind}"
+    while not stop.is_set():
+        if limiter.ready():
+            try:
+                current = session.status()
+                publisher.publish(topic, current)
+            except Exception:
+                log.exception("%s recorder: could not publish status", kind)
+                current = {}
+            if current.get("device_lost"):
+                # the take's segment is closed by the caller; the supervisor starts a fresh process into the next one
+                error = current.get("device_error")
+                log.error("%s recorder: %s: exiting so that a fresh process reopens the device", kind, error)
+                return "device_lost"
+            if parent_pid is not None and os.getppid() != parent_pid:
+                gone = "%s recorder: parent process %d is gone; stopping (an open take is closed)"
+                log.warning(gone, kind, parent_pid)
+                return "orphaned"
+        stop.wait(0.02)
+    return "stopped"
 
 
 def raise_priority(nice: int) -> int:
