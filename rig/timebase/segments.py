@@ -268,7 +268,7 @@ def find_sample_gaps(
         raise ValueError(f"positions and indices differ in length ({len(p)} vs {len(k)})")
     if len(k) and np.any(np.diff(k) <= 0):
         raise ValueError("indices must be strictly increasing")
-    sp = Fraction(spacing) if isinstance(spacing, Fraction | int) else None
+    exact = Fraction(spacing) if isinstance(spacing, Fraction | int) else None
     s = float(spacing)
     flagged: list[tuple[int, float]] = []
     if overflow_blocks is not None:
@@ -278,10 +278,53 @@ def find_sample_gaps(
         flagged = sorted((int(b), float(bs[int(b)])) for b in overflow_blocks)
     if len(p) < 2:
         return []
-    if sp is not None:
-        r = p - exact_multiple(sp, k)
-    else:
-        r = p - s * k.astype(np.float64)
+    r = p - exact_multiple(exact, k) if exact is not None else p - s * k.astype(np.float64)
+    train, candidates = _candidates(p, k, r, s, flagged, min_step)
+    gaps: list[SampleGap] = []
+    used_blocks: set[int] = set()
+    left = 0  # first edge the next before-window may use
+    for c_pos, i in enumerate(candidates):
+        i = int(i)
+        # the after-window runs to the next candidate, skipping those right next to this one (an outlier edge
+        # makes two adjacent candidates; the clipped line fits ignore it)
+        later = candidates[c_pos + 1 :]
+        later = later[later > i + 2]
+        right = int(later[0]) + 1 if len(later) else len(p)
+        gap = _measure_step(
+            train, i, (max(left, i - window + 1), min(right, i + 1 + window)), flagged, used_blocks, min_step
+        )
+        if gap is None:
+            continue
+        if gap.block is not None:
+            used_blocks.add(gap.block)
+        gaps.append(gap)
+        left = i + 1
+    unmatched = [b for b, _ in flagged if b not in used_blocks]
+    if unmatched:
+        log.warning(
+            "overflow flagged before block(s) %s outside the pulse train: their loss is not measured", unmatched
+        )
+    return gaps
+
+
+@dataclass(frozen=True)
+class _PulseTrain:
+    """The edges (positions ``p``, indices ``k``), their residual ``r`` from the nominal spacing ``s``,
+    its typical drift per pulse and the robust spread of its edge-to-edge changes."""
+
+    p: np.ndarray
+    k: np.ndarray
+    r: np.ndarray
+    s: float
+    drift: float
+    sigma: float
+
+
+def _candidates(
+    p: np.ndarray, k: np.ndarray, r: np.ndarray, s: float, flagged: list[tuple[int, float]], min_step: float
+) -> tuple[_PulseTrain, np.ndarray]:
+    """The train, and the edges after which the residual changes by more than ``min_step`` and 6 σ, or an overflow
+    was flagged."""
     dk = np.diff(k)
     dr = np.diff(r)
     v = float(np.median(dr / dk))
@@ -294,81 +337,70 @@ def find_sample_gaps(
         i = int(np.searchsorted(p, at, side="left")) - 1
         if 0 <= i < len(p) - 1 and i not in set(candidates.tolist()):
             candidates = np.sort(np.r_[candidates, i])
-    gaps: list[SampleGap] = []
-    used_blocks: set[int] = set()
-    left = 0  # first edge the next before-window may use
-    for c_pos, i in enumerate(candidates):
-        i = int(i)
-        # the after-window runs to the next candidate, skipping those right next to this one (an outlier edge
-        # makes two adjacent candidates; the clipped line fits ignore it)
-        later = candidates[c_pos + 1 :]
-        later = later[later > i + 2]
-        right = int(later[0]) + 1 if len(later) else len(p)
-        b0, b1 = max(left, i - window + 1), i + 1
-        a0, a1 = i + 1, min(right, i + 1 + window)
-        lo, hi = float(p[i]), float(p[i + 1])
-        block, at, located = None, 0.5 * (lo + hi), False
-        for b, start in flagged:
-            if lo < start <= hi and b not in used_blocks:
-                block, at, located = b, start, True
-                break
-        # where, in pulse index, the loss happened (both lines are evaluated there)
-        x = float(k[i]) + (at - lo) / s if located else 0.5 * (k[i] + k[i + 1])
-        kb, rb = k[b0:b1].astype(np.float64), r[b0:b1]
-        ka, ra = k[a0:a1].astype(np.float64), r[a0:a1]
-        if len(kb) >= 3 and len(ka) >= 3:
-            before, vb = _predict(_line(kb, rb), x)
-            after, va = _predict(_line(ka, ra), x)
-        else:  # too few edges for lines: the nearest edges, carried along the typical drift
-            before, vb = float(rb[-1] + v * (x - kb[-1])), sig_d**2
-            after, va = float(ra[0] - v * (ka[0] - x)), sig_d**2
-        step = after - before
-        unc = float(math.sqrt(vb + va))
-        if not located and abs(step) < max(min_step, 5 * unc):
-            continue  # an outlier edge or noise, not a step
-        estimate = -step
-        missing = int(np.rint(estimate))
-        plausible = missing >= 1 and abs(estimate - missing) <= max(0.25, 4 * unc)
-        note = ""
-        if located and abs(step) < max(min_step, 5 * unc):
-            missing, plausible = 0, False
-            note = (
-                "overflow flagged but no step in the pulse train: nothing lost, or a whole number of pulse spacings "
-                "(invisible here; the block log's ADC times must tell)"
-            )
-            log.warning("overflow before block %s (sample %.0f): %s", block, at, note)
-        elif step > 0:
-            note = "the residual steps up: not a loss; the pulse count across it is probably one short"
-            log.warning("sample gap between edges %d and %d: %s (%.3f)", i, i + 1, note, step)
-        elif not plausible:
-            note = "not a whole number of samples"
-            log.warning("sample gap between edges %d and %d: %.3f samples, %s", i, i + 1, estimate, note)
-        if block is not None:
-            used_blocks.add(block)
-        gaps.append(
-            SampleGap(
-                i,
-                int(k[i]),
-                int(k[i + 1]),
-                lo,
-                hi,
-                float(at),
-                missing,
-                float(estimate),
-                unc,
-                block,
-                located,
-                bool(plausible),
-                note,
-            )
+    return _PulseTrain(p, k, r, s, v, sig_d), candidates
+
+
+def _measure_step(
+    train: _PulseTrain,
+    i: int,
+    bounds: tuple[int, int],
+    flagged: list[tuple[int, float]],
+    used_blocks: set[int],
+    min_step: float,
+) -> SampleGap | None:
+    """The step between edges ``i`` and ``i + 1``, from lines through edges ``bounds[0]..i`` and ``i+1..bounds[1]``
+    (exclusive); None when it does not stand out and no overflow was flagged there."""
+    p, k, r, s, v, sig_d = train.p, train.k, train.r, train.s, train.drift, train.sigma
+    b0, b1 = bounds[0], i + 1
+    a0, a1 = i + 1, bounds[1]
+    lo, hi = float(p[i]), float(p[i + 1])
+    block, at, located = None, 0.5 * (lo + hi), False
+    for b, start in flagged:
+        if lo < start <= hi and b not in used_blocks:
+            block, at, located = b, start, True
+            break
+    # where, in pulse index, the loss happened (both lines are evaluated there)
+    x = float(k[i]) + (at - lo) / s if located else 0.5 * (k[i] + k[i + 1])
+    kb, rb = k[b0:b1].astype(np.float64), r[b0:b1]
+    ka, ra = k[a0:a1].astype(np.float64), r[a0:a1]
+    if len(kb) >= 3 and len(ka) >= 3:
+        before, vb = _predict(_line(kb, rb), x)
+        after, va = _predict(_line(ka, ra), x)
+    else:  # too few edges for lines: the nearest edges, carried along the typical drift
+        before, vb = float(rb[-1] + v * (x - kb[-1])), sig_d**2
+        after, va = float(ra[0] - v * (ka[0] - x)), sig_d**2
+    step = after - before
+    unc = float(math.sqrt(vb + va))
+    if not located and abs(step) < max(min_step, 5 * unc):
+        return None  # an outlier edge or noise, not a step
+    missing, plausible, note = _verdict(step, unc, located, block, at, i, min_step)
+    return SampleGap(
+        i, int(k[i]), int(k[i + 1]), lo, hi, float(at), missing, float(-step), unc, block, located, plausible, note
+    )
+
+
+def _verdict(
+    step: float, unc: float, located: bool, block: int | None, at: float, i: int, min_step: float
+) -> tuple[int, bool, str]:
+    """(missing, plausible, note) of a measured step after edge ``i``; a step that is not a loss is logged."""
+    estimate = -step
+    missing = int(np.rint(estimate))
+    plausible = missing >= 1 and abs(estimate - missing) <= max(0.25, 4 * unc)
+    note = ""
+    if located and abs(step) < max(min_step, 5 * unc):
+        missing, plausible = 0, False
+        note = (
+            "overflow flagged but no step in the pulse train: nothing lost, or a whole number of pulse spacings "
+            "(invisible here; the block log's ADC times must tell)"
         )
-        left = i + 1
-    unmatched = [b for b, _ in flagged if b not in used_blocks]
-    if unmatched:
-        log.warning(
-            "overflow flagged before block(s) %s outside the pulse train: their loss is not measured", unmatched
-        )
-    return gaps
+        log.warning("overflow before block %s (sample %.0f): %s", block, at, note)
+    elif step > 0:
+        note = "the residual steps up: not a loss; the pulse count across it is probably one short"
+        log.warning("sample gap between edges %d and %d: %s (%.3f)", i, i + 1, note, step)
+    elif not plausible:
+        note = "not a whole number of samples"
+        log.warning("sample gap between edges %d and %d: %.3f samples, %s", i, i + 1, estimate, note)
+    return missing, bool(plausible), note
 
 
 def close_sample_gaps(positions: ArrayLike, gaps: Sequence[SampleGap]) -> np.ndarray:
