@@ -9,7 +9,7 @@
     path = store.save(profile)                             # <root>/profiles/P01/v0003.json (next version)
     store.load("P01").version                              # 3: the newest
     store.load("P01", version=1)                           # an older one, still there
-    store.reference("P01")                                 # {"participant", "version", "sha256", "path"} for take manifests
+    store.reference("P01")                                 # for take manifests: participant, version, sha256, path
 
 A profile is one JSON object (``format`` :data:`PROFILE_FORMAT`)::
 

@@ -29,11 +29,11 @@ channel (``SimActivity,<asset>,<activity>``), which real Motive ignores.
 The range-of-motion fit (10-20 s) runs in a separate process at a low priority while the
 next steps record (``background=False``: before them); its result is awaited before the
 profile is written. A step whose analysis fails is redone (the operator is told what to redo; a
-failed range of motion after the other steps) up to ``attempts`` times in all; ``redo`` (optional) is asked first and may decline. The last
-failure raises :class:`CalibrationFailed` naming the step and what to redo; no profile is
-written from a failed routine, and earlier profiles stay as they are. Every attempt's take is
-kept. ``session`` (default ``calibration``) is the session the takes go to; a session runner
-passes its own.
+failed range of motion after the other steps) up to ``attempts`` times in all; ``redo``
+(optional) is asked first and may decline. The last failure raises :class:`CalibrationFailed`
+naming the step and what to redo; no profile is written from a failed routine, and earlier
+profiles stay as they are. Every attempt's take is kept. ``session`` (default
+``calibration``) is the session the takes go to; a session runner passes its own.
 """
 
 from __future__ import annotations
@@ -371,7 +371,10 @@ class CalibrationRoutine:
 
 
 def analyse_rom(take: Path, asset: str, root: Path) -> tuple[dict, list[str]]:
-    """The skeleton part of a profile from a range-of-motion take, and its warnings; raises :class:`CalibrationFailed`."""
+    """The skeleton part of a profile from a range-of-motion take, and its warnings.
+
+    Raises :class:`CalibrationFailed`.
+    """
     from .markers import MarkerLayoutError, dense_markers
     from .skeleton import CalibrationError, estimate_skeleton
 
@@ -457,7 +460,8 @@ def report_lines(profile: ParticipantProfile) -> list[str]:
             return "-" if v is None else f"{v:.1f}"
 
         lines.append(
-            f"  audio     input {audio.get('channel')}: floor {db('noise_floor_dbfs')} dBFS, speech {db('speech_dbfs')} dBFS, "
+            f"  audio     input {audio.get('channel')}: floor {db('noise_floor_dbfs')} dBFS, "
+            f"speech {db('speech_dbfs')} dBFS, "
             f"peak {db('peak_dbfs')} dBFS, clipped {audio.get('clipped_samples', 0)}, gain {db('gain_db')} dB"
         )
     lat = profile.latency or {}

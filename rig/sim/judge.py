@@ -46,7 +46,10 @@ MATCH_TOLERANCE = 4e-7
 
 @dataclass(frozen=True)
 class Piece:
-    """``length`` recorded samples from ``position`` (in the concatenation of the take's files) hold signal samples from ``signal``."""
+    """``length`` recorded samples from ``position`` hold signal samples from ``signal``.
+
+    ``position`` counts samples in the concatenation of the take's files.
+    """
 
     position: int
     signal: int

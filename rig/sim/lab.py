@@ -148,7 +148,10 @@ handoff = "tcp://127.0.0.1:{free_port()}"
 
 
 def record_lab_take(out: Path, fps: float, faults: str, seconds: float, seed: int = 0, ltc: str | None = "30") -> Path:
-    """``rig sim`` as the lab and ``rig record`` through real URLs; returns the take directory (``OUT/takes/S01/T1``)."""
+    """``rig sim`` as the lab and ``rig record`` through real URLs.
+
+    Returns the take directory (``OUT/takes/S01/T1``).
+    """
     out.mkdir(parents=True)
     with Lab(out, fps=fps, faults=faults, seed=seed, ltc=ltc) as lab:
         done = subprocess.run(

@@ -160,7 +160,10 @@ def smpte(frame_count: int, rate: int, drop_frame: bool) -> tuple[int, int, int,
 
 
 def default_rate(fps: float) -> str:
-    """The timecode the simulated Motive uses when no LTC is configured: 29.97 DF for NTSC mocap rates, else 30 or 25."""
+    """The timecode the simulated Motive uses when no LTC is configured.
+
+    29.97 DF for NTSC mocap rates, else 30 (rates that are a multiple of 30) or 25.
+    """
     ntsc = abs(fps - round(fps)) > 1e-6 and abs(fps * 1.001 - round(fps * 1.001)) < 1e-3
     return "29.97df" if ntsc else ("30" if round(fps) % 30 == 0 else "25")
 
