@@ -43,7 +43,6 @@ from __future__ import annotations
 import logging
 import queue
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -53,21 +52,35 @@ from rig.coordinator import Coordinator, CoordinatorError
 from rig.coordinator.coordinator import check_mark
 from rig.store import validate_name
 from rig.store.layout import MANIFEST, take_dirs
-from rig.take import TakeError, read_manifest, recover, verify
+from rig.take import TakeError, read_manifest, recover
 from rig.take.verdict import format_bound
 
 from .errors import SessionsError
-from .journal import JOURNAL_FILE, JournalState, SessionJournal, read_entries
+from .journal import JournalState, SessionJournal
 from .osc import CueSender
-from .protocol import Phase, Protocol, Subsession, parse_protocol
+from .protocol import Protocol, parse_protocol
+from .summary import GOOD_VERDICTS, SessionSummary, TakeRow, summarize, take_facts
+from .units import Unit, units_of
 
-__all__ = ["SessionRunner", "SessionAborted", "SessionError", "SessionSummary", "Unit", "COMMANDS"]
+__all__ = [
+    "SessionRunner",
+    "SessionAborted",
+    "SessionError",
+    "SessionSummary",
+    "Unit",
+    "COMMANDS",
+    # defined in sessions.summary and sessions.units, importable from here as before
+    "GOOD_VERDICTS",
+    "TakeRow",
+    "summarize",
+    "take_facts",
+    "units_of",
+]
 
 log = logging.getLogger(__name__)
 
 COMMANDS = ("next", "stop", "mark", "skip", "redo", "abort")
 TICK_S = 1.0  # how often ``tick`` hears the elapsed time
-GOOD_VERDICTS = ("locked",)  # rig.take.syncmap.VERDICTS: "degraded" and "unlocked" ask for a look
 
 
 class SessionError(SessionsError, RuntimeError):
@@ -76,97 +89,6 @@ class SessionError(SessionsError, RuntimeError):
 
 class SessionAborted(SessionsError, RuntimeError):
     """The operator aborted; the journal says where, and ``rig session resume`` continues."""
-
-
-@dataclass(frozen=True)
-class Unit:
-    """One step of the protocol: a participant's calibration or one phase of a subsession."""
-
-    id: str  # "calibration/P01" or "<subsession>/<phase>"
-    participant: str | None = None
-    subsession: Subsession | None = None
-    phase: Phase | None = None
-
-    @property
-    def records(self) -> bool:
-        return self.phase is None or self.phase.record
-
-
-def units_of(protocol: Protocol) -> list[Unit]:
-    out = []
-    if protocol.calibration.steps:
-        out += [Unit(f"calibration/{p.id}", participant=p.id) for p in protocol.participants]
-    out += [Unit(f"{sub.name}/{phase.name}", subsession=sub, phase=phase) for sub, phase in protocol.steps()]
-    return out
-
-
-@dataclass
-class TakeRow:
-    unit: str
-    take: str
-    state: str
-    duration_s: float | None
-    verdict: str | None
-    verified: bool | None
-    warnings: list[str]
-    note: str = ""
-    bound_s: float | None = None
-
-    @property
-    def quality(self) -> str:
-        if self.state not in ("ready", "recovered") or self.verified is False:
-            return "BAD"
-        if self.verdict not in GOOD_VERDICTS or self.warnings or self.state == "recovered":
-            return "check"
-        return "good"
-
-
-@dataclass
-class SessionSummary:
-    """Takes, durations, quality verdicts and warnings of a session, from its journal and takes."""
-
-    session: str
-    path: Path
-    takes: list[TakeRow]
-    calibration: dict[str, str]
-    skipped: list[str]
-    pending: list[str]
-    warnings: list[str] = field(default_factory=list)
-    finished: bool = False
-
-    def lines(self) -> list[str]:
-        state = "finished" if self.finished else f"{len(self.pending)} unit(s) to go"
-        out = [f"session {self.session} ({self.path}): {state}"]
-        for participant, text in self.calibration.items():
-            out.append(f"  calibration {participant}: {text}")
-        for row in self.takes:
-            duration = "-" if row.duration_s is None else f"{row.duration_s:6.1f} s"
-            bound = f" (≤ {format_bound(row.bound_s)})" if row.verdict and row.bound_s is not None else ""
-            out.append(
-                f"  {row.quality:5s} {row.take:34s} {row.state:9s} {duration:>8s}  sync {row.verdict or '-'}{bound}"
-                + ("" if row.verified is None else "  verified" if row.verified else "  VERIFY FAILED")
-                + (f"  ({row.note})" if row.note else "")
-            )
-            out += [f"        warning: {w}" for w in row.warnings]
-        out += [f"  skipped {u}" for u in self.skipped]
-        out += [f"  to do   {u}" for u in self.pending]
-        out += [f"  warning {w}" for w in self.warnings]
-        total = sum(r.duration_s or 0.0 for r in self.takes)
-        good = sum(r.quality == "good" for r in self.takes)
-        out.append(f"  {len(self.takes)} take(s), {total / 60:.1f} min recorded, {good} good")
-        return out
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "session": self.session,
-            "path": str(self.path),
-            "finished": self.finished,
-            "calibration": self.calibration,
-            "takes": [{**vars(r), "quality": r.quality} for r in self.takes],
-            "skipped": self.skipped,
-            "pending": self.pending,
-            "warnings": self.warnings,
-        }
 
 
 class SessionRunner:
@@ -271,7 +193,8 @@ class SessionRunner:
         except SessionAborted as exc:
             self.cues.session_event("aborted", self.protocol.session, str(exc))
             self.say(
-                f"session {self.protocol.session} aborted: {exc}; `rig session resume {self.protocol.session}` continues it"
+                f"session {self.protocol.session} aborted: {exc}; "
+                f"`rig session resume {self.protocol.session}` continues it"
             )
         finally:
             self.journal.close()
@@ -313,7 +236,7 @@ class SessionRunner:
         return entry
 
     def _recover_interrupted(self) -> None:
-        """After a crash: recover every take left recording (kept, state ``recovered``); the interrupted unit runs again."""
+        """After a crash: recover every take left recording (kept, state ``recovered``); its unit runs again."""
         interrupted = self.state.interrupted
         unit = interrupted.get("unit") if interrupted else None
         self._log("resumed", interrupted=unit)
@@ -632,89 +555,3 @@ def _clock(seconds: float | None) -> str:
     if seconds is None:
         return "-"
     return f"{int(seconds // 60)}:{seconds % 60:04.1f}"
-
-
-def take_facts(path: Path, manifest: dict | None = None) -> dict[str, Any]:
-    """State, duration, sync verdict, verification and warnings of the take at ``path``."""
-    try:
-        m = read_manifest(path)
-    except (TakeError, OSError) as exc:
-        return {
-            "state": "missing",
-            "duration_s": None,
-            "verdict": None,
-            "bound_s": None,
-            "verified": False,
-            "warnings": [],
-            "error": str(exc),
-        }
-    duration = None
-    if m.get("stopped_host_ns") and m.get("started_host_ns"):
-        duration = round((m["stopped_host_ns"] - m["started_host_ns"]) / 1e9, 3)
-    report = verify(path) if m.get("state") in ("ready", "recovered") else None
-    verified = None if report is None else report.usable  # damaged whole records: usable, and said in the warnings
-    error = (manifest or {}).get("error")
-    sync = m.get("sync") or {}
-    warnings = list(m.get("warnings") or []) + [f"sync: {w}" for w in sync.get("warnings") or []]
-    warnings += [f"damaged: {line}" for line in (report.damage_lines() if report is not None else [])]
-    return {
-        "state": m.get("state"),
-        "duration_s": duration,
-        "verdict": sync.get("verdict"),
-        "bound_s": sync.get("bound_s"),
-        "verified": verified,
-        "warnings": warnings,
-        "error": error,
-    }
-
-
-def summarize(session_dir: str | Path) -> SessionSummary:
-    """The summary of the session at ``session_dir``, from its journal and its takes as they are now."""
-    session_dir = Path(session_dir)
-    entries = read_entries(session_dir / JOURNAL_FILE)
-    state = JournalState.replay(entries)
-    header = state.header
-    units = header.get("units") or []
-    rows = []
-    for take, entry in state.takes.items():
-        facts = take_facts(session_dir / take)
-        note = "interrupted by a crash" if entry["kind"] == "take_recovered" else ""
-        rows.append(
-            TakeRow(
-                entry.get("unit", "?"),
-                take,
-                facts["state"],
-                facts["duration_s"],
-                facts["verdict"],
-                facts["verified"],
-                facts["warnings"],
-                note,
-                facts.get("bound_s"),
-            )
-        )
-    calibration = {}
-    warnings = []
-    for entry in entries:
-        unit = entry.get("unit") or ""
-        if not unit.startswith("calibration/"):
-            continue
-        who = unit.split("/", 1)[1]
-        if entry["kind"] == "step_done":
-            calibration[who] = f"profile v{entry.get('profile_version')} written"
-            warnings += [f"calibration {who}: {w}" for w in entry.get("warnings") or []]
-        elif entry["kind"] == "step_skipped":
-            calibration[who] = entry.get("reason", "skipped")
-            if "failed" in calibration[who]:
-                warnings.append(f"calibration {who}: {calibration[who]}")
-    skipped = [u for u in units if u in state.skipped and not u.startswith("calibration/")]
-    pending = [u for u in units if not state.is_settled(u)]
-    return SessionSummary(
-        header.get("session", session_dir.name),
-        session_dir,
-        rows,
-        calibration,
-        skipped,
-        pending,
-        warnings,
-        state.finished,
-    )
