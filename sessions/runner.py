@@ -49,7 +49,7 @@ from typing import Any, Callable
 from calibration.profile import ProfileError, ProfileStore
 from calibration.routine import CUE_SETTLE_S, CalibrationFailed, CalibrationRoutine, calibration_steps
 from rig.coordinator import Coordinator, CoordinatorError
-from rig.coordinator.coordinator import check_mark
+from rig.coordinator.take_args import check_mark
 from rig.store import validate_name
 from rig.store.layout import MANIFEST, take_dirs
 from rig.take import TakeError, read_manifest, recover

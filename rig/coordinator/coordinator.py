@@ -42,15 +42,10 @@ What it guards, so a capture day is not lost to one fault:
 
 from __future__ import annotations
 
-import fcntl
-import json
 import logging
-import os
 import shutil
-import socket
 import threading
 import time
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -59,19 +54,35 @@ import zmq
 from rig.bus import BusError, ControlServer, RateLimiter, StatusPublisher
 from rig.bus.handoff import HandoffPublisher, Spool
 from rig.store import validate_name
-from rig.store.layout import take_dirs
-from rig.take import Take, finalize, read_manifest, TakeError
+from rig.take import Take, finalize, TakeError
 
+from .errors import CoordinatorError, RootLockedError
+from .root_lock import LOCK_FILE, RootLock, abandoned_takes
+from .take_args import MAX_MARK_FIELDS, MAX_MARK_TEXT, MAX_PARTICIPANTS, MAX_PROTOCOL_STEP, check_mark, check_take_args
 from .take_faults import TakeFaults
 
 from .supervisor import Supervisor
 
-__all__ = ["Coordinator", "CoordinatorError", "RootLockedError", "RootLock", "STATUS_HZ", "LOCK_FILE"]
+__all__ = [
+    "Coordinator",
+    "CoordinatorError",
+    "RootLockedError",
+    "RootLock",
+    "STATUS_HZ",
+    "LOCK_FILE",
+    # defined in rig.coordinator.root_lock and rig.coordinator.take_args, importable from here as before
+    "abandoned_takes",
+    "check_mark",
+    "check_take_args",
+    "MAX_MARK_FIELDS",
+    "MAX_MARK_TEXT",
+    "MAX_PARTICIPANTS",
+    "MAX_PROTOCOL_STEP",
+]
 
 log = logging.getLogger(__name__)
 
 STATUS_HZ = 2.0
-LOCK_FILE = ".coordinator.lock"
 MIN_FREE_BYTES = 1 << 30  # refuse to start a take with less than 1 GiB free
 STOP_FREE_BYTES = 64 << 20  # stop a running take below 64 MiB free (the recorders flush each 0.5 s)
 MOTIVE_FLAG_GRACE = 2.0  # s after StartRecording before the frames' recording flag must be set
@@ -79,127 +90,6 @@ MONITOR_INTERVAL = 0.1  # s
 # The box times pulses with its own crystal (tens of ppm); a generator at the wrong rate or a
 # free-running camera is off by far more.
 PULSE_RATE_PPM = 200.0
-
-
-#: A mark's label and each of its text fields, at most (characters); and how many extra fields.
-MAX_MARK_TEXT = 500
-MAX_MARK_FIELDS = 16
-
-
-def check_mark(label: Any, fields: Mapping[str, Any] | None = None) -> None:
-    """Raise :class:`CoordinatorError` for a mark the journal should not hold (see :meth:`Coordinator.mark`)."""
-    fields = fields or {}
-    if not isinstance(label, str) or len(label) > MAX_MARK_TEXT:
-        raise CoordinatorError(
-            f"a mark's label is text of at most {MAX_MARK_TEXT} characters"
-            + (f", not {len(label)}" if isinstance(label, str) else f", not {type(label).__name__}")
-        )
-    if len(fields) > MAX_MARK_FIELDS:
-        raise CoordinatorError(f"a mark takes at most {MAX_MARK_FIELDS} fields besides its label, not {len(fields)}")
-    for key, value in fields.items():
-        if key in ("kind", "utc", "host_ns"):
-            raise CoordinatorError(f"a mark cannot set {key!r}: the journal writes it")
-        if not (
-            value is None
-            or isinstance(value, (bool, int, float))
-            or (isinstance(value, str) and len(value) <= MAX_MARK_TEXT)
-        ):
-            raise CoordinatorError(
-                f"mark field {key!r}: a number, a boolean or text of at most {MAX_MARK_TEXT} characters"
-            )
-
-
-#: Participants of one take, at most (a pair records; a calibration take has one).
-MAX_PARTICIPANTS = 16
-#: A take's protocol step (the runner's "conversation: conversation1 talk (topics: ...)"), at most (characters).
-MAX_PROTOCOL_STEP = 4000
-
-
-def check_take_args(participants: Any, protocol_step: Any) -> None:
-    """Raise :class:`CoordinatorError` for ``start_take`` arguments a take's manifest should not hold.
-
-    ``participants`` is a list of names (not one string, which would become one participant per
-    letter), at most :data:`MAX_PARTICIPANTS`; ``protocol_step`` is ``None`` or text of at most
-    :data:`MAX_PROTOCOL_STEP` characters. The names themselves are checked where the take is created.
-    """
-    if isinstance(participants, (str, bytes)) or not isinstance(participants, (list, tuple)):
-        raise CoordinatorError(
-            f"participants: a list of participant names, not {type(participants).__name__}"
-            + (f" {participants!r}" if isinstance(participants, str) and len(participants) <= 64 else "")
-        )
-    if len(participants) > MAX_PARTICIPANTS:
-        raise CoordinatorError(f"participants: at most {MAX_PARTICIPANTS} in one take, not {len(participants)}")
-    for i, p in enumerate(participants):
-        if not isinstance(p, str):
-            raise CoordinatorError(f"participants[{i}]: a participant name, not {type(p).__name__}")
-    if protocol_step is not None and not (isinstance(protocol_step, str) and len(protocol_step) <= MAX_PROTOCOL_STEP):
-        raise CoordinatorError(
-            f"protocol_step: text of at most {MAX_PROTOCOL_STEP} characters, not "
-            + (f"{len(protocol_step)} characters" if isinstance(protocol_step, str) else type(protocol_step).__name__)
-        )
-
-
-class CoordinatorError(RuntimeError):
-    """A take cannot start or stop; the message says why and where."""
-
-
-class RootLockedError(CoordinatorError):
-    """Another coordinator holds the storage root."""
-
-
-class RootLock:
-    """An exclusive lock on a storage root (``<root>/.coordinator.lock``, ``flock``).
-
-    The file holds the holder's pid, host and start time, so a refusal can say who holds it.
-    The kernel drops the lock when the holder dies, however it dies.
-    """
-
-    def __init__(self, root: str | os.PathLike[str]) -> None:
-        self.root = Path(root)
-        self.path = self.root / LOCK_FILE
-        self._fd: int | None = None
-
-    def acquire(self) -> "RootLock":
-        try:
-            self.root.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as exc:
-            raise CoordinatorError(f"storage root {str(self.root)!r} is not usable: {exc.strerror or exc}") from exc
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.pread(fd, 4096, 0).decode("utf-8", "replace").strip()
-            os.close(fd)
-            raise RootLockedError(
-                f"storage root {str(self.root)!r} is in use by another coordinator ({holder or 'unknown holder'}); "
-                "stop it first, or give this one another root"
-            ) from None
-        try:
-            text = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since_utc_ns": time.time_ns()})
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, text.encode() + b"\n", 0)
-        except OSError as exc:  # a full disk still lets us hold the lock; the holder line is a courtesy
-            log.warning("could not write %s: %s", self.path, exc)
-        self._fd = fd
-        return self
-
-    def release(self) -> None:
-        if self._fd is not None:
-            fcntl.flock(self._fd, fcntl.LOCK_UN)
-            os.close(self._fd)
-            self._fd = None
-
-
-def abandoned_takes(root: Path) -> list[str]:
-    """Takes under ``root`` still in state ``recording`` (their coordinator died)."""
-    out = []
-    for take_dir in take_dirs(root, depth=2):
-        try:
-            if read_manifest(take_dir)["state"] == "recording":
-                out.append(str(take_dir))
-        except TakeError:
-            continue
-    return out
 
 
 class Coordinator:
@@ -320,7 +210,10 @@ class Coordinator:
         return self.supervisor.wait_ready(timeout)
 
     def wait_finalized(self, timeout: float | None = None) -> dict | None:
-        """Wait for a background finalize (after ``stop_take(wait=False)`` or an automatic stop); the last take's summary."""
+        """Wait for a background finalize (after ``stop_take(wait=False)`` or an automatic stop).
+
+        Returns the last take's summary.
+        """
         deadline = None if timeout is None else time.monotonic() + timeout
         while self.state in ("stopping", "finalizing") or (self._finalizer is not None and self._finalizer.is_alive()):
             if deadline is not None and time.monotonic() > deadline:
@@ -636,7 +529,10 @@ class Coordinator:
         if failed:
             reason = "recorder write error: " + "; ".join(f"{n}: {e}" for n, e in failed.items())
         elif free is not None and free < self.stop_free_bytes:
-            reason = f"disk nearly full: {free / 1e6:.1f} MB free on {self.root} (stops below {self.stop_free_bytes / 1e6:.0f} MB)"
+            reason = (
+                f"disk nearly full: {free / 1e6:.1f} MB free on {self.root} "
+                f"(stops below {self.stop_free_bytes / 1e6:.0f} MB)"
+            )
         if reason is not None:
             log.error("take %s: stopping: %s", take.path, reason)
             self.last_error = f"take {take.path} stopped: {reason}"
