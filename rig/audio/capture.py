@@ -56,7 +56,6 @@ frames since the stream started); use sample counting for time, these only as ch
 
 from __future__ import annotations
 
-import errno
 import logging
 import os
 import queue
@@ -64,7 +63,6 @@ import re
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -82,12 +80,14 @@ from rig.audio.blocklog import (
     BlockLogError,
     read_block_log,
 )
+from rig.audio.callback_flags import flags_of
+from rig.audio.capture_status import AudioStatus, RecordingSummary
+from rig.audio.errors import AudioError
+from rig.audio.os_errors import ERRNO_BY_TEXT, named_os_error
 from rig.audio.ring import RING_OVERRUN, BlockRing, CallbackTimes
 from rig.audio.url import AudioDeviceSpec
 from rig.store import AudioFileWriter, RecordWriter
 from rig.store.layout import AUDIO_FILE, BLOCK_LOG
-
-from rig.audio.errors import AudioError
 
 log = logging.getLogger(__name__)
 
@@ -130,57 +130,6 @@ class AudioDeviceNotFoundError(AudioCaptureError, LookupError):
     """No (or more than one) input device matches the spec's device name and host API."""
 
 
-@dataclass(frozen=True)
-class AudioStatus:
-    """A snapshot for monitoring (ZMQ status at 2–5 Hz); levels are linear full-scale units."""
-
-    running: bool
-    recording: bool
-    blocks: int  # callbacks seen since open
-    frames: int  # frames delivered since open
-    overflows: int  # callbacks with the input-overflow flag since open
-    peak: tuple[float, ...]  # per recorded channel, over the last ~MONITOR_WINDOW_S
-    rms: tuple[float, ...]
-    recorded_frames: int
-    first_recorded_sample: int | None
-    queue_depth: int  # blocks in the ring, not yet handled by the consumer
-    error: str | None  # the consumer thread's last unexpected exception (repr), if any
-    #: Why the open recording stopped writing (``"<file>: [Errno 28] No space left on device"``), else None.
-    recording_error: str | None = None
-    ring_overruns: int = 0  # blocks lost because the consumer was RING_SECONDS behind
-    #: The callback's timing since the stream opened (:meth:`rig.audio.ring.CallbackTimes.summary`).
-    timing: dict | None = None
-
-    @property
-    def peak_dbfs(self) -> tuple[float, ...]:
-        return tuple(20 * np.log10(p) if p > 0 else -np.inf for p in self.peak)
-
-
-@dataclass(frozen=True)
-class RecordingSummary:
-    """What one recording wrote."""
-
-    directory: Path
-    frames: int
-    blocks: int
-    first_sample: int | None
-    overflows: int
-    error: str | None = None  # why writing stopped early (the files hold everything before it)
-    #: The callback's timing over the recording (:meth:`rig.audio.ring.CallbackTimes.summary`).
-    timing: dict | None = None
-
-
-_ERRNO_BY_TEXT = {os.strerror(code): code for code in errno.errorcode}
-
-
-def _named(exc: OSError, path: Path) -> OSError:
-    if exc.filename is not None:
-        return exc
-    if exc.errno is None:
-        return OSError(f"{path}: {exc}")
-    return OSError(exc.errno, exc.strerror, str(path))
-
-
 def _audio_write_error(exc: BaseException, writer: AudioFileWriter) -> BaseException:
     """The OSError behind a failed ``AudioFileWriter.write`` (naming the file), if it can be had.
 
@@ -189,7 +138,7 @@ def _audio_write_error(exc: BaseException, writer: AudioFileWriter) -> BaseExcep
     python-soundfile keeps in private attributes. Without them the libsndfile error stays.
     """
     if isinstance(exc, OSError):
-        return _named(exc, writer.path)
+        return named_os_error(exc, writer.path)
     text = None
     try:
         handle = writer._f._file  # noqa: SLF001 -- see above; guarded
@@ -197,8 +146,8 @@ def _audio_write_error(exc: BaseException, writer: AudioFileWriter) -> BaseExcep
     except Exception:
         pass
     m = re.fullmatch(r"System error : (.*?)\.?", text or "")
-    if m and m.group(1) in _ERRNO_BY_TEXT:
-        return OSError(_ERRNO_BY_TEXT[m.group(1)], m.group(1), str(writer.path))
+    if m and m.group(1) in ERRNO_BY_TEXT:
+        return OSError(ERRNO_BY_TEXT[m.group(1)], m.group(1), str(writer.path))
     return AudioCaptureError(f"{writer.path}: {text or exc}")
 
 
@@ -206,23 +155,6 @@ def _describe(exc: BaseException) -> str:
     if isinstance(exc, OSError) and exc.errno is not None and exc.filename is not None:
         return f"{exc.filename}: [Errno {exc.errno}] {exc.strerror}"
     return str(exc) if isinstance(exc, (OSError, AudioCaptureError)) else f"{type(exc).__name__}: {exc}"
-
-
-def _flags_of(status: Any) -> int:
-    flags = getattr(status, "_flags", None)  # sounddevice.CallbackFlags keeps the raw int here
-    if flags is not None:
-        return int(flags)
-    return sum(
-        bit
-        for bit, name in (
-            (1, "input_underflow"),
-            (2, "input_overflow"),
-            (4, "output_underflow"),
-            (8, "output_overflow"),
-            (16, "priming_output"),
-        )
-        if getattr(status, name, False)
-    )
 
 
 def resolve_device(
@@ -333,7 +265,7 @@ class _Recording:
         try:
             self.log.close()
         except OSError as exc:
-            first = first or _named(exc, self.log.path)
+            first = first or named_os_error(exc, self.log.path)
         if first is not None:
             raise first
 
@@ -410,7 +342,7 @@ class AudioCapture:
             time_info.inputBufferAdcTime,
             time_info.currentTime,
             host_ns,
-            _flags_of(status),
+            flags_of(status),
         ):
             self._next_sample += frames
             self._wake.put(None)
@@ -668,7 +600,7 @@ class AudioCapture:
                     rec.last_log_flush = now
                     rec.log.flush()
             except OSError as exc:
-                raise _named(exc, rec.log.path) from exc
+                raise named_os_error(exc, rec.log.path) from exc
             rec.blocks += 1
             if flags & INPUT_OVERFLOW:
                 rec.overflows += 1
