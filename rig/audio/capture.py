@@ -83,6 +83,7 @@ from rig.audio.blocklog import (
 from rig.audio.callback_flags import flags_of
 from rig.audio.capture_status import AudioStatus, RecordingSummary
 from rig.audio.errors import AudioError
+from rig.audio.levels import LevelMeter
 from rig.audio.os_errors import ERRNO_BY_TEXT, named_os_error
 from rig.audio.ring import RING_OVERRUN, BlockRing, CallbackTimes
 from rig.audio.url import AudioDeviceSpec
@@ -313,10 +314,7 @@ class AudioCapture:
         self._next_sample = 0  # touched only by the callback
         # monitoring state, touched by the consumer (and read under the lock)
         n = len(spec.channels)
-        self._window = max(1, int(round(monitor_window_s * spec.sample_rate)))
-        self._ring = np.zeros((self._window, n), np.float64)
-        self._ring_pos = 0
-        self._ring_fill = 0
+        self._meter = LevelMeter(max(1, int(round(monitor_window_s * spec.sample_rate))), n)
         self._peak = (0.0,) * n
         self._rms = (0.0,) * n
         self._blocks = 0
@@ -527,23 +525,7 @@ class AudioCapture:
         x = np.asarray(block, dtype=np.float64)
         if self.dtype in ("int16", "int32"):
             x = x / (32768.0 if self.dtype == "int16" else 2147483648.0)
-        w = self._window
-        if len(x) >= w:
-            self._ring[:] = x[-w:]
-            self._ring_pos, self._ring_fill = 0, w
-        else:
-            end = self._ring_pos + len(x)
-            if end <= w:
-                self._ring[self._ring_pos : end] = x
-            else:
-                k = w - self._ring_pos
-                self._ring[self._ring_pos :] = x[:k]
-                self._ring[: end - w] = x[k:]
-            self._ring_pos = end % w
-            self._ring_fill = min(w, self._ring_fill + len(x))
-        r = self._ring[: self._ring_fill] if self._ring_fill < w else self._ring
-        peak = tuple(float(v) for v in np.abs(r).max(axis=0))
-        rms = tuple(float(v) for v in np.sqrt(np.mean(r * r, axis=0)))
+        peak, rms = self._meter.add(x)
         with self._lock:
             self._peak, self._rms = peak, rms
             self._blocks += 1

@@ -57,6 +57,7 @@ from rig.store import validate_name
 from rig.take import Take, finalize, TakeError
 
 from .errors import CoordinatorError, RootLockedError
+from .pulse_lock import PULSE_RATE_PPM, pulse_lock
 from .root_lock import LOCK_FILE, RootLock, abandoned_takes
 from .take_args import MAX_MARK_FIELDS, MAX_MARK_TEXT, MAX_PARTICIPANTS, MAX_PROTOCOL_STEP, check_mark, check_take_args
 from .take_faults import TakeFaults
@@ -72,6 +73,7 @@ __all__ = [
     "LOCK_FILE",
     # defined in rig.coordinator.root_lock and rig.coordinator.take_args, importable from here as before
     "abandoned_takes",
+    "PULSE_RATE_PPM",
     "check_mark",
     "check_take_args",
     "MAX_MARK_FIELDS",
@@ -87,9 +89,6 @@ MIN_FREE_BYTES = 1 << 30  # refuse to start a take with less than 1 GiB free
 STOP_FREE_BYTES = 64 << 20  # stop a running take below 64 MiB free (the recorders flush each 0.5 s)
 MOTIVE_FLAG_GRACE = 2.0  # s after StartRecording before the frames' recording flag must be set
 MONITOR_INTERVAL = 0.1  # s
-# The box times pulses with its own crystal (tens of ppm); a generator at the wrong rate or a
-# free-running camera is off by far more.
-PULSE_RATE_PPM = 200.0
 
 
 class Coordinator:
@@ -569,30 +568,11 @@ class Coordinator:
             "disk_free_bytes": self.disk_free(),
             "recorders": recorders,
             "restarts": {n: r.restarts for n, r in self.supervisor.recorders.items()},
-            "pulse_lock": self._pulse_lock(recorders),
+            "pulse_lock": pulse_lock(recorders, self.config.rates),
             "last_take": self.last_take,
             "last_error": self.last_error,
             "abandoned_takes": self.abandoned,
         }
-
-    def _pulse_lock(self, recorders: dict) -> dict[str, str]:
-        """Per pulse recorder: ``locked`` (pulses at the nominal rate within :data:`PULSE_RATE_PPM`),
-        ``off_rate ±N ppm``, ``no_pulses`` (none for a second), or ``unknown`` (no nominal rate)."""
-        rates = self.config.rates
-        nominal = rates.fps / (rates.pulse_divider or 1) if rates is not None and rates.fps else None
-        out = {}
-        for name, s in recorders.items():
-            if s is None or s.get("kind") != "pulse":
-                continue
-            age, rate = s.get("last_pulse_age_s"), s.get("rate_hz")
-            if age is None or age > 1.0 or rate is None:
-                out[name] = "no_pulses"
-            elif nominal is None:
-                out[name] = "unknown"
-            else:
-                ppm = (rate / nominal - 1.0) * 1e6
-                out[name] = "locked" if abs(ppm) <= PULSE_RATE_PPM else f"off_rate {ppm:+.0f} ppm"
-        return out
 
     def _handlers(self) -> dict:
         def start_take(
