@@ -25,25 +25,15 @@ ROOT = Path(__file__).resolve().parents[1]
 PRODUCTION = ("rig", "calibration", "sessions", "features")
 MAX_LINES = 700
 
-#: Modules still longer than MAX_LINES, with their line count: each may shrink, none may grow.
-OVERSIZED = {
-}
+#: Modules allowed to be longer than MAX_LINES, with their line count (none today): each may shrink, none grow.
+OVERSIZED: dict[str, int] = {}
 
-#: Import edges that still close a cycle (importer, imported), each with what removes it.
-CYCLE_EDGES = {
-}
+#: Import edges allowed to close a cycle (importer, imported), each with what removes it (none today).
+CYCLE_EDGES: dict[tuple[str, str], str] = {}
 
-#: Private names a module still imports from another: (importer, home, name).
-PRIVATE_IMPORTS = {
-    ("rig.cli", "rig.cli.natnet", "_version"),
-    ("rig.cli.calibrate", "rig.cli.record", "_load"),
-    ("rig.cli.calibrate", "rig.cli.record", "_stop_on_sigterm"),
-    ("rig.cli.calibrate", "rig.cli.record", "_wait_ready"),
-    ("rig.cli.session", "rig.cli.batch", "_profiles"),
-    ("rig.cli.session", "rig.cli.record", "_load"),
-    ("rig.cli.session", "rig.cli.record", "_stop_on_sigterm"),
-    ("rig.cli.session", "rig.cli.record", "_wait_ready"),
-}
+#: Private names a module may still import from another: (importer, home, name) (none today).
+PRIVATE_IMPORTS: set[tuple[str, str, str]] = set()
+MAX_FUNCTION_LINES = 120
 
 
 # --------------------------------------------------------------------------- the source tree
@@ -326,7 +316,31 @@ def test_no_private_name_from_another_module():
     assert not problems, "\n".join(problems)
 
 
+def long_functions(modules: Mapping[str, Module], limit: int) -> list[str]:
+    """``module:line name: n lines`` for every function or method longer than ``limit`` lines."""
+    found = []
+    for module in modules.values():
+        for node in ast.walk(ast.parse(module.path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                length = node.end_lineno - node.lineno + 1
+                if length > limit:
+                    found.append(f"{module.name}:{node.lineno} {node.name}: {length} lines, over {limit}")
+    return sorted(found)
+
+
+def test_no_function_over_120_lines():
+    problems = long_functions(modules_of(ROOT), MAX_FUNCTION_LINES)
+    assert not problems, "\n".join(problems)
+
+
 # --------------------------------------------------------------------------- the checkers, on synthetic trees
+
+
+def test_the_function_checker_finds_a_long_method(tmp_path):
+    body = "\n".join(f"        x{i} = {i}" for i in range(130))
+    modules = _tree(tmp_path, {"pkg/__init__.py": "", "pkg/m.py": f"class C:\n    def long(self):\n{body}\n"})
+    assert long_functions(modules, 120) == ["pkg.m:2 long: 131 lines, over 120"]
+    assert long_functions(modules, 200) == []
 
 
 def _tree(root: Path, files: dict[str, str]) -> dict[str, Module]:
