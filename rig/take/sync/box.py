@@ -103,8 +103,7 @@ def map_by_pulse_box(
                 "locked",
                 phase=float(res.offset),
                 points=len(run.frames),
-                note=f"frame {int(run.frames[0])} ↔ pulse {int(run.frames[0] + res.offset)} "
-                f"(margin {res.margin:.2f})",
+                note=f"frame {int(run.frames[0])} ↔ pulse {int(run.frames[0] + res.offset)} (margin {res.margin:.2f})",
             )
         )
 
