@@ -39,8 +39,6 @@ import os
 import socket
 import sys
 import time
-import tomllib
-from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -278,10 +276,12 @@ def _load_devices(path: str | None) -> tuple[str, dict[str, tuple[str, str]], di
 def _raw_devices(path: str | None) -> tuple[str, dict[str, tuple[str, str]], dict[str, Any]]:
     if path is None:
         return "<embedded default>", dict(DEFAULT_DEVICES), {}
+    from rig.store.tomlfile import TomlFileError, read_toml  # bounded, regular files only, file:line errors
+
     try:
-        data = tomllib.loads(Path(path).expanduser().read_text("utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"{path}: {exc}") from None
+        data = read_toml(path).data
+    except TomlFileError as exc:
+        raise ValueError(str(exc)) from None
     devices = {}
     for role, entry in (data.get("devices") or {}).items():
         url = entry.get("url", "") if isinstance(entry, dict) else str(entry)
