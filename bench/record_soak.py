@@ -628,7 +628,8 @@ def build_finalize_take(cache: Path, minutes: float, seed: int = 0) -> Path:
     from rig.cli.simdevices import SIM_AUDIO_URL
     from rig.natnet import Version
     from rig.natnet.encode import encode
-    from rig.pulse.log import BOX_EVENTS, EVENTS, KIND, encode_pulse
+    from rig.pulse.log import KIND, encode_pulse
+    from rig.store.layout import BOX_EVENTS, PULSE_LOG
     from rig.recorders.mocap import MocapWriter
     from rig.sim.synthetic import SyntheticSpec, synthesize
     from rig.store import AudioFileWriter, RecordWriter
@@ -717,7 +718,7 @@ def build_finalize_take(cache: Path, minutes: float, seed: int = 0) -> Path:
     # ---- pulse box
     pulse_dir = take_dir / "pulse"
     pulse_dir.mkdir(exist_ok=True)
-    with RecordWriter(pulse_dir / EVENTS, KIND) as pw:
+    with RecordWriter(pulse_dir / PULSE_LOG, KIND) as pw:
         for j, us, h in zip(syn.pulse_index.tolist(), syn.pulse_box_us.tolist(), pulse_host.tolist()):
             pw.append(encode_pulse(j, us, 0), h, h + wall)
     (pulse_dir / BOX_EVENTS).write_text("")
