@@ -202,6 +202,25 @@ def opensmile_available() -> bool:
     return importlib.util.find_spec("opensmile") is not None
 
 
+def backend_version(backend: str) -> str | None:
+    """The version of what computes ``backend``'s features: the opensmile package's, or numpy's for the numpy path.
+
+    ::
+
+        >>> backend_version("numpy") == np.__version__
+        True
+    """
+    from importlib.metadata import PackageNotFoundError, version
+
+    package = {"opensmile": "opensmile", "numpy": "numpy"}.get(backend)
+    if package is None:
+        return None
+    try:
+        return version(package)
+    except PackageNotFoundError:
+        return None
+
+
 def frame_features(
     signal: np.ndarray, sample_rate: int, positions: np.ndarray, *, backend: str = "numpy"
 ) -> AcousticFeatures:

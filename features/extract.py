@@ -16,11 +16,13 @@ Per participant of the take's cast (``out_dir/<take>/``):
 ``motion-<P>.npz``     the motion features (:mod:`features.motion`) at the performer's frames
 ``synthesis-<P>.npz``  the synthesis-ready inputs, targets, mask and FK tables (:mod:`features.synthesis`)
 
-and ``features.json``: the take, its manifest's checksum, the software, the backend and the
-warnings. Outputs are derived data: a rerun replaces them (atomically); the take is only
-read. A take that is not ready or fails verification raises
-:class:`rig.take.aligned.TakeNotReadyError` with the reason; a take without audio gets its
-motion and synthesis files (no acoustic columns) and a warning.
+and ``features.json``: the take, its manifest's checksum, the software, the acoustic backend
+that ran and its version (``backend``, ``backend_version``; ``backend_requested`` is what was
+asked for, e.g. ``"auto"``; ``backends`` per participant) and the warnings. Outputs are
+derived data: a rerun replaces them (atomically); the take is only read. A take that is not
+ready or fails verification raises :class:`rig.take.aligned.TakeNotReadyError` with the
+reason; a take without audio gets its motion and synthesis files (no acoustic columns) and a
+warning.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from rig.take.aligned import AlignedTake, open_aligned
 from rig.store.atomic import atomic_file, sha256_file, write_text_atomic
 from rig.store.layout import MANIFEST
 
-from .acoustic import AcousticFeatures, FeatureError, acoustic_features
+from .acoustic import AcousticFeatures, FeatureError, acoustic_features, backend_version
 from .motion import MotionFeatures, motion_features
 from .synthesis import write_synthesis
 
@@ -83,10 +85,12 @@ def extract_take(
     out.mkdir(parents=True, exist_ok=True)
     warnings = list(take.warnings)
     files: list[str] = []
+    ran: dict[str, str] = {}  # participant -> the backend that computed their acoustic features
     for who in take.cast:
         profile = (profiles or {}).get(who)
         acoustic = _acoustic(take, who, backend, warnings)
         if acoustic is not None:
+            ran[who] = acoustic.backend
             files.append(_save(out / f"acoustic-{who}.npz", _acoustic_arrays(take, acoustic)))
         mf = motion_features(take, who, profile=profile)
         warnings += mf.warnings
@@ -108,13 +112,29 @@ def extract_take(
         "session": take.manifest.get("session"),
         "manifest_sha256": sha256_file(take.path / MANIFEST),
         "software": {"name": "talking-hands-rig", "version": rig.__version__},
-        "backend": backend,
+        **_backend_report(backend, ran),
         "participants": list(take.cast),
         "files": [Path(f).name for f in files],
         "warnings": warnings,
     }
     files.append(_save_json(out / "features.json", report))
     return {"out": str(out), "files": files, "warnings": warnings}
+
+
+def _backend_report(requested: str, ran: dict[str, str]) -> dict[str, Any]:
+    """What features.json says of the acoustic backend: what ran (and its version), and what was asked for.
+
+    ``backend`` is the backend that computed the features (None when no acoustic features were
+    computed; "mixed" if participants differ, each named in ``backends``).
+    """
+    used = sorted(set(ran.values()))
+    name = used[0] if len(used) == 1 else ("mixed" if used else None)
+    return {
+        "backend": name,
+        "backend_version": backend_version(name) if name not in (None, "mixed") else None,
+        "backend_requested": requested,
+        "backends": {who: {"backend": b, "version": backend_version(b)} for who, b in ran.items()},
+    }
 
 
 def _acoustic(take: AlignedTake, who: str, backend: str, warnings: list[str]) -> AcousticFeatures | None:

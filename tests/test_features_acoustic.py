@@ -229,3 +229,13 @@ def test_opensmile_on_a_real_take_agrees_with_numpy(real_take):
 def test_an_unknown_participant_is_a_feature_error(real_take):
     with pytest.raises(FeatureError, match=r"take S01/T001: no headset for participant 'P09'"):
         acoustic_features(real_take, "P09", backend="numpy")
+
+
+def test_backend_version_names_what_computes_the_features():
+    from importlib.metadata import version
+
+    from features.acoustic import backend_version
+
+    assert backend_version("numpy") == np.__version__
+    assert backend_version("opensmile") == version("opensmile")
+    assert backend_version("auto") is None  # a request, not a backend

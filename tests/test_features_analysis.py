@@ -246,7 +246,12 @@ def test_rig_features_and_export_run_over_the_session_in_parallel(session, tmp_p
             assert data.frames > 0 and "loudness" in data["acoustic_names"].tolist()
             acoustic = np.load(out / f"acoustic-{p}.npz")
             assert acoustic["values"].shape[0] == np.load(session / take / "sync.npz")["frame_number"].shape[0]
-        assert json.loads((out / "features.json").read_text())["participants"] == ["P01", "P02"]
+        report = json.loads((out / "features.json").read_text())
+        assert report["participants"] == ["P01", "P02"]
+        # the backend that ran (asked for by name here), and its version
+        assert (report["backend"], report["backend_requested"]) == ("numpy", "numpy")
+        assert report["backend_version"] == np.__version__
+        assert {p: b["backend"] for p, b in report["backends"].items()} == {"P01": "numpy", "P02": "numpy"}
     done = _rig("export", str(session), "--formats", "bvh,wav", "--out", str(tmp_path / "export"))
     assert done.returncode == 0, done.stdout + done.stderr
     assert sorted(p.name for p in (tmp_path / "export" / session.name / CONVERSATION).glob("P0?.*")) == [
