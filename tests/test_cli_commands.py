@@ -92,3 +92,16 @@ def test_help_loads_no_heavy_module():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"
+
+
+def test_rig_version_names_the_program_and_its_version(capsys):
+    import rig
+
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"rig (talking-hands-rig) {rig.__version__}, Python ")
+    # a subcommand's own --version (the NatNet version to decode with) is untouched
+    args = build_parser().parse_args(["natnet", "decode", "--version", "4.1", "x.bin"])
+    assert str(args.version) == "4.1"

@@ -3,6 +3,7 @@
 Thin by design: it parses arguments, calls the library and prints. Everything
 it does can be done from Python with the modules it calls.
 
+    rig --version
     rig natnet decode [--version X.Y] FILE...
     rig natnet listen [--server HOST] [--multicast|--unicast] [--local IP] [--duration S]
     rig sim [--natnet-version 4.1] [--fps 90] [--unicast|--multicast] [--audio jack|inproc|none]
@@ -26,14 +27,22 @@ from __future__ import annotations
 
 import argparse
 import logging
+import platform
 import sys
+
+import rig
 
 from . import analyze, batch, calibrate, devices, monitor, natnet, record, session, sim, take
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "main", "version_line"]
 
 #: In the order ``rig --help`` lists them.
 COMMAND_MODULES = (natnet, sim, record, session, monitor, devices, batch, analyze, calibrate, take)
+
+
+def version_line() -> str:
+    """What ``rig --version`` prints: ``rig (talking-hands-rig) 0.1.0, Python 3.11.7``."""
+    return f"rig (talking-hands-rig) {rig.__version__}, Python {platform.python_version()}"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="rig", description="Acquisition and sync of a two-person conversational mocap rig."
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="log more (-vv for debug)")
+    parser.add_argument("--version", action="version", version=version_line(), help="print the version and exit")
     commands = parser.add_subparsers(dest="command", required=True)
     for module in COMMAND_MODULES:
         module.register(commands)
