@@ -15,9 +15,11 @@ from rig.cli import COMMAND_MODULES, build_parser, calibrate, main
 
 CLI_DIR = Path(__file__).resolve().parents[1] / "rig" / "cli"
 
-#: What ``rig --help`` must not load: each command loads its heavy parts in its handler. (numpy is not
-#: among them: rig.natnet, which ``rig natnet`` parses arguments with, is built on it.)
-HEAVY_MODULES = ("scipy", "rig.coordinator", "rig.recorders", "calibration", "features", "sessions")
+#: What ``rig --help`` must not load: each command loads its heavy parts in its handler.
+HEAVY_MODULES = (
+    "numpy", "scipy", "soundfile", "zmq", "rig.natnet", "rig.coordinator", "rig.recorders", "calibration",
+    "features", "sessions",
+)
 
 
 def test_every_command_module_registers_its_commands_and_handlers():

@@ -27,7 +27,6 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any, Callable
 
-from rig.store.access import AccessPolicy
 from rig.store.layout import MANIFEST
 
 from .common import newest_profiles, session_takes
@@ -111,6 +110,8 @@ def _batch(args: argparse.Namespace, what: str, job_of: Callable[[Path, Path, di
         print(f"rig {what}: no takes in {session_dir} (a take is a folder with a {MANIFEST})", file=sys.stderr)
         return 2
     root = session_dir.parent
+    from rig.store.access import AccessPolicy
+
     AccessPolicy.of_takes(takes).apply()  # outputs as readable as the takes they come from, no more
     out_base = Path(args.out).resolve() if args.out else root / what
     profiles = newest_profiles(root)

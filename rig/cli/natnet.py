@@ -7,15 +7,18 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from rig.natnet import NatNetDecodeError, NatNetError, ServerInfo, Version, decode
-from rig.natnet.client import COMMAND_PORT, NatNetClient
-from rig.natnet.jsonview import to_jsonable
+if TYPE_CHECKING:  # rig.natnet (numpy) loads in the handlers, so that `rig --help` stays quick
+    from rig.natnet import Version
+    from rig.natnet.client import NatNetClient
 
 __all__ = ["register", "natnet_decode", "natnet_listen"]
 
 
 def _version(text: str) -> Version:
+    from rig.natnet import Version
+
     try:
         return Version.parse(text)
     except ValueError as exc:
@@ -44,7 +47,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     listen.add_argument(
         "--local", default="127.0.0.1", help="local interface address (binds the socket, joins multicast)"
     )
-    listen.add_argument("--command-port", type=int, default=COMMAND_PORT)
+    listen.add_argument("--command-port", type=int)  # default: the client's (Motive's 1510)
     listen.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the server")
     listen.add_argument("--duration", type=float, help="stop after this many seconds")
     listen.set_defaults(run=natnet_listen, mode=None)
@@ -52,6 +55,9 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 def natnet_decode(args: argparse.Namespace) -> int:
     """Print each packet file as one JSON object per line; errors go to stderr."""
+    from rig.natnet import NatNetDecodeError, ServerInfo, decode
+    from rig.natnet.jsonview import to_jsonable
+
     version = args.version
     failures = 0
     for name in args.files:
@@ -92,9 +98,16 @@ def _latency_ms(client: NatNetClient) -> tuple[float | None, float | None]:
 
 def natnet_listen(args: argparse.Namespace) -> int:
     """Connect and print a one-line summary every second until Ctrl-C (or --duration)."""
+    from rig.natnet import NatNetError
+    from rig.natnet.client import COMMAND_PORT, NatNetClient
+
     multicast = {"multicast": True, "unicast": False}.get(args.mode)
     client = NatNetClient(
-        args.server, local=args.local, multicast=multicast, command_port=args.command_port, queue_datagrams=False
+        args.server,
+        local=args.local,
+        multicast=multicast,
+        command_port=args.command_port or COMMAND_PORT,
+        queue_datagrams=False,
     )
     try:
         info = client.connect(timeout=args.timeout)

@@ -9,7 +9,7 @@ import signal
 import sys
 import time
 
-from rig.pulse.ltc import LTC_RATES
+from rig.devices.url import LTC_RATES
 
 from .common import stop_on_sigterm
 

@@ -8,19 +8,45 @@ Use::
 Imports only numpy, soundfile and the standard library (ARCHITECTURE floors).
 """
 
-from rig.store.audio_file import AudioFileError, AudioFileWriter
-from rig.store.errors import StoreError
-from rig.store.names import InvalidNameError, TakeExistsError, create_take_dir, validate_name
-from rig.store.records import (
-    Record,
-    RecordFileError,
-    RecordIndex,
-    RecordReader,
-    RecordWriter,
-    RecoveryReport,
-    recover,
-)
-from rig.store.record_scan import read_index
+from __future__ import annotations
+
+
+import importlib
+from typing import Any
+
+#: Each public name and the module it lives in; a name loads its module when first used, so that
+#: importing rig.store (the layout, the access policy) does not load soundfile and numpy.
+_HOMES = {
+    "AudioFileError": "rig.store.audio_file",
+    "AudioFileWriter": "rig.store.audio_file",
+    "InvalidNameError": "rig.store.names",
+    "Record": "rig.store.records",
+    "RecordFileError": "rig.store.records",
+    "RecordIndex": "rig.store.records",
+    "RecordReader": "rig.store.records",
+    "RecordWriter": "rig.store.records",
+    "RecoveryReport": "rig.store.records",
+    "StoreError": "rig.store.errors",
+    "TakeExistsError": "rig.store.names",
+    "create_take_dir": "rig.store.names",
+    "read_index": "rig.store.record_scan",
+    "recover": "rig.store.records",
+    "validate_name": "rig.store.names",
+}
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module 'rig.store' has no attribute {name!r}")
+    value = getattr(importlib.import_module(home), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_HOMES))
+
 
 __all__ = [
     "AudioFileError",
