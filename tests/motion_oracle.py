@@ -15,15 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.natnet.decode import HEADER, decode
+from rig.natnet.decode import decode
 from rig.natnet.errors import NatNetDecodeError
 from rig.natnet.frames import FrameOfData
 from rig.natnet.messages import LABELED_MARKER_DTYPE, RIGID_BODY_DTYPE, MessageId, ModelDefinitions, RigidBodyParams
 from rig.natnet.version import Version
 from rig.store.layout import MODELDEF, MOTION, PACKETS, segment_dirs
-from rig.store.records import RecordFileError, RecordReader
 from rig.take import frame_runs
-from rig.take.stream_info import read_stream_info
+from rig.take.stream_info import message_id, read_records, read_stream_info
 
 log = logging.getLogger(__name__)
 
@@ -63,26 +62,12 @@ def _description(sid: int, models):
 
 
 def _phantom(directory, sid: int, frames: int) -> None:
-    log.warning("%s: skeleton id %d is in %d frame(s) but in none of the take's model definitions: left out", directory, sid, frames)
-
-
-def _message_id(data: bytes) -> int:
-    return HEADER.unpack_from(data)[0] if len(data) >= 4 else -1
-
-
-def _read_records(path: Path) -> tuple[list, int | None]:
-    """All complete records of a record file (torn tail and corruption skipped, logged), and where its tail tore."""
-    if not path.exists():
-        log.warning("%s is missing", path)
-        return [], None
-    try:
-        with RecordReader(path, resync=True) as reader:
-            records = list(reader)
-            return records, reader.truncated_at
-    except RecordFileError as exc:  # an unreadable header: nothing in the file can be trusted
-        log.error("%s", exc)
-        return [], None
-
+    log.warning(
+        "%s: skeleton id %d is in %d frame(s) but in none of the take's model definitions: left out",
+        directory,
+        sid,
+        frames,
+    )
 
 
 def _version_at(base: Version | None, changes: list[tuple[int, Version]], index: int) -> Version | None:
@@ -103,8 +88,8 @@ class _Segment:
         self.stream_info = stream
         self.base_version = stream.natnet_version
         self.changes = list(stream.version_changes)  # they index this segment's own packets.rec
-        self.packets, self.truncated_at = _read_records(segment / PACKETS)
-        self.defs_raw, _ = _read_records(segment / MODELDEF)
+        self.packets, self.truncated_at = read_records(segment / PACKETS)
+        self.defs_raw, _ = read_records(segment / MODELDEF)
 
     def version_at(self, index: int) -> Version | None:
         return _version_at(self.base_version, self.changes, index) if self.changes else self.base_version
@@ -123,7 +108,9 @@ class _Performer:
         self.description = None  # the SkeletonDescription in force at the first frame
 
 
-def finalize_motion_per_record(directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None) -> Path:
+def finalize_motion_per_record(
+    directory: str | os.PathLike[str], segments: Sequence[str | os.PathLike[str]] | None = None
+) -> Path:
     """:func:`rig.take.motion.finalize_motion` the slow, obvious way: every datagram through :func:`decode`.
 
     The reference the bulk path is checked against (tests/test_take_motion_fast.py) and timed
@@ -143,7 +130,7 @@ def finalize_motion_per_record(directory: str | os.PathLike[str], segments: Sequ
         for rec in seg.defs_raw:
             model_events.append((rec.recv_ns, rec.payload, seg.base_version))
         for index, rec in enumerate(seg.packets):
-            if _message_id(rec.payload) == _MODEL_DEF:
+            if message_id(rec.payload) == _MODEL_DEF:
                 model_events.append((rec.recv_ns, rec.payload, seg.version_at(index)))
     models: list[tuple[int, ModelDefinitions]] = []
     for recv_ns, payload, version in sorted(model_events, key=lambda e: e[0]):
@@ -175,11 +162,11 @@ def finalize_motion_per_record(directory: str | os.PathLike[str], segments: Sequ
         version_at = seg.version_at if seg.changes else None
         for index, rec in enumerate(seg.packets):
             data = rec.payload
-            message_id = _message_id(data)
+            kind = message_id(data)
             if version_at is not None:
                 version = version_at(index)
-            if message_id != _FRAME:
-                if message_id == _MODEL_DEF:
+            if kind != _FRAME:
+                if kind == _MODEL_DEF:
                     continue  # handled above
                 try:
                     decode(data, version)
@@ -257,8 +244,12 @@ def finalize_motion_per_record(directory: str | os.PathLike[str], segments: Sequ
         out[f"{name}/valid"] = (bones["params"] & RigidBodyParams.TRACKING_VALID) != 0
         out[f"{name}/skeleton_id"] = np.asarray(sid, np.int32)
         out[f"{name}/bone_ids"] = p.bone_ids.astype(np.int32)
-        out[f"{name}/parent_ids"] = np.array([by_id[b].parent_id if b in by_id else -1 for b in p.bone_ids.tolist()], np.int32)
-        out[f"{name}/bone_names"] = np.array([by_id[b].name if b in by_id else "" for b in p.bone_ids.tolist()], dtype=str)
+        out[f"{name}/parent_ids"] = np.array(
+            [by_id[b].parent_id if b in by_id else -1 for b in p.bone_ids.tolist()], np.int32
+        )
+        out[f"{name}/bone_names"] = np.array(
+            [by_id[b].name if b in by_id else "" for b in p.bone_ids.tolist()], dtype=str
+        )
         if p.mismatched:
             log.warning("%s: %s: %d frames with a different bone list skipped", directory, name, p.mismatched)
 
@@ -270,7 +261,13 @@ def finalize_motion_per_record(directory: str | os.PathLike[str], segments: Sequ
     out["markers/recv_ns"] = np.asarray(m_recv, np.int64)[order]
     out["markers/run"] = np.asarray(m_run, np.int64)[order]
     out["markers/offsets"] = np.concatenate(([0], np.cumsum(counts))).astype(np.int64)
-    for column, dtype in (("id", np.int32), ("position", np.float32), ("size", np.float32), ("params", np.int16), ("residual", np.float32)):
+    for column, dtype in (
+        ("id", np.int32),
+        ("position", np.float32),
+        ("size", np.float32),
+        ("params", np.int16),
+        ("residual", np.float32),
+    ):
         values = markers[column] if column in (markers.dtype.names or ()) else np.zeros(len(markers), dtype)
         out[f"markers/{column}"] = np.ascontiguousarray(values, dtype=dtype)
 
@@ -286,7 +283,9 @@ def finalize_motion_per_record(directory: str | os.PathLike[str], segments: Sequ
     out["out_of_sequence_offsets"] = np.array([decoded[i][3] for i in outliers], np.int64)
     out["out_of_sequence_files"] = np.array([decoded[i][4] for i in outliers], dtype=str)
     out["segments"] = np.array([seg.name.rstrip("/") or "." for seg in segs], dtype=str)
-    out["segment_natnet_version"] = np.array([str(seg.base_version) if seg.base_version else "" for seg in segs], dtype=str)
+    out["segment_natnet_version"] = np.array(
+        [str(seg.base_version) if seg.base_version else "" for seg in segs], dtype=str
+    )
     out["segment_truncated_at"] = np.asarray(truncated, np.int64)
     out["segment_frames"] = np.asarray(segment_frames, np.int64)
 

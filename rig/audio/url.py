@@ -16,33 +16,9 @@ URL (ARCHITECTURE principle 5)::
     >>> spec.ltc_channel, spec.ltc_column, spec.ltc_rate      # LTC from the sync generator on input 3
     (3, 2, '29.97df')
 
-Keys (all optional):
-
-``channels``
-    1-based device input channels to record, in file order: ``1,2,4`` or ranges ``1-3``.
-    Default ``1``. The stream opens ``max(channels)`` inputs and keeps the listed ones.
-``sync``
-    1-based device channel carrying the genlock reference pulse; must be one of ``channels``.
-``ltc``
-    1-based device channel carrying SMPTE linear timecode (LTC) from the sync generator;
-    must be one of ``channels`` and not the ``sync`` channel. Finalize decodes it
-    (:mod:`rig.pulse.ltc`, libltc).
-``ltc_rate``
-    The LTC's frame rate: ``30``, ``25``, ``24`` or ``29.97df`` (drop-frame); only with
-    ``ltc``. Without it the rate is detected from the decoded frames.
-``rate``
-    Sample rate in Hz (integer), default 48000.
-``blocksize``
-    Frames per callback; ``0`` (default) lets PortAudio choose ("most robust").
-``hostapi``
-    Host API name or a case-insensitive part of it (``JACK``, ``ALSA``, ``ASIO``, ``WASAPI``).
-``latency``
-    ``high`` (default), ``low`` or seconds (``0.1``).
-``jack_server``
-    The JACK server PortAudio's JACK host API connects to (``jackd -n NAME``); only with
-    ``hostapi=JACK``. Without it, ``$JACK_DEFAULT_SERVER``, else the server named ``default``.
-    PortAudio reads the name once, when it initialises, so the recorder sets it before that
-    (:func:`use_jack_server`).
+The keys, their defaults and rules are :class:`rig.devices.url.AudioDeviceSpec`'s (the one home of
+device URLs); ``jack_server=`` names the JACK server, which PortAudio reads once when it
+initialises, so the recorder sets it before that (:func:`use_jack_server`).
 
 The device is the URL's host and path, percent-decoded (``%20`` for spaces); all-digit
 device names are PortAudio device indices. Errors raise :class:`AudioURLError`, which names

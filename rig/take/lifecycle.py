@@ -237,10 +237,11 @@ def create_take(
         "software": {"name": "talking-hands-rig", "version": rig.__version__},
         "cast": cast,
     }
-    manifest["audio"].setdefault("sync_column", Manifest(manifest).sync_column)
-    manifest["audio"].setdefault("ltc_column", Manifest(manifest).ltc_column)
+    view = Manifest(manifest)
+    manifest["audio"].setdefault("sync_column", view.sync_column)
+    manifest["audio"].setdefault("ltc_column", view.ltc_column)
     if manifest["audio"]["ltc_column"] is not None:
-        manifest["audio"].setdefault("ltc_rate", Manifest(manifest).ltc_rate)
+        manifest["audio"].setdefault("ltc_rate", view.ltc_rate)
     write_json_atomic(path / MANIFEST, manifest)
     t = Take(path, manifest)
     t.event("create", session=session, take=take)

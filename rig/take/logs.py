@@ -303,7 +303,8 @@ def prefetch_ltc(pool: ThreadPoolExecutor, take_dir: Path, manifest: dict):
     """Start decoding the LTC column of the take's audio files on ``pool``: ``(key, future)``, or None."""
     try:
         files, _ = scan_audio(take_dir)
-        column, rate = Manifest(manifest).ltc_column, Manifest(manifest).ltc_rate
+        view = Manifest(manifest)
+        column, rate = view.ltc_column, view.ltc_rate
     except Exception:  # read_audio_log meets the same problem and reports it
         return None
     if not files or column is None or not 0 <= column < files[0].channels:
