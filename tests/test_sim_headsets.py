@@ -457,3 +457,39 @@ def test_jack_server_without_realtime_and_attach():
         JackServer(jackd="no-such-jackd").start()
     with pytest.raises(JackServerError, match="no JACK server"):
         JackServer.attach("rig-no-such-server", timeout=0.2)
+
+
+RECORDER = """
+import os, sys, time
+import numpy as np
+import sounddevice as sd
+api = next(i for i, a in enumerate(sd.query_hostapis()) if a["name"] == "JACK Audio Connection Kit")
+device = next(d["index"] for d in sd.query_devices() if d["hostapi"] == api and d["name"] == "system")
+blocks = []
+with sd.InputStream(device=device, channels=4, samplerate=48000, dtype="float32",
+                    callback=lambda indata, frames, t, status: blocks.append(indata.copy())):
+    time.sleep(0.3)
+print(" ".join(str(int(np.count_nonzero(blocks[0][:, c]))) for c in range(4)))
+"""
+
+
+@jack_needed
+def test_a_fresh_stream_gets_every_channel_from_its_first_block():
+    """As from a real interface: a recorder process that opens the device (after a JACK restart, say) records
+    every channel of the sim from its first block, at the lab's long period, where each query costs jackd a period."""
+    import os
+    import subprocess
+    import sys
+
+    from rig.sim.jack_backend import JackHeadsets, JackServer
+    from rig.sim.ltc import LtcSignal
+
+    timeline = Timeline(fps=90, sample_rate=FS)
+    sig = HeadsetSignal(Conversation(seed=3), timeline, channels=("headset1", "headset2", "sync", "ltc"), ltc=LtcSignal(timeline, "30"))
+    with JackServer(sample_rate=FS, period=2048, capture_channels=4) as server, JackHeadsets(sig, server.name):
+        env = dict(os.environ, JACK_DEFAULT_SERVER=server.name)
+        for _ in range(2):
+            out = subprocess.run([sys.executable, "-c", RECORDER], env=env, capture_output=True, text=True, timeout=60)
+            assert out.returncode == 0, out.stderr
+            counts = [int(n) for n in out.stdout.split()]
+            assert len(counts) == 4 and min(counts) > 0, f"samples not silent in the first block, per channel: {counts}"

@@ -177,3 +177,21 @@ def test_a_stretch_no_clue_can_place_is_left_unmapped():
     assert np.max(np.abs(err)) < 1.0  # nothing mapped wrong
     if len(err) < len(sm.frame_number) - 10:
         assert sm.verdict == "degraded" and any("left unmapped" in w for w in sm.warnings)
+
+
+def test_an_ltc_frame_vouches_for_its_samples_to_its_end_and_no_further():
+    """An LTC stretch maps a frame inside the last decoded LTC frame (up to its end), never past it."""
+    from rig.take.sync.stretches import Stretch
+
+    spacing, spf = 3.0, 48_000 / 90  # 90 fps mocap, 30 fps LTC: three frames per LTC frame
+    labels = np.arange(5) * spacing
+    edges = 1_000.0 + spf * labels
+    s = Stretch(0, 0, edges, np.arange(5), edges[0], edges[-1] + spacing * spf, None, spacing=spacing, labels=labels)
+    s.pieces.append((labels[0], labels[-1], "locked", (1_000.0, spf)))
+    s.offset = 0
+    g = labels[-1] + np.array([0.5, 1.4, 2.9, 3.0, 3.2, 4.0])
+    got = s.position(s.index_of(g))
+    assert np.allclose(got[:4], 1_000.0 + spf * g[:4])  # up to the end of the last LTC frame
+    assert np.isnan(got[4:]).all()
+    before = s.position(s.index_of(np.array([-1.4, -1.6])))
+    assert np.isfinite(before[0]) and np.isnan(before[1])  # half an LTC frame before the first (the valid range cuts)

@@ -553,12 +553,12 @@ class JackHeadsets:
                 if more is None:
                     return
                 scan = scan or more == "scan"
-            self._prefetch()
-            if scan:
+            if scan:  # before the prefetch: a fresh stream is recording already
                 try:
                     self._connect_pass()
                 except jack.JackError as exc:  # ports come and go while we look; the next event retries
                     log.debug("connect pass: %s", exc)
+            self._prefetch()
 
     def _prefetch(self) -> None:
         if self._origin is None or not self._seg_jack:
@@ -579,25 +579,38 @@ class JackHeadsets:
         return {c: sorted(p, key=_natural_key) for c, p in out.items()}
 
     def _connect_pass(self) -> None:
+        """Feed every matching input, then take the physical capture ports off them.
+
+        A fresh stream is recording within a period or two of registering its ports, and
+        asking jackd for a port's connections takes it a period (~43 ms at 2048 frames): all
+        of ours are made first, without asking, looking again for ports registered meanwhile,
+        so that the stream's channels come up together as a real interface's do. The physical
+        ports (which PortAudio connects as the stream starts) carry silence, so they can wait.
+        """
         if not self._patterns or not self._active:
             return
-        for inputs in self._targets().values():
-            for out_name, index in zip(self.port_names, self._input_ports, strict=True):
-                if index >= len(inputs):
-                    continue
-                dest = inputs[index]
-                sources = [p.name for p in self.client.get_all_connections(dest)]
-                if out_name not in sources:
-                    try:
-                        self.client.connect(out_name, dest)
-                        log.info("connected %s -> %s", out_name, dest)
-                    except jack.JackErrorCode as exc:
-                        log.debug("connect %s -> %s: %s", out_name, dest, exc)
-                for src in sources:
-                    port = self.client.get_port_by_name(src)
-                    if port.is_physical and port.is_output:
-                        self.client.disconnect(src, dest)
-                        log.info("disconnected %s -> %s (the input carries only the sim)", src, dest)
+        fed: set[str] = set()
+        while True:
+            wanted = [
+                (out_name, inputs[index])
+                for inputs in self._targets().values()
+                for out_name, index in zip(self.port_names, self._input_ports, strict=True)
+                if index < len(inputs) and inputs[index] not in fed
+            ]
+            if not wanted:
+                break
+            for out_name, dest in wanted:
+                fed.add(dest)
+                try:  # no look at the connections first: jackd answers that query a period later
+                    self.client.connect(out_name, dest)
+                    log.info("connected %s -> %s", out_name, dest)
+                except jack.JackErrorCode as exc:  # already connected, or the port went
+                    log.debug("connect %s -> %s: %s", out_name, dest, exc)
+        for dest in sorted(fed, key=_natural_key):
+            for src in self.client.get_all_connections(dest):
+                if src.is_physical and src.is_output:
+                    self.client.disconnect(src.name, dest)
+                    log.info("disconnected %s -> %s (the input carries only the sim)", src.name, dest)
 
     def connections(self) -> dict[str, list[str]]:
         """Our output ports → the input ports each feeds."""

@@ -97,9 +97,12 @@ class Stretch:
     def position(self, jf: np.ndarray) -> np.ndarray:
         """Recorded sample position of fractional pulse indices ``jf`` (NaN outside the pieces)."""
         out = np.full(len(jf), np.nan)
-        pad = 0.5 * (self.spacing if self.labels is not None else 1.0)  # half a step of the stretch's own index
+        step = self.spacing if self.labels is not None else 1.0  # a step of the stretch's own index
+        # half a step either side of the edges; an LTC frame vouches for its samples up to its end, a whole
+        # step after its start (the valid range, which a position must lie inside, says the rest)
+        before, after = 0.5 * step, (1.0 if self.labels is not None else 0.5) * step
         for j0, j1, mode, model in self.pieces:
-            inside = (jf >= j0 - pad) & (jf <= j1 + pad)
+            inside = (jf >= j0 - before) & (jf <= j1 + after)
             if not np.any(inside):
                 continue
             if mode == "locked":
