@@ -10,12 +10,21 @@ cd "$(dirname "$0")"
 # PortAudio (sounddevice) and a JACK server with the dummy driver: the simulated headsets
 # play into it and the audio recorder captures through PortAudio, as from a real interface.
 # libltc decodes SMPTE LTC recorded on an audio channel (rig.pulse.ltc, through ctypes).
+packages=""
 if ! command -v jackd >/dev/null 2>&1 || ! ldconfig -p | grep -q libportaudio.so.2 || ! ldconfig -p | grep -q libltc.so.11; then
+    packages="jackd2 libportaudio2 libltc11"
+fi
+# The tests read the exports back with independent tools: ffprobe (Debian's ffmpeg) for the WAVs.
+if [ "${1:-}" = "--test" ] && ! command -v ffprobe >/dev/null 2>&1; then
+    packages="$packages ffmpeg"
+fi
+if [ -n "$packages" ]; then
     sudo=""
     if [ "$(id -u)" != 0 ]; then sudo="sudo"; fi
     export DEBIAN_FRONTEND=noninteractive
     $sudo apt-get update -qq
-    $sudo apt-get install -y -qq --no-install-recommends jackd2 libportaudio2 libltc11 >/dev/null
+    # shellcheck disable=SC2086 # a list of package names
+    $sudo apt-get install -y -qq --no-install-recommends $packages >/dev/null
 fi
 
 extras=""

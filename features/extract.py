@@ -31,7 +31,7 @@ import json
 import logging
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -74,12 +74,15 @@ def extract_take(
     *,
     backend: str = "auto",
     profiles: dict[str, Any] | None = None,
+    on_stage: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Write the take's features under ``out_dir/<take>/``; ``{"out", "files", "warnings"}`` (see the module docstring).
 
     ``profiles``: ``{participant: profile JSON}`` to use; a participant not in it gets the
-    newest profile under the take's storage root, if any.
+    newest profile under the take's storage root, if any. ``on_stage`` is called with what
+    comes next (``"P01 acoustic"``, ``"P01 motion"``, ``"P01 synthesis"``): progress.
     """
+    stage = on_stage or (lambda _what: None)
     take = open_aligned(take_dir)
     out = Path(out_dir) / take.path.name
     out.mkdir(parents=True, exist_ok=True)
@@ -88,13 +91,16 @@ def extract_take(
     ran: dict[str, str] = {}  # participant -> the backend that computed their acoustic features
     for who in take.cast:
         profile = (profiles or {}).get(who)
+        stage(f"{who} acoustic")
         acoustic = _acoustic(take, who, backend, warnings)
         if acoustic is not None:
             ran[who] = acoustic.backend
             files.append(_save(out / f"acoustic-{who}.npz", _acoustic_arrays(take, acoustic)))
+        stage(f"{who} motion")
         mf = motion_features(take, who, profile=profile)
         warnings += mf.warnings
         files.append(_save(out / f"motion-{who}.npz", _motion_arrays(mf)))
+        stage(f"{who} synthesis")
         summary = write_synthesis(
             take,
             who,

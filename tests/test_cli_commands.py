@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
 import ast
 import json
+import logging
 import subprocess
 import sys
 from pathlib import Path
@@ -11,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from calibration.profile import ParticipantProfile, ProfileStore
-from rig.cli import COMMAND_MODULES, build_parser, calibrate, main
+from rig.cli import COMMAND_MODULES, build_parser, calibrate, main, settle_global_options
 
 CLI_DIR = Path(__file__).resolve().parents[1] / "rig" / "cli"
 
@@ -107,3 +109,52 @@ def test_rig_version_names_the_program_and_its_version(capsys):
     # a subcommand's own --version (the NatNet version to decode with) is untouched
     args = build_parser().parse_args(["natnet", "decode", "--version", "4.1", "x.bin"])
     assert str(args.version) == "4.1"
+
+
+@pytest.mark.parametrize(
+    "argv, level, quiet",
+    [
+        (["take", "info", "X"], logging.WARNING, 0),
+        (["-v", "take", "info", "X"], logging.INFO, 0),
+        (["take", "info", "X", "-v"], logging.INFO, 0),
+        (["-v", "take", "info", "X", "-v"], logging.DEBUG, 0),
+        (["take", "-v", "info", "X"], logging.INFO, 0),
+        (["-q", "take", "info", "X"], logging.ERROR, 1),
+        (["take", "info", "X", "-qq"], logging.CRITICAL, 2),
+        (["-vv", "take", "info", "X", "--log-level", "error"], logging.ERROR, 0),
+        (["--log-level", "INFO", "export", "S", "-q"], logging.INFO, 1),
+    ],
+)
+def test_global_options_before_or_after_the_command(argv, level, quiet):
+    parser = build_parser()
+    args = settle_global_options(parser, parser.parse_args(argv))
+    assert (args.log_level, args.quiet) == (level, quiet)
+
+
+def test_json_before_the_command_is_the_commands_json():
+    parser = build_parser()
+    for argv in (["--json", "take", "info", "X"], ["take", "info", "X", "--json"], ["--json", "natnet", "listen"],
+                 ["--json", "demo"], ["--json", "devices"], ["--json", "session", "status", "S"]):
+        assert settle_global_options(parser, parser.parse_args(argv)).json is True, argv
+    assert settle_global_options(parser, parser.parse_args(["take", "info", "X"])).json is False
+
+
+def test_every_command_reports_as_json_too():
+    """Each command that reports has --json, so ``rig --json CMD`` is never refused."""
+    def leaves(p, path):
+        sub = next((a for a in p._actions if isinstance(a, argparse._SubParsersAction)), None)
+        if sub is None:
+            yield path, p
+            return
+        for name, child in sub.choices.items():
+            yield from leaves(child, [*path, name])
+
+    for path, leaf in leaves(build_parser(), []):
+        assert any("--json" in a.option_strings for a in leaf._actions), " ".join(path)
+
+
+def test_a_bad_log_level_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as done:
+        main(["take", "info", "X", "--log-level", "loud"])
+    assert done.value.code == 2
+    assert "'loud' is not a log level" in capsys.readouterr().err

@@ -66,7 +66,7 @@ def _block(text: str, name: str) -> str:
 
 
 def test_recording_shows_the_take_elapsed_time_and_every_recorder():
-    text = render(_status(), _recorders(), now=100.0)
+    text = render(_status(take_faults={"mocap": {"counts": {"dropped": 2}}}), _recorders(), now=100.0)
     first = text.splitlines()[0]
     assert first.startswith("RECORDING  S01/T003  01:12.4") and first.endswith("80.0 GiB free")
     assert "89.98" not in text and "90.0 fps" in _block(text, "mocap") and "dropped 2" in _block(text, "mocap")
@@ -81,7 +81,7 @@ def test_recording_shows_the_take_elapsed_time_and_every_recorder():
 
 def test_datagrams_from_other_senders_are_shown_in_capitals():
     assert "FOREIGN" not in _block(render(_status(), _recorders(), now=100.0), "mocap")
-    text = render(_status(), _recorders(mocap={"foreign": 2000}), now=100.0)
+    text = render(_status(take_faults={"mocap": {"counts": {"foreign": 2000}}}), _recorders(mocap={"foreign": 2100}), now=100.0)
     assert "FOREIGN 2000" in _block(text, "mocap")
 
 
@@ -128,8 +128,28 @@ def test_clipping_is_flagged_on_its_channel_only():
 
 
 def test_overflows_and_a_stopped_stream():
-    text = _block(render(_status(), _recorders(audio={"overflows": 3, "running": False}), now=100.0), "audio")
+    status = _status(take_faults={"audio": {"counts": {"overflows": 3}}})
+    text = _block(render(status, _recorders(audio={"overflows": 3, "running": False}), now=100.0), "audio")
     assert "overflows 3 XRUN" in text and "STREAM STOPPED" in text
+
+
+def test_in_a_take_only_the_takes_own_counts_are_shown():
+    """The xruns, drops and disconnects of an earlier take never stay on screen in the next (none counted yet: 0)."""
+    from rig.cli.common import status_line
+    from rig.cli.monitor import TAKE_COUNTERS
+    from rig.coordinator.take_faults import COUNTERS
+
+    assert TAKE_COUNTERS == {key for counters in COUNTERS.values() for key in counters}
+    recs = _recorders(audio={"overflows": 10}, mocap={"dropped": 7, "foreign": 5}, pulse={"disconnects": 2})
+    for faults in (None, {}, {"audio": {"counts": {}}}, {"audio": {"counts": {"overflows": 0}}}):
+        status = _status(take_faults=faults, recorders=recs)
+        text = render(status, recs, now=100.0)
+        assert "overflows 0" in _block(text, "audio") and "XRUN" not in text, faults
+        assert "dropped 0" in _block(text, "mocap") and "FOREIGN" not in text, faults
+        line = status_line(status)
+        assert "xrun 0" in line and "drop 0" in line and "disconnects" not in line, (faults, line)
+    idle = _status("idle", recorders=recs)  # between takes: what the recorders counted
+    assert "overflows 10 XRUN" in _block(render(idle, recs, now=100.0), "audio") and "xrun 10" in status_line(idle)
 
 
 def test_a_recorder_without_fresh_status_is_stale():

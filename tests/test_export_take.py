@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from xml.etree import ElementTree
 
 import bvh as bvhlib
 import numpy as np
@@ -134,7 +135,7 @@ def test_wav_is_mono_starts_with_frame_0_and_lasts_as_long(exported, tmp_path):
     frames = result["timeline"]["frames"]
     for p in ("P01", "P02"):
         info = sf.info(str(out / f"{p}.wav"))
-        assert info.channels == 1 and info.samplerate == 44100 and info.subtype == "PCM_16"
+        assert info.channels == 1 and info.samplerate == 44100 and info.subtype == "PCM_24"  # the recording's own
         assert info.frames == frames * 490
     # at the take's own rate, sample n is the recorded sample ceil(position(frame 0) - spf/2) + n
     native = export_take(take.path, tmp_path, formats=("wav",))
@@ -147,7 +148,7 @@ def test_wav_is_mono_starts_with_frame_0_and_lasts_as_long(exported, tmp_path):
     recorded = take.audio("P01")
     n = np.arange(len(x))
     inside = (start + n >= 0) & (start + n < len(recorded))
-    assert np.abs(x[inside] - recorded[start + n[inside]]).max() <= 1 / 32768 + 1e-7
+    assert np.abs(x[inside] - recorded[start + n[inside]]).max() <= 1e-7  # 24 bits as recorded: the same samples
     assert np.all(x[~inside] == 0.0)  # never recorded: exact zeros
     assert (~inside).sum() == native["files"]["P01.wav"]["zero_samples"]
 
@@ -260,3 +261,66 @@ def test_a_take_without_audio_still_exports_its_motion(takes, tmp_path):
     assert {s["info"]["type"][0] for s in streams} == {"MoCap", "Pulse", "Markers"}
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["sync"]["verdict"] == "unlocked" and "wav" not in meta["participants"]["P01"]
+
+
+def _ffprobe(path: Path) -> dict:
+    if shutil.which("ffprobe") is None:
+        pytest.skip("ffprobe is not installed (apt-get install ffmpeg; ./setup.sh --test does)")
+    done = subprocess.run(["ffprobe", "-v", "error", "-show_streams", "-show_format", "-of", "json", str(path)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def test_wav_is_a_broadcast_wav_with_its_take_and_time_of_day(takes, tmp_path):
+    """bext and iXML, read back by wavinfo and ffprobe: who, which take, and WAV sample 0 as samples since midnight
+    on the timecode Motive stamped (the simulated rig's LTC starts at 10:00:00:00)."""
+    from wavinfo import WavInfoReader
+
+    take = open_aligned(takes["audio"])
+    result = export_take(takes["audio"], tmp_path, formats=("wav",))
+    meta = json.loads(Path(result["metadata"]).read_text())
+    tod = take.sync.stats["time_of_day"]
+    for p, channel in (("P01", 1), ("P02", 2)):
+        path = Path(result["directory"]) / f"{p}.wav"
+        start = meta["participants"][p]["wav_start_genlock_s"]
+        expected = round(((start + tod["offset_s"]) % 86_400) * 48_000)
+        assert result["files"][f"{p}.wav"]["time_reference"] == expected
+        assert 36_000 * 48_000 <= expected < 36_600 * 48_000  # within ten minutes of the sim's 10:00:00:00
+        info = WavInfoReader(str(path))
+        assert (info.fmt.sample_rate, info.fmt.channel_count, info.fmt.bits_per_sample) == (48_000, 1, 24)
+        bext = info.bext
+        assert bext.originator == "talking-hands-rig" and bext.time_reference == expected
+        assert "T001" in bext.description and f"{p} headset (input {channel})" in bext.description
+        assert bext.originator_ref == f"{take.manifest['session']}/T001/{p}"
+        assert bext.originator_date == take.manifest["started_utc"][:10]
+        assert bext.coding_history.startswith("A=PCM,F=48000,W=24,M=mono,T=talking-hands-rig")
+        ixml = info.ixml
+        assert (ixml.scene, ixml.take) == (take.manifest["session"], "T001")
+        assert [t.name for t in ixml.track_list] == [f"{p} headset (input {channel})"]
+        speed = ElementTree.fromstring(ixml.xml_str()).find("SPEED")
+        assert (speed.findtext("TIMECODE_RATE"), speed.findtext("TIMECODE_FLAG")) == (f"{tod['timecode_rate']}/1", "NDF")
+        stamp = int(speed.findtext("TIMESTAMP_SAMPLES_SINCE_MIDNIGHT_HI")) << 32
+        assert stamp + int(speed.findtext("TIMESTAMP_SAMPLES_SINCE_MIDNIGHT_LO")) == expected
+        probe = _ffprobe(path)
+        stream, tags = probe["streams"][0], probe["format"]["tags"]
+        assert (stream["codec_name"], stream["sample_rate"], stream["channels"]) == ("pcm_s24le", "48000", 1)
+        assert int(tags["time_reference"]) == expected and tags["encoded_by"] == "talking-hands-rig"  # bext Originator
+        assert tags["originator_reference"] == bext.originator_ref and "T001" in tags["comment"]
+        x, _ = sf.read(str(path), dtype="float32")  # the samples are untouched by the chunks
+        assert len(x) == result["files"][f"{p}.wav"]["samples"]
+
+
+@pytest.mark.parametrize("subtype, codec, bits", [("PCM_16", "pcm_s16le", 16), ("FLOAT", "pcm_f32le", 32)])
+def test_rig_export_subtype(takes, tmp_path, subtype, codec, bits):
+    session = takes["audio"].parent
+    done = subprocess.run([sys.executable, "-m", "rig", "export", str(session), "--formats", "wav", "--subtype", subtype,
+                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    path = tmp_path / session.name / "T001" / "P01.wav"
+    assert sf.info(str(path)).subtype == subtype
+    probe = _ffprobe(path)
+    assert probe["streams"][0]["codec_name"] == codec and "time_reference" in probe["format"]["tags"]
+    from wavinfo import WavInfoReader
+
+    assert WavInfoReader(str(path)).bext.coding_history.startswith(f"A=PCM,F=48000,W={bits},")

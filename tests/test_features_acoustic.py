@@ -7,11 +7,13 @@ JACK through PortAudio, the pulse box's pty), ~6 s.
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+import soundfile as sf
 
 from features import acoustic
 from features.acoustic import LLD_NAMES, NUMPY_LLDS, AcousticFeatures, FeatureError, acoustic_features, frame_features
@@ -239,3 +241,62 @@ def test_backend_version_names_what_computes_the_features():
     assert backend_version("numpy") == np.__version__
     assert backend_version("opensmile") == version("opensmile")
     assert backend_version("auto") is None  # a request, not a backend
+
+
+#: eGeMAPSv02's low-level descriptors compared, with the length of the frame each describes (openSMILE's rows are
+#: labelled by their start: the frame's centre is half a frame later). The voiced-only ones are compared where both
+#: runs found voice.
+INDEPENDENT = {"Loudness_sma3": ("loudness", 0.020), "alphaRatio_sma3": ("alpha_ratio", 0.020),
+               "hammarbergIndex_sma3": ("hammarberg", 0.020), "F0semitoneFrom27.5Hz_sma3nz": ("f0_semitone", 0.060)}
+
+
+def _independent_opensmile(x: np.ndarray, sr: int, at: np.ndarray) -> dict[str, np.ndarray]:
+    """openSMILE run here (not through features.acoustic), each LLD read at sample positions ``at`` by linear
+    interpolation between the centres of its frames; NaN beyond them, and for F0 where either neighbour is unvoiced."""
+    import opensmile
+
+    smile = opensmile.Smile(feature_set=opensmile.FeatureSet.eGeMAPSv02, feature_level=opensmile.FeatureLevel.LowLevelDescriptors)
+    table = smile.process_signal(np.asarray(x, np.float32), sr)
+    starts = np.round(table.index.get_level_values("start").total_seconds().to_numpy() * sr)
+    out = {}
+    for column, (name, frame_s) in INDEPENDENT.items():
+        centre = starts + (np.floor(frame_s * sr + 0.5) - 1) / 2
+        values = table[column].to_numpy(np.float64)
+        if name == "f0_semitone":
+            values = np.where(values > 0, values, np.nan)  # unvoiced: no value to interpolate
+        got = np.interp(at, centre, values, left=np.nan, right=np.nan)
+        out[name] = got
+    return out
+
+
+@pytest.mark.network
+@needs_opensmile
+def test_an_independent_opensmile_run_reproduces_the_features_on_the_raw_audio_and_the_24_bit_export(real_take, tmp_path):
+    from rig.export import export_take
+
+    take, sr = real_take, real_take.sample_rate
+    ours = acoustic_features(take, "P01", backend="opensmile")
+    pos = take.sync.audio_sample
+    raw = _independent_opensmile(take.audio("P01"), sr, pos)
+    exported = export_take(take.path, tmp_path, formats=("wav",))  # PCM_24, the recording's own
+    wav, wav_sr = sf.read(Path(exported["directory"]) / "P01.wav", dtype="float64")
+    assert wav_sr == sr and sf.info(str(Path(exported["directory"]) / "P01.wav")).subtype == "PCM_24"
+    start = json.loads(Path(exported["metadata"]).read_text())["participants"]["P01"]["wav_start_genlock_s"]
+    wav_pos = (take.sync.genlock_time - start) * sr  # where each frame is in the WAV (genlock and audio are locked)
+    export = _independent_opensmile(wav, sr, wav_pos)
+    # the same run on the raw samples the WAV starts at: openSMILE frames the two alike, so they must agree exactly
+    first = int(np.round(np.nanmedian(pos - wav_pos)))
+    x = take.audio("P01")
+    cut = np.zeros(len(wav))
+    cut[max(0, -first) : max(0, min(len(wav), len(x) - first))] = x[max(0, first) : first + len(wav)]
+    raw_cut = _independent_opensmile(cut, sr, wav_pos)
+    for name in raw:
+        pairs = [(ours[name], raw[name], "project vs raw audio"), (raw_cut[name], export[name], "raw vs 24-bit export")]
+        if name != "f0_semitone":  # a pitch tracker on frames shifted by a fraction of its hop: not the same numbers
+            pairs.append((ours[name], export[name], "project vs 24-bit export"))
+        for a, b, what in pairs:
+            ok = np.isfinite(a) & np.isfinite(b)
+            assert ok.sum() > (50 if name == "f0_semitone" else 400), (name, what, ok.sum())
+            r = float(np.corrcoef(a[ok], b[ok])[0, 1])
+            print(f"{name:12s} {what:26s} r = {r:.6f} over {ok.sum()} frames")
+            assert r >= 0.999, (name, what, r)

@@ -24,9 +24,12 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import os
 import shutil
 import subprocess
 import sys
+import threading
+import time
 from contextlib import redirect_stdout
 from pathlib import Path
 
@@ -270,3 +273,47 @@ def test_rig_features_refuses_a_take_that_is_not_ready_and_does_the_others(sessi
     assert "1 of 2 take(s) done" in done.stdout and (tmp_path / "root" / "features" / session.name / "retelling1-retell-P01").is_dir()
     bad = _rig("export", str(copy), "--formats", "bvh,mp4")
     assert bad.returncode == 2 and "mp4" in bad.stderr
+
+
+def test_rig_export_shows_progress_on_a_terminal_only_and_each_warning_once(session, tmp_path):
+    """Stages of the running takes on stderr when it is a terminal (a pseudo-terminal here), nothing when it is not;
+    a worker's warnings are printed once, with its take's result, never also as the worker's log lines."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    plain = _rig("export", str(session), "--formats", "bvh,xdf", "--out", str(tmp_path / "plain"))
+    assert plain.returncode == 0, plain.stdout + plain.stderr
+    assert plain.stderr.strip() == "", plain.stderr  # no progress, no worker log lines on a pipe
+    warned = [line for line in plain.stdout.splitlines() if line.startswith("  warning: ")]
+    assert warned, plain.stdout  # the takes' notes (frames at the edges, the template's offsets) come with the result
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 160, 0, 0))  # a terminal's size (tqdm draws to it)
+    seen = []
+
+    def read() -> None:  # while the command runs: a full terminal buffer would block its writes
+        while True:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:  # EIO: every slave side is closed
+                return
+            if not chunk:
+                return
+            seen.append(chunk)
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    try:
+        done = subprocess.run([sys.executable, "-m", "rig", "export", str(session), "--formats", "bvh,xdf", "--jobs", "1",
+                               "--out", str(tmp_path / "tty")], stdout=subprocess.PIPE, stderr=slave, text=True, timeout=300)
+    finally:
+        time.sleep(0.5)  # let the reader drain: closing the last slave fd drops what is still unread
+        os.close(slave)
+        reader.join(10)
+        os.close(master)
+    assert done.returncode == 0, done.stdout
+    text = b"".join(seen).decode(errors="replace")
+    assert "P01 bvh" in text and "xdf" in text and "rig export" in text, text[-2000:]
+    for line in warned:
+        assert line[len("  warning: "):] not in text  # printed once, on stdout

@@ -101,3 +101,22 @@ def test_ltc_aligns_within_a_sample_without_the_pulse(judged):
     c = cells["ltc"]
     assert c.used == "ltc" and c.max_error_s < 1 / 48_000, (name, c)
     assert c.untouched_share >= 0.99 and np.isfinite(c.max_error_s)
+
+
+def test_the_time_of_day_is_the_timecode_motive_stamped(judged):
+    """sync.json's time of day (genlock + offset) puts every frame where the simulator's LTC says, to a frame."""
+    from rig.sim.rig import LTC_START
+    from rig.take.syncmap import SyncMap
+
+    name, cells = judged
+    take = Path(cells["sync"].take)
+    sm = SyncMap.load(take)
+    tod = sm.stats["time_of_day"]
+    assert tod["timecode_rate"] == "30" and tod["drop_frame"] is False and tod["frames"] > 0
+    judge = Judge.load(take.parents[2] / "truth", take)
+    hh, mm, ss, ff = (int(x) for x in LTC_START.split(":"))
+    truth = hh * 3600 + mm * 60 + ss + ff / 30 + judge.genlock_of(sm.frame_number, sm.mocap_segment)  # sim genlock 0 = LTC_START
+    ours = sm.genlock_time + tod["offset_s"]
+    ok = np.isfinite(truth) & np.isfinite(ours)
+    assert ok.sum() > 0.9 * len(ok)
+    assert np.max(np.abs(ours[ok] - truth[ok])) <= 1.0 / CELLS[name][0] + 1e-6, name

@@ -3,10 +3,13 @@
 ::
 
     rig features takes/S01 [--jobs N] [--backend auto|numpy|opensmile] [--out DIR] [--include-calibration]
-    rig export takes/S01 [--formats bvh,wav,xdf] [--sample-rate 44100] [--jobs N] [--out DIR] [--include-calibration]
+    rig export takes/S01 [--formats bvh,wav,xdf] [--sample-rate 44100] [--subtype PCM_16|PCM_24|FLOAT] [--jobs N]
+               [--out DIR] [--include-calibration]
 
 Each take is one job in a process pool (``--jobs``, default: the number of cores), with a
-progress bar on stderr. Outputs go to ``<root>/features/<session>/<take>/`` and
+progress bar on stderr when it is a terminal (takes done, and the stage each running take
+is at; none with ``-q``). The workers' warnings are printed once, with their take's result.
+Outputs go to ``<root>/features/<session>/<take>/`` and
 ``<root>/export/<session>/<take>/`` (``--out`` replaces ``<root>/features`` or
 ``<root>/export``); the takes themselves are never written to. The participants' newest
 calibration profiles (``<root>/profiles``) are used where they exist. Calibration takes are
@@ -21,15 +24,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
+import queue
 import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import ExitStack
+from multiprocessing import Manager
 from pathlib import Path
 from typing import Any, Callable
 
 from rig.store.layout import MANIFEST
 
 from .common import newest_profiles, session_takes
+from .progress import Progress
 
 __all__ = ["register", "features_command", "export_command"]
 
@@ -52,6 +60,12 @@ def register(commands: argparse._SubParsersAction) -> None:
         "--formats", default="bvh,wav,xdf", help="a comma-separated subset of bvh,wav,xdf (default all)"
     )
     export.add_argument("--sample-rate", type=int, help="resample the WAVs (e.g. 44100: 490 samples per 90 fps frame)")
+    export.add_argument(
+        "--subtype",
+        choices=("PCM_16", "PCM_24", "FLOAT"),
+        default="PCM_24",
+        help="the WAVs' samples (default PCM_24, the recording's own; PCM_16 as GENEA's tools read)",
+    )
     for p, run in ((features, features_command), (export, export_command)):
         p.add_argument("session_dir", metavar="SESSION_DIR", help="a session folder: <root>/<session>")
         p.add_argument(
@@ -63,16 +77,48 @@ def register(commands: argparse._SubParsersAction) -> None:
         p.set_defaults(run=run)
 
 
-def _features_job(take: str, out: str, backend: str, profiles: dict) -> dict:
+def _features_job(take: str, out: str, backend: str, profiles: dict, stages: Any = None) -> dict:
     from features.extract import extract_take
 
-    return extract_take(take, out, backend=backend, profiles=profiles)
+    return extract_take(take, out, backend=backend, profiles=profiles, on_stage=_stage_sender(stages, take))
 
 
-def _export_job(take: str, out: str, formats: tuple[str, ...], sample_rate: int | None, profiles: dict) -> dict:
+def _export_job(
+    take: str,
+    out: str,
+    formats: tuple[str, ...],
+    sample_rate: int | None,
+    subtype: str,
+    profiles: dict,
+    stages: Any = None,
+) -> dict:
     from rig.export import export_take
 
-    return export_take(take, out, formats=formats, profiles=profiles, sample_rate=sample_rate)
+    return export_take(
+        take,
+        out,
+        formats=formats,
+        profiles=profiles,
+        sample_rate=sample_rate,
+        subtype=subtype,
+        on_stage=_stage_sender(stages, take),
+    )
+
+
+def _stage_sender(stages: Any, take: str) -> Callable[[str], None] | None:
+    """In a worker: an ``on_stage`` that tells the command's progress which stage ``take`` is at (None: no progress)."""
+    if stages is None:
+        return None
+    name = Path(take).name
+    return lambda what: stages.put((name, what))
+
+
+def _worker_logging(level: int) -> None:
+    """A worker logs errors only: its warnings come back in its result, which the command prints once.
+
+    With ``-v`` (INFO or DEBUG) the worker logs at that level, warnings included.
+    """
+    logging.getLogger().setLevel(level if level < logging.WARNING else max(level, logging.ERROR))
 
 
 def features_command(args: argparse.Namespace) -> int:
@@ -93,7 +139,7 @@ def export_command(args: argparse.Namespace) -> int:
         return 2
 
     def job(take: Path, out: Path, profiles: dict) -> tuple:
-        return _export_job, (str(take), str(out), formats, args.sample_rate, profiles)
+        return _export_job, (str(take), str(out), formats, args.sample_rate, args.subtype, profiles)
 
     return _batch(args, "export", job)
 
@@ -117,19 +163,28 @@ def _batch(args: argparse.Namespace, what: str, job_of: Callable[[Path, Path, di
     profiles = newest_profiles(root)
     results: dict[str, Any] = {}
     jobs = max(1, min(args.jobs, len(takes)))
-    with ProcessPoolExecutor(max_workers=jobs) as pool, _progress(len(takes), f"rig {what}") as bar:
+    with ExitStack() as stack:
+        bar = stack.enter_context(Progress(f"rig {what}", len(takes), "take", quiet=args.quiet))
+        stages = stack.enter_context(Manager()).Queue() if bar.enabled else None
+        pool = stack.enter_context(
+            ProcessPoolExecutor(max_workers=jobs, initializer=_worker_logging, initargs=(args.log_level,))
+        )
         futures = {}
         for take in takes:
             fn, fn_args = job_of(take, out_base / session_dir.name, profiles)
-            futures[pool.submit(fn, *fn_args)] = take
-        for future in as_completed(futures):
-            take = futures[future]
-            try:
-                results[take.name] = {"ok": True, **future.result()}
-            # refused (not ready, failed verification) or bad input
-            except (TakeError, OSError, ValueError, KeyError) as exc:
-                results[take.name] = {"ok": False, "error": str(exc)}
-            bar.update(1)
+            futures[pool.submit(fn, *fn_args, stages)] = take
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            _drain(stages, bar)
+            for future in finished:
+                take = futures[future]
+                try:
+                    results[take.name] = {"ok": True, **future.result()}
+                # refused (not ready, failed verification) or bad input
+                except (TakeError, OSError, ValueError, KeyError) as exc:
+                    results[take.name] = {"ok": False, "error": str(exc)}
+                bar.advance(take.name)
     failed = {name: r for name, r in results.items() if not r["ok"]}
     if args.json:
         print(json.dumps(results, indent=2, default=str))
@@ -147,28 +202,11 @@ def _batch(args: argparse.Namespace, what: str, job_of: Callable[[Path, Path, di
     return 1 if failed else 0
 
 
-class _progress:
-    """A tqdm bar on stderr (plain counts when tqdm is missing or stderr is not a terminal)."""
-
-    def __init__(self, total: int, label: str) -> None:
-        self.total, self.label, self.done, self.bar = total, label, 0, None
-
-    def __enter__(self) -> "_progress":
+def _drain(stages: Any, bar: Progress) -> None:
+    """Show the stages the workers reported since the last look."""
+    while stages is not None:
         try:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=self.total, desc=self.label, unit="take", file=sys.stderr, disable=None)
-        except ImportError:
-            pass
-        return self
-
-    def update(self, n: int) -> None:
-        self.done += n
-        if self.bar is not None and not self.bar.disable:
-            self.bar.update(n)
-        else:  # not a terminal: one line per take, for logs
-            print(f"{self.label}: {self.done}/{self.total}", file=sys.stderr, flush=True)
-
-    def __exit__(self, *exc: object) -> None:
-        if self.bar is not None:
-            self.bar.close()
+            take, what = stages.get_nowait()
+        except queue.Empty:
+            return
+        bar.stage(take, what)

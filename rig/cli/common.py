@@ -109,8 +109,9 @@ def _db(values: list | None) -> str:
 def status_line(status: dict) -> str:
     """One line for the operator: take, time, and the health of every recorder.
 
-    While a take records, counters are the take's own (they start at 0 with it) and a fault
-    going on now is said in capitals: ``DISCONNECTED``, ``NO PULSES``, ``STALLED``, ``DOWN``.
+    While a take records, counters are the take's own (they start at 0 with it, whatever the
+    recorder counted before; between takes, the recorder's) and a fault going on now is said
+    in capitals: ``DISCONNECTED``, ``NO PULSES``, ``STALLED``, ``DOWN``.
     """
     parts = [_take_part(status)]
     faults = status.get("take_faults") or {}
@@ -144,9 +145,13 @@ def _recorder_part(name: str, s: dict | None, status: dict, mine: dict) -> str:
         flag += " FAILED"
     counts = mine.get("counts") or {}
     conditions = mine.get("conditions") or {}
+    in_take = bool(status.get("take"))
 
     def count(key: str) -> int:
-        return int(counts[key]) if key in counts else int(s.get(key) or 0)
+        # in a take, only the take's own counts (none yet: 0), never what the recorder counted before it
+        if in_take:
+            return int(counts.get(key) or 0)
+        return int(s.get(key) or 0)
 
     kind = s.get("kind")
     if kind == "mocap":

@@ -78,6 +78,21 @@ ONCE_TIMEOUT = 5.0  # s
 REFRESH_TTY = 0.25  # s
 REFRESH_PLAIN = 1.0  # s
 GIB = float(1 << 30)
+#: The recorders' status counters a take counts for itself (rig.coordinator.take_faults.COUNTERS, whose import
+#: would load the coordinator): in a take the dashboard shows the take's counts of these, never the recorder's.
+TAKE_COUNTERS = frozenset(
+    {
+        "dropped",
+        "restarts",
+        "malformed",
+        "foreign",
+        "queue_overflows",
+        "out_of_sequence",
+        "overflows",
+        "disconnects",
+        "bad_lines",
+    }
+)
 
 #: The coordinator's pulse_lock verdicts as the dashboard says them (problems in capitals).
 _LOCK_WORDS = {"no_pulses": "NO PULSES", "locked": "locked", "unknown": "lock unknown"}
@@ -182,6 +197,8 @@ def _recorder_lines(name: str, s: dict | None, status: dict, now: float, bar: in
         disk = _gib(free)
     # While a take records, its own counts (from 0 at its start); between takes, the recorder's.
     counts = dict(s)
+    if status.get("take"):  # never a count from before the take (none of the take's yet: 0)
+        counts = {k: v for k, v in counts.items() if k not in TAKE_COUNTERS}
     counts.update(((status.get("take_faults") or {}).get(name) or {}).get("counts") or {})
     if kind == "mocap":
         parts = [

@@ -36,6 +36,7 @@ def register(commands: argparse._SubParsersAction) -> None:
         type=_version,
         help="NatNet version of frames and model definitions (else from a server-info file before them)",
     )
+    dec.add_argument("--json", action="store_true", help="(its output is JSON lines in any case)")
     dec.add_argument("files", nargs="+", metavar="FILE")
     dec.set_defaults(run=natnet_decode)
 
@@ -50,6 +51,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     listen.add_argument("--command-port", type=int)  # default: the client's (Motive's 1510)
     listen.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the server")
     listen.add_argument("--duration", type=float, help="stop after this many seconds")
+    listen.add_argument(
+        "--json", action="store_true", help="one JSON object per line: the server, then each second's figures"
+    )
     listen.set_defaults(run=natnet_listen, mode=None)
 
 
@@ -96,6 +100,42 @@ def _latency_ms(client: NatNetClient) -> tuple[float | None, float | None]:
     return system, (packet.recv_ns - clock.to_local_ns(frame.mid_exposure_ticks)) / 1e6
 
 
+def _listen_figures(client) -> dict:
+    """This second's figures of a listening client (latencies in ms, the clock's uncertainty in µs; None: unknown)."""
+    s = client.stats
+    system, total = _latency_ms(client)
+    estimate = client.clock.estimate() if client.clock else None
+    return {
+        "frame": s.last_frame_number,
+        "fps": round(s.fps, 2),
+        "dropped": s.dropped_frames,
+        "malformed": s.malformed,
+        "restarts": s.restarts,
+        "latency_ms": None if system is None else round(system, 3),
+        "to_here_ms": None if total is None else round(total, 3),
+        "clock_uncertainty_us": None if estimate is None else round(estimate.uncertainty_ns / 1e3, 1),
+    }
+
+
+def _listen_line(f: dict) -> str:
+    def ms(v):
+        return f"{v:.2f} ms" if v is not None else "-"
+
+    clock = f"±{f['clock_uncertainty_us']:.0f} µs" if f["clock_uncertainty_us"] is not None else "-"
+    return "  ".join(
+        [
+            f"frame {f['frame']}",
+            f"{f['fps']:6.1f} fps",
+            f"dropped {f['dropped']}",
+            f"malformed {f['malformed']}",
+            f"restarts {f['restarts']}",
+            f"latency {ms(f['latency_ms'])}",
+            f"to here {ms(f['to_here_ms'])}",
+            f"clock {clock}",
+        ]
+    )
+
+
 def natnet_listen(args: argparse.Namespace) -> int:
     """Connect and print a one-line summary every second until Ctrl-C (or --duration)."""
     from rig.natnet import NatNetError
@@ -116,27 +156,25 @@ def natnet_listen(args: argparse.Namespace) -> int:
         client.close()
         return 1
     mode = "multicast" if client.multicast else "unicast"
-    print(
-        f"connected to {info.app_name} {info.app_version} at {args.server}, NatNet {client.version}, {mode}", flush=True
-    )
+    if args.json:
+        server = {
+            "app": info.app_name,
+            "app_version": info.app_version,
+            "server": args.server,
+            "natnet": client.version,
+        }
+        print(json.dumps({"connected": {**server, "mode": mode}}), flush=True)
+    else:
+        print(
+            f"connected to {info.app_name} {info.app_version} at {args.server}, NatNet {client.version}, {mode}",
+            flush=True,
+        )
     started = time.monotonic()
     try:
         while args.duration is None or time.monotonic() - started < args.duration:
             time.sleep(1.0)
-            s = client.stats
-            system, total = _latency_ms(client)
-            estimate = client.clock.estimate() if client.clock else None
-            parts = [
-                f"frame {s.last_frame_number}",
-                f"{s.fps:6.1f} fps",
-                f"dropped {s.dropped_frames}",
-                f"malformed {s.malformed}",
-                f"restarts {s.restarts}",
-                f"latency {system:.2f} ms" if system is not None else "latency -",
-                f"to here {total:.2f} ms" if total is not None else "to here -",
-                f"clock ±{estimate.uncertainty_ns / 1e3:.0f} µs" if estimate else "clock -",
-            ]
-            print("  ".join(parts), flush=True)
+            figures = _listen_figures(client)
+            print(json.dumps(figures) if args.json else _listen_line(figures), flush=True)
     except KeyboardInterrupt:
         pass
     finally:

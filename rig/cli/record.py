@@ -25,7 +25,7 @@ from .common import config_from_args, running_rig, status_line, stop_on_sigterm,
 
 # The coordinator loads only when a take records (``rig --help`` stays quick).
 
-__all__ = ["register", "record_command", "sync_line", "summary_lines"]
+__all__ = ["register", "record_command", "sync_line", "summary_lines", "finalize_wait_s"]
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -52,6 +52,17 @@ def _show_status(status: dict, tty: bool) -> None:
     print(f"\r{line[:200]:<200}" if tty else line, end="" if tty else "\n", flush=True)
 
 
+#: How long ``rig record`` waits for a finalize the coordinator started itself (a write error, a full disk):
+#: this much, and this much more per second recorded (finalize runs many times faster than the take).
+FINALIZE_WAIT_S = 120.0
+FINALIZE_WAIT_PER_SECOND = 1.0
+
+
+def finalize_wait_s(recorded_s: float) -> float:
+    """The wait for the finalize of a take of ``recorded_s`` seconds: 2 min for a short one, 62 min for an hour."""
+    return FINALIZE_WAIT_S + FINALIZE_WAIT_PER_SECOND * max(0.0, recorded_s)
+
+
 def _record_one(
     coordinator: Any,
     take: str,
@@ -61,8 +72,11 @@ def _record_one(
     protocol_step: str | None,
     duration: float | None,
     live: bool,
+    quiet: int = 0,
 ) -> dict:
     """Record one take until ``duration`` or Ctrl-C; returns the finalized manifest (or the error)."""
+    from .progress import stage_printer
+
     path = coordinator.start_take(take, session=session, participants=participants, protocol_step=protocol_step).path
     started = time.monotonic()
     tty = live and sys.stdout.isatty()
@@ -82,9 +96,15 @@ def _record_one(
     finally:
         if tty:
             print(flush=True)
+    recorded_s = time.monotonic() - started
     if coordinator.take is not None:
-        return {**coordinator.stop_take(wait=True), "path": str(path)}
-    last = coordinator.wait_finalized(120.0) or {}  # the coordinator stopped it and is finalizing
+        on_stage = stage_printer(f"finalizing {path.name}", quiet=quiet)
+        try:
+            return {**coordinator.stop_take(wait=True, on_stage=on_stage), "path": str(path)}
+        finally:
+            if on_stage is not None:
+                on_stage(None)
+    last = coordinator.wait_finalized(finalize_wait_s(recorded_s)) or {}  # the coordinator stopped it
     return {
         "path": last.get("path"),
         "state": last.get("state"),
@@ -181,6 +201,7 @@ def record_command(args: argparse.Namespace) -> int:
                 protocol_step=args.step,
                 duration=args.duration,
                 live=not args.json,
+                quiet=args.quiet,
             )
     except RootLockedError as exc:
         print(f"rig record: {exc}", file=sys.stderr)

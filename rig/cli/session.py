@@ -95,6 +95,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     demo = commands.add_parser("demo", help="a complete short session on the simulated rig (the README's main command)")
     _config_options(demo)
     demo.add_argument("--session", help="the session name (default: demo-YYYYMMDD-HHMMSS)")
+    demo.add_argument(
+        "--json", action="store_true", help="print one JSON object (summary, hand-off); the rest on stderr"
+    )
     demo.set_defaults(run=demo_command)
 
 
@@ -108,8 +111,11 @@ def _config_options(p: argparse.ArgumentParser) -> None:
 # ---------------------------------------------------------------------------- commands
 
 
-def session_run(args: argparse.Namespace) -> int:
-    """``rig session run [PROTOCOL]``: a new session by its protocol (the shipped default without one)."""
+def session_run(args: argparse.Namespace, emit=None) -> int:
+    """``rig session run [PROTOCOL]``: a new session by its protocol (the shipped default without one).
+
+    ``emit(summary)`` receives the session's summary instead of its being printed (``rig demo``).
+    """
     from sessions.protocol import ProtocolError, load_protocol
 
     config = config_from_args(args, "rig session run")
@@ -142,7 +148,7 @@ def session_run(args: argparse.Namespace) -> int:
     def make(coordinator: Any, **kw: Any) -> Any:
         return _new_runner(coordinator, protocol, text, overrides, **kw)
 
-    return _drive(args, config, "rig session run", make)
+    return _drive(args, config, "rig session run", make, emit)
 
 
 def session_resume(args: argparse.Namespace) -> int:
@@ -195,7 +201,11 @@ def session_status(args: argparse.Namespace) -> int:
 
 
 def demo_command(args: argparse.Namespace) -> int:
-    """``rig demo``: the demo protocol on the simulated rig, unattended, ending with the summary and the hand-off."""
+    """``rig demo``: the demo protocol on the simulated rig, unattended, ending with the summary and the hand-off.
+
+    With ``--json`` what it says goes to stderr and stdout is one JSON object: the session,
+    its summary, the hand-off of every take and the exit code.
+    """
     from sessions.protocol import DEMO_PROTOCOL
 
     config = config_from_args(args, "rig demo")
@@ -207,8 +217,11 @@ def demo_command(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    out = sys.stderr if args.json else sys.stdout
     session = args.session or "demo-" + _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    print(f"rig demo: a short session on the simulated rig: {session} under {config.storage.root}", flush=True)
+    print(
+        f"rig demo: a short session on the simulated rig: {session} under {config.storage.root}", file=out, flush=True
+    )
     demo = argparse.Namespace(
         **{
             **vars(args),
@@ -219,19 +232,27 @@ def demo_command(args: argparse.Namespace) -> int:
             "auto": True,
             "osc_cue": [],
             "osc_control": None,
-            "json": False,
         }
     )
     started = time.monotonic()
-    code = session_run(demo)
-    if code in (0, 1) and _demo_handoff(config, session):
-        code = 1
+    report: dict[str, Any] = {"session": session, "path": str(Path(config.storage.root) / session)}
+
+    def emit(summary: Any) -> None:
+        report["summary"] = summary.to_json()
+        print("\n".join(summary.lines()), file=out, flush=True)
+
+    code = session_run(demo, emit)
     if code in (0, 1):
+        report["handoff"] = _demo_handoff(config, session, out)
+        if any("refused" in take for take in report["handoff"]):
+            code = 1
         outcome = "done" if code == 0 else "finished with problems (see above)"
         print(
-            f"rig demo: {outcome} in {time.monotonic() - started:.0f} s; "
-            f"the session is in {Path(config.storage.root) / session}"
+            f"rig demo: {outcome} in {time.monotonic() - started:.0f} s; the session is in {report['path']}", file=out
         )
+    if args.json:
+        report.update(exit_code=code, elapsed_s=round(time.monotonic() - started, 1))
+        print(json.dumps(report, indent=2, default=str), flush=True)
     return code
 
 
@@ -279,7 +300,8 @@ def _new_runner(coordinator, protocol, text: str, overrides: dict, **kw):
     return SessionRunner(coordinator, protocol, protocol_text=text, overrides=overrides, **kw)
 
 
-def _drive(args: argparse.Namespace, config, prog: str, make_runner) -> int:
+def _drive(args: argparse.Namespace, config, prog: str, make_runner, emit=None) -> int:
+    """Run the session on the started rig; ``emit(summary)`` instead of printing it, when given."""
     from rig.coordinator import CoordinatorError, RootLockedError
     from sessions.osc import CueSender, OscError, RemoteControl, parse_osc_target
 
@@ -296,7 +318,7 @@ def _drive(args: argparse.Namespace, config, prog: str, make_runner) -> int:
     try:
         with running_rig(config, log_level=args.recorder_log_level) as coordinator:
             wait_ready(coordinator)
-            say, tick = _operator_output()
+            say, tick = _operator_output(sys.stderr if args.json else sys.stdout)
             runner = make_runner(
                 coordinator, say=say, tick=tick, auto=args.auto, simulated=config.cues_simulator, cues=cues
             )
@@ -312,6 +334,7 @@ def _drive(args: argparse.Namespace, config, prog: str, make_runner) -> int:
                 print(
                     f"{prog}: OSC remote control on {remote.address[0]}:{remote.address[1]} (/rig/next, /rig/mark, "
                     "/rig/stop, /rig/skip, /rig/redo, /rig/abort)",
+                    file=sys.stderr if args.json else sys.stdout,
                     flush=True,
                 )
             if not args.auto:
@@ -333,7 +356,13 @@ def _drive(args: argparse.Namespace, config, prog: str, make_runner) -> int:
         if remote is not None:
             remote.close()
         cues.close()
-    print(json.dumps(summary.to_json(), indent=2, default=str) if args.json else "\n".join(summary.lines()), flush=True)
+    if emit is not None:
+        emit(summary)
+    else:
+        print(
+            json.dumps(summary.to_json(), indent=2, default=str) if args.json else "\n".join(summary.lines()),
+            flush=True,
+        )
     ok = summary.finished and all(row.state in ("ready", "recovered") for row in summary.takes)
     return 0 if ok else 1
 
@@ -342,14 +371,15 @@ def _forward(runner, name: str, args: tuple) -> None:
     runner.command(name, *args)
 
 
-def _operator_output():
-    tty = sys.stdout.isatty()
+def _operator_output(out=None):
+    out = out or sys.stdout
+    tty = out.isatty()
     last = [0.0]
 
     def say(text: str) -> None:
         if tty:
-            print("\r" + " " * 120 + "\r", end="")
-        print(f"operator: {text}", flush=True)
+            print("\r" + " " * 120 + "\r", end="", file=out)
+        print(f"operator: {text}", file=out, flush=True)
 
     def tick(info: dict) -> None:
         now = time.monotonic()
@@ -360,7 +390,7 @@ def _operator_output():
         line = f"{info['unit']} {_mmss(elapsed)} of {_mmss(target)}"
         if info.get("status"):
             line += " | " + status_line(info["status"])
-        print(f"\r{line[:160]:<160}" if tty else line, end="" if tty else "\n", flush=True)
+        print(f"\r{line[:160]:<160}" if tty else line, end="" if tty else "\n", file=out, flush=True)
 
     return say, tick
 
@@ -384,8 +414,11 @@ def _read_terminal(runner) -> None:
     threading.Thread(target=read, name="rig.session.terminal", daemon=True).start()
 
 
-def _demo_handoff(config, session: str) -> int:
-    """The consumer side of the demo: catch up on the session's takes from the spool, then features and exports."""
+def _demo_handoff(config, session: str, out) -> list[dict]:
+    """The consumer side of the demo: catch up on the session's takes from the spool, then features and exports.
+
+    Says what it did on ``out``; returns one entry per take (its outputs, or why it was refused).
+    """
     from features.extract import extract_take
     from rig.export import export_take
     from rig.handoff import TakeConsumer
@@ -398,13 +431,14 @@ def _demo_handoff(config, session: str) -> int:
         logging.getLogger(name).setLevel(logging.ERROR)
     # the calibration of this session: the skeletons of the BVHs and of the features' FK
     profiles = newest_profiles(root)
+    done: list[dict] = []
     with TakeConsumer(root, name=f"demo-{session}") as consumer:
         entries = [e for e in consumer.pending() if (e.get("manifest") or {}).get("session") == session]
         print(
             f"hand-off: {len(entries)} take(s) ready (spooled in {root / 'spool'}, announced as take.ready on "
-            f"{config.bus.handoff})"
+            f"{config.bus.handoff})",
+            file=out,
         )
-        failures = 0
         for entry in entries:
             manifest = entry.get("manifest") or {}
             if str(manifest.get("protocol_step") or "").startswith("calibration"):
@@ -416,12 +450,21 @@ def _demo_handoff(config, session: str) -> int:
                 )
                 exported = export_take(entry["take_path"], root / "export" / session, overwrite=True, profiles=profiles)
             except (TakeNotReadyError, OSError, ValueError, KeyError) as exc:
-                print(f"  {manifest.get('take')}: refused: {exc}")
-                failures += 1
+                print(f"  {manifest.get('take')}: refused: {exc}", file=out)
+                done.append({"take": manifest.get("take"), "refused": str(exc)})
                 continue
             consumer.ack(entry["name"])
-            print(_handed_off_line(manifest, features, exported))
-    return failures
+            print(_handed_off_line(manifest, features, exported), file=out)
+            done.append(
+                {
+                    "take": manifest.get("take"),
+                    "features": str(features["out"]),
+                    "export": str(exported.get("out")),
+                    "files": sorted(n for n in exported["files"] if not n.startswith("take_")),
+                    "notes": len(features["warnings"]) + len(exported.get("warnings", [])),
+                }
+            )
+    return done
 
 
 def _handed_off_line(manifest: dict, features: dict, exported: dict) -> str:

@@ -47,7 +47,7 @@ import shutil
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import zmq
 
@@ -365,10 +365,13 @@ class Coordinator:
                 raise CoordinatorError("no take is recording: nothing to mark")
             return self.take.event("mark", label=str(label), **fields)
 
-    def stop_take(self, *, reason: str | None = None, wait: bool = True) -> dict:
+    def stop_take(
+        self, *, reason: str | None = None, wait: bool = True, on_stage: Callable[[str], None] | None = None
+    ) -> dict:
         """Stop the recorders, mark the take stopped, finalize it (in the background if not ``wait``).
 
         Returns the manifest when finalized here, else ``{"path", "state": "stopped"}``.
+        ``on_stage`` is finalize's progress callback (each stage's name before it runs).
         Never raises for a disk that is full: the take then stays ``stopped`` (or
         ``recording`` when even its manifest could not be written) and ``rig take recover``
         finishes it once there is space.
@@ -390,16 +393,16 @@ class Coordinator:
             self.state = "finalizing"
             self.finalizing = str(t.path)
         if wait:
-            return self._finalize(t.path, reason)
+            return self._finalize(t.path, reason, on_stage)
         self._finalizer = threading.Thread(
-            target=self._finalize, args=(t.path, reason), name="rig.coordinator.finalize", daemon=True
+            target=self._finalize, args=(t.path, reason, on_stage), name="rig.coordinator.finalize", daemon=True
         )
         self._finalizer.start()
         return {"path": str(t.path), "state": "stopped"}
 
-    def _finalize(self, path: Path, reason: str | None) -> dict:
+    def _finalize(self, path: Path, reason: str | None, on_stage: Callable[[str], None] | None = None) -> dict:
         try:
-            manifest = finalize(path)
+            manifest = finalize(path, on_stage=on_stage)
             self.last_take = {
                 "path": str(path),
                 "state": manifest["state"],

@@ -52,7 +52,7 @@ import os
 import shutil
 import tempfile
 import uuid
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -63,6 +63,7 @@ import rig
 from rig.store.atomic import sha256_file
 from rig.take.aligned import TakeNotReadyError
 
+from .bwf import add_bwf_chunks, take_wav_metadata
 from .bvh import BvhInfo, motive_bone_names, motive_offsets, read_bvh_header, write_bvh
 from .metadata import METADATA_FORMAT, calibration_summary, parse_protocol_step
 from .skeleton import MOTIVE_FINGER_BONES, offsets_from_profile
@@ -143,10 +144,13 @@ def export_take(
     sample_rate: int | None = None,
     deep: bool | Iterable[str] | Mapping[str, bool] | None = None,
     unmapped: str = "rest",
-    subtype: str = "PCM_16",
+    subtype: str = "PCM_24",
     overwrite: bool = False,
+    on_stage: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Export one take (module docstring).
+
+    ``on_stage`` is called with what comes next (``"P01 bvh"``, ``"P01 wav"``, ``"xdf"``): progress.
 
     Returns ``{"directory" (also as "out"), "files", "participants", "timeline", "warnings", "metadata"}``.
     ``profiles``: ``{participant: profile JSON}`` (``ParticipantProfile.to_json()``); a
@@ -155,6 +159,7 @@ def export_take(
     TWH "deep" (``True``/``False`` for all, a set of ids, or ``{id: bool}``; default all).
     ``files`` maps each written file name to ``{"kind", "path", "duration_s", ...}``.
     """
+    stage = on_stage or (lambda _what: None)
     formats = tuple(formats)
     unknown = sorted(set(formats) - set(FORMATS))
     if unknown:
@@ -196,11 +201,14 @@ def export_take(
             }
             stem = bvh_name(take_name, p, has_fingers=has_fingers, deep=is_deep)[: -len(".bvh")]
             if "bvh" in formats and span.t0 is not None:
+                stage(f"{p} bvh")
                 entry |= _export_bvh(work / f"{stem}.bvh", p, motion, offsets, span, unmapped, files, warnings)
             if "wav" in formats and span.t0 is not None:
+                stage(f"{p} wav")
                 entry |= _export_wav(work / f"{stem}.wav", take, p, span, sample_rate, subtype, files, warnings)
             participants[p] = entry
         if "xdf" in formats:
+            stage("xdf")
             _export_xdf(work / f"{take_name}.xdf", take, files, warnings)
         for name, f in files.items():
             path = work / name
@@ -351,6 +359,8 @@ def _export_wav(
         warnings.append(f"{p}: no WAV: {exc}")
         log.warning("%s: %s: no WAV: %s", take.path, p, exc)
         return {}
+    bwf = take_wav_metadata(take, p, winfo, subtype)
+    add_bwf_chunks(winfo.path, bwf)
     how = _alias(winfo.path, path.parent / f"{p}.wav")
     files[winfo.path.name] = {
         "kind": "wav",
@@ -359,6 +369,8 @@ def _export_wav(
         "sample_rate": winfo.sample_rate,
         "duration_s": winfo.duration_s,
         "zero_samples": winfo.zero_samples,
+        "subtype": winfo.subtype,
+        "time_reference": bwf.time_reference,  # bext: WAV sample 0 in samples since midnight
     }
     files[f"{p}.wav"] = {**files[winfo.path.name], "alias_of": winfo.path.name, "alias": how}
     return {

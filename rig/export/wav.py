@@ -3,7 +3,7 @@
 ::
 
     from rig.export.wav import write_wav
-    info = write_wav("P01.wav", take, "P01", first_row=0, frames=bvh.frames)                # 48 kHz, PCM_16
+    info = write_wav("P01.wav", take, "P01", first_row=0, frames=bvh.frames)                # 48 kHz, PCM_24
     info = write_wav("P01.wav", take, "P01", first_row=0, frames=bvh.frames, sample_rate=44100)
     info.frames == round(bvh.frames * 44100 / 90)                                          # 490 per frame
 
@@ -27,8 +27,10 @@ counts them. Gaps keep the timeline: the audio after a gap stays where it was he
 resampling (:func:`scipy.signal.resample_poly`, e.g. 147/160 for 44.1 kHz, the TWH/GENEA rate:
 490 samples per 90 fps frame). The resampler runs in blocks that overlap by 10 ms of input,
 so block seams are invisible, and its output is cut so that sample 0 is the same instant.
-``subtype`` is any libsndfile WAV subtype (``PCM_16`` default, as GENEA's tools read;
-``PCM_24``, ``FLOAT``); float samples beyond ±1 are clipped by the PCM conversion.
+``subtype`` is any libsndfile WAV subtype: ``PCM_24`` by default (the recording's own: the
+features of the export are those of the raw audio), ``PCM_16`` (as GENEA's tools read),
+``FLOAT``; float samples beyond ±1 are clipped by the PCM conversion. :mod:`rig.export`
+then adds the Broadcast WAV chunks (:mod:`rig.export.bwf`).
 """
 
 from __future__ import annotations
@@ -84,7 +86,7 @@ def write_wav(
     frames: int,
     start_time: float | None = None,
     sample_rate: int | None = None,
-    subtype: str = "PCM_16",
+    subtype: str = "PCM_24",
 ) -> WavInfo:
     """Write participant ``who``'s headset (mono) for ``frames`` BVH frames from the frame at sync-map row
     ``first_row``.

@@ -15,7 +15,7 @@ from ..syncmap import Segment, SyncMap
 from ..verdict import assess
 from .box import box_runs, map_by_pulse_box
 from .clues import Clue, OffsetGraph, host_clues, ltc_clues, pairing_clues, solve_offsets, tick_clues, timecode_clues
-from .inputs import MIN_EDGES, SyncInputs
+from .inputs import MIN_EDGES, MocapLog, SyncInputs
 from .mocap import MocapRun, mocap_runs
 from .notes import MapColumns, SyncNotes
 from .parts import AudioPart, audio_parts
@@ -73,6 +73,9 @@ def compute_sync_map(inputs: SyncInputs) -> SyncMap:
         method = "host_clock"
         bias = _map_by_host_clock(runs, parts, fs, inputs.delay_s, notes, columns)
     genlock, audio_sample, audio_segment = columns
+    time_of_day = _time_of_day(runs, genlock, fps, m)
+    if time_of_day is not None:
+        notes.stats["time_of_day"] = time_of_day
     for reason, count in notes.unmapped.items():
         notes.warn(f"{count} frame(s) left unmapped: {reason}")
     measured = (inputs.box_delay_s if method == "pulse_box" else inputs.audio_delay_s) is not None
@@ -98,6 +101,34 @@ def compute_sync_map(inputs: SyncInputs) -> SyncMap:
         notes.stats,
         bound_s=bound,
     )
+
+
+def _time_of_day(runs: list[MocapRun], genlock: np.ndarray, fps: float, m: MocapLog) -> dict | None:
+    """The time of day on the genlock timeline, from the SMPTE timecode Motive stamps on every frame.
+
+    ``{"offset_s", "timecode_rate", "drop_frame", "frames"}``: time of day = genlock time +
+    ``offset_s`` (the median over the mapped frames, to the frame: the timecode names the frame
+    slot the exposure falls in). None when the frames carry no usable timecode.
+    """
+    rows, offsets = 0, []
+    for r in runs:
+        n = len(r.frames)
+        if r.tc_index is not None:
+            g = genlock[rows : rows + n]
+            tod = r.tc_index.astype(np.float64) / float(counting.exact_rate(fps))
+            ok = np.isfinite(g)
+            offsets.append(tod[ok] - g[ok])
+        rows += n
+    if not offsets or not sum(len(o) for o in offsets):
+        return None
+    both = np.concatenate(offsets)
+    rate = Fraction(m.timecode_rate)
+    return {
+        "offset_s": float(np.median(both)),
+        "timecode_rate": str(rate.numerator) if rate.denominator == 1 else f"{rate.numerator}/{rate.denominator}",
+        "drop_frame": rate.denominator != 1,
+        "frames": int(len(both)),
+    }
 
 
 def _map_by_stretches(
