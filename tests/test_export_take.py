@@ -324,3 +324,23 @@ def test_rig_export_subtype(takes, tmp_path, subtype, codec, bits):
     from wavinfo import WavInfoReader
 
     assert WavInfoReader(str(path)).bext.coding_history.startswith(f"A=PCM,F=48000,W={bits},")
+
+
+def test_bvh_euler_channels_are_continuous_and_the_same_rotations_as_wrapped(exported, tmp_path):
+    """The default BVH's rotation channels never jump by a turn or a branch flip; read back with the bvh package and
+    this test's own forward kinematics they give the joints the wrapped (TWH-style) export gives (and the default
+    export's joints are Motive's: test_forward_kinematics_of_the_bvh_reproduces_motives_joints)."""
+    take, result, out = exported
+    assert result["files"]["P01.bvh"]["euler"] == "continuous"
+    smooth_dir = Path(export_take(take.path, tmp_path / "c", formats=("bvh",))["directory"])
+    wrapped = export_take(take.path, tmp_path / "w", formats=("bvh",), euler="wrapped")
+    assert wrapped["files"]["P01.bvh"]["euler"] == "wrapped"
+    for p in ("P01", "P02"):
+        _, names, parents, smooth = read_bvh(smooth_dir / f"{p}.bvh")
+        _, _, _, raw = read_bvh(Path(wrapped["directory"]) / f"{p}.bvh")
+        steps = np.abs(np.diff(smooth[:, :, 3:], axis=0))
+        assert steps.max() < 30.0, (p, steps.max())  # degrees per frame at 90 fps: only the motion itself
+        assert np.abs(raw[:, :, 3:]).max() <= 180.0 + 1e-4  # wrapped: scipy's principal angles
+        pos_smooth = bvh_positions(names, parents, smooth)
+        pos_raw = bvh_positions(names, parents, raw)
+        assert np.abs(pos_smooth - pos_raw).max() < 0.01, p  # cm: the same rotations

@@ -3,8 +3,8 @@
 ::
 
     rig features takes/S01 [--jobs N] [--backend auto|numpy|opensmile] [--out DIR] [--include-calibration]
-    rig export takes/S01 [--formats bvh,wav,xdf] [--sample-rate 44100] [--subtype PCM_16|PCM_24|FLOAT] [--jobs N]
-               [--out DIR] [--include-calibration]
+    rig export takes/S01 [--formats bvh,wav,xdf] [--sample-rate 44100] [--subtype PCM_16|PCM_24|FLOAT]
+               [--euler continuous|wrapped] [--jobs N] [--out DIR] [--include-calibration]
 
 Each take is one job in a process pool (``--jobs``, default: the number of cores), with a
 progress bar on stderr when it is a terminal (takes done, and the stage each running take
@@ -66,6 +66,12 @@ def register(commands: argparse._SubParsersAction) -> None:
         default="PCM_24",
         help="the WAVs' samples (default PCM_24, the recording's own; PCM_16 as GENEA's tools read)",
     )
+    export.add_argument(
+        "--euler",
+        choices=("continuous", "wrapped"),
+        default="continuous",
+        help="the BVH rotation channels: continuous across frames (default) or wrapped at ±180° as the TWH files are",
+    )
     for p, run in ((features, features_command), (export, export_command)):
         p.add_argument("session_dir", metavar="SESSION_DIR", help="a session folder: <root>/<session>")
         p.add_argument(
@@ -83,15 +89,8 @@ def _features_job(take: str, out: str, backend: str, profiles: dict, stages: Any
     return extract_take(take, out, backend=backend, profiles=profiles, on_stage=_stage_sender(stages, take))
 
 
-def _export_job(
-    take: str,
-    out: str,
-    formats: tuple[str, ...],
-    sample_rate: int | None,
-    subtype: str,
-    profiles: dict,
-    stages: Any = None,
-) -> dict:
+def _export_job(take: str, out: str, formats: tuple[str, ...], options: dict, profiles: dict, stages: Any = None) -> dict:
+    """One take's exports; ``options``: export_take's ``sample_rate``, ``subtype``, ``euler``."""
     from rig.export import export_take
 
     return export_take(
@@ -99,9 +98,8 @@ def _export_job(
         out,
         formats=formats,
         profiles=profiles,
-        sample_rate=sample_rate,
-        subtype=subtype,
         on_stage=_stage_sender(stages, take),
+        **options,
     )
 
 
@@ -139,7 +137,8 @@ def export_command(args: argparse.Namespace) -> int:
         return 2
 
     def job(take: Path, out: Path, profiles: dict) -> tuple:
-        return _export_job, (str(take), str(out), formats, args.sample_rate, args.subtype, profiles)
+        options = {"sample_rate": args.sample_rate, "subtype": args.subtype, "euler": args.euler}
+        return _export_job, (str(take), str(out), formats, options, profiles)
 
     return _batch(args, "export", job)
 

@@ -145,6 +145,7 @@ def export_take(
     deep: bool | Iterable[str] | Mapping[str, bool] | None = None,
     unmapped: str = "rest",
     subtype: str = "PCM_24",
+    euler: str = "continuous",
     overwrite: bool = False,
     on_stage: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
@@ -202,7 +203,7 @@ def export_take(
             stem = bvh_name(take_name, p, has_fingers=has_fingers, deep=is_deep)[: -len(".bvh")]
             if "bvh" in formats and span.t0 is not None:
                 stage(f"{p} bvh")
-                entry |= _export_bvh(work / f"{stem}.bvh", p, motion, offsets, span, unmapped, files, warnings)
+                entry |= _export_bvh(work / f"{stem}.bvh", p, motion, offsets, span, (unmapped, euler), files, warnings)
             if "wav" in formats and span.t0 is not None:
                 stage(f"{p} wav")
                 entry |= _export_wav(work / f"{stem}.wav", take, p, span, sample_rate, subtype, files, warnings)
@@ -292,11 +293,15 @@ def _export_bvh(
     motion: Any,
     offsets: dict,
     span: _Span,
-    unmapped: str,
+    conventions: tuple[str, str],
     files: dict[str, dict[str, Any]],
     warnings: list[str],
 ) -> dict[str, Any]:
-    """Write ``p``'s BVH and its ``<p>.bvh`` alias; returns what the participant's entry says of them."""
+    """Write ``p``'s BVH and its ``<p>.bvh`` alias; returns what the participant's entry says of them.
+
+    ``conventions``: (what unmapped joints do, how the Euler channels run), as :func:`write_bvh` takes them.
+    """
+    unmapped, euler = conventions
     info = write_bvh(
         path,
         motion,
@@ -305,6 +310,7 @@ def _export_bvh(
         frames=span.frames,
         start_time=span.t0,
         unmapped=unmapped,
+        euler=euler,
     )
     warnings += [f"{p} BVH: {w}" for w in info.warnings]
     how = _alias(info.path, path.parent / f"{p}.bvh")
@@ -314,6 +320,7 @@ def _export_bvh(
         "frames": info.frames,
         "fps": span.fps,
         "duration_s": info.duration_s,
+        "euler": info.euler,
     }
     files[f"{p}.bvh"] = {**files[info.path.name], "alias_of": info.path.name, "alias": how}
     return {

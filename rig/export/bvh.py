@@ -18,6 +18,9 @@ The file (TWH conventions, ``shared/reference/dataset-format.md`` §1.2 and §6)
   (:data:`rig.export.skeleton.JOINT_NAMES`), 27 End Sites;
 * every joint has 6 channels ``Xposition Yposition Zposition Zrotation Xrotation Yrotation``:
   rotations intrinsic ZXY in degrees (``R = Rz·Rx·Ry``, scipy ``Rotation.from_euler("ZXY")``),
+  continuous across frames by default (:func:`unwrap_zxy`: a channel never jumps a turn or
+  flips branch where the rotation barely moves; ``euler="wrapped"`` gives scipy's principal
+  angles, which jump at ±180° as the released TWH files do),
   positions in cm, Y up (Motive's world axes: +Z is where the performers' skeletons face in
   the T-pose, +X their left);
 * ``body_world`` carries the translation: its position channels put ``b_root`` on Motive's
@@ -92,6 +95,8 @@ log = logging.getLogger(__name__)
 
 _CHUNK = 4096  # frames converted and written at a time (bounds the memory of long takes)
 _DECIMALS = 4  # channel values: 1e-4 cm, 1e-4 degree
+#: How the Euler channels run: continuous across frames (default), or scipy's principal angles (the TWH files').
+EULER_MODES = ("continuous", "wrapped")
 _STANDARD_RATES = (24.0, 25.0, 29.97, 30.0, 50.0, 59.94, 60.0, 89.91, 90.0, 100.0, 119.88, 120.0, 180.0, 240.0, 360.0)
 
 
@@ -112,6 +117,7 @@ class BvhInfo:
     offsets: str  # "template", "calibrated" (every mapped joint's chain replaced) or "partly calibrated"
     replaced_offsets: tuple[str, ...] = ()
     unmapped: str = "rest"
+    euler: str = "continuous"
     grid_frames_filled: int = 0  # grid frames with no motion frame (held)
     bone_frames_filled: int = 0  # (frame, bone) entries not tracked (held or rest)
     missing_bones: tuple[str, ...] = ()  # mapped Motive bones the motion does not have (at rest)
@@ -391,15 +397,21 @@ def write_bvh(
     start_time: float | None = None,
     unmapped: str = "rest",
     bone_frame_of_motion: str = "auto",
+    euler: str = "continuous",
 ) -> BvhInfo:
     """Write ``motion`` (a :class:`rig.take.aligned.PerformerMotion`) as a TWH-layout BVH (module docstring).
 
     ``fps``: the grid's rate (default: from the motion's times, snapped to a standard rate).
     ``start_time``: the genlock time of BVH frame 0 (default: the motion's first timed frame;
     the take exporter gives every participant the same). ``frames``: how many frames to
-    write (default: up to the motion's last frame; more are held, fewer cut). Raises
-    :class:`ValueError` for a motion with no timed frame and no ``start_time``/``frames``.
+    write (default: up to the motion's last frame; more are held, fewer cut). ``euler``:
+    ``"continuous"`` (each frame's angles the equivalent set nearest the previous frame's) or
+    ``"wrapped"`` (scipy's principal angles, as the released TWH files have them). Raises
+    :class:`ValueError` for a motion with no timed frame and no ``start_time``/``frames``, or
+    another ``euler``.
     """
+    if euler not in EULER_MODES:
+        raise ValueError(f"euler must be one of {', '.join(EULER_MODES)}, got {euler!r}")
     path = Path(path)
     fps = float(fps) if fps else _fps_of(motion)
     times = np.asarray(motion.times, dtype=float)
@@ -460,10 +472,15 @@ def write_bvh(
     with open(path, "w", encoding="ascii", newline="\n") as f:
         f.write("\n".join(_hierarchy(offsets, ends)) + "\n")
         f.write(f"MOTION\nFrames: {frames}\nFrame Time: {frame_time}\n")
+        previous = None  # the last frame's angles, for the continuity across chunks
         for a in range(0, frames, _CHUNK):
             b = min(frames, a + _CHUNK)
             mats = Rotation.from_quat(local[a:b].reshape(-1, 4)).as_matrix().reshape(b - a, B, 3, 3)
-            values = _channels(_fk(mats, parents), root_pos[a:b], motive_of, r, offsets, root_offset)
+            angles = _joint_angles(_fk(mats, parents), motive_of, r)
+            if euler == "continuous":
+                angles = unwrap_zxy(angles, previous)
+                previous = angles[-1]
+            values = _channels(angles, root_pos[a:b], offsets, root_offset)
             np.savetxt(f, values, fmt=f"%.{_DECIMALS}f", delimiter=" ")
 
     offsets_kind = "template"
@@ -490,6 +507,7 @@ def write_bvh(
         offsets=offsets_kind,
         replaced_offsets=replaced,
         unmapped=unmapped,
+        euler=euler,
         grid_frames_filled=int(grid_filled),
         bone_frames_filled=int(max(bone_filled, 0)),
         missing_bones=tuple(missing),
@@ -520,10 +538,8 @@ def _fk(local: np.ndarray, parents: np.ndarray) -> np.ndarray:
     return world
 
 
-def _channels(
-    world_m: np.ndarray, root_pos_m: np.ndarray, motive_of: np.ndarray, r, offsets: np.ndarray, root_offset: np.ndarray
-) -> np.ndarray:
-    """(F, 83*6) channel values of F frames."""
+def _joint_angles(world_m: np.ndarray, motive_of: np.ndarray, r) -> np.ndarray:
+    """(F, 83, 3) intrinsic ZXY angles (z, x, y; degrees, scipy's principal values) of every joint's local rotation."""
     F = len(world_m)
     J = len(JOINT_NAMES)
     W = np.empty((F, J, 3, 3))
@@ -546,11 +562,42 @@ def _channels(
     with warnings.catch_warnings():
         # "Gimbal lock detected": b_root sits at X = 90° by TWH's convention; still exact
         warnings.simplefilter("ignore")
-        euler = Rotation.from_matrix(local.reshape(-1, 3, 3)).as_euler("ZXY", degrees=True).reshape(F, J, 3)
+        return Rotation.from_matrix(local.reshape(-1, 3, 3)).as_euler("ZXY", degrees=True).reshape(F, J, 3)
+
+
+def unwrap_zxy(angles: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
+    """Intrinsic ZXY angles ``(F, J, 3)`` made continuous across frames, each frame's rotation unchanged.
+
+    A rotation has two ZXY angle sets, ``(z, x, y)`` and ``(z + 180, 180 − x, y + 180)``, each
+    up to whole turns per angle. Frame by frame (from ``previous``, the frame before, when
+    given), every joint takes the set and the turns nearest the previous frame's angles, so
+    a channel never jumps by a turn or flips branch where the rotation barely moves (the TWH
+    root sits near the ZXY singularity, where scipy's principal angles jump by 180°).
+
+        >>> a = np.array([[[179.0, 10.0, 0.0]], [[-179.0, 10.0, 0.0]]])
+        >>> unwrap_zxy(a)[:, 0, 0].tolist()
+        [179.0, 181.0]
+    """
+    z, x, y = angles[..., 0], angles[..., 1], angles[..., 2]
+    branches = np.stack([angles, np.stack([z + 180.0, 180.0 - x, y + 180.0], axis=-1)])  # (2, F, J, 3)
+    out = np.empty_like(angles)
+    prev = angles[0] if previous is None else previous
+    joints = np.arange(angles.shape[1])
+    for f in range(angles.shape[0]):
+        cand = branches[:, f]  # (2, J, 3)
+        cand = cand + 360.0 * np.round((prev[None] - cand) / 360.0)
+        pick = np.argmin(np.sum((cand - prev[None]) ** 2, axis=-1), axis=0)  # (J,)
+        prev = out[f] = cand[pick, joints]
+    return out
+
+
+def _channels(angles: np.ndarray, root_pos_m: np.ndarray, offsets: np.ndarray, root_offset: np.ndarray) -> np.ndarray:
+    """(F, 83*6) channel values of F frames: OFFSET positions (the root's where the Hip is) and the angles."""
+    F, J = angles.shape[:2]
     out = np.empty((F, J, 6))
     out[:, :, :3] = offsets[None]
     out[:, 0, :3] = root_pos_m * 100.0 - root_offset
-    out[:, :, 3:] = euler
+    out[:, :, 3:] = angles
     out[:, 0, 3:] = 0.0
     out = np.round(out, _DECIMALS)
     out[out == 0] = 0.0  # no "-0.0000"
