@@ -120,3 +120,97 @@ def test_the_time_of_day_is_the_timecode_motive_stamped(judged):
     ok = np.isfinite(truth) & np.isfinite(ours)
     assert ok.sum() > 0.9 * len(ok)
     assert np.max(np.abs(ours[ok] - truth[ok])) <= 1.0 / CELLS[name][0] + 1e-6, name
+
+
+def sim_origin(take, judged) -> float:
+    """The simulator's genlock time of the take's genlock 0, from the judge (the truth of every frame)."""
+    name, cells = judged
+    judge = Judge.load(take.path.parents[2] / "truth", take.path)
+    truth = judge.genlock_of(take.sync.frame_number, take.sync.mocap_segment)
+    return float(np.nanmedian(truth - take.sync.genlock_time))
+
+
+def _xdf_chunks(path: Path) -> list[tuple[int, int | None, bytes]]:
+    """(tag, stream id, content) of every chunk, read here from the XDF 1.0 specification, not by the writer."""
+    import struct
+
+    data = path.read_bytes()
+    assert data[:4] == b"XDF:"
+    at, out = 4, []
+    while at < len(data):
+        width = data[at]
+        length = int.from_bytes(data[at + 1 : at + 1 + width], "little")
+        body = data[at + 1 + width : at + 1 + width + length]
+        tag = struct.unpack("<H", body[:2])[0]
+        sid = struct.unpack("<I", body[2:6])[0] if tag in (2, 3, 4, 6) else None
+        out.append((tag, sid, body[6:] if sid is not None else body[2:]))
+        at += 1 + width + length
+    return out
+
+
+def test_the_xdf_export_is_interleaved_snapped_and_says_every_gap_and_restart(judged, tmp_path, caplog):
+    """pyxdf loads it without a warning; the pulses sit on the grid where the simulator sent them; the markers say
+    the audio gap and Motive's restart where the sync map has them; chunks come in time order with Boundary and
+    ClockOffset chunks between, as LabRecorder writes them."""
+    import csv
+    import logging
+
+    import pyxdf
+
+    from rig.export.xdf import write_xdf
+    from rig.take.aligned import open_aligned
+
+    name, cells = judged
+    take = open_aligned(Path(cells["sync"].take))
+    take.cast = {"P01": {"asset": "Performer1", "channel": 1}}  # the lab's takes name no one: a headset to export
+    path = tmp_path / "take.xdf"
+    write_xdf(path, take)
+    with caplog.at_level(logging.WARNING, logger="pyxdf"):
+        streams, _ = pyxdf.load_xdf(str(path))
+    assert not [r for r in caplog.records if r.name.startswith("pyxdf")], caplog.records
+    by = {s["info"]["name"][0]: s for s in streams}
+    fps = CELLS[name][0]
+    # the pulses: on the grid, and each where the simulator's box sent it (its truth, on the take's genlock)
+    pulses = by["pulses"]
+    k = pulses["time_stamps"] * fps
+    truth = {int(r["box_us"]): float(r["genlock_time"]) for r in csv.DictReader(open(take.path.parents[2] / "truth" / "pulsebox.csv")) if r["kind"] == "pulse"}
+    sim = np.array([truth.get(int(us), np.nan) for us in pulses["time_series"][:, 1]])
+    origin = sim - pulses["time_stamps"]
+    assert np.nanmax(origin) - np.nanmin(origin) < 1e-9  # counted: one origin for every pulse
+    timing = pulses["info"]["desc"][0]["timing"][0]
+    if fps <= 120:  # the host clock's phase is good to ~1 ms: a quarter period at 90 fps
+        assert np.abs(k - np.round(k)).max() < 1e-6 and "snapped_by_s" in timing, timing
+        assert abs(np.nanmedian(origin) - sim_origin(take, judged)) < 1e-9  # and on the right grid point
+    else:  # at 360 fps it may not be: then the stream says so, with the phase it kept
+        assert "snapped_by_s" in timing or "not_snapped" in timing, timing
+    labels = [row[0] for row in by["markers"]["time_series"]]
+    stamps = by["markers"]["time_stamps"]
+    if "jack" in name:
+        gap = next(i for i, label in enumerate(labels) if label.startswith("audio gap"))
+        at = next(g for g in take.sync.gaps if g["stream"] == "audio")["at_sample"]
+        a, t = take.sync.audio_sample, take.sync.genlock_time
+        before = np.flatnonzero(np.isfinite(a) & np.isfinite(t) & (a < at))[-1]  # the last frame heard before it
+        assert abs(stamps[gap] - (t[before] + (at - a[before]) / 48_000)) < 1e-3
+        # the headset stream stays regular across the gap (zeros there, as in the WAV): 48 kHz exactly
+        headset = by["P01 headset"]
+        n_gap = int(labels[gap].split()[2])
+        assert headset["info"]["effective_srate"] == pytest.approx(48_000, abs=1e-6)
+        assert len(headset["time_stamps"]) == take.audio_length + n_gap
+        inside = (headset["time_stamps"] > stamps[gap] + 1e-3) & (headset["time_stamps"] < stamps[gap] + n_gap / 48_000 - 1e-3)
+        assert inside.sum() > 0.99 * n_gap and not headset["time_series"][inside].any()
+    if "restart" in name:
+        restart = stamps[labels.index("motive restart (run 1)")]
+        first = take.sync.genlock_time[np.flatnonzero(take.sync.mocap_segment == 1)[0]]
+        assert restart == first
+    chunks = _xdf_chunks(path)
+    tags = [c[0] for c in chunks]
+    assert tags[0] == 1 and set(tags[1 : 1 + len(streams)]) == {2}  # the file header, then every stream header
+    assert 5 in tags and 4 in tags and tags[-len(streams):] == [6] * len(streams)  # boundaries, offsets, footers
+    firsts = []
+    for tag, sid, content in chunks:
+        if tag == 3:  # Samples: the first sample's stamp follows the count and its stamp-length byte
+            width = content[0]
+            assert content[1 + width] == 8
+            firsts.append(np.frombuffer(content[2 + width : 10 + width], "<f8")[0])
+    assert len({sid for tag, sid, _ in chunks if tag == 3}) == len(streams)
+    assert np.all(np.diff(firsts) >= 0)  # interleaved in time, whatever the stream

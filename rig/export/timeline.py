@@ -19,9 +19,11 @@ straight line on the genlock timeline (exactly, when locked). The writers cut WA
 timeline positions and write zeros for the samples that were never recorded.
 
 Host times (operator marks, pulse-box lines) come onto the genlock timeline through the
-mocap frames' receive times: a lower-envelope line (:func:`rig.timebase.robust.lower_envelope_fit`)
-of receive time against genlock time, inverted. It carries the network's smallest latency
-(not observable from host times; ~0.1–1 ms on a LAN), plenty for marks.
+mocap frames' mid-exposure host times (each frame's first arrival less the latency Motive
+reports for it): a lower-envelope line (:func:`rig.timebase.robust.lower_envelope_fit`) of
+host time against genlock time, inverted. It carries the network's smallest latency (not
+observable from host times; ~0.1–1 ms on a LAN), plenty for marks and to count pulses onto
+the grid. Without Motive's latency (NatNet before 3.0) the receive times serve, a few ms late.
 """
 
 from __future__ import annotations
@@ -137,23 +139,19 @@ class HostClock:
 
     @classmethod
     def of(cls, take) -> "HostClock":
-        xs, ys = [], []
-        npz_path = TakeLayout(take.path).motion
-        if npz_path.exists():
-            with np.load(npz_path) as npz:
-                for asset, motion in take.performers.items():
-                    key = f"{asset}/recv_ns"
-                    if key not in npz.files:
-                        continue
-                    recv = npz[key].astype(np.int64)
-                    ok = (motion.rows >= 0) & np.isfinite(motion.times)
-                    xs.append(motion.times[ok])
-                    ys.append(recv[ok])
-        if not xs or sum(len(x) for x in xs) < 3:
+        """The take's host clock: from the frames' mid-exposure host times where Motive reports its latency,
+        else from their receive times (which lag the exposure by Motive's latency, a few ms)."""
+        exposure = _exposure_points(take)
+        if exposure is not None:
+            x, y = exposure
+            source = "mocap mid-exposure host times (receive time less Motive's latency; lower envelope)"
+        else:
+            x, y = _receive_points(take)
+            source = "mocap receive times (lower envelope)"
+        if len(x) < 3:
             return cls(None, "none")
-        x, y = np.concatenate(xs), np.concatenate(ys)
         order = np.argsort(x, kind="stable")
-        return cls(lower_envelope_fit(x[order], y[order]), "mocap receive times (lower envelope)")
+        return cls(lower_envelope_fit(x[order], y[order]), source)
 
     def genlock(self, host_ns) -> np.ndarray | float:
         """Genlock seconds of host times (NaN without a fit)."""
@@ -161,6 +159,52 @@ class HostClock:
             out = np.full(np.shape(host_ns), np.nan)
             return float(out) if np.ndim(out) == 0 else out
         return self.fit.inverse(np.asarray(host_ns, dtype=np.int64))
+
+
+def _receive_points(take) -> tuple[np.ndarray, np.ndarray]:
+    """(genlock s, receive host ns) of every timed frame of the take's performers."""
+    xs, ys = [np.zeros(0)], [np.zeros(0, np.int64)]
+    npz_path = TakeLayout(take.path).motion
+    if npz_path.exists():
+        with np.load(npz_path) as npz:
+            for asset, motion in take.performers.items():
+                key = f"{asset}/recv_ns"
+                if key not in npz.files:
+                    continue
+                recv = npz[key].astype(np.int64)
+                ok = (motion.rows >= 0) & np.isfinite(motion.times)
+                xs.append(motion.times[ok])
+                ys.append(recv[ok])
+    return np.concatenate(xs), np.concatenate(ys)
+
+
+def _exposure_points(take) -> tuple[np.ndarray, np.ndarray] | None:
+    """(genlock s, mid-exposure host ns) of every frame of the sync map, from the take's own mocap log: each
+    frame's first arrival less the latency Motive reports for it (mid-exposure to transmit). None when Motive
+    reports none, or the take has no sync map or mocap log."""
+    from rig.store.layout import MOCAP_DIR, PACKETS
+    from rig.take.logs import read_mocap_log
+    from rig.take.sync.mocap import mocap_runs
+    from rig.take.sync.notes import SyncNotes
+
+    sync = take.sync
+    segments = TakeLayout(take.path).segments(MOCAP_DIR, PACKETS)
+    if sync is None or not segments:
+        return None
+    try:
+        mocap, _ = read_mocap_log(segments, take.manifest, [])
+        runs = mocap_runs(mocap, SyncNotes(), 0)
+    except (OSError, ValueError) as exc:
+        log.info("%s: no mid-exposure host times (%s): marks and pulses placed by receive times", take.path, exc)
+        return None
+    if not runs or not all(r.latency_known for r in runs) or sum(len(r.frames) for r in runs) != len(sync.frame_number):
+        return None
+    exposure = np.concatenate([r.exposure_ns for r in runs])
+    frames = np.concatenate([r.frames for r in runs])
+    if not np.array_equal(frames, sync.frame_number):  # the map's rows are the runs' frames, in order
+        return None
+    ok = np.isfinite(sync.genlock_time) & np.isfinite(exposure)
+    return sync.genlock_time[ok], np.round(exposure[ok]).astype(np.int64)
 
 
 def pulse_times(

@@ -27,30 +27,41 @@ Streams (one XDF per take):
   dropped frame is simply absent (the stamps say so). The description lists the bones, their
   parents and the participant.
 * ``<participant> headset`` (type ``Audio``), one per participant in the cast: float32 mono,
-  ``nominal_srate`` = 48000 (the take's rate), as recorded. Each Samples chunk (≤ 1 s) stamps
-  its first sample; the others are implied (``previous + 1/srate``, which is exact for a
-  genlocked interface); a gap in the recording starts a new chunk with its own stamp.
+  ``nominal_srate`` = 48000 (the take's rate), as recorded, and **regular** from the first
+  recorded sample to the last: samples never recorded (an overflow, a recorder restart, as
+  the sync map measures them) are zeros, as in the WAV, so the stamps stay exact and the
+  effective rate is the nominal one; the description lists the gaps, the markers say them.
+  Each Samples chunk (≤ 1 s) stamps its first sample; the others are implied.
 * ``pulses`` (type ``Pulse``, irregular): the pulse box's pulses, int64 ``index``, ``box_us``,
-  ``host_ns``, stamped by counting (:func:`rig.export.timeline.pulse_times`).
+  ``host_ns``, stamped by counting on the pulse grid (:func:`rig.export.timeline.pulse_times`;
+  the description says whether the phase was snapped to a grid point, and by how much).
 * ``markers`` (type ``Markers``, irregular): every entry of the take's ``events.jsonl``
-  (operator marks, prompts, cues, recorder and lifecycle events), two string channels: a
-  short ``label`` (a mark's label, else the event's kind) and the entry as ``json``; stamped
-  from its host time (:class:`rig.export.timeline.HostClock`).
+  (operator marks, prompts, cues, device faults such as xruns and disconnects, recorder and
+  lifecycle events), stamped from its host time (:class:`rig.export.timeline.HostClock`),
+  and what the sync map knows to the sample or the frame: ``audio gap N samples``, ``mocap gap
+  N frames``, ``motive restart (run k)``; two string channels: a short ``label`` and the
+  entry as ``json``.
+
+Chunks are written as LabRecorder writes them: the stream headers first, then every
+stream's Samples chunks interleaved in time order (by their first stamp), a Boundary chunk
+every 10 s of data, a ClockOffset chunk per stream at its start, every 5 s and at its end,
+and the footers.
 
 **Timestamps are genlock seconds** (the take's timeline, origin at its first pulse), not LSL
-clock readings. Every stream has ClockOffset chunks of 0 (there is one clock), so pyxdf's
-clock synchronisation leaves the stamps alone. **Read with ``dejitter_timestamps=False``**:
+clock readings. Every ClockOffset is 0 (there is one clock), so pyxdf's clock
+synchronisation leaves the stamps alone. **Read with ``dejitter_timestamps=False``**:
 dejitter fits one straight line to a regular stream's stamps, which helps LSL's jittery push
 times but can only blur exact counts, and pyxdf only splits the line at gaps longer than
 ``max(1 s, 500 samples)`` (5.6 s at 90 fps), so a few dropped frames would be smeared over
-the whole segment (up to half the gap of error). The regular streams also carry
-``<desc><synchronization><can_drop_samples>true</can_drop_samples>``, which pyxdf ≥ 1.17.4
-honours by skipping dejitter, so the defaults return the same stamps; an older reader needs
-the flag.
+the whole segment (up to half the gap of error). The mocap streams (which leave out the
+frames they do not have) also carry ``<desc><synchronization><can_drop_samples>true``, which
+pyxdf ≥ 1.17.4 honours by skipping dejitter, so the defaults return the same stamps; the
+audio streams have no gap to smear, so dejitter leaves them as they are.
 """
 
 from __future__ import annotations
 
+import heapq
 import json
 import logging
 import os
@@ -244,7 +255,12 @@ class XdfWriter:
         self._streams[stream_id].offsets.append((float(collection_time), float(offset)))
 
     def boundary(self) -> None:
+        """A Boundary chunk (a reader that meets damage resynchronises at the next one)."""
         self._chunk(_BOUNDARY, None, _BOUNDARY_UUID)
+
+    def last_stamp(self, stream_id: int) -> float | None:
+        """The last stamp written to the stream so far (None before its first sample)."""
+        return self._streams[stream_id].last
 
     def close(self) -> None:
         if self._f.closed:
@@ -269,17 +285,20 @@ class XdfInfo:
     warnings: list[str] = field(default_factory=list)
 
 
-def _sync_desc() -> dict[str, Any]:
-    return {
-        "synchronization": {
-            "can_drop_samples": "true",
-            "clock": "genlock",
-            "note": "stamps are genlock seconds; load with dejitter_timestamps=False",
-        }
-    }
+def _sync_desc(*, drops: bool) -> dict[str, Any]:
+    """The regular streams' synchronization block; ``drops``: the stream leaves out samples it does not have."""
+    sync = {"clock": "genlock", "note": "stamps are genlock seconds, exact: dejitter_timestamps=False keeps them"}
+    if drops:  # dejitter would smear the stamps over the frames left out (pyxdf >= 1.17.4 skips it for this flag)
+        sync = {"can_drop_samples": "true", **sync}
+    return {"synchronization": sync}
 
 
-def _write_mocap(w: XdfWriter, take, asset: str, motion, chunk: int = 1024) -> dict[str, Any] | None:
+#: A chunk of one stream, written in time order with the others: (first stamp, stream id, values, stamps, stamp mode).
+Chunk = tuple[float, int, Any, Any, str]
+
+
+def _mocap_stream(w: XdfWriter, take, asset: str, motion, chunk: int = 1024):
+    """Declare ``asset``'s mocap stream; ``(summary, chunks)`` (None if no frame is timed)."""
     from scipy.spatial.transform import Rotation
 
     order = np.flatnonzero(np.isfinite(motion.times))
@@ -301,16 +320,15 @@ def _write_mocap(w: XdfWriter, take, asset: str, motion, chunk: int = 1024) -> d
         for b, p, i in zip(names, motion.parents, motion.bone_ids)
     ]
     desc = {
-        **_sync_desc(),
+        **_sync_desc(drops=True),
         "participant": motion.participant or "",
         "asset": asset,
         "coordinates": "world (Motive: metres, Y up), quaternions x y z w",
         "channels": {"channel": labels},
         "skeleton": {"bone": bones},
     }
-    name = f"{asset} mocap"
     sid = w.add_stream(
-        name,
+        f"{asset} mocap",
         "MoCap",
         len(names) * 7,
         float(take.fps),
@@ -319,38 +337,50 @@ def _write_mocap(w: XdfWriter, take, asset: str, motion, chunk: int = 1024) -> d
         desc=desc,
     )
     B = len(names)
-    for a in range(0, len(order), chunk):
-        rows = order[a : a + chunk]
-        wr, wp, ok = world_pose(motion, rows=rows)
-        quat = np.full(wr.shape[:2] + (4,), np.nan)
-        if ok.any():
-            quat[ok] = Rotation.from_matrix(wr[ok]).as_quat()
-        values = np.concatenate([wp, quat], axis=-1).reshape(len(rows), B * 7)
-        w.samples(sid, values, motion.times[rows], stamp="all")
+
+    def chunks():
+        for a in range(0, len(order), chunk):
+            rows = order[a : a + chunk]
+            wr, wp, ok = world_pose(motion, rows=rows)
+            quat = np.full(wr.shape[:2] + (4,), np.nan)
+            if ok.any():
+                quat[ok] = Rotation.from_matrix(wr[ok]).as_quat()
+            values = np.concatenate([wp, quat], axis=-1).reshape(len(rows), B * 7)
+            yield float(motion.times[rows[0]]), sid, values, motion.times[rows], "all"
+
     first, last = float(motion.times[order[0]]), float(motion.times[order[-1]])
-    w.clock_offset(sid, first, 0.0)
-    w.clock_offset(sid, last, 0.0)
-    return {
+    summary = {
         "type": "MoCap",
         "samples": len(order),
         "first_timestamp": first,
         "last_timestamp": last,
         "duration_s": last - first + 1.0 / take.fps,
     }
+    return summary, chunks()
 
 
-def _write_audio(w: XdfWriter, take, who: str, timeline: AudioTimeline, chunk_s: float) -> dict[str, Any] | None:
+def _audio_stream(w: XdfWriter, take, who: str, timeline: AudioTimeline, chunk_s: float):
+    """Declare ``who``'s headset stream; ``(summary, chunks)``.
+
+    The stream is regular from the first recorded sample to the last: samples never recorded
+    (an overflow, a recorder restart) are zeros, as in the WAV, so its stamps stay exact and
+    its rate 48 kHz; the gaps are in its description and in the markers stream.
+    """
     column = take.channel(who)
     sr = timeline.sample_rate
+    v_start, v_stop = timeline.recorded_span()
+    if v_stop <= v_start:
+        return None
+    gaps = _audio_gaps(timeline)
     desc = {
-        **_sync_desc(),
+        **_sync_desc(drops=False),
         "participant": who,
         "input_channel": column + 1,
         "channels": {"channel": [{"label": f"{who} headset", "unit": "full scale", "type": "Audio"}]},
+        "gaps": {"gap": [{"start": t, "samples": n, "filled": "zeros"} for t, n in gaps]},
     }
-    name = f"{who} headset"
     sid = w.add_stream(
-        name,
+        f"{who} headset",
         "Audio",
         1,
         float(sr),
@@ -359,28 +389,33 @@ def _write_audio(w: XdfWriter, take, who: str, timeline: AudioTimeline, chunk_s:
         desc=desc,
     )
     step = max(1, int(chunk_s * sr))
-    total = 0
-    first = last = None
-    for r0, r1, v0 in timeline.stretches:
-        for a in range(r0, r1, step):
-            b = min(r1, a + step)
-            x = take.audio(column, a, b)
-            t = (v0 + (a - r0) - timeline.offset) / sr
-            w.samples(sid, x[:, None], [t], stamp="first")
-            first = t if first is None else first
-            last = t + (b - a - 1) / sr
-            total += b - a
-    if first is None:
-        return None
-    w.clock_offset(sid, first, 0.0)
-    w.clock_offset(sid, last, 0.0)
-    return {
+
+    def chunks():
+        for a in range(v_start, v_stop, step):
+            b = min(v_stop, a + step)
+            x, _ = timeline.read(take, column, a, b)
+            yield (a - timeline.offset) / sr, sid, x[:, None], [(a - timeline.offset) / sr], "first"
+
+    first, last = (v_start - timeline.offset) / sr, (v_stop - 1 - timeline.offset) / sr
+    summary = {
         "type": "Audio",
-        "samples": total,
+        "samples": v_stop - v_start,
         "first_timestamp": first,
         "last_timestamp": last,
         "duration_s": last - first + 1.0 / sr,
+        "gaps": len(gaps),
     }
+    return summary, chunks()
+
+
+def _audio_gaps(timeline: AudioTimeline) -> list[tuple[float, int]]:
+    """(genlock s, samples) of every run of timeline positions no recorded sample fills."""
+    out = []
+    for (r0, r1, v0), (_, _, v1) in zip(timeline.stretches, timeline.stretches[1:]):
+        missing = v1 - (v0 + r1 - r0)
+        if missing > 0:
+            out.append(((v0 + r1 - r0 - timeline.offset) / timeline.sample_rate, int(missing)))
+    return out
 
 
 def _pulse_records(take_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -406,7 +441,8 @@ def _pulse_records(take_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.array(index, np.int64), np.array(box, np.int64), np.array(host, np.int64)
 
 
-def _write_pulses(w: XdfWriter, take, clock: HostClock, warnings: list[str]) -> dict[str, Any] | None:
+def _pulse_stream(w: XdfWriter, take, clock: HostClock, warnings: list[str]):
+    """Declare the pulse box's stream; ``(summary, chunks)`` (None without pulses or a host clock)."""
     index, box, host = _pulse_records(take.path)
     if not len(index):
         return None
@@ -416,6 +452,8 @@ def _write_pulses(w: XdfWriter, take, clock: HostClock, warnings: list[str]) -> 
     if not ok.any():
         warnings.append("pulses: no host clock to place them on the genlock timeline; stream left out")
         return None
+    if "not_snapped" in how:
+        warnings.append(f"pulses: {how['not_snapped']}: the stream keeps the measured phase")
     desc = {
         "channels": {
             "channel": [{"label": "index"}, {"label": "box_us", "unit": "us"}, {"label": "host_ns", "unit": "ns"}]
@@ -431,37 +469,78 @@ def _write_pulses(w: XdfWriter, take, clock: HostClock, warnings: list[str]) -> 
         source_id=f"{take.manifest.get('session')}/{take.manifest.get('take')}/pulses",
         desc=desc,
     )
-    values = np.column_stack([index, box, host])[ok]
-    w.samples(sid, values, times[ok], stamp="all")
-    w.clock_offset(sid, float(times[ok][0]), 0.0)
-    w.clock_offset(sid, float(times[ok][-1]), 0.0)
-    return {
+    values, stamps = np.column_stack([index, box, host])[ok], times[ok]
+    step = 4096
+    chunks = (
+        (float(stamps[a]), sid, values[a : a + step], stamps[a : a + step], "all") for a in range(0, len(stamps), step)
+    )
+    summary = {
         "type": "Pulse",
         "samples": int(ok.sum()),
-        "first_timestamp": float(times[ok][0]),
-        "last_timestamp": float(times[ok][-1]),
+        "first_timestamp": float(stamps[0]),
+        "last_timestamp": float(stamps[-1]),
     }
+    return summary, chunks
 
 
 def _label(event: dict) -> str:
     kind = str(event.get("kind", "event"))
     if kind == "mark":
         return str(event.get("label", "mark"))
-    extra = event.get("label") or event.get("name") or event.get("reason")
+    extra = event.get("label") or event.get("name") or event.get("fault") or event.get("reason")
     return f"{kind} {extra}" if extra else kind
 
 
-def _write_markers(w: XdfWriter, take, clock: HostClock, warnings: list[str]) -> dict[str, Any] | None:
+def _sync_markers(take, timeline: AudioTimeline | None) -> list[tuple[float, str, dict]]:
+    """What the sync map knows to the sample or the frame: audio gaps, mocap gaps, Motive restarts."""
+    out: list[tuple[float, str, dict]] = []
+    if timeline is not None:
+        for t, n in _audio_gaps(timeline):
+            out.append((t, f"audio gap {n} samples", {"kind": "audio_gap", "samples": n, "filled": "zeros"}))
+    sync = take.sync
+    if sync is None:
+        return out
+    t = sync.genlock_time
+    for gap in sync.gaps:
+        if gap.get("stream") != "mocap":
+            continue
+        rows = np.flatnonzero((sync.mocap_segment == gap.get("run")) & (sync.frame_number == gap.get("after_frame")))
+        if len(rows) and np.isfinite(t[rows[0]]):
+            n = int(gap.get("missing_frames") or 0)
+            at = float(t[rows[0]]) + 1.0 / float(sync.fps)
+            out.append((at, f"mocap gap {n} frames", {"kind": "mocap_gap", **gap}))
+    starts = np.flatnonzero(np.diff(sync.mocap_segment) != 0) + 1
+    for row in starts:
+        if np.isfinite(t[row]):
+            run = int(sync.mocap_segment[row])
+            info = {"kind": "motive_restart", "run": run, "first_frame": int(sync.frame_number[row])}
+            out.append((float(t[row]), f"motive restart (run {run})", info))
+    return out
+
+
+def _marker_stream(w: XdfWriter, take, clock: HostClock, timeline: AudioTimeline | None, warnings: list[str]):
+    """Declare the markers stream: the journal's entries (host time) and the sync map's gaps and restarts."""
+    rows: list[tuple[float, str, str]] = []
     events = [e for e in read_events(take.path) if isinstance(e.get("host_ns"), int)]
-    if not events:
+    if events:
+        times = np.asarray(clock.genlock([e["host_ns"] for e in events]), dtype=float)
+        if not np.isfinite(times).any():
+            warnings.append("markers: no host clock to place the journal's events on the genlock timeline")
+        rows += [
+            (float(t), _label(e), json.dumps(e, sort_keys=True, default=str))
+            for t, e in zip(times, events)
+            if np.isfinite(t)
+        ]
+    rows += [
+        (t, label, json.dumps(info, sort_keys=True, default=str)) for t, label, info in _sync_markers(take, timeline)
+    ]
+    if not rows:
         return None
-    times = np.asarray(clock.genlock([e["host_ns"] for e in events]), dtype=float)
-    if not np.isfinite(times).any():
-        warnings.append("markers: no host clock to place the events on the genlock timeline; stream left out")
-        return None
-    order = np.argsort(times, kind="stable")
-    rows = [[_label(events[i]), json.dumps(events[i], sort_keys=True, default=str)] for i in order]
-    desc = {"channels": {"channel": [{"label": "label"}, {"label": "json"}]}, "timing": {"source": clock.source}}
+    rows.sort(key=lambda r: r[0])
+    desc = {
+        "channels": {"channel": [{"label": "label"}, {"label": "json"}]},
+        "timing": {"journal": clock.source, "gaps_and_restarts": "the sync map (to the sample or the frame)"},
+    }
     sid = w.add_stream(
         "markers",
         "Markers",
@@ -471,22 +550,21 @@ def _write_markers(w: XdfWriter, take, clock: HostClock, warnings: list[str]) ->
         source_id=f"{take.manifest.get('session')}/{take.manifest.get('take')}/events",
         desc=desc,
     )
-    w.samples(sid, rows, times[order], stamp="all")
-    w.clock_offset(sid, float(times[order][0]), 0.0)
-    w.clock_offset(sid, float(times[order][-1]), 0.0)
-    return {
-        "type": "Markers",
-        "samples": len(rows),
-        "first_timestamp": float(times[order][0]),
-        "last_timestamp": float(times[order][-1]),
-    }
+    stamps = [r[0] for r in rows]
+    chunks = ((r[0], sid, [[r[1], r[2]]], [r[0]], "all") for r in rows)  # one sample per chunk, as LabRecorder
+    summary = {"type": "Markers", "samples": len(rows), "first_timestamp": stamps[0], "last_timestamp": stamps[-1]}
+    return summary, chunks
+
+
+#: As LabRecorder writes: a Boundary chunk every 10 s of data, a ClockOffset per stream every 5 s.
+BOUNDARY_S = 10.0
+CLOCK_OFFSET_S = 5.0
 
 
 def write_xdf(path: str | os.PathLike[str], take, *, audio_chunk_s: float = 1.0, software: str = "") -> XdfInfo:
     """Write the take's mocap, audio, pulses and markers as one XDF (module docstring)."""
     path = Path(path)
     warnings: list[str] = []
-    streams: dict[str, dict[str, Any]] = {}
     m = take.manifest
     header = {
         "datetime": m.get("started_utc") or "",
@@ -496,13 +574,15 @@ def write_xdf(path: str | os.PathLike[str], take, *, audio_chunk_s: float = 1.0,
         "writer": software or "rig.export.xdf",
     }
     clock = HostClock.of(take)
+    timeline = None
+    declared: dict[str, tuple[dict, Any]] = {}
     with XdfWriter(path, header=header) as w:
         for asset, motion in take.performers.items():
-            s = _write_mocap(w, take, asset, motion)
+            s = _mocap_stream(w, take, asset, motion)
             if s is None:
                 warnings.append(f"{asset}: no frame has a genlock time; its mocap stream is left out")
             else:
-                streams[f"{asset} mocap"] = s
+                declared[f"{asset} mocap"] = s
         if take.has_audio:
             try:
                 timeline = AudioTimeline.of(take)
@@ -510,17 +590,43 @@ def write_xdf(path: str | os.PathLike[str], take, *, audio_chunk_s: float = 1.0,
                 warnings.append(f"audio left out: {exc}")
             else:
                 for who in take.cast:
-                    s = _write_audio(w, take, who, timeline, audio_chunk_s)
+                    s = _audio_stream(w, take, who, timeline, audio_chunk_s)
                     if s is not None:
-                        streams[f"{who} headset"] = s
+                        declared[f"{who} headset"] = s
         else:
             warnings.append("the take has no audio: no headset streams")
-        s = _write_pulses(w, take, clock, warnings)
-        if s is not None:
-            streams["pulses"] = s
-        s = _write_markers(w, take, clock, warnings)
-        if s is not None:
-            streams["markers"] = s
+        for name, s in (
+            ("pulses", _pulse_stream(w, take, clock, warnings)),
+            ("markers", _marker_stream(w, take, clock, timeline, warnings)),
+        ):
+            if s is not None:
+                declared[name] = s
+        _interleave(w, [chunks for _, chunks in declared.values()])
     for msg in warnings:
         log.warning("%s: %s", path, msg)
-    return XdfInfo(path, streams, warnings)
+    return XdfInfo(path, {name: summary for name, (summary, _) in declared.items()}, warnings)
+
+
+def _interleave(w: XdfWriter, streams: list) -> None:
+    """Every stream's chunks in the order of their first stamps, with Boundary and ClockOffset chunks between.
+
+    All stamps are on one clock (genlock seconds), so every ClockOffset is 0; each stream gets one at
+    its first chunk, then at least every :data:`CLOCK_OFFSET_S` of its data, and one at its end.
+    """
+    last_offset: dict[int, float] = {}
+    last_stamp: dict[int, float] = {}
+    next_boundary = None
+    for first, sid, values, stamps, mode in heapq.merge(*streams, key=lambda c: c[0]):
+        if next_boundary is None:
+            next_boundary = first + BOUNDARY_S
+        elif first >= next_boundary:
+            w.boundary()
+            next_boundary = first + BOUNDARY_S
+        if sid not in last_offset or first - last_offset[sid] >= CLOCK_OFFSET_S:
+            w.clock_offset(sid, first, 0.0)
+            last_offset[sid] = first
+        w.samples(sid, values, stamps, stamp=mode)
+        last_stamp[sid] = w.last_stamp(sid)
+    for sid, t in last_stamp.items():
+        if t != last_offset.get(sid):
+            w.clock_offset(sid, t, 0.0)
