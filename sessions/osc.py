@@ -179,6 +179,8 @@ class CueSender:
         self.log: list[tuple[float, str, tuple]] = []
         self._lock = threading.Lock()
         self._closed = False
+        #: ``listener(address, args)`` for every cue sent (e.g. the coordinator's live LSL markers)
+        self.listeners: list[Callable[[str, tuple], None]] = []
         self._clients: list[udp_client.SimpleUDPClient] = []
         try:
             for text, (host, port) in zip(targets, self.targets):
@@ -249,6 +251,11 @@ class CueSender:
                     self.errors += 1
                     log.warning("OSC cue %s %r to %s:%d failed: %s", address, args, host, port, e)
         log.debug("OSC cue %s %r", address, args)
+        for listener in list(self.listeners):
+            try:
+                listener(address, tuple(args))
+            except Exception:
+                log.exception("cue listener failed on %s", address)
 
     def close(self) -> None:
         """Close the sockets; idempotent. Cues sent afterwards are logged and counted as errors."""

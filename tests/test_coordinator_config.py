@@ -311,6 +311,10 @@ ERRORS = [
     ("osc sender", DEV + "[osc]\nallowed_senders = ['tablet']\n", 4, "osc.allowed_senders", "'tablet' is not an IP address"),
     ("osc cue port 0", DEV + "[osc]\ncues = ['127.0.0.1:0']\n", 4, "osc.cues", "port 0 is no destination"),
     ("osc too many", DEV + "[osc]\ncues = [" + "'127.0.0.1:9000', " * 65 + "]\n", 4, "osc.cues", "65 entries: at most 64"),
+    ("lsl audio", DEV + "[lsl]\naudio = 'loud'\n", 4, "lsl.audio", "'loud': choose full"),
+    ("lsl level rate", DEV + "[lsl]\nlevel_hz = 5000\n", 4, "lsl.level_hz", "from 1 to 1000"),
+    ("lsl enabled not a bool", DEV + "[lsl]\nenabled = 'yes'\n", 4, "lsl.enabled", "expected a boolean"),
+    ("lsl unknown key", DEV + "[lsl]\nstreams = 3\n", 4, "lsl.streams", "unknown"),
     # the hostile campaign's (bench/hostile_campaign.py) values that used to load
     ("natnet local not an IP", "[devices]\nmocap = 'natnet://127.0.0.1?local=999.1.1.1'\n", 2, "devices.mocap",
      "local='999.1.1.1' is not an IP address"),
@@ -486,3 +490,12 @@ def test_bad_values_through_parse_config_name_the_source_line_and_key():
     assert MAX_AUDIO_CHANNEL == 256
     cfg = parse_config(f'[devices]\naudio = "sounddevice://x?channels=1-{MAX_AUDIO_CHANNEL}&sync={MAX_AUDIO_CHANNEL}"\n')
     assert cfg.devices["audio"].url.endswith("sync=256")  # the highest channel itself is fine
+
+
+def test_lsl_round_trips_and_defaults_off(tmp_path):
+    from rig.coordinator.config import LslConfig, parse_config
+
+    assert parse_config(DEV).lsl == LslConfig() and not LslConfig().enabled
+    cfg = parse_config(DEV + "[lsl]\nenabled = true\naudio = 'full'\nname_prefix = 'lab A'\n")
+    assert (cfg.lsl.enabled, cfg.lsl.audio, cfg.lsl.name_prefix, cfg.lsl.level_hz) == (True, "full", "lab A", 100.0)
+    assert parse_config(cfg.to_toml()) == cfg

@@ -10,7 +10,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 FLOOR = {
     "rig.natnet": 1, "rig.timebase": 1, "rig.store": 1, "rig.devices": 1,
-    "rig.audio": 2, "rig.pulse": 2, "rig.take": 2, "rig.bus": 2, "rig.export": 2,
+    "rig.audio": 2, "rig.pulse": 2, "rig.take": 2, "rig.bus": 2, "rig.export": 2, "rig.lsl": 2,
     "rig.recorders": 3, "rig.handoff": 3,
     "rig.coordinator": 4,
     "calibration": 5, "sessions": 5, "features": 5,

@@ -325,6 +325,9 @@ class AudioCapture:
         self._error: BaseException | None = None
         self._wall_offset_ns = 0
         self.device_index: int | str | None = None
+        #: ``on_block(block, first_sample, frames, host_ns)`` for every block, on the consumer thread, after it is
+        #: written (a live outlet); one that raises is dropped.
+        self.on_block: Callable[[np.ndarray, int, int, int], None] | None = None
 
     # ------------------------------------------------------------------ the audio thread
 
@@ -514,11 +517,24 @@ class AudioCapture:
                     )
                     self._monitor(item)
                     self._route(item, row)
+                    self._tell(item)
                 if not handled:
                     self._route(None)
             except BaseException as exc:  # keep monitoring alive; the recording reports the error
                 log.exception("audio consumer failed")
                 self._error = exc
+
+    def _tell(self, item: tuple) -> None:
+        """The block to :attr:`on_block` (rig.lsl's outlet), after it is written: a listener's failure costs nothing."""
+        listener = self.on_block
+        if listener is None:
+            return
+        block, first, frames, _adc, _cur, host_ns, _flags = item
+        try:
+            listener(block, first, frames, host_ns)
+        except Exception:
+            self.on_block = None
+            log.exception("audio block listener failed: it gets no more blocks")
 
     def _monitor(self, item: tuple) -> None:
         block, _first, frames, _adc, _cur, _ns, flags = item

@@ -318,6 +318,7 @@ def _drive(args: argparse.Namespace, config, prog: str, make_runner, emit=None) 
     try:
         with running_rig(config, log_level=args.recorder_log_level) as coordinator:
             wait_ready(coordinator)
+            cues.listeners.append(lambda address, a: coordinator.lsl_marker(" ".join(["cue", address, *map(str, a)])))
             say, tick = _operator_output(sys.stderr if args.json else sys.stdout)
             runner = make_runner(
                 coordinator, say=say, tick=tick, auto=args.auto, simulated=config.cues_simulator, cues=cues

@@ -60,6 +60,14 @@ The file (and :data:`DEFAULT_TOML`, the embedded default)::
     ltc = "30"                     # optional: SMPTE LTC ("24", "25", "29.97df", "30") on audio input 4
     ltc_channel = 4                # (3: instead of the pulse, with sync_channel = false)
 
+    [lsl]                          # live Lab Streaming Layer outlets (rig.lsl; pip install '.[lsl]')
+    enabled = false                # on: the mocap skeletons, the audio and the markers, live
+    mocap = true
+    audio = "level"                # "full" (every sample), "level" (each channel's dBFS), "off"
+    level_hz = 100.0
+    markers = true
+    name_prefix = "rig"            # streams "rig Performer1", "rig audio level", "rig markers"
+
 Device kinds by scheme (:data:`SCHEME_KINDS`): ``natnet://`` → mocap, ``sounddevice://`` → audio,
 ``serial://`` → pulse (a device path; ``?baudrate=N`` is the one option), each URL checked by
 :func:`rig.devices.url.device_kind` (one spec class per scheme). ``sim://`` takes its kind from the role name
@@ -107,6 +115,7 @@ from .config_model import (
     ConfigError,
     CurveConfig,
     DeviceConfig,
+    LslConfig,
     MotiveConfig,
     OscConfig,
     Rates,
@@ -124,6 +133,7 @@ __all__ = [
     "BusConfig",
     "CurveConfig",
     "OscConfig",
+    "LslConfig",
     "DEFAULT_TOML",
     "DEFAULT_SOURCE",
     "KINDS",

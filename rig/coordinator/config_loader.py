@@ -9,6 +9,7 @@ Unknown sections and keys are errors listing the accepted ones. The device URLs 
 
 from __future__ import annotations
 
+import importlib.util
 import ipaddress
 import math
 import os
@@ -32,6 +33,7 @@ from .config_model import (
     CurveConfig,
     DeviceConfig,
     MotiveConfig,
+    LslConfig,
     OscConfig,
     Rates,
     RigConfig,
@@ -42,7 +44,7 @@ from .config_sim import SIM_CHECKS, SIM_PATHS
 __all__ = ["ConfigLoader", "SECTIONS"]
 
 #: The sections of rig.toml.
-SECTIONS = ("storage", "devices", "rates", "motive", "bus", "sim", "osc")
+SECTIONS = ("storage", "devices", "rates", "motive", "bus", "sim", "osc", "lsl")
 _TOML_TYPES = {
     str: "a string",
     int: "an integer",
@@ -123,6 +125,7 @@ class ConfigLoader:
             bus=self.bus(data.get("bus", {}), len(devices)),
             sim=self.sim(data.get("sim", {}), rates, any(d.is_sim for d in devices.values())),
             osc=self.osc(data.get("osc", {})),
+            lsl=self.lsl(data.get("lsl", {})),
             source=self.source,
         )
 
@@ -304,6 +307,24 @@ class ConfigLoader:
             advice = "set authorized_keys_dir (to serve) and/or server_public_key_file (to connect)"
             raise self.error("bus.curve", advice)
         return CurveConfig(secret_key_file=self.path("bus.curve.secret_key_file", t["secret_key_file"]), **optional)
+
+    def lsl(self, value: Any) -> LslConfig:
+        t = self.table("lsl", value, tuple(LslConfig.__dataclass_fields__))
+        enabled = self.typed("lsl.enabled", t.get("enabled", False), bool)
+        mocap = self.typed("lsl.mocap", t.get("mocap", True), bool)
+        markers = self.typed("lsl.markers", t.get("markers", True), bool)
+        audio = self.typed("lsl.audio", t.get("audio", "level"), str)
+        if audio not in ("full", "level", "off"):
+            raise self.error("lsl.audio", f"{audio!r}: choose full (every sample), level (each channel's level) or off")
+        level_hz = self.typed("lsl.level_hz", t.get("level_hz", 100.0), float)
+        if not 1.0 <= level_hz <= 1000.0:
+            raise self.error("lsl.level_hz", f"{level_hz!r}: from 1 to 1000 (levels per second)")
+        prefix = self.typed("lsl.name_prefix", t.get("name_prefix", "rig"), str)
+        if not 1 <= len(prefix) <= 64 or not prefix.isprintable():
+            raise self.error("lsl.name_prefix", f"{prefix!r}: 1 to 64 printable characters")
+        if enabled and importlib.util.find_spec("pylsl") is None:
+            raise self.error("lsl.enabled", "pylsl is not installed: pip install 'talking-hands-rig[lsl]'")
+        return LslConfig(enabled, mocap, audio, float(level_hz), markers, prefix)
 
     def osc(self, value: Any) -> OscConfig:
         t = self.table("osc", value, ("cues", "control", "allow_remote", "allowed_senders"))

@@ -14,6 +14,7 @@ from urllib.parse import urlsplit
 
 from rig.bus.endpoints import DEFAULT_CONTROL, DEFAULT_HANDOFF, DEFAULT_STATUS, is_loopback
 from rig.devices.url import implied_kind
+from rig.lsl import LslSettings as LslConfig  # ``[lsl]``: what the live outlets publish (rig.lsl)
 from rig.store.access import AccessPolicy
 from rig.store.tomlfile import TomlFileError
 from rig.store.tomlwriter import toml_key, toml_value
@@ -31,6 +32,7 @@ __all__ = [
     "BusConfig",
     "CurveConfig",
     "OscConfig",
+    "LslConfig",
     "DEFAULT_SOURCE",
     "DEFAULT_SESSION",
     "DEFAULT_ROOT",
@@ -188,6 +190,7 @@ class RigConfig:
     bus: BusConfig = BusConfig()
     sim: dict[str, Any] = field(default_factory=dict)
     osc: OscConfig = OscConfig()
+    lsl: LslConfig = LslConfig()
     source: str = field(default=DEFAULT_SOURCE, compare=False)
 
     @property
@@ -271,6 +274,10 @@ class RigConfig:
                 f"allow_remote = {toml_value(self.osc.allow_remote)}",
                 f"allowed_senders = {toml_value(list(self.osc.allowed_senders))}",
             ]
+        if self.lsl != LslConfig():
+            out += ["", "[lsl]"]
+            for name in LslConfig.__dataclass_fields__:
+                out.append(f"{name} = {toml_value(getattr(self.lsl, name))}")
         if self.sim:
             out += ["", "[sim]"]
             for key, value in self.sim.items():

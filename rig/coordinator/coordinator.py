@@ -42,6 +42,7 @@ What it guards, so a capture day is not lost to one fault:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import shutil
 import threading
@@ -128,9 +129,19 @@ class Coordinator:
         self.server_curve = server_curve
         self.min_free_bytes = int(min_free_bytes)
         self.stop_free_bytes = int(stop_free_bytes)
+        lsl = {**dataclasses.asdict(config.lsl), "fps": config.rates.fps} if config.lsl.enabled else None
         self.supervisor = Supervisor(
-            self.devices, base_port=config.bus.recorder_base_port, log_level=recorder_log_level, root=self.root
+            self.devices,
+            base_port=config.bus.recorder_base_port,
+            log_level=recorder_log_level,
+            root=self.root,
+            lsl=lsl,
         )
+        self._markers = None  # the live LSL marker outlet (rig.lsl), with [lsl] enabled and markers on
+        if config.lsl.enabled and config.lsl.markers:
+            from rig.lsl import LslSettings, MarkerOutlet
+
+            self._markers = MarkerOutlet(LslSettings.from_dict(dataclasses.asdict(config.lsl)))
         self._lock = threading.RLock()
         self._root_lock = RootLock(self.root)
         self._server: ControlServer | None = None
@@ -351,7 +362,19 @@ class Coordinator:
             )
         self._motive_start(t)
         log.info("take %s recording", t.path)
+        if self._markers is not None:
+            t.listener = self._markers.push_event
+            step = f" ({protocol_step})" if protocol_step else ""
+            self.lsl_marker(f"take start {t.manifest.get('session')}/{t.manifest.get('take')}{step}")
         return t
+
+    def lsl_marker(self, text: str) -> None:
+        """A marker on the live LSL marker stream (nothing without one): e.g. a protocol cue as it is sent."""
+        if self._markers is not None:
+            try:
+                self._markers.push(text)
+            except Exception:  # the live view must not stop the capture
+                log.exception("LSL marker %r could not be pushed", text[:80])
 
     def mark(self, label: str, **fields: Any) -> dict:
         """An operator mark in the open take's journal (``kind: mark``).
@@ -411,6 +434,10 @@ class Coordinator:
                 "error": reason,
             }
             log.info("take %s %s (sync %s)", path, manifest["state"], self.last_take["verdict"])
+            sync = manifest.get("sync") or {}
+            self.lsl_marker(f"take {manifest['state']} {path.parent.name}/{path.name}: sync {sync.get('verdict')}")
+            for warning in sync.get("warnings") or []:
+                self.lsl_marker(f"sync warning {path.name}: {warning}")
             if manifest["state"] in ("ready", "recovered"):
                 self._hand_off(path, manifest)
         except (OSError, TakeError) as exc:

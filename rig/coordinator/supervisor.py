@@ -144,6 +144,7 @@ class Supervisor:
         restart: bool = True,
         standby: bool = True,
         root: str | os.PathLike[str] | None = None,
+        lsl: dict | None = None,
     ) -> None:
         if not recorders:
             raise ValueError("no recorders to supervise")
@@ -153,6 +154,7 @@ class Supervisor:
         self.restart = restart
         self.use_standby = standby and restart
         self.root = None if root is None else str(root)  # the recorders refuse takes outside it
+        self.lsl = lsl  # the live LSL outlets' settings (rig.lsl), for the recorders that have one
         self.recorders: dict[str, RecorderProcess] = {}
         for i, (name, (kind, url)) in enumerate(recorders.items()):
             if base_port is None:
@@ -223,7 +225,9 @@ class Supervisor:
             log.exception("handling the exit of recorder %r failed", rec.name)
 
     def _root_args(self) -> list[str]:
-        return [] if self.root is None else ["--root", self.root]
+        """What every recorder process is told besides its device: the storage root, the LSL outlets."""
+        out = [] if self.root is None else ["--root", self.root]
+        return out + ([] if not self.lsl else ["--lsl", json.dumps(self.lsl)])
 
     def _promote_standby(self, rec: RecorderProcess, take_directory: Path | None) -> bool:
         """Hand ``rec``'s endpoints (and the take's segment) to its waiting standby; False if there is none."""

@@ -472,16 +472,7 @@ def write_bvh(
     with open(path, "w", encoding="ascii", newline="\n") as f:
         f.write("\n".join(_hierarchy(offsets, ends)) + "\n")
         f.write(f"MOTION\nFrames: {frames}\nFrame Time: {frame_time}\n")
-        previous = None  # the last frame's angles, for the continuity across chunks
-        for a in range(0, frames, _CHUNK):
-            b = min(frames, a + _CHUNK)
-            mats = Rotation.from_quat(local[a:b].reshape(-1, 4)).as_matrix().reshape(b - a, B, 3, 3)
-            angles = _joint_angles(_fk(mats, parents), motive_of, r)
-            if euler == "continuous":
-                angles = unwrap_zxy(angles, previous)
-                previous = angles[-1]
-            values = _channels(angles, root_pos[a:b], offsets, root_offset)
-            np.savetxt(f, values, fmt=f"%.{_DECIMALS}f", delimiter=" ")
+        _write_frames(f, local, parents, root_pos, motive_of, r, (offsets, root_offset), euler)
 
     offsets_kind = "template"
     if replaced:
@@ -513,6 +504,21 @@ def write_bvh(
         missing_bones=tuple(missing),
         warnings=warn,
     )
+
+
+def _write_frames(f, local, parents, root_pos, motive_of, r, offsets: tuple, euler: str) -> None:
+    """The MOTION lines, :data:`_CHUNK` frames at a time (``offsets``: every joint's, the root's)."""
+    frames, B = local.shape[:2]
+    previous = None  # the last frame's angles, for the continuity across chunks
+    for a in range(0, frames, _CHUNK):
+        b = min(frames, a + _CHUNK)
+        mats = Rotation.from_quat(local[a:b].reshape(-1, 4)).as_matrix().reshape(b - a, B, 3, 3)
+        angles = _joint_angles(_fk(mats, parents), motive_of, r)
+        if euler == "continuous":
+            angles = unwrap_zxy(angles, previous)
+            previous = angles[-1]
+        values = _channels(angles, root_pos[a:b], *offsets)
+        np.savetxt(f, values, fmt=f"%.{_DECIMALS}f", delimiter=" ")
 
 
 def _motive_rows(index: Mapping[str, int]) -> tuple[np.ndarray, list[str]]:

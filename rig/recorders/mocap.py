@@ -282,10 +282,16 @@ class MocapRecorder:
     """
 
     def __init__(
-        self, client, *, on_status: Callable[[dict], None] | None = None, flush_interval: float = FLUSH_INTERVAL
+        self,
+        client,
+        *,
+        on_status: Callable[[dict], None] | None = None,
+        flush_interval: float = FLUSH_INTERVAL,
+        on_datagram: Callable[[Any], None] | None = None,
     ):
         self.client = client
         self.on_status = on_status
+        self.on_datagram = on_datagram  # every datagram, before it is written (rig.lsl's outlets: must not block)
         self.flush_interval = flush_interval
         self.stats = RecorderStats()
         self._lock = threading.Lock()
@@ -507,6 +513,11 @@ class MocapRecorder:
         elif message_id == _MODEL_DEF:
             st.model_defs += 1
             self._last_model_def = (data, packet.recv_ns, packet.wall_ns)
+        if self.on_datagram is not None:
+            try:
+                self.on_datagram(packet)
+            except Exception:  # a live outlet must never cost the recording
+                log.exception("mocap recorder: the datagram listener failed")
         writer = self._writer
         if writer is None or packet.recv_ns < self._take_start_ns:
             return

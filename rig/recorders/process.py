@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import json
 import logging
 import os
 import resource
@@ -93,14 +94,21 @@ AUDIO_SWITCH_INTERVAL_S = 0.001
 
 
 class _Mocap:
-    def __init__(self, url: str):
+    def __init__(self, url: str, lsl=None, lsl_fps: float | None = None):
         from rig.natnet.client import NatNetClient
         from rig.recorders.mocap import MocapRecorder
 
         spec = NatNetSpec.parse(url)
         self.client = NatNetClient(spec.server, **spec.client_options())
-        self.client.connect()
-        self.recorder = MocapRecorder(self.client).start()
+        info = self.client.connect()
+        self.outlets = None
+        if lsl is not None and lsl.enabled and lsl.mocap:
+            from rig.lsl import MocapOutlets
+
+            self.outlets = MocapOutlets(lsl, fps=lsl_fps, clock_frequency=getattr(info, "clock_frequency", None))
+        self.recorder = MocapRecorder(self.client, on_datagram=self.outlets.feed if self.outlets else None).start()
+        if self.outlets is not None:
+            self.client.request_model_definitions()  # the outlets learn the skeletons from the stream
 
     def handlers(self) -> dict:
         return {"natnet_command": self.natnet_command}
@@ -137,10 +145,12 @@ class _Mocap:
             self.recorder.close()
         finally:
             self.client.close()
+            if self.outlets is not None:
+                self.outlets.close()
 
 
 class _Pulse:
-    def __init__(self, url: str):
+    def __init__(self, url: str, lsl=None, lsl_fps: float | None = None):
         from rig.pulse.serial_box import PulseBoxReader
         from rig.recorders.pulse import PulseRecorder
 
@@ -158,7 +168,7 @@ class _Pulse:
 
 
 class _Audio:
-    def __init__(self, url: str):
+    def __init__(self, url: str, lsl=None, lsl_fps: float | None = None):
         from rig.audio import parse_audio_url, use_jack_server
 
         spec = parse_audio_url(url)
@@ -175,6 +185,12 @@ class _Audio:
                 raise
             raise type(exc)(f"{exc}; PortAudio input devices:\n{input_devices_listing()}") from exc
         self.recorder = AudioRecorder(capture)
+        if lsl is not None and lsl.enabled and lsl.audio != "off":
+            from rig.lsl import AudioOutlet
+
+            roles = {spec.sync_channel: " (sync)", spec.ltc_channel: " (LTC)"}
+            names = [f"input {c}{roles.get(c, '')}" for c in spec.channels]
+            capture.on_block = AudioOutlet(lsl, spec.sample_rate, names).feed
 
     def close(self) -> None:
         # The take is stopped (its files closed) first, without PortAudio. Stopping the stream
@@ -310,6 +326,17 @@ class _Session:
             self.device.close()
 
 
+def _lsl_settings(lsl: dict | None):
+    """(LslSettings or None, the mocap rate) from the ``--lsl`` JSON."""
+    if not lsl:
+        return None, None
+    from rig.lsl import LslSettings
+
+    fields = dict(lsl)
+    fps = fields.pop("fps", None)
+    return LslSettings.from_dict(fields), fps
+
+
 def run_recorder(
     kind: str,
     device_url: str,
@@ -320,6 +347,7 @@ def run_recorder(
     parent_pid: int | None = None,
     take_directory: str | None = None,
     root: str | None = None,
+    lsl: dict | None = None,
 ) -> int:
     """The main of one recorder process; returns the exit code (0: clean shutdown).
 
@@ -329,13 +357,15 @@ def run_recorder(
     recording there as soon as the device is open, before it serves control commands: a
     recorder restarted into an open take loses no time waiting to be told. With ``root`` it
     records only into folders under ``root`` (the storage root): a ``start_take`` naming any
-    other place is refused.
+    other place is refused. ``lsl`` (``[lsl]`` of rig.toml and ``fps``) starts the kind's live
+    LSL outlet (:mod:`rig.lsl`).
     """
     if kind not in _DEVICES:
         raise ValueError(f"recorder kind {kind!r} is not one of {', '.join(KINDS)}")
     stop = stop if stop is not None else threading.Event()
     try:
-        device = _DEVICES[kind](device_url)
+        settings, fps = _lsl_settings(lsl)
+        device = _DEVICES[kind](device_url, settings, fps)
     except Exception as exc:
         log.error("%s recorder: could not open %s: %s: %s", kind, device_url, type(exc).__name__, exc)
         return 2
@@ -501,6 +531,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="DIR",
         help="start recording into DIR as soon as the device is open (a restart into an open take)",
     )
+    p.add_argument("--lsl", type=json.loads, help="the live LSL outlet's settings as JSON ([lsl] of rig.toml, fps)")
     p.add_argument(
         "--keep-running-orphaned",
         action="store_true",
@@ -540,6 +571,7 @@ def main(argv: list[str] | None = None) -> int:
         parent_pid=parent,
         take_directory=args.take_directory,
         root=args.root,
+        lsl=args.lsl,
     )
     if _ABANDONED:
         logging.shutdown()

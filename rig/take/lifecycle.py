@@ -109,7 +109,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import rig
 from rig.store import RecordFileError, create_take_dir, validate_name
@@ -156,12 +156,21 @@ class Take:
         self.path = Path(path)
         self.manifest = manifest
         self._events = open(self.path / JOURNAL, "a", encoding="utf-8")
+        #: ``listener(entry)`` after each journaled event (the coordinator's live LSL markers); one that raises
+        #: is dropped, the journal goes on.
+        self.listener: Callable[[dict], None] | None = None
 
     def event(self, kind: str, **fields: Any) -> dict:
         """Append one event (``{"utc", "host_ns", "kind", **fields}``) to events.jsonl, flushed."""
         entry = {"utc": utc_text(time.time_ns()), "host_ns": time.perf_counter_ns(), "kind": str(kind), **fields}
         self._events.write(json.dumps(entry, default=str) + "\n")
         self._events.flush()
+        if self.listener is not None:
+            try:
+                self.listener(entry)
+            except Exception:
+                self.listener = None
+                log.exception("%s: the event listener failed: it gets no more events", self.path)
         return entry
 
     def stop(self) -> dict:

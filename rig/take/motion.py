@@ -52,6 +52,7 @@ from rig.natnet.messages import (
     MessageId,
     ModelDefinitions,
     RigidBodyParams,
+    SkeletonDescription,
     split_id,
 )
 from rig.natnet.version import Version
@@ -242,7 +243,6 @@ def _decode_segment(directory: Path, seg: ScannedSegment, malformed: list) -> di
     """Decode one segment's frame datagrams: fast (bulk walk) where it vouches, decode() for the rest."""
     from rig.natnet.frame_index import index_frames
 
-    n = len(seg)
     where = seg.name + PACKETS
     mid = seg.message_id
     # not frames, not model definitions: decoded only to count the malformed ones
@@ -252,7 +252,6 @@ def _decode_segment(directory: Path, seg: ScannedSegment, malformed: list) -> di
         except NatNetDecodeError as exc:
             malformed.append((i, int(seg.offset[i]), where, "datagram", exc))
     frames = np.flatnonzero(mid == _FRAME)
-    fast_rec = []
     fast_parts = []  # (records, FrameIndex rows)
     slow = []
     vidx = seg.version_index[frames]
