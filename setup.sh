@@ -14,9 +14,13 @@ packages=""
 if ! command -v jackd >/dev/null 2>&1 || ! ldconfig -p | grep -q libportaudio.so.2 || ! ldconfig -p | grep -q libltc.so.11; then
     packages="jackd2 libportaudio2 libltc11"
 fi
-# The tests read the exports back with independent tools: ffprobe (Debian's ffmpeg) for the WAVs.
+# The tests read the exports back with independent tools: ffprobe (Debian's ffmpeg) for the WAVs,
+# headless Chromium for the take reports.
 if [ "${1:-}" = "--test" ] && ! command -v ffprobe >/dev/null 2>&1; then
     packages="$packages ffmpeg"
+fi
+if [ "${1:-}" = "--test" ] && ! command -v chromium >/dev/null 2>&1; then
+    packages="$packages chromium"
 fi
 if [ -n "$packages" ]; then
     sudo=""

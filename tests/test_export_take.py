@@ -344,3 +344,39 @@ def test_bvh_euler_channels_are_continuous_and_the_same_rotations_as_wrapped(exp
         pos_smooth = bvh_positions(names, parents, smooth)
         pos_raw = bvh_positions(names, parents, raw)
         assert np.abs(pos_smooth - pos_raw).max() < 0.01, p  # cm: the same rotations
+
+
+def _chromium() -> str:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        if shutil.which(name):
+            return name
+    pytest.skip("no headless Chromium (apt-get install chromium; ./setup.sh --test does)")
+
+
+def test_the_take_report_loads_in_chromium_with_every_image(takes, tmp_path):
+    """rig report writes the take's page and the session's index; headless Chromium opens each: it loads, nothing
+    reaches the console, every image decodes (the page's own check), and a screenshot is kept."""
+    browser = _chromium()
+    session = takes["audio"].parent
+    out = tmp_path / "reports"
+    done = subprocess.run([sys.executable, "-m", "rig", "report", str(session), "--out", str(out), "--json"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    index = Path(json.loads(done.stdout)["index"])
+    page = out / "T001.html"
+    assert index.is_file() and page.is_file() and 'href="T001.html"' in index.read_text().replace("'", '"')
+    summary = json.loads((out / "T001.json").read_text())
+    assert summary["verdict"] == "locked" and set(summary["bleed_db"]) == {"P01", "P02"}
+    for html_file, images in ((page, 5), (index, 0)):
+        run = subprocess.run([browser, "--headless=new", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr", "--v=0",
+                              "--virtual-time-budget=5000", "--dump-dom", html_file.as_uri()],
+                             capture_output=True, text=True, timeout=120)
+        assert run.returncode == 0, run.stderr[-2000:]
+        assert f'data-images="ok {images}"' in run.stdout if images else 'data-images="ok' in run.stdout, run.stdout[-500:]
+        console = [line for line in run.stderr.splitlines() if ":CONSOLE" in line]
+        assert not console, console
+    shot = tmp_path / "T001.png"
+    subprocess.run([browser, "--headless=new", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--window-size=1200,2600",
+                    f"--screenshot={shot}", page.as_uri()], capture_output=True, timeout=120)
+    assert shot.stat().st_size > 50_000  # the artefact: a page with its plots drawn
+    print(f"report screenshot: {shot}")

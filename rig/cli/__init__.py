@@ -15,7 +15,7 @@ it does can be done from Python with the modules it calls.
     rig session resume SESSION | rig session status SESSION [--json]
     rig demo [--root DIR] [--session NAME]
     rig monitor [--config rig.toml] [--once] [--json] | rig devices [--config rig.toml] [--json]
-    rig features|export SESSION_DIR [--jobs N] | rig analyze SESSION_DIR [--out DIR]
+    rig features|export SESSION_DIR [--jobs N] | rig analyze SESSION_DIR [--out DIR] | rig report TAKE|SESSION
     rig calibrate --participant ID [--asset Performer1] [--channel 1] [--rom quick] | rig calibrate report ID
 
 Each command lives in its own module of this package, which adds it to the parser with
@@ -34,7 +34,7 @@ from typing import Any
 
 import rig
 
-from . import analyze, batch, calibrate, devices, monitor, natnet, record, session, sim, take
+from . import analyze, batch, calibrate, devices, monitor, natnet, record, report, session, sim, take
 
 __all__ = ["CommandParser", "build_parser", "main", "settle_global_options", "version_line"]
 
@@ -43,7 +43,7 @@ QUIET_HELP = "log less: errors only (-qq: critical only); no progress"
 LEVEL_HELP = "DEBUG, INFO, WARNING, ERROR or CRITICAL (wins over -v/-q)"
 
 #: In the order ``rig --help`` lists them.
-COMMAND_MODULES = (natnet, sim, record, session, monitor, devices, batch, analyze, calibrate, take)
+COMMAND_MODULES = (natnet, sim, record, session, monitor, devices, batch, analyze, report, calibrate, take)
 
 
 def version_line() -> str:

@@ -159,6 +159,8 @@ def summary_lines(manifest: dict) -> list[str]:
         lines.append(f"  sync warning {w}")
     if manifest.get("error"):
         lines.append(f"  error   {manifest['error']}")
+    if manifest.get("report"):
+        lines.append(f"  report  {manifest['report']}")
     return lines
 
 
@@ -212,6 +214,11 @@ def record_command(args: argparse.Namespace) -> int:
     except (CoordinatorError, OSError, ValueError) as exc:
         print(f"rig record: {exc}", file=sys.stderr)
         return 1
+    if manifest.get("state") in ("ready", "recovered") and manifest.get("path"):
+        from .report import write_report_quietly
+
+        page = write_report_quietly(manifest["path"])
+        manifest = {**manifest, "report": str(page) if page else None}
     if args.json:
         print(json.dumps(manifest, indent=2, default=str))
     else:

@@ -357,6 +357,7 @@ def _drive(args: argparse.Namespace, config, prog: str, make_runner, emit=None) 
         if remote is not None:
             remote.close()
         cues.close()
+    _write_reports(summary, sys.stderr if args.json else sys.stdout)
     if emit is not None:
         emit(summary)
     else:
@@ -366,6 +367,21 @@ def _drive(args: argparse.Namespace, config, prog: str, make_runner, emit=None) 
         )
     ok = summary.finished and all(row.state in ("ready", "recovered") for row in summary.takes)
     return 0 if ok else 1
+
+
+def _write_reports(summary, out) -> None:
+    """The session's take pages and index (rig report), after the run; a failure is said, never fatal."""
+    from features.report import write_session_report
+
+    from .report import report_dir_of
+
+    session_dir = Path(summary.path)
+    try:
+        index = write_session_report(session_dir, report_dir_of(session_dir))
+    except Exception as exc:
+        print(f"reports of {session_dir}: not written: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return
+    print(f"reports: {index}", file=out, flush=True)
 
 
 def _forward(runner, name: str, args: tuple) -> None:
