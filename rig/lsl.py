@@ -291,8 +291,8 @@ class AudioOutlet:
         """From the capture's consumer thread: one block (``frames`` × channels), called back at ``host_ns``."""
         start_ns = host_ns - frames * 1e9 / self.sample_rate  # the block's first sample, as the callback saw it
         x = np.asarray(block, dtype=np.float32)
-        if not self.level:
-            self.outlet.push_chunk(x, self.clock.at(start_ns))
+        if not self.level:  # liblsl stamps a chunk by its most recent sample: the block's last
+            self.outlet.push_chunk(x, self.clock.at(start_ns + (len(x) - 1) * 1e9 / self.sample_rate))
             return
         if not len(self._acc):
             self._acc_first_ns = start_ns
@@ -304,7 +304,8 @@ class AudioOutlet:
         windows = self._acc[: whole * w].reshape(whole, w, -1)
         rms = np.sqrt(np.mean(windows**2, axis=1))
         levels = np.where(rms > 0, 20.0 * np.log10(np.maximum(rms, 1e-12)), -150.0).astype(np.float32)
-        stamp = self.clock.at(self._acc_first_ns)
+        # each level is stamped at its window's first sample; liblsl takes the chunk's last one's stamp
+        stamp = self.clock.at(self._acc_first_ns + (whole - 1) * w * 1e9 / self.sample_rate)
         self.outlet.push_chunk(levels, stamp)
         self._acc = self._acc[whole * w :]
         self._acc_first_ns += whole * w * 1e9 / self.sample_rate

@@ -129,3 +129,7 @@ def test_the_audio_level_stream_follows_the_headsets(live):
     values = np.array([g[1] for g in level.got])
     assert len(values) > 300 and np.all(values <= 0.0) and np.all(values >= -150.0)
     assert values[:, 2].max() > -40.0  # the sync channel's pulses
+    stamps = np.array([g[0] for g in level.got])
+    steps = np.diff(stamps)
+    assert np.all(steps > 0) and abs(np.median(steps) - 0.01) < 1e-4  # one level per 10 ms, in order
+    assert np.median([g[2] - g[0] for g in level.got]) < 0.2  # stamped when heard, not when pushed
