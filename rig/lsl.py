@@ -23,8 +23,9 @@ Streams (``name_prefix`` before each name, ``rig`` by default):
 * ``<prefix> audio`` (type ``Audio``): the recorder's channels (both headsets and the sync
   channel) at the sample rate, float32, ``audio = "full"``; or ``<prefix> audio level``
   (type ``AudioLevel``): each channel's RMS in dBFS at ``level_hz``, ``audio = "level"``
-  (the default: a network-friendly view). Stamped with each block's first sample (the
-  callback's host time less the block's length).
+  (the default: a network-friendly view). Stamped by counting samples from an anchor that
+  follows the callbacks' earliest arrivals (re-anchored every 10 s): as regular as the samples,
+  within about a millisecond of when they were heard.
 * ``<prefix> markers`` (type ``Markers``, irregular, one string channel): take start and stop,
   operator marks, protocol cues, device faults, the sync verdict and warnings of every
   finalized take, stamped when they happened.
@@ -55,6 +56,7 @@ log = logging.getLogger(__name__)
 
 AUDIO_MODES = ("full", "level", "off")
 MOCAP_QUEUE = 512  # frames waiting for the outlet thread (5.7 s at 90 fps)
+REANCHOR_S = 10.0  # how often the audio stamps' anchor follows the callbacks' floor
 #: Motive's camera rates: a measured rate within 0.5 % of one is that one (the outlet's nominal rate).
 STANDARD_RATES = (24, 25, 30, 50, 60, 90, 100, 120, 144, 180, 200, 240, 250, 300, 360, 480, 500, 1000)
 _FRAME, _MODEL_DEF = 7, 5  # NatNet message ids
@@ -150,7 +152,9 @@ class MocapOutlets:
         except queue.Full:
             self.dropped += 1
             if self.dropped in (1, 100) or self.dropped % 10_000 == 0:
-                log.warning("LSL mocap outlet behind: %d frame(s) not published (the recording is not affected)", self.dropped)
+                log.warning(
+                    "LSL mocap outlet behind: %d frame(s) not published (the recording is not affected)", self.dropped
+                )
 
     def close(self) -> None:
         self._queue.put(None)
@@ -276,7 +280,9 @@ class AudioOutlet:
         n = len(channel_names)
         name = f"{settings.name_prefix} audio" + (" level" if self.level else "")
         rate = float(settings.level_hz) if self.level else float(sample_rate)
-        info = pylsl.StreamInfo(name, "AudioLevel" if self.level else "Audio", n, rate, pylsl.cf_float32, f"{settings.name_prefix}-audio")
+        info = pylsl.StreamInfo(
+            name, "AudioLevel" if self.level else "Audio", n, rate, pylsl.cf_float32, f"{settings.name_prefix}-audio"
+        )
         channels = info.desc().append_child("channels")
         for label in channel_names:
             ch = channels.append_child("channel")
@@ -285,17 +291,19 @@ class AudioOutlet:
         self.outlet = pylsl.StreamOutlet(info, 0 if self.level else 4800, 10)
         self._window = max(1, int(round(self.sample_rate / float(settings.level_hz)))) if self.level else 0
         self._acc = np.zeros((0, n))
-        self._acc_first_ns: float | None = None
+        self._acc_first = 0  # the stream sample of the level window being filled
+        self._anchor: tuple[int, float] | None = None  # (stream sample, its host ns)
+        self._lateness: float | None = None  # the smallest (seen - counted) since the anchor
 
     def feed(self, block: np.ndarray, first_sample: int, frames: int, host_ns: int) -> None:
         """From the capture's consumer thread: one block (``frames`` × channels), called back at ``host_ns``."""
-        start_ns = host_ns - frames * 1e9 / self.sample_rate  # the block's first sample, as the callback saw it
         x = np.asarray(block, dtype=np.float32)
+        start = self._stamp_of(first_sample, host_ns - frames * 1e9 / self.sample_rate)
         if not self.level:  # liblsl stamps a chunk by its most recent sample: the block's last
-            self.outlet.push_chunk(x, self.clock.at(start_ns + (len(x) - 1) * 1e9 / self.sample_rate))
+            self.outlet.push_chunk(x, self.clock.at(start + (len(x) - 1) * 1e9 / self.sample_rate))
             return
         if not len(self._acc):
-            self._acc_first_ns = start_ns
+            self._acc_first = first_sample
         self._acc = np.concatenate([self._acc, x.astype(np.float64)])
         w = self._window
         whole = len(self._acc) // w
@@ -305,10 +313,30 @@ class AudioOutlet:
         rms = np.sqrt(np.mean(windows**2, axis=1))
         levels = np.where(rms > 0, 20.0 * np.log10(np.maximum(rms, 1e-12)), -150.0).astype(np.float32)
         # each level is stamped at its window's first sample; liblsl takes the chunk's last one's stamp
-        stamp = self.clock.at(self._acc_first_ns + (whole - 1) * w * 1e9 / self.sample_rate)
-        self.outlet.push_chunk(levels, stamp)
+        last = self._stamp_of(self._acc_first + (whole - 1) * w)
+        self.outlet.push_chunk(levels, self.clock.at(last))
         self._acc = self._acc[whole * w :]
-        self._acc_first_ns += whole * w * 1e9 / self.sample_rate
+        self._acc_first += whole * w
+
+    def _stamp_of(self, sample: int, seen_ns: float | None = None) -> float:
+        """Host ns of stream sample ``sample``, counted at the sample rate from an anchor.
+
+        ``seen_ns`` is when a block starting there was seen (its callback, less its length):
+        callbacks come late, never early, so every :data:`REANCHOR_S` the anchor moves by the
+        smallest lateness seen meanwhile. The stamps are as regular as the samples and follow
+        the interface's clock against the host's (its ppm) to within the callbacks' floor.
+        """
+        if self._anchor is None:
+            self._anchor, self._lateness = (sample, float(seen_ns if seen_ns is not None else 0.0)), None
+        s0, t0 = self._anchor
+        counted = t0 + (sample - s0) * 1e9 / self.sample_rate
+        if seen_ns is not None:
+            late = seen_ns - counted
+            self._lateness = late if self._lateness is None else min(self._lateness, late)
+            if sample - s0 >= REANCHOR_S * self.sample_rate:
+                self._anchor, self._lateness = (sample, counted + self._lateness), None
+                return self._anchor[1]
+        return counted
 
     def close(self) -> None:
         self.outlet = None
