@@ -28,7 +28,7 @@ def test_every_command_module_registers_its_commands_and_handlers():
     parser = build_parser()
     commands = next(a for a in parser._actions if a.dest == "command")
     names = set(commands.choices)
-    assert {"natnet", "sim", "record", "session", "demo", "monitor", "devices", "features", "export", "analyze", "report",
+    assert {"natnet", "sim", "record", "session", "demo", "monitor", "devices", "features", "export", "analyze", "report", "campaign",
             "calibrate", "take"} == names
     for module in COMMAND_MODULES:
         assert callable(module.register), module.__name__

@@ -21,7 +21,7 @@ from sessions.errors import SessionsError
 MODULES = {
     "calibration.audio": CalibrationError, "calibration.latency": CalibrationError,
     "calibration.profile": CalibrationError, "calibration.routine": CalibrationError,
-    "features.acoustic": FeaturesError, "features.synthesis": FeaturesError,
+    "features.acoustic": FeaturesError, "features.synthesis": FeaturesError, "features.campaign": FeaturesError,
     "sessions.journal": SessionsError, "sessions.osc": SessionsError, "sessions.runner": SessionsError,
     "sessions.protocol_model": SessionsError,
     "rig.store.records": StoreError, "rig.store.audio_file": StoreError, "rig.store.names": StoreError,
@@ -41,7 +41,7 @@ BUILTIN_KIND = {
     "TakeNotReadyError": Exception, "BlockLogError": ValueError, "AudioCaptureError": RuntimeError,
     "AudioDeviceNotFoundError": LookupError, "PulseLogError": ValueError, "LtcLibraryError": OSError,
     "TimecodeError": ValueError, "DeviceURLError": ValueError, "DeviceKindError": ValueError,
-    "PulseLineError": ValueError,
+    "PulseLineError": ValueError, "CampaignError": RuntimeError,
 }
 
 

@@ -34,7 +34,7 @@ from typing import Any
 
 import rig
 
-from . import analyze, batch, calibrate, devices, monitor, natnet, record, report, session, sim, take
+from . import analyze, batch, calibrate, campaign, devices, monitor, natnet, record, report, session, sim, take
 
 __all__ = ["CommandParser", "build_parser", "main", "settle_global_options", "version_line"]
 
@@ -43,7 +43,7 @@ QUIET_HELP = "log less: errors only (-qq: critical only); no progress"
 LEVEL_HELP = "DEBUG, INFO, WARNING, ERROR or CRITICAL (wins over -v/-q)"
 
 #: In the order ``rig --help`` lists them.
-COMMAND_MODULES = (natnet, sim, record, session, monitor, devices, batch, analyze, report, calibrate, take)
+COMMAND_MODULES = (natnet, sim, record, session, monitor, devices, batch, analyze, report, campaign, calibrate, take)
 
 
 def version_line() -> str:
