@@ -219,6 +219,11 @@ def test_mocap_start_take_where_nothing_can_be_written(mocap_process, tmp_path):
     assert live["state"] == "idle"
     good = tmp_path / "good" / "mocap"
     assert rec.client.request("start_take", directory=str(good))["ok"]
+    # told again (a supervisor resuming a restarted recorder before its status says so): it is, so yes
+    again = rec.client.request("start_take", directory=str(good))
+    assert again["ok"] and again.get("already") is True, again
+    other = rec.client.request("start_take", directory=str(tmp_path / "other" / "mocap"))
+    assert other["ok"] is False and "already recording" in other["error"], other
     time.sleep(0.3)
     assert rec.client.request("stop_take")["summary"]["error"] is None
 

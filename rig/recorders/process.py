@@ -289,6 +289,10 @@ class _Session:
             log.error("%s recorder: refused a take in %r: %s", kind, directory, refused)
             return {"ok": False, "error": f"{kind} recorder: {refused}", "directory": str(directory)}
         with self.lock:
+            if self.directory is not None and os.path.realpath(self.directory) == os.path.realpath(directory):
+                # told again what it does already (a supervisor that resumed it before its status said so)
+                log.info("%s recorder: already recording into %s", kind, directory)
+                return {"directory": str(directory), "already": True}
             try:
                 self.recorder.start_take(directory)
             except OSError as exc:  # unwritable, read-only, a file in the path, full: say so, stay idle
