@@ -35,6 +35,7 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import json
+import logging
 import os
 import re
 import tempfile
@@ -48,7 +49,9 @@ from rig.store.access import match_umask
 
 from .errors import CalibrationError
 
-__all__ = ["PROFILE_FORMAT", "ParticipantProfile", "ProfileError", "ProfileStore"]
+log = logging.getLogger(__name__)
+
+__all__ = ["PROFILE_FORMAT", "ParticipantProfile", "ProfileError", "ProfileStore", "newest_profiles"]
 
 PROFILE_FORMAT = 1
 PROFILES_DIR = "profiles"
@@ -195,3 +198,19 @@ class ProfileStore:
             "path": str(path.relative_to(self.root)),
             "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
         }
+
+
+def newest_profiles(root: str | os.PathLike[str]) -> dict[str, dict]:
+    """Every participant's newest calibration profile under ``root/profiles``, as JSON data.
+
+    A profile that cannot be read is left out with a warning: the takes are then processed
+    with the default skeleton.
+    """
+    store = ProfileStore(root)
+    out = {}
+    for participant in store.participants():
+        try:
+            out[participant] = store.load(participant).to_json()
+        except ProfileError as exc:
+            log.warning("not using the profile of %s: %s", participant, exc)
+    return out

@@ -7,44 +7,62 @@
     result["ran"], result["skipped"], result["failed"]          # task counts
     result["manifest"]                                          # <root>/campaign/runs/<utc>.json
 
-``rig campaign run ROOT`` runs it. One task per take and step (``analyze`` is one per session,
-after its takes' features), submitted to a Dask scheduler: ``local`` starts a ``LocalCluster``
-of ``workers`` single-threaded worker processes, ``tcp://HOST:PORT`` uses a running one. A
-task's outputs go where ``rig features`` / ``rig export`` / ``rig report`` put them
-(``<root>/features/<session>/<take>/``, ``<root>/export/…``, ``<root>/reports/<session>/``) and
-are **keyed** by the take's manifest hash and the step's code version (a hash of the step's
-source files): ``<root>/campaign/done/<step>/<session>/<take>.json`` records the key when the
-task finished, so a rerun submits only what changed (a new take, an edited manifest, changed
-code). A take that is not ready or fails verification is reported with its reason (not
-retried); a task whose worker is lost is retried by Dask on another worker (up to
-``retries``). Every run writes its manifest: what ran, on which worker, how long, every
-failure with its reason.
+``rig campaign run ROOT`` runs it (and ``rig campaign follow ROOT``, :mod:`features.campaign_follow`,
+takes each new take as the rig hands it off). One task per take and step (``analyze`` is one
+per session), submitted to a Dask scheduler: ``local`` starts a
+``LocalCluster`` of ``workers`` single-threaded worker processes, ``tcp://HOST:PORT`` uses a
+running one. A task's outputs go where ``rig features`` / ``rig export`` / ``rig report`` put
+them (``<root>/features/<session>/<take>/``, ``<root>/export/…``, ``<root>/reports/<session>/``;
+``analyze`` into ``<root>/analysis/<session>/``) and are **keyed** by the take's manifest hash,
+the step's code version (a hash of the step's source files) and the calibration profiles used:
+``<root>/campaign/done/<step>/<session>/<take>.json`` records the key when the task finished,
+so a rerun submits only what changed (a new take, an edited manifest, changed code, a new
+profile).
 
-Data placement: the workers read the takes at the same paths the client names them (shared
-storage mounted at the same place on every machine, or ``path_map`` entries ``{client
-prefix: worker prefix}``). Before any task, every worker is asked whether it sees the root and
-its takes; one that does not is an error naming the worker and the path it missed.
+Failures: a take that is not ready or fails verification is reported with its reason and not
+retried; a task whose worker dies (killed, out of memory, its machine lost) is rescheduled on
+another worker, up to ``retries`` times (the scheduler's ``allowed-failures``; for a running
+scheduler, its own setting), and a task that raises unexpectedly is retried ``retries`` times.
+Every run writes its manifest: what ran, on which worker and process, how long, every failure
+with its reason.
+
+Data placement (docs/campaign.md): the workers read the takes at the paths the client names
+them (shared storage mounted at the same place on every machine), or through ``path_map``
+entries ``{client prefix: worker prefix}``. Before any task, every worker is asked whether it
+sees the root and a sample of the takes; one that does not is an error naming the worker and
+the path it missed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import hashlib
 import json
 import logging
 import os
-import socket
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterable
 
+from rig.store.atomic import write_json_atomic
+
+from .campaign_tasks import STEPS, map_path, run_step, sees
 from .errors import FeaturesError
 
-__all__ = ["STEPS", "CampaignError", "run_campaign", "step_version", "campaign_takes"]
+__all__ = [
+    "STEPS",
+    "CampaignError",
+    "Unit",
+    "run_campaign",
+    "step_version",
+    "campaign_takes",
+    "connect",
+    "check_placement",
+]
 
 log = logging.getLogger(__name__)
 
-STEPS = ("features", "export", "analyze", "report")
 CAMPAIGN_DIR = "campaign"
 #: The source files each step's outputs depend on (their hash is the step's code version).
 _STEP_SOURCES = {
@@ -63,6 +81,11 @@ _STEP_SOURCES = {
 }
 _ROOT = Path(__file__).resolve().parent.parent
 
+#: One unit of work: (step, the take's folder — or the session's, for ``analyze`` —, its key).
+Unit = tuple[str, Path, str]
+#: Called with (tasks finished, tasks in all, the task's record) as each task ends.
+ProgressCallback = Callable[[int, int, dict[str, Any]], None]
+
 
 class CampaignError(FeaturesError, RuntimeError):
     """The campaign cannot run: no takes, a worker that cannot see them, an unknown step or scheduler."""
@@ -71,12 +94,27 @@ class CampaignError(FeaturesError, RuntimeError):
 def step_version(step: str) -> str:
     """The hash of a step's source files: a change of code changes every key of that step."""
     h = hashlib.sha256(step.encode())
-    for rel in _STEP_SOURCES[step]:
+    for rel in (*_STEP_SOURCES[step], "features/campaign_tasks.py"):
         path = _ROOT / rel
         for f in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
             h.update(f.relative_to(_ROOT).as_posix().encode())
             h.update(f.read_bytes())
     return h.hexdigest()[:16]
+
+
+def check_steps(steps: Iterable[str]) -> tuple[str, ...]:
+    """``steps`` as a tuple; :class:`CampaignError` naming any unknown one."""
+    steps = tuple(steps)
+    unknown = sorted(set(steps) - set(STEPS))
+    if unknown or not steps:
+        raise CampaignError(f"unknown step(s) {', '.join(unknown) or '(none given)'}: choose from {', '.join(STEPS)}")
+    return steps
+
+
+def is_calibration(manifest: Any) -> bool:
+    """Whether a take's manifest (or a spool entry's copy of it) is a calibration take's."""
+    step = manifest.get("protocol_step") if isinstance(manifest, dict) else None
+    return isinstance(step, str) and step.startswith("calibration")
 
 
 def campaign_takes(root: Path) -> list[Path]:
@@ -88,120 +126,129 @@ def campaign_takes(root: Path) -> list[Path]:
         if take.parent.name in ("calibration", CAMPAIGN_DIR):
             continue
         try:
-            step = json.loads((take / MANIFEST).read_text(encoding="utf-8")).get("protocol_step") or ""
-        except (OSError, ValueError, AttributeError):
-            step = ""  # unreadable: the task reports it
-        if not str(step).startswith("calibration"):
+            manifest = json.loads((take / MANIFEST).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            manifest = None  # unreadable: the task reports it
+        if not is_calibration(manifest):
             out.append(take)
     return out
+
+
+# ---------------------------------------------------------------------------- keys and records
 
 
 def _manifest_hash(take: Path) -> str:
     from rig.store.layout import MANIFEST
 
-    return hashlib.sha256((take / MANIFEST).read_bytes()).hexdigest()[:16]
+    try:
+        return hashlib.sha256((take / MANIFEST).read_bytes()).hexdigest()[:16]
+    except OSError:
+        return "unreadable"  # the task reports why; the key is never recorded as done
 
 
-def _done_file(root: Path, step: str, unit: Path) -> Path:
-    return root / CAMPAIGN_DIR / "done" / step / unit.parent.name / f"{unit.name}.json"
+def profiles_digest(profiles: dict[str, Any]) -> str:
+    """A hash of the calibration profiles a run uses (part of every key)."""
+    return hashlib.sha256(json.dumps(profiles, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _key(step: str, unit: Path, versions: dict[str, str]) -> str:
+def _key(step: str, unit: Path, versions: dict[str, str], profiles: str) -> str:
     if step == "analyze":  # a session's analysis: every take's manifest
         from rig.store.layout import take_dirs
 
         parts = [_manifest_hash(t) for t in take_dirs(unit)]
     else:
         parts = [_manifest_hash(unit)]
-    return hashlib.sha256("|".join([versions[step], *parts]).encode()).hexdigest()[:24]
+    return hashlib.sha256("|".join([versions[step], profiles, *parts]).encode()).hexdigest()[:24]
 
 
-# ---------------------------------------------------------------------------- what a worker runs
+def _done_file(root: Path, step: str, unit: Path) -> Path:
+    return root / CAMPAIGN_DIR / "done" / step / unit.parent.name / f"{unit.name}.json"
 
 
-def _map_path(path: str, path_map: dict[str, str] | None) -> str:
-    for client_prefix, worker_prefix in (path_map or {}).items():
-        if path.startswith(client_prefix):
-            return worker_prefix + path[len(client_prefix) :]
+def plan(
+    root: Path, units: Iterable[tuple[str, Path]], versions: dict[str, str], profiles: dict[str, Any]
+) -> tuple[list[Unit], list[tuple[str, Path]]]:
+    """The units whose recorded key is not their key now (to do), and the others (up to date)."""
+    digest = profiles_digest(profiles)
+    todo, skipped = [], []
+    for step, unit in units:
+        key = _key(step, unit, versions, digest)
+        try:
+            if json.loads(_done_file(root, step, unit).read_text(encoding="utf-8")).get("key") == key:
+                skipped.append((step, unit))
+                continue
+        except (OSError, ValueError, AttributeError):
+            pass  # never done, or its record unreadable: do it
+        todo.append((step, unit, key))
+    return todo, skipped
+
+
+def record_done(root: Path, task: dict[str, Any]) -> None:
+    """Note a finished task's key, so that the next run skips it."""
+    done = _done_file(root, task["step"], Path(task["unit"]))
+    done.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(done, {"key": task["key"], "finished_utc": task["finished_utc"], "out": task.get("out")})
+
+
+def write_run_manifest(root: Path, result: dict[str, Any], path: Path | None = None) -> Path:
+    """Write (or rewrite) a run's manifest under ``<root>/campaign/runs``; returns its path."""
+    if path is None:
+        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
+        path = root / CAMPAIGN_DIR / "runs" / f"{stamp}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(path, json.loads(json.dumps(result, default=str)))
     return path
 
 
-def _sees(root: str, probes: list[str]) -> dict:
-    """On a worker: whether it sees the root and a few takes (their manifests)."""
-    missing = [p for p in [root, *probes] if not os.path.exists(p)]
-    return {"host": socket.gethostname(), "missing": missing}
+# ---------------------------------------------------------------------------- the cluster
 
 
-def run_step(step: str, unit: str, root: str, path_map: dict[str, str] | None = None) -> dict:
-    """On a worker: one step of one take (or session, for ``analyze``); ``{"ok", "worker", "elapsed_s", ...}``.
-
-    A take that cannot be processed (not ready, failed verification, bad input) is ``ok: False``
-    with the reason: the campaign reports it, Dask does not retry it.
-    """
-    from rig.take import TakeError
-
-    started = time.perf_counter()
-    unit_path, root_path = Path(_map_path(unit, path_map)), Path(_map_path(root, path_map))
-    session = unit_path.parent.name if step != "analyze" else unit_path.name
-    try:
-        if step == "features":
-            from features.extract import extract_take
-
-            out = extract_take(unit_path, root_path / "features" / session, backend="numpy")["out"]
-        elif step == "export":
-            from rig.export import export_take
-
-            out = export_take(unit_path, root_path / "export" / session, overwrite=True)["directory"]
-        elif step == "report":
-            from features.report import REPORTS_DIR, write_take_report
-
-            out = str(write_take_report(unit_path, root_path / REPORTS_DIR / session))
-        elif step == "analyze":
-            from features.analysis import analyze_session
-
-            out = str(root_path / "analysis" / session)
-            analyze_session(unit_path, out, backend="numpy", overwrite=True)
-        else:
-            raise ValueError(f"unknown step {step!r}")
-    except (TakeError, OSError, ValueError, KeyError) as exc:
-        return {
-            "ok": False,
-            "error": f"{type(exc).__name__}: {exc}",
-            "worker": socket.gethostname(),
-            "pid": os.getpid(),
-            "elapsed_s": time.perf_counter() - started,
-        }
-    return {
-        "ok": True,
-        "out": out,
-        "worker": socket.gethostname(),
-        "pid": os.getpid(),
-        "elapsed_s": time.perf_counter() - started,
-    }
-
-
-# ---------------------------------------------------------------------------- the client side
-
-
-def _client(scheduler: str, workers: int):
+@contextlib.contextmanager
+def connect(scheduler: str, workers: int, retries: int):
+    """A Dask client on ``scheduler`` (``local``: a LocalCluster of ``workers`` processes here), closed after."""
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler == "local":
-        cluster = LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
-        )
-        return Client(cluster), cluster
-    if not scheduler.startswith("tcp://"):
+        # a worker that dies takes its task along: the scheduler reschedules it up to allowed-failures times
+        with dask.config.set({"distributed.scheduler.allowed-failures": retries}):
+            cluster = LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
+            )
+        client = Client(cluster)
+    elif scheduler.startswith(("tcp://", "tls://")):
+        cluster = None
+        try:
+            client = Client(scheduler, timeout=30)
+        except OSError as exc:
+            raise CampaignError(f"--scheduler {scheduler}: no Dask scheduler answers there ({exc})") from exc
+    else:
         raise CampaignError(f"--scheduler {scheduler!r}: 'local' or a scheduler address tcp://HOST:PORT")
-    return Client(scheduler, timeout=30), None
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def cluster_info(client, scheduler: str) -> dict[str, Any]:
+    """What the progress line says at the start: the scheduler, its workers, the dashboard link if any."""
+    workers = client.scheduler_info().get("workers", {})
+    return {
+        "scheduler": scheduler if scheduler != "local" else client.scheduler.address,
+        "workers": len(workers),
+        "threads": sum(int(w.get("nthreads", 1)) for w in workers.values()),
+        "dashboard": getattr(client, "dashboard_link", None) if scheduler != "local" else None,
+    }
 
 
 def check_placement(client, root: Path, takes: list[Path], path_map: dict[str, str] | None) -> None:
     """Every worker sees the root and the takes (a few probed); CampaignError naming the worker and the path."""
     from rig.store.layout import MANIFEST
 
-    probes = [_map_path(str(t / MANIFEST), path_map) for t in takes[:: max(1, len(takes) // 8)]]
-    answers = client.run(_sees, _map_path(str(root), path_map), probes)
+    probes = [map_path(str(t / MANIFEST), path_map) for t in takes[:: max(1, len(takes) // 8)]]
+    answers = client.run(sees, map_path(str(root), path_map), probes)
     blind = {w: a for w, a in answers.items() if a["missing"]}
     if blind:
         worker, answer = next(iter(blind.items()))
@@ -211,119 +258,105 @@ def check_placement(client, root: Path, takes: list[Path], path_map: dict[str, s
         )
 
 
+def submit(client, root: Path, unit: Unit, retries: int, path_map, profiles: dict[str, Any]):
+    """One task on the cluster: the future of :func:`~features.campaign_tasks.run_step` for ``unit``."""
+    step, path, key = unit
+    return client.submit(
+        run_step,
+        step,
+        str(path),
+        str(root),
+        path_map,
+        profiles,
+        retries=retries,
+        pure=False,
+        key=f"{step}-{path.parent.name}-{path.name}-{key[:8]}",
+    )
+
+
+def task_record(future, unit: Unit) -> dict[str, Any]:
+    """A finished future as the run manifest records it (what it returned, or why it never did)."""
+    step, path, key = unit
+    try:
+        record = dict(future.result())
+    except Exception as exc:  # the worker died more often than allowed, or the task raised every retry
+        record = {"ok": False, "error": f"{type(exc).__name__}: {exc}", "worker": None, "pid": None, "lost": True}
+        record["elapsed_s"] = None
+    record.update(step=step, unit=str(path), key=key, finished_utc=_dt.datetime.now(_dt.timezone.utc).isoformat())
+    return record
+
+
+# ---------------------------------------------------------------------------- a whole run
+
+
 def run_campaign(
     root: str | os.PathLike[str],
     *,
     scheduler: str = "local",
     workers: int = 2,
-    steps: tuple[str, ...] = ("features", "export", "report"),
+    steps: Iterable[str] = ("features", "export", "report"),
     retries: int = 2,
     path_map: dict[str, str] | None = None,
-    on_progress=None,
+    on_progress: ProgressCallback | None = None,
+    on_start: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
-    """Process every take of ``root`` (module docstring); returns the run's summary (also written as its manifest)."""
+    """Process every take of ``root`` (module docstring); returns the run's summary (also written as its manifest).
+
+    ``on_start`` is called once connected, with :func:`cluster_info` and the task count.
+    """
+    from calibration.profile import newest_profiles
+
     root = Path(root).resolve()
-    unknown = sorted(set(steps) - set(STEPS))
-    if unknown:
-        raise CampaignError(f"unknown step(s) {', '.join(unknown)}: choose from {', '.join(STEPS)}")
+    steps = check_steps(steps)
     takes = campaign_takes(root)
     if not takes:
         from rig.store.layout import MANIFEST
 
         raise CampaignError(f"no takes under {root} (a take is <root>/<session>/<take>/{MANIFEST})")
     versions = {s: step_version(s) for s in steps}
+    profiles = newest_profiles(root)
     units = [(s, t) for s in steps if s != "analyze" for t in takes]
     if "analyze" in steps:
         units += [("analyze", s) for s in sorted({t.parent for t in takes})]
-    todo, skipped = [], []
-    for step, unit in units:
-        key = _key(step, unit, versions)
-        done = _done_file(root, step, unit)
-        try:
-            if json.loads(done.read_text()).get("key") == key:
-                skipped.append((step, unit))
-                continue
-        except (OSError, ValueError):
-            pass
-        todo.append((step, unit, key))
+    todo, skipped = plan(root, units, versions, profiles)
     started = time.perf_counter()
     tasks: list[dict[str, Any]] = []
-    dashboard = None
+    info: dict[str, Any] = {"scheduler": scheduler, "workers": 0, "dashboard": None}
     if todo:
-        client, cluster = _client(scheduler, workers)
-        try:
-            dashboard = getattr(client, "dashboard_link", None)
+        with connect(scheduler, workers, retries) as client:
+            info = cluster_info(client, scheduler)
             check_placement(client, root, takes, path_map)
-            tasks = _run_tasks(client, root, todo, retries, path_map, on_progress)
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    for t in tasks:
-        if t["ok"]:
-            done = _done_file(root, t["step"], Path(t["unit"]))
-            done.parent.mkdir(parents=True, exist_ok=True)
-            done.write_text(
-                json.dumps({"key": t["key"], "finished_utc": t["finished_utc"], "out": t.get("out")}) + "\n"
-            )
+            if on_start is not None:
+                on_start({**info, "tasks": len(todo)})
+            tasks = _run_tasks(client, root, todo, retries, path_map, profiles, on_progress)
+    for task in tasks:
+        if task["ok"]:
+            record_done(root, task)
     result = {
+        "kind": "run",
         "root": str(root),
-        "scheduler": scheduler,
-        "workers": workers,
+        **info,
         "steps": list(steps),
         "versions": versions,
-        "dashboard": dashboard,
+        "profiles": sorted(profiles),
         "ran": sum(1 for t in tasks if t["ok"]),
         "failed": sum(1 for t in tasks if not t["ok"]),
         "skipped": len(skipped),
         "elapsed_s": round(time.perf_counter() - started, 3),
         "tasks": tasks,
     }
-    runs = root / CAMPAIGN_DIR / "runs"
-    runs.mkdir(parents=True, exist_ok=True)
-    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
-    manifest = runs / f"{stamp}.json"
-    manifest.write_text(json.dumps(result, indent=2, default=str) + "\n")
-    result["manifest"] = str(manifest)
+    result["manifest"] = str(write_run_manifest(root, result))
     return result
 
 
-def _run_tasks(client, root: Path, todo, retries: int, path_map, on_progress) -> list[dict[str, Any]]:
+def _run_tasks(client, root: Path, todo: list[Unit], retries: int, path_map, profiles, on_progress) -> list[dict]:
     from distributed import as_completed
 
-    futures = {}
-    for step, unit, key in todo:
-        if step == "analyze":
-            continue
-        f = client.submit(
-            run_step,
-            step,
-            str(unit),
-            str(root),
-            path_map,
-            retries=retries,
-            pure=False,
-            key=f"{step}-{unit.parent.name}-{unit.name}-{key[:8]}",
-        )
-        futures[f] = (step, unit, key)
-    out = _collect(as_completed(futures), futures, on_progress, len(todo))
-    for step, unit, key in todo:  # a session's analysis, once its takes' features are done
-        if step == "analyze":
-            f = client.submit(run_step, step, str(unit), str(root), path_map, retries=retries, pure=False)
-            out += _collect(as_completed([f]), {f: (step, unit, key)}, on_progress, len(todo), done=len(out))
-    return out
-
-
-def _collect(completed, futures: dict, on_progress, total: int, done: int = 0) -> list[dict[str, Any]]:
-    out = []
-    for future in completed:
-        step, unit, key = futures[future]
-        try:
-            r = future.result()
-        except Exception as exc:  # the worker died more often than retries allow, or the task raised
-            r = {"ok": False, "error": f"{type(exc).__name__}: {exc}", "worker": None, "elapsed_s": None}
-        r.update(step=step, unit=str(unit), key=key, finished_utc=_dt.datetime.now(_dt.timezone.utc).isoformat())
-        out.append(r)
+    # analyze reads the takes themselves, not the features: every task can go at once
+    futures = {submit(client, root, u, retries, path_map, profiles): u for u in todo}
+    out: list[dict[str, Any]] = []
+    for future in as_completed(futures):
+        out.append(task_record(future, futures[future]))
         if on_progress is not None:
-            on_progress(done + len(out), total, r)
+            on_progress(len(out), len(todo), out[-1])
     return out

@@ -23,6 +23,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
+from calibration.profile import newest_profiles
+
 log = logging.getLogger(__name__)
 
 __all__ = [
@@ -35,6 +37,7 @@ __all__ = [
     "status_line",
     "session_takes",
     "newest_profiles",
+    "bus_client_curve",
 ]
 
 #: Seconds for every recorder to publish status (JACK and NatNet take a few to connect).
@@ -60,6 +63,24 @@ def config_from_args(args: argparse.Namespace, prog: str) -> Any | None:
         storage = dataclasses.replace(config.storage, root=Path(args.root).resolve())
         config = dataclasses.replace(config, storage=storage)
     return config
+
+
+def bus_client_curve(config: Any, endpoint: str) -> Any:
+    """The CURVE keys to connect to ``endpoint`` of the coordinator (``None`` on loopback without ``[bus.curve]``).
+
+    :class:`ValueError` when ``endpoint`` is on another host and ``[bus.curve]`` does not name
+    the coordinator's public key and this host's keys: the bus refuses such a connection.
+    """
+    from rig.bus import is_loopback
+
+    if config.bus.curve is not None and config.bus.curve.server_public_key_file is not None:
+        return config.bus.curve.client_curve()
+    if not is_loopback(endpoint):
+        raise ValueError(
+            f"{endpoint} is not on this host: [bus.curve] needs server_public_key_file (the coordinator's "
+            "public key) and secret_key_file (this host's keys) to subscribe with CURVE"
+        )
+    return None
 
 
 def stop_on_sigterm(_signum: int, _frame: Any) -> None:
@@ -198,21 +219,3 @@ def session_takes(session_dir: Path, *, include_calibration: bool = False) -> li
         if include_calibration or not step.startswith("calibration"):
             takes.append(take)
     return takes
-
-
-def newest_profiles(root: Path) -> dict[str, dict]:
-    """Every participant's newest calibration profile under ``root/profiles``, as JSON data.
-
-    A profile that cannot be read is left out with a warning: the takes are then processed
-    with the default skeleton.
-    """
-    from calibration.profile import ProfileError, ProfileStore
-
-    store = ProfileStore(root)
-    out = {}
-    for participant in store.participants():
-        try:
-            out[participant] = store.load(participant).to_json()
-        except ProfileError as exc:
-            log.warning("not using the profile of %s: %s", participant, exc)
-    return out

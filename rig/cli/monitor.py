@@ -57,7 +57,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .common import stop_on_sigterm
+from .common import bus_client_curve, stop_on_sigterm
 
 __all__ = ["register", "monitor_command", "render", "Dashboard", "STALE_S", "CLIP_DBFS", "main"]
 
@@ -424,14 +424,7 @@ def _subscribers(config: Any) -> tuple[str, list[tuple[str | None, Any]]]:
     from rig.bus import StatusSubscriber, is_loopback
 
     endpoint = config.bus.status
-    curve = None
-    if config.bus.curve is not None and config.bus.curve.server_public_key_file is not None:
-        curve = config.bus.curve.client_curve()
-    elif not is_loopback(endpoint):
-        raise ValueError(
-            f"{endpoint} is not on this host: [bus.curve] needs server_public_key_file (the coordinator's "
-            "public key) and secret_key_file (this host's keys) to subscribe with CURVE"
-        )
+    curve = bus_client_curve(config, endpoint)
     subs: list[tuple[str | None, Any]] = [(None, StatusSubscriber(endpoint, ("status.",), curve=curve))]
     base = config.bus.recorder_base_port
     if base is not None and is_loopback(endpoint):
