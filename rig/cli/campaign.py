@@ -58,7 +58,9 @@ def _common_arguments(p: argparse.ArgumentParser, default_steps: str, choices: s
     p.add_argument("root", metavar="ROOT", help="the storage root: <ROOT>/<session>/<take>")
     p.add_argument("--scheduler", default="local", help="'local' (a LocalCluster here) or tcp://HOST:PORT")
     p.add_argument("--workers", type=int, default=2, help="workers of the local cluster (default 2)")
-    p.add_argument("--steps", default=default_steps, help=f"a comma-separated subset of {choices} (default {default_steps})")
+    p.add_argument(
+        "--steps", default=default_steps, help=f"a comma-separated subset of {choices} (default {default_steps})"
+    )
     p.add_argument("--retries", type=int, default=2, help="retries of a task whose worker is lost (default 2)")
     p.add_argument(
         "--path-map",

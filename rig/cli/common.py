@@ -23,8 +23,6 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
-from calibration.profile import newest_profiles
-
 log = logging.getLogger(__name__)
 
 __all__ = [
@@ -219,3 +217,10 @@ def session_takes(session_dir: Path, *, include_calibration: bool = False) -> li
         if include_calibration or not step.startswith("calibration"):
             takes.append(take)
     return takes
+
+
+def newest_profiles(root: Path) -> dict[str, dict]:
+    """:func:`calibration.profile.newest_profiles` (imported when called: ``rig --help`` stays light)."""
+    from calibration.profile import newest_profiles as newest
+
+    return newest(root)
