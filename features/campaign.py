@@ -210,8 +210,15 @@ def connect(scheduler: str, workers: int, retries: int):
     from distributed import Client, LocalCluster
 
     if scheduler == "local":
-        # a worker that dies takes its task along: the scheduler reschedules it up to allowed-failures times
-        with dask.config.set({"distributed.scheduler.allowed-failures": retries}):
+        settings = {
+            # a worker that dies takes its task along: the scheduler reschedules it up to allowed-failures times
+            "distributed.scheduler.allowed-failures": retries,
+            # Dask sets MALLOC_TRIM_THRESHOLD_ for its workers, which turns off glibc's adaptive mmap
+            # threshold: every large numpy temporary is then mapped and unmapped, and the steps ran
+            # 1.6x slower (bench/campaign.py); the workers keep the default allocator instead
+            "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+        }
+        with dask.config.set(settings):
             cluster = LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
             )
