@@ -60,7 +60,7 @@ def distinct_takes(cache: Path, minutes: float, count: int) -> list[Path]:
 
     # by its file: bench/ on sys.path would hide the features package behind bench/features.py
     spec = importlib.util.spec_from_file_location("record_soak", Path(__file__).with_name("record_soak.py"))
-    record_soak = importlib.util.module_from_spec(spec)
+    record_soak = sys.modules["record_soak"] = importlib.util.module_from_spec(spec)  # its pool pickles by name
     spec.loader.exec_module(record_soak)
 
     cache.mkdir(parents=True, exist_ok=True)
