@@ -47,7 +47,7 @@ from typing import Any, Callable, Iterable
 
 from rig.store.atomic import write_json_atomic
 
-from .campaign_tasks import STEPS, map_path, run_step, sees
+from .campaign_tasks import STEPS, map_path, run_step, sees, step_version
 from .errors import FeaturesError
 
 __all__ = [
@@ -64,22 +64,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 CAMPAIGN_DIR = "campaign"
-#: The source files each step's outputs depend on (their hash is the step's code version).
-_STEP_SOURCES = {
-    "features": (
-        "features/extract.py",
-        "features/acoustic.py",
-        "features/motion.py",
-        "features/synthesis.py",
-        "features/kinematics.py",
-        "features/quaternions.py",
-        "rig/take/aligned.py",
-    ),
-    "export": ("rig/export",),
-    "analyze": ("features/analysis.py", "features/acoustic.py", "features/motion.py"),
-    "report": ("features/report.py", "rig/export/timeline.py"),
-}
-_ROOT = Path(__file__).resolve().parent.parent
 
 #: One unit of work: (step, the take's folder — or the session's, for ``analyze`` —, its key).
 Unit = tuple[str, Path, str]
@@ -89,17 +73,6 @@ ProgressCallback = Callable[[int, int, dict[str, Any]], None]
 
 class CampaignError(FeaturesError, RuntimeError):
     """The campaign cannot run: no takes, a worker that cannot see them, an unknown step or scheduler."""
-
-
-def step_version(step: str) -> str:
-    """The hash of a step's source files: a change of code changes every key of that step."""
-    h = hashlib.sha256(step.encode())
-    for rel in (*_STEP_SOURCES[step], "features/campaign_tasks.py"):
-        path = _ROOT / rel
-        for f in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
-            h.update(f.relative_to(_ROOT).as_posix().encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:16]
 
 
 def check_steps(steps: Iterable[str]) -> tuple[str, ...]:
@@ -224,6 +197,14 @@ def connect(scheduler: str, workers: int, retries: int):
             )
         client = Client(cluster)
     elif scheduler.startswith(("tcp://", "tls://")):
+        from rig.bus import is_loopback
+
+        if scheduler.startswith("tcp://") and not is_loopback(scheduler):
+            log.warning(
+                "%s: Dask's tcp:// is neither encrypted nor authenticated; beyond a closed lab network use tls:// "
+                "with certificates (docs/campaign.md)",
+                scheduler,
+            )
         cluster = None
         try:
             client = Client(scheduler, timeout=30)
@@ -250,12 +231,18 @@ def cluster_info(client, scheduler: str) -> dict[str, Any]:
     }
 
 
-def check_placement(client, root: Path, takes: list[Path], path_map: dict[str, str] | None) -> None:
-    """Every worker sees the root and the takes (a few probed); CampaignError naming the worker and the path."""
+def check_placement(
+    client, root: Path, takes: list[Path], path_map: dict[str, str] | None, versions: dict[str, str] | None = None
+) -> None:
+    """Every worker sees the root and the takes (a few probed) and runs this code of the steps.
+
+    :class:`CampaignError` naming the worker and the path it misses, or the step whose code it
+    runs in another version (its outputs would not be what their keys say).
+    """
     from rig.store.layout import MANIFEST
 
     probes = [map_path(str(t / MANIFEST), path_map) for t in takes[:: max(1, len(takes) // 8)]]
-    answers = client.run(sees, map_path(str(root), path_map), probes)
+    answers = client.run(sees, map_path(str(root), path_map), probes, tuple(versions or ()))
     blind = {w: a for w, a in answers.items() if a["missing"]}
     if blind:
         worker, answer = next(iter(blind.items()))
@@ -263,6 +250,13 @@ def check_placement(client, root: Path, takes: list[Path], path_map: dict[str, s
             f"worker {worker} ({answer['host']}) does not see {answer['missing'][0]}: mount the takes at the same path "
             f"on every worker, or give a path map (client prefix -> worker prefix); {len(blind)} worker(s) blind"
         )
+    for worker, answer in answers.items():
+        other = sorted(s for s, v in (versions or {}).items() if answer.get("versions", {}).get(s) != v)
+        if other:
+            raise CampaignError(
+                f"worker {worker} ({answer['host']}) runs other code for step(s) {', '.join(other)} than this client: "
+                "install the same talking-hands-rig on the client and every worker"
+            )
 
 
 def submit(client, root: Path, unit: Unit, retries: int, path_map, profiles: dict[str, Any]):
@@ -332,7 +326,7 @@ def run_campaign(
     if todo:
         with connect(scheduler, workers, retries) as client:
             info = cluster_info(client, scheduler)
-            check_placement(client, root, takes, path_map)
+            check_placement(client, root, takes, path_map, versions)
             if on_start is not None:
                 on_start({**info, "tasks": len(todo)})
             tasks = _run_tasks(client, root, todo, retries, path_map, profiles, on_progress)

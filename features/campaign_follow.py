@@ -111,7 +111,7 @@ def follow_campaign(
     started = time.perf_counter()
     with connect(scheduler, workers, retries) as client:
         follower.info = cluster_info(client, scheduler)
-        check_placement(client, root, [], path_map)
+        check_placement(client, root, [], path_map, versions)
         entries: queue.Queue = queue.Queue()
         done_listening = threading.Event()
         listener = threading.Thread(

@@ -14,16 +14,45 @@ turns them into the worker's when the takes are mounted elsewhere there.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import socket
 import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["STEPS", "run_step", "map_path", "sees"]
+__all__ = ["STEPS", "run_step", "map_path", "sees", "step_version"]
 
 #: The campaign's steps, in the order a take goes through them (``analyze`` is per session).
 STEPS = ("features", "export", "analyze", "report")
+#: The source files each step's outputs depend on (their hash is the step's code version): the
+#: step's own modules and, for every step, how takes are read (a folder stands for its modules).
+_READING = ("rig/take", "rig/store", "rig/devices", "calibration/profile.py", "features/campaign_tasks.py")
+_STEP_SOURCES = {
+    "features": (
+        "features/extract.py",
+        "features/acoustic.py",
+        "features/motion.py",
+        "features/synthesis.py",
+        "features/kinematics.py",
+        "features/quaternions.py",
+    ),
+    "export": ("rig/export",),
+    "analyze": ("features/analysis.py", "features/acoustic.py", "features/motion.py", "features/kinematics.py"),
+    "report": ("features/report.py", "rig/export"),
+}
+_ROOT = Path(__file__).resolve().parent.parent
+
+
+def step_version(step: str) -> str:
+    """The hash of a step's source files: a change of code changes every key of that step."""
+    h = hashlib.sha256(step.encode())
+    for rel in (*_STEP_SOURCES[step], *_READING):
+        path = _ROOT / rel
+        for f in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
+            h.update(f.relative_to(_ROOT).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def map_path(path: str, path_map: dict[str, str] | None) -> str:
@@ -34,10 +63,14 @@ def map_path(path: str, path_map: dict[str, str] | None) -> str:
     return path
 
 
-def sees(root: str, probes: list[str]) -> dict[str, Any]:
-    """On a worker: whether it sees the root and a few takes' manifests (``missing``: the paths it does not)."""
+def sees(root: str, probes: list[str], steps: tuple[str, ...] = ()) -> dict[str, Any]:
+    """On a worker: whether it sees the root and a few takes' manifests, and its code version of ``steps``.
+
+    ``missing``: the paths it does not see; ``versions``: :func:`step_version` of each step here.
+    """
     missing = [p for p in [root, *probes] if not os.path.exists(p)]
-    return {"host": socket.gethostname(), "missing": missing}
+    versions = {s: step_version(s) for s in steps}
+    return {"host": socket.gethostname(), "missing": missing, "versions": versions}
 
 
 def run_step(

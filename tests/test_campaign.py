@@ -82,6 +82,41 @@ def test_a_worker_that_cannot_see_the_takes_is_named_before_any_task(root):
     assert not (root / "analysis").exists()
 
 
+def test_a_worker_with_other_code_is_named_before_any_task(root):
+    from distributed import Client, LocalCluster
+
+    from features.campaign import CampaignError, campaign_takes, check_placement, step_version
+
+    takes = campaign_takes(root)
+    with (
+        LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1") as cluster,
+        Client(cluster) as client,
+    ):
+        check_placement(client, root, takes, None, {"features": step_version("features")})  # the same code: fine
+        with pytest.raises(CampaignError, match=r"worker tcp://127\.0\.0\.1:\d+ \(.*\) runs other code for step\(s\) "
+                                                r"features than this client"):
+            check_placement(client, root, takes, None, {"features": "0123456789abcdef"})
+
+
+def test_a_new_calibration_profile_or_code_is_new_work(root, tmp_path):
+    from features.campaign import campaign_takes, plan, record_done, step_version
+
+    copy = tmp_path / "takes"
+    shutil.copytree(root / "S01", copy / "S01")
+    takes = campaign_takes(copy)
+    versions = {"features": step_version("features")}
+    units = [("features", t) for t in takes]
+    todo, skipped = plan(copy, units, versions, {})
+    assert len(todo) == len(takes) and not skipped
+    for step, take, key in todo:
+        record_done(copy, {"step": step, "unit": str(take), "key": key, "finished_utc": "now"})
+    assert plan(copy, units, versions, {}) == ([], units)  # done, and nothing changed
+    todo, _ = plan(copy, units, versions, {"P01": {"participant": "P01", "version": 2}})
+    assert {u[1] for u in todo} == set(takes)  # a new profile: every take again
+    todo, _ = plan(copy, units, {"features": "0" * 16}, {})
+    assert {u[1] for u in todo} == set(takes)  # other code: every take again
+
+
 def test_a_worker_killed_mid_task_is_retried_and_the_outputs_are_complete(root):
     from distributed import Client, LocalCluster
 
