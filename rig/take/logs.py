@@ -405,6 +405,7 @@ def read_audio_log(
         edges,
         ltc=ltc,
         block_delay_ns=np.concatenate(parts_delay),
+        streams=len(parts_first),
     )
     return a, summary
 

@@ -79,6 +79,13 @@ def compute_sync_map(inputs: SyncInputs) -> SyncMap:
     for reason, count in notes.unmapped.items():
         notes.warn(f"{count} frame(s) left unmapped: {reason}")
     measured = (inputs.box_delay_s if method == "pulse_box" else inputs.audio_delay_s) is not None
+    if measured and method == "pulse_box" and a.streams > 1:
+        # the delay was measured on a stream as it was opened; a reopened one can settle a period apart
+        measured = False
+        notes.warn(
+            f"the audio stream was reopened {a.streams - 1} time(s) (a recorder restart): the measured delivery "
+            "delay holds for the stream it was measured on, the pulse box's bound is the unmeasured one"
+        )
     verdict, bound = assess(method, notes.segments, notes.warnings, notes.unmapped, fs, delay_measured=measured)
     notes.stats["unmapped"] = dict(notes.unmapped)
     notes.stats["audio_delay_assumed_s"] = inputs.delay_s

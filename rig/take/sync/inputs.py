@@ -83,7 +83,8 @@ class AudioLog:
     scheduling jitter of one clock reading instead of the callback's (PortAudio may hand a
     device buffer over in several callbacks at once). ``ltc`` holds the LTC frames decoded from an LTC
     channel (:class:`rig.pulse.ltc.LtcFrames`: ``start`` positions, absolute ``count``,
-    ``rate``), or ``None``.
+    ``rate``), or ``None``. ``streams``: how many audio streams the log joins (one per recorder
+    process; a restarted recorder opens a new one).
     """
 
     sample_rate: int
@@ -94,6 +95,7 @@ class AudioLog:
     sync_edges: np.ndarray | None = None
     ltc: object | None = None
     block_delay_ns: np.ndarray | None = None
+    streams: int = 1
 
     def block_end_host_ns(self, origin_ns: int) -> np.ndarray:
         """Host time (ns from ``origin_ns``) at which each block's last sample was captured, as well as the log
