@@ -60,7 +60,7 @@ log = logging.getLogger(__name__)
 #: The hand-off consumer the campaign acknowledges as.
 CONSUMER_NAME = "campaign"
 _POLL_S = 0.2
-_LISTEN_PASS_S = 1.0
+_LISTEN_WAIT_S = 0.5  # the listener looks at `done` this often
 
 
 @dataclass
@@ -132,17 +132,18 @@ def follow_campaign(
 
 
 def _listen(consumer_class, root: Path, endpoint, curve, rescan_s: float, out: queue.Queue, done: threading.Event):
-    """The listener thread: the consumer's entries (backlog, then live) into ``out``; its failure too."""
+    """The listener thread: the consumer's backlog, each live take.ready, the spool again every ``rescan_s``."""
     try:
         with consumer_class(root, endpoint, name=CONSUMER_NAME, curve=curve, rescan_s=rescan_s) as consumer:
+            next_scan = 0.0
             while not done.is_set():
-                # a pass ends after a quiet second (to look at `done`) and the next yields what is
-                # still pending again: the follower keeps what it has seen
-                for entry in consumer.iter_ready(timeout=_LISTEN_PASS_S):
+                if time.monotonic() >= next_scan:  # what is still pending comes again: the follower keeps what it saw
+                    for entry in consumer.pending():
+                        out.put(entry)
+                    next_scan = time.monotonic() + rescan_s
+                for entry in consumer.receive(min(_LISTEN_WAIT_S, max(0.0, next_scan - time.monotonic()))):
                     out.put(entry)
-                    if done.is_set():
-                        return
-    except Exception as exc:  # the subscription could not be made: the follower says so and ends
+    except Exception as exc:  # the subscription could not be made, the spool not read: the follower says so and ends
         out.put(exc)
 
 

@@ -186,7 +186,7 @@ class TakeConsumer:
             wait = next_scan - time.monotonic()
             if timeout is not None:
                 wait = min(wait, timeout - (time.monotonic() - idle_since))
-            for entry in self._next(max(0.0, wait)):
+            for entry in self.receive(max(0.0, wait)):
                 if fresh(entry):
                     idle_since = time.monotonic()
                     yield entry
@@ -197,8 +197,13 @@ class TakeConsumer:
                         idle_since = time.monotonic()
                         yield entry
 
-    def _next(self, wait: float) -> list[Entry]:
-        """What one live message brings within ``wait`` s: its spool entry (or itself), unless already acknowledged."""
+    def receive(self, wait: float) -> list[Entry]:
+        """What one live ``take.ready`` brings within ``wait`` s: its spool entry (or the message), unless acknowledged.
+
+        The building block of :meth:`iter_ready` for a consumer with its own loop: ``[]`` when
+        nothing came (or without a subscription, after sleeping ``wait``). It does not list the
+        spool; :meth:`pending` does.
+        """
         if self._sub is None:
             time.sleep(wait)
             return []
