@@ -193,7 +193,11 @@ def connect(scheduler: str, workers: int, retries: int):
         }
         with dask.config.set(settings):
             cluster = LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address="127.0.0.1:0",  # its HTTP server (a dashboard with bokeh): loopback, any port
+                host="127.0.0.1",
             )
         client = Client(cluster)
     elif scheduler.startswith(("tcp://", "tls://")):
@@ -220,6 +224,12 @@ def connect(scheduler: str, workers: int, retries: int):
             cluster.close()
 
 
+def _has_bokeh() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("bokeh") is not None
+
+
 def cluster_info(client, scheduler: str) -> dict[str, Any]:
     """What the progress line says at the start: the scheduler, its workers, the dashboard link if any."""
     workers = client.scheduler_info().get("workers", {})
@@ -227,8 +237,15 @@ def cluster_info(client, scheduler: str) -> dict[str, Any]:
         "scheduler": scheduler if scheduler != "local" else client.scheduler.address,
         "workers": len(workers),
         "threads": sum(int(w.get("nthreads", 1)) for w in workers.values()),
-        "dashboard": getattr(client, "dashboard_link", None) if scheduler != "local" else None,
+        "dashboard": _dashboard_link(client, scheduler),
     }
+
+
+def _dashboard_link(client, scheduler: str) -> str | None:
+    """The scheduler's dashboard URL: a local cluster has one when bokeh is installed; a running one says."""
+    if scheduler == "local" and not _has_bokeh():
+        return None
+    return client.dashboard_link
 
 
 def check_placement(
