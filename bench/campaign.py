@@ -237,7 +237,8 @@ def main() -> int:
     over = {w: scheduler_overhead(w) for w in counts}
     out["scheduler_overhead"] = over
     for w, o in over.items():
-        line(f"empty-task overhead, {w} worker(s)", f"Dask {o['dask_s'] * 1000:.2f} ms, pool {o['pool_s'] * 1000:.2f} ms")
+        figure = f"Dask {o['dask_s'] * 1000:.2f} ms, pool {o['pool_s'] * 1000:.2f} ms"
+        line(f"empty-task overhead, {w} worker(s)", figure)
     for w in counts:
         if f"dask-{w}" in runs and f"pool-{w}" in runs:
             ratio = runs[f"dask-{w}"]["capture_h_per_core_h"] / runs[f"pool-{w}"]["capture_h_per_core_h"]
