@@ -52,6 +52,7 @@ from .errors import FeaturesError
 
 __all__ = [
     "STEPS",
+    "QUIET_WORKERS",
     "CampaignError",
     "Unit",
     "run_campaign",
@@ -176,6 +177,19 @@ def write_run_manifest(root: Path, result: dict[str, Any], path: Path | None = N
 # ---------------------------------------------------------------------------- the cluster
 
 
+#: Dask's housekeeping, slowed for tasks that each run for seconds to minutes. Its defaults (an
+#: event-loop tick every 20 ms, a stack-sampling profiler every 10 ms, system and memory monitors
+#: at 0.5 and 0.1 s) in every worker, nanny and the scheduler took the GIL and the cores from the
+#: steps: on two cores with two workers the tasks ran 25 % longer than in a process pool
+#: (bench/campaign.py and docs/campaign.md; with these settings within 3 %).
+QUIET_WORKERS = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
 @contextlib.contextmanager
 def connect(scheduler: str, workers: int, retries: int):
     """A Dask client on ``scheduler`` (``local``: a LocalCluster of ``workers`` processes here), closed after."""
@@ -190,6 +204,7 @@ def connect(scheduler: str, workers: int, retries: int):
             # threshold: every large numpy temporary is then mapped and unmapped, and the steps ran
             # 1.6x slower (bench/campaign.py); the workers keep the default allocator instead
             "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+            **QUIET_WORKERS,
         }
         with dask.config.set(settings):
             cluster = LocalCluster(
