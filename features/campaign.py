@@ -206,6 +206,7 @@ def connect(scheduler: str, workers: int, retries: int):
             "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
             **QUIET_WORKERS,
         }
+        saved = dict(os.environ)  # a nanny sets its workers' variables in its own process: ours
         with dask.config.set(settings):
             cluster = LocalCluster(
                 n_workers=workers,
@@ -214,6 +215,7 @@ def connect(scheduler: str, workers: int, retries: int):
                 dashboard_address="127.0.0.1:0",  # its HTTP server (a dashboard with bokeh): loopback, any port
                 host="127.0.0.1",
             )
+        _restore_environ(saved)
         client = Client(cluster)
     elif scheduler.startswith(("tcp://", "tls://")):
         from rig.bus import is_loopback
@@ -237,6 +239,14 @@ def connect(scheduler: str, workers: int, retries: int):
         client.close()
         if cluster is not None:
             cluster.close()
+            _restore_environ(saved)
+
+
+def _restore_environ(saved: dict[str, str]) -> None:
+    """Put back the environment a LocalCluster's nannies changed (OMP_NUM_THREADS=1, PYTHONHASHSEED, ...)."""
+    for name in set(os.environ) - set(saved):
+        del os.environ[name]
+    os.environ.update(saved)
 
 
 def _has_bokeh() -> bool:

@@ -44,6 +44,26 @@ def root(tmp_path_factory):
     return root
 
 
+@pytest.fixture(autouse=True)
+def unchanged_environment():
+    """A LocalCluster's nannies set their workers' variables (OMP_NUM_THREADS, MALLOC_TRIM_THRESHOLD_,
+    PYTHONHASHSEED) in the process that runs them: here pytest's, whose later subprocesses would inherit them."""
+    saved = dict(os.environ)
+    yield
+    for name in set(os.environ) - set(saved):
+        del os.environ[name]
+    os.environ.update(saved)
+
+
+def test_a_local_campaign_leaves_the_callers_environment_as_it_was(root):
+    from features.campaign import connect
+
+    before = dict(os.environ)
+    with connect("local", 1, 1) as client:
+        assert client.run(lambda: os.environ.get("OMP_NUM_THREADS")) != {}  # the workers have theirs
+    assert dict(os.environ) == before
+
+
 def _campaign(root: Path, *extra: str) -> dict:
     done = subprocess.run([sys.executable, "-m", "rig", "campaign", "run", str(root), "--workers", "2", "--json", *extra],
                           capture_output=True, text=True, timeout=600)
